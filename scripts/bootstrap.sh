@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Create or update the project's virtual environment (.venv) and make sure the Debian
+# libraries open3d needs are present. Called by `make demo` and `make test`; safe to re-run.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON="${PYTHON:-python3}"
+VENV="${VENV:-.venv}"
+DEBIAN_LIBS="libgl1 libegl1 libgomp1 libusb-1.0-0"
+
+missing_libs() {
+    command -v dpkg-query >/dev/null 2>&1 || return 0
+    local lib
+    for lib in $DEBIAN_LIBS; do
+        dpkg-query -W -f='${Status}' "$lib" 2>/dev/null | grep -q "install ok installed" || printf '%s ' "$lib"
+    done
+}
+
+libs="$(missing_libs)"
+if [ -n "$libs" ]; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        echo "bootstrap: installing Debian libraries for open3d: $libs"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $libs >/dev/null
+    else
+        echo "bootstrap: open3d needs these Debian libraries, missing here: $libs" >&2
+        echo "bootstrap: run: sudo apt-get install -y $libs" >&2
+        exit 1
+    fi
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+    echo "bootstrap: creating $VENV"
+    "$PYTHON" -m venv "$VENV"
+fi
+
+stamp="$VENV/.tpvp-installed"
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    "$VENV/bin/python" -m pip install -q --upgrade pip
+    # The CPU build of torch first: the project's range (torch>=2.2,<3) is then satisfied and pip
+    # never downloads a multi-GB CUDA build. A user with a GPU installs their own torch first.
+    if ! "$VENV/bin/python" -c "import torch" >/dev/null 2>&1; then
+        "$VENV/bin/python" -m pip install -q "torch==2.13.0"
+    fi
+    "$VENV/bin/python" -m pip install -q -e ".[dev]"
+    touch "$stamp"
+fi

@@ -1,0 +1,1 @@
+"""Benchmarks: commands that print measured figures and write them as JSON / markdown."""

@@ -1,0 +1,38 @@
+"""``tpvp bench [planning|registration] ...``: the benchmark commands.
+
+``tpvp bench`` alone runs the paper's view-planning benchmark (``planning``);
+``tpvp bench registration`` runs the registration benchmark.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+_SUITES = {
+    "planning": ("tpvp.bench.planning", "the paper's view-planning benchmark (default)"),
+    "registration": ("tpvp.bench.registration", "non-rigid registration and next-best view"),
+}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    bench = subparsers.add_parser("bench", help="run a benchmark and print its figures")
+    suites = bench.add_subparsers(dest="suite", metavar="SUITE")
+    for name, (module_name, help_text) in _SUITES.items():
+        parser = suites.add_parser(name, help=help_text)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            parser.set_defaults(func=_missing(name))
+            continue
+        module.add_arguments(parser)
+        parser.set_defaults(func=module.run)
+
+
+def _missing(name: str):
+    def run(args: argparse.Namespace) -> int:
+        raise ValueError(f"the {name} benchmark is not available in this build")
+
+    return run

@@ -1,0 +1,60 @@
+"""The ``tpvp`` command.
+
+Commands of the algorithm library are defined here; the service and the clients add their own
+(``serve``, ``keys``, ``openapi``, ``simulate`` ...) through the ``tpvp.commands`` entry-point
+group, so this package never imports the upper layers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import metadata
+from typing import Callable, Sequence
+
+# name -> "module:function" of a function(subparsers) that adds one sub-command.
+_LIBRARY_COMMANDS: dict[str, str] = {
+    "scan": "tpvp.sim.demo:register",
+    "bench": "tpvp.bench.cli:register",
+}
+
+
+def _load(spec: str) -> Callable[[argparse._SubParsersAction], None]:
+    module_name, _, attr = spec.partition(":")
+    module = __import__(module_name, fromlist=[attr])
+    return getattr(module, attr)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tpvp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for spec in _LIBRARY_COMMANDS.values():
+        _load(spec)(sub)
+    for entry in metadata.entry_points(group="tpvp.commands"):
+        module_name = entry.value.partition(":")[0]
+        try:
+            register = entry.load()
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:  # a real import error inside the module
+                raise
+            continue  # that layer is not installed
+        register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"] and (len(argv) == 1 or argv[1].startswith("-")) and argv[1:2] != ["-h"]:
+        argv.insert(1, "planning")  # `tpvp bench --quick` runs the paper's benchmark
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, OSError) as exc:
+        print(f"tpvp {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
