@@ -1,0 +1,349 @@
+"""Wire models of the planning service (HTTP request and response bodies).
+
+One suffix per role, as in the FastAPI template: ``XCreate`` is received from a client,
+``XPublic`` is returned, ``XsPublic(data, count)`` is a page of a list. Clients never set
+server-owned fields (ids, versions, timestamps, hashes).
+
+Units: metres in the plant's world frame (z up); orientations are quaternions x, y, z, w
+(ROS ``geometry_msgs/Quaternion`` order) of the camera optical frame (z forward, x right, y down).
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+#: Plant ids and view ids: a safe charset, so they are usable in URLs, file names and logs.
+PLANT_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
+
+#: Upper bounds that hold whatever the deployment's settings (settings may lower them).
+MAX_VIEWS = 2048
+MAX_JSON_POINTS = 200_000
+
+PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
+ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z in metres.")]
+Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w.")]
+CloudFormat = Literal["npy", "ply", "pcd", "json"]
+PathMetric = Literal["euclidean", "sphere"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _finite(values: list[float], name: str) -> list[float]:
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{name} must contain only finite numbers (no NaN or Inf)")
+    return values
+
+
+# --------------------------------------------------------------------------------------------
+# Errors
+
+
+class ErrorPublic(BaseModel):
+    """Every error response: a machine-readable ``code`` and a human ``message``."""
+
+    code: str = Field(description="Stable machine-readable error code, e.g. `plant_not_found`.")
+    message: str = Field(description="Human-readable explanation.")
+    details: Any | None = Field(default=None, description="Extra structured data (validation errors ...).")
+
+
+# --------------------------------------------------------------------------------------------
+# Point clouds
+
+
+class CloudCreate(_Strict):
+    """A point cloud inside a JSON body: either ``points`` or base64 ``data`` in ``format``.
+
+    JSON points suit small clouds; large clouds are cheaper as binary bodies (``.npy``).
+    """
+
+    points: list[Vec3] | None = Field(default=None, description="(N, 3) points in metres.")
+    data: str | None = Field(default=None, description="Base64 of a binary cloud file (npy, ply or pcd).")
+    format: Literal["npy", "ply", "pcd"] | None = Field(default=None, description="Format of `data`.")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "CloudCreate":
+        if (self.points is None) == (self.data is None):
+            raise ValueError("give exactly one of `points` or `data`")
+        if self.data is not None and self.format is None:
+            raise ValueError("`format` is required with `data`")
+        if self.points is not None:
+            for p in self.points:
+                _finite(p, "points")
+        return self
+
+
+class PriorCreate(_Strict):
+    """JSON body of ``PUT /v1/plants/{plant_id}/prior`` (small clouds; binary bodies also work)."""
+
+    points: list[Vec3] = Field(description="(N, 3) prior model points in metres.")
+    label: str | None = Field(default=None, max_length=128, description="Client label, e.g. a cycle number or date.")
+
+    @field_validator("points")
+    @classmethod
+    def _check(cls, v: list[list[float]]) -> list[list[float]]:
+        for p in v:
+            _finite(p, "points")
+        return v
+
+
+class BoundingBox(BaseModel):
+    min: Vec3
+    max: Vec3
+
+
+class PriorVersionPublic(BaseModel):
+    """One stored version of a plant's prior model (the history is append-only)."""
+
+    plant_id: str
+    version: int = Field(description="1, 2, ... in creation order.")
+    etag: str = Field(description="Entity tag of this version, as in the `ETag` header.")
+    point_count: int
+    bbox: BoundingBox
+    sha256: str = Field(description="SHA-256 of the points as little-endian float64 (N, 3), C order.")
+    label: str | None = None
+    created_at: datetime
+    cloud_url: str = Field(description="Where to download this version's cloud (`?format=npy|ply|pcd|json`).")
+
+
+class PriorVersionsPublic(BaseModel):
+    data: list[PriorVersionPublic]
+    count: int = Field(description="Total number of versions (not only this page).")
+
+
+class PlantPublic(BaseModel):
+    plant_id: str
+    created_at: datetime
+    updated_at: datetime
+    latest_version: int
+    prior: PriorVersionPublic = Field(description="The latest prior version.")
+    latest_registration_id: str | None = None
+    latest_plan_id: str | None = None
+
+
+class PlantsPublic(BaseModel):
+    data: list[PlantPublic]
+    count: int = Field(description="Total number of plants of the tenant (not only this page).")
+
+
+class PointsPublic(BaseModel):
+    """A cloud as JSON (``?format=json`` downloads)."""
+
+    points: list[list[float]]
+    count: int
+
+
+# --------------------------------------------------------------------------------------------
+# Views and view spaces
+
+
+class ViewCreate(_Strict):
+    """A candidate camera pose."""
+
+    id: ViewId
+    position: Vec3
+    orientation: Quat = Field(description="Camera-to-world rotation as a quaternion x, y, z, w (need not be unit; normalised).")
+    reachable: bool = Field(default=True, description="False forbids the view (the arm cannot reach it).")
+    cost: float | None = Field(default=None, ge=0.0, le=1e6, description="Extra cost of using this view (seconds or metres, planner units).")
+
+    @field_validator("position", "orientation")
+    @classmethod
+    def _check(cls, v: list[float]) -> list[float]:
+        return _finite(v, "position/orientation")
+
+    @field_validator("orientation")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if math.sqrt(sum(x * x for x in v)) < 1e-9:
+            raise ValueError("orientation must be a non-zero quaternion")
+        return v
+
+
+class ViewSpaceCreate(_Strict):
+    """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``) or ``views``."""
+
+    preset: Literal["hemisphere", "sphere"] | None = Field(default=None)
+    n: int | None = Field(default=None, ge=1, le=MAX_VIEWS, description="Number of views of the preset (library default when omitted).")
+    center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
+    views: list[ViewCreate] | None = Field(default=None, max_length=MAX_VIEWS)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "ViewSpaceCreate":
+        if (self.preset is None) == (self.views is None):
+            raise ValueError("give exactly one of `preset` or `views`")
+        _finite(self.center, "center")
+        if self.views is not None:
+            if not self.views:
+                raise ValueError("`views` must not be empty")
+            ids = [v.id for v in self.views]
+            if len(set(ids)) != len(ids):
+                raise ValueError("view ids must be unique")
+        return self
+
+
+class ViewPublic(BaseModel):
+    id: str
+    position: list[float]
+    orientation: list[float] = Field(description="Quaternion x, y, z, w.")
+
+
+# --------------------------------------------------------------------------------------------
+# Registration
+
+
+class RegistrationCreate(_Strict):
+    """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work)."""
+
+    observation: CloudCreate
+    prior_version: int | None = Field(default=None, ge=1, description="Prior version to register (latest when omitted).")
+    config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
+
+
+class RegistrationPublic(BaseModel):
+    id: str
+    plant_id: str
+    prior_version: int
+    created_at: datetime
+    chamfer_before: float = Field(description="Chamfer distance prior vs observation before warping, metres.")
+    chamfer_after: float = Field(description="Chamfer distance warped prior vs observation, metres.")
+    iterations: int
+    converged: bool
+    low_confidence: bool
+    message: str | None = None
+    observation_points: int
+    approximation_points: int
+    approximation_url: str = Field(description="Download of the inflated approximation cloud.")
+    seconds: dict[str, float] = Field(description="Timings: `registration`, `inflation`, `total`.")
+
+
+class RegistrationsPublic(BaseModel):
+    data: list[RegistrationPublic]
+    count: int
+
+
+# --------------------------------------------------------------------------------------------
+# Path
+
+
+class PathLegPublic(BaseModel):
+    source: str = Field(description="View id the leg starts at.")
+    target: str = Field(description="View id the leg ends at.")
+    cost: float
+
+
+class PathPublic(BaseModel):
+    order: list[str] = Field(description="View ids in visiting order (starting at `start` when given).")
+    legs: list[PathLegPublic]
+    total_cost: float
+    metric: PathMetric
+    method: str = Field(description="Solver used, e.g. `held_karp` or `routing`.")
+    optimal: bool
+
+
+class PathCreate(_Strict):
+    """``POST /v1/path``: order views into a short open path from ``start``."""
+
+    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS)
+    start: ViewId | None = Field(default=None, description="Id (among `views`) of the view the path starts at.")
+    metric: PathMetric = "euclidean"
+    center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
+    radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius for the `sphere` metric.")
+
+    @model_validator(mode="after")
+    def _check(self) -> "PathCreate":
+        ids = [v.id for v in self.views]
+        if len(set(ids)) != len(ids):
+            raise ValueError("view ids must be unique")
+        if self.start is not None and self.start not in ids:
+            raise ValueError("`start` must be the id of one of `views`")
+        return self
+
+
+# --------------------------------------------------------------------------------------------
+# Plan
+
+
+class PlanCreate(_Strict):
+    """``POST /v1/plants/{plant_id}/plan``: one planning cycle."""
+
+    view_space: ViewSpaceCreate
+    visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
+    current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start).")
+    registration_id: str | None = Field(default=None, description="A registration of this plant to plan from.")
+    observation: CloudCreate | None = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
+    prior_version: int | None = Field(default=None, ge=1, description="With `observation`: prior version (latest when omitted).")
+    config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
+    include_path: bool = Field(default=False, description="Also order the chosen views into a path.")
+    path_metric: PathMetric = "euclidean"
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "PlanCreate":
+        if (self.registration_id is None) == (self.observation is None):
+            raise ValueError("give exactly one of `registration_id` or `observation`")
+        return self
+
+
+class PlanPublic(BaseModel):
+    id: str
+    plant_id: str
+    prior_version: int
+    registration_id: str
+    created_at: datetime
+    views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`).")
+    predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
+    uncovered_voxels: int
+    solver_status: str = Field(description="Set-cover solver status, e.g. `OPTIMAL`, `FEASIBLE`, `GREEDY`.")
+    objective: float | None = None
+    bound: float | None = None
+    path: PathPublic | None = None
+    stage_seconds: dict[str, float]
+    flags: list[str] = Field(default_factory=list)
+
+
+class PlansPublic(BaseModel):
+    data: list[PlanPublic]
+    count: int
+
+
+# --------------------------------------------------------------------------------------------
+# Next best view
+
+
+class NBVCreate(_Strict):
+    """``POST /v1/plants/{plant_id}/nbv``: pick one next view."""
+
+    view_space: ViewSpaceCreate
+    visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS)
+    observation: CloudCreate
+    method: Literal["prior_guided", "information_gain"] = "prior_guided"
+
+
+class NBVPublic(BaseModel):
+    plant_id: str
+    view: ViewPublic
+    gain: float
+    gains: dict[str, float] = Field(description="Gain of every unvisited candidate view.")
+    method: str
+
+
+# --------------------------------------------------------------------------------------------
+# Health
+
+
+class HealthPublic(BaseModel):
+    status: Literal["ok"]
+
+
+class ReadyPublic(BaseModel):
+    status: Literal["ready", "not_ready"]
+    database: bool
+    workers: bool
+    schema_version: int | None = None
