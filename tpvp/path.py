@@ -1,0 +1,266 @@
+"""Global path: the shortest tour from the current view through the chosen views (paper Sec. III).
+
+The released code fixes node 0 to the current view, leaves the end free (an open Hamiltonian
+path) and uses the movement metric as edge cost. Here:
+
+* up to ``exact_max_nodes`` nodes (start included) the path is exact, by Held-Karp dynamic
+  programming vectorised with numpy over the subsets of one size at a time (O(2^n n^2) time,
+  O(2^n n) memory; 15 nodes take a few milliseconds);
+* beyond, OR-Tools routing (cheapest-arc start, guided local search) within a time limit, with a
+  dummy end node at zero cost for an open path.
+
+Edge costs come from :func:`cost_matrix`: ``"euclidean"`` (straight segment) or ``"sphere"`` (the
+segment, or secant + arc + secant when it cuts the sphere around the plant; REFERENCE 3), through
+:func:`tpvp.metrics.segment_cost`, or any callable ``cost(a, b) -> float``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tpvp.errors import SolverError
+
+__all__ = ["PathConfig", "PathResult", "cost_matrix", "held_karp", "shortest_path"]
+
+Metric = Literal["euclidean", "sphere"]
+
+#: Routing needs integer arc costs: metres are scaled to micrometres.
+_ROUTING_SCALE = 1_000_000
+
+
+class PathConfig(BaseModel):
+    """Options of the global path stage."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    metric: Metric = Field(
+        "sphere",
+        description="Edge cost: 'euclidean' segment, or 'sphere' detour around the plant "
+        "(secant + arc + secant when the segment cuts the sphere of radius object size * sqrt 2; "
+        "REFERENCE 3, the released code's metric).",
+    )
+    return_to_start: bool = Field(
+        False, description="Close the tour at the start view (released code: open end)."
+    )
+    exact_max_nodes: int = Field(
+        15, ge=1, le=20, description="Largest node count (start included) solved by Held-Karp."
+    )
+    time_limit_s: float = Field(
+        0.5, gt=0, description="OR-Tools routing time limit beyond exact_max_nodes (seconds)."
+    )
+    sphere_radius: float = Field(
+        0.12 * 2**0.5,
+        gt=0,
+        description="Radius r of the sphere the 'sphere' metric detours around, metres "
+        "(object size 0.12 m * sqrt 2).",
+    )
+
+
+@dataclass(frozen=True)
+class PathResult:
+    """An ordered path over the nodes of a cost matrix.
+
+    Attributes:
+        order: Node indices in visiting order, starting with the start node (and ending with it
+            again when the tour returns to the start).
+        cost: Sum of the edge costs along ``order`` (metres for the movement metrics).
+        method: ``"trivial"`` (one node), ``"held_karp"`` or ``"routing"``.
+        optimal: True when the order is proven shortest (Held-Karp, trivial).
+        seconds: Wall-clock time of the solve.
+    """
+
+    order: tuple[int, ...]
+    cost: float
+    method: str
+    optimal: bool
+    seconds: float
+
+
+def cost_matrix(
+    positions: np.ndarray,
+    *,
+    metric: Metric | Callable[[np.ndarray, np.ndarray], float] = "euclidean",
+    center: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+    radius: float = 0.12 * 2**0.5,
+) -> np.ndarray:
+    """Pairwise movement costs between view positions.
+
+    Args:
+        positions: (N, 3) view positions, metres.
+        metric: ``"euclidean"``, ``"sphere"`` (via :func:`tpvp.metrics.segment_cost`) or a
+            callable ``cost(a, b)`` of two (3,) positions.
+        center: (3,) centre of the detour sphere, metres (``"sphere"`` only).
+        radius: Detour sphere radius, metres (``"sphere"`` only).
+
+    Returns:
+        (N, N) float64 matrix with a zero diagonal.
+    """
+    pts = np.asarray(positions, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"positions must have shape (N, 3), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("positions must be finite")
+    if metric == "euclidean":
+        return np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    if metric == "sphere":
+        from tpvp.metrics import segment_cost
+
+        def fn(a, b):
+            return segment_cost(a, b, metric="sphere", center=center, radius=radius)
+    elif callable(metric):
+        fn = metric
+    else:
+        raise ValueError(f"metric must be 'euclidean', 'sphere' or a callable, got {metric!r}")
+    n = len(pts)
+    out = np.zeros((n, n), dtype=np.float64)
+    for i in range(n):
+        for j in range(i + 1, n):
+            out[i, j] = out[j, i] = float(fn(pts[i], pts[j]))
+    return out
+
+
+def shortest_path(
+    costs: np.ndarray,
+    *,
+    start: int = 0,
+    return_to_start: bool = False,
+    exact_max_nodes: int = 15,
+    time_limit_s: float = 0.5,
+) -> PathResult:
+    """Shortest Hamiltonian path over all nodes from ``start`` (open end, or a closed tour).
+
+    Args:
+        costs: (N, N) non-negative edge costs (asymmetric allowed), e.g. from :func:`cost_matrix`.
+        start: Index of the fixed first node (the robot's current view).
+        return_to_start: Close the tour at ``start``.
+        exact_max_nodes: Held-Karp up to this many nodes, OR-Tools routing beyond.
+        time_limit_s: Routing time limit in seconds.
+
+    Returns:
+        A :class:`PathResult`.
+
+    Raises:
+        ValueError: On a non-square, negative or non-finite matrix or a bad start index.
+        SolverError: When routing finds no solution.
+    """
+    t0 = time.perf_counter()
+    c = _check_costs(costs)
+    n = len(c)
+    if not 0 <= int(start) < n:
+        raise ValueError(f"start must index a node in [0, {n}), got {start!r}")
+    start = int(start)
+    if n == 1:
+        return PathResult((start, start) if return_to_start else (start,), 0.0, "trivial", True,
+                          time.perf_counter() - t0)
+    if n <= exact_max_nodes:
+        order = held_karp(c, start=start, return_to_start=return_to_start)
+        method, optimal = "held_karp", True
+    else:
+        order = _routing(c, start=start, return_to_start=return_to_start, time_limit_s=time_limit_s)
+        method, optimal = "routing", False
+    return PathResult(tuple(order), _path_cost(c, order), method, optimal, time.perf_counter() - t0)
+
+
+def held_karp(costs: np.ndarray, *, start: int = 0, return_to_start: bool = False) -> list[int]:
+    """Exact shortest Hamiltonian path from ``start`` by Held-Karp dynamic programming.
+
+    ``dp[S, k]`` is the cheapest path from the start through the node set ``S`` (a bit mask over
+    the other nodes) ending at ``k`` in ``S``; all masks of one popcount are relaxed at once.
+
+    Args:
+        costs: (N, N) edge costs, N <= 20.
+        start: Fixed first node.
+        return_to_start: Add the edge back to ``start`` to the objective and the order.
+
+    Returns:
+        Node order starting with ``start`` (and ending with it when ``return_to_start``).
+    """
+    c = _check_costs(costs)
+    n_all = len(c)
+    if n_all > 20:
+        raise ValueError(f"held_karp handles at most 20 nodes, got {n_all}")
+    others = np.array([i for i in range(n_all) if i != start], dtype=np.int64)
+    m = len(others)
+    if m == 0:
+        return [start, start] if return_to_start else [start]
+    inner = c[np.ix_(others, others)]  # (m, m)
+    first = c[start, others]  # (m,)
+    full = (1 << m) - 1
+    dp = np.full((1 << m, m), np.inf)
+    parent = np.full((1 << m, m), -1, dtype=np.int8)
+    bits = 1 << np.arange(m)
+    dp[bits, np.arange(m)] = first
+    popcount = np.array([bin(s).count("1") for s in range(1 << m)])
+    for size in range(2, m + 1):
+        masks = np.flatnonzero(popcount == size)  # (q,)
+        member = (masks[:, None] & bits[None, :]) != 0  # (q, m): k in S
+        for k in range(m):  # vectorised over the masks; loop over the end node only
+            rows = masks[member[:, k]]
+            prev = rows ^ bits[k]
+            cand = dp[prev] + inner[:, k][None, :]  # (q_k, m) over the previous end j
+            best = np.argmin(cand, axis=1)
+            dp[rows, k] = cand[np.arange(len(rows)), best]
+            parent[rows, k] = best
+    final = dp[full] + (c[others, start] if return_to_start else 0.0)
+    k = int(np.argmin(final))
+    order, mask = [], full
+    while k >= 0:
+        order.append(k)
+        prev_k = int(parent[mask, k])
+        mask ^= 1 << k
+        k = prev_k if mask else -1
+    path = [start] + [int(others[k]) for k in reversed(order)]
+    return path + [start] if return_to_start else path
+
+
+def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: float) -> list[int]:
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    n = len(c)
+    arcs = np.rint(c * _ROUTING_SCALE).astype(np.int64)
+    if return_to_start:
+        size, end = n, start
+    else:  # a dummy end node reached from anywhere at zero cost gives an open path
+        arcs = np.pad(arcs, ((0, 1), (0, 1)))
+        size, end = n + 1, n
+    manager = pywrapcp.RoutingIndexManager(size, 1, [start], [end])
+    routing = pywrapcp.RoutingModel(manager)
+    table = arcs.tolist()
+
+    def arc(i, j):
+        return table[manager.IndexToNode(i)][manager.IndexToNode(j)]
+
+    routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(arc))
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    )
+    params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        raise SolverError("OR-Tools routing found no path")
+    order, index = [], routing.Start(0)
+    while not routing.IsEnd(index):
+        order.append(manager.IndexToNode(index))
+        index = solution.Value(routing.NextVar(index))
+    return order + [start] if return_to_start else order
+
+
+def _check_costs(costs: np.ndarray) -> np.ndarray:
+    c = np.asarray(costs, dtype=np.float64)
+    if c.ndim != 2 or c.shape[0] != c.shape[1] or c.shape[0] == 0:
+        raise ValueError(f"costs must be a non-empty square (N, N) matrix, got {c.shape}")
+    if not np.all(np.isfinite(c)) or np.any(c < 0):
+        raise ValueError("costs must be finite and >= 0")
+    return c
+
+
+def _path_cost(c: np.ndarray, order) -> float:
+    idx = np.asarray(order, dtype=np.int64)
+    return float(c[idx[:-1], idx[1:]].sum()) if len(idx) > 1 else 0.0

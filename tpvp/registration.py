@@ -1,0 +1,635 @@
+"""Non-rigid registration of the previous cycle's model onto this cycle's partial scan.
+
+Embedded deformation (ED, Sumner et al. 2007) as in the paper's Sec. III-A: graph nodes
+``n_j`` come from voxel down-sampling the prior ``P``; each prior point ``p_i`` is attached to
+its ``K_a`` nearest nodes with normalised Gaussian weights ``w_ij``; every node carries a
+rotation ``R_j = exp([omega_j]_x)`` (axis-angle, exponential map) and a translation ``t_j``;
+the warp is
+
+    p~_i = sum_j w_ij (R_j (p_i - n_j) + n_j + t_j)                                    (1)
+
+and the loss ``L = l_arap L_arap + l_cd L_cd + l_lap L_lap`` (2) with weights 1.0 / 0.1 / 0.01.
+
+Two named profiles (:data:`PROFILES`):
+
+* ``released`` reproduces the authors' released code (REFERENCE section 2): Adam, learning
+  rate 0.001 with 0.999 decay, 300 steps, early stop below 1e-7, ``K_a = 4``, 8-NN node graph
+  with 1/d weights, anchor sigma 1.5 x 0.004 m, Chamfer on 1000 random points of each cloud per
+  step, and a Laplacian term that is evaluated without gradient (so it never acts).
+* ``default`` is the same model solved quickly: the prior is represented by a fixed
+  subsample during the optimisation (the warp is applied to all points once at the end),
+  Chamfer correspondences come from KD-trees refreshed every outer step, and each outer step
+  runs a few L-BFGS iterations on the resulting least-squares problem. Its Laplacian term acts
+  (with gradient). See ``docs/registration.md`` for the measurements behind the choice.
+
+All lengths are metres; the defaults assume a plant normalised to about 0.12 m (see
+``RegistrationConfig.scale`` for other sizes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial import cKDTree
+
+from tpvp.data.readers import validate_points
+from tpvp.errors import RegistrationError
+
+__all__ = [
+    "RegistrationConfig",
+    "RegistrationResult",
+    "PROFILES",
+    "get_profile",
+    "register",
+    "rigid_icp",
+    "so3_exp",
+    "DeformationGraph",
+    "build_graph",
+]
+
+
+class RegistrationConfig(BaseModel):
+    """Settings of the embedded-deformation registration (paper Sec. III-A, REFERENCE 2).
+
+    Every length is multiplied by ``scale`` (see :meth:`length`), so a plant ``s`` times larger
+    than the 0.12 m reference only needs ``scale = s``.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field("custom", description="Profile name reported in the result.")
+    scale: float = Field(
+        1.0, gt=0, description="Multiplies every length below (node_voxel, anchor_sigma, "
+        "overlap_distance, no_overlap_margin); 1.0 for a plant of about 0.12 m radius."
+    )
+    node_voxel: float = Field(
+        0.004, gt=0, description="Voxel size of the node down-sampling, metres (Sec. III-A)."
+    )
+    graph_k: int = Field(8, ge=1, description="k of the k-NN node graph (edges, ARAP term).")
+    anchors: int = Field(4, ge=1, description="K_a, nodes each point is attached to.")
+    anchor_sigma: float = Field(
+        0.006, gt=0, description="Gaussian anchor kernel exp(-d^2/sigma^2), metres (1.5 x 0.004)."
+    )
+    w_arap: float = Field(1.0, ge=0, description="lambda_arap, eq. (2).")
+    w_chamfer: float = Field(0.1, ge=0, description="lambda_cd, eq. (2).")
+    w_laplacian: float = Field(0.01, ge=0, description="lambda_lap, eq. (2).")
+    laplacian_acts: bool = Field(
+        True, description="Give the Laplacian term a gradient. False reproduces the released "
+        "code, which evaluates it without gradient (it then changes only the reported loss)."
+    )
+    laplacian_k: int = Field(8, ge=1, description="Neighbours of the Laplacian (first order).")
+    optimizer: Literal["adam", "lbfgs"] = Field(
+        "lbfgs", description="'adam': one Adam step per iteration (released); 'lbfgs': "
+        "`inner_iterations` L-BFGS steps per outer iteration on fixed correspondences."
+    )
+    iterations: int = Field(300, ge=1, description="Adam steps, or outer L-BFGS iterations.")
+    inner_iterations: int = Field(5, ge=1, description="L-BFGS steps per outer iteration.")
+    learning_rate: float = Field(0.001, gt=0, description="Adam learning rate (released 0.001).")
+    lr_decay: float = Field(0.999, gt=0, le=1, description="Exponential decay per Adam step.")
+    loss_tolerance: float = Field(1e-7, ge=0, description="Stop when the loss falls below this.")
+    relative_tolerance: float = Field(
+        0.0, ge=0, description="Stop when an outer iteration lowers the loss by less than this "
+        "fraction (0 disables; the released code has no such test)."
+    )
+    correspondences: Literal["sampled", "kdtree"] = Field(
+        "sampled", description="'sampled': brute-force nearest neighbours between "
+        "`chamfer_samples` random points of each cloud, redrawn every step (released); "
+        "'kdtree': nearest neighbours of all optimisation points and observation samples "
+        "from KD-trees, refreshed every outer iteration."
+    )
+    chamfer_samples: int = Field(1000, ge=1, description="Points of each cloud in the Chamfer.")
+    max_prior_points: int | None = Field(
+        None, ge=1, description="Optimise on a random subsample of the prior of this size and "
+        "warp all points once at the end (None: all points take part)."
+    )
+    min_observation_points: int = Field(
+        30, ge=1, description="An observation with fewer points raises ValueError."
+    )
+    overlap_distance: float = Field(
+        0.008, gt=0, description="An observation point is explained when the warped prior is "
+        "within this distance, metres."
+    )
+    min_overlap: float = Field(
+        0.5, ge=0, le=1, description="Below this fraction of explained observation points the "
+        "result is flagged low_confidence."
+    )
+    no_overlap_margin: float = Field(
+        0.05, ge=0, description="If no observation point lies within this distance of the "
+        "prior (before the warp), RegistrationError is raised, metres."
+    )
+    divergence_factor: float = Field(
+        10.0, gt=1, description="Stop as diverged when the loss exceeds this multiple of the "
+        "best loss so far."
+    )
+    device: Literal["cpu", "cuda", "auto"] = Field(
+        "cpu", description="Torch device; 'auto' takes CUDA when available."
+    )
+    threads: int | None = Field(
+        2, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone)."
+    )
+    seed: int = Field(0, description="Seed of the point subsampling.")
+
+    def length(self, value: float) -> float:
+        """A configured length in metres after ``scale``."""
+        return value * self.scale
+
+
+PROFILES: dict[str, RegistrationConfig] = {
+    "released": RegistrationConfig(
+        name="released",
+        optimizer="adam",
+        iterations=300,
+        learning_rate=0.001,
+        lr_decay=0.999,
+        loss_tolerance=1e-7,
+        correspondences="sampled",
+        chamfer_samples=1000,
+        laplacian_acts=False,
+        max_prior_points=None,
+    ),
+    "default": RegistrationConfig(
+        name="default",
+        optimizer="lbfgs",
+        iterations=12,
+        inner_iterations=6,
+        correspondences="kdtree",
+        chamfer_samples=3000,
+        max_prior_points=3000,
+        laplacian_acts=True,
+        relative_tolerance=1e-3,
+    ),
+}
+
+
+def get_profile(name: str) -> RegistrationConfig:
+    """The named registration profile ("default" or "released")."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"name must be one of {sorted(PROFILES)}, got {name!r}") from None
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """Outcome of one registration.
+
+    ``warped`` is the prior after the warp, ``(N, 3)`` float64 metres, in the input order.
+    ``chamfer_before`` / ``chamfer_after``: symmetric Chamfer distance (mean of the two mean
+    nearest-neighbour distances) between the (warped) prior and the observation, metres.
+    ``converged`` is False when the iteration budget ran out without meeting a stopping test or
+    the optimisation diverged; ``low_confidence`` flags a warp that explains too little of the
+    observation (``message`` says why).
+    """
+
+    warped: np.ndarray
+    chamfer_before: float
+    chamfer_after: float
+    iterations: int
+    seconds: float
+    converged: bool
+    low_confidence: bool
+    message: str
+    profile: str
+
+
+# ---------------------------------------------------------------------------------------------
+# Rotations
+
+
+def so3_exp(omega: torch.Tensor) -> torch.Tensor:
+    """Rodrigues' formula, batched: axis-angle ``(..., 3)`` -> rotation matrices ``(..., 3, 3)``.
+
+    ``R = I + A [w]_x + B [w]_x^2`` with ``A = sin(t)/t``, ``B = (1 - cos t)/t^2``,
+    ``t = |w|``; below ``t = 1e-3`` the Taylor series are used, so values and gradients are
+    finite at zero.
+    """
+    theta2 = (omega * omega).sum(-1)
+    small = theta2 < 1e-6
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    safe = safe2.sqrt()
+    a = torch.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, torch.sin(safe) / safe)
+    b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(safe)) / safe2)
+    x, y, z = omega.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*omega.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(k)
+    return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
+# ---------------------------------------------------------------------------------------------
+# Deformation graph
+
+
+@dataclass(frozen=True)
+class DeformationGraph:
+    """Nodes, node graph and point anchors of an ED model (numpy, float64 metres).
+
+    ``nodes (J, 3)``; ``edges (J, k)`` int64 neighbour indices with ``edge_weights (J, k)``
+    (1/d, rows summing to one); ``anchor_index (P, K_a)`` / ``anchor_weight (P, K_a)`` for the
+    points the graph was built for.
+    """
+
+    nodes: np.ndarray
+    edges: np.ndarray
+    edge_weights: np.ndarray
+    anchor_index: np.ndarray
+    anchor_weight: np.ndarray
+
+
+def voxel_nodes(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Centroids of the points in each occupied ``voxel`` cube, ``(J, 3)``, sorted by voxel."""
+    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.zeros((counts.size, 3))
+    np.add.at(sums, inverse, points)
+    return sums / counts[:, None]
+
+
+def anchor_weights(points: np.ndarray, nodes: np.ndarray, k: int, sigma: float, tree=None):
+    """The ``k`` nearest nodes of each point and their normalised Gaussian weights.
+
+    Returns ``(index (P, k) int64, weight (P, k) float64)``; rows of ``weight`` sum to one.
+    """
+    k = min(k, len(nodes))
+    tree = cKDTree(nodes) if tree is None else tree
+    dist, index = tree.query(points, k=k)
+    dist = dist.reshape(len(points), k)
+    index = index.reshape(len(points), k)
+    # subtracting the nearest distance keeps exp() away from underflow; it cancels on normalising
+    logits = -(dist**2 - dist[:, :1] ** 2) / sigma**2
+    weight = np.exp(logits)
+    weight /= weight.sum(axis=1, keepdims=True)
+    return index.astype(np.int64), weight
+
+
+def build_graph(prior: np.ndarray, points: np.ndarray, config: RegistrationConfig) -> DeformationGraph:
+    """ED graph of ``prior (N, 3)`` with anchors for ``points (P, 3)`` (a subset of it)."""
+    nodes = voxel_nodes(prior, config.length(config.node_voxel))
+    tree = cKDTree(nodes)
+    k = min(config.graph_k, len(nodes) - 1)
+    if k >= 1:
+        dist, edges = tree.query(nodes, k=k + 1)
+        dist, edges = dist[:, 1:].reshape(len(nodes), k), edges[:, 1:].reshape(len(nodes), k)
+        inv = 1.0 / np.maximum(dist, 1e-12)
+        edge_weights = inv / inv.sum(axis=1, keepdims=True)
+    else:  # a single node has no edges
+        edges = np.zeros((len(nodes), 0), dtype=np.int64)
+        edge_weights = np.zeros((len(nodes), 0))
+    index, weight = anchor_weights(points, nodes, config.anchors, config.length(config.anchor_sigma), tree)
+    return DeformationGraph(nodes, edges.astype(np.int64), edge_weights, index, weight)
+
+
+def _warp(points, nodes, index, weight, rotations, translations):
+    """Eq. (1) for ``points (P, 3)`` with anchors ``index/weight (P, K)``; torch tensors."""
+    anchored = nodes[index]  # (P, K, 3)
+    local = points[:, None, :] - anchored
+    moved = torch.einsum("pkab,pkb->pka", rotations[index], local) + anchored + translations[index]
+    return (weight[..., None] * moved).sum(1)
+
+
+def apply_warp(
+    points: np.ndarray,
+    nodes: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    *,
+    anchors: int,
+    sigma: float,
+    chunk: int = 65536,
+) -> np.ndarray:
+    """Warp ``points (N, 3)`` with node rotations ``(J, 3, 3)`` and translations ``(J, 3)``.
+
+    float64 numpy, processed in chunks of ``chunk`` points; returns ``(N, 3)`` metres.
+    """
+    tree = cKDTree(nodes)
+    out = np.empty_like(points)
+    for start in range(0, len(points), chunk):
+        part = points[start : start + chunk]
+        index, weight = anchor_weights(part, nodes, anchors, sigma, tree)
+        local = part[:, None, :] - nodes[index]
+        moved = np.einsum("pkab,pkb->pka", rotations[index], local) + nodes[index] + translations[index]
+        out[start : start + chunk] = (weight[..., None] * moved).sum(1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("config.device is 'cuda' but torch reports no CUDA device")
+    return torch.device(name)
+
+
+def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: cKDTree | None = None) -> float:
+    """Symmetric Chamfer: mean of the two mean nearest-neighbour distances, metres."""
+    tree_b = cKDTree(b) if tree_b is None else tree_b
+    ab = tree_b.query(a, k=1)[0].mean()
+    ba = cKDTree(a).query(b, k=1)[0].mean()
+    return float(0.5 * (ab + ba))
+
+
+class _Problem:
+    """The ED loss of one prior/observation pair on one device (float32 tensors)."""
+
+    def __init__(self, prior_sub, observation, graph, config, device, rng):
+        self.config = config
+        self.device = device
+        as_t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=device)  # noqa: E731
+        self.points = as_t(prior_sub)
+        self.obs = as_t(observation)
+        self.nodes = as_t(graph.nodes)
+        self.anchor_index = as_t(graph.anchor_index, torch.int64)
+        self.anchor_weight = as_t(graph.anchor_weight)
+        self.edges = as_t(graph.edges, torch.int64)
+        self.edge_weights = as_t(graph.edge_weights)
+        self.rng = rng
+        # Laplacian neighbourhoods on the undeformed (sub)sampled prior: first-order umbrella
+        lk = min(config.laplacian_k, len(prior_sub) - 1)
+        if lk >= 1:
+            _, nb = cKDTree(prior_sub).query(prior_sub, k=lk + 1)
+            self.lap_nb = as_t(nb[:, 1:].reshape(len(prior_sub), lk), torch.int64)
+            self.lap_rest = self._laplacian(self.points)
+        else:
+            self.lap_nb = None
+        self.obs_tree = cKDTree(observation)
+        self.obs_np = observation
+        # lbfgs works in node-voxel units of translation, which balances it against radians
+        self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else 1.0
+        self.loss_unit = self.t_unit**2
+        self.pairs = None
+
+    def _laplacian(self, x):
+        return x - x[self.lap_nb].mean(1)
+
+    def warp(self, omega, tau, index=None):
+        rotations = so3_exp(omega)
+        translations = tau * self.t_unit
+        pts = self.points if index is None else self.points[index]
+        ai = self.anchor_index if index is None else self.anchor_index[index]
+        aw = self.anchor_weight if index is None else self.anchor_weight[index]
+        return _warp(pts, self.nodes, ai, aw, rotations, translations)
+
+    def arap(self, omega, tau):
+        if self.edges.shape[1] == 0:
+            return omega.new_zeros(())
+        rotations = so3_exp(omega)
+        translations = tau * self.t_unit
+        offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
+        predicted = torch.einsum("jab,jkb->jka", rotations, offsets) + self.nodes[:, None, :] + translations[:, None, :]
+        actual = self.nodes[self.edges] + translations[self.edges]
+        return (self.edge_weights * ((predicted - actual) ** 2).sum(-1)).sum(1).mean()
+
+    def laplacian(self, warped):
+        if self.lap_nb is None:
+            return warped.new_zeros(())
+        return ((self._laplacian(warped) - self.lap_rest) ** 2).sum(-1).mean()
+
+    def refresh(self, omega, tau):
+        """Fix KD-tree correspondences at the current warp (the 'kdtree' mode)."""
+        with torch.no_grad():
+            warped = self.warp(omega, tau).cpu().numpy().astype(np.float64)
+        n_obs = min(self.config.chamfer_samples, len(self.obs_np))
+        obs_idx = self.rng.choice(len(self.obs_np), n_obs, replace=False)
+        to_obs = self.obs_tree.query(warped, k=1)[1]
+        to_prior = cKDTree(warped).query(self.obs_np[obs_idx], k=1)[1]
+        dev = self.device
+        self.pairs = (
+            torch.as_tensor(to_obs, dtype=torch.int64, device=dev),
+            torch.as_tensor(obs_idx, dtype=torch.int64, device=dev),
+            torch.as_tensor(to_prior, dtype=torch.int64, device=dev),
+        )
+
+    def chamfer(self, omega, tau):
+        """Symmetric Chamfer of mean squared NN distances (sum of both directions), m^2."""
+        if self.config.correspondences == "kdtree":
+            warped = self.warp(omega, tau)
+            to_obs, obs_idx, to_prior = self.pairs
+            a = ((warped - self.obs[to_obs]) ** 2).sum(-1).mean()
+            b = ((self.obs[obs_idx] - warped[to_prior]) ** 2).sum(-1).mean()
+            return a + b, warped
+        n = self.config.chamfer_samples
+        pi = torch.as_tensor(self.rng.choice(len(self.points), min(n, len(self.points)), replace=False), device=self.device)
+        oi = torch.as_tensor(self.rng.choice(len(self.obs_np), min(n, len(self.obs_np)), replace=False), device=self.device)
+        warped_s = self.warp(omega, tau, pi)
+        d2 = torch.cdist(warped_s, self.obs[oi]) ** 2
+        return d2.min(1).values.mean() + d2.min(0).values.mean(), None
+
+    def loss(self, omega, tau):
+        config = self.config
+        cd, warped = self.chamfer(omega, tau)
+        total = config.w_arap * self.arap(omega, tau) + config.w_chamfer * cd
+        if config.w_laplacian > 0:
+            if config.laplacian_acts:
+                warped = self.warp(omega, tau) if warped is None else warped
+                total = total + config.w_laplacian * self.laplacian(warped)
+            else:  # released behaviour: the value is reported but carries no gradient
+                with torch.no_grad():
+                    warped = self.warp(omega, tau) if warped is None else warped
+                    total = total + config.w_laplacian * self.laplacian(warped)
+        return total
+
+
+def _check_overlap(prior: np.ndarray, observation: np.ndarray, margin: float) -> None:
+    nearest = cKDTree(prior).query(observation, k=1, distance_upper_bound=margin)[0]
+    if not np.isfinite(nearest).any():
+        raise RegistrationError(
+            f"prior and observation do not overlap: no observation point within {margin:.3g} m "
+            "of the prior (are they in the same frame?)"
+        )
+
+
+def register(
+    prior: np.ndarray,
+    observation: np.ndarray,
+    *,
+    config: RegistrationConfig | None = None,
+) -> RegistrationResult:
+    """Bend ``prior (N, 3)`` onto ``observation (M, 3)`` (same world frame, metres).
+
+    Raises ``ValueError`` for malformed clouds or an observation with fewer than
+    ``config.min_observation_points`` points, :class:`RegistrationError` when the two clouds
+    do not overlap at all or the loss becomes NaN. A diverging loss stops the optimisation and
+    returns the best warp seen with ``converged=False, low_confidence=True``.
+    """
+    config = get_profile("default") if config is None else config
+    prior = validate_points(prior, "prior", min_points=1)
+    observation = validate_points(
+        observation, "observation", min_points=config.min_observation_points
+    )
+    start = time.perf_counter()
+    device = _device(config.device)
+    if device.type == "cpu" and config.threads is not None and torch.get_num_threads() != config.threads:
+        torch.set_num_threads(config.threads)
+    _check_overlap(prior, observation, config.length(config.no_overlap_margin))
+    rng = np.random.default_rng(config.seed)
+
+    # 1. the points that take part in the optimisation, and the graph
+    if config.max_prior_points is not None and len(prior) > config.max_prior_points:
+        sub = prior[np.sort(rng.choice(len(prior), config.max_prior_points, replace=False))]
+    else:
+        sub = prior
+    graph = build_graph(prior, sub, config)
+    problem = _Problem(sub, observation, graph, config, device, rng)
+    omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device, requires_grad=True)
+    tau = torch.zeros_like(omega, requires_grad=True)
+
+    # 2. optimise
+    run = _run_adam if config.optimizer == "adam" else _run_lbfgs
+    omega_best, tau_best, iterations, converged, message = run(problem, omega, tau)
+
+    # 3. warp every prior point once with the best node transforms
+    rotations = so3_exp(omega_best.double()).cpu().numpy()
+    translations = (tau_best.double() * problem.t_unit).cpu().numpy()
+    warped = apply_warp(
+        prior, graph.nodes, rotations, translations,
+        anchors=config.anchors, sigma=config.length(config.anchor_sigma),
+    )
+    obs_tree = problem.obs_tree
+    before = _chamfer(prior, observation, obs_tree)
+    after = _chamfer(warped, observation, obs_tree)
+    explained = float((cKDTree(warped).query(observation, k=1)[0] < config.length(config.overlap_distance)).mean())
+    low = explained < config.min_overlap or "diverged" in message
+    if explained < config.min_overlap:
+        message += f"; only {explained:.0%} of the observation lies near the warped prior"
+    return RegistrationResult(
+        warped=warped,
+        chamfer_before=before,
+        chamfer_after=after,
+        iterations=iterations,
+        seconds=time.perf_counter() - start,
+        converged=converged,
+        low_confidence=bool(low),
+        message=message,
+        profile=config.name,
+    )
+
+
+def _nan_error(iteration: int) -> RegistrationError:
+    return RegistrationError(f"the registration loss became NaN or Inf at iteration {iteration}")
+
+
+def _run_adam(problem: _Problem, omega, tau):
+    config = problem.config
+    opt = torch.optim.Adam([omega, tau], lr=config.learning_rate)
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=config.lr_decay)
+    best = (math.inf, omega.detach().clone(), tau.detach().clone())
+    for it in range(1, config.iterations + 1):
+        if config.correspondences == "kdtree":
+            problem.refresh(omega, tau)
+        opt.zero_grad()
+        loss = problem.loss(omega, tau)
+        value = float(loss)
+        if not math.isfinite(value):
+            raise _nan_error(it)
+        if value < best[0]:
+            best = (value, omega.detach().clone(), tau.detach().clone())
+        elif value > config.divergence_factor * best[0]:
+            return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
+        if value < config.loss_tolerance:
+            return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
+        loss.backward()
+        opt.step()
+        sched.step()
+    return best[1], best[2], config.iterations, False, "iteration budget used"
+
+
+def _run_lbfgs(problem: _Problem, omega, tau):
+    config = problem.config
+    opt = torch.optim.LBFGS(
+        [omega, tau], lr=1.0, max_iter=config.inner_iterations, history_size=10,
+        line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12,
+    )
+    previous = math.inf
+    best = (math.inf, omega.detach().clone(), tau.detach().clone())
+
+    def closure():
+        opt.zero_grad()
+        loss = problem.loss(omega, tau) / problem.loss_unit
+        loss.backward()
+        return loss
+
+    for it in range(1, config.iterations + 1):
+        problem.refresh(omega, tau)
+        opt.state.clear()  # the correspondences changed: a fresh curvature history
+        with torch.no_grad():
+            start_value = float(problem.loss(omega, tau)) / problem.loss_unit
+        if not math.isfinite(start_value):
+            raise _nan_error(it)
+        if start_value < best[0]:
+            best = (start_value, omega.detach().clone(), tau.detach().clone())
+        elif start_value > config.divergence_factor * best[0]:
+            return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
+        if start_value * problem.loss_unit < config.loss_tolerance:
+            return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
+        if previous - start_value < config.relative_tolerance * previous:
+            return best[1], best[2], it, True, f"loss change below {config.relative_tolerance:g}"
+        previous = start_value
+        opt.step(closure)
+        if not (torch.isfinite(omega).all() and torch.isfinite(tau).all()):
+            raise _nan_error(it)
+    # score the last step's parameters at fresh correspondences
+    problem.refresh(omega, tau)
+    with torch.no_grad():
+        value = float(problem.loss(omega, tau)) / problem.loss_unit
+    if math.isfinite(value) and value < best[0]:
+        best = (value, omega.detach().clone(), tau.detach().clone())
+    return best[1], best[2], config.iterations, False, "iteration budget used"
+
+
+# ---------------------------------------------------------------------------------------------
+# Baseline
+
+
+def rigid_icp(
+    prior: np.ndarray,
+    observation: np.ndarray,
+    *,
+    max_distance: float = 0.02,
+    iterations: int = 50,
+) -> RegistrationResult:
+    """Rigid point-to-point ICP (open3d) of ``prior (N, 3)`` onto ``observation (M, 3)``.
+
+    ``max_distance``: correspondence cut-off in metres (0.02 m at the 0.12 m plant scale).
+    Starts from the identity (the clouds share a frame). ``converged`` reports whether open3d
+    stopped before ``iterations``; the result is low-confidence when its fitness (fraction of
+    prior points with a correspondence) is below 0.3.
+    """
+    import open3d as o3d  # deferred: 0.7 s import
+
+    prior = validate_points(prior, "prior")
+    observation = validate_points(observation, "observation")
+    if max_distance <= 0:
+        raise ValueError(f"max_distance must be positive, got {max_distance}")
+    start = time.perf_counter()
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(prior))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(observation))
+    criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations)
+    fit = o3d.pipelines.registration.registration_icp(
+        src, dst, max_distance, np.eye(4),
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(), criteria,
+    )
+    transform = np.asarray(fit.transformation)
+    warped = prior @ transform[:3, :3].T + transform[:3, 3]
+    tree = cKDTree(observation)
+    return RegistrationResult(
+        warped=warped,
+        chamfer_before=_chamfer(prior, observation, tree),
+        chamfer_after=_chamfer(warped, observation, tree),
+        iterations=iterations,
+        seconds=time.perf_counter() - start,
+        converged=True,
+        low_confidence=bool(fit.fitness < 0.3),
+        message=f"fitness {fit.fitness:.3f}, inlier rmse {fit.inlier_rmse:.4g} m",
+        profile="rigid_icp",
+    )

@@ -1,0 +1,469 @@
+"""Set covering optimisation: the least set of views that sees the surface (paper Sec. III-B).
+
+The paper's integer program is
+
+    min  sum_v c_v x_v    s.t.  sum_v I(p, v) x_v >= 1  for every surface voxel p,  x_v in {0, 1}
+
+with unit costs ``c_v = 1``. It is solved here with OR-Tools CP-SAT instead of Gurobi. Before the
+solver runs, the problem is reduced without changing its optimum:
+
+* voxels already seen by a visited view (the initial view and the next-best view) are dropped,
+  and visited views are not variables (they cover nothing new);
+* voxels no allowed view can see are dropped and *reported* (``uncoverable``), so an occluded
+  voxel never makes the problem infeasible;
+* voxels with identical sets of views ("identical columns" of the view x voxel matrix) are merged
+  into one constraint whose weight is their count;
+* a view whose voxels are a subset of another view's at no lower cost is dropped (a dominated
+  row); for a full cover, a voxel constraint implied by another voxel's (its view set is a
+  superset) is dropped too.
+
+Options a robot team needs: forbidden (unreachable) views, per-view costs, a target coverage
+below 100 % (minimum cost to reach a fraction of the coverable voxels) and a maximum number of
+views (maximum coverage: the most voxels within a view budget, ties broken by cost).
+
+CP-SAT is given ``num_workers`` explicitly (with 1-2 workers it may not prove optimality in a
+minute on 100 x 10k instances), a time limit, and a greedy solution as a hint; the result says
+whether the solution is proven ``optimal`` or only ``feasible`` and carries the solver's bound.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from pydantic import BaseModel, ConfigDict, Field
+
+from tpvp.errors import PlanningError, SolverError
+
+__all__ = [
+    "CoverResult",
+    "SetCoverConfig",
+    "greedy_cover",
+    "solve_set_cover",
+]
+
+#: Integer resolution of per-view costs handed to CP-SAT (costs are scaled so the largest is this).
+_COST_SCALE = 1000
+
+
+class SetCoverConfig(BaseModel):
+    """Options of the set covering stage (paper Sec. III-B)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    time_limit_s: float = Field(
+        10.0, gt=0, description="CP-SAT wall-clock limit in seconds (released code: 10 s)."
+    )
+    num_workers: int = Field(
+        8,
+        ge=1,
+        le=64,
+        description="CP-SAT search workers. Set explicitly: with 1-2 workers CP-SAT may not prove "
+        "optimality of a 100 x 10k cover within a minute (REFERENCE 5).",
+    )
+    target_coverage: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="Fraction of the coverable surface voxels the views must see (paper: 1).",
+    )
+    max_views: int | None = Field(
+        None,
+        ge=1,
+        description="View budget; when set the stage maximises coverage within it instead.",
+    )
+    reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
+    seed: int = Field(0, description="CP-SAT random seed.")
+
+
+@dataclass(frozen=True)
+class CoverResult:
+    """The views chosen by :func:`solve_set_cover`.
+
+    Attributes:
+        status: ``"optimal"`` (proven), ``"feasible"`` (CP-SAT solution, optimality not proven
+            within the time limit), ``"greedy"`` (the solver found nothing better than the greedy
+            hint in time; the greedy solution is returned) or ``"trivial"`` (nothing left to
+            cover, no view chosen).
+        objective: Total cost of the chosen views (their number under unit costs); in the
+            maximum-coverage variant, the number of newly covered voxels.
+        bound: The solver's proven bound on ``objective`` (a lower bound when minimising cost, an
+            upper bound when maximising coverage); equals ``objective`` when optimal.
+        views: Chosen view indices (rows of the visibility matrix), ascending; visited views are
+            not included.
+        covered_fraction: Fraction of the coverable voxels seen by the visited and chosen views.
+        uncoverable: Number of voxels that no visited or allowed view sees (reported, not
+            covered).
+        n_voxels: Number of voxels (columns) of the input matrix.
+        n_constraints: Number of voxel constraints after the reductions.
+        n_variables: Number of view variables after the reductions.
+        seconds: Wall-clock time of the whole call.
+        timed_out: True when the time limit stopped the solver before proving optimality.
+    """
+
+    status: str
+    objective: float
+    bound: float
+    views: tuple[int, ...]
+    covered_fraction: float
+    uncoverable: int
+    n_voxels: int
+    n_constraints: int
+    n_variables: int
+    seconds: float
+    timed_out: bool
+
+
+def solve_set_cover(
+    visibility: sp.spmatrix | np.ndarray,
+    *,
+    visited: Sequence[int] = (),
+    forbidden: Sequence[int] = (),
+    costs: Sequence[float] | np.ndarray | None = None,
+    target_coverage: float = 1.0,
+    max_views: int | None = None,
+    time_limit_s: float = 10.0,
+    num_workers: int = 8,
+    reduce: bool = True,
+    seed: int = 0,
+) -> CoverResult:
+    """Choose the cheapest set of views that covers the surface voxels.
+
+    Args:
+        visibility: (V, S) boolean matrix (scipy sparse or dense), ``visibility[v, p]`` true when
+            view ``v`` sees surface voxel ``p`` (the indicator I(p, v) of paper Eq. 3).
+        visited: View indices already captured; their voxels count as covered.
+        forbidden: View indices that must not be chosen (unreachable poses).
+        costs: (V,) positive per-view costs; ``None`` means 1 each (the paper's objective).
+        target_coverage: Fraction in (0, 1] of the coverable voxels that must end up covered,
+            counting those the visited views already see.
+        max_views: If given, maximise the covered voxels with at most this many new views
+            (maximum coverage) instead of minimising cost; ties are broken by lower cost.
+        time_limit_s: CP-SAT time limit in seconds.
+        num_workers: CP-SAT search workers.
+        reduce: Apply the exact reductions described in the module docstring.
+        seed: CP-SAT random seed.
+
+    Returns:
+        A :class:`CoverResult`.
+
+    Raises:
+        ValueError: On a malformed matrix, out-of-range indices, non-positive costs or options.
+        PlanningError: When every view not visited is forbidden while some voxel is unseen.
+        SolverError: When CP-SAT reports the model invalid or fails without any solution.
+    """
+    start = time.perf_counter()
+    matrix = _as_bool_csr(visibility)
+    n_views, n_voxels = matrix.shape
+    visited_idx = _indices(visited, n_views, "visited")
+    forbidden_idx = _indices(forbidden, n_views, "forbidden")
+    cost = _costs(costs, n_views)
+    if not 0.0 < float(target_coverage) <= 1.0:
+        raise ValueError(f"target_coverage must be in (0, 1], got {target_coverage!r}")
+    if max_views is not None and int(max_views) < 1:
+        raise ValueError(f"max_views must be >= 1, got {max_views!r}")
+    if time_limit_s <= 0:
+        raise ValueError(f"time_limit_s must be > 0, got {time_limit_s!r}")
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers!r}")
+
+    allowed = np.ones(n_views, dtype=bool)
+    allowed[forbidden_idx] = False
+    allowed[visited_idx] = False
+
+    seen_visited = _union(matrix, visited_idx, n_voxels)
+    seen_allowed = _union(matrix, np.flatnonzero(allowed), n_voxels)
+    coverable = seen_visited | seen_allowed
+    n_coverable = int(coverable.sum())
+    uncoverable = n_voxels - n_coverable
+    open_voxels = seen_allowed & ~seen_visited  # what the new views may add
+
+    # Voxels still to cover for the target (counting what the visited views already see).
+    need = math.ceil(float(target_coverage) * n_coverable - 1e-9) - int(seen_visited.sum())
+    if not allowed.any() and len(forbidden_idx) and not seen_visited.all():
+        raise PlanningError("every view not yet visited is forbidden, so nothing more can be seen")
+    if not open_voxels.any() or (max_views is None and need <= 0):
+        return _result("trivial", 0.0, 0.0, (), seen_visited, n_coverable, uncoverable,
+                       n_voxels, 0, 0, start, False)
+
+    # Reduced problem: rows = candidate views, columns = merged voxel patterns with weights.
+    view_ids = np.flatnonzero(allowed)
+    sub = matrix[view_ids][:, np.flatnonzero(open_voxels)].tocsc()
+    patterns, weights = _merge_identical_columns(sub, enabled=reduce)
+    keep_views = _undominated_views(patterns, cost[view_ids], enabled=reduce)
+    view_ids, patterns = view_ids[keep_views], patterns[keep_views]
+    full_cover = max_views is None and need >= int(weights.sum())
+    if full_cover and reduce:
+        keep_cols = _unimplied_columns(patterns)
+        patterns, weights = patterns[:, keep_cols], weights[keep_cols]
+
+    hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views)
+    chosen, status, objective, bound, timed_out = _solve_cp_sat(
+        patterns, weights, cost[view_ids], hint,
+        need=None if full_cover else need, max_views=max_views,
+        time_limit_s=time_limit_s, num_workers=num_workers, seed=seed,
+    )
+    views = tuple(sorted(int(v) for v in view_ids[chosen]))
+    covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
+    return _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
+                   patterns.shape[1], patterns.shape[0], start, timed_out)
+
+
+def greedy_cover(
+    patterns: np.ndarray,
+    weights: np.ndarray,
+    costs: np.ndarray,
+    *,
+    need: int,
+    max_views: int | None = None,
+) -> np.ndarray:
+    """Greedy set cover: repeatedly take the view with the most new weight per cost.
+
+    Args:
+        patterns: (V, U) boolean array, view ``v`` sees voxel group ``u``.
+        weights: (U,) positive integer voxel counts per group.
+        costs: (V,) positive view costs.
+        need: Weight to reach; ignored when ``max_views`` is given (the budget is filled).
+        max_views: Optional view budget.
+
+    Returns:
+        (V,) boolean selection. Redundant views (whose removal keeps the target) are dropped
+        in a reverse pass when minimising cost.
+    """
+    patterns = np.asarray(patterns, dtype=bool)
+    weights = np.asarray(weights, dtype=np.int64)
+    n_views = patterns.shape[0]
+    chosen = np.zeros(n_views, dtype=bool)
+    uncovered = np.ones(patterns.shape[1], dtype=bool)
+    got = 0
+    budget = n_views if max_views is None else min(int(max_views), n_views)
+    while chosen.sum() < budget and (max_views is not None or got < need):
+        gain = patterns[:, uncovered].astype(np.int64) @ weights[uncovered]
+        gain[chosen] = 0
+        if gain.max() <= 0:
+            break
+        score = np.where(gain > 0, gain / costs, -np.inf)
+        best = int(np.argmax(score))
+        chosen[best] = True
+        got += int(gain[best])
+        uncovered &= ~patterns[best]
+    if max_views is None:
+        # Reverse pass: drop the most expensive views that the target does not need.
+        for v in np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]:
+            chosen[v] = False
+            if _weight_covered(patterns, weights, chosen) < min(need, int(weights.sum())):
+                chosen[v] = True
+    return chosen
+
+
+# --------------------------------------------------------------------------------------------
+# CP-SAT model
+
+
+def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
+                  seed):
+    """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
+
+    ``need=None`` means every column must be covered (the paper's ILP).
+    """
+    from ortools.sat.python import cp_model
+
+    n_views, n_cols = patterns.shape
+    int_costs = _integer_costs(costs)
+    cost_unit = float(costs.max()) / _COST_SCALE if costs.size else 1.0
+    unit_costs = bool(np.all(costs == costs[0]))
+
+    model = cp_model.CpModel()
+    x = [model.NewBoolVar(f"x{v}") for v in range(n_views)]
+    csc = sp.csc_matrix(patterns)
+    col_views = [csc.indices[csc.indptr[u]:csc.indptr[u + 1]] for u in range(n_cols)]
+    if need is None and max_views is None:
+        for views in col_views:
+            model.AddBoolOr([x[v] for v in views])
+    else:
+        y = [model.NewBoolVar(f"y{u}") for u in range(n_cols)]
+        for u, views in enumerate(col_views):
+            model.AddBoolOr([x[v] for v in views] + [y[u].Not()])  # y_u -> some view sees u
+        covered = cp_model.LinearExpr.WeightedSum(y, [int(w) for w in weights])
+        if max_views is None:
+            model.Add(covered >= int(need))
+        else:
+            model.Add(sum(x) <= int(max_views))
+    total_cost = cp_model.LinearExpr.WeightedSum(x, [int(c) for c in int_costs])
+    if max_views is None:
+        model.Minimize(total_cost)
+    else:
+        # Lexicographic: coverage first, then cost (a cost sum never outweighs one voxel).
+        big = int(int_costs.sum()) + 1
+        model.Maximize(covered * big - total_cost)
+    for v in range(n_views):
+        model.AddHint(x[v], bool(hint[v]))
+
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = float(time_limit_s)
+    solver.parameters.num_workers = int(num_workers)
+    solver.parameters.random_seed = int(seed)
+    code = solver.Solve(model)
+    if code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        chosen = np.array([solver.BooleanValue(xv) for xv in x], dtype=bool)
+        status = "optimal" if code == cp_model.OPTIMAL else "feasible"
+        raw_obj, raw_bound = solver.ObjectiveValue(), solver.BestObjectiveBound()
+    elif code == cp_model.UNKNOWN:
+        chosen, status = hint.copy(), "greedy"
+        raw_obj = raw_bound = None
+    else:
+        raise SolverError(f"CP-SAT returned {solver.StatusName(code)} on the set cover")
+    timed_out = status != "optimal"
+
+    if max_views is None:
+        objective = float(costs[chosen].sum())
+        if raw_bound is None:
+            bound = 0.0
+        elif unit_costs:
+            bound = math.ceil(raw_bound - 1e-9) * float(costs[0]) / int(int_costs[0])
+        else:
+            bound = raw_bound * cost_unit
+        bound = min(bound, objective)
+        if status == "optimal":
+            bound = objective
+    else:
+        objective = float(_weight_covered(patterns, weights, chosen))
+        if raw_bound is None:
+            bound = float(weights.sum())
+        else:
+            big = int(int_costs.sum()) + 1
+            bound = float(math.floor((raw_bound + big - 1) / big))  # undo the cost tie-break
+        bound = objective if status == "optimal" else max(bound, objective)
+    return chosen, status, objective, bound, timed_out
+
+
+# --------------------------------------------------------------------------------------------
+# Reductions
+
+
+def _merge_identical_columns(sub: sp.csc_matrix, *, enabled: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Dense (V, U) patterns of the distinct voxel columns and (U,) their multiplicities."""
+    dense = sub.toarray().astype(bool)
+    if not enabled:
+        return dense, np.ones(dense.shape[1], dtype=np.int64)
+    packed = np.packbits(dense, axis=0)  # (ceil(V/8), S) bytes: one key per column
+    _, first, counts = np.unique(packed.T, axis=0, return_index=True, return_counts=True)
+    order = np.argsort(first)
+    return dense[:, first[order]], counts[order].astype(np.int64)
+
+
+def _undominated_views(patterns: np.ndarray, costs: np.ndarray, *, enabled: bool) -> np.ndarray:
+    """Indices of views not dominated by another (superset of voxels at no higher cost)."""
+    n_views = patterns.shape[0]
+    if not enabled or n_views < 2:
+        return np.arange(n_views)
+    p = patterns.astype(np.float32)
+    inter = p @ p.T  # (V, V) shared voxel-group counts (unweighted suffices for subsets)
+    size = p.sum(axis=1)
+    subset = inter >= size[:, None] - 0.5  # subset[a, b]: a's groups are all in b's
+    cheaper = costs[None, :] <= costs[:, None]  # b costs no more than a
+    strictly = (size[None, :] > size[:, None] + 0.5) | (costs[None, :] < costs[:, None])
+    earlier = np.arange(n_views)[None, :] < np.arange(n_views)[:, None]
+    dominated = subset & cheaper & (strictly | earlier)  # ties: keep the lower index
+    np.fill_diagonal(dominated, False)
+    empty = size < 0.5
+    return np.flatnonzero(~(dominated.any(axis=1) | empty))
+
+
+def _unimplied_columns(patterns: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Columns of a full cover whose constraint is not implied by another column's.
+
+    Covering column ``u`` (at least one of its views) covers ``w`` whenever the views of ``u``
+    are a subset of those of ``w``; then ``w``'s constraint is redundant. Columns are distinct
+    here, so a subset is strict.
+    """
+    p = patterns.astype(np.float32)  # (V, U)
+    size = p.sum(axis=0)
+    n_cols = p.shape[1]
+    implied = np.zeros(n_cols, dtype=bool)
+    for lo in range(0, n_cols, chunk):
+        block = p[:, lo:lo + chunk]
+        inter = block.T @ p  # (chunk, U): |views(u) & views(w)|
+        # u in block is a strict subset of w: inter == |u| and |w| > |u|
+        sub = (inter >= size[lo:lo + chunk, None] - 0.5) & (size[None, :] > size[lo:lo + chunk, None] + 0.5)
+        implied |= sub.any(axis=0)
+    return np.flatnonzero(~implied)
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _as_bool_csr(visibility) -> sp.csr_matrix:
+    if sp.issparse(visibility):
+        matrix = sp.csr_matrix(visibility, dtype=bool)
+    else:
+        arr = np.asarray(visibility)
+        if arr.ndim != 2:
+            raise ValueError(f"visibility must be a 2-D (V, S) matrix, got shape {arr.shape}")
+        matrix = sp.csr_matrix(arr.astype(bool))
+    if matrix.ndim != 2 or matrix.shape[0] == 0:
+        raise ValueError(f"visibility must have at least one view (row), got shape {matrix.shape}")
+    matrix.eliminate_zeros()
+    return matrix
+
+
+def _indices(values: Sequence[int], n: int, name: str) -> np.ndarray:
+    idx = np.asarray(list(values), dtype=np.int64).reshape(-1)
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise ValueError(f"{name} holds a view index outside [0, {n}): {idx.tolist()}")
+    return np.unique(idx)
+
+
+def _costs(costs, n_views: int) -> np.ndarray:
+    if costs is None:
+        return np.ones(n_views, dtype=np.float64)
+    arr = np.asarray(costs, dtype=np.float64).reshape(-1)
+    if arr.shape != (n_views,):
+        raise ValueError(f"costs must have one entry per view ({n_views}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError("costs must be finite and > 0")
+    return arr
+
+
+def _integer_costs(costs: np.ndarray) -> np.ndarray:
+    if costs.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if np.all(costs == costs[0]):
+        return np.ones(costs.size, dtype=np.int64)
+    return np.maximum(1, np.rint(costs / costs.max() * _COST_SCALE)).astype(np.int64)
+
+
+def _union(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray:
+    mask = np.zeros(n_voxels, dtype=bool)
+    if len(rows):
+        mask[matrix[np.asarray(rows, dtype=np.int64)].indices] = True
+    return mask
+
+
+def _weight_covered(patterns: np.ndarray, weights: np.ndarray, chosen: np.ndarray) -> int:
+    if not chosen.any():
+        return 0
+    return int(weights[patterns[chosen].any(axis=0)].sum())
+
+
+def _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
+            n_constraints, n_variables, start, timed_out) -> CoverResult:
+    fraction = float(covered.sum()) / n_coverable if n_coverable else 1.0
+    return CoverResult(
+        status=status,
+        objective=float(objective),
+        bound=float(bound),
+        views=tuple(views),
+        covered_fraction=fraction,
+        uncoverable=int(uncoverable),
+        n_voxels=int(n_voxels),
+        n_constraints=int(n_constraints),
+        n_variables=int(n_variables),
+        seconds=time.perf_counter() - start,
+        timed_out=bool(timed_out),
+    )

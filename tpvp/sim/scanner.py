@@ -1,0 +1,145 @@
+"""The simulated depth scanner: what a camera at a view sees of a ground-truth plant.
+
+Ground truth is the plant as 0.002 m voxels (REFERENCE 3). :meth:`Scanner.capture` returns the
+centres of the voxels the camera sees (inside the frustum, within range, with a line of sight:
+the first voxel along the ray to it is that voxel), optionally with Gaussian depth noise along
+the ray and random dropout. In the hemisphere setting a 0.4 m x 0.4 m table plane under the plant
+occludes (it is never itself reported, and table voxels never count for coverage).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from tpvp.raycast import VoxelScene, voxelize
+from tpvp.sim.camera import Camera
+from tpvp.viewspace import View, ViewSpace
+
+#: Ground-truth voxel size of the simulator, metres (REFERENCE 3).
+GROUND_TRUTH_VOXEL = 0.002
+#: Edge of the hemisphere setting's table plane, metres.
+TABLE_SIZE = 0.4
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """A plant as occupied voxel centres ``(M, 3)`` (metres) of edge ``voxel_size``."""
+
+    centers: np.ndarray
+    voxel_size: float = GROUND_TRUTH_VOXEL
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, voxel_size: float = GROUND_TRUTH_VOXEL) -> "GroundTruth":
+        """Voxelise a normalised plant cloud ``(N, 3)`` (metres) at ``voxel_size``."""
+        return cls(voxelize(points, voxel_size), voxel_size)
+
+    def __len__(self) -> int:
+        return len(self.centers)
+
+    @property
+    def fingerprint(self) -> str:
+        """A short content hash (cache key)."""
+        h = hashlib.sha256(np.ascontiguousarray(self.centers).tobytes())
+        h.update(repr(self.voxel_size).encode())
+        return h.hexdigest()[:16]
+
+
+def table_triangles(ground_truth: GroundTruth, size: float = TABLE_SIZE) -> np.ndarray:
+    """Two triangles ``(2, 3, 3)``: a ``size`` square just under the plant, centred below it."""
+    c = ground_truth.centers
+    z = float(c[:, 2].min()) - 0.5 * ground_truth.voxel_size - 1e-4
+    cx, cy = c[:, 0].mean(), c[:, 1].mean()
+    h = 0.5 * size
+    a, b, d, e = ([cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z])
+    return np.array([[a, b, d], [a, d, e]])
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One simulated capture: ``points`` (K, 3) metres and the ground-truth ``voxel_ids`` (K,)."""
+
+    view_id: str
+    points: np.ndarray
+    voxel_ids: np.ndarray
+
+
+@dataclass
+class Scanner:
+    """A simulated depth camera looking at one ground-truth plant.
+
+    Parameters (keyword-only after ``ground_truth``)
+    ------------------------------------------------
+    camera: intrinsics and range (default REFERENCE 3).
+    table: add the hemisphere setting's occluding table plane.
+    noise_std: Gaussian depth noise along each ray, metres (0 = exact voxel centres).
+    dropout: probability in [0, 1) that a seen point is lost.
+    seed: seed of the noise and dropout generator.
+    """
+
+    ground_truth: GroundTruth
+    camera: Camera = field(default_factory=Camera)
+    table: bool = False
+    noise_std: float = 0.0
+    dropout: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.noise_std >= 0:
+            raise ValueError(f"noise_std must be >= 0, got {self.noise_std}")
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        occluders = table_triangles(self.ground_truth) if self.table else None
+        self._scene = VoxelScene(self.ground_truth.centers, self.ground_truth.voxel_size, occluders=occluders)
+        self._rng = np.random.default_rng(self.seed)
+        self._cache: dict[tuple, sp.csr_matrix] = {}
+        self._seen: dict[tuple, np.ndarray] = {}
+
+    def seen_voxels(self, view: View) -> np.ndarray:
+        """Sorted ground-truth voxel indices ``view`` sees (noise-free, no dropout)."""
+        key = (view.id, view.position.tobytes(), view.orientation.tobytes())
+        if key not in self._seen:
+            self._seen[key] = self._scene.visible(view, self.camera)
+        return self._seen[key]
+
+    def capture(self, view: View) -> Scan:
+        """The points a depth camera at ``view`` returns."""
+        ids = self.seen_voxels(view)
+        if self.dropout > 0 and len(ids):
+            ids = ids[self._rng.random(len(ids)) >= self.dropout]
+        points = self.ground_truth.centers[ids]
+        if self.noise_std > 0 and len(ids):
+            rays = points - view.position
+            rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+            points = points + rays * self._rng.normal(0.0, self.noise_std, size=(len(ids), 1))
+        return Scan(view.id, points, ids)
+
+    def capture_many(self, views) -> tuple[np.ndarray, np.ndarray]:
+        """Fused capture of several views: ``(points (K, 3), unique voxel ids (U,))``."""
+        scans = [self.capture(v) for v in views]
+        if not scans:
+            return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+        return np.vstack([s.points for s in scans]), np.unique(np.concatenate([s.voxel_ids for s in scans]))
+
+    def visibility(self, view_space: ViewSpace) -> sp.csr_matrix:
+        """Boolean ``(V, M)`` matrix of the ground-truth voxels each view of the space sees.
+
+        Cached per view space (by its poses), so coverage and oracles reuse one ray cast.
+        """
+        key = (view_space.positions.tobytes(), np.array([v.orientation for v in view_space]).tobytes())
+        if key not in self._cache:
+            rows = [self.seen_voxels(v) for v in view_space]
+            indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
+            indices = np.concatenate(rows)
+            self._cache[key] = sp.csr_matrix(
+                (np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(rows), len(self.ground_truth))
+            )
+        return self._cache[key]
+
+
+def capture(ground_truth: GroundTruth, view: View, **options) -> Scan:
+    """One capture of ``ground_truth`` from ``view``; ``options`` as :class:`Scanner`'s."""
+    return Scanner(ground_truth, **options).capture(view)

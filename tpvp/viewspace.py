@@ -1,0 +1,326 @@
+"""View spaces: candidate camera poses around the plant.
+
+A :class:`View` is a stable string id and a camera pose in the world frame (metres, z up):
+``position`` (3,) and ``orientation`` as a unit quaternion **(x, y, z, w)** (the ROS
+``geometry_msgs/Quaternion`` order) of the camera *optical* frame: z forward (the optical axis),
+x right, y down (ROS REP 103).
+
+Roll convention of :func:`look_at`: the optical axis points at the target; the image x axis is
+horizontal (perpendicular to world z, ``x = normalise(z_cam x z_world)``) and the image y axis
+points downward in the world (``y = z_cam x x_cam``). When the optical axis is vertical (within
+1e-9), world y takes the role of world z (``x = normalise(z_cam x y_world)``): looking straight
+down, image x is world +x and image y is world -y. The camera model is rotationally symmetric enough around the
+plant that roll does not change what a view sees (the plant fits the frustum at any roll).
+
+The paper's view spaces: the 63-view sphere is N. J. A. Sloane's 63-point packing at radius
+0.4 m, reordered so its first 32 views are the upper half; the 32-view hemisphere is exactly the
+sphere file's first 32 lines. View ids are the 0-based line index as strings ("0" ... "62").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+_FILES = Path(__file__).with_name("data") / "viewspaces"
+
+#: The released code's initial views (REFERENCE 3): ids in the paper's view-space files.
+PAPER_INITIAL_VIEWS = {"near_horizontal": "17", "oblique": "8", "near_top": "21"}
+
+#: Radius of the paper's view spaces, metres.
+PAPER_VIEW_RADIUS = 0.4
+
+_UNIT_TOLERANCE = 1e-6
+
+
+def _as_vector(value, name: str, size: int) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from None
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have {size} components, got {array.shape[0]}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} has NaN or Inf components: {array.tolist()}")
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """A candidate camera pose: ``id``, ``position`` (3,) metres, ``orientation`` (x, y, z, w).
+
+    The orientation must be a unit quaternion (norm within 1e-6 of 1); it is stored with w >= 0.
+    """
+
+    id: str
+    position: np.ndarray
+    orientation: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.id, str) or not self.id:
+            raise ValueError(f"view id must be a non-empty string, got {self.id!r}")
+        position = _as_vector(self.position, f"view {self.id!r} position", 3)
+        quat = _as_vector(self.orientation, f"view {self.id!r} orientation", 4)
+        norm = float(np.linalg.norm(quat))
+        if abs(norm - 1.0) > _UNIT_TOLERANCE:
+            raise ValueError(
+                f"view {self.id!r} orientation must be a unit quaternion (x, y, z, w); its norm is {norm:.6g}"
+            )
+        quat = quat / norm
+        if quat[3] < 0:
+            quat = -quat
+        position.setflags(write=False)
+        quat.setflags(write=False)
+        object.__setattr__(self, "position", position)
+        object.__setattr__(self, "orientation", quat)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """3x3 rotation camera -> world; columns are the camera's x (right), y (down), z (forward)."""
+        return quaternion_to_matrix(self.orientation)
+
+    @property
+    def forward(self) -> np.ndarray:
+        """The optical axis (camera z) in the world frame, unit length."""
+        return self.rotation[:, 2]
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """4x4 homogeneous pose camera -> world."""
+        m = np.eye(4)
+        m[:3, :3] = self.rotation
+        m[:3, 3] = self.position
+        return m
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, View):
+            return NotImplemented
+        return (self.id == other.id and np.array_equal(self.position, other.position)
+                and np.array_equal(self.orientation, other.orientation))
+
+    def __hash__(self) -> int:
+        return hash((self.id, self.position.tobytes(), self.orientation.tobytes()))
+
+    def __repr__(self) -> str:
+        p = ", ".join(f"{v:.4f}" for v in self.position)
+        return f"View(id={self.id!r}, position=({p}))"
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion given as (x, y, z, w)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a 3x3 rotation matrix."""
+    m = np.asarray(m, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f"rotation matrix must be 3x3, got {m.shape}")
+    if not np.allclose(m @ m.T, np.eye(3), atol=1e-6) or np.linalg.det(m) < 0:
+        raise ValueError("matrix is not a rotation (orthonormal with determinant +1)")
+    trace = np.trace(m)
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def look_at(position, target) -> np.ndarray:
+    """Quaternion (x, y, z, w) of a camera at ``position`` whose optical axis points at ``target``.
+
+    Roll as documented in the module: image x horizontal, image y downward.
+    """
+    position = _as_vector(position, "position", 3)
+    target = _as_vector(target, "target", 3)
+    forward = target - position
+    distance = np.linalg.norm(forward)
+    if distance < 1e-12:
+        raise ValueError("camera position coincides with its target; the optical axis is undefined")
+    z = forward / distance
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return matrix_to_quaternion(np.column_stack([x, y, z]))
+
+
+@dataclass(frozen=True)
+class ViewSpace:
+    """An ordered set of candidate views around ``center`` (3,), nominal ``radius`` in metres."""
+
+    views: tuple[View, ...]
+    center: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    radius: float = PAPER_VIEW_RADIUS
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        views = tuple(self.views)
+        if not views:
+            raise ValueError("a view space needs at least one view")
+        for v in views:
+            if not isinstance(v, View):
+                raise ValueError(f"view space entries must be View objects, got {type(v).__name__}")
+        ids = [v.id for v in views]
+        if len(set(ids)) != len(ids):
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            raise ValueError(f"duplicate view ids in view space: {', '.join(dup)}")
+        center = _as_vector(self.center, "view space center", 3)
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"view space radius must be positive, got {self.radius}")
+        center.setflags(write=False)
+        object.__setattr__(self, "views", views)
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "radius", float(self.radius))
+        object.__setattr__(self, "_index", {v.id: i for i, v in enumerate(views)})
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def __iter__(self) -> Iterator[View]:
+        return iter(self.views)
+
+    def __getitem__(self, i: int) -> View:
+        return self.views[i]
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(v.id for v in self.views)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """``(V, 3)`` view positions, metres."""
+        return np.array([v.position for v in self.views])
+
+    def index(self, view_id: str) -> int:
+        """Position of ``view_id`` in the space; :class:`ValueError` when it is not in it."""
+        try:
+            return self._index[view_id]  # type: ignore[attr-defined]
+        except KeyError:
+            raise ValueError(f"view id {view_id!r} is not in view space {self.name!r}") from None
+
+    def get(self, view_id: str) -> View:
+        return self.views[self.index(view_id)]
+
+    def indices(self, view_ids: Iterable[str]) -> list[int]:
+        return [self.index(i) for i in view_ids]
+
+    def subset(self, view_ids: Sequence[str]) -> "ViewSpace":
+        return ViewSpace(tuple(self.get(i) for i in view_ids), self.center, self.radius, self.name)
+
+
+def from_positions(
+    positions, *, center=(0.0, 0.0, 0.0), ids: Sequence[str] | None = None, name: str = "custom",
+    radius: float | None = None,
+) -> ViewSpace:
+    """A view space of cameras at ``positions`` (V, 3) metres, each looking at ``center``."""
+    pts = np.asarray(positions, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"positions must have shape (V, 3) with V >= 1, got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError("positions hold NaN or Inf")
+    center = _as_vector(center, "center", 3)
+    ids = [str(i) for i in range(len(pts))] if ids is None else [str(i) for i in ids]
+    if len(ids) != len(pts):
+        raise ValueError(f"{len(ids)} ids given for {len(pts)} positions")
+    views = tuple(View(i, p, look_at(p, center)) for i, p in zip(ids, pts))
+    if radius is None:
+        radius = float(np.linalg.norm(pts - center, axis=1).mean())
+    return ViewSpace(views, center, radius, name)
+
+
+def _read_count_file(path: Path) -> np.ndarray:
+    lines = path.read_text().split("\n")
+    count = int(lines[0])
+    pts = np.array([[float(v) for v in line.split()] for line in lines[1: count + 1]])
+    return pts
+
+
+def sloane_packing(n: int) -> np.ndarray | None:
+    """Sloane's ``n``-point spherical code (unit vectors, file order) when bundled, else None."""
+    path = _FILES / f"pack.3.{n}.txt"
+    if not path.is_file():
+        return None
+    return np.loadtxt(path).reshape(-1, 3)
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """``n`` near-uniform unit vectors (golden-angle spiral), upper pole first."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def _unit_directions(n: int, *, upper_only: bool) -> np.ndarray:
+    if n < 1:
+        raise ValueError(f"a view space needs n >= 1 views, got {n}")
+    if upper_only:
+        # Upper half of a 2n-point code (z >= 0), at least n of them; take n with largest z.
+        dirs = sloane_packing(2 * n)
+        dirs = fibonacci_sphere(2 * n) if dirs is None else dirs
+        upper = dirs[dirs[:, 2] >= -1e-9]
+        if len(upper) < n:
+            upper = dirs[np.argsort(-dirs[:, 2])[:n]]
+        return upper[:n]
+    dirs = sloane_packing(n)
+    return fibonacci_sphere(n) if dirs is None else dirs
+
+
+def sphere(n: int = 63, *, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
+    """A sphere of ``n`` views at ``radius`` around ``center``, looking at it.
+
+    ``n = 63`` is the paper's view space (its file's order); other ``n`` use Sloane's packing
+    when one is bundled and a Fibonacci spiral otherwise.
+    """
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be positive, got {radius}")
+    if n == 63:
+        dirs = _read_count_file(_FILES / "view_space_sphere63.txt")
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    else:
+        dirs = _unit_directions(n, upper_only=False)
+    center = _as_vector(center, "center", 3)
+    return from_positions(center + radius * dirs, center=center, name="sphere", radius=radius)
+
+
+def hemisphere(n: int = 32, *, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
+    """A hemisphere (z >= centre z) of ``n`` views; ``n = 32`` is the paper's view space."""
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be positive, got {radius}")
+    if n == 32:
+        dirs = _read_count_file(_FILES / "view_space_hemisphere32.txt")
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    else:
+        dirs = _unit_directions(n, upper_only=True)
+    center = _as_vector(center, "center", 3)
+    return from_positions(center + radius * dirs, center=center, name="hemisphere", radius=radius)
+
+
+def by_name(name: str, *, n: int | None = None, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
+    """``"hemisphere"`` or ``"sphere"`` (paper sizes unless ``n`` is given)."""
+    if name == "hemisphere":
+        return hemisphere(32 if n is None else n, radius=radius, center=center)
+    if name == "sphere":
+        return sphere(63 if n is None else n, radius=radius, center=center)
+    raise ValueError(f"unknown view space {name!r}; use 'hemisphere' or 'sphere'")
