@@ -1,0 +1,104 @@
+"""Global path (tpvp.path): Held-Karp against brute-force permutations, routing against exact."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from tpvp.path import cost_matrix, held_karp, shortest_path
+
+
+def _brute(c, start, return_to_start):
+    others = [i for i in range(len(c)) if i != start]
+    best = np.inf
+    for perm in itertools.permutations(others):
+        order = [start, *perm] + ([start] if return_to_start else [])
+        best = min(best, sum(c[a, b] for a, b in zip(order[:-1], order[1:])))
+    return best
+
+
+def _cost(c, order):
+    return sum(c[a, b] for a, b in zip(order[:-1], order[1:]))
+
+
+def _sphere_points(rng, n, radius=0.4):
+    p = rng.normal(size=(n, 3))
+    return radius * p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("n", range(1, 9))
+@pytest.mark.parametrize("return_to_start", [False, True])
+def test_held_karp_matches_brute_force(n, return_to_start):
+    rng = np.random.default_rng(n)
+    c = rng.uniform(0.1, 1.0, size=(n, n))  # asymmetric on purpose
+    np.fill_diagonal(c, 0.0)
+    start = n // 2
+    order = held_karp(c, start=start, return_to_start=return_to_start)
+    assert order[0] == start
+    assert sorted(set(order)) == list(range(n))
+    assert len(order) == n + (1 if return_to_start else 0)
+    assert _cost(c, order) == pytest.approx(_brute(c, start, return_to_start), abs=1e-12)
+
+
+def test_shortest_path_reports_exact_method_and_cost():
+    rng = np.random.default_rng(3)
+    c = cost_matrix(_sphere_points(rng, 7))
+    result = shortest_path(c, start=2)
+    assert result.method == "held_karp" and result.optimal
+    assert result.order[0] == 2
+    assert result.cost == pytest.approx(_brute(c, 2, False), abs=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_routing_within_five_percent_of_exact(seed):
+    rng = np.random.default_rng(10 + seed)
+    c = cost_matrix(_sphere_points(rng, 13))
+    exact = shortest_path(c, start=0)
+    routed = shortest_path(c, start=0, exact_max_nodes=1, time_limit_s=0.3)
+    assert routed.method == "routing" and not routed.optimal
+    assert sorted(routed.order) == list(range(13)) and routed.order[0] == 0
+    assert exact.cost <= routed.cost + 1e-9
+    assert routed.cost <= 1.05 * exact.cost
+
+
+def test_routing_closed_tour_returns_to_start():
+    rng = np.random.default_rng(5)
+    c = cost_matrix(_sphere_points(rng, 10))
+    routed = shortest_path(c, start=4, return_to_start=True, exact_max_nodes=1, time_limit_s=0.2)
+    exact = shortest_path(c, start=4, return_to_start=True)
+    assert routed.order[0] == routed.order[-1] == 4 and len(routed.order) == 11
+    assert routed.cost <= 1.05 * exact.cost
+
+
+def test_euclidean_cost_matrix_matches_loop():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(6, 3))
+    c = cost_matrix(p)
+    naive = np.array([[np.linalg.norm(a - b) for b in p] for a in p])
+    np.testing.assert_allclose(c, naive, atol=1e-12)
+
+
+def test_callable_metric():
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
+    c = cost_matrix(p, metric=lambda a, b: float(np.abs(a - b).sum()))
+    assert c[0, 2] == 2.0 and c[2, 0] == 2.0 and c[1, 1] == 0.0
+
+
+def test_single_node():
+    result = shortest_path(np.zeros((1, 1)))
+    assert result.order == (0,) and result.cost == 0.0
+
+
+@pytest.mark.parametrize(
+    "costs, kwargs",
+    [(np.zeros((2, 3)), {}), (np.zeros((0, 0)), {}), (-np.ones((2, 2)), {}),
+     (np.full((2, 2), np.nan), {}), (np.zeros((2, 2)), {"start": 2})],
+)
+def test_bad_input_raises_value_error(costs, kwargs):
+    with pytest.raises(ValueError):
+        shortest_path(costs, **kwargs)
+
+
+def test_bad_metric_raises_value_error():
+    with pytest.raises(ValueError):
+        cost_matrix(np.zeros((2, 3)), metric="manhattan")
