@@ -1,0 +1,64 @@
+"""The TPVP Python SDK (import it as ``tpvp_client``).
+
+A blocking :class:`Client` and an :class:`AsyncClient` over httpx, typed results, clouds as
+binary ``.npy``, retries with an ``Idempotency-Key`` per logical call, a typed error tree, pose
+and point-cloud file helpers, and an in-process backend (:meth:`Client.in_process`) that runs
+the ``tpvp`` library behind the same methods. The SDK never imports the server's code.
+"""
+
+from clients.sdk._constants import DEFAULT_BASE_URL, DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT
+from clients.sdk.client import AsyncClient, Client
+from clients.sdk.errors import (
+    APIConnectionError,
+    APIError,
+    APIStatusError,
+    APITimeoutError,
+    AuthenticationError,
+    BadRequestError,
+    ConflictError,
+    InternalServerError,
+    NotFoundError,
+    PayloadTooLargeError,
+    PermissionDeniedError,
+    PreconditionFailedError,
+    RateLimitedError,
+    UnavailableError,
+    UnprocessableError,
+)
+from clients.sdk.files import read_cloud, write_cloud
+from clients.sdk.models import (
+    NBV,
+    BoundingBox,
+    Health,
+    Page,
+    PathLeg,
+    PathPlan,
+    Plan,
+    Plant,
+    PriorVersion,
+    Ready,
+    Registration,
+    ViewPose,
+    ViewSpaceSpec,
+)
+from clients.sdk.poses import (
+    look_at_pose,
+    matrix_to_pose,
+    matrix_to_quaternion,
+    pose_to_matrix,
+    quaternion_to_matrix,
+    view_pose,
+)
+
+__all__ = [
+    "Client", "AsyncClient", "DEFAULT_BASE_URL", "DEFAULT_TIMEOUT", "DEFAULT_MAX_RETRIES",
+    "APIError", "APIConnectionError", "APITimeoutError", "APIStatusError", "BadRequestError",
+    "AuthenticationError", "PermissionDeniedError", "NotFoundError", "ConflictError",
+    "PreconditionFailedError", "PayloadTooLargeError", "UnprocessableError", "RateLimitedError",
+    "InternalServerError", "UnavailableError",
+    "Page", "BoundingBox", "PriorVersion", "Plant", "ViewPose", "Registration", "PathLeg",
+    "PathPlan", "Plan", "NBV", "Health", "Ready", "ViewSpaceSpec",
+    "read_cloud", "write_cloud",
+    "pose_to_matrix", "matrix_to_pose", "quaternion_to_matrix", "matrix_to_quaternion",
+    "view_pose", "look_at_pose",
+]

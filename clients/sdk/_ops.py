@@ -1,0 +1,295 @@
+"""The SDK's operations as data: each builds one :class:`RequestSpec` and a parser of its answer.
+
+Keeping requests pure lets the sync and the async client share every line of wire logic; only
+the transport differs.
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+from dataclasses import dataclass
+from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
+
+import httpx
+import numpy as np
+
+from clients.sdk._transport import RequestSpec
+from clients.sdk.files import NPY_MEDIA_TYPE, decode_points, encode_points
+from clients.sdk.models import (
+    NBV,
+    Health,
+    Page,
+    PathPlan,
+    Plan,
+    Plant,
+    PriorVersion,
+    Ready,
+    Registration,
+    ViewPose,
+    ViewSpaceSpec,
+)
+
+T = TypeVar("T")
+
+_PLANT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_RESOURCE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,127}$")
+
+
+@dataclass
+class Op(Generic[T]):
+    spec: RequestSpec
+    parse: Callable[[httpx.Response], T]
+
+
+def check_plant_id(plant_id: str) -> str:
+    """Plant ids: 1-64 of ``[A-Za-z0-9._-]``, starting alphanumeric (ValueError otherwise)."""
+    if not isinstance(plant_id, str) or not _PLANT_ID.match(plant_id):
+        raise ValueError(
+            f"plant_id must be 1-64 characters of [A-Za-z0-9._-] starting alphanumeric, got {plant_id!r}"
+        )
+    return plant_id
+
+
+def _check_id(value: str, name: str) -> str:
+    if not isinstance(value, str) or not _RESOURCE_ID.match(value):
+        raise ValueError(f"{name} must be a plain id ([A-Za-z0-9._:-]), got {value!r}")
+    return value
+
+
+def cloud_body(points: Any, name: str) -> dict[str, str]:
+    """A cloud inside a JSON body: base64 ``.npy`` (binary, not a JSON list of floats)."""
+    return {"data": base64.b64encode(encode_points(points, name)).decode("ascii"), "format": "npy"}
+
+
+def _model(cls: type[T]) -> Callable[[httpx.Response], T]:
+    return lambda r: cls.model_validate(r.json())  # type: ignore[attr-defined]
+
+
+def _plant(plant_id: str) -> str:
+    return f"/v1/plants/{check_plant_id(plant_id)}"
+
+
+def _page(limit: int, offset: int) -> dict[str, int]:
+    if not 1 <= int(limit) <= 1000:
+        raise ValueError(f"limit must be in [1, 1000], got {limit}")
+    if int(offset) < 0:
+        raise ValueError(f"offset must be >= 0, got {offset}")
+    return {"limit": int(limit), "offset": int(offset)}
+
+
+# -- health -----------------------------------------------------------------------------------
+
+
+def health() -> Op[Health]:
+    return Op(RequestSpec("GET", "/healthz", idempotent=True), _model(Health))
+
+
+def ready() -> Op[Ready]:
+    def parse(r: httpx.Response) -> Ready:
+        return Ready.model_validate(r.json())
+
+    return Op(RequestSpec("GET", "/readyz", idempotent=True), parse)
+
+
+# -- plants and priors ------------------------------------------------------------------------
+
+
+def put_prior(
+    plant_id: str,
+    points: Any,
+    *,
+    label: str | None = None,
+    if_match: str | None = None,
+    create_only: bool = False,
+) -> Op[PriorVersion]:
+    headers = {"Content-Type": NPY_MEDIA_TYPE}
+    if if_match is not None and create_only:
+        raise ValueError("give at most one of if_match and create_only")
+    if if_match is not None:
+        headers["If-Match"] = if_match
+    if create_only:
+        headers["If-None-Match"] = "*"
+    params = {"label": label} if label is not None else None
+    # Not retried past a connection error: a replayed upload would append a second version.
+    spec = RequestSpec(
+        "PUT", f"{_plant(plant_id)}/prior", params=params, content=encode_points(points, "points"), headers=headers
+    )
+    return Op(spec, _model(PriorVersion))
+
+
+def get_plant(plant_id: str) -> Op[Plant]:
+    return Op(RequestSpec("GET", _plant(plant_id), idempotent=True), _model(Plant))
+
+
+def list_plants(*, limit: int = 100, offset: int = 0) -> Op[Page[Plant]]:
+    spec = RequestSpec("GET", "/v1/plants", params=_page(limit, offset), idempotent=True)
+    return Op(spec, _model(Page[Plant]))
+
+
+def delete_plant(plant_id: str, *, if_match: str | None = None) -> Op[None]:
+    headers = {"If-Match": if_match} if if_match is not None else {}
+    spec = RequestSpec("DELETE", _plant(plant_id), headers=headers, idempotent=if_match is None)
+    return Op(spec, lambda r: None)
+
+
+def get_prior(plant_id: str, version: int | None = None) -> Op[PriorVersion]:
+    path = f"{_plant(plant_id)}/prior" if version is None else f"{_plant(plant_id)}/prior/versions/{int(version)}"
+    return Op(RequestSpec("GET", path, idempotent=True), _model(PriorVersion))
+
+
+def list_versions(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[PriorVersion]]:
+    spec = RequestSpec(
+        "GET", f"{_plant(plant_id)}/prior/versions", params=_page(limit, offset), idempotent=True
+    )
+    return Op(spec, _model(Page[PriorVersion]))
+
+
+def download_prior(plant_id: str, version: int) -> Op[np.ndarray]:
+    spec = RequestSpec(
+        "GET",
+        f"{_plant(plant_id)}/prior/versions/{int(version)}/cloud",
+        params={"format": "npy"},
+        headers={"Accept": NPY_MEDIA_TYPE},
+        idempotent=True,
+    )
+    return Op(spec, lambda r: decode_points(r.content, "npy"))
+
+
+# -- registration -----------------------------------------------------------------------------
+
+
+def register(
+    plant_id: str,
+    observation: Any,
+    *,
+    prior_version: int | None = None,
+    config: Mapping[str, Any] | None = None,
+    idempotency_key: str | None = None,
+) -> Op[Registration]:
+    body: dict[str, Any] = {"observation": cloud_body(observation, "observation")}
+    if prior_version is not None:
+        body["prior_version"] = int(prior_version)
+    if config is not None:
+        body["config"] = dict(config)
+    spec = RequestSpec("POST", f"{_plant(plant_id)}/register", json=body).with_idempotency(idempotency_key)
+    return Op(spec, _model(Registration))
+
+
+def get_registration(plant_id: str, registration_id: str) -> Op[Registration]:
+    path = f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}"
+    return Op(RequestSpec("GET", path, idempotent=True), _model(Registration))
+
+
+def list_registrations(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[Registration]]:
+    spec = RequestSpec(
+        "GET", f"{_plant(plant_id)}/registrations", params=_page(limit, offset), idempotent=True
+    )
+    return Op(spec, _model(Page[Registration]))
+
+
+def download_approximation(plant_id: str, registration_id: str) -> Op[np.ndarray]:
+    path = f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}/approximation"
+    spec = RequestSpec("GET", path, params={"format": "npy"}, headers={"Accept": NPY_MEDIA_TYPE}, idempotent=True)
+    return Op(spec, lambda r: decode_points(r.content, "npy"))
+
+
+# -- plan, NBV, path --------------------------------------------------------------------------
+
+
+def plan_body(
+    view_space: Any,
+    *,
+    visited: Sequence[str] = (),
+    current_view: str | None = None,
+    registration_id: str | None = None,
+    observation: Any = None,
+    prior_version: int | None = None,
+    config: Mapping[str, Any] | None = None,
+    include_path: bool = False,
+    path_metric: str = "euclidean",
+) -> dict[str, Any]:
+    if (registration_id is None) == (observation is None):
+        raise ValueError("give exactly one of registration_id or observation")
+    body: dict[str, Any] = {
+        "view_space": ViewSpaceSpec.coerce(view_space).body,
+        "visited": [str(v) for v in visited],
+        "include_path": bool(include_path),
+        "path_metric": path_metric,
+    }
+    if current_view is not None:
+        body["current_view"] = str(current_view)
+    if registration_id is not None:
+        body["registration_id"] = _check_id(registration_id, "registration_id")
+    if observation is not None:
+        body["observation"] = cloud_body(observation, "observation")
+    if prior_version is not None:
+        body["prior_version"] = int(prior_version)
+    if config is not None:
+        body["config"] = dict(config)
+    return body
+
+
+def plan(plant_id: str, view_space: Any, *, idempotency_key: str | None = None, **kwargs: Any) -> Op[Plan]:
+    spec = RequestSpec("POST", f"{_plant(plant_id)}/plan", json=plan_body(view_space, **kwargs))
+    return Op(spec.with_idempotency(idempotency_key), _model(Plan))
+
+
+def get_plan(plant_id: str, plan_id: str) -> Op[Plan]:
+    path = f"{_plant(plant_id)}/plans/{_check_id(plan_id, 'plan_id')}"
+    return Op(RequestSpec("GET", path, idempotent=True), _model(Plan))
+
+
+def list_plans(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[Plan]]:
+    spec = RequestSpec("GET", f"{_plant(plant_id)}/plans", params=_page(limit, offset), idempotent=True)
+    return Op(spec, _model(Page[Plan]))
+
+
+def nbv(
+    plant_id: str,
+    observation: Any,
+    view_space: Any,
+    *,
+    visited: Sequence[str] = (),
+    method: str = "prior_guided",
+) -> Op[NBV]:
+    if method not in ("prior_guided", "information_gain"):
+        raise ValueError(f"method must be 'prior_guided' or 'information_gain', got {method!r}")
+    body = {
+        "view_space": ViewSpaceSpec.coerce(view_space).body,
+        "visited": [str(v) for v in visited],
+        "observation": cloud_body(observation, "observation"),
+        "method": method,
+    }
+    # A pure function of its body: safe to repeat.
+    spec = RequestSpec("POST", f"{_plant(plant_id)}/nbv", json=body, idempotent=True)
+    return Op(spec, _model(NBV))
+
+
+def path_body(
+    views: Sequence[Any],
+    *,
+    start: str | None = None,
+    metric: str = "euclidean",
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    radius: float | None = None,
+) -> dict[str, Any]:
+    if metric not in ("euclidean", "sphere"):
+        raise ValueError(f"metric must be 'euclidean' or 'sphere', got {metric!r}")
+    items = []
+    for view in views:
+        vp = view if isinstance(view, ViewPose) else ViewPose.of(view)
+        items.append({"id": vp.id, "position": vp.position, "orientation": vp.orientation})
+    if not items:
+        raise ValueError("views must not be empty")
+    body: dict[str, Any] = {"views": items, "metric": metric, "center": [float(c) for c in center]}
+    if start is not None:
+        body["start"] = str(start)
+    if radius is not None:
+        body["radius"] = float(radius)
+    return body
+
+
+def path(views: Sequence[Any], **kwargs: Any) -> Op[PathPlan]:
+    spec = RequestSpec("POST", "/v1/path", json=path_body(views, **kwargs), idempotent=True)
+    return Op(spec, _model(PathPlan))

@@ -1,0 +1,341 @@
+"""The SDK facade: :class:`Client` (blocking) and :class:`AsyncClient` (asyncio).
+
+One facade, two backends (as qdrant-client has): over HTTP to a TPVP service, or in-process
+(:meth:`Client.in_process`), running the ``tpvp`` library locally behind the same methods with
+the same results and the same errors. Code written against one runs against the other.
+
+Example::
+
+    from tpvp_client import Client, ViewSpaceSpec
+
+    with Client("http://127.0.0.1:8000", api_key="tpvp_...") as client:
+        client.put_prior("tomato-07", last_cycle_points)              # (N, 3) metres
+        reg = client.register("tomato-07", observation)               # initial + NBV scans
+        plan = client.plan("tomato-07", ViewSpaceSpec.preset("hemisphere"),
+                           registration_id=reg.id, visited=["17", "4"],
+                           current_view="4", include_path=True)
+        for view in plan.views:                                       # in path order
+            robot.move_to(view.pose)                                  # (x, y, z, qx, qy, qz, qw)
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any, Awaitable, Callable, Mapping, Sequence
+
+import httpx
+import numpy as np
+
+from clients.sdk import _ops
+from clients.sdk._transport import AsyncTransport, SyncTransport
+from clients.sdk.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration
+
+__all__ = ["Client", "AsyncClient"]
+
+
+class _Facade:
+    """The methods shared by :class:`Client` and :class:`AsyncClient`.
+
+    Each method validates its arguments and hands the operation's name to ``_run``: the blocking
+    client returns the result, the async client returns an awaitable of it.
+    """
+
+    _local: Any = None
+
+    def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def is_local(self) -> bool:
+        """True for the in-process backend."""
+        return self._local is not None
+
+    # -- health -------------------------------------------------------------------------------
+
+    def health(self) -> Health:
+        """Liveness (``GET /healthz``)."""
+        return self._run("health")
+
+    def ready(self) -> Ready:
+        """Readiness (``GET /readyz``); a service that is not ready raises ``UnavailableError``."""
+        return self._run("ready")
+
+    # -- plants and priors --------------------------------------------------------------------
+
+    def put_prior(
+        self,
+        plant_id: str,
+        points: np.ndarray,
+        *,
+        label: str | None = None,
+        if_match: str | None = None,
+        create_only: bool = False,
+    ) -> PriorVersion:
+        """Store a new prior version of a plant (creating the plant on first upload).
+
+        Args:
+            plant_id: 1-64 of ``[A-Za-z0-9._-]``.
+            points: (N, 3) float, metres, the plant's world frame. Sent as ``.npy``.
+            label: client label (a cycle number, a date).
+            if_match: the ``etag`` of the version being replaced; a stale one raises
+                ``PreconditionFailedError`` (412), as does a missing one where the server
+                requires it (428).
+            create_only: only create (``If-None-Match: *``); an existing plant raises
+                ``ConflictError`` / ``PreconditionFailedError``.
+        """
+        return self._run("put_prior", plant_id, points, label=label, if_match=if_match, create_only=create_only)
+
+    def get_plant(self, plant_id: str) -> Plant:
+        """A plant's metadata and latest prior version."""
+        return self._run("get_plant", plant_id)
+
+    def list_plants(self, *, limit: int = 100, offset: int = 0) -> Page[Plant]:
+        """The tenant's plants, one page (``count`` is the total)."""
+        return self._run("list_plants", limit=limit, offset=offset)
+
+    def delete_plant(self, plant_id: str, *, if_match: str | None = None) -> None:
+        """Delete a plant and its history (``if_match``: only if the latest version is this one)."""
+        return self._run("delete_plant", plant_id, if_match=if_match)
+
+    def get_prior(self, plant_id: str, version: int | None = None) -> PriorVersion:
+        """Metadata of one prior version (the latest when ``version`` is None)."""
+        return self._run("get_prior", plant_id, version)
+
+    def list_versions(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[PriorVersion]:
+        """The plant's prior versions, oldest first."""
+        return self._run("list_versions", plant_id, limit=limit, offset=offset)
+
+    def download_prior(self, plant_id: str, version: int) -> np.ndarray:
+        """One version's cloud as (N, 3) float64 metres (fetch the latest number with ``get_prior``)."""
+        return self._run("download_prior", plant_id, version)
+
+    # -- registration -------------------------------------------------------------------------
+
+    def register(
+        self,
+        plant_id: str,
+        observation: np.ndarray,
+        *,
+        prior_version: int | None = None,
+        config: Mapping[str, Any] | None = None,
+        idempotency_key: str | None = None,
+    ) -> Registration:
+        """Warp the plant's prior onto this cycle's observation (the union of the first scans).
+
+        Args:
+            observation: (M, 3) float, metres, same world frame as the prior.
+            prior_version: which prior (latest when None).
+            config: partial overrides of the planner config's ``registration`` / ``inflation``.
+            idempotency_key: reuse to make a repeated call replay the first result; one is
+                generated per call otherwise (and re-sent on retries).
+        """
+        return self._run(
+            "register", plant_id, observation, prior_version=prior_version, config=config,
+            idempotency_key=idempotency_key,
+        )
+
+    def get_registration(self, plant_id: str, registration_id: str) -> Registration:
+        return self._run("get_registration", plant_id, registration_id)
+
+    def list_registrations(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[Registration]:
+        return self._run("list_registrations", plant_id, limit=limit, offset=offset)
+
+    def download_approximation(self, plant_id: str, registration_id: str) -> np.ndarray:
+        """The registration's approximation P~+ (warped prior, observation, inflation), (K, 3)."""
+        return self._run("download_approximation", plant_id, registration_id)
+
+    # -- plan, NBV, path ----------------------------------------------------------------------
+
+    def plan(
+        self,
+        plant_id: str,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        current_view: str | None = None,
+        registration_id: str | None = None,
+        observation: np.ndarray | None = None,
+        prior_version: int | None = None,
+        config: Mapping[str, Any] | None = None,
+        include_path: bool = False,
+        path_metric: str = "euclidean",
+        idempotency_key: str | None = None,
+    ) -> Plan:
+        """Plan this cycle's views: the least set that covers the predicted plant.
+
+        Args:
+            view_space: a :class:`ViewSpaceSpec`, a ``tpvp`` ``ViewSpace`` or a list of views.
+            visited: ids of the views already scanned (their voxels need no cover).
+            current_view: where the camera is (the path's start).
+            registration_id / observation: plan from a stored registration, or register this
+                (M, 3) observation first; exactly one.
+            config: partial overrides merged onto the planner config.
+            include_path: order the views into a short path from ``current_view``.
+            path_metric: ``"euclidean"`` or ``"sphere"`` (detour around the plant).
+            idempotency_key: as in :meth:`register`; a retried plan is never planned twice.
+        """
+        return self._run(
+            "plan", plant_id, view_space, visited=tuple(visited), current_view=current_view,
+            registration_id=registration_id, observation=observation, prior_version=prior_version,
+            config=config, include_path=include_path, path_metric=path_metric,
+            idempotency_key=idempotency_key,
+        )
+
+    def get_plan(self, plant_id: str, plan_id: str) -> Plan:
+        return self._run("get_plan", plant_id, plan_id)
+
+    def list_plans(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[Plan]:
+        return self._run("list_plans", plant_id, limit=limit, offset=offset)
+
+    def nbv(
+        self,
+        plant_id: str,
+        observation: np.ndarray,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        method: str = "prior_guided",
+    ) -> NBV:
+        """The next best view for an observation: ``prior_guided`` (needs the plant's prior) or
+        ``information_gain`` (occupancy-map gain, for a plant with no prior yet)."""
+        return self._run("nbv", plant_id, observation, view_space, visited=tuple(visited), method=method)
+
+    def path(
+        self,
+        views: Sequence[Any],
+        *,
+        start: str | None = None,
+        metric: str = "euclidean",
+        center: Sequence[float] = (0.0, 0.0, 0.0),
+        radius: float | None = None,
+    ) -> PathPlan:
+        """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``."""
+        return self._run("path", list(views), start=start, metric=metric, center=tuple(center), radius=radius)
+
+
+class Client(_Facade):
+    """Blocking TPVP client.
+
+    Args:
+        base_url: the service, e.g. ``http://127.0.0.1:8000``; else ``$TPVP_BASE_URL``, else
+            ``http://127.0.0.1:8000``.
+        api_key: the tenant's key; else ``$TPVP_API_KEY``.
+        timeout: per attempt (seconds or an ``httpx.Timeout``; default 5 s connect, 120 s read).
+        max_retries: retries of idempotent calls after the first attempt (default 2).
+        http_client: an ``httpx.Client`` to use (tests inject a ``MockTransport``); the SDK
+            closes only a client it created.
+        default_headers: sent with every request.
+    """
+
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = None,
+        max_retries: int | None = None,
+        http_client: httpx.Client | None = None,
+        default_headers: Mapping[str, str] | None = None,
+        _local: Any = None,
+    ) -> None:
+        self._local = _local
+        self._transport = None
+        if _local is None:
+            self._transport = SyncTransport(
+                base_url, api_key, timeout=timeout, max_retries=max_retries,
+                http_client=http_client, default_headers=default_headers,
+            )
+
+    @classmethod
+    def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> "Client":
+        """A client whose backend runs ``tpvp`` in this process (no server, state in memory).
+
+        ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
+        """
+        from clients.sdk.local import LocalBackend
+
+        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
+
+    @property
+    def base_url(self) -> str | None:
+        return None if self._transport is None else self._transport.base_url
+
+    def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        if self._local is not None:
+            return getattr(self._local, name)(*args, **kwargs)
+        op = getattr(_ops, name)(*args, **kwargs)
+        return op.parse(self._transport.request(op.spec))
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return "Client(in_process)" if self._local is not None else f"Client({self.base_url!r})"
+
+
+class AsyncClient(_Facade):
+    """Asyncio TPVP client: the methods of :class:`Client`, each returning an awaitable.
+
+    Same arguments as :class:`Client`; ``http_client`` is an ``httpx.AsyncClient``. The
+    in-process backend runs each call in a worker thread (``asyncio.to_thread``).
+    """
+
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = None,
+        max_retries: int | None = None,
+        http_client: httpx.AsyncClient | None = None,
+        default_headers: Mapping[str, str] | None = None,
+        _local: Any = None,
+    ) -> None:
+        self._local = _local
+        self._transport = None
+        if _local is None:
+            self._transport = AsyncTransport(
+                base_url, api_key, timeout=timeout, max_retries=max_retries,
+                http_client=http_client, default_headers=default_headers,
+            )
+
+    @classmethod
+    def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> "AsyncClient":
+        from clients.sdk.local import LocalBackend
+
+        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
+
+    @property
+    def base_url(self) -> str | None:
+        return None if self._transport is None else self._transport.base_url
+
+    def _run(self, name: str, *args: Any, **kwargs: Any) -> Awaitable[Any]:
+        if self._local is not None:
+            fn: Callable[..., Any] = getattr(self._local, name)
+            return asyncio.to_thread(fn, *args, **kwargs)
+        op = getattr(_ops, name)(*args, **kwargs)  # bad arguments raise here, before awaiting
+
+        async def send() -> Any:
+            return op.parse(await self._transport.request(op.spec))
+
+        return send()
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            await self._transport.close()
+
+    async def __aenter__(self) -> "AsyncClient":
+        return self
+
+    async def __aexit__(self, *exc: Any) -> None:
+        await self.close()
+
+    def __repr__(self) -> str:
+        return "AsyncClient(in_process)" if self._local is not None else f"AsyncClient({self.base_url!r})"

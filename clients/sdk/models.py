@@ -1,0 +1,263 @@
+"""Typed results of the SDK (frozen pydantic models) and the view-space argument.
+
+These mirror the service's ``XPublic`` wire models field by field but are the SDK's own: the
+SDK never imports the server's code. Unknown fields a newer server adds are ignored, so an old
+client keeps working. Units are metres in the plant's world frame; orientations are quaternions
+``(qx, qy, qz, qw)`` of the camera optical frame (z forward, x right, y down), camera -> world.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Generic, Iterable, Literal, Mapping, Sequence, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from clients.sdk.poses import Pose7, pose_to_matrix, view_pose
+
+__all__ = [
+    "Page",
+    "BoundingBox",
+    "PriorVersion",
+    "Plant",
+    "ViewPose",
+    "Registration",
+    "PathLeg",
+    "PathPlan",
+    "Plan",
+    "NBV",
+    "Health",
+    "Ready",
+    "ViewSpaceSpec",
+]
+
+T = TypeVar("T")
+PathMetric = Literal["euclidean", "sphere"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class Page(_Model, Generic[T]):
+    """One page of a list: ``data`` and the ``count`` of all items (not only this page)."""
+
+    data: list[T]
+    count: int
+
+    def __iter__(self):  # type: ignore[override]
+        return iter(self.data)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+class BoundingBox(_Model):
+    min: list[float]
+    max: list[float]
+
+
+class PriorVersion(_Model):
+    """One stored version of a plant's prior model (the history is append-only)."""
+
+    plant_id: str
+    version: int
+    etag: str = Field(description="Pass as ``if_match`` to replace exactly this version.")
+    point_count: int
+    bbox: BoundingBox
+    sha256: str = Field(description="SHA-256 of the points as little-endian float64 (N, 3), C order.")
+    label: str | None = None
+    created_at: datetime
+    cloud_url: str | None = None
+
+
+class Plant(_Model):
+    plant_id: str
+    created_at: datetime
+    updated_at: datetime
+    latest_version: int
+    prior: PriorVersion
+    latest_registration_id: str | None = None
+    latest_plan_id: str | None = None
+
+
+class ViewPose(_Model):
+    """A camera pose: ``id``, ``position`` (3,) metres, ``orientation`` (4,) ``qx, qy, qz, qw``."""
+
+    id: str
+    position: list[float]
+    orientation: list[float]
+
+    @property
+    def pose(self) -> Pose7:
+        """``(x, y, z, qx, qy, qz, qw)``, ROS ``geometry_msgs/Pose`` order."""
+        return view_pose(self)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(4, 4) ``T_world_camera``."""
+        return pose_to_matrix(self.pose)
+
+    @classmethod
+    def of(cls, view: Any) -> "ViewPose":
+        """From anything with ``id``, ``position`` and ``orientation`` (e.g. ``tpvp.viewspace.View``)."""
+        return cls(
+            id=str(view.id),
+            position=[float(v) for v in np.asarray(view.position, dtype=np.float64).reshape(3)],
+            orientation=[float(v) for v in np.asarray(view.orientation, dtype=np.float64).reshape(4)],
+        )
+
+
+class Registration(_Model):
+    """The prior of one version warped onto an observation (and inflated)."""
+
+    id: str
+    plant_id: str
+    prior_version: int
+    created_at: datetime
+    chamfer_before: float = Field(description="Chamfer distance prior vs observation, metres.")
+    chamfer_after: float = Field(description="Chamfer distance warped prior vs observation, metres.")
+    iterations: int
+    converged: bool
+    low_confidence: bool
+    message: str | None = None
+    observation_points: int
+    approximation_points: int
+    approximation_url: str | None = None
+    seconds: dict[str, float]
+
+
+class PathLeg(_Model):
+    source: str
+    target: str
+    cost: float
+
+
+class PathPlan(_Model):
+    """An ordered open path through views (``order`` starts at the start view when given)."""
+
+    order: list[str]
+    legs: list[PathLeg]
+    total_cost: float
+    metric: PathMetric
+    method: str
+    optimal: bool
+
+
+class Plan(_Model):
+    """One cycle's plan: the views to scan (in path order when asked for) and how it was found."""
+
+    id: str
+    plant_id: str
+    prior_version: int
+    registration_id: str
+    created_at: datetime
+    views: list[ViewPose]
+    predicted_coverage: float = Field(description="Fraction of the approximation's voxels seen, [0, 1].")
+    uncovered_voxels: int
+    solver_status: str
+    objective: float | None = None
+    bound: float | None = None
+    path: PathPlan | None = None
+    stage_seconds: dict[str, float]
+    flags: list[str] = Field(default_factory=list)
+
+    @property
+    def view_ids(self) -> list[str]:
+        return [v.id for v in self.views]
+
+
+class NBV(_Model):
+    """The next best view and the gain of every unvisited candidate."""
+
+    plant_id: str
+    view: ViewPose
+    gain: float
+    gains: dict[str, float]
+    method: str
+
+
+class Health(_Model):
+    status: str
+
+
+class Ready(_Model):
+    status: str
+    database: bool
+    workers: bool
+    schema_version: int | None = None
+
+
+class ViewSpaceSpec:
+    """The view space a plan or NBV chooses from, as the service's ``view_space`` body.
+
+    Build it with :meth:`preset` (the server builds the library's hemisphere/sphere) or
+    :meth:`from_views` (explicit poses: what a robot can actually reach). A
+    ``tpvp.viewspace.ViewSpace`` or a list of views may be passed wherever a spec is expected;
+    it is sent as explicit views, so client and server use exactly the same poses and ids.
+    """
+
+    def __init__(self, body: dict[str, Any]) -> None:
+        self.body = body
+
+    @classmethod
+    def preset(
+        cls,
+        name: Literal["hemisphere", "sphere"],
+        *,
+        n: int | None = None,
+        radius: float | None = None,
+        center: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> "ViewSpaceSpec":
+        if name not in ("hemisphere", "sphere"):
+            raise ValueError(f"name must be 'hemisphere' or 'sphere', got {name!r}")
+        body: dict[str, Any] = {"preset": name, "center": [float(c) for c in center]}
+        if n is not None:
+            body["n"] = int(n)
+        if radius is not None:
+            body["radius"] = float(radius)
+        return cls(body)
+
+    @classmethod
+    def from_views(
+        cls,
+        views: Iterable[Any],
+        *,
+        unreachable: Iterable[str] = (),
+        costs: Mapping[str, float] | None = None,
+    ) -> "ViewSpaceSpec":
+        """Explicit views (``tpvp`` ``View`` or :class:`ViewPose`); ``unreachable`` ids are
+        forbidden and ``costs`` adds a per-view cost."""
+        forbidden = set(unreachable)
+        costs = dict(costs or {})
+        items = []
+        for view in views:
+            vp = view if isinstance(view, ViewPose) else ViewPose.of(view)
+            item: dict[str, Any] = {"id": vp.id, "position": vp.position, "orientation": vp.orientation}
+            if vp.id in forbidden:
+                item["reachable"] = False
+            if vp.id in costs:
+                item["cost"] = float(costs[vp.id])
+            items.append(item)
+        if not items:
+            raise ValueError("views must not be empty")
+        return cls({"views": items})
+
+    @classmethod
+    def coerce(cls, value: Any) -> "ViewSpaceSpec":
+        """A spec from a spec, a ``ViewSpace`` / list of views, or a raw ``view_space`` dict."""
+        if isinstance(value, ViewSpaceSpec):
+            return value
+        if isinstance(value, Mapping):
+            return cls(dict(value))
+        if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+            raise ValueError(
+                "view_space must be a ViewSpaceSpec, a tpvp ViewSpace, a list of views or a dict"
+            )
+        return cls.from_views(value)
+
+    def __repr__(self) -> str:
+        if "preset" in self.body:
+            return f"ViewSpaceSpec.preset({self.body['preset']!r}, ...)"
+        return f"ViewSpaceSpec(<{len(self.body.get('views', []))} views>)"
