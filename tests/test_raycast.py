@@ -1,0 +1,147 @@
+"""The voxel ray caster against a naive exact reference, and hand-made scenes."""
+
+import numpy as np
+import pytest
+
+from tpvp.raycast import VoxelScene, voxelize
+from tpvp.sim.camera import Camera
+from tpvp.sim.scanner import GroundTruth, Scanner, table_triangles
+from tpvp.viewspace import View, from_positions, look_at
+
+
+def naive_visible(centers, size, view, camera, occluder_z=None, occluder_box=None):
+    """Per-voxel exact ray/box slab test in plain numpy: the first box entered along the ray."""
+    lo, hi = centers - size / 2, centers + size / 2
+    seen = []
+    in_frustum = camera.in_frustum(centers, view)
+    for i in np.flatnonzero(in_frustum):
+        d = centers[i] - view.position
+        d = d / np.linalg.norm(d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (lo - view.position) / d
+            t2 = (hi - view.position) / d
+        t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+        t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+        hit = (t_far >= t_near) & (t_far > 0)
+        t_near = np.where(hit, t_near, np.inf)
+        first = int(np.argmin(t_near))
+        if occluder_z is not None and d[2] != 0:
+            t_plane = (occluder_z - view.position[2]) / d[2]
+            x, y = (view.position + t_plane * d)[:2]
+            (x0, y0), (x1, y1) = occluder_box
+            if 0 < t_plane < t_near[first] and x0 <= x <= x1 and y0 <= y <= y1:
+                continue
+        # Exact ties (ray through a shared face or edge) may go either way.
+        if first == i or abs(t_near[first] - t_near[i]) < 1e-6:
+            seen.append(i)
+    return np.array(seen, dtype=np.int64)
+
+
+def random_scene(seed, n=150, size=0.01):
+    rng = np.random.default_rng(seed)
+    # A sparse blob of voxels on a grid, so occlusions happen.
+    keys = rng.integers(-6, 6, size=(n, 3))
+    return voxelize(keys * size + size / 2, size), size
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_visible_matches_naive_reference(seed):
+    centers, size = random_scene(seed)
+    scene = VoxelScene(centers, size)
+    camera = Camera()
+    views = from_positions(np.random.default_rng(seed + 10).normal(size=(6, 3)) * 0.3 + [0, 0, 0.01])
+    total = 0
+    for view in views:
+        if np.linalg.norm(view.position) < 0.15:
+            continue
+        fast = scene.visible(view, camera)
+        ref = naive_visible(centers, size, view, camera)
+        total += len(ref)
+        # float32 rays in Embree vs float64 here: allow a disagreement only on near-ties.
+        diff = np.setxor1d(fast, ref)
+        assert len(diff) <= max(1, 0.01 * len(ref)), (view.id, len(fast), len(ref), diff)
+    assert total > 0
+
+
+def test_cube_seen_from_six_axis_views_shows_expected_faces():
+    size = 0.01
+    keys = np.array([[x, y, z] for x in range(3) for y in range(3) for z in range(3)])
+    centers = (keys - 1) * size  # a 3x3x3 solid cube of voxels centred at the origin
+    scene = VoxelScene(centers, size)
+    camera = Camera()
+    for axis in range(3):
+        for sign in (-1, 1):
+            position = np.zeros(3)
+            position[axis] = sign * 0.4
+            view = View("v", position, look_at(position, [0, 0, 0]))
+            seen = scene.visible(view, camera)
+            # Rays to face-centre voxels of the near face hit them; everything behind is hidden.
+            near_face = np.flatnonzero(np.isclose(centers[:, axis], sign * size))
+            assert set(seen) <= set(near_face)
+            centre_of_face = np.flatnonzero(np.isclose(centers[:, axis], sign * size)
+                                            & (np.abs(centers).sum(axis=1) <= size + 1e-9))
+            assert set(centre_of_face) <= set(seen)
+            assert not np.isclose(centers[seen, axis], 0).any()
+
+
+def test_occluder_hides_what_is_behind_it():
+    size = 0.004
+    centers = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.05]])  # one voxel above the other
+    scene = VoxelScene(centers, size)
+    top = View("top", [0, 0, 0.4], look_at([0, 0, 0.4], [0, 0, 0]))
+    assert list(scene.visible(top)) == [0]
+    side = View("side", [0.4, 0, -0.025], look_at([0.4, 0, -0.025], [0, 0, -0.025]))
+    assert list(scene.visible(side)) == [0, 1]
+
+
+def test_voxel_outside_frustum_or_range_is_not_seen():
+    centers = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 0.0, 0.5]])
+    scene = VoxelScene(centers, 0.004)
+    view = View("v", [0, 0, 0.4], look_at([0, 0, 0.4], [0, 0, 0]))
+    # (0.3, 0, 0) is 37 degrees off-axis: outside the 1280-px-wide frustum's 35-degree half angle;
+    # (0, 0, 0.5) is behind the camera.
+    assert list(scene.visible(view)) == [0]
+    short = Camera(max_range=0.3)
+    assert list(scene.visible(view, short)) == []
+
+
+def test_table_plane_occludes_from_below_and_is_never_reported():
+    gt = GroundTruth.from_points(np.array([[0.0, 0.0, 0.01], [0.05, 0.0, 0.01]]))
+    below = View("below", [0.0, 0.0, -0.4], look_at([0, 0, -0.4], [0, 0, 0]))
+    assert len(Scanner(gt).capture(below).voxel_ids) == 2
+    assert len(Scanner(gt, table=True).capture(below).voxel_ids) == 0
+    tri = table_triangles(gt)
+    assert tri.shape == (2, 3, 3) and np.ptp(tri[..., 0]) == pytest.approx(0.4)
+
+
+def test_table_agrees_with_naive_reference():
+    centers, size = random_scene(5, n=100, size=0.006)
+    gt = GroundTruth(centers, size)
+    scanner = Scanner(gt, table=True)
+    tri = table_triangles(gt)
+    z = tri[0, 0, 2]
+    box = (tri[..., :2].reshape(-1, 2).min(axis=0), tri[..., :2].reshape(-1, 2).max(axis=0))
+    views = from_positions(np.array([[0.3, 0.1, -0.2], [0.05, 0.0, -0.4], [0.1, -0.35, 0.1], [-0.2, 0.2, 0.25]]))
+    hidden = 0
+    for view in views:
+        fast = scanner.capture(view).voxel_ids
+        ref = naive_visible(centers, size, view, scanner.camera, occluder_z=z, occluder_box=box)
+        assert len(np.setxor1d(fast, ref)) <= max(1, 0.01 * len(ref))
+        hidden += len(naive_visible(centers, size, view, scanner.camera)) - len(ref)
+    assert hidden > 0  # the table really hid something
+
+
+def test_noise_and_dropout_are_seeded_and_bounded():
+    centers, size = random_scene(3)
+    gt = GroundTruth(centers, size)
+    view = View("v", [0.4, 0, 0], look_at([0.4, 0, 0], [0, 0, 0]))
+    exact = Scanner(gt).capture(view)
+    noisy = Scanner(gt, noise_std=0.001, dropout=0.3, seed=7).capture(view)
+    again = Scanner(gt, noise_std=0.001, dropout=0.3, seed=7).capture(view)
+    np.testing.assert_array_equal(noisy.points, again.points)
+    assert set(noisy.voxel_ids) <= set(exact.voxel_ids)
+    assert 0.4 * len(exact.voxel_ids) < len(noisy.voxel_ids) < 0.95 * len(exact.voxel_ids)
+    offsets = np.linalg.norm(noisy.points - gt.centers[noisy.voxel_ids], axis=1)
+    assert 0 < offsets.mean() < 0.003
+    with pytest.raises(ValueError, match="dropout"):
+        Scanner(gt, dropout=1.0)

@@ -1,0 +1,130 @@
+"""Point-cloud readers: round trips, real files, and every kind of bad input."""
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+
+from tpvp.data.readers import encode_cloud, parse_cloud, read_cloud, validate_points, write_cloud
+from tpvp.errors import CloudFormatError
+
+RNG = np.random.default_rng(42)
+POINTS = RNG.normal(size=(257, 3))
+
+
+@pytest.mark.parametrize("fmt,binary", [("ply", True), ("ply", False), ("pcd", True), ("pcd", False),
+                                        ("xyz", False), ("npy", True)])
+def test_round_trip_every_format(tmp_path, fmt, binary):
+    path = tmp_path / f"cloud.{fmt}"
+    write_cloud(path, POINTS, binary=binary)
+    back = read_cloud(path)
+    assert back.dtype == np.float64 and back.shape == POINTS.shape
+    np.testing.assert_allclose(back, POINTS, rtol=1e-7, atol=1e-8)
+    np.testing.assert_allclose(parse_cloud(encode_cloud(POINTS, fmt, binary=binary), fmt), back)
+
+
+def test_ply_float32_with_extra_properties_big_endian():
+    dtype = np.dtype([("x", ">f4"), ("nx", ">f4"), ("y", ">f4"), ("z", ">f4"), ("red", "u1")])
+    table = np.zeros(5, dtype=dtype)
+    table["x"], table["y"], table["z"] = POINTS[:5].T
+    header = (b"ply\nformat binary_big_endian 1.0\ncomment x\nelement vertex 5\nproperty float x\n"
+              b"property float nx\nproperty float y\nproperty float z\nproperty uchar red\n"
+              b"element face 0\nproperty list uchar int vertex_indices\nend_header\n")
+    out = parse_cloud(header + table.tobytes(), "ply")
+    np.testing.assert_allclose(out, POINTS[:5], rtol=1e-6)
+
+
+def test_pcd_with_rgb_and_count_fields():
+    header = (b"VERSION 0.7\nFIELDS x y z rgb normal\nSIZE 4 4 4 4 4\nTYPE F F F U F\nCOUNT 1 1 1 1 3\n"
+              b"WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n")
+    out = parse_cloud(header + b"1 2 3 0 0 0 1\n4 5 6 0 0 0 1\n", "pcd")
+    np.testing.assert_array_equal(out, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_xyz_with_extra_columns_and_comments():
+    out = parse_cloud(b"# header\n1 2 3 0.5 7\n4 5 6 0.1 8\n\n", "xyz")
+    np.testing.assert_array_equal(out, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_phenotrack3d_gzip_json():
+    doc = {"voxels_size": 4, "voxel_organs": [
+        {"label": "stem", "voxel_segments": [{"polyline": [], "voxels_position": [[0, 0, 0], [4, 0, 0]]}]},
+        {"label": "leaf", "voxel_segments": [{"polyline": [], "voxels_position": [[0, 4, 8]]}]},
+    ]}
+    out = parse_cloud(gzip.compress(json.dumps(doc).encode()), "gz")
+    np.testing.assert_array_equal(out, [[0, 0, 0], [4, 0, 0], [0, 4, 8]])
+
+
+def test_real_shared_files_load(shared_plants):
+    ply = read_cloud(shared_plants / "prbonn_4d_tomato" / "03-08.ply")
+    xyz = read_cloud(shared_plants / "prbonn_4d_tomato" / "03-05.xyz")
+    gz = read_cloud(shared_plants / "phenotrack3d_maize_2022" / "1643787738.gz")
+    seedling = read_cloud(shared_plants / "tomatopgt" / "BFS_R_05082025.ply")
+    assert ply.shape == (179757, 3) and xyz.shape == (24795, 3) and len(gz) > 10 and len(seedling) == 28961
+
+
+@pytest.mark.parametrize("data,fmt,message", [
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\n"
+     b"property float z\nend_header\n" + b"\0" * 40, "ply", "truncated"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+     b"end_header\n1 2 3\n4 5 6\n", "ply", "truncated"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n", "ply", "'y'"),
+    (b"ply\nformat binary_little_endian 1.0\n", "ply", "not terminated"),
+    (b"hello", "ply", "magic"),
+    (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 5\nDATA binary\n" + b"\0" * 12,
+     "pcd", "truncated"),
+    (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA binary_compressed\n",
+     "pcd", "not supported"),
+    (b"1 2\n3 4\n", "xyz", "at least 3 columns"),
+    (b"1 2 nan\n", "xyz", "NaN"),
+    (b"1 2 inf\n", "xyz", "NaN or Inf"),
+    (b"\x93NUMPY garbage", "npy", "unreadable"),
+    (b"not gzip", "gz", "gzip"),
+    (b"", "npy", "empty"),
+])
+def test_bad_input_names_the_problem(data, fmt, message):
+    with pytest.raises(CloudFormatError, match=message):
+        parse_cloud(data, fmt)
+
+
+def test_unknown_format_and_missing_file(tmp_path):
+    with pytest.raises(CloudFormatError, match="suffix"):
+        read_cloud(tmp_path / "cloud.obj")
+    with pytest.raises(CloudFormatError, match="unknown point-cloud format"):
+        parse_cloud(b"x", "las")
+    with pytest.raises(CloudFormatError, match="cannot read"):
+        read_cloud(tmp_path / "missing.ply")
+
+
+def test_npy_wrong_shape_and_empty():
+    with pytest.raises(CloudFormatError, match=r"shape \(N, 3\)"):
+        parse_cloud(encode_npy(np.zeros((4, 2))), "npy")
+    with pytest.raises(CloudFormatError, match="empty"):
+        parse_cloud(encode_npy(np.zeros((0, 3))), "npy")
+
+
+def encode_npy(array):
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    return buffer.getvalue()
+
+
+def test_validate_points_messages():
+    with pytest.raises(ValueError, match=r"prior must have shape \(N, 3\)"):
+        validate_points(np.zeros((3, 4)), "prior")
+    with pytest.raises(ValueError, match="prior has 1 point"):
+        validate_points(np.zeros((1, 3)), "prior", min_points=5)
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        validate_points([[0, 0, np.nan]], "prior")
+
+
+def test_write_is_atomic_and_leaves_no_temp(tmp_path):
+    path = tmp_path / "a.ply"
+    write_cloud(path, POINTS)
+    with pytest.raises(ValueError):
+        write_cloud(path, np.full((2, 3), np.nan))
+    np.testing.assert_allclose(read_cloud(path), POINTS)
+    assert [p.name for p in tmp_path.iterdir()] == ["a.ply"]
