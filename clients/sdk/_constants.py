@@ -27,8 +27,10 @@ INITIAL_RETRY_DELAY = 0.5
 MAX_RETRY_DELAY = 8.0
 """Upper bound on one back-off sleep (also caps a server's ``Retry-After``)."""
 
-RETRY_STATUSES = frozenset({408, 429, 500, 502, 503, 504})
-"""Statuses worth retrying for idempotent calls (a 4xx other than these is the caller's to fix)."""
+RETRY_STATUSES = frozenset({408, 429, 500, 502, 503})
+"""Statuses worth retrying for idempotent calls (a 4xx other than these is the caller's to fix).
+504 is not among them: the service answers 504 when a computation ran past its time limit, and
+the same computation would only run out of time again."""
 
 IDEMPOTENCY_HEADER = "Idempotency-Key"
 REQUEST_ID_HEADER = "x-request-id"

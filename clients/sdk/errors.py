@@ -16,6 +16,7 @@ Everything the SDK raises on a failed call derives from :class:`APIError`::
         |-- UnprocessableError      422 (bad input; the server's code says which)
         |-- RateLimitedError        429
         |-- InternalServerError     500 and other 5xx
+        |   `-- ComputeTimeoutError 504 (the computation ran past the service's time limit)
         `-- UnavailableError        503 (queue full, not ready; carries ``retry_after``)
 
 Bad arguments given to an SDK function before anything is sent raise :class:`ValueError`
@@ -42,6 +43,7 @@ __all__ = [
     "UnprocessableError",
     "RateLimitedError",
     "InternalServerError",
+    "ComputeTimeoutError",
     "UnavailableError",
     "status_error",
 ]
@@ -145,6 +147,10 @@ class InternalServerError(APIStatusError):
     """500 or another 5xx status without a more specific class."""
 
 
+class ComputeTimeoutError(InternalServerError):
+    """504: the registration or plan ran past the service's per-request time limit."""
+
+
 class UnavailableError(APIStatusError):
     """503: the planning queue is full or the service is not ready; retried with backoff."""
 
@@ -165,6 +171,7 @@ _BY_STATUS: dict[int, type[APIStatusError]] = {
     428: PreconditionFailedError,
     429: RateLimitedError,
     503: UnavailableError,
+    504: ComputeTimeoutError,
 }
 
 

@@ -144,9 +144,10 @@ def look_at_pose(
 ) -> Pose7:
     """Pose of a camera at ``position`` whose optical axis (z) points at ``target``.
 
-    The image's x axis is kept horizontal (perpendicular to ``up``) and its y axis points
-    downwards in the world, so a camera on a view sphere sees the plant upright. Looking straight
-    along ``up`` (from directly above) the world x axis is taken as the image's x.
+    The image's x axis is kept horizontal (``x = normalise(z_cam x up)``) and its y axis points
+    downwards in the world (``y = z_cam x x_cam``), so a camera on a view sphere sees the plant
+    upright; the same roll as :func:`tpvp.viewspace.look_at`. Looking straight along ``up``,
+    world y takes the role of ``up`` (from above: image x is world +x, image y world -y).
 
     Args:
         position: (3,) camera centre, metres.
@@ -161,7 +162,7 @@ def look_at_pose(
     z = forward / dist
     x = np.cross(z, np.asarray(up, dtype=np.float64))
     if np.linalg.norm(x) < 1e-9:
-        x = np.array([1.0, 0.0, 0.0]) - z * z[0]
+        x = np.cross(z, [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     q = matrix_to_quaternion(np.column_stack([x, y, z]))

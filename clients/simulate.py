@@ -1,0 +1,488 @@
+"""The simulated scanner: a greenhouse season of periodic scans played against a TPVP service.
+
+For each plant series (time-ordered real scans of one plant) and each rotation, one *plant* is
+created on the service and every frame of the series becomes one *cycle*:
+
+- **cycle 1** (no prior yet): scan the initial view, then ask the service for next-best views by
+  information gain (``/nbv``, ``information_gain``) and scan each, until the gain falls below
+  ``gain_stop`` times the first gain or ``first_cycle_views`` views are scanned;
+- **every later cycle** (the paper's Fig. 3): scan the initial view; ask for the NBV
+  (``prior_guided``, the stored prior's unseen surface) and scan it; register the prior onto the
+  union of both scans (``/register``); plan with ``include_path`` (``/plan``); scan the planned
+  views in path order;
+- after each cycle the fused scans (voxelised at ``fuse_voxel``) are uploaded as the plant's next
+  prior (``PUT /prior`` with ``If-Match``): the prior of cycle k+1 is what the robot saw in cycle
+  k, never the ground truth.
+
+Coverage is measured against the ground truth the scanner simulated (REFERENCE 3: observed
+ground-truth voxels over those the whole view space can see), movement as the path length over
+the scanned views in scanning order (``sphere`` detour metric and straight ``euclidean``).
+
+**One frame for the whole season.** A robot has one world frame and the plant grows inside it,
+so every frame of a series is mapped by *one* similarity: the one that puts the *last* (largest)
+frame's centroid at the origin and its farthest point at 0.12 m (the paper's scale,
+:func:`tpvp.data.series.normalising_similarity`). The view sphere thus fits the grown plant;
+earlier plants are smaller and sit lower in it, as in a greenhouse. Normalising each pair on its
+own would give each cycle a different frame and make the uploaded prior useless to the next.
+
+A cycle that fails (the service answers an error, a registration is refused, ...) is reported
+in the table and the simulation goes on with the next plant: the failed plant's later cycles
+would have no valid prior.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import secrets
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from tpvp.data.series import PlantSeries, Similarity, normalising_similarity
+from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, movement_cost, surface_coverage
+from tpvp.raycast import voxelize
+from tpvp.sim.scanner import GroundTruth, Scan, Scanner
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name
+
+from clients.sdk.client import Client
+from clients.sdk.models import ViewSpaceSpec
+
+__all__ = [
+    "SimulationOptions",
+    "CycleResult",
+    "SimulationReport",
+    "series_frame",
+    "simulate",
+    "simulate_series",
+    "format_table",
+    "to_markdown",
+]
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """Knobs of the simulated season (defaults: the paper's hemisphere setting)."""
+
+    view_space: str = "hemisphere"
+    """``"hemisphere"`` (with the occluding table, REFERENCE 3) or ``"sphere"`` (no table)."""
+    n_views: int | None = None
+    """Views in the view space (paper: 32 hemisphere, 63 sphere)."""
+    radius: float = PAPER_VIEW_RADIUS
+    """View-sphere radius, metres (paper 0.4)."""
+    rotations: tuple[float, ...] = (0.0,)
+    """Rotations of the plant about the vertical axis, degrees; each one is a separate plant."""
+    initial_view: str = "near_horizontal"
+    """A key of ``PAPER_INITIAL_VIEWS`` (near_horizontal / oblique / near_top) or a view id."""
+    noise_std: float = 0.0
+    """Depth noise of the simulated camera along each ray, metres."""
+    dropout: float = 0.0
+    """Probability that a seen point is lost, [0, 1)."""
+    seed: int = 0
+    first_cycle_views: int = 12
+    """View budget of the first cycle (initial view included)."""
+    gain_stop: float = 0.05
+    """The first cycle stops when an NBV's gain is below this fraction of the first NBV's gain."""
+    max_cycles: int | None = None
+    """Only the first ``max_cycles`` frames of each series."""
+    path_metric: str = "sphere"
+    """Metric the service orders the planned views by (``"sphere"`` or ``"euclidean"``)."""
+    fuse_voxel: float = 0.002
+    """Voxel edge the fused scans are reduced to before upload, metres."""
+    plant_prefix: str = "sim"
+    """Plant ids are ``<prefix>-<run token>-<series>-r<rotation>``."""
+
+    def __post_init__(self) -> None:
+        if self.view_space not in ("hemisphere", "sphere"):
+            raise ValueError(f"view_space must be 'hemisphere' or 'sphere', got {self.view_space!r}")
+        if self.first_cycle_views < 2:
+            raise ValueError(f"first_cycle_views must be >= 2, got {self.first_cycle_views}")
+        if not 0.0 <= self.gain_stop < 1.0:
+            raise ValueError(f"gain_stop must be in [0, 1), got {self.gain_stop}")
+        if self.max_cycles is not None and self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
+        if self.path_metric not in ("sphere", "euclidean"):
+            raise ValueError(f"path_metric must be 'sphere' or 'euclidean', got {self.path_metric!r}")
+        if not self.fuse_voxel > 0:
+            raise ValueError(f"fuse_voxel must be positive, got {self.fuse_voxel}")
+
+    def build_view_space(self) -> ViewSpace:
+        return by_name(self.view_space, n=self.n_views, radius=self.radius)
+
+    def initial_view_id(self, view_space: ViewSpace) -> str:
+        view_id = PAPER_INITIAL_VIEWS.get(self.initial_view, self.initial_view)
+        view_space.index(view_id)  # ValueError when not in the space
+        return view_id
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    """One row of the season table. Lengths in metres unless the name says mm; times seconds."""
+
+    plant_id: str
+    series: str
+    rotation: float
+    cycle: int
+    frame: str
+    kind: str  # "first" (NBV only, no prior) or "planned"
+    status: str  # "ok" or "failed"
+    error: str | None = None
+    views: int = 0  # views scanned, initial and NBV included
+    view_ids: tuple[str, ...] = ()
+    coverage: float = math.nan  # fraction of the space-visible ground truth observed, [0, 1]
+    movement: float = math.nan  # sphere-detour path length over the scanned views in order
+    movement_euclidean: float = math.nan
+    planner_seconds: float = math.nan  # register + plan calls (planned) / NBV calls (first)
+    nbv_seconds: float = math.nan
+    server_seconds: float = math.nan  # the service's own timing of register + plan
+    registration_chamfer_mm: float = math.nan  # warped prior to observation, after (server)
+    registration_chamfer_before_mm: float = math.nan
+    approximation_chamfer_gt_mm: float = math.nan  # approximation to the ground truth
+    predicted_coverage: float = math.nan
+    solver_status: str | None = None
+    prior_points: int = 0  # points of the prior uploaded after this cycle
+    wall_seconds: float = math.nan
+
+
+@dataclass(frozen=True)
+class SimulationReport:
+    options: SimulationOptions
+    cycles: tuple[CycleResult, ...]
+    seconds: float
+    server: str
+
+    def to_json(self) -> dict[str, Any]:
+        def clean(value: Any) -> Any:
+            if isinstance(value, float) and not math.isfinite(value):
+                return None
+            if isinstance(value, (list, tuple)):
+                return [clean(v) for v in value]
+            if isinstance(value, dict):
+                return {k: clean(v) for k, v in value.items()}
+            return value
+
+        return clean({
+            "server": self.server,
+            "seconds": self.seconds,
+            "options": asdict(self.options),
+            "cycles": [asdict(c) for c in self.cycles],
+            "summary": summarise(self.cycles),
+        })
+
+
+# -- frames -----------------------------------------------------------------------------------
+
+
+def series_frame(series: PlantSeries, *, radius: float = 0.12) -> Similarity:
+    """The one similarity of a whole series: its last frame's centroid to the origin, farthest
+    point at ``radius`` metres (see the module docstring)."""
+    return normalising_similarity(series.frames[-1].load(), radius=radius)
+
+
+def _rotate_z(points: np.ndarray, degrees: float) -> np.ndarray:
+    if degrees == 0:
+        return points
+    a = math.radians(degrees)
+    c, s = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return points @ rot.T
+
+
+def plant_id_for(prefix: str, token: str, series: str, rotation: float) -> str:
+    raw = f"{prefix}-{token}-{series}-r{rotation:g}"
+    safe = re.sub(r"[^A-Za-z0-9._-]", "_", raw)
+    return safe[:64] if safe[:1].isalnum() else ("p" + safe)[:64]
+
+
+# -- one plant --------------------------------------------------------------------------------
+
+
+@dataclass
+class _World:
+    """The simulated truth of one cycle: the plant's voxels and a scanner looking at them."""
+
+    ground_truth: GroundTruth
+    scanner: Scanner
+    visibility: Any
+    points: np.ndarray
+
+    def coverage(self, scans: Sequence[Scan]) -> float:
+        ids = np.concatenate([s.voxel_ids for s in scans]) if scans else np.zeros(0, np.int64)
+        return surface_coverage(ids, self.visibility)
+
+
+def _fuse(scans: Sequence[Scan], voxel: float) -> np.ndarray:
+    points = np.vstack([s.points for s in scans if len(s.points)])
+    return voxelize(points, voxel)
+
+
+def _movement(view_space: ViewSpace, ids: Sequence[str], metric: str) -> float:
+    positions = np.array([view_space.get(i).position for i in ids])
+    return movement_cost(positions, metric=metric, center=view_space.center, radius=PAPER_DETOUR_RADIUS)
+
+
+@dataclass
+class _Plant:
+    client: Client
+    plant_id: str
+    series: PlantSeries
+    rotation: float
+    similarity: Similarity
+    options: SimulationOptions
+    view_space: ViewSpace
+    spec: ViewSpaceSpec
+    progress: Progress
+    etag: str | None = None
+    cycle_seed: int = 0
+
+    def world(self, index: int) -> _World:
+        points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
+        gt = GroundTruth.from_points(points)
+        scanner = Scanner(
+            gt, table=self.options.view_space == "hemisphere", noise_std=self.options.noise_std,
+            dropout=self.options.dropout, seed=self.options.seed + 1000 * index,
+        )
+        return _World(gt, scanner, scanner.visibility(self.view_space), points)
+
+    def upload(self, fused: np.ndarray, label: str) -> None:
+        version = self.client.put_prior(
+            self.plant_id, fused, label=label, if_match=self.etag, create_only=self.etag is None
+        )
+        self.etag = version.etag
+
+    def first_cycle(self, world: _World, frame: str) -> dict[str, Any]:
+        """No prior: next-best views by information gain until the gain fades or the budget ends."""
+        o = self.options
+        first = self.options.initial_view_id(self.view_space)
+        scans = [world.scanner.capture(self.view_space.get(first))]
+        visited = [first]
+        first_gain: float | None = None
+        nbv_seconds = 0.0
+        while len(visited) < min(o.first_cycle_views, len(self.view_space)):
+            t0 = time.perf_counter()
+            choice = self.client.nbv(
+                self.plant_id, _fuse(scans, o.fuse_voxel), self.spec, visited=visited,
+                method="information_gain",
+            )
+            nbv_seconds += time.perf_counter() - t0
+            first_gain = choice.gain if first_gain is None else first_gain
+            if choice.gain <= 0 or choice.gain < o.gain_stop * first_gain:
+                break
+            visited.append(choice.view.id)
+            scans.append(world.scanner.capture(self.view_space.get(choice.view.id)))
+            self.progress(f"    nbv {len(visited)}: view {choice.view.id} (gain {choice.gain:.0f})")
+        return {"scans": scans, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds}
+
+    def planned_cycle(self, world: _World, frame: str) -> dict[str, Any]:
+        """Initial view, NBV, register, plan with path, scan the plan in order."""
+        o = self.options
+        first = o.initial_view_id(self.view_space)
+        scans = [world.scanner.capture(self.view_space.get(first))]
+        t0 = time.perf_counter()
+        choice = self.client.nbv(self.plant_id, scans[0].points, self.spec, visited=[first], method="prior_guided")
+        nbv_seconds = time.perf_counter() - t0
+        nbv_id = choice.view.id
+        scans.append(world.scanner.capture(self.view_space.get(nbv_id)))
+        observation = _fuse(scans, o.fuse_voxel)
+
+        t0 = time.perf_counter()
+        reg = self.client.register(self.plant_id, observation)
+        plan = self.client.plan(
+            self.plant_id, self.spec, registration_id=reg.id, visited=[first, nbv_id],
+            current_view=nbv_id, include_path=True, path_metric=o.path_metric,
+        )
+        planner_seconds = time.perf_counter() - t0
+        planned = [v for v in _path_order(plan) if v not in (first, nbv_id)]
+        self.progress(
+            f"    nbv {nbv_id}; registered {reg.chamfer_before * 1e3:.2f} -> {reg.chamfer_after * 1e3:.2f} mm; "
+            f"plan {len(planned)} views ({plan.solver_status}, predicted {plan.predicted_coverage:.1%})"
+        )
+        for view_id in planned:
+            scans.append(world.scanner.capture(self.view_space.get(view_id)))
+        approximation = self.client.download_approximation(self.plant_id, reg.id)
+        return {
+            "scans": scans,
+            "visited": [first, nbv_id, *planned],
+            "nbv_seconds": nbv_seconds,
+            "planner_seconds": planner_seconds,
+            "server_seconds": float(reg.seconds.get("total", math.nan)) + float(plan.stage_seconds.get("total", math.nan)),
+            "registration_chamfer_mm": reg.chamfer_after * 1e3,
+            "registration_chamfer_before_mm": reg.chamfer_before * 1e3,
+            "approximation_chamfer_gt_mm": chamfer_distance(approximation, world.points) * 1e3,
+            "predicted_coverage": plan.predicted_coverage,
+            "solver_status": plan.solver_status,
+        }
+
+    def run(self) -> list[CycleResult]:
+        frames = self.series.frames[: self.options.max_cycles]
+        rows: list[CycleResult] = []
+        for index, frame in enumerate(frames):
+            cycle = index + 1
+            kind = "first" if self.etag is None else "planned"
+            self.progress(f"  [{self.plant_id}] cycle {cycle}/{len(frames)} ({frame.name}, {kind})")
+            base = dict(plant_id=self.plant_id, series=self.series.name, rotation=self.rotation,
+                        cycle=cycle, frame=frame.name, kind=kind)
+            t0 = time.perf_counter()
+            try:
+                world = self.world(index)
+                out = self.first_cycle(world, frame.name) if kind == "first" else self.planned_cycle(world, frame.name)
+                scans, visited = out.pop("scans"), out.pop("visited")
+                fused = _fuse(scans, self.options.fuse_voxel)
+                self.upload(fused, label=f"cycle {cycle} {frame.name}")
+                row = CycleResult(
+                    **base, status="ok", views=len(visited), view_ids=tuple(visited),
+                    coverage=world.coverage(scans),
+                    movement=_movement(self.view_space, visited, "sphere"),
+                    movement_euclidean=_movement(self.view_space, visited, "euclidean"),
+                    prior_points=len(fused), wall_seconds=time.perf_counter() - t0, **out,
+                )
+            except Exception as exc:  # noqa: BLE001 - reported in the table; the next plant goes on
+                rows.append(CycleResult(**base, status="failed", error=f"{type(exc).__name__}: {exc}",
+                                        wall_seconds=time.perf_counter() - t0))
+                self.progress(f"    FAILED: {type(exc).__name__}: {exc}")
+                break
+            rows.append(row)
+            self.progress(
+                f"    {row.views} views, coverage {row.coverage:.2%}, movement {row.movement:.2f} m, "
+                f"{row.wall_seconds:.1f} s"
+            )
+        return rows
+
+
+def _path_order(plan: Any) -> list[str]:
+    ids = plan.view_ids
+    if plan.path is None:
+        return ids
+    chosen = set(ids)
+    ordered = [v for v in plan.path.order if v in chosen]
+    return ordered + [v for v in ids if v not in set(ordered)]
+
+
+def _quiet(message: str) -> None:
+    """The default progress sink: nothing (the CLI passes one that writes to stderr)."""
+
+
+def simulate_series(
+    client: Client,
+    series: PlantSeries,
+    options: SimulationOptions = SimulationOptions(),
+    *,
+    token: str | None = None,
+    progress: Progress | None = None,
+) -> list[CycleResult]:
+    """Every cycle of one series for every rotation of ``options`` (one plant each)."""
+    progress = progress or _quiet
+    token = token or secrets.token_hex(3)
+    view_space = options.build_view_space()
+    spec = ViewSpaceSpec.from_views(view_space)
+    similarity = series_frame(series)
+    rows: list[CycleResult] = []
+    for rotation in options.rotations:
+        plant = _Plant(
+            client, plant_id_for(options.plant_prefix, token, series.name, rotation), series,
+            float(rotation), similarity, options, view_space, spec, progress,
+        )
+        rows += plant.run()
+    return rows
+
+
+def simulate(
+    client: Client,
+    series_list: Sequence[PlantSeries],
+    options: SimulationOptions = SimulationOptions(),
+    *,
+    progress: Progress | None = None,
+) -> SimulationReport:
+    """The season of every series in ``series_list``; a failed plant does not stop the others."""
+    progress = progress or _quiet
+    token = secrets.token_hex(3)
+    t0 = time.perf_counter()
+    rows: list[CycleResult] = []
+    for series in series_list:
+        progress(f"plant series {series.name}: {len(series)} frames")
+        try:
+            rows += simulate_series(client, series, options, token=token, progress=progress)
+        except Exception as exc:  # noqa: BLE001 - e.g. an unreadable series: report, go on
+            rows.append(CycleResult(plant_id="-", series=series.name, rotation=0.0, cycle=0, frame="-",
+                                    kind="-", status="failed", error=f"{type(exc).__name__}: {exc}"))
+            progress(f"  FAILED: {type(exc).__name__}: {exc}")
+    server = "in-process" if client.is_local else str(client.base_url)
+    return SimulationReport(options, tuple(rows), time.perf_counter() - t0, server)
+
+
+# -- output -----------------------------------------------------------------------------------
+
+
+def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
+    """Mean views / coverage / movement / planner seconds of the ok cycles, per kind."""
+    out: dict[str, Any] = {}
+    for kind in ("first", "planned"):
+        ok = [r for r in rows if r.status == "ok" and r.kind == kind]
+        if not ok:
+            continue
+        out[kind] = {
+            "cycles": len(ok),
+            "views": float(np.mean([r.views for r in ok])),
+            "coverage": float(np.mean([r.coverage for r in ok])),
+            "movement": float(np.mean([r.movement for r in ok])),
+            "planner_seconds_p50": float(np.median([r.planner_seconds for r in ok])),
+        }
+    out["failed"] = sum(r.status != "ok" for r in rows)
+    return out
+
+
+_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "views", "coverage %", "movement m",
+            "planner s", "reg. Chamfer mm", "status")
+
+
+def _cells(r: CycleResult) -> list[str]:
+    def f(v: float, fmt: str) -> str:
+        return "-" if not math.isfinite(v) else format(v, fmt)
+
+    status = "ok" if r.status == "ok" else f"FAILED: {r.error}"
+    return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, str(r.views) if r.status == "ok" else "-",
+            f(r.coverage * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
+            f(r.registration_chamfer_mm, ".2f"), status]
+
+
+def format_table(rows: Sequence[CycleResult]) -> str:
+    """A fixed-width text table of the cycles (what the terminal shows)."""
+    cells = [list(_COLUMNS)] + [_cells(r) for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(_COLUMNS))]
+    lines = ["  ".join(c.rjust(w) if i in (1, 2, 5, 6, 7, 8, 9) else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
+             for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def to_markdown(report: SimulationReport) -> str:
+    """The cycles table and the per-kind means as markdown."""
+    lines = ["| " + " | ".join(_COLUMNS) + " |", "|" + "---|" * len(_COLUMNS)]
+    lines += ["| " + " | ".join(_cells(r)) + " |" for r in report.cycles]
+    summary = summarise(report.cycles)
+    lines += ["", "| cycles | n | mean views | mean coverage % | mean movement m | planner s p50 |", "|---|---|---|---|---|---|"]
+    for kind in ("first", "planned"):
+        if kind in summary:
+            s = summary[kind]
+            lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {s['coverage'] * 100:.2f} | "
+                         f"{s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
+    lines.append("")
+    lines.append(f"View space: {report.options.view_space}; server: {report.server}; "
+                 f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}.")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(report: SimulationReport, *, json_path: str | Path | None, markdown_path: str | Path | None) -> None:
+    import json
+
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(report.to_json(), indent=2) + "\n")
+    if markdown_path:
+        Path(markdown_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(markdown_path).write_text(to_markdown(report))
