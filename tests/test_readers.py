@@ -75,6 +75,8 @@ def test_real_shared_files_load(shared_plants):
     (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 5\nDATA binary\n" + b"\0" * 12,
      "pcd", "truncated"),
     (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA binary_compressed\n",
+     "pcd", "truncated"),
+    (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA lzma\n",
      "pcd", "not supported"),
     (b"1 2\n3 4\n", "xyz", "at least 3 columns"),
     (b"1 2 nan\n", "xyz", "NaN"),
@@ -128,3 +130,34 @@ def test_write_is_atomic_and_leaves_no_temp(tmp_path):
         write_cloud(path, np.full((2, 3), np.nan))
     np.testing.assert_allclose(read_cloud(path), POINTS)
     assert [p.name for p in tmp_path.iterdir()] == ["a.ply"]
+
+
+def _lzf_literals(raw: bytes) -> bytes:
+    """A valid LZF stream of literal runs only (enough to build test files)."""
+    out = bytearray()
+    for i in range(0, len(raw), 32):
+        chunk = raw[i:i + 32]
+        out += bytes([len(chunk) - 1]) + chunk
+    return bytes(out)
+
+
+def test_pcd_binary_compressed():
+    pts = POINTS[:20].astype("<f4")
+    raw = b"".join(np.ascontiguousarray(pts[:, k]).tobytes() for k in range(3))  # field after field
+    comp = _lzf_literals(raw)
+    header = (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 20\nHEIGHT 1\n"
+              b"POINTS 20\nDATA binary_compressed\n")
+    body = np.array([len(comp), len(raw)], dtype="<u4").tobytes() + comp
+    np.testing.assert_allclose(parse_cloud(header + body, "pcd"), pts, rtol=1e-7)
+    with pytest.raises(CloudFormatError, match="truncated"):
+        parse_cloud(header + body[:-5], "pcd")
+
+
+def test_lzf_back_references():
+    from tpvp.data.readers import lzf_decompress
+
+    # "abc" literal, then a back-reference of length 5 at distance 3 -> "abcabcab"
+    stream = bytes([2]) + b"abc" + bytes([(3 << 5) | 0, 2])
+    assert lzf_decompress(stream, 8) == b"abcabcab"
+    with pytest.raises(CloudFormatError, match="before the start"):
+        lzf_decompress(bytes([(1 << 5), 9]), 3)

@@ -280,8 +280,8 @@ def _parse_pcd(data: bytes) -> np.ndarray:
         columns += [name] if count == 1 else [f"{name}_{i}" for i in range(count)]
     if kind == "ascii":
         return _parse_ascii_table(body, npoints, len(columns), columns, "PCD")
-    if kind != "binary":
-        raise CloudFormatError(f"PCD DATA {kind!r} is not supported (use ascii or binary)")
+    if kind not in ("binary", "binary_compressed"):
+        raise CloudFormatError(f"PCD DATA {kind!r} is not supported (use ascii, binary or binary_compressed)")
     try:
         dtype = np.dtype([
             (name, "<" + _PCD_TYPES[(t.upper(), s)], (c,) if c > 1 else ())
@@ -290,12 +290,68 @@ def _parse_pcd(data: bytes) -> np.ndarray:
     except KeyError as exc:
         raise CloudFormatError(f"PCD field type {exc} is not supported") from None
     needed = dtype.itemsize * npoints
+    if kind == "binary_compressed":
+        return _pcd_compressed_xyz(body, dtype, npoints)
     if len(body) < needed:
         raise CloudFormatError(
             f"PCD data truncated: header declares {npoints} points ({needed} bytes), file holds {len(body)} bytes"
         )
     table = np.frombuffer(body, dtype=dtype, count=npoints)
     return np.column_stack([table["x"], table["y"], table["z"]]).astype(np.float64)
+
+
+def _pcd_compressed_xyz(body: bytes, dtype: np.dtype, npoints: int) -> np.ndarray:
+    """PCL's ``binary_compressed``: two uint32 sizes, then LZF of the fields stored one after another."""
+    if len(body) < 8:
+        raise CloudFormatError("PCD binary_compressed data truncated (no size words)")
+    compressed, raw = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
+    if raw != dtype.itemsize * npoints:
+        raise CloudFormatError(
+            f"PCD binary_compressed holds {raw} bytes uncompressed, header declares {dtype.itemsize * npoints}"
+        )
+    if len(body) < 8 + compressed:
+        raise CloudFormatError(f"PCD binary_compressed data truncated: {compressed} bytes declared, {len(body) - 8} present")
+    data = lzf_decompress(body[8: 8 + compressed], raw)
+    columns, offset = {}, 0
+    for name in dtype.names:
+        field = dtype.fields[name][0]
+        size = field.itemsize * npoints
+        columns[name] = np.frombuffer(data[offset: offset + size], dtype=field.base, count=npoints * max(1, field.itemsize // field.base.itemsize))
+        offset += size
+    return np.column_stack([columns["x"], columns["y"], columns["z"]]).astype(np.float64)
+
+
+def lzf_decompress(data: bytes, expected: int) -> bytes:
+    """Decompress LZF (the format of PCL's compressed PCD) to exactly ``expected`` bytes."""
+    out = bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        ctrl = data[i]
+        i += 1
+        if ctrl < 32:  # literal run of ctrl + 1 bytes
+            end = i + ctrl + 1
+            if end > n:
+                raise CloudFormatError("PCD compressed data is corrupt (literal run past the end)")
+            out += data[i:end]
+            i = end
+            continue
+        length = ctrl >> 5
+        if length == 7:
+            if i >= n:
+                raise CloudFormatError("PCD compressed data is corrupt (truncated back-reference)")
+            length += data[i]
+            i += 1
+        if i >= n:
+            raise CloudFormatError("PCD compressed data is corrupt (truncated back-reference)")
+        ref = len(out) - ((ctrl & 0x1F) << 8) - data[i] - 1
+        i += 1
+        if ref < 0:
+            raise CloudFormatError("PCD compressed data is corrupt (back-reference before the start)")
+        for k in range(length + 2):  # may overlap itself, so byte by byte
+            out.append(out[ref + k])
+    if len(out) != expected:
+        raise CloudFormatError(f"PCD compressed data decompresses to {len(out)} bytes, {expected} expected")
+    return bytes(out)
 
 
 # --- XYZ / NPY / phenotrack3d -----------------------------------------------------------------
