@@ -1,0 +1,81 @@
+"""Point clouds in and out of HTTP: Content-Type negotiation, limits and plausibility checks."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+
+import numpy as np
+from fastapi import Response
+
+from tpvp.data.readers import encode_cloud, parse_cloud, validate_points
+
+from ..core.config import Settings
+from ..errors import APIError
+from ..models import CloudCreate
+
+#: Content-Type -> reader format of binary cloud bodies.
+CONTENT_TYPES = {
+    "application/x-npy": "npy",
+    "application/x-ply": "ply",
+    "application/x-pcd": "pcd",
+}
+#: Download format -> Content-Type.
+MEDIA_TYPES = {"npy": "application/x-npy", "ply": "application/x-ply", "pcd": "application/x-pcd",
+               "json": "application/json"}
+
+#: The ``requestBody`` of routes that take a cloud as a binary body (OpenAPI).
+BINARY_CLOUD_CONTENT = {ct: {"schema": {"type": "string", "format": "binary"}} for ct in CONTENT_TYPES}
+
+
+def media_type(request_content_type: str | None) -> str:
+    return (request_content_type or "").split(";", 1)[0].strip().lower()
+
+
+def parse_binary(data: bytes, content_type: str, settings: Settings, *, name: str) -> np.ndarray:
+    """Points of a binary cloud body; 415 for an unknown Content-Type."""
+    fmt = CONTENT_TYPES.get(content_type)
+    if fmt is None:
+        known = ", ".join([*CONTENT_TYPES, "application/json"])
+        raise APIError(415, "unsupported_media_type", f"Content-Type {content_type or '(none)'!r} is not a cloud format; use {known}")
+    if not data:
+        raise APIError(422, "invalid_cloud", f"{name}: empty body")
+    return check_points(parse_cloud(data, fmt), settings, name=name)
+
+
+def parse_inline(cloud: CloudCreate, settings: Settings, *, name: str) -> np.ndarray:
+    """Points of a :class:`CloudCreate` (JSON points or base64 data)."""
+    if cloud.points is not None:
+        if len(cloud.points) > settings.max_json_points:
+            raise APIError(422, "too_many_points", f"{name}: {len(cloud.points)} JSON points exceed the limit of "
+                           f"{settings.max_json_points}; send a binary body (application/x-npy)")
+        return check_points(np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3), settings, name=name)
+    try:
+        raw = base64.b64decode(cloud.data or "", validate=True)
+    except (binascii.Error, ValueError):
+        raise APIError(422, "invalid_cloud", f"{name}.data is not valid base64") from None
+    return check_points(parse_cloud(raw, cloud.format or ""), settings, name=name)
+
+
+def check_points(points: np.ndarray, settings: Settings, *, name: str) -> np.ndarray:
+    """Finite (N, 3) float64 within the point limit and a plausible metric extent."""
+    points = validate_points(points, name)
+    if len(points) > settings.max_points:
+        raise APIError(422, "too_many_points", f"{name}: {len(points)} points exceed the limit of {settings.max_points}")
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    if extent > settings.max_extent_m:
+        hint = (" - it looks like millimetres sent as metres: divide the coordinates by 1000"
+                if extent / 1000.0 <= settings.max_extent_m else "")
+        raise APIError(422, "implausible_extent", f"{name}: bounding-box diagonal {extent:.3g} m exceeds "
+                       f"{settings.max_extent_m:g} m{hint}", details={"extent_m": extent})
+    return points
+
+
+def cloud_response(points: np.ndarray, fmt: str, *, binary: bool = True, headers: dict[str, str] | None = None) -> Response:
+    """A download of ``points`` in ``fmt`` (npy, ply, pcd or json)."""
+    if fmt == "json":
+        from fastapi.responses import JSONResponse
+        return JSONResponse({"points": points.tolist(), "count": int(len(points))}, headers=headers)
+    if fmt not in ("npy", "ply", "pcd"):
+        raise APIError(422, "invalid_format", f"format must be npy, ply, pcd or json, got {fmt!r}")
+    return Response(encode_cloud(points, fmt, binary=binary), media_type=MEDIA_TYPES[fmt], headers=headers)

@@ -1,0 +1,63 @@
+"""Dependency aliases of the routes (``Annotated[...]``, as in the FastAPI template)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Header, Path, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
+
+from ..compute import ComputePool
+from ..core.config import Settings
+from ..errors import APIError
+from ..metrics import Metrics
+from ..models import PLANT_ID_PATTERN
+from ..storage import Store
+
+#: Tenant of every request when authentication is off (``tpvp serve --no-auth``).
+NO_AUTH_TENANT = "local"
+
+_bearer = HTTPBearer(auto_error=False, description="An API key from `tpvp keys create`.")
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_store(request: Request) -> Store:
+    return request.app.state.store
+
+
+def get_pool(request: Request) -> ComputePool:
+    return request.app.state.pool
+
+
+def get_metrics(request: Request) -> Metrics:
+    return request.app.state.metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[Store, Depends(get_store)]
+PoolDep = Annotated[ComputePool, Depends(get_pool)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+
+
+async def get_tenant(request: Request, settings: SettingsDep, store: StoreDep,
+                     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
+    """The tenant of the request's API key; 401 ``unauthorized`` without a valid one."""
+    if not settings.auth:
+        return NO_AUTH_TENANT
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if credentials is None or credentials.scheme.lower() != "bearer" or not credentials.credentials:
+        raise APIError(401, "unauthorized", "missing API key: send Authorization: Bearer <key>", headers=challenge)
+    tenant = await run_in_threadpool(store.tenant_of, credentials.credentials)
+    if tenant is None:
+        raise APIError(401, "unauthorized", "invalid or revoked API key", headers=challenge)
+    return tenant
+
+
+TenantDep = Annotated[str, Depends(get_tenant)]
+PlantIdPath = Annotated[str, Path(pattern=PLANT_ID_PATTERN, max_length=64, description="Plant id inside the tenant.")]
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=128, pattern=r"^[A-Za-z0-9._:-]{1,128}$",
+                                              description="Retries with the same key replay the stored result.")]

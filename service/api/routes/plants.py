@@ -1,0 +1,113 @@
+"""Plants and their prior models: an append-only history of versions per plant."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Header, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
+
+from ...errors import responses
+from ...models import PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
+from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, check_points, cloud_response, media_type, parse_binary
+from ..deps import PlantIdPath, SettingsDep, StoreDep, TenantDep
+from ..public import json_schema_of, parse_json, plant_public, version_public
+
+router = APIRouter(prefix="/plants", tags=["plants"])
+
+Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
+Offset = Annotated[int, Query(ge=0, description="Items to skip.")]
+Label = Annotated[str | None, Query(max_length=128, description="Client label of a binary upload (cycle, date).")]
+IfMatch = Annotated[str | None, Header(alias="If-Match", max_length=256, description="ETag of the version being replaced.")]
+IfNoneMatch = Annotated[str | None, Header(alias="If-None-Match", max_length=256,
+                                           description="`*` to create only (412 when the plant exists).")]
+
+
+@router.get("", responses=responses())
+def list_plants(tenant: TenantDep, store: StoreDep, limit: Limit = 50, offset: Offset = 0) -> PlantsPublic:
+    """The tenant's plants, ordered by id."""
+    plants, count = store.list_plants(tenant, limit=limit, offset=offset)
+    return PlantsPublic(data=[plant_public(p) for p in plants], count=count)
+
+
+@router.get("/{plant_id}", responses=responses(404))
+def get_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, response: Response) -> PlantPublic:
+    """A plant with its latest prior version; ``ETag`` names that version."""
+    plant = store.get_plant(tenant, plant_id)
+    response.headers["ETag"] = plant.prior.etag
+    return plant_public(plant)
+
+
+@router.delete("/{plant_id}", status_code=204, responses=responses(404, 412))
+def delete_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, if_match: IfMatch = None) -> Response:
+    """Delete a plant, its prior history, registrations and plans (``If-Match`` optional)."""
+    store.delete_plant(tenant, plant_id, if_match=if_match)
+    return Response(status_code=204)
+
+
+@router.put(
+    "/{plant_id}/prior", status_code=201, responses={200: {"model": PriorVersionPublic, "description": "Replaced"},
+                                                      **responses(412, 413, 415, 428)},
+    openapi_extra={"requestBody": {"required": True, "content": {
+        "application/json": {"schema": json_schema_of(PriorCreate)}, **BINARY_CLOUD_CONTENT}}})
+async def put_prior(plant_id: PlantIdPath, request: Request, response: Response, tenant: TenantDep,
+                    store: StoreDep, settings: SettingsDep, label: Label = None, if_match: IfMatch = None,
+                    if_none_match: IfNoneMatch = None) -> PriorVersionPublic:
+    """Create the plant (201) or append a new prior version (200, needs ``If-Match``).
+
+    The body is ``.npy``, PLY or PCD (ascii or binary) by Content-Type, or JSON ``PriorCreate``.
+    """
+    raw = await request.body()
+    ctype = media_type(request.headers.get("content-type"))
+    if ctype == "application/json":
+        body = parse_json(PriorCreate, raw)
+        points = check_points(body.points, settings, name="points")
+        label = body.label if body.label is not None else label
+    else:
+        points = parse_binary(raw, ctype, settings, name="prior")
+    version, created = await run_in_threadpool(store.put_prior, tenant, plant_id, points, label=label,
+                                               if_match=if_match, if_none_match=if_none_match)
+    response.status_code = 201 if created else 200
+    response.headers["ETag"] = version.etag
+    if created:
+        response.headers["Location"] = f"/v1/plants/{plant_id}"
+    return version_public(version)
+
+
+@router.get("/{plant_id}/prior", responses={304: {"description": "Not modified (If-None-Match)"}, **responses(404)})
+def get_prior(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, response: Response,
+              if_none_match: IfNoneMatch = None) -> PriorVersionPublic:
+    """Metadata of the latest prior version; ``ETag`` names it."""
+    version = store.get_version(tenant, plant_id)
+    if if_none_match is not None and version.etag in [t.strip() for t in if_none_match.split(",")]:
+        return Response(status_code=304, headers={"ETag": version.etag})  # type: ignore[return-value]
+    response.headers["ETag"] = version.etag
+    return version_public(version)
+
+
+@router.get("/{plant_id}/prior/versions", responses=responses(404))
+def list_versions(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, limit: Limit = 50,
+                  offset: Offset = 0) -> PriorVersionsPublic:
+    """The plant's prior versions, oldest first."""
+    versions, count = store.list_versions(tenant, plant_id, limit=limit, offset=offset)
+    return PriorVersionsPublic(data=[version_public(v) for v in versions], count=count)
+
+
+@router.get("/{plant_id}/prior/versions/{version}", responses=responses(404))
+def get_version(plant_id: PlantIdPath, version: int, tenant: TenantDep, store: StoreDep,
+                response: Response) -> PriorVersionPublic:
+    """Metadata of one prior version."""
+    record = store.get_version(tenant, plant_id, version)
+    response.headers["ETag"] = record.etag
+    return version_public(record)
+
+
+@router.get("/{plant_id}/prior/versions/{version}/cloud", response_model=PointsPublic, responses={
+    200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values() if t != "application/json"},
+          "description": "The cloud in the chosen format"}, **responses(404)})
+def download_version(plant_id: PlantIdPath, version: int, tenant: TenantDep, store: StoreDep,
+                     format: Literal["npy", "ply", "pcd", "json"] = "npy",
+                     binary: Annotated[bool, Query(description="Binary PLY/PCD (false: ascii).")] = True) -> Response:
+    """One prior version's points in ``format`` (float64 metres for npy)."""
+    record, points = store.load_prior(tenant, plant_id, version)
+    return cloud_response(points, format, binary=binary, headers={"ETag": record.etag})

@@ -1,0 +1,146 @@
+"""Sub-commands of ``tpvp`` from the service layer: serve, keys, openapi, service-bench.
+
+Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .core.config import Settings, is_loopback
+
+DEFAULT_OPENAPI = Path("openapi/openapi.json")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``serve``, ``keys``, ``openapi`` and ``service-bench`` to the ``tpvp`` parser."""
+    serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
+                                  description="Run the HTTP planning service. Settings come from TPVP_* variables; "
+                                              "these options override them.")
+    serve.add_argument("--host", default=None, help="bind address (TPVP_HOST, default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=None, help="TCP port (TPVP_PORT, default 8000)")
+    serve.add_argument("--workers", type=int, default=None, help="uvicorn worker processes (TPVP_WORKERS, default 1)")
+    serve.add_argument("--no-auth", action="store_true",
+                       help="serve /v1 without API keys (local experiments; refused on a non-loopback host)")
+    serve.add_argument("--log-level", default="info", help="uvicorn log level")
+    serve.set_defaults(func=_serve)
+
+    keys = subparsers.add_parser("keys", help="manage API keys (tenant-bound; only hashes are stored)")
+    ksub = keys.add_subparsers(dest="keys_command", metavar="ACTION")
+    ksub.required = True
+    create = ksub.add_parser("create", help="create a key for a tenant and print it once")
+    create.add_argument("--tenant", required=True, help="tenant (greenhouse) the key belongs to")
+    create.add_argument("--name", default=None, help="a note on who uses the key")
+    create.set_defaults(func=_keys_create)
+    lst = ksub.add_parser("list", help="list keys (ids, tenants, prefixes; never the secrets)")
+    lst.add_argument("--tenant", default=None, help="only this tenant's keys")
+    lst.add_argument("--json", action="store_true", help="print JSON")
+    lst.set_defaults(func=_keys_list)
+    revoke = ksub.add_parser("revoke", help="revoke a key by id")
+    revoke.add_argument("key_id", help="id from `tpvp keys list`")
+    revoke.set_defaults(func=_keys_revoke)
+
+    openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
+    openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")
+    openapi.set_defaults(func=_openapi)
+
+    from .bench import add_arguments
+    bench = subparsers.add_parser("service-bench", help="benchmark the service: HTTP overhead, throughput, /healthz under load")
+    add_arguments(bench)
+    bench.set_defaults(func=_bench)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    # The workers read Settings from the environment: the options become TPVP_* variables.
+    for option, var in (("host", "TPVP_HOST"), ("port", "TPVP_PORT"), ("workers", "TPVP_WORKERS")):
+        value = getattr(args, option)
+        if value is not None:
+            os.environ[var] = str(value)
+    if args.no_auth:
+        os.environ["TPVP_AUTH"] = "false"
+    settings = Settings()
+    if not settings.auth and not is_loopback(settings.host):
+        print(f"tpvp serve: error: refusing to serve without authentication on non-loopback host {settings.host!r}",
+              file=sys.stderr)
+        return 2
+    if not settings.auth:
+        print("tpvp serve: WARNING: authentication is off (--no-auth); loopback only", file=sys.stderr)
+    uvicorn.run("service.main:create_app", factory=True, host=settings.host, port=settings.port,
+                workers=settings.workers, log_level=args.log_level)
+    return 0
+
+
+def _store():
+    from .storage import Store
+
+    store = Store(Settings().resolved_database_url())
+    store.migrate()
+    return store
+
+
+def _keys_create(args: argparse.Namespace) -> int:
+    from .models import PLANT_ID_PATTERN
+    import re
+
+    if not re.match(PLANT_ID_PATTERN, args.tenant):
+        raise ValueError(f"tenant must match {PLANT_ID_PATTERN}, got {args.tenant!r}")
+    record, secret = _store().create_key(args.tenant, args.name)
+    print(f"id:     {record.id}\ntenant: {record.tenant}\nkey:    {secret}")
+    print("Store the key now: only its hash is kept.", file=sys.stderr)
+    return 0
+
+
+def _keys_list(args: argparse.Namespace) -> int:
+    keys = _store().list_keys(args.tenant)
+    if args.json:
+        print(json.dumps([{"id": k.id, "tenant": k.tenant, "name": k.name, "prefix": k.prefix,
+                           "created_at": k.created_at.isoformat(),
+                           "revoked_at": k.revoked_at.isoformat() if k.revoked_at else None} for k in keys], indent=2))
+        return 0
+    print(f"{'id':<18} {'tenant':<20} {'prefix':<14} {'created':<20} {'status':<8} name")
+    for k in keys:
+        status = "revoked" if k.revoked_at else "active"
+        print(f"{k.id:<18} {k.tenant:<20} {k.prefix:<14} {k.created_at:%Y-%m-%d %H:%M:%S}  {status:<8} {k.name or ''}")
+    return 0
+
+
+def _keys_revoke(args: argparse.Namespace) -> int:
+    if not _store().revoke_key(args.key_id):
+        print(f"tpvp keys revoke: no active key {args.key_id!r}", file=sys.stderr)
+        return 1
+    print(f"revoked {args.key_id}")
+    return 0
+
+
+def openapi_document() -> dict:
+    """The app's OpenAPI document (built without starting the store or the workers)."""
+    from .main import create_app
+
+    return create_app(Settings()).openapi()
+
+
+def render_openapi() -> str:
+    return json.dumps(openapi_document(), indent=2, sort_keys=False) + "\n"
+
+
+def _openapi(args: argparse.Namespace) -> int:
+    text = render_openapi()
+    if str(args.output) == "-":
+        sys.stdout.write(text)
+        return 0
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(text)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import run
+
+    return run(args)

@@ -1,0 +1,59 @@
+"""The service's one settings object, read from ``TPVP_*`` environment variables.
+
+Defaults are the safe ones: bind to loopback, authentication on, an embedded SQLite store under
+``TPVP_DATA_DIR``. Every variable is listed in docs/service.md.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Service settings; each field is the environment variable ``TPVP_<NAME>``."""
+
+    model_config = SettingsConfigDict(env_prefix="TPVP_", extra="ignore")
+
+    host: str = Field(default="127.0.0.1", description="Bind address of `tpvp serve`.")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port of `tpvp serve`.")
+    workers: int = Field(default=1, ge=1, le=64, description="uvicorn worker processes (each has its own compute pool).")
+    auth: bool = Field(default=True, description="Require an API key on /v1 (false only on a loopback host).")
+    data_dir: Path = Field(default=Path("./tpvp-data"), description="Directory of the embedded SQLite store.")
+    database_url: str | None = Field(default=None, description="SQLAlchemy URL; `postgresql+psycopg://...` selects PostgreSQL. Default: SQLite in data_dir.")
+    compute_workers: int = Field(default=1, ge=1, le=64, description="Planning processes per server process (spawn pool).")
+    queue_size: int = Field(default=4, ge=0, le=1024, description="Requests that may wait for a planning process; beyond it 503.")
+    request_timeout_s: float = Field(default=120.0, gt=0, le=3600, description="Time limit of one register/plan/nbv/path computation (504 after it).")
+    retry_after_s: int = Field(default=5, ge=1, le=3600, description="`Retry-After` seconds sent with 503 when the queue is full.")
+    max_body_bytes: int = Field(default=64 * 1024 * 1024, ge=1024, description="Request body limit (413 above it).")
+    max_points: int = Field(default=500_000, ge=10, description="Maximum points of one uploaded cloud.")
+    max_json_points: int = Field(default=100_000, ge=10, description="Maximum points of a cloud sent as JSON.")
+    max_views: int = Field(default=512, ge=1, le=2048, description="Maximum views of a view space or path request.")
+    max_extent_m: float = Field(default=5.0, gt=0, description="Largest accepted bounding-box diagonal in metres (bigger looks like millimetres).")
+    warm_workers: bool = Field(default=True, description="Import the library in every planning process at start-up.")
+    idempotency_ttl_s: int = Field(default=24 * 3600, ge=60, description="How long a stored Idempotency-Key result is replayed.")
+
+    def resolved_database_url(self) -> str:
+        """The SQLAlchemy URL of the store (SQLite file under ``data_dir`` by default)."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(Path(self.data_dir) / 'tpvp.sqlite3').resolve()}"
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` only accepts connections from this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

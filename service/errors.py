@@ -1,0 +1,127 @@
+"""Errors of the service: one exception type, and the ONE place library errors map to HTTP.
+
+Every error body is :class:`service.models.ErrorPublic` (``code``, ``message``, ``details``).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from tpvp.errors import CloudFormatError, PlanningError, RegistrationError, SolverError, TPVPError
+
+from .models import ErrorPublic
+from .storage import NotFound, PreconditionFailed, PreconditionRequired, StoreError
+
+log = logging.getLogger("tpvp.service")
+
+
+class APIError(Exception):
+    """An HTTP error with a machine-readable code."""
+
+    def __init__(self, status: int, code: str, message: str, *, details: Any = None,
+                 headers: dict[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.code = code
+        self.message = message
+        self.details = details
+        self.headers = headers
+
+
+def not_found(what: str, ident: str) -> APIError:
+    return APIError(404, f"{what}_not_found", f"{what.replace('_', ' ')} {ident!r} not found")
+
+
+# (exception type, status, code), most specific first: the one mapping of library and store
+# failures to HTTP.
+_LIBRARY_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
+    (PreconditionFailed, 412, "precondition_failed"),
+    (PreconditionRequired, 428, "precondition_required"),
+    (StoreError, 500, "store_error"),
+    (CloudFormatError, 422, "invalid_cloud"),
+    (RegistrationError, 422, "registration_failed"),
+    (SolverError, 503, "solver_failed"),
+    (PlanningError, 422, "planning_failed"),
+    (TPVPError, 422, "tpvp_error"),
+    (ValueError, 422, "invalid_input"),
+)
+
+
+def from_library(exc: BaseException) -> APIError | None:
+    """The :class:`APIError` of a library exception, or None when it is not one of ours."""
+    if isinstance(exc, NotFound):
+        return APIError(404, f"{exc.what}_not_found", str(exc))
+    for kind, status, code in _LIBRARY_ERRORS:
+        if isinstance(exc, kind):
+            headers = {"Retry-After": "5"} if status == 503 else None
+            return APIError(status, code, str(exc) or kind.__name__, headers=headers)
+    return None
+
+
+_HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
+               405: "method_not_allowed", 406: "not_acceptable", 413: "body_too_large",
+               415: "unsupported_media_type", 422: "invalid_input", 429: "too_many_requests"}
+
+_DESCRIPTIONS = {400: "Bad request", 401: "Missing or invalid API key", 404: "Not found (also another tenant's plant)",
+                 409: "Conflict", 412: "Precondition failed (stale If-Match, or exists with If-None-Match: *)",
+                 413: "Request body too large", 415: "Unsupported Content-Type",
+                 422: "Invalid input (validation, bad cloud, units, idempotency key reuse, planning failure)",
+                 428: "Precondition required (If-Match needed to replace)",
+                 503: "Busy: planning queue full (Retry-After) or not ready", 504: "Computation time limit exceeded"}
+
+
+def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` declaring the given error statuses (401 and 422 always)."""
+    wanted = sorted({401, 422, *statuses})
+    return {s: {"model": ErrorPublic, "description": _DESCRIPTIONS.get(s, "Error")} for s in wanted}
+
+
+def _body(code: str, message: str, details: Any = None) -> dict[str, Any]:
+    return jsonable_encoder(ErrorPublic(code=code, message=message, details=details))
+
+
+def error_response(err: APIError) -> JSONResponse:
+    return JSONResponse(_body(err.code, err.message, err.details), status_code=err.status, headers=err.headers)
+
+
+def install(app: FastAPI) -> None:
+    """Register the exception handlers on ``app``."""
+
+    @app.exception_handler(APIError)
+    async def _api(request: Request, exc: APIError) -> JSONResponse:
+        return error_response(exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+                  for e in exc.errors()]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        where = ".".join(str(p) for p in first["loc"])
+        return JSONResponse(_body("validation_error", f"{where}: {first['msg']}", errors), status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
+        return JSONResponse(_body(code, str(exc.detail)), status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    async def _mapped(request: Request, exc: Exception) -> JSONResponse:
+        mapped = from_library(exc)
+        if mapped is None or mapped.status >= 500 and mapped.status != 503:
+            log.error("error on %s %s: %r", request.method, request.url.path, exc)
+        return error_response(mapped or APIError(500, "internal_error", "internal server error"))
+
+    for kind in (StoreError, TPVPError, ValueError):
+        app.add_exception_handler(kind, _mapped)
+
+    @app.exception_handler(Exception)
+    async def _other(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse(_body("internal_error", "internal server error"), status_code=500)

@@ -1,0 +1,86 @@
+"""Builds the FastAPI app of the planning service.
+
+``create_app(settings)`` wires the store, the compute pool and the metrics into one app; uvicorn
+runs it as a factory (``service.main:create_app``), so every worker reads its ``Settings`` from
+the ``TPVP_*`` environment.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import asynccontextmanager
+from typing import AsyncIterator
+
+from fastapi import APIRouter, FastAPI, Request
+from fastapi.routing import APIRoute
+
+import tpvp
+
+from . import errors
+from .api.routes import health, path, plans, plants, registrations
+from .compute import ComputePool
+from .core.config import Settings, get_settings
+from .metrics import Metrics
+from .storage import Store
+
+log = logging.getLogger("tpvp.service")
+
+API_PREFIX = "/v1"
+
+
+def _operation_id(route: APIRoute) -> str:
+    return f"{route.tags[0]}-{route.name}" if route.tags else route.name
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The service app; ``settings`` default to the ``TPVP_*`` environment."""
+    settings = settings or get_settings()
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = Store(settings.resolved_database_url())
+        store.migrate()
+        pool = ComputePool(settings.compute_workers, settings.queue_size, retry_after_s=settings.retry_after_s,
+                           warm=settings.warm_workers, on_depth=metrics.queue_depth.set)
+        pool.start()
+        app.state.store, app.state.pool = store, pool
+        try:
+            yield
+        finally:
+            pool.shutdown()
+            store.close()
+
+    app = FastAPI(
+        title="TPVP planning service",
+        version=tpvp.__version__,
+        description="Stores each plant's prior model and plans each scanning cycle: registration of the "
+                    "prior onto the observation, set-cover view selection and a global path. Lengths in metres, "
+                    "quaternions x, y, z, w.",
+        lifespan=lifespan,
+        max_body_size=settings.max_body_bytes,
+        generate_unique_id_function=_operation_id,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    errors.install(app)
+
+    @app.middleware("http")
+    async def observe(request: Request, call_next):  # noqa: ANN001, ANN202 - Starlette middleware
+        start = time.perf_counter()
+        response = await call_next(request)
+        route = request.scope.get("route")
+        template = getattr(route, "path", None) or "unmatched"
+        metrics.request_seconds.labels(request.method, template, str(response.status_code)).observe(
+            time.perf_counter() - start)
+        if response.status_code == 503 and response.headers.get("retry-after"):
+            metrics.rejected.inc()
+        return response
+
+    v1 = APIRouter(prefix=API_PREFIX)
+    for module in (plants, registrations, plans, path):
+        v1.include_router(module.router)
+    app.include_router(v1)
+    app.include_router(health.router)
+    return app

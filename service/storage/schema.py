@@ -1,0 +1,97 @@
+"""The versioned relational schema of the store (SQLAlchemy Core tables).
+
+``SCHEMA_VERSION`` counts schema changes; :data:`MIGRATIONS` holds, for each version above 1, the
+statements that bring a store from the previous version. The store applies them at start-up.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import (BigInteger, Boolean, Column, DateTime, Float, Integer, LargeBinary, MetaData,
+                        String, Table, Text, ForeignKeyConstraint, Index)
+
+SCHEMA_VERSION = 1
+
+metadata = MetaData()
+
+schema_version = Table(
+    "tpvp_schema", metadata,
+    Column("version", Integer, primary_key=True),
+    Column("applied_at", DateTime(timezone=True), nullable=False),
+)
+
+api_keys = Table(
+    "api_keys", metadata,
+    Column("id", String(32), primary_key=True),
+    Column("tenant", String(64), nullable=False),
+    Column("name", String(128), nullable=True),
+    Column("prefix", String(16), nullable=False),
+    Column("key_hash", String(64), nullable=False, unique=True),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("revoked_at", DateTime(timezone=True), nullable=True),
+)
+
+plants = Table(
+    "plants", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("plant_id", String(64), primary_key=True),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("updated_at", DateTime(timezone=True), nullable=False),
+    Column("latest_version", Integer, nullable=False),
+    Column("latest_registration_id", String(40), nullable=True),
+    Column("latest_plan_id", String(40), nullable=True),
+)
+
+prior_versions = Table(
+    "prior_versions", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("plant_id", String(64), primary_key=True),
+    Column("version", Integer, primary_key=True),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("label", String(128), nullable=True),
+    Column("point_count", BigInteger, nullable=False),
+    Column("min_x", Float, nullable=False), Column("min_y", Float, nullable=False), Column("min_z", Float, nullable=False),
+    Column("max_x", Float, nullable=False), Column("max_y", Float, nullable=False), Column("max_z", Float, nullable=False),
+    Column("sha256", String(64), nullable=False),
+    Column("cloud", LargeBinary, nullable=False),  # zlib-compressed .npy of float64 (N, 3)
+    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+)
+
+registrations = Table(
+    "registrations", metadata,
+    Column("id", String(40), primary_key=True),
+    Column("tenant", String(64), nullable=False),
+    Column("plant_id", String(64), nullable=False),
+    Column("prior_version", Integer, nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("result", Text, nullable=False),  # JSON of the public fields
+    Column("observation", LargeBinary, nullable=False),
+    Column("warped", LargeBinary, nullable=False),
+    Column("approximation", LargeBinary, nullable=False),
+    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+    Index("ix_registrations_plant", "tenant", "plant_id", "created_at"),
+)
+
+plans = Table(
+    "plans", metadata,
+    Column("id", String(40), primary_key=True),
+    Column("tenant", String(64), nullable=False),
+    Column("plant_id", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("result", Text, nullable=False),  # JSON of PlanPublic
+    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+    Index("ix_plans_plant", "tenant", "plant_id", "created_at"),
+)
+
+idempotency = Table(
+    "idempotency", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("scope", String(160), primary_key=True),
+    Column("key", String(128), primary_key=True),
+    Column("body_hash", String(64), nullable=False),
+    Column("status", Integer, nullable=False),
+    Column("response", Text, nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+)
+
+# version -> DDL statements that migrate a store from version - 1 (none yet).
+MIGRATIONS: dict[int, tuple[str, ...]] = {}
