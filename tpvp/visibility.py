@@ -105,8 +105,8 @@ def surface_voxels(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, n
     pts = validate_points(points, "points")
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size!r}")
-    keys = np.unique(np.floor(pts / voxel_size).astype(np.int64), axis=0)
-    codes = _encode(keys)  # ascending, since keys are sorted lexicographically and offset
+    codes = np.unique(_encode(np.floor(pts / voxel_size).astype(np.int64)))  # ascending
+    keys = _decode(codes)  # lexicographic order, since the code preserves it
     neighbour_codes = _encode((keys[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 3))
     pos = np.searchsorted(codes, neighbour_codes)
     found = (pos < len(codes)) & (codes[np.minimum(pos, len(codes) - 1)] == neighbour_codes)
@@ -197,3 +197,10 @@ def _encode(keys: np.ndarray) -> np.ndarray:
     if np.any(off < 0) or np.any(off >= (1 << _KEY_BITS)):
         raise ValueError("points span more than 2**20 voxels per axis; use a larger voxel_size")
     return (off[:, 0] << (2 * _KEY_BITS)) | (off[:, 1] << _KEY_BITS) | off[:, 2]
+
+
+def _decode(codes: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_encode`: (K,) int64 codes -> (K, 3) integer keys."""
+    mask = (1 << _KEY_BITS) - 1
+    off = np.column_stack([codes >> (2 * _KEY_BITS), (codes >> _KEY_BITS) & mask, codes & mask])
+    return off - (1 << (_KEY_BITS - 1))
