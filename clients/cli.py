@@ -1,0 +1,176 @@
+"""Sub-commands of ``tpvp`` from the clients layer: ``simulate`` and ``demo``.
+
+Loaded by ``tpvp.cli`` through the entry point ``clients = "clients.cli:register"``.
+
+- ``tpvp simulate``: play the periodic cycles of plant series against a running service
+  (``--server``) or in-process (``--in-process``), print the per-cycle table, write JSON/markdown.
+- ``tpvp demo``: start a real service on a free loopback port with SQLite in a temporary
+  directory, simulate the bundled tomato season over HTTP, print the table, stop the service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``simulate`` and ``demo`` to the ``tpvp`` parser."""
+    sim = subparsers.add_parser(
+        "simulate", help="simulate periodic scans of plant series against a TPVP service",
+        description="For each plant series, run every cycle against the service: the first by next-best "
+        "views, later ones by initial view + NBV + register + plan + path; the fused scans become the next "
+        "prior. Prints a per-cycle table (views, coverage, movement, planner time, registration Chamfer).",
+    )
+    target = sim.add_mutually_exclusive_group()
+    target.add_argument("--server", default=None, metavar="URL",
+                        help="service base URL (default $TPVP_BASE_URL, else http://127.0.0.1:8000)")
+    target.add_argument("--in-process", action="store_true",
+                        help="no server: run the library in this process behind the same SDK facade")
+    sim.add_argument("--api-key", default=None, help="API key (default $TPVP_API_KEY)")
+    _add_scan_options(sim, default_series="all bundled series")
+    sim.set_defaults(func=_simulate)
+
+    demo = subparsers.add_parser(
+        "demo", help="start a local service and simulate a season of the bundled tomato over HTTP",
+        description="Start `tpvp serve` on a free loopback port with SQLite in a temporary directory, run the "
+        "simulated scanner over HTTP for every cycle of the bundled tomato series, print the table and stop the "
+        "service.",
+    )
+    demo.add_argument("--keep-data", metavar="DIR", type=Path, default=None,
+                      help="use (and keep) this data directory instead of a temporary one")
+    _add_scan_options(demo, default_series="the bundled tomato series")
+    demo.set_defaults(func=_demo)
+
+
+def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -> None:
+    parser.add_argument("--dataset", action="append", type=Path, default=None, metavar="DIR",
+                        help=f"plant series directory (cloud files of one plant, one frame, ordered by name), or a "
+                        f"directory of such directories; repeatable (default: {default_series})")
+    parser.add_argument("--view-space", choices=("hemisphere", "sphere"), default="hemisphere",
+                        help="hemisphere (with the occluding table) or sphere (default hemisphere)")
+    parser.add_argument("--views", type=int, default=None, help="views of the view space (paper: 32 / 63)")
+    parser.add_argument("--radius", type=float, default=PAPER_VIEW_RADIUS, help="view-sphere radius, metres (0.4)")
+    parser.add_argument("--rotations", default="0", metavar="DEG[,DEG...]",
+                        help="plant rotations about z, degrees; each is a separate plant (default 0; paper 0,45)")
+    parser.add_argument("--initial-view", default="near_horizontal",
+                        help=f"{' / '.join(PAPER_INITIAL_VIEWS)} or a view id (default near_horizontal)")
+    parser.add_argument("--noise", type=float, default=0.0, metavar="METRES", help="depth noise std of the camera")
+    parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")
+    parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropout")
+    parser.add_argument("--cycles", type=int, default=None, help="only the first N frames of each series")
+    parser.add_argument("--first-cycle-views", type=int, default=None,
+                        help="view budget of the first (no prior) cycle (default: the planner's first_cycle.max_views)")
+    parser.add_argument("--gain-stop", type=float, default=None,
+                        help="stop the first cycle below this fraction of the first NBV gain "
+                        "(default: the planner's first_cycle.gain_threshold)")
+    parser.add_argument("--path-metric", choices=("sphere", "euclidean"), default="sphere",
+                        help="metric the service orders planned views by (default sphere, the paper's)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
+    parser.add_argument("--markdown", type=Path, default=None, metavar="FILE", help="write the table as markdown")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def _options(args: argparse.Namespace):
+    from clients.simulate import SimulationOptions
+    from tpvp.planner import FirstCycleConfig
+
+    try:
+        rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
+    except ValueError:
+        raise ValueError(f"--rotations must be comma-separated degrees, got {args.rotations!r}") from None
+    first = FirstCycleConfig()
+    return SimulationOptions(
+        view_space=args.view_space, n_views=args.views, radius=args.radius, rotations=rotations or (0.0,),
+        initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
+        first_cycle_views=args.first_cycle_views or first.max_views,
+        gain_stop=first.gain_threshold if args.gain_stop is None else args.gain_stop,
+        max_cycles=args.cycles, path_metric=args.path_metric,
+    )
+
+
+def _series(dirs: list[Path] | None, *, default: str | None = None):
+    from tpvp.data.readers import _SUFFIX_FORMAT
+    from tpvp.data.series import bundled_series, load_series
+
+    if not dirs:
+        series = bundled_series()
+        return [s for s in series if s.name == default] if default else series
+    out = []
+    for d in dirs:
+        if not d.is_dir():
+            raise ValueError(f"--dataset {d} is not a directory")
+        has_clouds = any(p.is_file() and p.suffix.lower() in _SUFFIX_FORMAT for p in d.iterdir())
+        if has_clouds:
+            out.append(load_series(d))
+        else:
+            subdirs = sorted(p for p in d.iterdir() if p.is_dir())
+            if not subdirs:
+                raise ValueError(f"--dataset {d} holds neither point-cloud files nor series directories")
+            out += [load_series(p) for p in subdirs]
+    return out
+
+
+def _progress(args: argparse.Namespace):
+    if args.quiet:
+        return None
+    return lambda message: print(message, file=sys.stderr, flush=True)
+
+
+def _run(client, args: argparse.Namespace, series) -> int:
+    from clients.simulate import format_table, simulate, summarise, write_outputs
+
+    report = simulate(client, series, _options(args), progress=_progress(args))
+    print(format_table(report.cycles))
+    summary = summarise(report.cycles)
+    for kind in ("first", "planned"):
+        if kind in summary:
+            s = summary[kind]
+            print(f"{kind:>8} cycles: {s['cycles']}, mean views {s['views']:.2f}, mean coverage "
+                  f"{s['coverage'] * 100:.2f} %, mean movement {s['movement']:.2f} m, "
+                  f"planner p50 {s['planner_seconds_p50']:.2f} s")
+    print(f"server {report.server}; wall time {report.seconds:.0f} s; failed cycles {summary['failed']}")
+    write_outputs(report, json_path=args.json, markdown_path=args.markdown)
+    return 1 if summary["failed"] else 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from clients.sdk.client import Client
+
+    series = _series(args.dataset)
+    client = Client.in_process() if args.in_process else Client(args.server, args.api_key)
+    with client:
+        return _run(client, args, series)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from clients.sdk.client import Client
+    from clients.server import ServiceProcess
+
+    series = _series(args.dataset, default="tomato")
+    if not series:
+        raise ValueError("the bundled tomato series was not found")
+    with tempfile.TemporaryDirectory(prefix="tpvp-demo-") as tmp:
+        data_dir = args.keep_data or Path(tmp)
+        say = _progress(args) or (lambda message: None)
+        say(f"starting the TPVP service (SQLite in {data_dir}) ...")
+        t0 = time.perf_counter()
+        service = ServiceProcess(data_dir, tenant="demo")
+        try:
+            service.start()
+        except RuntimeError as exc:
+            print(f"tpvp demo: error: {exc}", file=sys.stderr)
+            return 2
+        with service:
+            say(f"service ready at {service.base_url} in {time.perf_counter() - t0:.1f} s "
+                f"(tenant 'demo', key {service.api_key[:10]}...)")
+            with Client(service.base_url, service.api_key) as client:
+                code = _run(client, args, series)
+            say("stopping the service ...")
+        say(f"service stopped; demo done in {time.perf_counter() - t0:.0f} s")
+    return code

@@ -1,0 +1,143 @@
+"""A real TPVP service in a child process on a free loopback port (for the demo and the tests).
+
+:class:`ServiceProcess` creates an API key with ``tpvp keys create`` against a data directory,
+starts ``tpvp serve`` on ``127.0.0.1`` with the embedded SQLite store in that directory, waits
+for ``/readyz``, and on :meth:`stop` sends SIGINT (uvicorn's graceful shutdown), falling back to
+SIGTERM and SIGKILL. It talks to the service only through its command line and HTTP, never by
+importing the server's code.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Mapping
+
+import httpx
+
+__all__ = ["ServiceProcess", "free_port"]
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nobody listens on right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def _tpvp_command() -> list[str]:
+    return [sys.executable, "-m", "tpvp.cli"]
+
+
+class ServiceProcess:
+    """``tpvp serve`` in a subprocess; use as a context manager.
+
+    Args:
+        data_dir: the service's ``TPVP_DATA_DIR`` (SQLite file and nothing else).
+        tenant: the tenant of the key created at start (``api_key`` after :meth:`start`).
+        env: extra ``TPVP_*`` settings for the server (e.g. ``{"TPVP_COMPUTE_WORKERS": "2"}``).
+        ready_timeout: seconds to wait for ``/readyz`` (the workers import torch and open3d).
+        log_path: where the server's output goes (default ``data_dir/server.log``).
+    """
+
+    def __init__(
+        self,
+        data_dir: str | os.PathLike,
+        *,
+        tenant: str = "demo",
+        env: Mapping[str, str] | None = None,
+        ready_timeout: float = 120.0,
+        log_path: str | os.PathLike | None = None,
+    ) -> None:
+        self.data_dir = Path(data_dir)
+        self.tenant = tenant
+        self.ready_timeout = ready_timeout
+        self.port = free_port()
+        self.base_url = f"http://127.0.0.1:{self.port}"
+        self.api_key: str | None = None
+        self.log_path = Path(log_path) if log_path else self.data_dir / "server.log"
+        # The embedded SQLite store in data_dir, whatever database the calling shell points at.
+        inherited = {k: v for k, v in os.environ.items() if k != "TPVP_DATABASE_URL"}
+        self._env = {**inherited, "TPVP_DATA_DIR": str(self.data_dir), **dict(env or {})}
+        self._proc: subprocess.Popen | None = None
+        self._log = None
+
+    def create_key(self, tenant: str | None = None) -> str:
+        """A new API key for ``tenant`` (default this server's), made by ``tpvp keys create``."""
+        out = subprocess.run(
+            [*_tpvp_command(), "keys", "create", "--tenant", tenant or self.tenant, "--name", "tpvp-clients"],
+            env=self._env, capture_output=True, text=True, timeout=120,
+        )
+        match = re.search(r"^key:\s*(\S+)\s*$", out.stdout, re.MULTILINE)
+        if out.returncode != 0 or match is None:
+            raise RuntimeError(f"tpvp keys create failed ({out.returncode}): {out.stderr.strip() or out.stdout.strip()}")
+        return match.group(1)
+
+    def start(self) -> "ServiceProcess":
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.api_key = self.create_key()
+        self._log = open(self.log_path, "ab")
+        self._proc = subprocess.Popen(
+            [*_tpvp_command(), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+            env=self._env, stdout=self._log, stderr=subprocess.STDOUT,
+        )
+        self.wait_ready()
+        return self
+
+    def wait_ready(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout
+        last = "no answer"
+        while time.monotonic() < deadline:
+            if self._proc is not None and self._proc.poll() is not None:
+                raise RuntimeError(f"the service exited with {self._proc.returncode}; see {self.log_path}:\n{self.log_tail()}")
+            try:
+                r = httpx.get(f"{self.base_url}/readyz", timeout=2.0)
+                if r.status_code == 200:
+                    return
+                last = f"{r.status_code} {r.text[:200]}"
+            except httpx.HTTPError as exc:
+                last = str(exc)
+            time.sleep(0.25)
+        self.stop()
+        raise RuntimeError(f"the service was not ready within {self.ready_timeout:.0f} s ({last}); see {self.log_path}")
+
+    def log_tail(self, lines: int = 30) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+    @property
+    def running(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
+
+    def stop(self, timeout: float = 20.0) -> int | None:
+        """Stop the service gracefully; returns its exit code."""
+        proc, self._proc = self._proc, None
+        code = None
+        if proc is not None:
+            for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+                if proc.poll() is not None:
+                    break
+                proc.send_signal(sig)
+                try:
+                    proc.wait(wait)
+                except subprocess.TimeoutExpired:
+                    continue
+            code = proc.returncode
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        return code
+
+    def __enter__(self) -> "ServiceProcess":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

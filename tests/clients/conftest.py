@@ -1,0 +1,41 @@
+"""Fixtures: one real TPVP service process on a free loopback port for the clients' tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clients.server import ServiceProcess
+
+
+@pytest.fixture(scope="session")
+def service(tmp_path_factory):
+    """``tpvp serve`` with SQLite in a temporary directory and a key of tenant ``t1``."""
+    data = tmp_path_factory.mktemp("tpvp-service")
+    proc = ServiceProcess(data, tenant="t1", env={"TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "8"})
+    proc.start()
+    yield proc
+    code = proc.stop()
+    assert code is not None
+
+
+@pytest.fixture()
+def client(service):
+    import tpvp_client as tc
+
+    with tc.Client(service.base_url, api_key=service.api_key, timeout=300) as c:
+        yield c
+
+
+@pytest.fixture()
+def plant_id(request):
+    """A plant id unique to the test."""
+    name = request.node.name.replace("[", "-").replace("]", "").replace("_", "-")
+    return f"t-{name}"[:64]
+
+
+@pytest.fixture(scope="session")
+def small_cloud():
+    """A seeded blob of 2000 points within 5 cm of the origin (metres)."""
+    rng = np.random.default_rng(7)
+    return rng.uniform(-0.05, 0.05, size=(2000, 3))
