@@ -151,7 +151,7 @@ class ViewCreate(_Strict):
     position: Vec3
     orientation: Quat = Field(description="Camera-to-world rotation as a quaternion x, y, z, w (need not be unit; normalised).")
     reachable: bool = Field(default=True, description="False forbids the view (the arm cannot reach it).")
-    cost: float | None = Field(default=None, ge=0.0, le=1e6, description="Extra cost of using this view (seconds or metres, planner units).")
+    cost: float | None = Field(default=None, gt=0.0, le=1e6, description="Cost of using this view in the set cover (default 1; e.g. seconds to reach it).")
 
     @field_validator("position", "orientation")
     @classmethod
@@ -218,6 +218,7 @@ class RegistrationPublic(BaseModel):
     converged: bool
     low_confidence: bool
     message: str | None = None
+    profile: str | None = Field(default=None, description="Registration profile used.")
     observation_points: int
     approximation_points: int
     approximation_url: str = Field(description="Download of the inflated approximation cloud.")
@@ -276,13 +277,14 @@ class PlanCreate(_Strict):
 
     view_space: ViewSpaceCreate
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
-    current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start).")
+    current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
+    forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids (besides views with `reachable: false`).")
     registration_id: str | None = Field(default=None, description="A registration of this plant to plan from.")
     observation: CloudCreate | None = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
     prior_version: int | None = Field(default=None, ge=1, description="With `observation`: prior version (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
-    include_path: bool = Field(default=False, description="Also order the chosen views into a path.")
-    path_metric: PathMetric = "euclidean"
+    include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
+    path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
 
     @model_validator(mode="after")
     def _one_source(self) -> "PlanCreate":
@@ -295,12 +297,12 @@ class PlanPublic(BaseModel):
     id: str
     plant_id: str
     prior_version: int
-    registration_id: str
+    registration_id: str | None = Field(description="The registration planned from (stored when the plan registered an inline observation).")
     created_at: datetime
     views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`).")
     predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
     uncovered_voxels: int
-    solver_status: str = Field(description="Set-cover solver status, e.g. `OPTIMAL`, `FEASIBLE`, `GREEDY`.")
+    solver_status: str = Field(description="Set-cover solver status: `optimal`, `feasible`, `greedy` or `trivial`.")
     objective: float | None = None
     bound: float | None = None
     path: PathPublic | None = None

@@ -88,3 +88,180 @@ def path_task(positions: np.ndarray, ids: list[str], start: int | None, metric: 
     legs = [{"source": ids[a], "target": ids[b], "cost": float(costs[a, b])} for a, b in zip(order, order[1:])]
     return {"order": [ids[i] for i in order], "legs": legs, "total_cost": float(sum(l["cost"] for l in legs)),
             "metric": metric, "method": result.method, "optimal": bool(result.optimal), "seconds": result.seconds}
+
+
+# ------------------------------------------------------------------------------------------
+# Planner configuration
+
+
+def planner_config(overrides: dict[str, Any] | None):
+    """The library's :class:`~tpvp.planner.PlannerConfig` with ``overrides`` merged in and validated."""
+    from tpvp.planner import PlannerConfig
+
+    base = PlannerConfig()
+    if not overrides:
+        return base
+    merged = merge(base.model_dump(), overrides)
+    return PlannerConfig.model_validate(merged)
+
+
+def check_bounds(overrides: Any, *, max_seconds: float, path: str = "config") -> None:
+    """Server-side bounds on config overrides: finite, moderate numbers, bounded work.
+
+    Time limits may not exceed the request's own limit; iteration and sample counts are capped so
+    that one request cannot occupy a planning process for long.
+    """
+    if isinstance(overrides, dict):
+        for key, value in overrides.items():
+            check_bounds(value, max_seconds=max_seconds, path=f"{path}.{key}")
+        return
+    if isinstance(overrides, (list, tuple)):
+        raise ValueError(f"{path}: lists cannot be overridden")
+    if isinstance(overrides, bool) or overrides is None or isinstance(overrides, str):
+        return
+    if not isinstance(overrides, (int, float)):
+        raise ValueError(f"{path}: unsupported value {overrides!r}")
+    value = float(overrides)
+    leaf = path.rsplit(".", 1)[-1]
+    if not np.isfinite(value):
+        raise ValueError(f"{path} must be finite")
+    if abs(value) > 1e6:
+        raise ValueError(f"{path}={value:g} is out of range (|value| <= 1e6)")
+    if "time_limit" in leaf and value > max_seconds:
+        raise ValueError(f"{path}={value:g} exceeds the request time limit of {max_seconds:g} s")
+    if leaf in ("iterations", "inner_iterations") and value > 5000:
+        raise ValueError(f"{path}={value:g} exceeds 5000")
+    if ("samples" in leaf or "points" in leaf or "views" in leaf) and value > 1_000_000:
+        raise ValueError(f"{path}={value:g} exceeds 1000000")
+    if leaf in ("num_workers", "threads") and value > 16:
+        raise ValueError(f"{path}={value:g} exceeds 16")
+
+
+# ------------------------------------------------------------------------------------------
+# Registration
+
+
+def _registration_fields(result) -> dict[str, Any]:
+    return {"chamfer_before": float(result.chamfer_before), "chamfer_after": float(result.chamfer_after),
+            "iterations": int(result.iterations), "converged": bool(result.converged),
+            "low_confidence": bool(result.low_confidence), "message": str(result.message or "") or None,
+            "profile": getattr(result, "profile", None)}
+
+
+def registration_result(stored: dict[str, Any], warped: np.ndarray):
+    """Rebuild the library's RegistrationResult from a stored registration (skips re-registering)."""
+    import dataclasses
+    from tpvp.registration import RegistrationResult
+
+    values = {"warped": warped, "seconds": float(stored.get("seconds", {}).get("registration", 0.0)),
+              "message": stored.get("message") or "", **{k: v for k, v in stored.items()
+                                                        if k in ("chamfer_before", "chamfer_after", "iterations",
+                                                                 "converged", "low_confidence", "profile")}}
+    names = {f.name for f in dataclasses.fields(RegistrationResult)}
+    values.setdefault("profile", "stored")
+    return RegistrationResult(**{k: v for k, v in values.items() if k in names})
+
+
+def _register(prior: np.ndarray, observation: np.ndarray, cfg):
+    from tpvp.registration import RegistrationResult, register, rigid_icp
+
+    if cfg.registration_mode == "rigid":
+        return rigid_icp(prior, observation)
+    if cfg.registration_mode == "none":
+        from tpvp.metrics import chamfer_distance
+
+        cd = float(chamfer_distance(prior, observation))
+        return RegistrationResult(warped=prior, chamfer_before=cd, chamfer_after=cd, iterations=0, seconds=0.0,
+                                  converged=True, low_confidence=False, message="registration_mode is none",
+                                  profile="none")
+    return register(prior, observation, config=cfg.registration)
+
+
+@_portable
+def register_task(prior: np.ndarray, observation: np.ndarray, overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate: the approximation P~+."""
+    from tpvp.inflation import inflate
+
+    cfg = planner_config(overrides)
+    t0 = time.perf_counter()
+    result = _register(prior, observation, cfg)
+    t1 = time.perf_counter()
+    approximation = inflate(result.warped, observation, config=cfg.inflation).approximation if cfg.inflate else result.warped
+    t2 = time.perf_counter()
+    fields = _registration_fields(result)
+    fields["seconds"] = {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0}
+    return {"result": fields, "warped": np.asarray(result.warped, dtype=np.float64),
+            "approximation": np.asarray(approximation, dtype=np.float64)}
+
+
+# ------------------------------------------------------------------------------------------
+# Plan
+
+
+def _view(v) -> dict[str, Any]:
+    return {"id": v.id, "position": [float(x) for x in v.position], "orientation": [float(x) for x in v.orientation]}
+
+
+@_portable
+def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, visited: list[str],
+              current_view: str | None, forbidden: list[str], view_costs: dict[str, float] | None,
+              overrides: dict[str, Any] | None, registration: dict[str, Any] | None,
+              warped: np.ndarray | None, include_path: bool) -> dict[str, Any]:
+    """One planning cycle (:func:`tpvp.planner.plan_cycle`) as plain data."""
+    from tpvp.path import cost_matrix
+    from tpvp.planner import plan_cycle
+
+    cfg = planner_config(overrides)
+    reg = registration_result(registration, warped) if registration is not None else None
+    plan = plan_cycle(prior, observation, view_space, visited=visited, current_view=current_view,
+                      forbidden=forbidden, view_costs=view_costs, config=cfg, registration=reg)
+    out: dict[str, Any] = {
+        "views": [_view(v) for v in plan.views], "predicted_coverage": float(plan.predicted_coverage),
+        "uncovered_voxels": int(plan.uncovered_voxels), "solver_status": str(plan.solver_status),
+        "objective": _num(plan.objective), "bound": _num(plan.bound),
+        "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
+        "path": None,
+    }
+    if include_path:
+        start = current_view or (visited[-1] if visited else None)
+        nodes = ([view_space.get(start)] if start else []) + list(plan.views)
+        costs = cost_matrix(np.array([v.position for v in nodes]).reshape(-1, 3), metric=cfg.path.metric,
+                            center=view_space.center, radius=cfg.path.sphere_radius) if nodes else np.zeros((0, 0))
+        legs = [{"source": nodes[i].id, "target": nodes[i + 1].id, "cost": float(costs[i, i + 1])}
+                for i in range(len(nodes) - 1)]
+        out["path"] = {"order": [v.id for v in nodes], "legs": legs, "total_cost": float(sum(l["cost"] for l in legs)),
+                       "metric": cfg.path.metric, "method": plan.path.method if plan.path else "trivial",
+                       "optimal": bool(plan.path.optimal) if plan.path else True}
+    if registration is None and plan.registration is not None:
+        fields = _registration_fields(plan.registration)
+        fields["seconds"] = {"registration": float(plan.stage_seconds.get("registration", 0.0)),
+                             "inflation": float(plan.stage_seconds.get("inflation", 0.0)),
+                             "total": float(plan.stage_seconds.get("registration", 0.0) + plan.stage_seconds.get("inflation", 0.0))}
+        out["new_registration"] = {"result": fields, "warped": np.asarray(plan.registration.warped, dtype=np.float64),
+                                   "approximation": np.asarray(plan.approximation, dtype=np.float64)}
+    return out
+
+
+def _num(value: Any) -> float | None:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if np.isfinite(value) else None
+
+
+# ------------------------------------------------------------------------------------------
+# Next best view
+
+
+@_portable
+def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visited: list[str], method: str) -> dict[str, Any]:
+    """One next-best view (:mod:`tpvp.nbv`): prior-guided or by information gain."""
+    from tpvp import nbv
+
+    if method == "prior_guided":
+        choice = nbv.prior_guided(prior, observation, view_space, visited)
+    else:
+        choice = nbv.information_gain(observation, view_space, visited)
+    return {"view": _view(view_space.get(choice.view_id)), "gain": float(choice.gain),
+            "gains": {str(k): float(v) for k, v in choice.gains.items()}, "method": method}

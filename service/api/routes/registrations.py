@@ -1,7 +1,96 @@
-"""Registrations: the prior warped onto an observation, then inflated into an approximation."""
+"""Registrations: the plant's prior warped onto an observation and inflated (the approximation)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.encoders import jsonable_encoder
+from starlette.concurrency import run_in_threadpool
+
+from ... import tasks
+from ...errors import responses
+from ...models import RegistrationCreate, RegistrationPublic, RegistrationsPublic
+from ...storage import RegistrationRecord, Store
+from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_type, parse_binary, parse_inline
+from ..deps import IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..idempotency import body_hash, idempotent
+from ..public import json_schema_of, parse_json
 
 router = APIRouter(prefix="/plants", tags=["registrations"])
+
+
+def registration_public(r: RegistrationRecord) -> RegistrationPublic:
+    return RegistrationPublic.model_validate({
+        **r.result, "approximation_url": f"/v1/plants/{r.plant_id}/registrations/{r.id}/approximation"})
+
+
+async def store_registration(store: Store, tenant: str, plant_id: str, prior_version: int, out: dict[str, Any],
+                             observation) -> RegistrationRecord:
+    """Persist a worker's registration output (``result``, ``warped``, ``approximation``)."""
+    result = {**out["result"], "observation_points": int(len(observation)),
+              "approximation_points": int(len(out["approximation"]))}
+    return await run_in_threadpool(store.add_registration, tenant, plant_id, prior_version, result,
+                                   observation=observation, warped=out["warped"], approximation=out["approximation"])
+
+
+@router.post(
+    "/{plant_id}/register", status_code=201, response_model=RegistrationPublic,
+    responses=responses(404, 413, 415, 503, 504),
+    openapi_extra={"requestBody": {"required": True, "content": {
+        "application/json": {"schema": json_schema_of(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
+async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, store: StoreDep,
+                   settings: SettingsDep, pool: PoolDep, metrics: MetricsDep, idempotency_key: IdempotencyKey = None,
+                   prior_version: Annotated[int | None, Query(ge=1, description="With a binary body: prior version (latest when omitted).")] = None):
+    """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud).
+
+    Returns the registration: Chamfer distances before and after, timings and the link to the
+    inflated approximation P~+ that plans are computed on.
+    """
+    raw = await request.body()
+    ctype = media_type(request.headers.get("content-type"))
+    digest = body_hash(ctype, raw, str(prior_version))
+
+    async def compute() -> tuple[int, dict[str, Any]]:
+        nonlocal prior_version
+        config = None
+        if ctype == "application/json":
+            body = parse_json(RegistrationCreate, raw)
+            observation = parse_inline(body.observation, settings, name="observation")
+            prior_version, config = body.prior_version or prior_version, body.config
+        else:
+            observation = parse_binary(raw, ctype, settings, name="observation")
+        tasks.check_bounds(config or {}, max_seconds=settings.request_timeout_s)
+        record, prior = await run_in_threadpool(store.load_prior, tenant, plant_id, prior_version)
+        out = await pool.run(tasks.register_task, prior, observation, config, timeout_s=settings.request_timeout_s)
+        metrics.observe_stages({k: v for k, v in out["result"]["seconds"].items() if k != "total"})
+        reg = await store_registration(store, tenant, plant_id, record.version, out, observation)
+        return 201, jsonable_encoder(registration_public(reg))
+
+    return await idempotent(store, settings, tenant, f"register:{plant_id}", idempotency_key, digest, compute)
+
+
+@router.get("/{plant_id}/registrations", responses=responses(404))
+def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep) -> RegistrationsPublic:
+    """The plant's latest registrations, newest first."""
+    regs = store.list_registrations(tenant, plant_id)
+    return RegistrationsPublic(data=[registration_public(r) for r in regs], count=len(regs))
+
+
+@router.get("/{plant_id}/registrations/{registration_id}", responses=responses(404))
+def get_registration(plant_id: PlantIdPath, registration_id: str, tenant: TenantDep, store: StoreDep) -> RegistrationPublic:
+    """One registration."""
+    return registration_public(store.get_registration(tenant, plant_id, registration_id))
+
+
+@router.get("/{plant_id}/registrations/{registration_id}/approximation", response_model=None, responses={
+    200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()},
+          "description": "The approximation P~+ (warped prior, observation and inflation points)"}, **responses(404)})
+def download_approximation(plant_id: PlantIdPath, registration_id: str, tenant: TenantDep, store: StoreDep,
+                           format: Literal["npy", "ply", "pcd", "json"] = "npy",
+                           binary: Annotated[bool, Query(description="Binary PLY/PCD (false: ascii).")] = True,
+                           cloud: Annotated[Literal["approximation", "warped", "observation"], Query(
+                               description="Which cloud: the approximation (default), the warped prior, the observation.")] = "approximation") -> Response:
+    """A registration's approximation cloud (or its warped prior / observation) in ``format``."""
+    _, arrays = store.load_registration(tenant, plant_id, registration_id)
+    return cloud_response(arrays[cloud], format, binary=binary)

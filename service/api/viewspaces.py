@@ -1,0 +1,36 @@
+"""Wire view spaces -> the library's :class:`~tpvp.viewspace.ViewSpace` (built in the server,
+so a bad view space is refused before it takes a planning slot)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, by_name
+
+from ..core.config import Settings
+from ..errors import APIError
+from ..models import ViewSpaceCreate
+
+
+def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpace, list[str], dict[str, float] | None]:
+    """The view space, the ids of unreachable views and the per-view costs (None when none given)."""
+    count = spec.n if spec.preset is not None else len(spec.views or ())
+    if count is not None and count > settings.max_views:
+        raise APIError(422, "too_many_views", f"{count} views exceed the limit of {settings.max_views}")
+    if spec.preset is not None:
+        radius = spec.radius if spec.radius is not None else PAPER_VIEW_RADIUS
+        space = by_name(spec.preset, n=spec.n, radius=radius, center=spec.center)
+        if len(space) > settings.max_views:
+            raise APIError(422, "too_many_views", f"{len(space)} views exceed the limit of {settings.max_views}")
+        return space, [], None
+    center = np.asarray(spec.center, dtype=np.float64)
+    views = []
+    for v in spec.views or ():
+        q = np.asarray(v.orientation, dtype=np.float64)
+        views.append(View(v.id, np.asarray(v.position, dtype=np.float64), q / np.linalg.norm(q)))
+    positions = np.array([v.position for v in views])
+    radius = spec.radius if spec.radius is not None else float(np.linalg.norm(positions - center, axis=1).mean()) or PAPER_VIEW_RADIUS
+    space = ViewSpace(tuple(views), center, radius, "custom")
+    forbidden = [v.id for v in spec.views or () if not v.reachable]
+    costs = {v.id: float(v.cost) for v in spec.views or () if v.cost is not None} or None
+    return space, forbidden, costs
