@@ -86,13 +86,12 @@ def _cloud(points: Any, name: str) -> np.ndarray:
     except ValueError as exc:
         raise _invalid(str(exc), "invalid_cloud") from None
     if len(pts) > MAX_POINTS:
-        raise _error(422, "too_many_points", f"{name} has {len(pts)} points; the limit is {MAX_POINTS}")
+        raise _error(422, "too_many_points", f"{name}: {len(pts)} points exceed the limit of {MAX_POINTS}")
     extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
     if extent > MAX_EXTENT_M:
-        raise _invalid(
-            f"{name} spans {extent:.1f} m; that looks like millimetres sent as metres (divide by 1000)",
-            "units_look_like_millimetres",
-        )
+        hint = " - it looks like millimetres sent as metres: divide the coordinates by 1000" if extent / 1000.0 <= MAX_EXTENT_M else ""
+        raise _invalid(f"{name}: bounding-box diagonal {extent:.3g} m exceeds {MAX_EXTENT_M:g} m{hint}",
+                       "implausible_extent")
     return pts
 
 

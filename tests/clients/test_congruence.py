@@ -1,0 +1,102 @@
+"""Congruence: the same calls through the HTTP backend and the in-process backend agree.
+
+Server-owned fields (ids, timestamps, links) differ by nature and are left out of the comparison;
+everything computed (versions, hashes, boxes, ETags, paths, plans, registrations) must agree.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import tpvp_client as tc
+from tpvp.viewspace import hemisphere
+
+_SERVER_OWNED = {"id", "created_at", "updated_at", "cloud_url", "approximation_url", "registration_id",
+                 "latest_registration_id", "latest_plan_id", "seconds", "stage_seconds"}
+
+
+def _strip(value):
+    if hasattr(value, "model_dump"):
+        value = value.model_dump()
+    if isinstance(value, dict):
+        return {k: _strip(v) for k, v in value.items() if k not in _SERVER_OWNED}
+    if isinstance(value, list):
+        return [_strip(v) for v in value]
+    return value
+
+
+def _close(a, b, *, rel=1e-6, abs_=1e-9, path="") -> None:
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            _close(a[k], b[k], rel=rel, abs_=abs_, path=f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _close(x, y, rel=rel, abs_=abs_, path=f"{path}[{i}]")
+    elif isinstance(a, float) and isinstance(b, (float, int)):
+        assert math.isclose(a, b, rel_tol=rel, abs_tol=abs_), f"{path}: {a} != {b}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+@pytest.fixture()
+def both(client):
+    local = tc.Client.in_process()
+    return {"http": client, "local": local}
+
+
+def _both(both, fn):
+    return {name: fn(c) for name, c in both.items()}
+
+
+def _errors(both, fn):
+    out = {}
+    for name, c in both.items():
+        with pytest.raises(tc.APIStatusError) as info:
+            fn(c)
+        out[name] = (type(info.value), info.value.status_code, info.value.code)
+    return out
+
+
+def test_priors_agree(both, plant_id, small_cloud):
+    v1 = _both(both, lambda c: c.put_prior(plant_id, small_cloud, label="a"))
+    _close(_strip(v1["http"]), _strip(v1["local"]))
+    etags = {k: v.etag for k, v in v1.items()}
+    assert etags["http"] == etags["local"]
+    v2 = _both(both, lambda c: c.put_prior(plant_id, small_cloud[:10], if_match=etags["http"]))
+    _close(_strip(v2["http"]), _strip(v2["local"]))
+    plants = _both(both, lambda c: c.get_plant(plant_id))
+    _close(_strip(plants["http"]), _strip(plants["local"]))
+    versions = _both(both, lambda c: c.list_versions(plant_id))
+    _close(_strip(versions["http"]), _strip(versions["local"]))
+    clouds = _both(both, lambda c: c.download_prior(plant_id, 1))
+    np.testing.assert_array_equal(clouds["http"], clouds["local"])
+
+    # the same failures, the same classes and codes
+    for call in (
+        lambda c: c.put_prior(plant_id, small_cloud),                            # 428
+        lambda c: c.put_prior(plant_id, small_cloud, if_match=etags["http"]),    # 412 stale
+        lambda c: c.put_prior(plant_id, small_cloud, create_only=True),          # 412 exists
+        lambda c: c.get_plant("missing-plant"),                                  # 404
+        lambda c: c.get_prior(plant_id, 9),                                      # 404 version
+        lambda c: c.put_prior("mm-plant", small_cloud * 1000),                   # 422 units
+        lambda c: c.delete_plant(plant_id, if_match=etags["http"]),              # 412
+    ):
+        errs = _errors(both, call)
+        assert errs["http"] == errs["local"], errs
+    _both(both, lambda c: c.delete_plant(plant_id))
+    errs = _errors(both, lambda c: c.get_plant(plant_id))
+    assert errs["http"] == errs["local"]
+
+
+def test_paths_agree(both):
+    views = list(hemisphere(32))[:9]
+    for kwargs in ({"start": views[3].id, "metric": "sphere"}, {"metric": "euclidean"}):
+        paths = _both(both, lambda c: c.path(views, **kwargs))
+        _close(_strip(paths["http"]), _strip(paths["local"]))
+    errs = _errors(both, lambda c: c.path(views + views[:1]))
+    assert errs["http"][1] == errs["local"][1] == 422
