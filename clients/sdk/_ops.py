@@ -122,7 +122,7 @@ def get_plant(plant_id: str) -> Op[Plant]:
     return Op(RequestSpec("GET", _plant(plant_id), idempotent=True), _model(Plant))
 
 
-def list_plants(*, limit: int = 100, offset: int = 0) -> Op[Page[Plant]]:
+def list_plants(*, limit: int = 50, offset: int = 0) -> Op[Page[Plant]]:
     spec = RequestSpec("GET", "/v1/plants", params=_page(limit, offset), idempotent=True)
     return Op(spec, _model(Page[Plant]))
 
@@ -138,7 +138,7 @@ def get_prior(plant_id: str, version: int | None = None) -> Op[PriorVersion]:
     return Op(RequestSpec("GET", path, idempotent=True), _model(PriorVersion))
 
 
-def list_versions(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[PriorVersion]]:
+def list_versions(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page[PriorVersion]]:
     spec = RequestSpec(
         "GET", f"{_plant(plant_id)}/prior/versions", params=_page(limit, offset), idempotent=True
     )
@@ -181,7 +181,7 @@ def get_registration(plant_id: str, registration_id: str) -> Op[Registration]:
     return Op(RequestSpec("GET", path, idempotent=True), _model(Registration))
 
 
-def list_registrations(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[Registration]]:
+def list_registrations(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page[Registration]]:
     spec = RequestSpec(
         "GET", f"{_plant(plant_id)}/registrations", params=_page(limit, offset), idempotent=True
     )
@@ -202,21 +202,27 @@ def plan_body(
     *,
     visited: Sequence[str] = (),
     current_view: str | None = None,
+    forbidden: Sequence[str] = (),
     registration_id: str | None = None,
     observation: Any = None,
     prior_version: int | None = None,
     config: Mapping[str, Any] | None = None,
     include_path: bool = False,
-    path_metric: str = "euclidean",
+    path_metric: str | None = None,
 ) -> dict[str, Any]:
     if (registration_id is None) == (observation is None):
         raise ValueError("give exactly one of registration_id or observation")
+    if path_metric not in (None, "euclidean", "sphere"):
+        raise ValueError(f"path_metric must be 'euclidean', 'sphere' or None, got {path_metric!r}")
     body: dict[str, Any] = {
         "view_space": ViewSpaceSpec.coerce(view_space).body,
         "visited": [str(v) for v in visited],
         "include_path": bool(include_path),
-        "path_metric": path_metric,
     }
+    if forbidden:
+        body["forbidden"] = [str(v) for v in forbidden]
+    if path_metric is not None:
+        body["path_metric"] = path_metric
     if current_view is not None:
         body["current_view"] = str(current_view)
     if registration_id is not None:
@@ -240,7 +246,7 @@ def get_plan(plant_id: str, plan_id: str) -> Op[Plan]:
     return Op(RequestSpec("GET", path, idempotent=True), _model(Plan))
 
 
-def list_plans(plant_id: str, *, limit: int = 100, offset: int = 0) -> Op[Page[Plan]]:
+def list_plans(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page[Plan]]:
     spec = RequestSpec("GET", f"{_plant(plant_id)}/plans", params=_page(limit, offset), idempotent=True)
     return Op(spec, _model(Page[Plan]))
 

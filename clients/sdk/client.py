@@ -89,7 +89,7 @@ class _Facade:
         """A plant's metadata and latest prior version."""
         return self._run("get_plant", plant_id)
 
-    def list_plants(self, *, limit: int = 100, offset: int = 0) -> Page[Plant]:
+    def list_plants(self, *, limit: int = 50, offset: int = 0) -> Page[Plant]:
         """The tenant's plants, one page (``count`` is the total)."""
         return self._run("list_plants", limit=limit, offset=offset)
 
@@ -101,7 +101,7 @@ class _Facade:
         """Metadata of one prior version (the latest when ``version`` is None)."""
         return self._run("get_prior", plant_id, version)
 
-    def list_versions(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[PriorVersion]:
+    def list_versions(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[PriorVersion]:
         """The plant's prior versions, oldest first."""
         return self._run("list_versions", plant_id, limit=limit, offset=offset)
 
@@ -137,7 +137,7 @@ class _Facade:
     def get_registration(self, plant_id: str, registration_id: str) -> Registration:
         return self._run("get_registration", plant_id, registration_id)
 
-    def list_registrations(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[Registration]:
+    def list_registrations(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Registration]:
         return self._run("list_registrations", plant_id, limit=limit, offset=offset)
 
     def download_approximation(self, plant_id: str, registration_id: str) -> np.ndarray:
@@ -153,12 +153,13 @@ class _Facade:
         *,
         visited: Sequence[str] = (),
         current_view: str | None = None,
+        forbidden: Sequence[str] = (),
         registration_id: str | None = None,
         observation: np.ndarray | None = None,
         prior_version: int | None = None,
         config: Mapping[str, Any] | None = None,
         include_path: bool = False,
-        path_metric: str = "euclidean",
+        path_metric: str | None = None,
         idempotency_key: str | None = None,
     ) -> Plan:
         """Plan this cycle's views: the least set that covers the predicted plant.
@@ -166,17 +167,19 @@ class _Facade:
         Args:
             view_space: a :class:`ViewSpaceSpec`, a ``tpvp`` ``ViewSpace`` or a list of views.
             visited: ids of the views already scanned (their voxels need no cover).
-            current_view: where the camera is (the path's start).
+            current_view: where the camera is (the path's start; default the last visited view).
+            forbidden: ids of unreachable views (as are views given with ``reachable=False``).
             registration_id / observation: plan from a stored registration, or register this
                 (M, 3) observation first; exactly one.
             config: partial overrides merged onto the planner config.
             include_path: order the views into a short path from ``current_view``.
-            path_metric: ``"euclidean"`` or ``"sphere"`` (detour around the plant).
+            path_metric: ``"euclidean"`` or ``"sphere"`` (detour around the plant; the
+                planner's default, ``sphere``, when None).
             idempotency_key: as in :meth:`register`; a retried plan is never planned twice.
         """
         return self._run(
             "plan", plant_id, view_space, visited=tuple(visited), current_view=current_view,
-            registration_id=registration_id, observation=observation, prior_version=prior_version,
+            forbidden=tuple(forbidden), registration_id=registration_id, observation=observation, prior_version=prior_version,
             config=config, include_path=include_path, path_metric=path_metric,
             idempotency_key=idempotency_key,
         )
@@ -184,7 +187,7 @@ class _Facade:
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
         return self._run("get_plan", plant_id, plan_id)
 
-    def list_plans(self, plant_id: str, *, limit: int = 100, offset: int = 0) -> Page[Plan]:
+    def list_plans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Plan]:
         return self._run("list_plans", plant_id, limit=limit, offset=offset)
 
     def nbv(

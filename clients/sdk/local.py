@@ -42,7 +42,6 @@ from clients.sdk.models import (
     Ready,
     Registration,
     ViewPose,
-    ViewSpaceSpec,
 )
 
 __all__ = ["LocalBackend"]
@@ -145,17 +144,13 @@ class LocalBackend:
             raise _error(404, "prior_version_not_found", f"prior version '{plant.plant_id}/{version}' not found")
         return plant.versions[int(version) - 1]
 
-    def _planner_config(self, overrides: Mapping[str, Any] | None, **sets: Any) -> Any:
+    def _planner_config(self, overrides: Mapping[str, Any] | None) -> Any:
         from tpvp.planner import PlannerConfig
 
-        base = (self._config or PlannerConfig()).model_dump()
-        merged = _merge(base, dict(overrides or {}))
-        for dotted, value in sets.items():
-            node = merged
-            *parents, leaf = dotted.split("__")
-            for key in parents:
-                node = node[key]
-            node[leaf] = value
+        base = self._config or PlannerConfig()
+        if not overrides:
+            return base
+        merged = _merge(base.model_dump(), dict(overrides))
         try:
             return PlannerConfig.model_validate(merged)
         except ValueError as exc:
@@ -302,7 +297,7 @@ class LocalBackend:
             chamfer_before=float(result.chamfer_before), chamfer_after=float(result.chamfer_after),
             iterations=int(result.iterations), converged=bool(result.converged),
             low_confidence=bool(result.low_confidence), message=result.message or None,
-            observation_points=len(obs), approximation_points=len(approximation),
+            profile=getattr(result, "profile", None), observation_points=len(obs), approximation_points=len(approximation),
             approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation",
             seconds=seconds,
         )
@@ -330,12 +325,14 @@ class LocalBackend:
     # -- plan, NBV, path ----------------------------------------------------------------------
 
     def plan(self, plant_id: str, view_space: Any, *, visited: Sequence[str] = (),
-             current_view: str | None = None, registration_id: str | None = None,
-             observation: Any = None, prior_version: int | None = None,
-             config: Mapping[str, Any] | None = None, include_path: bool = False,
-             path_metric: str = "euclidean", idempotency_key: str | None = None) -> Plan:
+             current_view: str | None = None, forbidden: Sequence[str] = (),
+             registration_id: str | None = None, observation: Any = None,
+             prior_version: int | None = None, config: Mapping[str, Any] | None = None,
+             include_path: bool = False, path_metric: str | None = None,
+             idempotency_key: str | None = None) -> Plan:
         body = _ops.plan_body(
-            view_space, visited=visited, current_view=current_view, registration_id=registration_id,
+            view_space, visited=visited, current_view=current_view, forbidden=forbidden,
+            registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config,
             include_path=include_path, path_metric=path_metric,
         )
@@ -350,7 +347,10 @@ class LocalBackend:
 
     def _plan(self, plant: _Plant, body: dict[str, Any], observation: Any) -> Plan:
         space, forbidden, costs = _view_space(body["view_space"])
-        cfg = self._planner_config(body.get("config"), path__metric=body["path_metric"])
+        overrides = dict(body.get("config") or {})
+        if body.get("path_metric") is not None:
+            overrides["path"] = {**overrides.get("path", {}), "metric": body["path_metric"]}
+        cfg = self._planner_config(overrides)
         if body.get("registration_id") is not None:
             reg = self._registration(plant, body["registration_id"])
         else:
@@ -361,7 +361,8 @@ class LocalBackend:
 
         result = self._library(
             plan_cycle, version.points, reg.observation, space, visited=body["visited"],
-            current_view=body.get("current_view"), forbidden=forbidden, view_costs=costs or None,
+            current_view=body.get("current_view"), forbidden=[*forbidden, *body.get("forbidden", [])],
+            view_costs=costs or None,
             config=cfg, registration=reg.result,
         )
         path = None
@@ -450,7 +451,20 @@ def _register_and_inflate(prior: np.ndarray, observation: np.ndarray, cfg: Any):
     from tpvp.registration import register
 
     t0 = time.perf_counter()
-    result = register(prior, observation, config=cfg.registration)
+    if cfg.registration_mode == "rigid":
+        from tpvp.registration import rigid_icp
+
+        result = rigid_icp(prior, observation)
+    elif cfg.registration_mode == "none":
+        from tpvp.metrics import chamfer_distance
+        from tpvp.registration import RegistrationResult
+
+        cd = float(chamfer_distance(prior, observation))
+        result = RegistrationResult(warped=prior, chamfer_before=cd, chamfer_after=cd, iterations=0, seconds=0.0,
+                                    converged=True, low_confidence=False, message="registration_mode is none",
+                                    profile="none")
+    else:
+        result = register(prior, observation, config=cfg.registration)
     t1 = time.perf_counter()
     if cfg.inflate:
         approximation = inflate(result.warped, observation, config=cfg.inflation).approximation
@@ -480,7 +494,12 @@ def _view_space(body: Mapping[str, Any]):
             costs[item["id"]] = float(item["cost"])
     if len(views) > MAX_VIEWS:
         raise _error(422, "too_many_views", f"{len(views)} views exceed the limit of {MAX_VIEWS}")
-    return ViewSpace(tuple(views), center=np.asarray(center, dtype=np.float64), name="custom"), forbidden, costs
+    center = np.asarray(center, dtype=np.float64)
+    radius = body.get("radius")
+    if radius is None:
+        positions = np.array([v.position for v in views])
+        radius = float(np.linalg.norm(positions - center, axis=1).mean()) or PAPER_VIEW_RADIUS
+    return ViewSpace(tuple(views), center, radius, "custom"), forbidden, costs
 
 
 def _path_of(result: Any, space: Any, start: str | None, cfg: Any) -> PathPlan | None:

@@ -122,6 +122,7 @@ class Registration(_Model):
     converged: bool
     low_confidence: bool
     message: str | None = None
+    profile: str | None = None
     observation_points: int
     approximation_points: int
     approximation_url: str | None = None
@@ -151,7 +152,7 @@ class Plan(_Model):
     id: str
     plant_id: str
     prior_version: int
-    registration_id: str
+    registration_id: str | None = None
     created_at: datetime
     views: list[ViewPose]
     predicted_coverage: float = Field(description="Fraction of the approximation's voxels seen, [0, 1].")
