@@ -125,3 +125,32 @@ def install(app: FastAPI) -> None:
     async def _other(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return JSONResponse(_body("internal_error", "internal server error"), status_code=500)
+
+
+class DeclaredBodyLimit:
+    """ASGI middleware: refuse a declared ``Content-Length`` over the limit with a JSON 413.
+
+    Starlette's own ``max_body_size`` check (which stays in place for chunked bodies, and whose
+    413 reaches the handlers above) answers a declared oversize body in plain text; this one runs
+    first so clients always get the JSON error body.
+    """
+
+    def __init__(self, app, max_body_size: int) -> None:  # noqa: ANN001 - ASGI app
+        self.app = app
+        self.max_body_size = max_body_size
+
+    async def __call__(self, scope, receive, send) -> None:  # noqa: ANN001 - ASGI signature
+        if scope["type"] == "http":
+            for name, value in scope.get("headers", ()):
+                if name == b"content-length":
+                    try:
+                        size = int(value)
+                    except ValueError:
+                        break
+                    if size > self.max_body_size:
+                        response = error_response(APIError(
+                            413, "body_too_large", f"request body of {size} bytes exceeds the limit of {self.max_body_size}"))
+                        await response(scope, receive, send)
+                        return
+                    break
+        await self.app(scope, receive, send)

@@ -12,7 +12,7 @@ import time
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
 
-from fastapi import APIRouter, FastAPI, Request
+from fastapi import FastAPI, Request
 from fastapi.routing import APIRoute
 
 import tpvp
@@ -26,11 +26,16 @@ from .storage import Store
 
 log = logging.getLogger("tpvp.service")
 
-API_PREFIX = "/v1"
-
-
 def _operation_id(route: APIRoute) -> str:
     return f"{route.tags[0]}-{route.name}" if route.tags else route.name
+
+
+class ServiceApp(FastAPI):
+    """FastAPI with a JSON 413 for declared oversize bodies in front of Starlette's limit."""
+
+    def build_middleware_stack(self):  # noqa: ANN201 - ASGI app
+        stack = super().build_middleware_stack()
+        return errors.DeclaredBodyLimit(stack, self.max_body_size) if self.max_body_size else stack
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -52,7 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             pool.shutdown()
             store.close()
 
-    app = FastAPI(
+    app = ServiceApp(
         title="TPVP planning service",
         version=tpvp.__version__,
         description="Stores each plant's prior model and plans each scanning cycle: registration of the "
@@ -78,9 +83,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    v1 = APIRouter(prefix=API_PREFIX)
-    for module in (plants, registrations, plans, path):
-        v1.include_router(module.router)
-    app.include_router(v1)
-    app.include_router(health.router)
+    for module in (plants, registrations, plans, path, health):
+        app.include_router(module.router)
     return app

@@ -18,6 +18,9 @@ from ..storage import Store
 #: Tenant of every request when authentication is off (``tpvp serve --no-auth``).
 NO_AUTH_TENANT = "local"
 
+#: Prefix of the versioned API.
+API_PREFIX = "/v1"
+
 _bearer = HTTPBearer(auto_error=False, description="An API key from `tpvp keys create`.")
 
 

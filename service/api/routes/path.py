@@ -8,9 +8,9 @@ from fastapi import APIRouter
 from ...errors import APIError, responses
 from ...models import PathCreate, PathPublic
 from ... import tasks
-from ..deps import MetricsDep, PoolDep, SettingsDep, TenantDep
+from ..deps import API_PREFIX, MetricsDep, PoolDep, SettingsDep, TenantDep
 
-router = APIRouter(prefix="/path", tags=["path"])
+router = APIRouter(prefix=f"{API_PREFIX}/path", tags=["path"])
 
 
 @router.post("", responses=responses(413, 503, 504))

@@ -14,12 +14,12 @@ from ...errors import APIError, responses
 from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic
 from ...storage import NotFound
 from ..clouds import parse_inline
-from ..deps import IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..viewspaces import build_view_space
 from .registrations import store_registration
 
-router = APIRouter(prefix="/plants", tags=["plans"])
+router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plans"])
 
 
 @router.post("/{plant_id}/plan", status_code=201, response_model=PlanPublic,

@@ -7,13 +7,13 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Header, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
-from ...errors import responses
+from ...errors import APIError, responses
 from ...models import PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, check_points, cloud_response, media_type, parse_binary
-from ..deps import PlantIdPath, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, PlantIdPath, SettingsDep, StoreDep, TenantDep
 from ..public import json_schema_of, parse_json, plant_public, version_public
 
-router = APIRouter(prefix="/plants", tags=["plants"])
+router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plants"])
 
 Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
 Offset = Annotated[int, Query(ge=0, description="Items to skip.")]
@@ -61,6 +61,9 @@ async def put_prior(plant_id: PlantIdPath, request: Request, response: Response,
     ctype = media_type(request.headers.get("content-type"))
     if ctype == "application/json":
         body = parse_json(PriorCreate, raw)
+        if len(body.points) > settings.max_json_points:
+            raise APIError(422, "too_many_points", f"{len(body.points)} JSON points exceed the limit of "
+                           f"{settings.max_json_points}; send a binary body (application/x-npy)")
         points = check_points(body.points, settings, name="points")
         label = body.label if body.label is not None else label
     else:

@@ -13,11 +13,11 @@ from ...errors import responses
 from ...models import RegistrationCreate, RegistrationPublic, RegistrationsPublic
 from ...storage import RegistrationRecord, Store
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_type, parse_binary, parse_inline
-from ..deps import IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..public import json_schema_of, parse_json
 
-router = APIRouter(prefix="/plants", tags=["registrations"])
+router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["registrations"])
 
 
 def registration_public(r: RegistrationRecord) -> RegistrationPublic:

@@ -1,0 +1,57 @@
+"""``tpvp keys``, ``tpvp serve --no-auth`` refusal and loopback behaviour, ``tpvp openapi``."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import httpx
+
+from conftest import ROOT, start_server, stop_server
+
+
+def tpvp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tpvp.cli", *args], env={**os.environ, **env}, cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_keys_create_list_revoke(tmp_path):
+    env = {"TPVP_DATA_DIR": str(tmp_path), "TPVP_DATABASE_URL": ""}
+    created = tpvp("keys", "create", "--tenant", "greenhouse-7", "--name", "robot 1", env=env)
+    assert created.returncode == 0, created.stderr
+    fields = dict(line.split(":", 1) for line in created.stdout.strip().splitlines())
+    key_id, secret = fields["id"].strip(), fields["key"].strip()
+    listed = json.loads(tpvp("keys", "list", "--json", env=env).stdout)
+    assert [(k["id"], k["tenant"], k["revoked_at"]) for k in listed] == [(key_id, "greenhouse-7", None)]
+    assert secret not in json.dumps(listed)  # only the prefix is shown
+    db = (tmp_path / "tpvp.sqlite3").read_bytes()
+    assert secret.encode() not in db  # only the hash is stored
+    assert tpvp("keys", "revoke", key_id, env=env).returncode == 0
+    assert tpvp("keys", "revoke", key_id, env=env).returncode == 1
+    assert json.loads(tpvp("keys", "list", "--json", env=env).stdout)[0]["revoked_at"] is not None
+    bad = tpvp("keys", "create", "--tenant", "bad tenant!", env=env)
+    assert bad.returncode == 2 and "tenant" in bad.stderr
+
+
+def test_no_auth_refused_off_loopback(tmp_path):
+    r = tpvp("serve", "--no-auth", "--host", "0.0.0.0", "--port", "1", env={"TPVP_DATA_DIR": str(tmp_path)})
+    assert r.returncode == 2 and "non-loopback" in r.stderr
+
+
+def test_no_auth_on_loopback_serves_without_key(tmp_path):
+    proc, url = start_server({"TPVP_DATA_DIR": str(tmp_path), "TPVP_DATABASE_URL": "", "TPVP_WARM_WORKERS": "false"},
+                             args=("--no-auth",))
+    try:
+        r = httpx.get(url + "/v1/plants", timeout=10)
+    finally:
+        stop_server(proc)
+    assert r.status_code == 200 and r.json() == {"data": [], "count": 0}
+
+
+def test_openapi_command_writes_file(tmp_path):
+    out = tmp_path / "api.json"
+    r = tpvp("openapi", "--output", str(out), env={})
+    assert r.returncode == 0
+    assert json.loads(out.read_text())["info"]["title"] == "TPVP planning service"
