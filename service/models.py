@@ -22,7 +22,6 @@ VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
 
 #: Upper bounds that hold whatever the deployment's settings (settings may lower them).
 MAX_VIEWS = 2048
-MAX_JSON_POINTS = 200_000
 
 PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
 ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]

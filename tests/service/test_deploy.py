@@ -1,0 +1,39 @@
+"""Deployment files agree with Settings: compose sets every TPVP_* variable and nothing else,
+docs/service.md documents each one, and the image installs torch before the project."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from service.core.config import Settings
+
+ROOT = Path(__file__).resolve().parents[2]
+VARIABLES = {f"TPVP_{name.upper()}" for name in Settings.model_fields}
+
+
+def test_compose_env_matches_settings():
+    text = (ROOT / "docker" / "compose.yaml").read_text()
+    used = set(re.findall(r"^\s+(TPVP_[A-Z_]+):", text, flags=re.M))
+    assert used == VARIABLES, (sorted(used - VARIABLES), sorted(VARIABLES - used))
+
+
+def test_docs_list_every_variable():
+    text = (ROOT / "docs" / "service.md").read_text()
+    documented = set(re.findall(r"^\| `(TPVP_[A-Z_]+)` \|", text, flags=re.M))
+    assert documented == VARIABLES, (sorted(documented - VARIABLES), sorted(VARIABLES - documented))
+
+
+def test_dockerfile_installs_torch_first_and_open3d_libs():
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    assert text.index("torch==${TORCH_VERSION}") < text.index("pip install .")
+    for lib in ("libgl1", "libegl1", "libgomp1", "libusb-1.0-0"):
+        assert lib in text
+
+
+def test_settings_defaults_are_safe(monkeypatch):
+    for var in VARIABLES:
+        monkeypatch.delenv(var, raising=False)
+    s = Settings()
+    assert s.host == "127.0.0.1" and s.auth is True and str(s.data_dir) == "tpvp-data"
+    assert s.resolved_database_url().startswith("sqlite:///") and s.resolved_database_url().endswith("tpvp-data/tpvp.sqlite3")
