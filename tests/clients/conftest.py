@@ -39,3 +39,23 @@ def small_cloud():
     """A seeded blob of 2000 points within 5 cm of the origin (metres)."""
     rng = np.random.default_rng(7)
     return rng.uniform(-0.05, 0.05, size=(2000, 3))
+
+
+@pytest.fixture(scope="session")
+def tomato_case():
+    """A real cycle's inputs: the bundled tomato's 03-05 scan as prior, and the observation of
+    03-06 from two hemisphere views (initial view 17 and view 4), in the series' one frame."""
+    from clients.simulate import series_frame
+    from tpvp.data.series import bundled_series
+    from tpvp.sim.scanner import GroundTruth, Scanner
+    from tpvp.viewspace import hemisphere
+
+    series = next(s for s in bundled_series() if s.name == "tomato")
+    sim = series_frame(series)
+    prior = sim.apply(series.frames[0].load())
+    current = sim.apply(series.frames[1].load())
+    space = hemisphere(32)
+    scanner = Scanner(GroundTruth.from_points(current), table=True)
+    observation = np.vstack([scanner.capture(space.get(v)).points for v in ("17", "4")])
+    return {"prior": prior, "current": current, "observation": observation, "space": space,
+            "visited": ["17", "4"]}

@@ -100,3 +100,38 @@ def test_paths_agree(both):
         _close(_strip(paths["http"]), _strip(paths["local"]))
     errs = _errors(both, lambda c: c.path(views + views[:1]))
     assert errs["http"][1] == errs["local"][1] == 422
+
+
+def test_cycle_agrees(both, plant_id, tomato_case):
+    """Register, plan (with path) and NBV from the same inputs: the same answers both ways."""
+    obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]
+    _both(both, lambda c: c.put_prior(plant_id, tomato_case["prior"]))
+
+    nbvs = _both(both, lambda c: c.nbv(plant_id, obs, space, visited=visited[:1]))
+    _close(_strip(nbvs["http"]), _strip(nbvs["local"]))
+    gains = _both(both, lambda c: c.nbv("first-cycle", obs, space, visited=visited, method="information_gain"))
+    _close(_strip(gains["http"]), _strip(gains["local"]))
+
+    regs = _both(both, lambda c: c.register(plant_id, obs))
+    # the registration is seeded: the same warp in the server's worker and here
+    _close(_strip(regs["http"]), _strip(regs["local"]), rel=1e-6, abs_=1e-9)
+    approx = _both(both, lambda c: c.download_approximation(plant_id, regs[_name(c, both)].id))
+    np.testing.assert_allclose(approx["http"], approx["local"], atol=1e-9)
+
+    plans = _both(both, lambda c: c.plan(plant_id, space, registration_id=regs[_name(c, both)].id,
+                                         visited=visited, include_path=True))
+    _close(_strip(plans["http"]), _strip(plans["local"]))
+
+    # bad input fails the same way
+    errs = _errors(both, lambda c: c.plan(plant_id, space, registration_id=regs[_name(c, both)].id,
+                                          visited=["no-such-view"]))
+    assert errs["http"] == errs["local"]
+    errs = _errors(both, lambda c: c.plan(plant_id, space, registration_id=regs[_name(c, both)].id,
+                                          config={"setcover": {"no_such_knob": 1}}))
+    assert errs["http"] == errs["local"]
+    errs = _errors(both, lambda c: c.nbv("never-created", obs, space, visited=visited))
+    assert errs["http"] == errs["local"]
+
+
+def _name(c, both):
+    return next(k for k, v in both.items() if v is c)
