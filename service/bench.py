@@ -1,9 +1,217 @@
-"""``tpvp service-bench`` (filled in below)."""
+"""``tpvp service-bench``: what the HTTP service costs on top of the library, and what it sustains.
+
+1. Overhead: ``POST /v1/plants/{id}/plan`` (inline observation as base64 ``.npy``, so the cycle
+   registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle` in
+   this process on the same prior, observation and view space: median seconds each, and their
+   ratio.
+2. Throughput: plans per second with 1, 2 and 8 concurrent clients against one server.
+3. Liveness under load: ``/healthz`` latency (p50, p99, max) sampled while the 8 clients plan.
+
+The case is the bundled real tomato pair (``tpvp.data.series.paper_pairs(quick=True)``) with an
+observation simulated from the paper's near-horizontal and oblique initial views. The server is
+``tpvp serve`` in a subprocess on a free loopback port with its own temporary SQLite store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+VISITED = ["17", "8"]
 
 
-def add_arguments(parser):
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--repeats", type=int, default=3, help="plans per measurement of the overhead (median)")
+    parser.add_argument("--plans", type=int, default=8, help="plans per concurrency level of the throughput test")
+    parser.add_argument("--clients", default="1,2,8", help="concurrency levels (comma-separated)")
+    parser.add_argument("--compute-workers", type=int, default=2, help="planning processes of the server")
+    parser.add_argument("--view-space", choices=("hemisphere", "sphere"), default="hemisphere")
+    parser.add_argument("--json", type=Path, default=None, help="write the figures as JSON to this file")
     return parser
 
 
-def run(args):
+def _case(view_space: str):
+    from tpvp.data.series import paper_pairs
+    from tpvp.sim.scanner import GroundTruth, Scanner
+    from tpvp.viewspace import by_name
+
+    pair = paper_pairs(quick=True)[0]
+    space = by_name(view_space)
+    scanner = Scanner(GroundTruth.from_points(pair.current), table=view_space == "hemisphere")
+    observation = np.vstack([scanner.capture(space.get(v)).points for v in VISITED])
+    return pair, space, observation
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple[subprocess.Popen, str]:
+    import httpx
+
+    port = _free_port()
+    env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_COMPUTE_WORKERS": str(compute_workers),
+           "TPVP_QUEUE_SIZE": str(queue_size), "TPVP_REQUEST_TIMEOUT_S": "600"}
+    proc = subprocess.Popen([sys.executable, "-m", "tpvp.cli", "serve", "--no-auth", "--port", str(port),
+                             "--log-level", "warning"], env=env, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
+        try:
+            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+                return proc, url
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("the server was not ready within 180 s")
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def run(args: argparse.Namespace) -> int:
+    import httpx
+
+    from tpvp.data.readers import encode_cloud
+    from tpvp.planner import PlannerConfig, plan_cycle
+
+    pair, space, observation = _case(args.view_space)
+    preset = {"preset": args.view_space}
+    levels = [int(c) for c in str(args.clients).split(",") if c.strip()]
+
+    # 1a. the library in this process (one warm-up call first: imports, BVH, CP-SAT start-up)
+    plan_cycle(pair.prior, observation, space, visited=VISITED, config=PlannerConfig())
+    inproc = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        lib_plan = plan_cycle(pair.prior, observation, space, visited=VISITED, config=PlannerConfig())
+        inproc.append(time.perf_counter() - t)
+
+    body = {"view_space": preset, "visited": VISITED, "include_path": True,
+            "observation": {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}}
+    with tempfile.TemporaryDirectory(prefix="tpvp-bench-") as data_dir:
+        proc, url = _start_server(data_dir, args.compute_workers, queue_size=max(levels) + 2)
+        try:
+            with httpx.Client(base_url=url, timeout=600) as c:
+                r = c.put(f"/v1/plants/{pair.label}/prior", content=encode_cloud(pair.prior, "npy"),
+                          headers={"Content-Type": "application/x-npy"})
+                r.raise_for_status()
+                path = f"/v1/plants/{pair.label}/plan"
+                c.post(path, json=body).raise_for_status()  # warm-up
+                # 1b. the same plan over HTTP, one at a time
+                http = []
+                for _ in range(args.repeats):
+                    t = time.perf_counter()
+                    r = c.post(path, json=body)
+                    http.append(time.perf_counter() - t)
+                    r.raise_for_status()
+                http_plan = r.json()
+
+            # 2./3. throughput per concurrency level; /healthz sampled during the highest level
+            throughput: dict[int, dict[str, float]] = {}
+            health: list[float] = []
+            for level in levels:
+                stop = threading.Event()
+                sampler = None
+                if level == max(levels):
+                    def sample() -> None:
+                        with httpx.Client(base_url=url, timeout=30) as hc:
+                            while not stop.is_set():
+                                t = time.perf_counter()
+                                hc.get("/healthz").raise_for_status()
+                                health.append(time.perf_counter() - t)
+                                time.sleep(0.05)
+                    sampler = threading.Thread(target=sample, daemon=True)
+                latencies: list[float] = []
+                rejected = 0
+
+                def one(_: int) -> None:
+                    nonlocal rejected
+                    with httpx.Client(base_url=url, timeout=600) as pc:
+                        while True:
+                            t = time.perf_counter()
+                            r = pc.post(path, json=body)
+                            if r.status_code == 503:
+                                rejected += 1
+                                time.sleep(float(r.headers.get("retry-after", "1")))
+                                continue
+                            r.raise_for_status()
+                            latencies.append(time.perf_counter() - t)
+                            return
+
+                t0 = time.perf_counter()
+                if sampler:
+                    sampler.start()
+                with ThreadPoolExecutor(level) as ex:
+                    list(ex.map(one, range(args.plans)))
+                wall = time.perf_counter() - t0
+                stop.set()
+                if sampler:
+                    sampler.join()
+                throughput[level] = {"plans": args.plans, "wall_s": wall, "plans_per_s": args.plans / wall,
+                                     "latency_p50_s": _pct(latencies, 50), "latency_max_s": max(latencies),
+                                     "rejected_503": rejected}
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+    same_views = [v["id"] for v in http_plan["views"]] == list(lib_plan.view_ids)
+    out: dict[str, Any] = {
+        "case": {"pair": pair.label, "view_space": args.view_space, "visited": VISITED,
+                 "observation_points": int(len(observation)), "prior_points": int(len(pair.prior))},
+        "machine": {"cpus": os.cpu_count(), "compute_workers": args.compute_workers},
+        "overhead": {"inprocess_median_s": statistics.median(inproc), "http_median_s": statistics.median(http),
+                     "ratio": statistics.median(http) / statistics.median(inproc),
+                     "inprocess_s": inproc, "http_s": http, "same_views": same_views,
+                     "views": len(lib_plan.views)},
+        "throughput": {str(k): v for k, v in throughput.items()},
+        "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
+                               "p99_ms": 1000 * _pct(health, 99), "max_ms": 1000 * max(health) if health else float("nan")},
+    }
+    _print(out)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0
+
+
+def _print(out: dict[str, Any]) -> None:
+    o, h, c = out["overhead"], out["healthz_under_load"], out["case"]
+    print(f"case: {c['pair']}, {c['view_space']}, visited {'+'.join(c['visited'])}, "
+          f"{c['prior_points']} prior / {c['observation_points']} observed points; "
+          f"{out['machine']['cpus']} CPUs, {out['machine']['compute_workers']} planning processes")
+    print()
+    print("| measurement | value |")
+    print("|---|---|")
+    print(f"| plan_cycle in process, median | {o['inprocess_median_s']:.3f} s |")
+    print(f"| POST /plan over HTTP, median | {o['http_median_s']:.3f} s |")
+    print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
+    print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
+    for level, t in out["throughput"].items():
+        print(f"| throughput, {level} client(s) | {t['plans_per_s']:.2f} plans/s "
+              f"(p50 {t['latency_p50_s']:.2f} s, max {t['latency_max_s']:.2f} s, 503s {t['rejected_503']}) |")
+    print(f"| /healthz while plans run (p50 / p99 / max) | {h['p50_ms']:.1f} / {h['p99_ms']:.1f} / {h['max_ms']:.1f} ms "
+          f"({h['samples']} samples) |")
