@@ -1,0 +1,112 @@
+"""The simulated scanner end to end: two cycles of the bundled tomato against a real server."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import tpvp_client as tc
+from clients.simulate import (SimulationOptions, format_table, simulate, series_frame, summarise,
+                              to_markdown, write_outputs)
+from tpvp.data.series import bundled_series, normalising_similarity
+
+OPTIONS = SimulationOptions(max_cycles=2, first_cycle_views=6)
+
+
+@pytest.fixture(scope="module")
+def tomato():
+    return next(s for s in bundled_series() if s.name == "tomato")
+
+
+def test_one_similarity_for_the_whole_series(tomato):
+    sim = series_frame(tomato)
+    last = normalising_similarity(tomato.frames[-1].load())
+    assert sim.scale == pytest.approx(last.scale) and np.allclose(sim.origin, last.origin)
+    raw = tomato.frames[0].load()
+    np.testing.assert_allclose(sim.apply(raw), (raw - last.origin) * last.scale)
+    grown = sim.apply(tomato.frames[-1].load())
+    assert np.linalg.norm(grown, axis=1).max() == pytest.approx(0.12)
+    # normalising each pair on its own would move the frame between cycles
+    assert normalising_similarity(raw).scale != pytest.approx(sim.scale, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_two_cycles_over_http(client, tomato, tmp_path):
+    report = simulate(client, [tomato], OPTIONS)
+    rows = report.cycles
+    assert [r.status for r in rows] == ["ok", "ok"], [r.error for r in rows]
+    first, planned = rows
+    assert (first.kind, planned.kind) == ("first", "planned")
+    # first cycle: initial view then NBVs within the budget, all distinct
+    assert 2 <= first.views <= OPTIONS.first_cycle_views and len(set(first.view_ids)) == first.views
+    assert first.view_ids[0] == "17"
+    # planned cycle: initial + NBV + at least one planned view, distinct, a plan that covers well
+    assert planned.views >= 3 and len(set(planned.view_ids)) == planned.views
+    assert planned.view_ids[0] == "17"
+    for r in rows:
+        assert 0.5 < r.coverage <= 1.0 and r.movement > 0 and r.movement >= r.movement_euclidean - 1e-9
+    assert planned.coverage > 0.9
+    assert 0 < planned.registration_chamfer_mm <= planned.registration_chamfer_before_mm
+    assert planned.planner_seconds > 0 and planned.solver_status
+    # the fused scans became the priors: one version per cycle, the realistic loop
+    versions = client.list_versions(first.plant_id)
+    assert [v.point_count for v in versions] == [first.prior_points, planned.prior_points]
+    assert [v.label for v in versions] == ["cycle 1 03-05", "cycle 2 03-06"]
+
+    write_outputs(report, json_path=tmp_path / "r.json", markdown_path=tmp_path / "r.md")
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert [c["views"] for c in data["cycles"]] == [first.views, planned.views]
+    assert data["summary"]["planned"]["cycles"] == 1 and data["summary"]["failed"] == 0
+    md = (tmp_path / "r.md").read_text()
+    assert md.count("\n| tomato |") == 2 and f"{planned.coverage * 100:.2f}" in md
+    assert "03-06" in format_table(rows)
+
+
+class FailingPlans(tc.Client):
+    """A client whose plan calls fail as an overloaded server's would."""
+
+    def plan(self, *args, **kwargs):
+        raise tc.UnavailableError(503, "queue_full", "all planning slots are busy")
+
+
+@pytest.mark.slow
+def test_a_failed_cycle_is_reported_and_the_next_plant_goes_on(service, tomato):
+    maize = next(s for s in bundled_series() if s.name == "maize")
+    options = SimulationOptions(max_cycles=2, first_cycle_views=3)
+    with FailingPlans(service.base_url, api_key=service.api_key, timeout=300) as c:
+        report = simulate(c, [tomato, maize], options)
+    by_series = {}
+    for r in report.cycles:
+        by_series.setdefault(r.series, []).append(r)
+    for name in ("tomato", "maize"):  # each plant: cycle 1 ok, cycle 2 failed and reported
+        assert [r.status for r in by_series[name]] == ["ok", "failed"]
+        assert "queue_full" in by_series[name][1].error
+    assert summarise(report.cycles)["failed"] == 2
+    assert "FAILED" in to_markdown(report)
+
+
+@pytest.mark.slow
+def test_demo_command(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "tpvp.cli", "demo", "--cycles", "2", "--first-cycle-views", "4", "--quiet",
+         "--json", str(tmp_path / "demo.json")],
+        capture_output=True, text=True, timeout=900,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "coverage %" in out.stdout and "03-06" in out.stdout
+    data = json.loads((tmp_path / "demo.json").read_text())
+    assert [c["status"] for c in data["cycles"]] == ["ok", "ok"]
+    assert data["server"].startswith("http://127.0.0.1:")
+
+
+def test_bad_options_raise():
+    with pytest.raises(ValueError, match="view_space"):
+        SimulationOptions(view_space="cube")
+    with pytest.raises(ValueError, match="first_cycle_views"):
+        SimulationOptions(first_cycle_views=1)
+    with pytest.raises(ValueError, match="not in view space"):
+        SimulationOptions(initial_view="99").initial_view_id(SimulationOptions().build_view_space())
