@@ -137,3 +137,35 @@ def test_timeout_is_a_timeout_error():
         with tc.Client(url, timeout=0.3, max_retries=1) as c:
             with pytest.raises(tc.APITimeoutError):
                 c.health()
+
+
+def test_async_client_against_the_server(service, small_cloud):
+    import asyncio
+
+    views = list(hemisphere(32))[:5]
+
+    async def main():
+        async with tc.AsyncClient(service.base_url, api_key=service.api_key) as c:
+            await c.put_prior("async-plant", small_cloud[:80], label="a")
+            plant, path, versions = await asyncio.gather(
+                c.get_plant("async-plant"), c.path(views, start=views[0].id), c.list_versions("async-plant"))
+            with pytest.raises(tc.NotFoundError):
+                await c.get_plant("async-missing")
+            return plant, path, versions
+
+    plant, path, versions = asyncio.run(main())
+    assert plant.prior.point_count == 80 and versions.count == 1
+    assert path.order[0] == views[0].id and len(path.order) == 5
+
+
+def test_async_in_process_backend(small_cloud):
+    import asyncio
+
+    async def main():
+        async with tc.AsyncClient.in_process() as c:
+            v = await c.put_prior("p", small_cloud[:20])
+            return v, await c.download_prior("p", 1)
+
+    v, cloud = asyncio.run(main())
+    assert v.version == 1
+    np.testing.assert_array_equal(cloud, small_cloud[:20])

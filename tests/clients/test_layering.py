@@ -1,0 +1,32 @@
+"""The SDK needs neither the server's code nor FastAPI."""
+
+import subprocess
+import sys
+
+CODE = """
+import sys
+import numpy as np
+import tpvp_client
+client = tpvp_client.Client.in_process()
+client.put_prior("p", np.random.default_rng(0).uniform(-0.05, 0.05, (100, 3)))
+client.path([tpvp_client.ViewPose(id=str(i), position=[i, 0, 1], orientation=[0, 0, 0, 1]) for i in range(3)])
+import clients.simulate, clients.cli
+bad = sorted(m for m in sys.modules if m.split(".")[0] in ("fastapi", "starlette", "service", "uvicorn", "sqlalchemy"))
+print(",".join(bad))
+"""
+
+
+def test_sdk_imports_no_server_code():
+    out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""
+
+
+def test_public_names():
+    import tpvp_client
+
+    for name in tpvp_client.__all__:
+        assert hasattr(tpvp_client, name), name
+    assert issubclass(tpvp_client.APITimeoutError, tpvp_client.APIConnectionError)
+    assert issubclass(tpvp_client.NotFoundError, tpvp_client.APIStatusError)
+    assert issubclass(tpvp_client.APIStatusError, tpvp_client.APIError)
