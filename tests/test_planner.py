@@ -1,0 +1,175 @@
+"""The cycle planner (tpvp.planner) on synthetic scenes whose answer is known."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import tpvp.planner as planner
+from tpvp.errors import PlanningError
+from tpvp.metrics import movement_cost
+from tpvp.planner import PlannerConfig, first_cycle, order_views, plan_cycle
+from tpvp.viewspace import View, ViewSpace, from_positions, hemisphere, look_at, sphere
+
+VOXEL = 0.004
+
+
+def _plate(n=9, z=0.0):
+    """A flat square plate one voxel thick, (n*n, 3) points at voxel centres, metres."""
+    g = (np.arange(n) - n // 2) * VOXEL + VOXEL / 2
+    return np.array([[x, y, z + VOXEL / 2] for x in g for y in g])
+
+
+def _box(n=9):
+    """Five faces of a closed box (open at neither side): needs views from several sides."""
+    g = (np.arange(n) - n // 2) * VOXEL + VOXEL / 2
+    lo, hi = g[0], g[-1]
+    pts = set()
+    for a in g:
+        for b in g:
+            for face in [(a, b, lo), (a, b, hi), (a, lo, b), (a, hi, b), (lo, a, b), (hi, a, b)]:
+                pts.add(face)
+    return np.array(sorted(pts))
+
+
+def _no_registration_config(**kw):
+    return PlannerConfig(registration_mode="none", inflate=False, **kw)
+
+
+def test_one_view_sees_everything_gives_one_view():
+    plate = _plate()
+    space = hemisphere(32)
+    plan = plan_cycle(None, plate, space, config=_no_registration_config())
+    assert len(plan.views) == 1
+    assert plan.solver_status == "optimal" and plan.objective == 1 and plan.bound == 1
+    assert plan.predicted_coverage == 1.0 and plan.uncovered_voxels == 0
+    assert "no_prior" in plan.flags
+    assert set(plan.stage_seconds) == set(planner.STAGES)
+
+
+def test_visited_view_that_sees_everything_leaves_nothing_to_plan():
+    plate = _plate()
+    space = hemisphere(32)
+    first = plan_cycle(None, plate, space, config=_no_registration_config())
+    again = plan_cycle(None, plate, space, visited=[first.views[0].id], config=_no_registration_config())
+    assert again.views == () and again.solver_status == "trivial" and "nothing_to_plan" in again.flags
+
+
+def test_box_plan_covers_all_faces_and_respects_visited_and_forbidden():
+    box = _box()
+    space = sphere(26)
+    base = plan_cycle(None, box, space, config=_no_registration_config())
+    assert 2 <= len(base.views) <= 6 and base.predicted_coverage == 1.0
+    visited = [space.ids[0]]
+    forbidden = [base.views[0].id]
+    plan = plan_cycle(None, box, space, visited=visited, forbidden=forbidden,
+                      config=_no_registration_config())
+    ids = plan.view_ids
+    assert not set(ids) & set(visited + forbidden)
+    assert plan.predicted_coverage == 1.0 or plan.uncovered_voxels > 0
+
+
+def test_path_order_starts_at_current_view_and_matches_movement_cost():
+    box = _box()
+    space = sphere(26)
+    current = space.ids[3]
+    plan = plan_cycle(None, box, space, visited=[current], config=_no_registration_config())
+    positions = np.array([space.get(current).position] + [v.position for v in plan.views])
+    assert plan.path_cost == pytest.approx(movement_cost(positions, metric="sphere"), rel=1e-9)
+    # exact path: no permutation of the planned views is shorter
+    import itertools
+    best = min(movement_cost(np.array([space.get(current).position] + [v.position for v in perm]),
+                             metric="sphere") for perm in itertools.permutations(plan.views))
+    assert plan.path_cost == pytest.approx(best, rel=1e-9)
+
+
+def test_view_costs_steer_the_choice():
+    plate = _plate()
+    space = hemisphere(32)
+    cheap = plan_cycle(None, plate, space, config=_no_registration_config())
+    chosen = cheap.views[0].id
+    costly = plan_cycle(None, plate, space, view_costs={chosen: 50.0}, config=_no_registration_config())
+    assert len(costly.views) == 1 and costly.views[0].id != chosen
+
+
+def test_given_registration_is_used_not_recomputed():
+    from tpvp.registration import RegistrationResult
+
+    plate = _plate()
+    reg = RegistrationResult(warped=plate, chamfer_before=0.0, chamfer_after=0.0, iterations=0,
+                             seconds=0.0, converged=True, low_confidence=False, message="given",
+                             profile="test")
+    plan = plan_cycle(plate + 5.0, plate, hemisphere(32), registration=reg,
+                      config=PlannerConfig(inflate=False))
+    assert plan.registration is reg and len(plan.views) == 1
+
+
+def test_solver_timeout_is_flagged(monkeypatch):
+    real = planner.solve_set_cover
+
+    def slow(*args, **kwargs):
+        return dataclasses.replace(real(*args, **kwargs), status="feasible", timed_out=True)
+
+    monkeypatch.setattr(planner, "solve_set_cover", slow)
+    plan = plan_cycle(None, _box(), sphere(26), config=_no_registration_config())
+    assert "solver_timeout" in plan.flags and plan.views
+
+
+def test_observation_no_view_can_see_is_reported_not_failed():
+    plate = _plate()
+    away = from_positions(np.array([[0.4, 0, 0.0], [0, 0.4, 0]]), center=(1.0, 1.0, 0.0))
+    plan = plan_cycle(None, plate, away, config=_no_registration_config())
+    assert plan.views == () and plan.uncovered_voxels > 0 and plan.predicted_coverage == 1.0
+
+
+@pytest.mark.parametrize("kwargs", [dict(visited=["nope"]), dict(current_view="nope"),
+                                    dict(forbidden=["nope"]), dict(view_costs={"0": -1.0}),
+                                    dict(view_costs={"nope": 1.0}), dict(visited="0")])
+def test_bad_ids_and_costs_raise_value_error(kwargs):
+    with pytest.raises(ValueError):
+        plan_cycle(None, _plate(), hemisphere(32), config=_no_registration_config(), **kwargs)
+
+
+def test_every_view_forbidden_raises_planning_error():
+    space = hemisphere(32)
+    with pytest.raises(PlanningError):
+        plan_cycle(None, _plate(), space, forbidden=list(space.ids), config=_no_registration_config())
+
+
+def test_view_inside_the_plant_raises_value_error():
+    inside = ViewSpace((View("in", np.array([0, 0, 0.002]), look_at([0, 0, 0.002], [1, 0, 0])),))
+    with pytest.raises(ValueError, match="inside"):
+        plan_cycle(None, _plate(), inside, config=_no_registration_config())
+
+
+def test_bad_observation_raises_value_error():
+    with pytest.raises(ValueError):
+        plan_cycle(None, np.full((4, 3), np.nan), hemisphere(32), config=_no_registration_config())
+
+
+def test_order_views_without_start_is_the_best_open_path():
+    space = sphere(26)
+    views = [space[i] for i in (0, 5, 9, 14, 20)]
+    path = order_views(views)
+    import itertools
+    best = min(movement_cost(np.array([v.position for v in perm])) for perm in itertools.permutations(views))
+    assert path.cost == pytest.approx(best, rel=1e-9)
+    assert path.order[0] == 0 and sorted(path.order[1:]) == [1, 2, 3, 4, 5]
+
+
+def test_first_cycle_stops_by_gain_or_budget():
+    box = _box()
+    space = sphere(26)
+    from tpvp.visibility import compute_visibility
+
+    vis = compute_visibility(box, space)
+
+    def capture(view):
+        return vis.centers[vis.matrix[space.index(view.id)].indices]
+
+    result = first_cycle(capture, space, initial_view=space.ids[0],
+                         config=planner.FirstCycleConfig(max_views=6))
+    assert 1 <= len(result.views) <= 6 and result.views[0].id == space.ids[0]
+    assert len(set(v.id for v in result.views)) == len(result.views)
+    assert result.stop_reason in ("gain_threshold", "max_views", "all_visited")
+    assert result.observation.shape[1] == 3

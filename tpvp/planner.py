@@ -1,0 +1,418 @@
+"""The cycle planner: prior + observation -> the ordered views a robot captures (paper Fig. 3).
+
+One cycle of temporal-prior-guided view planning (paper Sec. III):
+
+1. register the previous cycle's model P onto this cycle's observation Q (initial view + one
+   next-best view) -> the aligned prior P~ (:mod:`tpvp.registration`);
+2. inflate: add the growth candidates I near Q and far from P~ -> P~+ = P~ u Q u I
+   (:mod:`tpvp.inflation`);
+3. visibility: surface voxels of P~+ at 0.004 m and which candidate view sees which
+   (:mod:`tpvp.visibility`);
+4. set cover: the fewest views that see every surface voxel the visited views have not
+   (:mod:`tpvp.setcover`);
+5. global path: the shortest open path from the current view through the chosen views
+   (:mod:`tpvp.path`).
+
+:func:`plan_cycle` runs one cycle and returns a :class:`Plan`. The first cycle of a plant has no
+prior: :func:`first_cycle` captures next-best views by information gain (no prior) until the
+gain falls below a threshold or a view budget is spent; the fused scans become the first prior.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Literal, Mapping, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tpvp.data.readers import validate_points
+from tpvp.inflation import InflationConfig, inflate
+from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
+from tpvp.registration import RegistrationConfig, RegistrationResult, get_profile, register, rigid_icp
+from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
+from tpvp.sim.camera import Camera
+from tpvp.viewspace import View, ViewSpace
+from tpvp.visibility import SurfaceVisibility, VisibilityConfig, compute_visibility
+
+__all__ = [
+    "FirstCycleConfig",
+    "FirstCycleResult",
+    "Plan",
+    "PlannerConfig",
+    "first_cycle",
+    "order_views",
+    "plan_cycle",
+]
+
+STAGES = ("registration", "inflation", "visibility", "setcover", "path", "total")
+
+
+class FirstCycleConfig(BaseModel):
+    """The first cycle of a plant (no prior yet): next-best views by information gain."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gain_threshold: float = Field(
+        0.02, ge=0, description="Stop when the best view's information gain (unknown voxels "
+        "it would reveal) falls below this fraction of the first view's gain."
+    )
+    max_views: int = Field(
+        20, ge=1, description="View budget of the first cycle, initial view included."
+    )
+    voxel_size: float = Field(0.004, gt=0, description="Occupancy voxel edge of the gain, metres.")
+
+
+class PlannerConfig(BaseModel):
+    """All settings of one planning cycle, one sub-model per stage (paper defaults)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    registration: RegistrationConfig = Field(
+        default_factory=lambda: get_profile("default"),
+        description="Non-rigid registration (Sec. III-A).",
+    )
+    registration_mode: Literal["nonrigid", "rigid", "none"] = Field(
+        "nonrigid", description="'nonrigid': embedded deformation (the method); 'rigid': ICP "
+        "only (the rigid-prior ablation); 'none': the prior as it is."
+    )
+    inflation: InflationConfig = Field(
+        default_factory=InflationConfig, description="Growth inflation (Sec. III-B)."
+    )
+    inflate: bool = Field(
+        True, description="Inflate the aligned prior. False is the paper's ablation: only the "
+        "aligned prior P~ is kept for the set covering (Table II)."
+    )
+    visibility: VisibilityConfig = Field(
+        default_factory=VisibilityConfig, description="Surface voxels and ray casting (Sec. III-B)."
+    )
+    setcover: SetCoverConfig = Field(
+        default_factory=SetCoverConfig, description="Set covering ILP (Sec. III-B)."
+    )
+    path: PathConfig = Field(default_factory=PathConfig, description="Global path (Sec. III).")
+    first_cycle: FirstCycleConfig = Field(
+        default_factory=FirstCycleConfig, description="Strategy for a plant with no prior."
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """The outcome of one planning cycle.
+
+    Attributes:
+        views: The views to capture, in path order, not including the visited ones.
+        predicted_coverage: Fraction of the approximation's view-space-visible surface voxels
+            that the visited and planned views see together (1.0 for a full cover).
+        uncovered_voxels: Surface voxels of the approximation that no visited or allowed view
+            sees (occluded, or seen only by forbidden views); reported, not covered.
+        solver_status: Set cover status ("optimal", "feasible", "greedy", "trivial").
+        objective: Set cover objective (the number of new views under unit costs).
+        bound: The solver's bound on the objective.
+        path_cost: Movement cost of the path from the current view through ``views``, metres.
+        path_metric: "euclidean" or "sphere".
+        stage_seconds: Wall-clock seconds per stage: registration, inflation, visibility,
+            setcover, path and total.
+        registration: The registration used (None without a prior).
+        approximation: (K, 3) the approximation P~+ planned on, metres.
+        flags: Warnings, e.g. "solver_timeout", "registration_low_confidence", "no_prior".
+        cover: The full set cover result.
+        path: The path result over [current view] + views (None when no view is planned).
+    """
+
+    views: tuple[View, ...]
+    predicted_coverage: float
+    uncovered_voxels: int
+    solver_status: str
+    objective: float
+    bound: float
+    path_cost: float
+    path_metric: str
+    stage_seconds: dict[str, float]
+    registration: RegistrationResult | None
+    approximation: np.ndarray
+    flags: tuple[str, ...]
+    cover: CoverResult | None = None
+    path: PathResult | None = None
+
+    @property
+    def view_ids(self) -> tuple[str, ...]:
+        return tuple(v.id for v in self.views)
+
+
+def plan_cycle(
+    prior: np.ndarray | None,
+    observation: np.ndarray,
+    view_space: ViewSpace,
+    *,
+    visited: Sequence[str] = (),
+    current_view: str | None = None,
+    forbidden: Sequence[str] = (),
+    view_costs: Mapping[str, float] | None = None,
+    config: PlannerConfig | None = None,
+    registration: RegistrationResult | None = None,
+    camera: Camera | None = None,
+) -> Plan:
+    """Plan the views of one cycle (paper Fig. 3).
+
+    Args:
+        prior: (N, 3) the previous cycle's model of the plant, same world frame, metres; None on
+            a plant's first cycle (then the observation alone is planned on, flagged "no_prior").
+        observation: (M, 3) this cycle's fused scans (initial view + next-best view), metres.
+        view_space: Candidate views.
+        visited: Ids of the views already captured this cycle (their voxels count as covered;
+            they are never planned again).
+        current_view: Id of the robot's current view, the path's fixed start; default the last
+            visited view; with neither the path starts at whichever planned view is best.
+        forbidden: Ids of unreachable views.
+        view_costs: Optional per-view costs (id -> cost > 0; missing ids cost 1).
+        config: Planner settings; default :class:`PlannerConfig`.
+        registration: A registration already computed for this prior and observation; the
+            registration stage is then skipped.
+        camera: Camera model of the visibility stage; default the simulator's.
+
+    Returns:
+        A :class:`Plan`.
+
+    Raises:
+        ValueError: On malformed clouds, ids not in the view space, bad costs, or a view inside
+            the plant.
+        RegistrationError: When the prior and the observation cannot be registered.
+        PlanningError: When every view not visited is forbidden while surface remains unseen.
+    """
+    config = config or PlannerConfig()
+    t_start = time.perf_counter()
+    seconds = dict.fromkeys(STAGES, 0.0)
+    flags: list[str] = []
+    observation = validate_points(observation, "observation")
+    visited_idx = _ids_to_indices(view_space, visited, "visited")
+    forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
+    costs = _view_costs(view_space, view_costs)
+    if current_view is None and visited:
+        current_view = visited[-1]
+    start_idx = None if current_view is None else _ids_to_indices(view_space, [current_view], "current_view")[0]
+
+    # 1. Non-rigid registration of the prior onto the observation -> P~.
+    t = time.perf_counter()
+    warped, registration = _align(prior, observation, config, registration, flags)
+    seconds["registration"] = time.perf_counter() - t
+
+    # 2. Inflation -> P~+ = P~ u Q u I (the ablation keeps P~ alone).
+    t = time.perf_counter()
+    if warped is None:
+        approximation = observation
+    elif config.inflate:
+        approximation = inflate(warped, observation, config=config.inflation).approximation
+    else:
+        approximation = warped
+    seconds["inflation"] = time.perf_counter() - t
+
+    # 3. Visibility of the surface voxels from every candidate view.
+    t = time.perf_counter()
+    vis = _visibility(approximation, view_space, config.visibility, camera)
+    seconds["visibility"] = time.perf_counter() - t
+
+    # 4. Set cover: the fewest views seeing what the visited views have not.
+    t = time.perf_counter()
+    cover = _cover(vis, visited_idx, forbidden_idx, costs, config.setcover)
+    if cover.timed_out:
+        flags.append("solver_timeout")
+    seconds["setcover"] = time.perf_counter() - t
+
+    # 5. Global path from the current view through the chosen views.
+    t = time.perf_counter()
+    chosen = [view_space[i] for i in cover.views]
+    path = order_views(chosen, start=None if start_idx is None else view_space[start_idx],
+                       config=config.path, center=view_space.center)
+    seconds["path"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - t_start
+
+    if cover.status == "trivial":
+        flags.append("nothing_to_plan")
+    ordered = chosen if path is None else [chosen[i] for i in _path_order(path, start_idx is not None)]
+    return Plan(
+        views=tuple(ordered),
+        predicted_coverage=cover.covered_fraction,
+        uncovered_voxels=cover.uncoverable,
+        solver_status=cover.status,
+        objective=cover.objective,
+        bound=cover.bound,
+        path_cost=0.0 if path is None else path.cost,
+        path_metric=config.path.metric,
+        stage_seconds=seconds,
+        registration=registration,
+        approximation=approximation,
+        flags=tuple(flags),
+        cover=cover,
+        path=path,
+    )
+
+
+def order_views(
+    views: Sequence[View],
+    *,
+    start: View | None = None,
+    config: PathConfig | None = None,
+    center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+) -> PathResult | None:
+    """Shortest open path through ``views`` from ``start`` (REFERENCE 2: node 0 = current view).
+
+    Node 0 of the returned :class:`~tpvp.path.PathResult` is ``start``; nodes 1..K are
+    ``views`` in the given order. Without ``start`` node 0 is a virtual start at zero cost to
+    every view, so the path begins wherever it is shortest. Returns None for no views.
+    """
+    config = config or PathConfig()
+    if not views:
+        return None
+    positions = np.array([v.position for v in views])
+    if start is not None:
+        positions = np.vstack([start.position, positions])
+    c = cost_matrix(positions, metric=config.metric, center=center, radius=config.sphere_radius)
+    if start is None:
+        c = np.pad(c, ((1, 0), (1, 0)))  # virtual start node 0
+    return shortest_path(
+        c, start=0, return_to_start=config.return_to_start and start is not None,
+        exact_max_nodes=config.exact_max_nodes, time_limit_s=config.time_limit_s,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# First cycle (no prior)
+
+
+@dataclass(frozen=True, eq=False)
+class FirstCycleResult:
+    """The first cycle of a plant: the views captured by next-best view and the fused scan.
+
+    Attributes:
+        views: Captured views in capture order (initial view first).
+        gains: Information gain of each view when it was chosen (the initial view: nan).
+        observation: (K, 3) fused scans, metres: the prior of the next cycle.
+        stop_reason: "gain_threshold", "max_views" or "all_visited".
+        seconds: Planner time (NBV choices only, captures excluded).
+    """
+
+    views: tuple[View, ...]
+    gains: tuple[float, ...]
+    observation: np.ndarray
+    stop_reason: str
+    seconds: float
+
+
+def first_cycle(
+    capture: Callable[[View], np.ndarray],
+    view_space: ViewSpace,
+    *,
+    initial_view: str,
+    config: FirstCycleConfig | None = None,
+    camera: Camera | None = None,
+) -> FirstCycleResult:
+    """Reconstruct a plant with no prior by next-best views (information gain).
+
+    Strategy: capture ``initial_view``; then repeatedly choose the unvisited view whose rays
+    would reach the most unknown voxels (:func:`tpvp.nbv.information_gain` on the fused scans)
+    and capture it, until the best gain drops below ``gain_threshold`` times the first NBV's
+    gain, ``max_views`` views are captured, or every view is visited.
+
+    Args:
+        capture: Function returning the (K, 3) points (metres) a scan at a view yields.
+        view_space: Candidate views.
+        initial_view: Id of the first view.
+        config: Stopping rule; default :class:`FirstCycleConfig`.
+        camera: Camera model for the gain; default the simulator's.
+    """
+    from tpvp import nbv
+
+    config = config or FirstCycleConfig()
+    view = view_space.get(initial_view)
+    views, gains, clouds = [view], [math.nan], [validate_points(capture(view), "capture()")]
+    reason, first_gain, planner_s = "max_views", None, 0.0
+    while len(views) < config.max_views:
+        if len(views) == len(view_space):
+            reason = "all_visited"
+            break
+        t = time.perf_counter()
+        choice = nbv.information_gain(np.vstack(clouds), view_space, [v.id for v in views],
+                                      camera=camera, voxel_size=config.voxel_size)
+        planner_s += time.perf_counter() - t
+        first_gain = choice.gain if first_gain is None else first_gain
+        if choice.gain <= config.gain_threshold * max(first_gain, 1e-12) or choice.gain <= 0:
+            reason = "gain_threshold"
+            break
+        view = view_space.get(choice.view_id)
+        views.append(view)
+        gains.append(float(choice.gain))
+        clouds.append(validate_points(capture(view), "capture()"))
+    return FirstCycleResult(tuple(views), tuple(gains), np.vstack(clouds), reason, planner_s)
+
+
+# --------------------------------------------------------------------------------------------
+# Stages
+
+
+def _align(prior, observation, config: PlannerConfig, registration, flags):
+    if registration is not None:
+        if registration.low_confidence:
+            flags.append("registration_low_confidence")
+        return np.asarray(registration.warped, dtype=np.float64), registration
+    if prior is None:
+        flags.append("no_prior")
+        return None, None
+    prior = validate_points(prior, "prior")
+    if config.registration_mode == "none":
+        return prior, None
+    if config.registration_mode == "rigid":
+        result = rigid_icp(prior, observation)
+    else:
+        result = register(prior, observation, config=config.registration)
+    if result.low_confidence:
+        flags.append("registration_low_confidence")
+    return result.warped, result
+
+
+def _visibility(points, view_space, cfg: VisibilityConfig, camera) -> SurfaceVisibility:
+    return compute_visibility(
+        points, view_space, voxel_size=cfg.voxel_size, camera=camera, table=cfg.table,
+        table_size=cfg.table_size, table_z=cfg.table_z, min_view_clearance=cfg.min_view_clearance,
+    )
+
+
+def _cover(vis: SurfaceVisibility, visited, forbidden, costs, cfg: SetCoverConfig) -> CoverResult:
+    return solve_set_cover(
+        vis.matrix, visited=visited, forbidden=forbidden, costs=costs,
+        target_coverage=cfg.target_coverage, max_views=cfg.max_views,
+        time_limit_s=cfg.time_limit_s, num_workers=cfg.num_workers, reduce=cfg.reduce,
+        seed=cfg.seed,
+    )
+
+
+def _path_order(path: PathResult, has_start: bool) -> list[int]:
+    """Indices into the chosen views from a path over [start] + chosen (start dropped)."""
+    return [i - 1 for i in path.order[1:] if i != 0]
+
+
+def _ids_to_indices(view_space: ViewSpace, ids: Sequence[str], name: str) -> list[int]:
+    if isinstance(ids, str):
+        raise ValueError(f"{name} must be a sequence of view ids, not a single string")
+    out = []
+    for view_id in ids:
+        try:
+            out.append(view_space.index(str(view_id)))
+        except ValueError:
+            raise ValueError(f"{name}: view id {view_id!r} is not in view space "
+                             f"{view_space.name!r}") from None
+    return out
+
+
+def _view_costs(view_space: ViewSpace, view_costs: Mapping[str, float] | None) -> np.ndarray | None:
+    if view_costs is None:
+        return None
+    costs = np.ones(len(view_space))
+    for view_id, value in view_costs.items():
+        idx = _ids_to_indices(view_space, [view_id], "view_costs")[0]
+        value = float(value)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"view_costs[{view_id!r}] must be finite and > 0, got {value!r}")
+        costs[idx] = value
+    return costs
