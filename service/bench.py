@@ -68,7 +68,7 @@ def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple
     port = _free_port()
     env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_COMPUTE_WORKERS": str(compute_workers),
            "TPVP_QUEUE_SIZE": str(queue_size), "TPVP_REQUEST_TIMEOUT_S": "600"}
-    proc = subprocess.Popen([sys.executable, "-m", "tpvp.cli", "serve", "--no-auth", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
                              "--log-level", "warning"], env=env, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 180

@@ -67,7 +67,7 @@ def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tu
     port = port or free_port()
     env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
            **env_extra}
-    proc = subprocess.Popen([sys.executable, "-m", "tpvp.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
                              "--log-level", "warning", *args], env=env, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60

@@ -13,7 +13,7 @@ from conftest import ROOT, start_server, stop_server
 
 
 def tpvp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tpvp.cli", *args], env={**os.environ, **env}, cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "service", *args], env={**os.environ, **env}, cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
 
 
@@ -55,3 +55,17 @@ def test_openapi_command_writes_file(tmp_path):
     r = tpvp("openapi", "--output", str(out), env={})
     assert r.returncode == 0
     assert json.loads(out.read_text())["info"]["title"] == "TPVP planning service"
+
+
+def test_register_adds_the_service_commands():
+    import argparse
+
+    from service.cli import register
+
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    register(sub)
+    assert set(sub.choices) == {"serve", "keys", "openapi", "service-bench"}
+    args = parser.parse_args(["serve", "--host", "127.0.0.1", "--port", "9", "--workers", "2", "--no-auth"])
+    assert (args.host, args.port, args.workers, args.no_auth) == ("127.0.0.1", 9, 2, True) and callable(args.func)
+    assert parser.parse_args(["keys", "revoke", "key_x"]).key_id == "key_x"

@@ -99,7 +99,11 @@ def test_replace_needs_if_match(server, plant_id):
         r = c.put(f"/v1/plants/{plant_id}/prior", content=npy(cloud(100, 3)), headers={**NPY, "If-Match": etag})
         assert r.status_code == 412
         versions = c.get(f"/v1/plants/{plant_id}/prior/versions").json()
+        v1 = c.get(f"/v1/plants/{plant_id}/prior/versions/1")
+        missing = c.get(f"/v1/plants/{plant_id}/prior/versions/9")
     assert versions["count"] == 2 and [v["version"] for v in versions["data"]] == [1, 2]
+    assert v1.status_code == 200 and v1.headers["etag"] == etag == v1.json()["etag"]
+    assert missing.status_code == 404 and missing.json()["code"] == "prior_version_not_found"
 
 
 def test_if_none_match_star_creates_only(server, plant_id):
