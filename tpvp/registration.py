@@ -36,6 +36,7 @@ from typing import Literal
 import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from tpvp.data.readers import validate_points
@@ -123,6 +124,10 @@ class RegistrationConfig(BaseModel):
         0.05, ge=0, description="If no observation point lies within this distance of the "
         "prior (before the warp), RegistrationError is raised, metres."
     )
+    metric_points: int | None = Field(
+        20000, ge=1, description="chamfer_before/after and the overlap fraction are measured on "
+        "at most this many random points of each cloud (None: all)."
+    )
     divergence_factor: float = Field(
         10.0, gt=1, description="Stop as diverged when the loss exceeds this multiple of the "
         "best loss so far."
@@ -131,7 +136,8 @@ class RegistrationConfig(BaseModel):
         "cpu", description="Torch device; 'auto' takes CUDA when available."
     )
     threads: int | None = Field(
-        2, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone)."
+        1, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone); one "
+        "thread measured fastest for these small problems on a shared 2-core machine."
     )
     seed: int = Field(0, description="Seed of the point subsampling.")
 
@@ -243,12 +249,16 @@ class DeformationGraph:
 
 
 def voxel_nodes(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Centroids of the points in each occupied ``voxel`` cube, ``(J, 3)``, sorted by voxel."""
-    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    sums = np.zeros((counts.size, 3))
-    np.add.at(sums, inverse, points)
+    """Centroids of the points in each occupied ``voxel`` cube, ``(J, 3)``, sorted by voxel.
+
+    The centroid (as open3d's ``voxel_down_sample``) rather than the cube centre keeps each
+    node on the surface it stands for.
+    """
+    cells = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=points[:, c], minlength=counts.size) for c in range(3)], 1)
     return sums / counts[:, None]
 
 
@@ -287,11 +297,17 @@ def build_graph(prior: np.ndarray, points: np.ndarray, config: RegistrationConfi
 
 
 def _warp(points, nodes, index, weight, rotations, translations):
-    """Eq. (1) for ``points (P, 3)`` with anchors ``index/weight (P, K)``; torch tensors."""
-    anchored = nodes[index]  # (P, K, 3)
-    local = points[:, None, :] - anchored
-    moved = torch.einsum("pkab,pkb->pka", rotations[index], local) + anchored + translations[index]
-    return (weight[..., None] * moved).sum(1)
+    """Eq. (1) for ``points (P, 3)`` with anchors ``index/weight (P, K)``; torch tensors.
+
+    Written as ``p~ = (sum_k w_k R_k) p + sum_k w_k c_k`` with ``c_k = n_k + t_k - R_k n_k``,
+    so one gather of a ``(J, 12)`` table serves the whole warp (one cheap backward).
+    """
+    offsets = nodes + translations - (rotations * nodes[:, None, :]).sum(-1)
+    table = torch.cat([rotations.reshape(-1, 9), offsets], 1)
+    gathered = table.index_select(0, index.reshape(-1)).view(*index.shape, 12)
+    blend = (weight[..., None] * gathered).sum(1)
+    linear = blend[:, :9].view(-1, 3, 3)
+    return (linear * points[:, None, :]).sum(-1) + blend[:, 9:]
 
 
 def apply_warp(
@@ -302,21 +318,23 @@ def apply_warp(
     *,
     anchors: int,
     sigma: float,
-    chunk: int = 65536,
 ) -> np.ndarray:
-    """Warp ``points (N, 3)`` with node rotations ``(J, 3, 3)`` and translations ``(J, 3)``.
+    """Warp ``points (N, 3)`` by eq. (1) with node ``rotations (J, 3, 3)``, ``translations (J, 3)``.
 
-    float64 numpy, processed in chunks of ``chunk`` points; returns ``(N, 3)`` metres.
+    float64 numpy, metres. Eq. (1) is rewritten as ``p~ = (sum_j w_ij R_j) p + sum_j w_ij c_j``
+    with ``c_j = n_j + t_j - R_j n_j``, and both blends are one sparse product with the
+    ``(N, J)`` anchor-weight matrix, which avoids gathering ``(N, K_a, 3, 3)`` arrays.
     """
-    tree = cKDTree(nodes)
-    out = np.empty_like(points)
-    for start in range(0, len(points), chunk):
-        part = points[start : start + chunk]
-        index, weight = anchor_weights(part, nodes, anchors, sigma, tree)
-        local = part[:, None, :] - nodes[index]
-        moved = np.einsum("pkab,pkb->pka", rotations[index], local) + nodes[index] + translations[index]
-        out[start : start + chunk] = (weight[..., None] * moved).sum(1)
-    return out
+    index, weight = anchor_weights(points, nodes, anchors, sigma)
+    k = index.shape[1]
+    blend = sparse.csr_matrix(
+        (weight.ravel(), index.ravel(), np.arange(0, k * len(points) + 1, k)),
+        shape=(len(points), len(nodes)),
+    )
+    offsets = nodes + translations - np.einsum("jab,jb->ja", rotations, nodes)
+    per_point = blend @ np.concatenate([rotations.reshape(-1, 9), offsets], axis=1)
+    linear = per_point[:, :9].reshape(-1, 3, 3)
+    return np.einsum("pab,pb->pa", linear, points) + per_point[:, 9:]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -331,11 +349,12 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: cKDTree | None = None) -> float:
+def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: cKDTree | None = None, tree_a: cKDTree | None = None) -> float:
     """Symmetric Chamfer: mean of the two mean nearest-neighbour distances, metres."""
     tree_b = cKDTree(b) if tree_b is None else tree_b
+    tree_a = cKDTree(a) if tree_a is None else tree_a
     ab = tree_b.query(a, k=1)[0].mean()
-    ba = cKDTree(a).query(b, k=1)[0].mean()
+    ba = tree_a.query(b, k=1)[0].mean()
     return float(0.5 * (ab + ba))
 
 
@@ -353,6 +372,7 @@ class _Problem:
         self.anchor_weight = as_t(graph.anchor_weight)
         self.edges = as_t(graph.edges, torch.int64)
         self.edge_weights = as_t(graph.edge_weights)
+        self.edge_offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
         self.rng = rng
         # Laplacian neighbourhoods on the undeformed (sub)sampled prior: first-order umbrella
         lk = min(config.laplacian_k, len(prior_sub) - 1)
@@ -372,33 +392,48 @@ class _Problem:
     def _laplacian(self, x):
         return x - x[self.lap_nb].mean(1)
 
-    def warp(self, omega, tau, index=None):
-        rotations = so3_exp(omega)
-        translations = tau * self.t_unit
+    def transforms(self, omega, tau):
+        """Node rotations ``(J, 3, 3)`` and translations ``(J, 3)`` in metres."""
+        return so3_exp(omega), tau * self.t_unit
+
+    def warp(self, rotations, translations, index=None):
         pts = self.points if index is None else self.points[index]
         ai = self.anchor_index if index is None else self.anchor_index[index]
         aw = self.anchor_weight if index is None else self.anchor_weight[index]
         return _warp(pts, self.nodes, ai, aw, rotations, translations)
 
-    def arap(self, omega, tau):
+    def arap(self, rotations, translations):
+        """ED regulariser: sum_k w_jk |R_j (n_k - n_j) + n_j + t_j - (n_k + t_k)|^2, mean over j."""
         if self.edges.shape[1] == 0:
-            return omega.new_zeros(())
-        rotations = so3_exp(omega)
-        translations = tau * self.t_unit
-        offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
-        predicted = torch.einsum("jab,jkb->jka", rotations, offsets) + self.nodes[:, None, :] + translations[:, None, :]
-        actual = self.nodes[self.edges] + translations[self.edges]
-        return (self.edge_weights * ((predicted - actual) ** 2).sum(-1)).sum(1).mean()
+            return rotations.new_zeros(())
+        # R_j (n_k - n_j) + t_j - t_k - (n_k - n_j), with the offsets precomputed
+        rotated = (rotations[:, None, :, :] * self.edge_offsets[:, :, None, :]).sum(-1)
+        moved = translations.index_select(0, self.edges.reshape(-1)).view(*self.edges.shape, 3)
+        residual = rotated - self.edge_offsets + translations[:, None, :] - moved
+        return (self.edge_weights * (residual**2).sum(-1)).sum(1).mean()
 
-    def laplacian(self, warped):
+    def laplacian(self, rotations, translations, warped=None):
+        """Change of the umbrella Laplacian, mean |L(P~)_i - L(P)_i|^2 (zero for a rigid move).
+
+        With ``warped`` (all optimisation points) it is exact; otherwise it is sampled on
+        ``chamfer_samples`` points, warping only them and their neighbours.
+        """
         if self.lap_nb is None:
-            return warped.new_zeros(())
-        return ((self._laplacian(warped) - self.lap_rest) ** 2).sum(-1).mean()
+            return rotations.new_zeros(())
+        if warped is not None:
+            return ((self._laplacian(warped) - self.lap_rest) ** 2).sum(-1).mean()
+        n = min(self.config.chamfer_samples, len(self.points))
+        idx = torch.as_tensor(self.rng.choice(len(self.points), n, replace=False), device=self.device)
+        nb = self.lap_nb[idx]
+        centre = self.warp(rotations, translations, idx)
+        around = self.warp(rotations, translations, nb.reshape(-1)).reshape(*nb.shape, 3)
+        lap = centre - around.mean(1)
+        return ((lap - self.lap_rest[idx]) ** 2).sum(-1).mean()
 
     def refresh(self, omega, tau):
         """Fix KD-tree correspondences at the current warp (the 'kdtree' mode)."""
         with torch.no_grad():
-            warped = self.warp(omega, tau).cpu().numpy().astype(np.float64)
+            warped = self.warp(*self.transforms(omega, tau)).cpu().numpy().astype(np.float64)
         n_obs = min(self.config.chamfer_samples, len(self.obs_np))
         obs_idx = self.rng.choice(len(self.obs_np), n_obs, replace=False)
         to_obs = self.obs_tree.query(warped, k=1)[1]
@@ -410,43 +445,54 @@ class _Problem:
             torch.as_tensor(to_prior, dtype=torch.int64, device=dev),
         )
 
-    def chamfer(self, omega, tau):
-        """Symmetric Chamfer of mean squared NN distances (sum of both directions), m^2."""
+    def chamfer(self, rotations, translations):
+        """Symmetric Chamfer of mean squared NN distances (sum of both directions), m^2.
+
+        Returns ``(value, warped)``; ``warped`` is the full warped point set when it was
+        computed on the way (kdtree mode), else None.
+        """
         if self.config.correspondences == "kdtree":
-            warped = self.warp(omega, tau)
+            warped = self.warp(rotations, translations)
             to_obs, obs_idx, to_prior = self.pairs
             a = ((warped - self.obs[to_obs]) ** 2).sum(-1).mean()
             b = ((self.obs[obs_idx] - warped[to_prior]) ** 2).sum(-1).mean()
             return a + b, warped
         n = self.config.chamfer_samples
-        pi = torch.as_tensor(self.rng.choice(len(self.points), min(n, len(self.points)), replace=False), device=self.device)
-        oi = torch.as_tensor(self.rng.choice(len(self.obs_np), min(n, len(self.obs_np)), replace=False), device=self.device)
-        warped_s = self.warp(omega, tau, pi)
-        d2 = torch.cdist(warped_s, self.obs[oi]) ** 2
+        pick = lambda size: torch.as_tensor(  # noqa: E731
+            self.rng.choice(size, min(n, size), replace=False), device=self.device
+        )
+        warped_s = self.warp(rotations, translations, pick(len(self.points)))
+        d2 = torch.cdist(warped_s, self.obs[pick(len(self.obs_np))]) ** 2
         return d2.min(1).values.mean() + d2.min(0).values.mean(), None
 
     def loss(self, omega, tau):
+        """Eq. (2) in m^2."""
         config = self.config
-        cd, warped = self.chamfer(omega, tau)
-        total = config.w_arap * self.arap(omega, tau) + config.w_chamfer * cd
+        rotations, translations = self.transforms(omega, tau)
+        cd, warped = self.chamfer(rotations, translations)
+        total = config.w_arap * self.arap(rotations, translations) + config.w_chamfer * cd
         if config.w_laplacian > 0:
-            if config.laplacian_acts:
-                warped = self.warp(omega, tau) if warped is None else warped
-                total = total + config.w_laplacian * self.laplacian(warped)
-            else:  # released behaviour: the value is reported but carries no gradient
-                with torch.no_grad():
-                    warped = self.warp(omega, tau) if warped is None else warped
-                    total = total + config.w_laplacian * self.laplacian(warped)
+            with torch.set_grad_enabled(config.laplacian_acts and torch.is_grad_enabled()):
+                # released behaviour (laplacian_acts=False): the value counts, no gradient
+                lap = self.laplacian(rotations, translations, warped)
+            total = total + config.w_laplacian * lap
         return total
 
 
-def _check_overlap(prior: np.ndarray, observation: np.ndarray, margin: float) -> None:
-    nearest = cKDTree(prior).query(observation, k=1, distance_upper_bound=margin)[0]
+def _check_overlap(nodes: np.ndarray, observation: np.ndarray, margin: float) -> None:
+    """RegistrationError when no observation point is within ``margin`` of a graph node."""
+    nearest = cKDTree(nodes).query(observation, k=1, distance_upper_bound=margin)[0]
     if not np.isfinite(nearest).any():
         raise RegistrationError(
             f"prior and observation do not overlap: no observation point within {margin:.3g} m "
             "of the prior (are they in the same frame?)"
         )
+
+
+def _subsample(points: np.ndarray, size: int | None, rng: np.random.Generator) -> np.ndarray:
+    if size is None or len(points) <= size:
+        return points
+    return points[np.sort(rng.choice(len(points), size, replace=False))]
 
 
 def register(
@@ -471,34 +517,38 @@ def register(
     device = _device(config.device)
     if device.type == "cpu" and config.threads is not None and torch.get_num_threads() != config.threads:
         torch.set_num_threads(config.threads)
-    _check_overlap(prior, observation, config.length(config.no_overlap_margin))
     rng = np.random.default_rng(config.seed)
 
-    # 1. the points that take part in the optimisation, and the graph
-    if config.max_prior_points is not None and len(prior) > config.max_prior_points:
-        sub = prior[np.sort(rng.choice(len(prior), config.max_prior_points, replace=False))]
-    else:
-        sub = prior
+    # 1. the graph on the whole prior, anchors for the points that take part in the optimisation
+    sub = _subsample(prior, config.max_prior_points, rng)
     graph = build_graph(prior, sub, config)
+    _check_overlap(graph.nodes, observation, config.length(config.no_overlap_margin + config.node_voxel))
     problem = _Problem(sub, observation, graph, config, device, rng)
     omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device, requires_grad=True)
     tau = torch.zeros_like(omega, requires_grad=True)
 
-    # 2. optimise
+    # 2. optimise the node transforms
     run = _run_adam if config.optimizer == "adam" else _run_lbfgs
     omega_best, tau_best, iterations, converged, message = run(problem, omega, tau)
 
-    # 3. warp every prior point once with the best node transforms
+    # 3. warp every prior point once with the best node transforms (float64)
     rotations = so3_exp(omega_best.double()).cpu().numpy()
     translations = (tau_best.double() * problem.t_unit).cpu().numpy()
     warped = apply_warp(
         prior, graph.nodes, rotations, translations,
         anchors=config.anchors, sigma=config.length(config.anchor_sigma),
     )
-    obs_tree = problem.obs_tree
-    before = _chamfer(prior, observation, obs_tree)
-    after = _chamfer(warped, observation, obs_tree)
-    explained = float((cKDTree(warped).query(observation, k=1)[0] < config.length(config.overlap_distance)).mean())
+
+    # 4. quality figures on at most `metric_points` points of each cloud
+    metric_rng = np.random.default_rng(config.seed + 1)
+    keep = _subsample(np.arange(len(prior)), config.metric_points, metric_rng)
+    obs_m = _subsample(observation, config.metric_points, metric_rng)
+    obs_tree = cKDTree(obs_m)
+    before = _chamfer(prior[keep], obs_m, obs_tree)
+    after_tree = cKDTree(warped[keep])
+    after = _chamfer(warped[keep], obs_m, obs_tree, after_tree)
+    near = after_tree.query(obs_m, k=1)[0] < config.length(config.overlap_distance)
+    explained = float(near.mean())
     low = explained < config.min_overlap or "diverged" in message
     if explained < config.min_overlap:
         message += f"; only {explained:.0%} of the observation lies near the warped prior"
@@ -529,7 +579,7 @@ def _run_adam(problem: _Problem, omega, tau):
             problem.refresh(omega, tau)
         opt.zero_grad()
         loss = problem.loss(omega, tau)
-        value = float(loss)
+        value = float(loss.detach())
         if not math.isfinite(value):
             raise _nan_error(it)
         if value < best[0]:
