@@ -1,0 +1,552 @@
+"""``tpvp bench planning``: the paper's view-planning benchmark (REFERENCE 3, paper Sec. IV).
+
+Protocol. Each plant pair (prior = previous day, current = this day, normalised to 0.12 m) is
+turned about z by 0 and 45 degrees and started from each of the three initial views of the
+paper (near-horizontal "17", oblique "8", near-top "21"): 3 tomato + 3 maize pairs x 2 x 3 = 36
+cases per view space. View spaces: the 32-view hemisphere with the occluding table, and the
+63-view sphere without. The current plant is the ground truth (0.002 m voxels) of a simulated
+noise-free scanner; every method's views are "captured" with it and scored on it:
+
+* ``views``: number of views captured, the initial and next-best views included;
+* ``coverage``: surface coverage in percent (REFERENCE 3: observed ground-truth voxels over those
+  visible from the whole view space);
+* ``movement``: path length from the initial view through the views in capture order, metres,
+  with the simulator's sphere-detour metric (``movement_sphere``) and straight segments
+  (``movement_euclidean``);
+* ``plan_seconds``: planner time from registration to path (next-best-view choices are timed
+  apart as ``nbv_seconds``); ``stage_seconds`` per stage.
+
+Methods, all on the same cases in one run:
+
+``tpvp``                the method: initial view, one prior-guided next-best view, non-rigid
+                        registration, inflation, set cover, path;
+``tpvp_no_inflation``   the same registration, set cover on the aligned prior alone (Table II);
+``tpvp_initial_only``   no next-best view: register to the initial scan only (Table IV);
+``rigid_prior``         rigid ICP instead of the non-rigid registration;
+``nbv_5`` ... ``nbv_20`` next-best views by information gain with no prior, after 5/10/15/20
+                        views (the role GMC plays in the paper's Table I);
+``oracle``              set cover on the true current plant's visibility from the initial view:
+                        the fewest views reaching full coverage (a lower bound);
+``all_views``           every view of the space, ordered by the path planner.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from tpvp import viewspace
+from tpvp.metrics import movement_cost, surface_coverage
+from tpvp.planner import PlannerConfig, order_views, plan_cycle
+from tpvp.setcover import solve_set_cover
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
+
+METHODS = (
+    "tpvp", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
+    "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "all_views",
+)
+NBV_BUDGETS = (5, 10, 15, 20)
+VIEW_SPACES = ("hemisphere", "sphere")
+ROTATIONS_DEG = (0.0, 45.0)
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What to run: view spaces, rotations, initial views, methods, planner settings."""
+
+    view_spaces: tuple[str, ...] = VIEW_SPACES
+    rotations_deg: tuple[float, ...] = ROTATIONS_DEG
+    initial_views: tuple[str, ...] = tuple(PAPER_INITIAL_VIEWS.values())
+    methods: tuple[str, ...] = METHODS
+    planner: PlannerConfig | None = None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``tpvp bench planning``."""
+    parser.add_argument("--quick", action="store_true",
+                        help="small run on the bundled sample: 2 pairs, rotation 0, oblique view")
+    parser.add_argument("--dataset", action="append", metavar="DIR", default=None,
+                        help="plant-series directory (repeatable); default: the paper's pairs")
+    parser.add_argument("--last", type=int, default=None, metavar="N",
+                        help="with --dataset: only the last N consecutive pairs of each series")
+    parser.add_argument("--view-space", action="append", choices=VIEW_SPACES, default=None,
+                        help="view space to run (repeatable; default both)")
+    parser.add_argument("--method", action="append", choices=METHODS, default=None,
+                        help="method to run (repeatable; default all)")
+    parser.add_argument("--limit", type=int, default=None, metavar="N",
+                        help="run only the first N cases per view space")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write JSON here")
+    parser.add_argument("--markdown", type=Path, default=None, metavar="FILE",
+                        help="write the markdown tables here")
+    parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                        help="write pictures here (SVG plans; charts when matplotlib is installed)")
+    parser.add_argument("--quiet", action="store_true", help="no per-case progress lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark from parsed arguments; prints the tables and returns 0."""
+    from tpvp.data.series import dataset_pairs, paper_pairs
+
+    if args.dataset:
+        pairs = dataset_pairs(args.dataset, last=args.last)
+    else:
+        pairs = paper_pairs(quick=args.quick)
+    settings = BenchSettings(
+        view_spaces=tuple(args.view_space or VIEW_SPACES),
+        methods=tuple(args.method or METHODS),
+    )
+    if args.quick:
+        pairs = _one_pair_per_kind(pairs)
+        settings = BenchSettings(view_spaces=settings.view_spaces, rotations_deg=(0.0,),
+                                 initial_views=(PAPER_INITIAL_VIEWS["oblique"],),
+                                 methods=settings.methods)
+    if not pairs:
+        raise ValueError("no plant pairs to benchmark")
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    result = run_benchmark(pairs, settings, limit=args.limit, progress=progress)
+    text = markdown_report(result)
+    print(text)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1, default=_json_default))
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text)
+    if args.plots:
+        for line in write_plots(result, pairs, settings, args.plots):
+            print(line)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# Running
+
+
+def run_benchmark(
+    pairs: Sequence,
+    settings: BenchSettings = BenchSettings(),
+    *,
+    limit: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run every case and method; returns ``{"cases", "summary", "by_kind", "targets", "meta"}``.
+
+    ``pairs`` are :class:`tpvp.data.series.PlantPair` (normalised prior and current clouds).
+    """
+    unknown = set(settings.methods) - set(METHODS)
+    if unknown:
+        raise ValueError(f"methods: unknown {sorted(unknown)}; choose from {METHODS}")
+    started = time.perf_counter()
+    records: list[dict] = []
+    path_cache: dict = {}
+    for space_name in settings.view_spaces:
+        space, table = _view_space(space_name)
+        cases = [(pair, rot, init) for pair in pairs for rot in settings.rotations_deg
+                 for init in settings.initial_views]
+        for n, (pair, rot, init) in enumerate(cases[:limit] if limit else cases, start=1):
+            t0 = time.perf_counter()
+            out = _run_case(pair, rot, init, space, space_name, table, settings, path_cache)
+            records += out
+            if progress:
+                tp = next((r for r in out if r["method"] == "tpvp"), out[0])
+                progress(f"[{space_name} {n}/{len(cases)}] {pair.label} rot {rot:g} init {init}: "
+                         f"{tp['method']} {tp['views']} views {tp['coverage']:.2f}% "
+                         f"({time.perf_counter() - t0:.1f} s)")
+    wall = time.perf_counter() - started
+    result = {
+        "cases": records,
+        "summary": summarise(records),
+        "by_kind": {s: {k: summarise([r for r in records if r["kind"] == k])[s]
+                        for k in sorted({r["kind"] for r in records if r["view_space"] == s})}
+                    for s in sorted({r["view_space"] for r in records})},
+        "meta": _meta(wall, settings),
+    }
+    result["meta"]["n_cases"] = len({(r["view_space"], r["pair"], r["rotation_deg"], r["initial_view"])
+                                     for r in records})
+    result["targets"] = check_targets(result)
+    return result
+
+
+def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, settings, path_cache):
+    from tpvp import nbv
+    from tpvp.sim.scanner import GroundTruth, Scanner
+
+    prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
+    scanner = Scanner(GroundTruth.from_points(current), table=table)
+    visibility = scanner.visibility(space)
+    base = PlannerConfig() if settings.planner is None else settings.planner
+    config = base.model_copy(update={"visibility": base.visibility.model_copy(update={"table": table})})
+    info = dict(view_space=space_name, pair=pair.label, kind=pair.label.split("/")[0],
+                rotation_deg=float(rotation_deg), initial_view=init_id)
+    init = space.get(init_id)
+    obs0 = scanner.capture(init).points
+    methods = set(settings.methods)
+    out = []
+
+    def record(method, views: Sequence[View], **extra):
+        ids = [scanner.seen_voxels(v) for v in views]
+        seen = np.unique(np.concatenate(ids)) if ids else np.zeros(0, dtype=np.int64)
+        positions = np.array([v.position for v in views])
+        rec = dict(info, method=method, views=len(views), view_ids=[v.id for v in views],
+                   coverage=100.0 * surface_coverage(seen, visibility),
+                   movement_sphere=movement_cost(positions, metric="sphere", center=space.center),
+                   movement_euclidean=movement_cost(positions, metric="euclidean", center=space.center))
+        rec["movement"] = rec["movement_sphere"]
+        rec.update(extra)
+        out.append(rec)
+
+    def planned(method, plan, visited_views, nbv_seconds, reg_seconds=None):
+        stages = dict(plan.stage_seconds)
+        if reg_seconds is not None:  # registration reused from the tpvp run: count it
+            stages["registration"] = reg_seconds
+            stages["total"] += reg_seconds
+        record(method, [*visited_views, *plan.views], plan_seconds=stages["total"],
+               stage_seconds=stages, nbv_seconds=nbv_seconds,
+               predicted_coverage=100.0 * plan.predicted_coverage, solver_status=plan.solver_status,
+               flags=list(plan.flags),
+               chamfer_after_mm=None if plan.registration is None else 1000 * plan.registration.chamfer_after)
+
+    need_nbv = methods & {"tpvp", "tpvp_no_inflation", "rigid_prior"}
+    if need_nbv:
+        t = time.perf_counter()
+        choice = nbv.prior_guided(prior, obs0, space, [init_id])
+        nbv_s = time.perf_counter() - t
+        second = space.get(choice.view_id)
+        obs = np.vstack([obs0, scanner.capture(second).points])
+        visited = [init_id, second.id]
+        tpvp_plan = None
+        if methods & {"tpvp", "tpvp_no_inflation"}:
+            tpvp_plan = plan_cycle(prior, obs, space, visited=visited, config=config)
+            if "tpvp" in methods:
+                planned("tpvp", tpvp_plan, [init, second], nbv_s)
+        if "tpvp_no_inflation" in methods:
+            ablation = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
+                                  config=config.model_copy(update={"inflate": False}))
+            planned("tpvp_no_inflation", ablation, [init, second], nbv_s,
+                    reg_seconds=tpvp_plan.registration.seconds)
+        if "rigid_prior" in methods:
+            rigid = plan_cycle(prior, obs, space, visited=visited,
+                               config=config.model_copy(update={"registration_mode": "rigid"}))
+            planned("rigid_prior", rigid, [init, second], nbv_s)
+    if "tpvp_initial_only" in methods:
+        plan = plan_cycle(prior, obs0, space, visited=[init_id], config=config)
+        planned("tpvp_initial_only", plan, [init], 0.0)
+    nbv_methods = [f"nbv_{k}" for k in NBV_BUDGETS if f"nbv_{k}" in methods]
+    if nbv_methods:
+        budget = max(int(m.split("_")[1]) for m in nbv_methods)
+        views, seconds = _nbv_sequence(scanner, space, init, budget)
+        curve = _coverage_curve(scanner, visibility, views)
+        for m in nbv_methods:
+            k = int(m.split("_")[1])
+            record(m, views[:k], plan_seconds=float(sum(seconds[:k])), nbv_seconds=float(sum(seconds[:k])),
+                   coverage_curve=curve[:k])
+    if "oracle" in methods:
+        t = time.perf_counter()
+        cover = solve_set_cover(visibility, visited=[space.index(init_id)],
+                                time_limit_s=base.setcover.time_limit_s,
+                                num_workers=base.setcover.num_workers)
+        chosen = [space[i] for i in cover.views]
+        path = order_views(chosen, start=init, config=base.path, center=space.center)
+        ordered = [chosen[i - 1] for i in path.order[1:]] if path else []
+        record("oracle", [init, *ordered], plan_seconds=time.perf_counter() - t,
+               solver_status=cover.status)
+    if "all_views" in methods:
+        key = (space_name, init_id)
+        if key not in path_cache:
+            others = [v for v in space if v.id != init_id]
+            path = order_views(others, start=init, config=base.path, center=space.center)
+            path_cache[key] = [init, *[others[i - 1] for i in path.order[1:]]]
+        record("all_views", path_cache[key])
+    return out
+
+
+def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int) -> tuple[list[View], list[float]]:
+    """Next-best views by information gain with no prior, up to ``budget`` views in total."""
+    from tpvp import nbv
+
+    views, seconds, clouds = [init], [0.0], [scanner.capture(init).points]
+    while len(views) < min(budget, len(space)):
+        t = time.perf_counter()
+        choice = nbv.information_gain(np.vstack(clouds), space, [v.id for v in views])
+        seconds.append(time.perf_counter() - t)
+        view = space.get(choice.view_id)
+        views.append(view)
+        clouds.append(scanner.capture(view).points)
+    return views, seconds
+
+
+def _coverage_curve(scanner, visibility, views) -> list[float]:
+    seen: set[int] = set()
+    out = []
+    for v in views:
+        seen.update(scanner.seen_voxels(v).tolist())
+        out.append(100.0 * surface_coverage(np.fromiter(seen, dtype=np.int64), visibility))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Summaries and targets
+
+
+def summarise(records: Iterable[dict]) -> dict:
+    """``{view space: {method: {views, coverage, movement, plan_seconds_p50, ...}}}``."""
+    groups: dict = {}
+    for r in records:
+        groups.setdefault(r["view_space"], {}).setdefault(r["method"], []).append(r)
+    summary: dict = {}
+    for space, by_method in groups.items():
+        summary[space] = {}
+        for method in [m for m in METHODS if m in by_method]:
+            rows = by_method[method]
+            entry = {"n": len(rows)}
+            for key in ("views", "coverage", "movement", "movement_sphere", "movement_euclidean"):
+                vals = np.array([r[key] for r in rows], dtype=np.float64)
+                entry[key] = float(vals.mean())
+                entry[f"{key}_std"] = float(vals.std())
+            entry["coverage_min"] = float(min(r["coverage"] for r in rows))
+            secs = [r["plan_seconds"] for r in rows if r.get("plan_seconds") is not None]
+            if secs:
+                entry["plan_seconds_p50"] = float(np.percentile(secs, 50))
+                entry["plan_seconds_p90"] = float(np.percentile(secs, 90))
+            stages = [r["stage_seconds"] for r in rows if r.get("stage_seconds")]
+            if stages:
+                entry["stage_seconds_p50"] = {
+                    k: float(np.percentile([s[k] for s in stages], 50)) for k in stages[0]}
+            nbv_s = [r["nbv_seconds"] for r in rows if r.get("nbv_seconds") is not None]
+            if nbv_s:
+                entry["nbv_seconds_p50"] = float(np.percentile(nbv_s, 50))
+            pred = [r["predicted_coverage"] for r in rows if r.get("predicted_coverage") is not None]
+            if pred:
+                entry["predicted_coverage"] = float(np.mean(pred))
+            statuses = [r["solver_status"] for r in rows if r.get("solver_status")]
+            if statuses:
+                entry["solver_status"] = {s: statuses.count(s) for s in sorted(set(statuses))}
+            flags = [f for r in rows for f in r.get("flags", [])]
+            if flags:
+                entry["flags"] = {f: flags.count(f) for f in sorted(set(flags))}
+            summary[space][method] = entry
+        curves = [r["coverage_curve"] for r in by_method.get("nbv_20", by_method.get("nbv_15", []))
+                  if r.get("coverage_curve")]
+        if curves:
+            k = min(len(c) for c in curves)
+            summary[space]["nbv_curve"] = [float(np.mean([c[i] for c in curves])) for i in range(k)]
+    return summary
+
+
+def check_targets(result: dict) -> list[dict]:
+    """The issue's targets, each ``{name, view_space, value, threshold, met}``."""
+    out = []
+    for space, s in result["summary"].items():
+        tp = s.get("tpvp")
+        if tp is None:
+            continue
+        out.append(_target("coverage >= 99.0 %", space, tp["coverage"], 99.0, tp["coverage"] >= 99.0))
+        if "oracle" in s:
+            bound = s["oracle"]["views"] + 1.0
+            out.append(_target("views <= oracle + 1", space, tp["views"], bound, tp["views"] <= bound))
+        curve = s.get("nbv_curve")
+        if curve:
+            k = next((i + 1 for i, c in enumerate(curve) if c >= tp["coverage"]), None)
+            out.append(_target(
+                "fewer views than NBV for the same coverage", space, tp["views"],
+                None if k is None else float(k), k is None or tp["views"] < k,
+                note=f"NBV mean coverage reaches {tp['coverage']:.2f} % after "
+                     f"{k if k else f'more than {len(curve)}'} views"))
+        if "plan_seconds_p50" in tp:
+            p50 = tp["plan_seconds_p50"]
+            out.append(_target("planner p50 <= 1.0 s", space, p50, 1.0, p50 <= 1.0,
+                               note=f"{os.cpu_count()} CPU cores, shared"))
+        if "tpvp_no_inflation" in s:
+            ni = s["tpvp_no_inflation"]["coverage"]
+            out.append(_target("inflation raises coverage", space, tp["coverage"], ni, tp["coverage"] > ni))
+        if "tpvp_initial_only" in s:
+            io = s["tpvp_initial_only"]["coverage"]
+            out.append(_target("the NBV helps (coverage)", space, tp["coverage"], io, tp["coverage"] >= io))
+    return out
+
+
+def _target(name, space, value, threshold, met, note=None):
+    entry = {"name": name, "view_space": space, "value": value, "threshold": threshold, "met": bool(met)}
+    if note:
+        entry["note"] = note
+    return entry
+
+
+# --------------------------------------------------------------------------------------------
+# Output
+
+
+def markdown_report(result: dict) -> str:
+    """The benchmark's tables (one per view space, then the targets) as markdown."""
+    lines = []
+    meta = result["meta"]
+    lines.append(f"Planning benchmark: {meta['n_cases']} cases, wall time {meta['wall_seconds']:.0f} s, "
+                 f"{meta['machine']}.")
+    for space, methods in result["summary"].items():
+        n = max((m.get("n", 0) for k, m in methods.items() if isinstance(m, dict)), default=0)
+        lines += ["", f"### {space} ({n} cases)", "",
+                  "| method | views | coverage % | movement m (sphere) | movement m (euclid.) | plan s p50 |",
+                  "|---|---|---|---|---|---|"]
+        for method in METHODS:
+            m = methods.get(method)
+            if m is None:
+                continue
+            p50 = m.get("plan_seconds_p50")
+            lines.append(
+                f"| {method} | {m['views']:.2f} ± {m['views_std']:.2f} | "
+                f"{m['coverage']:.2f} ± {m['coverage_std']:.2f} | "
+                f"{m['movement_sphere']:.2f} ± {m['movement_sphere_std']:.2f} | "
+                f"{m['movement_euclidean']:.2f} ± {m['movement_euclidean_std']:.2f} | "
+                f"{'-' if p50 is None else f'{p50:.2f}'} |")
+        tp = methods.get("tpvp", {})
+        if "stage_seconds_p50" in tp:
+            st = tp["stage_seconds_p50"]
+            lines += ["", "tpvp stage seconds (p50): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
+                      + f"; NBV choice p50 {tp.get('nbv_seconds_p50', 0):.3f} s"]
+    by_kind = result.get("by_kind", {})
+    if by_kind:
+        lines += ["", "### by plant type (tpvp / tpvp_no_inflation)", "",
+                  "| view space | plant | method | views | coverage % |", "|---|---|---|---|---|"]
+        for space, kinds in by_kind.items():
+            for kind, methods in kinds.items():
+                for method in ("tpvp", "tpvp_no_inflation"):
+                    m = methods.get(method)
+                    if m:
+                        lines.append(f"| {space} | {kind} | {method} | {m['views']:.2f} ± {m['views_std']:.2f}"
+                                     f" | {m['coverage']:.2f} ± {m['coverage_std']:.2f} |")
+    if result.get("targets"):
+        lines += ["", "### targets", "", "| target | view space | value | threshold | met |",
+                  "|---|---|---|---|---|"]
+        for t in result["targets"]:
+            thr = "-" if t["threshold"] is None else f"{t['threshold']:.2f}"
+            note = f" ({t['note']})" if t.get("note") else ""
+            lines.append(f"| {t['name']}{note} | {t['view_space']} | {t['value']:.2f} | {thr} | "
+                         f"{'yes' if t['met'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def write_plots(result: dict, pairs, settings: BenchSettings, directory: Path) -> list[str]:
+    """Write pictures into ``directory``; returns lines saying what was written (or skipped)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    notes = []
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        plt = None
+        notes.append("plots: matplotlib is not installed; coverage charts skipped (SVG plans only)")
+    if plt is not None:
+        for space, methods in result["summary"].items():
+            fig, ax = plt.subplots(figsize=(6, 4))
+            curve = methods.get("nbv_curve")
+            if curve:
+                ax.plot(range(1, len(curve) + 1), curve, "-", color="grey", label="NBV (no prior)")
+            for method in METHODS:
+                m = methods.get(method)
+                if m and not method.startswith("nbv_"):
+                    ax.errorbar(m["views"], m["coverage"], xerr=m["views_std"], yerr=m["coverage_std"],
+                                fmt="o", capsize=3, label=method)
+            ax.set_xlabel("views")
+            ax.set_ylabel("surface coverage %")
+            ax.set_title(space)
+            ax.legend(fontsize=7)
+            fig.tight_layout()
+            path = directory / f"coverage_{space}.png"
+            fig.savefig(path, dpi=120)
+            plt.close(fig)
+            notes.append(f"plots: wrote {path}")
+    notes += _plan_pictures(result, pairs, directory)
+    return notes
+
+
+def _plan_pictures(result: dict, pairs, directory: Path) -> list[str]:
+    from tpvp.plot import plan_svg, route_polyline
+
+    notes = []
+    for space_name in result["summary"]:
+        rec = next((r for r in result["cases"] if r["view_space"] == space_name and r["method"] == "tpvp"), None)
+        pair = next((p for p in pairs if rec and p.label == rec["pair"]), None)
+        if rec is None or pair is None:
+            continue
+        space, _ = _view_space(space_name)
+        idx = [space.index(i) for i in rec["view_ids"]]
+        positions = space.positions[idx]
+        svg = plan_svg(_rotate_z(pair.current, rec["rotation_deg"]), space.positions,
+                       visited=idx[:2], planned=idx[2:], path=route_polyline(positions),
+                       title=f"tpvp {space_name} {rec['pair']}: {rec['views']} views, "
+                             f"{rec['coverage']:.1f}%")
+        path = directory / f"plan_{space_name}.svg"
+        path.write_text(svg)
+        notes.append(f"plots: wrote {path}")
+    return notes
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+
+
+def _view_space(name: str) -> tuple[ViewSpace, bool]:
+    """The paper's view space of that name and whether it has the table."""
+    if name == "hemisphere":
+        return viewspace.hemisphere(), True
+    if name == "sphere":
+        return viewspace.sphere(), False
+    raise ValueError(f"view space must be one of {VIEW_SPACES}, got {name!r}")
+
+
+def _rotate_z(points: np.ndarray, degrees: float) -> np.ndarray:
+    a = math.radians(degrees)
+    c, s = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return np.asarray(points, dtype=np.float64) @ rot.T
+
+
+def _one_pair_per_kind(pairs):
+    seen, out = set(), []
+    for p in reversed(pairs):  # the latest pair of each kind
+        kind = p.label.split("/")[0]
+        if kind not in seen:
+            seen.add(kind)
+            out.append(p)
+    return out[::-1]
+
+
+def _meta(wall: float, settings: BenchSettings) -> dict:
+    try:
+        import torch
+
+        threads = torch.get_num_threads()
+    except ImportError:  # pragma: no cover
+        threads = None
+    cpu = platform.processor() or platform.machine()
+    return {
+        "wall_seconds": wall,
+        "machine": f"{platform.system()} {cpu}, {os.cpu_count()} CPU cores, torch threads {threads}",
+        "python": sys.version.split()[0],
+        "n_cases": None,
+        "view_spaces": list(settings.view_spaces),
+        "rotations_deg": list(settings.rotations_deg),
+        "initial_views": list(settings.initial_views),
+        "methods": list(settings.methods),
+        "planner": (settings.planner or PlannerConfig()).model_dump(mode="json"),
+    }
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
