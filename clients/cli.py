@@ -78,18 +78,15 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
 
 def _options(args: argparse.Namespace):
     from clients.simulate import SimulationOptions
-    from tpvp.planner import FirstCycleConfig
 
     try:
         rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
     except ValueError:
         raise ValueError(f"--rotations must be comma-separated degrees, got {args.rotations!r}") from None
-    first = FirstCycleConfig()
     return SimulationOptions(
         view_space=args.view_space, n_views=args.views, radius=args.radius, rotations=rotations or (0.0,),
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
-        first_cycle_views=args.first_cycle_views or first.max_views,
-        gain_stop=first.gain_threshold if args.gain_stop is None else args.gain_stop,
+        first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
         max_cycles=args.cycles, path_metric=args.path_metric,
     )
 

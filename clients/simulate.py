@@ -84,10 +84,12 @@ class SimulationOptions:
     dropout: float = 0.0
     """Probability that a seen point is lost, [0, 1)."""
     seed: int = 0
-    first_cycle_views: int = 12
-    """View budget of the first cycle (initial view included)."""
-    gain_stop: float = 0.05
-    """The first cycle stops when an NBV's gain is below this fraction of the first NBV's gain."""
+    first_cycle_views: int | None = None
+    """View budget of the first cycle, initial view included (None: the planner's
+    ``first_cycle.max_views``)."""
+    gain_stop: float | None = None
+    """The first cycle stops when an NBV's gain is at most this fraction of the first NBV's gain
+    (None: the planner's ``first_cycle.gain_threshold``)."""
     max_cycles: int | None = None
     """Only the first ``max_cycles`` frames of each series."""
     path_metric: str = "sphere"
@@ -100,9 +102,9 @@ class SimulationOptions:
     def __post_init__(self) -> None:
         if self.view_space not in ("hemisphere", "sphere"):
             raise ValueError(f"view_space must be 'hemisphere' or 'sphere', got {self.view_space!r}")
-        if self.first_cycle_views < 2:
+        if self.first_cycle_views is not None and self.first_cycle_views < 2:
             raise ValueError(f"first_cycle_views must be >= 2, got {self.first_cycle_views}")
-        if not 0.0 <= self.gain_stop < 1.0:
+        if self.gain_stop is not None and not 0.0 <= self.gain_stop < 1.0:
             raise ValueError(f"gain_stop must be in [0, 1), got {self.gain_stop}")
         if self.max_cycles is not None and self.max_cycles < 1:
             raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
@@ -113,6 +115,14 @@ class SimulationOptions:
 
     def build_view_space(self) -> ViewSpace:
         return by_name(self.view_space, n=self.n_views, radius=self.radius)
+
+    def first_cycle_rule(self) -> tuple[int, float]:
+        """``(view budget, gain fraction)`` of the first cycle, defaults from the planner config."""
+        from tpvp.planner import FirstCycleConfig
+
+        default = FirstCycleConfig()
+        budget = default.max_views if self.first_cycle_views is None else self.first_cycle_views
+        return budget, default.gain_threshold if self.gain_stop is None else self.gain_stop
 
     def initial_view_id(self, view_space: ViewSpace) -> str:
         view_id = PAPER_INITIAL_VIEWS.get(self.initial_view, self.initial_view)
@@ -238,7 +248,6 @@ class _Plant:
     spec: ViewSpaceSpec
     progress: Progress
     etag: str | None = None
-    cycle_seed: int = 0
 
     def world(self, index: int) -> _World:
         points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
@@ -255,15 +264,17 @@ class _Plant:
         )
         self.etag = version.etag
 
-    def first_cycle(self, world: _World, frame: str) -> dict[str, Any]:
-        """No prior: next-best views by information gain until the gain fades or the budget ends."""
+    def first_cycle(self, world: _World) -> dict[str, Any]:
+        """No prior: next-best views by information gain until the gain fades or the budget ends
+        (the stopping rule of :func:`tpvp.planner.first_cycle`, with the service choosing)."""
         o = self.options
-        first = self.options.initial_view_id(self.view_space)
+        budget, gain_stop = o.first_cycle_rule()
+        first = o.initial_view_id(self.view_space)
         scans = [world.scanner.capture(self.view_space.get(first))]
         visited = [first]
         first_gain: float | None = None
         nbv_seconds = 0.0
-        while len(visited) < min(o.first_cycle_views, len(self.view_space)):
+        while len(visited) < min(budget, len(self.view_space)):
             t0 = time.perf_counter()
             choice = self.client.nbv(
                 self.plant_id, _fuse(scans, o.fuse_voxel), self.spec, visited=visited,
@@ -271,14 +282,14 @@ class _Plant:
             )
             nbv_seconds += time.perf_counter() - t0
             first_gain = choice.gain if first_gain is None else first_gain
-            if choice.gain <= 0 or choice.gain < o.gain_stop * first_gain:
+            if choice.gain <= 0 or choice.gain <= gain_stop * first_gain:
                 break
             visited.append(choice.view.id)
             scans.append(world.scanner.capture(self.view_space.get(choice.view.id)))
             self.progress(f"    nbv {len(visited)}: view {choice.view.id} (gain {choice.gain:.0f})")
         return {"scans": scans, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds}
 
-    def planned_cycle(self, world: _World, frame: str) -> dict[str, Any]:
+    def planned_cycle(self, world: _World) -> dict[str, Any]:
         """Initial view, NBV, register, plan with path, scan the plan in order."""
         o = self.options
         first = o.initial_view_id(self.view_space)
@@ -330,7 +341,7 @@ class _Plant:
             t0 = time.perf_counter()
             try:
                 world = self.world(index)
-                out = self.first_cycle(world, frame.name) if kind == "first" else self.planned_cycle(world, frame.name)
+                out = self.first_cycle(world) if kind == "first" else self.planned_cycle(world)
                 scans, visited = out.pop("scans"), out.pop("visited")
                 fused = _fuse(scans, self.options.fuse_voxel)
                 self.upload(fused, label=f"cycle {cycle} {frame.name}")
