@@ -31,7 +31,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
-from tpvp.registration import RegistrationConfig, RegistrationResult, get_profile, register, rigid_icp
+from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp
+from tpvp.registration import get_profile as registration_profile
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View, ViewSpace
@@ -42,7 +43,9 @@ __all__ = [
     "FirstCycleResult",
     "Plan",
     "PlannerConfig",
+    "PROFILES",
     "first_cycle",
+    "get_profile",
     "order_views",
     "plan_cycle",
 ]
@@ -71,7 +74,7 @@ class PlannerConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     registration: RegistrationConfig = Field(
-        default_factory=lambda: get_profile("default"),
+        default_factory=lambda: registration_profile("default"),
         description="Non-rigid registration (Sec. III-A).",
     )
     registration_mode: Literal["nonrigid", "rigid", "none"] = Field(
@@ -95,6 +98,28 @@ class PlannerConfig(BaseModel):
     first_cycle: FirstCycleConfig = Field(
         default_factory=FirstCycleConfig, description="Strategy for a plant with no prior."
     )
+
+
+def _fine_profile() -> PlannerConfig:
+    return PlannerConfig(
+        visibility=VisibilityConfig(voxel_size=0.002),
+        setcover=SetCoverConfig(target_coverage=0.99),
+    )
+
+
+#: Named planner settings. ``paper``: the paper's values (0.004 m surface voxels, every voxel
+#: covered). ``fine``: surface voxels at the simulator's ground-truth resolution (0.002 m) and
+#: 99 % of the approximation's visible surface covered; measured to need fewer views for more
+#: ground-truth coverage (docs/planning.md).
+PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {"paper": PlannerConfig, "fine": _fine_profile}
+
+
+def get_profile(name: str) -> PlannerConfig:
+    """The named planner profile ("paper" or "fine")."""
+    try:
+        return PROFILES[name]()
+    except KeyError:
+        raise ValueError(f"name must be one of {sorted(PROFILES)}, got {name!r}") from None
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,7 +19,10 @@ noise-free scanner; every method's views are "captured" with it and scored on it
 Methods, all on the same cases in one run:
 
 ``tpvp``                the method: initial view, one prior-guided next-best view, non-rigid
-                        registration, inflation, set cover, path;
+                        registration, inflation, set cover, path (planner profile ``--profile``,
+                        default ``fine``; the ablations below use the same profile);
+``tpvp_paper``          the same registration planned with the paper's settings (profile
+                        ``paper``: 0.004 m surface voxels, every voxel covered);
 ``tpvp_no_inflation``   the same registration, set cover on the aligned prior alone (Table II);
 ``tpvp_initial_only``   no next-best view: register to the initial scan only (Table IV);
 ``rigid_prior``         rigid ICP instead of the non-rigid registration;
@@ -47,14 +50,16 @@ import numpy as np
 
 from tpvp import viewspace
 from tpvp.metrics import movement_cost, surface_coverage
-from tpvp.planner import PlannerConfig, order_views, plan_cycle
+from tpvp.planner import PROFILES, PlannerConfig, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
 
 METHODS = (
-    "tpvp", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
+    "tpvp", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
     "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "all_views",
 )
+#: The methods the issue names (``tpvp_paper`` is an extra: the paper's planner settings).
+REQUIRED_METHODS = tuple(m for m in METHODS if m != "tpvp_paper")
 NBV_BUDGETS = (5, 10, 15, 20)
 VIEW_SPACES = ("hemisphere", "sphere")
 ROTATIONS_DEG = (0.0, 45.0)
@@ -68,7 +73,7 @@ class BenchSettings:
     rotations_deg: tuple[float, ...] = ROTATIONS_DEG
     initial_views: tuple[str, ...] = tuple(PAPER_INITIAL_VIEWS.values())
     methods: tuple[str, ...] = METHODS
-    planner: PlannerConfig | None = None
+    profile: str = "fine"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="view space to run (repeatable; default both)")
     parser.add_argument("--method", action="append", choices=METHODS, default=None,
                         help="method to run (repeatable; default all)")
+    parser.add_argument("--profile", choices=sorted(PROFILES), default="fine",
+                        help="planner profile of the tpvp methods (default: fine; tpvp_paper "
+                        "always uses 'paper')")
     parser.add_argument("--limit", type=int, default=None, metavar="N",
                         help="run only the first N cases per view space")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write JSON here")
@@ -104,12 +112,13 @@ def run(args: argparse.Namespace) -> int:
     settings = BenchSettings(
         view_spaces=tuple(args.view_space or VIEW_SPACES),
         methods=tuple(args.method or METHODS),
+        profile=args.profile,
     )
     if args.quick:
         pairs = _one_pair_per_kind(pairs)
         settings = BenchSettings(view_spaces=settings.view_spaces, rotations_deg=(0.0,),
                                  initial_views=(PAPER_INITIAL_VIEWS["oblique"],),
-                                 methods=settings.methods)
+                                 methods=settings.methods, profile=settings.profile)
     if not pairs:
         raise ValueError("no plant pairs to benchmark")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
@@ -184,8 +193,9 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
     prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
     scanner = Scanner(GroundTruth.from_points(current), table=table)
     visibility = scanner.visibility(space)
-    base = PlannerConfig() if settings.planner is None else settings.planner
-    config = base.model_copy(update={"visibility": base.visibility.model_copy(update={"table": table})})
+    base = get_profile(settings.profile)
+    config = _with_table(base, table)
+    paper = _with_table(get_profile("paper"), table)
     info = dict(view_space=space_name, pair=pair.label, kind=pair.label.split("/")[0],
                 rotation_deg=float(rotation_deg), initial_view=init_id)
     init = space.get(init_id)
@@ -216,7 +226,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
                flags=list(plan.flags),
                chamfer_after_mm=None if plan.registration is None else 1000 * plan.registration.chamfer_after)
 
-    need_nbv = methods & {"tpvp", "tpvp_no_inflation", "rigid_prior"}
+    need_nbv = methods & {"tpvp", "tpvp_paper", "tpvp_no_inflation", "rigid_prior"}
     if need_nbv:
         t = time.perf_counter()
         choice = nbv.prior_guided(prior, obs0, space, [init_id])
@@ -225,10 +235,14 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         obs = np.vstack([obs0, scanner.capture(second).points])
         visited = [init_id, second.id]
         tpvp_plan = None
-        if methods & {"tpvp", "tpvp_no_inflation"}:
+        if methods & {"tpvp", "tpvp_no_inflation", "tpvp_paper"}:
             tpvp_plan = plan_cycle(prior, obs, space, visited=visited, config=config)
             if "tpvp" in methods:
                 planned("tpvp", tpvp_plan, [init, second], nbv_s)
+        if "tpvp_paper" in methods:
+            plan = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
+                              config=paper)
+            planned("tpvp_paper", plan, [init, second], nbv_s, reg_seconds=tpvp_plan.registration.seconds)
         if "tpvp_no_inflation" in methods:
             ablation = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
                                   config=config.model_copy(update={"inflate": False}))
@@ -497,6 +511,10 @@ def _plan_pictures(result: dict, pairs, directory: Path) -> list[str]:
 # Helpers
 
 
+def _with_table(config: PlannerConfig, table: bool) -> PlannerConfig:
+    return config.model_copy(update={"visibility": config.visibility.model_copy(update={"table": table})})
+
+
 def _view_space(name: str) -> tuple[ViewSpace, bool]:
     """The paper's view space of that name and whether it has the table."""
     if name == "hemisphere":
@@ -540,7 +558,8 @@ def _meta(wall: float, settings: BenchSettings) -> dict:
         "rotations_deg": list(settings.rotations_deg),
         "initial_views": list(settings.initial_views),
         "methods": list(settings.methods),
-        "planner": (settings.planner or PlannerConfig()).model_dump(mode="json"),
+        "profile": settings.profile,
+        "planner": get_profile(settings.profile).model_dump(mode="json"),
     }
 
 

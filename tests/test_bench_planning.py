@@ -1,0 +1,108 @@
+"""The quick planning benchmark end to end, with its numbers checked for sanity."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tpvp.bench import planning
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    from tpvp.cli import main
+
+    out = tmp_path_factory.mktemp("bench")
+    code = main(["bench", "--quick", "--quiet", "--json", str(out / "r.json"),
+                 "--markdown", str(out / "r.md"), "--plots", str(out / "plots")])
+    assert code == 0
+    return out
+
+
+@pytest.mark.slow
+def test_quick_benchmark_json_shape_and_sanity(quick):
+    result = json.loads((quick / "r.json").read_text())
+    assert set(result) >= {"cases", "summary", "targets", "meta"}
+    assert set(result["summary"]) == {"hemisphere", "sphere"}
+    sizes = {"hemisphere": 32, "sphere": 63}
+    for space, methods in result["summary"].items():
+        assert set(planning.METHODS) <= set(methods)
+        for name in planning.METHODS:
+            m = methods[name]
+            assert m["n"] >= 1
+            assert 0.0 <= m["coverage"] <= 100.0 and m["movement"] >= 0.0
+            assert m["movement_sphere"] >= m["movement_euclidean"] - 1e-9
+            assert 1 <= m["views"] <= sizes[space]
+        assert methods["all_views"]["views"] == sizes[space]
+        assert methods["all_views"]["coverage"] == pytest.approx(100.0)
+        assert methods["oracle"]["coverage"] == pytest.approx(100.0)
+        assert methods["oracle"]["views"] <= sizes[space]
+        for k in planning.NBV_BUDGETS:
+            assert methods[f"nbv_{k}"]["views"] == k
+        nbv = [methods[f"nbv_{k}"]["coverage"] for k in planning.NBV_BUDGETS]
+        assert nbv == sorted(nbv)  # more views never see less
+        tp = methods["tpvp"]
+        assert tp["views"] >= 2  # initial view + next-best view at least
+        assert tp["coverage"] > methods["nbv_5"]["coverage"]
+        assert tp["plan_seconds_p50"] > 0
+        assert set(tp["stage_seconds_p50"]) == {"registration", "inflation", "visibility",
+                                                "setcover", "path", "total"}
+
+
+@pytest.mark.slow
+def test_quick_benchmark_cases_are_consistent(quick):
+    result = json.loads((quick / "r.json").read_text())
+    cases = result["cases"]
+    for rec in cases:
+        assert rec["views"] == len(rec["view_ids"]) == len(set(rec["view_ids"]))
+        assert rec["view_ids"][0] == rec["initial_view"]
+    # every method ran on the same cases
+    keys = {}
+    for rec in cases:
+        keys.setdefault(rec["method"], set()).add((rec["view_space"], rec["pair"], rec["initial_view"]))
+    assert len({frozenset(v) for v in keys.values()}) == 1
+    # the oracle is a lower bound on the views of any full-coverage method
+    for rec in cases:
+        if rec["method"] == "all_views":
+            oracle = next(r for r in cases if r["method"] == "oracle" and r["pair"] == rec["pair"]
+                          and r["view_space"] == rec["view_space"])
+            assert oracle["views"] <= rec["views"]
+
+
+@pytest.mark.slow
+def test_quick_benchmark_writes_markdown_and_pictures(quick):
+    text = (quick / "r.md").read_text()
+    for name in planning.METHODS:
+        assert f"| {name} |" in text
+    assert "### targets" in text
+    assert sorted(p.name for p in (quick / "plots").glob("plan_*.svg")) == ["plan_hemisphere.svg",
+                                                                             "plan_sphere.svg"]
+
+
+def test_summary_and_targets_on_hand_made_records():
+    def rec(method, views, coverage, secs=None):
+        r = dict(view_space="sphere", pair="p", kind="k", rotation_deg=0.0, initial_view="8",
+                 method=method, views=views, view_ids=[str(i) for i in range(views)],
+                 coverage=coverage, movement=1.0, movement_sphere=1.0, movement_euclidean=0.9)
+        if secs is not None:
+            r["plan_seconds"] = secs
+        return r
+
+    records = [rec("tpvp", 10, 99.5, 0.5), rec("tpvp", 12, 98.5, 1.5), rec("oracle", 11, 100.0)]
+    summary = planning.summarise(records)
+    tp = summary["sphere"]["tpvp"]
+    assert tp["views"] == 11 and tp["views_std"] == 1 and tp["coverage"] == pytest.approx(99.0)
+    assert tp["plan_seconds_p50"] == pytest.approx(1.0)
+    targets = {t["name"]: t for t in planning.check_targets({"summary": summary})}
+    assert targets["coverage >= 99.0 %"]["met"]
+    assert targets["views <= oracle + 1"]["met"]
+    assert targets["planner p50 <= 1.0 s"]["met"]
+
+
+def test_rotation_about_z_keeps_heights_and_radii():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3))
+    rot = planning._rotate_z(pts, 45.0)
+    np.testing.assert_allclose(rot[:, 2], pts[:, 2])
+    np.testing.assert_allclose(np.linalg.norm(rot[:, :2], axis=1), np.linalg.norm(pts[:, :2], axis=1))
+    np.testing.assert_allclose(planning._rotate_z(rot, -45.0), pts, atol=1e-12)
