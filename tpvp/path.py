@@ -51,7 +51,8 @@ class PathConfig(BaseModel):
         15, ge=1, le=20, description="Largest node count (start included) solved by Held-Karp."
     )
     time_limit_s: float = Field(
-        0.5, gt=0, description="OR-Tools routing time limit beyond exact_max_nodes (seconds)."
+        0.2, gt=0, description="OR-Tools routing time limit beyond exact_max_nodes (seconds); "
+        "guided local search always runs to it (0.2 s is within a few % of 1 s on 16-63 views)."
     )
     sphere_radius: float = Field(
         0.12 * 2**0.5,
@@ -130,7 +131,7 @@ def shortest_path(
     start: int = 0,
     return_to_start: bool = False,
     exact_max_nodes: int = 15,
-    time_limit_s: float = 0.5,
+    time_limit_s: float = 0.2,
 ) -> PathResult:
     """Shortest Hamiltonian path over all nodes from ``start`` (open end, or a closed tour).
 
