@@ -113,11 +113,16 @@ def run(args: argparse.Namespace) -> int:
         proc, url = _start_server(data_dir, args.compute_workers, queue_size=max(levels) + 2)
         try:
             with httpx.Client(base_url=url, timeout=600) as c:
-                r = c.put(f"/v1/plants/{pair.label}/prior", content=encode_cloud(pair.prior, "npy"),
+                r = c.put("/v1/plants/bench-plant/prior", content=encode_cloud(pair.prior, "npy"),
                           headers={"Content-Type": "application/x-npy"})
                 r.raise_for_status()
-                path = f"/v1/plants/{pair.label}/plan"
-                c.post(path, json=body).raise_for_status()  # warm-up
+                path = "/v1/plants/bench-plant/plan"
+                # warm-up: every planning process plans once (imports, torch threads, CP-SAT start-up)
+                with ThreadPoolExecutor(args.compute_workers) as ex:
+                    for _ in range(2):
+                        for r in ex.map(lambda _: httpx.post(url + path, json=body, timeout=600),
+                                        range(args.compute_workers)):
+                            r.raise_for_status()
                 # 1b. the same plan over HTTP, one at a time
                 http = []
                 for _ in range(args.repeats):
