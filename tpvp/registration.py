@@ -104,6 +104,11 @@ class RegistrationConfig(BaseModel):
         "'kdtree': nearest neighbours of all optimisation points and observation samples "
         "from KD-trees, refreshed every outer iteration."
     )
+    chamfer_trim: float | None = Field(
+        None, ge=0, description="'kdtree' mode only: prior-to-observation pairs longer than this "
+        "(metres, before scale) are left out of the Chamfer, since a partial scan cannot explain "
+        "the prior's unseen side (None: the paper's untrimmed symmetric Chamfer)."
+    )
     chamfer_samples: int = Field(1000, ge=1, description="Points of each cloud in the Chamfer.")
     max_prior_points: int | None = Field(
         None, ge=1, description="Optimise on a random subsample of the prior of this size and "
@@ -162,7 +167,7 @@ PROFILES: dict[str, RegistrationConfig] = {
     "default": RegistrationConfig(
         name="default",
         optimizer="lbfgs",
-        iterations=12,
+        iterations=20,
         inner_iterations=6,
         correspondences="kdtree",
         chamfer_samples=3000,
@@ -388,6 +393,7 @@ class _Problem:
         self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else 1.0
         self.loss_unit = self.t_unit**2
         self.pairs = None
+        self.trim = None
 
     def _laplacian(self, x):
         return x - x[self.lap_nb].mean(1)
@@ -439,6 +445,9 @@ class _Problem:
         to_obs = self.obs_tree.query(warped, k=1)[1]
         to_prior = cKDTree(warped).query(self.obs_np[obs_idx], k=1)[1]
         dev = self.device
+        if self.config.chamfer_trim is not None:
+            dist = np.linalg.norm(warped - self.obs_np[to_obs], axis=1)
+            self.trim = torch.as_tensor(dist <= self.config.length(self.config.chamfer_trim), dtype=torch.float32, device=dev)
         self.pairs = (
             torch.as_tensor(to_obs, dtype=torch.int64, device=dev),
             torch.as_tensor(obs_idx, dtype=torch.int64, device=dev),
@@ -454,7 +463,8 @@ class _Problem:
         if self.config.correspondences == "kdtree":
             warped = self.warp(rotations, translations)
             to_obs, obs_idx, to_prior = self.pairs
-            a = ((warped - self.obs[to_obs]) ** 2).sum(-1).mean()
+            d2 = ((warped - self.obs[to_obs]) ** 2).sum(-1)
+            a = d2.mean() if self.trim is None else (d2 * self.trim).sum() / self.trim.sum().clamp(min=1)
             b = ((self.obs[obs_idx] - warped[to_prior]) ** 2).sum(-1).mean()
             return a + b, warped
         n = self.config.chamfer_samples
@@ -622,7 +632,7 @@ def _run_lbfgs(problem: _Problem, omega, tau):
             return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
         if start_value * problem.loss_unit < config.loss_tolerance:
             return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
-        if previous - start_value < config.relative_tolerance * previous:
+        if abs(previous - start_value) < config.relative_tolerance * previous:
             return best[1], best[2], it, True, f"loss change below {config.relative_tolerance:g}"
         previous = start_value
         opt.step(closure)
