@@ -16,8 +16,19 @@ import numpy as np
 from tpvp.errors import TPVPError
 
 
+#: Planning processes run at a lower CPU priority than the server, so that liveness probes and
+#: light requests stay fast while every core plans.
+WORKER_NICENESS = 5
+
+
 def init_worker(warm: bool) -> None:
-    """Process initialiser: import the heavy library modules once (open3d, torch, OR-Tools)."""
+    """Process initialiser: lower the priority, import the heavy modules once (open3d, torch, OR-Tools)."""
+    import os
+
+    try:
+        os.nice(WORKER_NICENESS)
+    except (AttributeError, OSError):  # not on this platform, or not permitted
+        pass
     if warm:
         for name in ("tpvp.planner", "tpvp.registration", "tpvp.inflation", "tpvp.nbv", "tpvp.path"):
             try:
