@@ -102,6 +102,7 @@ def test_paths_agree(both):
     assert errs["http"][1] == errs["local"][1] == 422
 
 
+@pytest.mark.slow
 def test_cycle_agrees(both, plant_id, tomato_case):
     """Register, plan (with path) and NBV from the same inputs: the same answers both ways."""
     obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]

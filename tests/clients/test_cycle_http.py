@@ -22,6 +22,7 @@ def tomato_plant(client, plant_id, tomato_case):
     return plant_id
 
 
+@pytest.mark.slow
 def test_cycle_methods(client, tomato_plant, tomato_case):
     pid, space = tomato_plant, tomato_case["space"]
     obs = tomato_case["observation"]
