@@ -122,7 +122,13 @@ def run(args: argparse.Namespace) -> int:
     if not pairs:
         raise ValueError("no plant pairs to benchmark")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
-    result = run_benchmark(pairs, settings, limit=args.limit, progress=progress)
+    checkpoint = None
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        checkpoint = args.json.with_name(args.json.name + ".partial")
+    result = run_benchmark(pairs, settings, limit=args.limit, progress=progress, checkpoint=checkpoint)
+    if checkpoint is not None:
+        checkpoint.unlink(missing_ok=True)
     text = markdown_report(result)
     print(text)
     if args.json:
@@ -147,10 +153,12 @@ def run_benchmark(
     *,
     limit: int | None = None,
     progress: Callable[[str], None] | None = None,
+    checkpoint: Path | None = None,
 ) -> dict:
     """Run every case and method; returns ``{"cases", "summary", "by_kind", "targets", "meta"}``.
 
     ``pairs`` are :class:`tpvp.data.series.PlantPair` (normalised prior and current clouds).
+    With ``checkpoint`` the case records so far are rewritten to that JSON file after each case.
     """
     unknown = set(settings.methods) - set(METHODS)
     if unknown:
@@ -166,6 +174,8 @@ def run_benchmark(
             t0 = time.perf_counter()
             out = _run_case(pair, rot, init, space, space_name, table, settings, path_cache)
             records += out
+            if checkpoint is not None:
+                checkpoint.write_text(json.dumps({"cases": records}, default=_json_default))
             if progress:
                 tp = next((r for r in out if r["method"] == "tpvp"), out[0])
                 progress(f"[{space_name} {n}/{len(cases)}] {pair.label} rot {rot:g} init {init}: "
