@@ -167,7 +167,7 @@ PROFILES: dict[str, RegistrationConfig] = {
     "default": RegistrationConfig(
         name="default",
         optimizer="lbfgs",
-        iterations=20,
+        iterations=25,
         inner_iterations=6,
         correspondences="kdtree",
         chamfer_samples=3000,
