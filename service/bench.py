@@ -1,9 +1,9 @@
 """``tpvp service-bench``: what the HTTP service costs on top of the library, and what it sustains.
 
 1. Overhead: ``POST /v1/plants/{id}/plan`` (inline observation as base64 ``.npy``, so the cycle
-   registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle` in
-   this process on the same prior, observation and view space: median seconds each, and their
-   ratio.
+   registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle`
+   timed inside a process like the server's planning processes, on the same prior, observation
+   and view space, the two interleaved: median seconds each, and their ratio.
 2. Throughput: plans per second with 1, 2 and 8 concurrent clients against one server.
 3. Liveness under load: ``/healthz`` latency (p50, p99, max) sampled while the 8 clients plan.
 
@@ -85,27 +85,38 @@ def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple
     raise RuntimeError("the server was not ready within 180 s")
 
 
+def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
+    """Seconds of one :func:`tpvp.planner.plan_cycle` call, and its view ids (run in a child)."""
+    from tpvp.planner import PlannerConfig, plan_cycle
+
+    t = time.perf_counter()
+    plan = plan_cycle(prior, observation, space, visited=visited, config=PlannerConfig())
+    return time.perf_counter() - t, list(plan.view_ids)
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
 def run(args: argparse.Namespace) -> int:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     import httpx
 
     from tpvp.data.readers import encode_cloud
-    from tpvp.planner import PlannerConfig, plan_cycle
+
+    from . import tasks
 
     pair, space, observation = _case(args.view_space)
     preset = {"preset": args.view_space}
     levels = [int(c) for c in str(args.clients).split(",") if c.strip()]
-
-    # 1a. the library in this process (one warm-up call first: imports, BVH, CP-SAT start-up)
-    plan_cycle(pair.prior, observation, space, visited=VISITED, config=PlannerConfig())
-    inproc = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        lib_plan = plan_cycle(pair.prior, observation, space, visited=VISITED, config=PlannerConfig())
-        inproc.append(time.perf_counter() - t)
+    # The library runs in a process set up like the server's planning processes (same priority),
+    # so the two sides compete for the CPU on equal terms; it is timed inside that process.
+    library = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                  initializer=tasks.init_worker, initargs=(True,))
+    library.submit(time_plan_cycle, pair.prior, observation, space, VISITED).result()  # warm-up
+    inproc: list[float] = []
 
     body = {"view_space": preset, "visited": VISITED, "include_path": True,
             "observation": {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}}
@@ -123,14 +134,17 @@ def run(args: argparse.Namespace) -> int:
                         for r in ex.map(lambda _: httpx.post(url + path, json=body, timeout=600),
                                         range(args.compute_workers)):
                             r.raise_for_status()
-                # 1b. the same plan over HTTP, one at a time
+                # 1. the same plan in the library and over HTTP, one at a time, interleaved
                 http = []
                 for _ in range(args.repeats):
+                    seconds, lib_views = library.submit(time_plan_cycle, pair.prior, observation, space, VISITED).result()
+                    inproc.append(seconds)
                     t = time.perf_counter()
                     r = c.post(path, json=body)
                     http.append(time.perf_counter() - t)
                     r.raise_for_status()
                 http_plan = r.json()
+                library.shutdown()
 
             # 2./3. throughput per concurrency level; /healthz sampled during the highest level
             throughput: dict[int, dict[str, float]] = {}
@@ -183,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
             except subprocess.TimeoutExpired:
                 proc.kill()
 
-    same_views = [v["id"] for v in http_plan["views"]] == list(lib_plan.view_ids)
+    same_views = [v["id"] for v in http_plan["views"]] == lib_views
     out: dict[str, Any] = {
         "case": {"pair": pair.label, "view_space": args.view_space, "visited": VISITED,
                  "observation_points": int(len(observation)), "prior_points": int(len(pair.prior))},
@@ -191,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
         "overhead": {"inprocess_median_s": statistics.median(inproc), "http_median_s": statistics.median(http),
                      "ratio": statistics.median(http) / statistics.median(inproc),
                      "inprocess_s": inproc, "http_s": http, "same_views": same_views,
-                     "views": len(lib_plan.views)},
+                     "views": len(lib_views)},
         "throughput": {str(k): v for k, v in throughput.items()},
         "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
                                "p99_ms": 1000 * _pct(health, 99), "max_ms": 1000 * max(health) if health else float("nan")},
@@ -211,7 +225,7 @@ def _print(out: dict[str, Any]) -> None:
     print()
     print("| measurement | value |")
     print("|---|---|")
-    print(f"| plan_cycle in process, median | {o['inprocess_median_s']:.3f} s |")
+    print(f"| plan_cycle in a planning process (no HTTP), median | {o['inprocess_median_s']:.3f} s |")
     print(f"| POST /plan over HTTP, median | {o['http_median_s']:.3f} s |")
     print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
     print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
