@@ -181,8 +181,10 @@ def test_nbv(server, plant_id, case, registered):
         guided = c.post(f"/v1/plants/{plant_id}/nbv", json=body)
         gain = c.post("/v1/plants/first-cycle-plant/nbv", json={**body, "method": "information_gain"})
         missing = c.post("/v1/plants/first-cycle-plant/nbv", json=body)
+        done = c.post(f"/v1/plants/{plant_id}/nbv", json={**body, "visited": list(space.ids)})
     assert guided.status_code == 200, guided.text
     assert guided.json()["view"]["id"] not in VISITED and guided.json()["method"] == "prior_guided"
     assert guided.json()["gain"] == max(guided.json()["gains"].values())
     assert gain.status_code == 200 and gain.json()["view"]["id"] not in VISITED
     assert missing.status_code == 404 and missing.json()["code"] == "plant_not_found"
+    assert done.status_code == 422 and done.json()["code"] == "planning_failed"
