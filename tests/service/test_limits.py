@@ -62,6 +62,15 @@ def test_body_limit_is_413(limited):
     assert r.status_code == 413 and r.json()["code"] == "body_too_large"
 
 
+def test_chunked_body_over_limit_is_413(limited):
+    def chunks():
+        for _ in range(10):
+            yield b"\0" * 4000  # 40 kB without a Content-Length
+
+    r = limited.put("/v1/plants/big/prior", content=chunks(), headers={"Content-Type": "application/x-npy"})
+    assert r.status_code == 413 and r.json()["code"] == "body_too_large"
+
+
 def test_point_limits(limited):
     r = limited.put("/v1/plants/p/prior", content=encode_cloud(cloud(700), "npy"), headers={"Content-Type": "application/x-npy"})
     # 700 points of float64 npy are ~17 kB: under the body limit, over the point limit
