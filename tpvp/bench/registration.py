@@ -46,7 +46,6 @@ from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
 
 METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd")
 NBV_CHOICES = ("prior_guided", "information_gain", "initial_only")
-ROTATIONS = (0.0, 45.0)
 CPD_POINTS = 1000
 
 
@@ -55,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="bundled sample only, rotation 0, oblique initial view (about a minute)")
     parser.add_argument("--json", metavar="FILE", help="write the cases and the summary as JSON")
+    parser.add_argument("--rotations", default="0,45", metavar="DEG,...",
+                        help="rotations about z in degrees (default 0,45)")
+    parser.add_argument("--initial-views", default=",".join(PAPER_INITIAL_VIEWS), metavar="NAME,...",
+                        help="initial views by name (default: all three of the paper)")
     parser.add_argument("--dataset", metavar="DIR",
                         help="plants directory holding prbonn_4d_tomato and phenotrack3d_maize_2022 "
                              "(default: $TPVP_PLANTS_DIR or ../shared/data/plants)")
@@ -160,8 +163,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print its table, optionally write JSON. Returns the exit status."""
     pairs = paper_pairs(args.dataset, quick=bool(args.quick))
     view_space = sphere()
-    rotations = (0.0,) if args.quick else ROTATIONS
-    initials = {"oblique": PAPER_INITIAL_VIEWS["oblique"]} if args.quick else PAPER_INITIAL_VIEWS
+    rotations, initials = _grid(args)
     missing_cpd = False
     try:
         import pycpd  # noqa: F401
@@ -192,6 +194,21 @@ def run(args: argparse.Namespace) -> int:
                                        f"{_cpu_count()} cpu".strip()}}
         Path(args.json).write_text(json.dumps(report, indent=1))
     return 0
+
+
+def _grid(args: argparse.Namespace) -> tuple[tuple[float, ...], dict[str, str]]:
+    """Rotations and initial views of the run (``--quick``: rotation 0, oblique view)."""
+    if args.quick:
+        return (0.0,), {"oblique": PAPER_INITIAL_VIEWS["oblique"]}
+    try:
+        rotations = tuple(float(r) for r in str(getattr(args, "rotations", "0,45")).split(","))
+    except ValueError:
+        raise ValueError(f"--rotations must be comma-separated degrees, got {args.rotations!r}") from None
+    names = str(getattr(args, "initial_views", ",".join(PAPER_INITIAL_VIEWS))).split(",")
+    unknown = [n for n in names if n not in PAPER_INITIAL_VIEWS]
+    if unknown:
+        raise ValueError(f"--initial-views must name {sorted(PAPER_INITIAL_VIEWS)}, got {unknown}")
+    return rotations, {n: PAPER_INITIAL_VIEWS[n] for n in names}
 
 
 def _cpu_count() -> int:

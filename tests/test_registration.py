@@ -1,0 +1,229 @@
+"""Embedded-deformation registration: oracles, synthetic ground truth, bad input."""
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from tpvp.errors import RegistrationError
+from tpvp import registration as reg
+from tpvp.registration import PROFILES, RegistrationConfig, get_profile, register, rigid_icp, so3_exp
+
+
+def strip(n_u=60, n_v=12, length=0.10, width=0.02):
+    """A flat leaf strip in the x-y plane, centred at the origin (metres)."""
+    u, v = np.meshgrid(np.linspace(-length / 2, length / 2, n_u), np.linspace(-width / 2, width / 2, n_v))
+    return np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
+
+
+def bend(points, curvature=8.0):
+    """Bend the strip about the y axis onto a circle of radius 1/curvature (arc length kept)."""
+    r = 1.0 / curvature
+    phi = points[:, 0] / r
+    return np.column_stack([r * np.sin(phi), points[:, 1], r * (1 - np.cos(phi))])
+
+
+def chamfer(a, b):
+    return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+# --------------------------------------------------------------------------- rotations
+
+
+def test_so3_exp_matches_scipy_rotvec():
+    rng = np.random.default_rng(3)
+    omega = np.vstack([rng.normal(size=(50, 3)), 1e-5 * rng.normal(size=(5, 3)), np.zeros((1, 3)),
+                       [[np.pi - 1e-3, 0, 0]]])
+    ours = so3_exp(torch.as_tensor(omega, dtype=torch.float64)).numpy()
+    np.testing.assert_allclose(ours, Rotation.from_rotvec(omega).as_matrix(), atol=1e-12)
+
+
+def test_so3_exp_gradients_match_finite_differences():
+    rng = np.random.default_rng(4)
+    for scale in (1.0, 1e-4):  # regular and Taylor branch
+        omega = torch.tensor(scale * rng.normal(size=(4, 3)), dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(so3_exp, (omega,), eps=1e-7, atol=1e-6)
+    zero = torch.zeros((1, 3), dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(so3_exp, (zero,), eps=1e-7, atol=1e-6)
+
+
+def test_so3_exp_jacobian_matches_scipy_finite_differences():
+    omega = np.array([0.3, -0.7, 0.2])
+    jac = torch.autograd.functional.jacobian(so3_exp, torch.tensor(omega, dtype=torch.float64)).numpy()
+    h = 1e-6
+    for c in range(3):
+        step = np.eye(3)[c] * h
+        numeric = (Rotation.from_rotvec(omega + step).as_matrix() - Rotation.from_rotvec(omega - step).as_matrix()) / (2 * h)
+        np.testing.assert_allclose(jac[..., c], numeric, atol=1e-8)
+
+
+# --------------------------------------------------------------------------- warp
+
+
+def naive_warp(points, nodes, rotations, translations, k, sigma):
+    """Eq. (1) point by point."""
+    out = np.zeros_like(points)
+    for i, p in enumerate(points):
+        d = np.linalg.norm(nodes - p, axis=1)
+        near = np.argsort(d)[:k]
+        w = np.exp(-(d[near] ** 2) / sigma**2)
+        w /= w.sum()
+        out[i] = sum(wj * (rotations[j] @ (p - nodes[j]) + nodes[j] + translations[j]) for wj, j in zip(w, near))
+    return out
+
+
+def test_apply_warp_matches_naive_eq1():
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.02, 0.02, size=(200, 3))
+    nodes = reg.voxel_nodes(points, 0.008)
+    rotations = Rotation.from_rotvec(0.3 * rng.normal(size=(len(nodes), 3))).as_matrix()
+    translations = 0.005 * rng.normal(size=(len(nodes), 3))
+    fast = reg.apply_warp(points, nodes, rotations, translations, anchors=4, sigma=0.006)
+    np.testing.assert_allclose(fast, naive_warp(points, nodes, rotations, translations, 4, 0.006), atol=1e-12)
+    # the torch warp used in the optimisation agrees too
+    index, weight = reg.anchor_weights(points, nodes, 4, 0.006)
+    t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    torch_warp = reg._warp(t(points), t(nodes), torch.as_tensor(index), t(weight), t(rotations), t(translations))
+    np.testing.assert_allclose(torch_warp.numpy(), fast, atol=1e-12)
+
+
+def test_voxel_nodes_are_voxel_centroids():
+    points = np.array([[0.001, 0.001, 0.001], [0.003, 0.001, 0.001], [0.009, 0.0, 0.0]])
+    nodes = reg.voxel_nodes(points, 0.004)
+    np.testing.assert_allclose(sorted(map(tuple, nodes)), [(0.002, 0.001, 0.001), (0.009, 0.0, 0.0)])
+
+
+def test_laplacian_acts_only_when_enabled():
+    prior = strip()
+    observation = bend(prior)
+    grads = {}
+    for acts in (True, False):
+        config = RegistrationConfig(w_arap=0.0, w_chamfer=0.0, w_laplacian=1.0, laplacian_acts=acts,
+                                    optimizer="lbfgs", correspondences="kdtree")
+        graph = reg.build_graph(prior, prior, config)
+        problem = reg._Problem(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
+        twist = np.random.default_rng(1).normal(scale=0.2, size=(len(graph.nodes), 3))
+        omega = torch.tensor(twist, dtype=torch.float32, requires_grad=True)
+        tau = torch.zeros_like(omega, requires_grad=True)
+        problem.refresh(omega, tau)
+        problem.loss(omega, tau).backward()
+        grads[acts] = float(omega.grad.abs().sum())
+    assert grads[True] > 1e-9  # m^2-scale loss: small but non-zero
+    assert grads[False] == 0.0
+
+
+# --------------------------------------------------------------------------- registration
+
+
+def test_identity_input_gives_identity_warp():
+    prior = strip()
+    result = register(prior, prior)
+    np.testing.assert_allclose(result.warped, prior, atol=1e-6)
+    assert result.chamfer_before == 0.0
+    assert result.chamfer_after < 1e-6
+    assert result.converged and not result.low_confidence
+    assert result.profile == "default"
+
+
+def test_default_recovers_a_known_bend():
+    prior = strip()
+    truth = bend(prior)
+    result = register(prior, truth)
+    # tolerance 0.5 mm (an eighth of the 4 mm node spacing), against 3.4 mm before
+    assert chamfer(prior, truth) > 0.003
+    assert chamfer(result.warped, truth) < 0.0005
+    assert np.linalg.norm(result.warped - truth, axis=1).mean() < 0.0005
+    assert result.chamfer_after < 0.2 * result.chamfer_before
+
+
+@pytest.mark.slow
+def test_released_profile_recovers_a_known_bend():
+    prior = strip()
+    truth = bend(prior)
+    result = register(prior, truth, config=get_profile("released"))
+    assert result.profile == "released" and result.iterations <= 300
+    assert chamfer(result.warped, truth) < 0.0005
+
+
+def test_released_profile_matches_reference_settings():
+    r = PROFILES["released"]
+    assert (r.optimizer, r.learning_rate, r.lr_decay, r.iterations, r.loss_tolerance) == ("adam", 0.001, 0.999, 300, 1e-7)
+    assert (r.anchors, r.graph_k, r.anchor_sigma, r.node_voxel) == (4, 8, 1.5 * 0.004, 0.004)
+    assert (r.w_arap, r.w_chamfer, r.w_laplacian, r.laplacian_acts) == (1.0, 0.1, 0.01, False)
+    assert (r.correspondences, r.chamfer_samples, r.max_prior_points) == ("sampled", 1000, None)
+    assert PROFILES["default"].laplacian_acts
+    with pytest.raises(ValueError, match="name"):
+        get_profile("fast")
+
+
+def test_scale_multiplies_lengths():
+    config = RegistrationConfig(scale=6.25)
+    assert config.length(config.node_voxel) == pytest.approx(0.025)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_small_empty_or_nan_observation_raises_value_error():
+    prior = strip()
+    with pytest.raises(ValueError, match="observation"):
+        register(prior, prior[:10])
+    with pytest.raises(ValueError, match="observation"):
+        register(prior, np.zeros((0, 3)))
+    bad = prior.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="observation"):
+        register(prior, bad)
+    with pytest.raises(ValueError, match="prior"):
+        register(prior[:, :2], prior)
+
+
+def test_no_overlap_raises_registration_error():
+    prior = strip()
+    with pytest.raises(RegistrationError, match="overlap"):
+        register(prior, prior + [1.0, 0.0, 0.0])
+
+
+def test_unexplained_observation_is_low_confidence():
+    prior = strip()
+    # no Chamfer pull: the prior cannot move onto an observation 3 cm away
+    config = RegistrationConfig(w_chamfer=0.0, optimizer="lbfgs", correspondences="kdtree", iterations=2)
+    result = register(prior, prior + [0.0, 0.0, 0.03], config=config)
+    assert result.low_confidence
+    assert "observation" in result.message
+
+
+def test_diverging_optimisation_stops_and_reports():
+    prior = strip()
+    config = RegistrationConfig(optimizer="adam", learning_rate=5.0, lr_decay=1.0, iterations=100)
+    result = register(prior, bend(prior), config=config)
+    assert not result.converged and result.low_confidence
+    assert "diverged" in result.message
+    assert np.isfinite(result.warped).all()
+
+
+def test_nan_loss_raises(monkeypatch):
+    monkeypatch.setattr(reg._Problem, "loss", lambda self, omega, tau: (omega * np.nan).sum())
+    with pytest.raises(RegistrationError, match="NaN"):
+        register(strip(), bend(strip()))
+
+
+def test_cuda_request_without_cuda_is_value_error():
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    with pytest.raises(ValueError, match="cuda"):
+        register(strip(), strip(), config=RegistrationConfig(device="cuda"))
+
+
+# --------------------------------------------------------------------------- rigid ICP
+
+
+def test_rigid_icp_recovers_a_small_rigid_motion():
+    rng = np.random.default_rng(6)
+    prior = rng.uniform(-0.05, 0.05, size=(2000, 3))
+    rot = Rotation.from_rotvec([0.0, 0.0, 0.05]).as_matrix()
+    observation = prior @ rot.T + [0.003, -0.002, 0.001]
+    result = rigid_icp(prior, observation)
+    np.testing.assert_allclose(result.warped, observation, atol=1e-5)
+    assert result.chamfer_after < 1e-5 < result.chamfer_before
