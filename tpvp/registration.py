@@ -661,9 +661,10 @@ def rigid_icp(
     """Rigid point-to-point ICP (open3d) of ``prior (N, 3)`` onto ``observation (M, 3)``.
 
     ``max_distance``: correspondence cut-off in metres (0.02 m at the 0.12 m plant scale).
-    Starts from the identity (the clouds share a frame). ``converged`` reports whether open3d
-    stopped before ``iterations``; the result is low-confidence when its fitness (fraction of
-    prior points with a correspondence) is below 0.3.
+    Starts from the identity (the clouds share a frame). open3d does not report whether its
+    criteria were met, so ``converged`` is always True and ``iterations`` is the budget; the
+    result is low-confidence when its fitness (fraction of prior points with a correspondence
+    within ``max_distance``) is below 0.3.
     """
     import open3d as o3d  # deferred: 0.7 s import
 
