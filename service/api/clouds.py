@@ -7,6 +7,7 @@ import binascii
 
 import numpy as np
 from fastapi import Response
+from fastapi.responses import JSONResponse
 
 from tpvp.data.readers import encode_cloud, parse_cloud, validate_points
 
@@ -74,7 +75,6 @@ def check_points(points: np.ndarray, settings: Settings, *, name: str) -> np.nda
 def cloud_response(points: np.ndarray, fmt: str, *, binary: bool = True, headers: dict[str, str] | None = None) -> Response:
     """A download of ``points`` in ``fmt`` (npy, ply, pcd or json)."""
     if fmt == "json":
-        from fastapi.responses import JSONResponse
         return JSONResponse({"points": points.tolist(), "count": int(len(points))}, headers=headers)
     if fmt not in ("npy", "ply", "pcd"):
         raise APIError(422, "invalid_format", f"format must be npy, ply, pcd or json, got {fmt!r}")

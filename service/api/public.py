@@ -7,8 +7,8 @@ from typing import TypeVar
 from pydantic import BaseModel, ValidationError
 
 from ..errors import APIError
-from ..models import BoundingBox, PlantPublic, PriorVersionPublic, RegistrationPublic
-from ..storage import PlantRecord, PriorVersionRecord, RegistrationRecord
+from ..models import BoundingBox, PlantPublic, PriorVersionPublic
+from ..storage import PlantRecord, PriorVersionRecord
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -24,10 +24,6 @@ def plant_public(p: PlantRecord) -> PlantPublic:
     return PlantPublic(plant_id=p.plant_id, created_at=p.created_at, updated_at=p.updated_at,
                        latest_version=p.latest_version, prior=version_public(p.prior),
                        latest_registration_id=p.latest_registration_id, latest_plan_id=p.latest_plan_id)
-
-
-def registration_public(r: RegistrationRecord) -> RegistrationPublic:
-    return RegistrationPublic.model_validate(r.result)
 
 
 def parse_json(model: type[M], raw: bytes) -> M:

@@ -6,7 +6,7 @@ statements that bring a store from the previous version. The store applies them 
 
 from __future__ import annotations
 
-from sqlalchemy import (BigInteger, Boolean, Column, DateTime, Float, Integer, LargeBinary, MetaData,
+from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, LargeBinary, MetaData,
                         String, Table, Text, ForeignKeyConstraint, Index)
 
 SCHEMA_VERSION = 1
