@@ -37,3 +37,15 @@ def test_settings_defaults_are_safe(monkeypatch):
     s = Settings()
     assert s.host == "127.0.0.1" and s.auth is True and str(s.data_dir) == "tpvp-data"
     assert s.resolved_database_url().startswith("sqlite:///") and s.resolved_database_url().endswith("tpvp-data/tpvp.sqlite3")
+
+
+def test_server_process_does_not_import_the_heavy_library():
+    """torch, open3d and OR-Tools load only in the planning processes (the server stays small)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, service.main, service.cli; service.main.create_app(); "
+            "print(sorted(m for m in ('torch', 'open3d', 'ortools') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
