@@ -130,10 +130,9 @@ def run(args: argparse.Namespace) -> int:
                 path = "/v1/plants/bench-plant/plan"
                 # warm-up: every planning process plans once (imports, torch threads, CP-SAT start-up)
                 with ThreadPoolExecutor(args.compute_workers) as ex:
-                    for _ in range(2):
-                        for r in ex.map(lambda _: httpx.post(url + path, json=body, timeout=600),
-                                        range(args.compute_workers)):
-                            r.raise_for_status()
+                    for r in ex.map(lambda _: httpx.post(url + path, json=body, timeout=600),
+                                    range(args.compute_workers)):
+                        r.raise_for_status()
                 # 1. the same plan in the library and over HTTP, one at a time, interleaved
                 http = []
                 for _ in range(args.repeats):
