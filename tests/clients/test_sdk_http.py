@@ -79,6 +79,7 @@ def test_missing_resources_are_404(client, small_cloud):
         client.download_prior("has-one-version", 7)
 
 
+@pytest.mark.slow  # a second key is made by the keys CLI (a process start)
 def test_auth_and_tenant_isolation(service, client, plant_id, small_cloud):
     client.put_prior(plant_id, small_cloud[:50])
     with tc.Client(service.base_url, api_key="not-a-key", max_retries=0) as bad:
