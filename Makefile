@@ -9,7 +9,7 @@ bootstrap:
 	@./scripts/bootstrap.sh
 
 demo: bootstrap
-	$(VENV)/bin/tpvp scan
+	$(VENV)/bin/tpvp demo
 
 test: bootstrap
 	$(PY) -m pytest $(PYTEST_ARGS)

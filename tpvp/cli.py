@@ -25,12 +25,22 @@ def _load(spec: str) -> Callable[[argparse._SubParsersAction], None]:
     return getattr(module, attr)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tpvp", description=__doc__.splitlines()[0])
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``tpvp`` parser; with ``command``, only what that command needs is imported.
+
+    Library commands import heavy modules (torch, open3d) when registered, so a call such as
+    ``tpvp keys list`` registers only the upper layers' commands.
+    """
+    parser = argparse.ArgumentParser(
+        prog="tpvp", description="TPVP: temporal-prior-guided view planning for periodic 3D plant reconstruction"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for spec in _LIBRARY_COMMANDS.values():
-        _load(spec)(sub)
+    for name, spec in _LIBRARY_COMMANDS.items():
+        if command is None or command == name:
+            _load(spec)(sub)
+    if command in _LIBRARY_COMMANDS:
+        return parser
     for entry in metadata.entry_points(group="tpvp.commands"):
         module_name = entry.value.partition(":")[0]
         try:
@@ -44,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv and not argv[0].startswith("-") else None
+    parser = build_parser(command)
     if argv[:1] == ["bench"] and (len(argv) == 1 or argv[1].startswith("-")) and argv[1:2] != ["-h"]:
         argv.insert(1, "planning")  # `tpvp bench --quick` runs the paper's benchmark
     args = parser.parse_args(argv)
