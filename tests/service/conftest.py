@@ -62,20 +62,30 @@ def _pg_admin(sql: str) -> None:
         conn.execute(sql)
 
 
-def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m service serve`` without waiting for it."""
     port = port or free_port()
     env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
            **env_extra}
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
                              "--log-level", "warning", *args], env=env, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
+    return proc, f"http://127.0.0.1:{port}"
+
+
+def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    proc, url = spawn_server(env_extra, port=port, args=args)
+    wait_live(proc, url)
+    return proc, url
+
+
+def wait_live(proc: subprocess.Popen, url: str) -> None:
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
         try:
             if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return proc, url
+                return
         except httpx.HTTPError:
             pass
         time.sleep(0.1)
