@@ -103,6 +103,11 @@ class ComputePool:
             self._restart()
             raise APIError(503, "worker_crashed", "a planning process died; retry",
                            headers={"Retry-After": str(self.retry_after_s)}) from None
+        except asyncio.CancelledError:
+            if future.cancelled():  # dropped by a pool restart, not by the client going away
+                raise APIError(503, "worker_crashed", "the planning pool restarted; retry",
+                               headers={"Retry-After": str(self.retry_after_s)}) from None
+            raise
 
     def _restart(self) -> None:
         with self._lock:

@@ -21,3 +21,13 @@ def ready(server: Server, timeout: float = 120) -> None:
 def cloud(n: int = 500, seed: int = 0, scale: float = 0.1) -> np.ndarray:
     """A seeded random cloud in a ``scale``-metre cube."""
     return np.random.default_rng(seed).random((n, 3)) * scale
+
+
+def crash() -> None:
+    """A task that kills its worker process (for the pool's recovery test)."""
+    import os
+    os._exit(3)
+
+
+def echo(value):
+    return value

@@ -1,0 +1,50 @@
+"""The compute pool recovers from a dead planning process and maps library errors portably."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from service import tasks
+from service.compute import ComputePool
+from service.errors import APIError, from_library
+from tpvp.errors import PlanningError
+
+from service_testlib import crash, echo
+
+
+@pytest.fixture
+def pool():
+    p = ComputePool(1, 1, retry_after_s=3, warm=False)
+    try:
+        yield p
+    finally:
+        p.shutdown()
+
+
+def test_dead_worker_is_503_and_the_pool_recovers(pool):
+    with pytest.raises(APIError) as err:
+        asyncio.run(pool.run(crash, timeout_s=60))
+    assert err.value.status == 503 and err.value.code == "worker_crashed"
+    assert err.value.headers == {"Retry-After": "3"}
+    assert asyncio.run(pool.run(echo, 42, timeout_s=60)) == 42
+    assert pool.depth == 0
+
+
+def test_library_errors_cross_the_process_boundary(pool):
+    with pytest.raises(ValueError, match="not a known setting"):
+        asyncio.run(pool.run(tasks.register_task, None, None, {"no_such_section": 1}, timeout_s=60))
+    mapped = from_library(PlanningError("every view is forbidden"))
+    assert (mapped.status, mapped.code) == (422, "planning_failed")
+
+
+def test_overrides_merge_and_bounds():
+    assert tasks.merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 5}}) == {"a": {"b": 5, "c": 2}}
+    with pytest.raises(ValueError, match="config.a.x"):
+        tasks.merge({"a": {"b": 1}}, {"a": {"x": 1}})
+    tasks.check_bounds({"setcover": {"time_limit_s": 5}}, max_seconds=10)
+    for bad in ({"setcover": {"time_limit_s": 11}}, {"registration": {"iterations": 5001}},
+                {"x": float("nan")}, {"x": [1, 2]}, {"setcover": {"num_workers": 64}}):
+        with pytest.raises(ValueError):
+            tasks.check_bounds(bad, max_seconds=10)
