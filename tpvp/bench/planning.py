@@ -74,6 +74,8 @@ class BenchSettings:
     initial_views: tuple[str, ...] = tuple(PAPER_INITIAL_VIEWS.values())
     methods: tuple[str, ...] = METHODS
     profile: str = "fine"
+    voxel_size: float | None = None
+    target_coverage: float | None = None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,6 +93,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", choices=sorted(PROFILES), default="fine",
                         help="planner profile of the tpvp methods (default: fine; tpvp_paper "
                         "always uses 'paper')")
+    parser.add_argument("--voxel-size", type=float, default=None, metavar="M",
+                        help="override the profile's surface voxel size (metres) for the tpvp methods")
+    parser.add_argument("--target-coverage", type=float, default=None, metavar="F",
+                        help="override the profile's set-cover target coverage for the tpvp methods")
     parser.add_argument("--limit", type=int, default=None, metavar="N",
                         help="run only the first N cases per view space")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write JSON here")
@@ -113,12 +119,16 @@ def run(args: argparse.Namespace) -> int:
         view_spaces=tuple(args.view_space or VIEW_SPACES),
         methods=tuple(args.method or METHODS),
         profile=args.profile,
+        voxel_size=args.voxel_size,
+        target_coverage=args.target_coverage,
     )
     if args.quick:
         pairs = _one_pair_per_kind(pairs)
         settings = BenchSettings(view_spaces=settings.view_spaces, rotations_deg=(0.0,),
                                  initial_views=(PAPER_INITIAL_VIEWS["oblique"],),
-                                 methods=settings.methods, profile=settings.profile)
+                                 methods=settings.methods, profile=settings.profile,
+                                 voxel_size=settings.voxel_size,
+                                 target_coverage=settings.target_coverage)
     if not pairs:
         raise ValueError("no plant pairs to benchmark")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
@@ -203,7 +213,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
     prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
     scanner = Scanner(GroundTruth.from_points(current), table=table)
     visibility = scanner.visibility(space)
-    base = get_profile(settings.profile)
+    base = _planner_config(settings)
     config = _with_table(base, table)
     paper = _with_table(get_profile("paper"), table)
     info = dict(view_space=space_name, pair=pair.label, kind=pair.label.split("/")[0],
@@ -521,6 +531,18 @@ def _plan_pictures(result: dict, pairs, directory: Path) -> list[str]:
 # Helpers
 
 
+def _planner_config(settings: BenchSettings) -> PlannerConfig:
+    """The profile of the tpvp methods with the benchmark's overrides."""
+    config = get_profile(settings.profile)
+    if settings.voxel_size is not None:
+        config = config.model_copy(update={"visibility": config.visibility.model_copy(
+            update={"voxel_size": float(settings.voxel_size)})})
+    if settings.target_coverage is not None:
+        config = config.model_copy(update={"setcover": config.setcover.model_copy(
+            update={"target_coverage": float(settings.target_coverage)})})
+    return PlannerConfig.model_validate(config.model_dump())
+
+
 def _with_table(config: PlannerConfig, table: bool) -> PlannerConfig:
     return config.model_copy(update={"visibility": config.visibility.model_copy(update={"table": table})})
 
@@ -569,7 +591,7 @@ def _meta(wall: float, settings: BenchSettings) -> dict:
         "initial_views": list(settings.initial_views),
         "methods": list(settings.methods),
         "profile": settings.profile,
-        "planner": get_profile(settings.profile).model_dump(mode="json"),
+        "planner": _planner_config(settings).model_dump(mode="json"),
     }
 
 
