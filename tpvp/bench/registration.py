@@ -24,13 +24,16 @@ Next-best-view choices, each followed by ``ed``: ``prior_guided``, ``information
 Metric: symmetric Chamfer distance (mean of the two mean nearest-neighbour distances) between the
 aligned prior, voxelised at 0.002 m, and the ground-truth voxels of the full current plant, in mm
 at the 0.12 m scale; registration seconds p50 / p90 (the one-time torch / open3d import and
-optimiser set-up are excluded by a warm-up registration).
+optimiser set-up are excluded by a warm-up registration), as wall-clock seconds and as process
+CPU seconds (``cpu_seconds``: close to the wall time of an unloaded machine, since the methods
+run on one thread; wall time on a shared machine counts the other processes' turns too).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import time
 from pathlib import Path
@@ -117,23 +120,29 @@ def _case(prior, current, view_space, initial, rng, methods):
     obs = observations["prior_guided"]
     out = {"methods": {}, "nbv": {}, "observation_points": int(len(obs))}
 
-    def record(name, warped, seconds, **extra):
-        out["methods"][name] = {"chamfer_mm": _score(warped, truth.centers), "seconds": seconds, **extra}
+    def record(name, warped, seconds, cpu, **extra):
+        out["methods"][name] = {"chamfer_mm": _score(warped, truth.centers), "seconds": seconds,
+                                "cpu_seconds": cpu, **extra}
 
-    record("none", prior, 0.0)
+    def timed(fn, *a, **k):
+        cpu = time.process_time()
+        result = fn(*a, **k)
+        return result, time.process_time() - cpu
+
+    record("none", prior, 0.0, 0.0)
     if "rigid_icp" in methods:
-        r = rigid_icp(prior, obs)
-        record("rigid_icp", r.warped, r.seconds)
-    ed = register(prior, obs, config=get_profile("default"))
-    record("ed", ed.warped, ed.seconds, iterations=ed.iterations, converged=ed.converged,
+        r, cpu = timed(rigid_icp, prior, obs)
+        record("rigid_icp", r.warped, r.seconds, cpu)
+    ed, cpu = timed(register, prior, obs, config=get_profile("default"))
+    record("ed", ed.warped, ed.seconds, cpu, iterations=ed.iterations, converged=ed.converged,
            low_confidence=ed.low_confidence)
     if "ed_released" in methods:
-        r = register(prior, obs, config=get_profile("released"))
-        record("ed_released", r.warped, r.seconds, iterations=r.iterations)
+        r, cpu = timed(register, prior, obs, config=get_profile("released"))
+        record("ed_released", r.warped, r.seconds, cpu, iterations=r.iterations)
     if "cpd" in methods:
-        fitted = _cpd(prior, obs, rng)
+        fitted, cpu = timed(_cpd, prior, obs, rng)
         if fitted is not None:
-            record("cpd", fitted[0], fitted[1])
+            record("cpd", fitted[0], fitted[1], cpu)
     for name, observation in observations.items():
         if name == "prior_guided":
             score = out["methods"]["ed"]["chamfer_mm"]
@@ -149,10 +158,13 @@ def _summary(cases: list[dict]) -> tuple[dict, dict]:
         rows = [c["methods"][m] for c in cases if m in c["methods"]]
         if rows:
             secs = [r["seconds"] for r in rows]
+            cpu = [r.get("cpu_seconds", math.nan) for r in rows]
             summary[m] = {"chamfer_mm": float(np.mean([r["chamfer_mm"] for r in rows])),
                           "chamfer_std": float(np.std([r["chamfer_mm"] for r in rows])),
                           "seconds_p50": float(np.percentile(secs, 50)),
-                          "seconds_p90": float(np.percentile(secs, 90)), "cases": len(rows)}
+                          "seconds_p90": float(np.percentile(secs, 90)),
+                          "cpu_seconds_p50": float(np.percentile(cpu, 50)),
+                          "cpu_seconds_p90": float(np.percentile(cpu, 90)), "cases": len(rows)}
     nbv = {n: {"chamfer_mm": float(np.mean([c["nbv"][n]["chamfer_mm"] for c in cases])),
                "chamfer_std": float(np.std([c["nbv"][n]["chamfer_mm"] for c in cases]))}
            for n in NBV_CHOICES if cases}
@@ -225,10 +237,11 @@ def _case_line(case: dict) -> str:
 
 def _table(summary: dict, nbv: dict, n: int, missing_cpd: bool) -> str:
     lines = [f"\nregistration benchmark, {n} cases (sphere 63 views; Chamfer to the full current plant, mm)",
-             f"{'method':14s} {'chamfer mm':>16s} {'p50 s':>8s} {'p90 s':>8s}"]
+             f"{'method':14s} {'chamfer mm':>16s} {'p50 s':>8s} {'p90 s':>8s} {'cpu p50':>8s} {'cpu p90':>8s}"]
     for m, s in summary.items():
         lines.append(f"{m:14s} {s['chamfer_mm']:8.3f} +- {s['chamfer_std']:5.3f} "
-                     f"{s['seconds_p50']:8.3f} {s['seconds_p90']:8.3f}")
+                     f"{s['seconds_p50']:8.3f} {s['seconds_p90']:8.3f} "
+                     f"{s['cpu_seconds_p50']:8.3f} {s['cpu_seconds_p90']:8.3f}")
     if missing_cpd:
         lines.append("cpd            skipped: pycpd is not installed (pip install pycpd)")
     lines.append(f"\n{'nbv (then ed)':18s} {'chamfer mm':>16s}")
