@@ -103,14 +103,15 @@ class PlannerConfig(BaseModel):
 def _fine_profile() -> PlannerConfig:
     return PlannerConfig(
         visibility=VisibilityConfig(voxel_size=0.002),
-        setcover=SetCoverConfig(target_coverage=0.99),
+        setcover=SetCoverConfig(target_coverage=0.995),
     )
 
 
 #: Named planner settings. ``paper``: the paper's values (0.004 m surface voxels, every voxel
 #: covered). ``fine``: surface voxels at the simulator's ground-truth resolution (0.002 m) and
-#: 99 % of the approximation's visible surface covered; measured to need fewer views for more
-#: ground-truth coverage (docs/planning.md).
+#: 99.5 % of the approximation's visible surface covered; measured to reach more ground-truth
+#: coverage (over 99 % on both benchmark view spaces) at a moderate cost in views
+#: (docs/planning.md).
 PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {"paper": PlannerConfig, "fine": _fine_profile}
 
 
