@@ -209,6 +209,12 @@ def test_nan_loss_raises(monkeypatch):
         register(strip(), bend(strip()))
 
 
+def test_nan_energy_raises_in_gauss_newton(monkeypatch):
+    monkeypatch.setattr(reg._LeastSquares, "energy", lambda self, rotations, translations: float("nan"))
+    with pytest.raises(RegistrationError, match="NaN"):
+        register(strip(), bend(strip()), config=GN)
+
+
 def test_cuda_request_without_cuda_is_value_error():
     if torch.cuda.is_available():
         pytest.skip("a CUDA device is present")
@@ -227,3 +233,102 @@ def test_rigid_icp_recovers_a_small_rigid_motion():
     result = rigid_icp(prior, observation)
     np.testing.assert_allclose(result.warped, observation, atol=1e-5)
     assert result.chamfer_after < 1e-5 < result.chamfer_before
+
+
+# --------------------------------------------------------------------------- Gauss-Newton
+
+GN = RegistrationConfig(optimizer="gauss_newton", correspondences="kdtree", iterations=15,
+                        linear_solver="cg", lm_damping=0.01)
+
+
+def small_problem(config, *, seed=0, noise=0.002):
+    """A wavy 15 x 6 strip, a noisy copy as observation, and a random node state."""
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(-0.02, 0.02, 15), np.linspace(-0.01, 0.01, 6))
+    prior = np.column_stack([u.ravel(), v.ravel(), 0.002 * np.sin(100 * u.ravel())])
+    observation = prior + noise * rng.normal(size=prior.shape)
+    graph = reg.build_graph(prior, prior, config)
+    problem = reg._LeastSquares(prior, observation, graph, config, np.random.default_rng(seed + 1))
+    n = len(graph.nodes)
+    rotations = Rotation.from_rotvec(0.1 * rng.normal(size=(n, 3))).as_matrix()
+    translations = 0.002 * rng.normal(size=(n, 3))
+    return problem, graph, rotations, translations
+
+
+def perturbed_energy(problem, rotations, translations, x):
+    """Energy after the left increment x = (dw_j, dt_j) per node, the solver's update rule."""
+    x = x.reshape(-1, 6)
+    return problem.energy(Rotation.from_rotvec(x[:, :3]).as_matrix() @ rotations, translations + x[:, 3:])
+
+
+@pytest.mark.parametrize("hessian", ["full", "diagonal"])
+def test_gauss_newton_gradient_matches_finite_differences(hessian):
+    config = GN.model_copy(update={"chamfer_samples": 50, "laplacian_hessian": hessian})
+    problem, graph, rotations, translations = small_problem(config)
+    problem.refresh(rotations, translations)
+    _, grad = problem.normal_equations(rotations, translations)
+    h = 1e-6
+    numeric = np.array([
+        (perturbed_energy(problem, rotations, translations, h * e)
+         - perturbed_energy(problem, rotations, translations, -h * e)) / (2 * h)
+        for e in np.eye(grad.size)
+    ])
+    # energy = sum of weighted squared residuals, g = J^T W r = half its gradient
+    np.testing.assert_allclose(numeric, 2 * grad, rtol=0, atol=1e-7 * np.abs(grad).max())
+
+
+def test_gauss_newton_hessian_matches_finite_differences_at_zero_residual():
+    # at zero residuals (observation = prior, identity state) the Gauss-Newton matrix J^T W J is
+    # the exact half Hessian, so H d must equal the directional derivative of g
+    config = GN.model_copy(update={"laplacian_hessian": "full"})
+    problem, graph, _, _ = small_problem(config, noise=0.0)
+    problem.obs = problem.points.copy()
+    problem.obs_tree = cKDTree(problem.obs)
+    n = len(graph.nodes)
+    eye, zero = np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), np.zeros((n, 3))
+    problem.refresh(eye, zero)
+    hess, grad = problem.normal_equations(eye, zero)
+    np.testing.assert_allclose(grad, 0.0, atol=1e-15)
+    d = np.random.default_rng(7).normal(size=6 * n)
+    h = 1e-6
+
+    def grad_at(x):
+        x = x.reshape(-1, 6)
+        return problem.normal_equations(Rotation.from_rotvec(x[:, :3]).as_matrix(), x[:, 3:])[1]
+
+    numeric = (grad_at(h * d) - grad_at(-h * d)) / (2 * h)
+    np.testing.assert_allclose(numeric, hess @ d, rtol=0, atol=1e-6 * np.abs(hess @ d).max())
+
+
+def test_gauss_newton_energy_equals_the_torch_loss():
+    config = GN.model_copy(update={"chamfer_samples": 50})
+    problem, graph, rotations, translations = small_problem(config)
+    problem.refresh(rotations, translations)
+    torch_config = config.model_copy(update={"optimizer": "lbfgs"})
+    reference = reg._Problem(problem.points, problem.obs, graph, torch_config, torch.device("cpu"),
+                             np.random.default_rng(0))
+    for name in ("points", "obs", "nodes", "anchor_weight", "edge_weights", "edge_offsets", "lap_rest"):
+        setattr(reference, name, getattr(reference, name).double())
+    reference.t_unit = 1.0
+    reference.pairs = tuple(torch.as_tensor(a) for a in problem.pairs)
+    omega = torch.as_tensor(Rotation.from_matrix(rotations).as_rotvec())
+    expected = float(reference.loss(omega, torch.as_tensor(translations)))
+    assert problem.energy(rotations, translations) == pytest.approx(expected, rel=1e-9)
+
+
+def test_gauss_newton_identity_and_known_bend():
+    prior = strip()
+    same = register(prior, prior, config=GN)
+    np.testing.assert_allclose(same.warped, prior, atol=1e-9)
+    assert same.converged
+    truth = bend(prior)
+    for solver in ("cg", "splu"):
+        result = register(prior, truth, config=GN.model_copy(update={"linear_solver": solver}))
+        # same 0.5 mm tolerance as the default profile's test, against 3.4 mm before
+        assert chamfer(result.warped, truth) < 0.0005
+        assert np.linalg.norm(result.warped - truth, axis=1).mean() < 0.0005
+
+
+def test_gauss_newton_needs_kdtree_correspondences():
+    with pytest.raises(ValueError, match="correspondences"):
+        register(strip(), strip(), config=GN.model_copy(update={"correspondences": "sampled"}))

@@ -85,9 +85,25 @@ class RegistrationConfig(BaseModel):
         "code, which evaluates it without gradient (it then changes only the reported loss)."
     )
     laplacian_k: int = Field(8, ge=1, description="Neighbours of the Laplacian (first order).")
-    optimizer: Literal["adam", "lbfgs"] = Field(
+    optimizer: Literal["adam", "lbfgs", "gauss_newton"] = Field(
         "lbfgs", description="'adam': one Adam step per iteration (released); 'lbfgs': "
-        "`inner_iterations` L-BFGS steps per outer iteration on fixed correspondences."
+        "`inner_iterations` L-BFGS steps per outer iteration on fixed correspondences; "
+        "'gauss_newton': one Levenberg-Marquardt step per outer iteration on the least-squares "
+        "form of eq. (2) with an analytic sparse Jacobian (numpy/scipy, CPU; 'kdtree' "
+        "correspondences only)."
+    )
+    lm_damping: float = Field(
+        1e-4, gt=0, description="'gauss_newton': initial Levenberg-Marquardt damping, a multiple "
+        "of diag(J^T W J); divided by 3 after an accepted step, multiplied by 4 after a rejected one."
+    )
+    laplacian_hessian: Literal["full", "diagonal"] = Field(
+        "diagonal", description="'gauss_newton': the Laplacian's Gauss-Newton block in the normal "
+        "equations, exact ('full') or its diagonal ('diagonal', a much sparser system; the gradient "
+        "and the step acceptance always use the exact energy)."
+    )
+    linear_solver: Literal["splu", "cg"] = Field(
+        "splu", description="'gauss_newton': sparse LU of the damped normal equations, or "
+        "conjugate gradients with a Jacobi preconditioner."
     )
     iterations: int = Field(300, ge=1, description="Adam steps, or outer L-BFGS iterations.")
     inner_iterations: int = Field(5, ge=1, description="L-BFGS steps per outer iteration.")
@@ -343,6 +359,180 @@ def apply_warp(
 
 
 # ---------------------------------------------------------------------------------------------
+# Gauss-Newton / Levenberg-Marquardt on the ED energy (numpy + scipy.sparse)
+
+
+def _skew_rows(q: np.ndarray) -> np.ndarray:
+    """``-[q]_x`` for ``q (..., 3)``, shape ``(..., 3, 3)``: ``d(w x q)/dw`` since ``w x q = -[q]_x w``."""
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    zero = np.zeros_like(x)
+    return np.stack([zero, z, -y, -z, zero, x, y, -x, zero], -1).reshape(*q.shape, 3)
+
+
+class _LeastSquares:
+    """Eq. (2) as a weighted least-squares problem in the node transforms (float64 numpy).
+
+    Unknowns per node ``j``: a rotation increment ``dw_j`` (composed on the left,
+    ``R_j <- exp([dw_j]_x) R_j``) and a translation increment ``dt_j`` (metres); column
+    ``6 j + c`` holds ``(dw_j, dt_j)[c]``. Residuals and their weights, so that the sum of
+    weighted squares is the loss of :class:`_Problem` (kdtree mode):
+
+    * Chamfer, prior sample -> observation: ``p~_i - o_c(i)``, weight ``w_cd / P`` each;
+    * Chamfer, observation sample -> warped prior: ``p~_c(m) - o_m``, weight ``w_cd / M``;
+    * ARAP per edge ``(j, k)``: ``R_j (n_k - n_j) + n_j + t_j - n_k - t_k``, weight
+      ``w_arap e_jk / J``;
+    * Laplacian per point: ``L(P~)_i - L(P)_i``, weight ``w_lap / P``.
+    """
+
+    def __init__(self, points, observation, graph, config, rng):
+        self.config = config
+        self.rng = rng
+        self.points = points
+        self.obs = observation
+        self.obs_tree = cKDTree(observation)
+        self.nodes = graph.nodes
+        self.index = graph.anchor_index
+        self.weight = graph.anchor_weight
+        self.edges = graph.edges
+        self.edge_offsets = graph.nodes[graph.edges] - graph.nodes[:, None, :]  # (J, k, 3)
+        n_nodes, n_pts = len(graph.nodes), len(points)
+        self.n_nodes = n_nodes
+        self.local = points[:, None, :] - graph.nodes[self.index]  # p_i - n_k, (P, K, 3)
+        k = self.index.shape[1]
+        # warp Jacobian pattern: row 3 i + a; per (i, anchor, a) columns 6 k + (0, 1, 2, 3 + a)
+        rows = np.broadcast_to((3 * np.arange(n_pts))[:, None, None, None] + np.arange(3)[None, None, :, None],
+                               (n_pts, k, 3, 4))
+        base = 6 * self.index[:, :, None, None]
+        cols = base + np.concatenate([np.broadcast_to(np.arange(3), (3, 3)), 3 + np.arange(3)[:, None]], 1)[None, None]
+        self.j_rows, self.j_cols = rows.ravel(), cols.ravel()
+        self.shape = (3 * n_pts, 6 * n_nodes)
+        # ARAP Jacobian pattern: row 3 e + a; columns 6 j + (0, 1, 2), 6 j + 3 + a, 6 k + 3 + a
+        n_edges = self.edges.size
+        self.edge_j = np.repeat(np.arange(n_nodes), self.edges.shape[1])
+        self.edge_k = self.edges.ravel()
+        self.edge_w = (config.w_arap * graph.edge_weights.ravel() / n_nodes)
+        erow = (3 * np.arange(n_edges))[:, None, None] + np.arange(3)[None, :, None]
+        ecols = np.concatenate([
+            np.broadcast_to(6 * self.edge_j[:, None, None] + np.arange(3)[None, None, :], (n_edges, 3, 3)),
+            (6 * self.edge_j[:, None] + 3 + np.arange(3))[:, :, None],
+            (6 * self.edge_k[:, None] + 3 + np.arange(3))[:, :, None],
+        ], 2)
+        self.e_rows = np.broadcast_to(erow, (n_edges, 3, 5)).ravel()
+        self.e_cols = ecols.ravel()
+        self.e_shape = (3 * n_edges, 6 * n_nodes)
+        # Laplacian: L = I - mean over the neighbours, on the undeformed sample
+        lk = min(config.laplacian_k, n_pts - 1)
+        self.lap = None
+        if lk >= 1 and config.w_laplacian > 0:
+            nb = cKDTree(points).query(points, k=lk + 1)[1][:, 1:].reshape(n_pts, lk)
+            lap = sparse.identity(n_pts, format="csr") - sparse.csr_matrix(
+                (np.full(nb.size, 1.0 / lk), nb.ravel(), np.arange(0, nb.size + 1, lk)), shape=(n_pts, n_pts))
+            self.lap = sparse.kron(lap, sparse.identity(3), format="csr")  # rows 3 i + a
+            self.lap_rest = (lap @ points)
+            self.lap_gram = (config.w_laplacian / n_pts) * (self.lap.T @ self.lap).tocsr()
+        self.pairs = None
+
+    # -- state: rotations (J, 3, 3), translations (J, 3) metres
+    def warp(self, rotations, translations):
+        """Eq. (1) for the sample and the rotated local offsets ``q (P, K, 3)``."""
+        q = np.einsum("pkab,pkb->pka", rotations[self.index], self.local)
+        moved = q + (self.nodes + translations)[self.index]
+        return (self.weight[..., None] * moved).sum(1), q
+
+    def refresh(self, rotations, translations):
+        """KD-tree correspondences at the current warp."""
+        warped, _ = self.warp(rotations, translations)
+        n_obs = min(self.config.chamfer_samples, len(self.obs))
+        obs_idx = self.rng.choice(len(self.obs), n_obs, replace=False)
+        to_obs = self.obs_tree.query(warped, k=1)[1]
+        to_prior = cKDTree(warped).query(self.obs[obs_idx], k=1)[1]
+        self.pairs = (to_obs, obs_idx, to_prior)
+
+    def _arap_residual(self, rotations, translations):
+        rotated = np.einsum("jab,jkb->jka", rotations, self.edge_offsets)
+        res = rotated - self.edge_offsets + translations[:, None, :] - translations[self.edges]
+        return res.reshape(-1, 3), rotated.reshape(-1, 3)
+
+    def energy(self, rotations, translations):
+        """Eq. (2) at fixed correspondences, m^2 (the value :meth:`_Problem.loss` computes)."""
+        config = self.config
+        warped, _ = self.warp(rotations, translations)
+        to_obs, obs_idx, to_prior = self.pairs
+        cd = ((warped - self.obs[to_obs]) ** 2).sum(1).mean() + ((warped[to_prior] - self.obs[obs_idx]) ** 2).sum(1).mean()
+        total = config.w_chamfer * cd
+        if self.edges.shape[1]:
+            res, _ = self._arap_residual(rotations, translations)
+            total += (self.edge_w * (res**2).sum(1)).sum()
+        if self.lap is not None:
+            lap = (self.lap @ warped.ravel()).reshape(-1, 3) - self.lap_rest
+            total += self.config.w_laplacian * (lap**2).sum(1).mean()
+        return float(total)
+
+    def normal_equations(self, rotations, translations):
+        """``H = J^T W J`` (CSR, ``6J x 6J``) and ``g = J^T W r`` at the current state."""
+        config = self.config
+        warped, q = self.warp(rotations, translations)
+        to_obs, obs_idx, to_prior = self.pairs
+        n_pts = len(self.points)
+        values = np.concatenate(
+            [_skew_rows(q), np.ones(q.shape[:2] + (3, 1))], 3
+        ) * self.weight[:, :, None, None]  # (P, K, 3, 4)
+        jac = sparse.csr_matrix((values.ravel(), (self.j_rows, self.j_cols)), shape=self.shape)
+        jac_t = sparse.csr_matrix((values.ravel(), (self.j_cols, self.j_rows)), shape=self.shape[::-1])
+        # Chamfer: per-point weights (both directions) and the weighted residual sum
+        sa, sb = config.w_chamfer / n_pts, config.w_chamfer / len(obs_idx)
+        point_w = np.full(n_pts, sa) + sb * np.bincount(to_prior, minlength=n_pts)
+        wres = sa * (warped - self.obs[to_obs])
+        np.add.at(wres, to_prior, sb * (warped[to_prior] - self.obs[obs_idx]))
+        point_w = np.repeat(point_w, 3)
+        wres = wres.ravel()
+        if self.lap is not None:
+            # exact gradient; in H the Laplacian Gram matrix is either kept (couples every node
+            # pair within two point neighbourhoods) or replaced by its diagonal (much sparser H)
+            wres = wres + self.lap_gram @ (warped.ravel() - self.points.ravel())
+            if config.laplacian_hessian == "diagonal":
+                point_w = point_w + self.lap_gram.diagonal()
+        data_w = sparse.diags(point_w, format="csr")
+        if self.lap is not None and config.laplacian_hessian == "full":
+            data_w = data_w + self.lap_gram
+        hess = jac_t @ (data_w @ jac)
+        grad = jac_t @ wres
+        if self.edges.shape[1]:
+            res, rotated = self._arap_residual(rotations, translations)
+            ones = np.ones((len(res), 3, 1))
+            ev = np.concatenate([_skew_rows(rotated), ones, -ones], 2)
+            ew = np.repeat(self.edge_w, 3)
+            ejac = sparse.csr_matrix((ev.ravel(), (self.e_rows, self.e_cols)), shape=self.e_shape)
+            ejac_t = sparse.csr_matrix(((ev * ew.reshape(-1, 3, 1)).ravel(), (self.e_cols, self.e_rows)),
+                                       shape=self.e_shape[::-1])
+            hess = hess + ejac_t @ ejac
+            grad = grad + ejac_t @ res.ravel()
+        return hess, grad
+
+
+def _solve_damped(hess, grad, damping, method):
+    """Solve ``(H + damping diag(H) + tiny) x = -g``; splu or Jacobi-preconditioned CG."""
+    diag = hess.diagonal()
+    shift = damping * diag + 1e-12 * max(float(diag.max()), 1e-30)
+    system = hess + sparse.diags(shift, format="csr")
+    if method == "cg":
+        from scipy.sparse.linalg import cg, LinearOperator
+
+        inv = 1.0 / (diag + shift)
+        pre = LinearOperator(system.shape, matvec=lambda v: inv * v)
+        x, _ = cg(system, -grad, M=pre, rtol=1e-4, maxiter=200)
+        return x
+    from scipy.sparse.linalg import splu
+
+    return splu(system.tocsc(), permc_spec="MMD_AT_PLUS_A").solve(-grad)
+
+
+def _rotvec_matrices(omega: np.ndarray) -> np.ndarray:
+    """Rodrigues for ``omega (J, 3)`` float64 numpy -> ``(J, 3, 3)`` (via :func:`so3_exp`)."""
+    return so3_exp(torch.as_tensor(omega, dtype=torch.float64)).numpy()
+
+
+# ---------------------------------------------------------------------------------------------
 # Registration
 
 
@@ -533,17 +723,23 @@ def register(
     sub = _subsample(prior, config.max_prior_points, rng)
     graph = build_graph(prior, sub, config)
     _check_overlap(graph.nodes, observation, config.length(config.no_overlap_margin + config.node_voxel))
-    problem = _Problem(sub, observation, graph, config, device, rng)
-    omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device, requires_grad=True)
-    tau = torch.zeros_like(omega, requires_grad=True)
+    if config.optimizer == "gauss_newton":
+        if config.correspondences != "kdtree":
+            raise ValueError("config.correspondences must be 'kdtree' with optimizer 'gauss_newton'")
+        lsq = _LeastSquares(sub, observation, graph, config, rng)
+        rotations, translations, iterations, converged, message = _run_gauss_newton(lsq)
+    else:
+        problem = _Problem(sub, observation, graph, config, device, rng)
+        omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device, requires_grad=True)
+        tau = torch.zeros_like(omega, requires_grad=True)
 
-    # 2. optimise the node transforms
-    run = _run_adam if config.optimizer == "adam" else _run_lbfgs
-    omega_best, tau_best, iterations, converged, message = run(problem, omega, tau)
+        # 2. optimise the node transforms
+        run = _run_adam if config.optimizer == "adam" else _run_lbfgs
+        omega_best, tau_best, iterations, converged, message = run(problem, omega, tau)
+        rotations = so3_exp(omega_best.double()).cpu().numpy()
+        translations = (tau_best.double() * problem.t_unit).cpu().numpy()
 
     # 3. warp every prior point once with the best node transforms (float64)
-    rotations = so3_exp(omega_best.double()).cpu().numpy()
-    translations = (tau_best.double() * problem.t_unit).cpu().numpy()
     warped = apply_warp(
         prior, graph.nodes, rotations, translations,
         anchors=config.anchors, sigma=config.length(config.anchor_sigma),
@@ -645,6 +841,56 @@ def _run_lbfgs(problem: _Problem, omega, tau):
     if math.isfinite(value) and value < best[0]:
         best = (value, omega.detach().clone(), tau.detach().clone())
     return best[1], best[2], config.iterations, False, "iteration budget used"
+
+
+def _run_gauss_newton(problem: _LeastSquares):
+    """Levenberg-Marquardt with KD-tree correspondences refreshed before every step.
+
+    Returns ``(rotations (J, 3, 3), translations (J, 3) m, iterations, converged, message)``
+    of the lowest loss seen at refreshed correspondences.
+    """
+    config = problem.config
+    n_nodes = problem.n_nodes
+    rotations = np.broadcast_to(np.eye(3), (n_nodes, 3, 3)).copy()
+    translations = np.zeros((n_nodes, 3))
+    damping = config.lm_damping
+    previous = math.inf
+    best = (math.inf, rotations, translations)
+    for it in range(1, config.iterations + 1):
+        problem.refresh(rotations, translations)
+        value = problem.energy(rotations, translations)
+        if not math.isfinite(value):
+            raise _nan_error(it)
+        if value < best[0]:
+            best = (value, rotations, translations)
+        elif value > config.divergence_factor * best[0]:
+            return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
+        if value < config.loss_tolerance:
+            return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
+        if abs(previous - value) < config.relative_tolerance * previous:
+            return best[1], best[2], it, True, f"loss change below {config.relative_tolerance:g}"
+        previous = value
+        hess, grad = problem.normal_equations(rotations, translations)
+        for _ in range(8):
+            step = _solve_damped(hess, grad, damping, config.linear_solver).reshape(n_nodes, 6)
+            if not np.isfinite(step).all():
+                raise _nan_error(it)
+            trial_r = _rotvec_matrices(step[:, :3]) @ rotations
+            trial_t = translations + step[:, 3:]
+            trial = problem.energy(trial_r, trial_t)
+            if trial < value:
+                rotations, translations = trial_r, trial_t
+                damping = max(damping / 3.0, 1e-9)
+                break
+            damping *= 4.0
+        else:  # no damping gives descent at these correspondences: a (local) minimum
+            return best[1], best[2], it, True, "no descent step (local minimum)"
+    problem.refresh(rotations, translations)
+    value = problem.energy(rotations, translations)
+    if math.isfinite(value) and value < best[0]:
+        best = (value, rotations, translations)
+    return best[1], best[2], config.iterations, False, "iteration budget used"
+
 
 
 # ---------------------------------------------------------------------------------------------
