@@ -21,6 +21,10 @@ Two named profiles (:data:`PROFILES`):
   Chamfer correspondences come from KD-trees refreshed every outer step, and each outer step
   runs a few L-BFGS iterations on the resulting least-squares problem. Its Laplacian term acts
   (with gradient). See ``docs/registration.md`` for the measurements behind the choice.
+* ``gauss_newton`` solves the same least-squares energy by Levenberg-Marquardt with an analytic
+  sparse Jacobian (numpy / scipy.sparse, CPU only): one damped Gauss-Newton step per KD-tree
+  refresh. Measured less accurate than ``default`` on the tomato pairs at a similar CPU time,
+  so it is an option, not the default.
 
 All lengths are metres; the defaults assume a plant normalised to about 0.12 m (see
 ``RegistrationConfig.scale`` for other sizes).
@@ -191,11 +195,24 @@ PROFILES: dict[str, RegistrationConfig] = {
         laplacian_acts=True,
         relative_tolerance=1e-3,
     ),
+    "gauss_newton": RegistrationConfig(
+        name="gauss_newton",
+        optimizer="gauss_newton",
+        iterations=20,
+        lm_damping=0.01,
+        linear_solver="cg",
+        laplacian_hessian="diagonal",
+        correspondences="kdtree",
+        chamfer_samples=3000,
+        max_prior_points=3000,
+        laplacian_acts=True,
+        relative_tolerance=1e-3,
+    ),
 }
 
 
 def get_profile(name: str) -> RegistrationConfig:
-    """The named registration profile ("default" or "released")."""
+    """The named registration profile ("default", "released" or "gauss_newton")."""
     try:
         return PROFILES[name]
     except KeyError:

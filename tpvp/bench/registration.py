@@ -13,6 +13,8 @@ Registration methods, all on the observation of the prior-guided next-best view:
 ``rigid_icp``    open3d point-to-point ICP, 0.02 m correspondence cut-off;
 ``ed``           embedded deformation, profile ``default``;
 ``ed_released``  embedded deformation, profile ``released`` (the authors' settings);
+``ed_gn``        embedded deformation, profile ``gauss_newton`` (Levenberg-Marquardt; only when
+                 named in ``--methods``);
 ``cpd``          Coherent Point Drift (``pycpd`` DeformableRegistration, alpha 2, beta 2, w 0.1,
                  at most 50 iterations, tolerance 1e-3) on 1000 random points of each cloud,
                  both normalised by one similarity (observation centroid at 0, unit RMS radius)
@@ -47,7 +49,8 @@ from tpvp.registration import get_profile, register, rigid_icp
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
 
-METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd")
+METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd", "ed_gn")
+DEFAULT_METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd")
 NBV_CHOICES = ("prior_guided", "information_gain", "initial_only")
 CPD_POINTS = 1000
 
@@ -61,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rotations about z in degrees (default 0,45)")
     parser.add_argument("--initial-views", default=",".join(PAPER_INITIAL_VIEWS), metavar="NAME,...",
                         help="initial views by name (default: all three of the paper)")
+    parser.add_argument("--methods", default=",".join(DEFAULT_METHODS), metavar="NAME,...",
+                        help=f"registration methods to run, of {','.join(METHODS)} (default: "
+                             f"{','.join(DEFAULT_METHODS)}; 'none' and 'ed' always run)")
     parser.add_argument("--dataset", metavar="DIR",
                         help="plants directory holding prbonn_4d_tomato and phenotrack3d_maize_2022 "
                              "(default: $TPVP_PLANTS_DIR or ../shared/data/plants)")
@@ -139,6 +145,9 @@ def _case(prior, current, view_space, initial, rng, methods):
     if "ed_released" in methods:
         r, cpu = timed(register, prior, obs, config=get_profile("released"))
         record("ed_released", r.warped, r.seconds, cpu, iterations=r.iterations)
+    if "ed_gn" in methods:
+        r, cpu = timed(register, prior, obs, config=get_profile("gauss_newton"))
+        record("ed_gn", r.warped, r.seconds, cpu, iterations=r.iterations)
     if "cpd" in methods:
         fitted, cpu = timed(_cpd, prior, obs, rng)
         if fitted is not None:
@@ -181,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         import pycpd  # noqa: F401
     except ImportError:
         missing_cpd = True
-    methods = [m for m in METHODS if not (m == "cpd" and missing_cpd)]
+    methods = [m for m in _methods(args) if not (m == "cpd" and missing_cpd)]
     rng = np.random.default_rng(0)
     register(pairs[0].prior, pairs[0].current[:2000])  # warm-up: imports and optimiser set-up
     rigid_icp(pairs[0].prior[:2000], pairs[0].current[:2000])
@@ -196,10 +205,19 @@ def run(args: argparse.Namespace) -> int:
                 print(_case_line(case), flush=True)
     summary, nbv = _summary(cases)
     print(_table(summary, nbv, len(cases), missing_cpd))
+    by_kind = {}
+    for kind in sorted({c["pair"].split("/")[0] for c in cases}):
+        part = [c for c in cases if c["pair"].split("/")[0] == kind]
+        kind_summary, kind_nbv = _summary(part)
+        by_kind[kind] = {"cases": len(part), "summary": kind_summary, "nbv": kind_nbv}
+        figures = " ".join(f"{m} {v['chamfer_mm']:.3f}" for m, v in kind_summary.items())
+        choices = " ".join(f"{n} {v['chamfer_mm']:.3f}" for n, v in kind_nbv.items())
+        print(f"{kind} ({len(part)} cases), chamfer mm: {figures} | {choices}")
     if args.json:
-        report = {"cases": cases, "summary": summary, "nbv": nbv,
+        report = {"cases": cases, "summary": summary, "nbv": nbv, "by_kind": by_kind,
                   "setup": {"view_space": "sphere63", "quick": bool(args.quick),
                             "rotations_deg": list(rotations), "initial_views": dict(initials),
+                            "methods": methods,
                             "cpd": None if missing_cpd else {"points": CPD_POINTS, "alpha": 2.0, "beta": 2.0,
                                                              "w": 0.1, "max_iterations": 50},
                             "machine": f"{platform.machine()} {platform.processor() or ''} "
@@ -221,6 +239,15 @@ def _grid(args: argparse.Namespace) -> tuple[tuple[float, ...], dict[str, str]]:
     if unknown:
         raise ValueError(f"--initial-views must name {sorted(PAPER_INITIAL_VIEWS)}, got {unknown}")
     return rotations, {n: PAPER_INITIAL_VIEWS[n] for n in names}
+
+
+def _methods(args: argparse.Namespace) -> list[str]:
+    """The registration methods named by ``--methods`` ('none' and 'ed' always), in METHODS order."""
+    names = set(str(getattr(args, "methods", ",".join(DEFAULT_METHODS))).split(",")) | {"none", "ed"}
+    unknown = sorted(names - set(METHODS))
+    if unknown:
+        raise ValueError(f"--methods must name {list(METHODS)}, got {unknown}")
+    return [m for m in METHODS if m in names]
 
 
 def _cpu_count() -> int:
