@@ -475,7 +475,8 @@ class _LeastSquares:
         config = self.config
         warped, _ = self.warp(rotations, translations)
         to_obs, obs_idx, to_prior = self.pairs
-        cd = ((warped - self.obs[to_obs]) ** 2).sum(1).mean() + ((warped[to_prior] - self.obs[obs_idx]) ** 2).sum(1).mean()
+        cd = ((warped - self.obs[to_obs]) ** 2).sum(1).mean() \
+            + ((warped[to_prior] - self.obs[obs_idx]) ** 2).sum(1).mean()
         total = config.w_chamfer * cd
         if self.edges.shape[1]:
             res, _ = self._arap_residual(rotations, translations)
@@ -486,7 +487,11 @@ class _LeastSquares:
         return float(total)
 
     def normal_equations(self, rotations, translations):
-        """``H = J^T W J`` (CSR, ``6J x 6J``) and ``g = J^T W r`` at the current state."""
+        """``H = J^T W J`` (CSR, ``6J x 6J``) and ``g = J^T W r`` (``6J``) at the current state.
+
+        The energy is ``sum W r^2``, so ``g`` is half its gradient and ``H`` half its
+        Gauss-Newton Hessian; the step solves ``(H + damping) x = -g``.
+        """
         config = self.config
         warped, q = self.warp(rotations, translations)
         to_obs, obs_idx, to_prior = self.pairs
