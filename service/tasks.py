@@ -106,10 +106,18 @@ def path_task(positions: np.ndarray, ids: list[str], start: int | None, metric: 
 
 
 def planner_config(overrides: dict[str, Any] | None):
-    """The library's :class:`~tpvp.planner.PlannerConfig` with ``overrides`` merged in and validated."""
-    from tpvp.planner import PlannerConfig
+    """The library's :class:`~tpvp.planner.PlannerConfig` with ``overrides`` merged in and validated.
 
-    base = PlannerConfig()
+    A top-level ``"profile"`` key (``"paper"``, the default, or ``"fine"``) picks the base profile
+    of :func:`tpvp.planner.get_profile` the other overrides are merged onto.
+    """
+    from tpvp.planner import PlannerConfig, get_profile
+
+    overrides = dict(overrides or {})
+    profile = overrides.pop("profile", None)
+    if profile is not None and not isinstance(profile, str):
+        raise ValueError(f"config.profile must be a profile name, got {profile!r}")
+    base = PlannerConfig() if profile is None else get_profile(profile)
     if not overrides:
         return base
     merged = merge(base.model_dump(), overrides)

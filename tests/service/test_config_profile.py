@@ -1,0 +1,22 @@
+"""`config.profile` in register/plan picks the planner profile the overrides merge onto."""
+
+import pytest
+
+from service.tasks import planner_config
+from tpvp.planner import PlannerConfig, get_profile
+
+
+def test_profile_picks_the_base_and_overrides_still_apply():
+    assert planner_config(None) == PlannerConfig()
+    fine = planner_config({"profile": "fine"})
+    assert fine == get_profile("fine") and fine != PlannerConfig()
+    tuned = planner_config({"profile": "fine", "setcover": {"time_limit_s": 3}})
+    assert tuned.setcover.time_limit_s == 3
+    assert tuned.visibility == get_profile("fine").visibility
+
+
+def test_unknown_profile_is_a_clear_error():
+    with pytest.raises(ValueError, match="paper"):
+        planner_config({"profile": "turbo"})
+    with pytest.raises(ValueError, match="profile name"):
+        planner_config({"profile": 3})
