@@ -59,8 +59,11 @@ class FirstCycleConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     gain_threshold: float = Field(
-        0.02, ge=0, description="Stop when the best view's information gain (unknown voxels "
-        "it would reveal) falls below this fraction of the first view's gain."
+        0.001, ge=0, description="Stop when the best view's information gain (unknown voxels "
+        "it would reveal) falls below this fraction of the first view's gain. The first NBV's "
+        "gain is dominated by the unknown box around the plant, so later gains are tiny in "
+        "relative terms: on the bundled tomato 0.02 stopped after 3 views (75-86 % coverage), "
+        "0.001 after 4-5 views (87-96 %)."
     )
     max_views: int = Field(
         20, ge=1, description="View budget of the first cycle, initial view included."
