@@ -26,6 +26,7 @@ COPY pyproject.toml README.md ./
 COPY tpvp ./tpvp
 COPY service ./service
 COPY clients ./clients
+COPY tpvp_client ./tpvp_client
 RUN pip install . && python -c "import tpvp, service.main, open3d"
 
 RUN useradd --create-home --uid 10001 tpvp && mkdir -p /data && chown tpvp /data
