@@ -39,7 +39,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     # The CPU build of torch first: the project's range (torch>=2.2,<3) is then satisfied and pip
     # never downloads a multi-GB CUDA build. A user with a GPU installs their own torch first.
     if ! "$VENV/bin/python" -c "import torch" >/dev/null 2>&1; then
-        "$VENV/bin/python" -m pip install -q "torch==2.13.0"
+        # TORCH_INDEX_URL (e.g. PyTorch's CPU wheel index) where no local CPU wheel exists.
+        "$VENV/bin/python" -m pip install -q ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} "torch==2.13.0"
     fi
     "$VENV/bin/python" -m pip install -q -e ".[dev]"
     touch "$stamp"
