@@ -287,34 +287,30 @@ def _unit_directions(n: int, *, upper_only: bool) -> np.ndarray:
     return fibonacci_sphere(n) if dirs is None else dirs
 
 
+def _space(name: str, n: int, paper_n: int, paper_file: str, radius: float, center) -> ViewSpace:
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be positive, got {radius}")
+    if n == paper_n:
+        dirs = _read_count_file(_FILES / paper_file)
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    else:
+        dirs = _unit_directions(n, upper_only=name == "hemisphere")
+    center = _as_vector(center, "center", 3)
+    return from_positions(center + radius * dirs, center=center, name=name, radius=radius)
+
+
 def sphere(n: int = 63, *, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
     """A sphere of ``n`` views at ``radius`` around ``center``, looking at it.
 
     ``n = 63`` is the paper's view space (its file's order); other ``n`` use Sloane's packing
     when one is bundled and a Fibonacci spiral otherwise.
     """
-    if not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be positive, got {radius}")
-    if n == 63:
-        dirs = _read_count_file(_FILES / "view_space_sphere63.txt")
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    else:
-        dirs = _unit_directions(n, upper_only=False)
-    center = _as_vector(center, "center", 3)
-    return from_positions(center + radius * dirs, center=center, name="sphere", radius=radius)
+    return _space("sphere", n, 63, "view_space_sphere63.txt", radius, center)
 
 
 def hemisphere(n: int = 32, *, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
     """A hemisphere (z >= centre z) of ``n`` views; ``n = 32`` is the paper's view space."""
-    if not (np.isfinite(radius) and radius > 0):
-        raise ValueError(f"radius must be positive, got {radius}")
-    if n == 32:
-        dirs = _read_count_file(_FILES / "view_space_hemisphere32.txt")
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    else:
-        dirs = _unit_directions(n, upper_only=True)
-    center = _as_vector(center, "center", 3)
-    return from_positions(center + radius * dirs, center=center, name="hemisphere", radius=radius)
+    return _space("hemisphere", n, 32, "view_space_hemisphere32.txt", radius, center)
 
 
 def by_name(name: str, *, n: int | None = None, radius: float = PAPER_VIEW_RADIUS, center=(0.0, 0.0, 0.0)) -> ViewSpace:
