@@ -62,19 +62,6 @@ def _same_kind(exc: Exception) -> Exception:
         return TPVPError(str(exc)) if isinstance(exc, TPVPError) else ValueError(str(exc))
 
 
-def merge(base: dict[str, Any], overrides: dict[str, Any], path: str = "config") -> dict[str, Any]:
-    """``base`` with ``overrides`` merged in recursively; unknown keys raise ValueError."""
-    out = dict(base)
-    for key, value in overrides.items():
-        if key not in base:
-            raise ValueError(f"{path}.{key} is not a known setting")
-        if isinstance(value, dict) and isinstance(base[key], dict):
-            out[key] = merge(base[key], value, f"{path}.{key}")
-        else:
-            out[key] = value
-    return out
-
-
 # ------------------------------------------------------------------------------------------
 # Path
 
@@ -106,22 +93,11 @@ def path_task(positions: np.ndarray, ids: list[str], start: int | None, metric: 
 
 
 def planner_config(overrides: dict[str, Any] | None):
-    """The library's :class:`~tpvp.planner.PlannerConfig` with ``overrides`` merged in and validated.
+    """The library's :class:`~tpvp.planner.PlannerConfig` with ``overrides`` merged in and validated
+    (:func:`tpvp.planner.config_with_overrides`; a ``"profile"`` key picks the base profile)."""
+    from tpvp.planner import config_with_overrides
 
-    A top-level ``"profile"`` key (``"paper"``, the default, or ``"fine"``) picks the base profile
-    of :func:`tpvp.planner.get_profile` the other overrides are merged onto.
-    """
-    from tpvp.planner import PlannerConfig, get_profile
-
-    overrides = dict(overrides or {})
-    profile = overrides.pop("profile", None)
-    if profile is not None and not isinstance(profile, str):
-        raise ValueError(f"config.profile must be a profile name, got {profile!r}")
-    base = PlannerConfig() if profile is None else get_profile(profile)
-    if not overrides:
-        return base
-    merged = merge(base.model_dump(), overrides)
-    return PlannerConfig.model_validate(merged)
+    return config_with_overrides(overrides)
 
 
 def check_bounds(overrides: Any, *, max_seconds: float, path: str = "config") -> None:

@@ -45,7 +45,9 @@ __all__ = [
     "PlannerConfig",
     "PROFILES",
     "first_cycle",
+    "config_with_overrides",
     "get_profile",
+    "merge_settings",
     "order_views",
     "plan_cycle",
 ]
@@ -124,6 +126,39 @@ def get_profile(name: str) -> PlannerConfig:
         return PROFILES[name]()
     except KeyError:
         raise ValueError(f"name must be one of {sorted(PROFILES)}, got {name!r}") from None
+
+
+def merge_settings(base: dict, overrides: Mapping, path: str = "config") -> dict:
+    """``base`` with ``overrides`` merged in recursively; an unknown key raises ValueError."""
+    out = dict(base)
+    for key, value in overrides.items():
+        if key not in base:
+            raise ValueError(f"{path}.{key} is not a known setting")
+        if isinstance(value, dict) and isinstance(base[key], dict):
+            out[key] = merge_settings(base[key], value, f"{path}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | None = None) -> PlannerConfig:
+    """A :class:`PlannerConfig` from a partial, nested dict of overrides (validated).
+
+    A top-level ``"profile"`` key (``"paper"`` or ``"fine"``) picks the :func:`get_profile`
+    profile the other overrides are merged onto; without it they go onto ``base`` (default
+    ``PlannerConfig()``). Unknown keys raise :class:`ValueError`; invalid values raise pydantic's
+    ``ValidationError`` (a ``ValueError`` too).
+    """
+    overrides = dict(overrides or {})
+    profile = overrides.pop("profile", None)
+    if profile is not None and not isinstance(profile, str):
+        raise ValueError(f"config.profile must be a profile name, got {profile!r}")
+    if profile is not None:
+        base = get_profile(profile)
+    base = base or PlannerConfig()
+    if not overrides:
+        return base
+    return PlannerConfig.model_validate(merge_settings(base.model_dump(), overrides))
 
 
 @dataclass(frozen=True, eq=False)

@@ -145,16 +145,16 @@ class LocalBackend:
         return plant.versions[int(version) - 1]
 
     def _planner_config(self, overrides: Mapping[str, Any] | None) -> Any:
-        from tpvp.planner import PlannerConfig
+        from pydantic import ValidationError
 
-        base = self._config or PlannerConfig()
-        if not overrides:
-            return base
-        merged = _merge(base.model_dump(), dict(overrides))
+        from tpvp.planner import config_with_overrides
+
         try:
-            return PlannerConfig.model_validate(merged)
-        except ValueError as exc:
+            return config_with_overrides(overrides, base=self._config)
+        except ValidationError as exc:
             raise _invalid(f"config: {exc}") from None
+        except ValueError as exc:  # an unknown setting or profile
+            raise _invalid(str(exc)) from None
 
     def _idempotent_call(self, scope: str, key: str | None, body: Any, fn: Any) -> Any:
         """Replay the stored result of ``key``; the same key with another body is a 422."""
@@ -425,18 +425,6 @@ class LocalBackend:
 
 
 # -- library glue (what the service's workers do) ---------------------------------------------
-
-
-def _merge(base: dict[str, Any], overrides: dict[str, Any], path: str = "config") -> dict[str, Any]:
-    out = dict(base)
-    for key, value in overrides.items():
-        if key not in base:
-            raise _invalid(f"{path}.{key} is not a known setting")
-        if isinstance(value, dict) and isinstance(base[key], dict):
-            out[key] = _merge(base[key], value, f"{path}.{key}")
-        else:
-            out[key] = value
-    return out
 
 
 def _finite_or_none(value: Any) -> float | None:

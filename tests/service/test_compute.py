@@ -10,6 +10,7 @@ from service import tasks
 from service.compute import ComputePool
 from service.errors import APIError, from_library
 from tpvp.errors import PlanningError
+from tpvp.planner import merge_settings
 
 from service_testlib import crash, echo
 
@@ -40,9 +41,9 @@ def test_library_errors_cross_the_process_boundary(pool):
 
 
 def test_overrides_merge_and_bounds():
-    assert tasks.merge({"a": {"b": 1, "c": 2}}, {"a": {"b": 5}}) == {"a": {"b": 5, "c": 2}}
+    assert merge_settings({"a": {"b": 1, "c": 2}}, {"a": {"b": 5}}) == {"a": {"b": 5, "c": 2}}
     with pytest.raises(ValueError, match="config.a.x"):
-        tasks.merge({"a": {"b": 1}}, {"a": {"x": 1}})
+        merge_settings({"a": {"b": 1}}, {"a": {"x": 1}})
     tasks.check_bounds({"setcover": {"time_limit_s": 5}}, max_seconds=10)
     for bad in ({"setcover": {"time_limit_s": 11}}, {"registration": {"iterations": 5001}},
                 {"x": float("nan")}, {"x": [1, 2]}, {"setcover": {"num_workers": 64}}):
