@@ -108,6 +108,13 @@ class _Base:
             timeout=self.timeout if spec.timeout is None else spec.timeout,
         )
 
+    def _retry_delay(self, spec: "RequestSpec", attempt: int, exc: Exception | None,
+                     response: httpx.Response | None) -> float | None:
+        """Seconds to wait before the next attempt, or None when this failure is final."""
+        if attempt < self.max_retries and _retryable(spec, exc, response):
+            return self._delay(attempt, response)
+        return None
+
     def _delay(self, attempt: int, response: httpx.Response | None) -> float:
         if response is not None and "retry-after" in response.headers:
             try:
@@ -200,23 +207,21 @@ class SyncTransport(_Base):
         """Send ``spec`` with retries; return the 2xx/3xx response or raise an ``APIError``."""
         attempt = 0
         while True:
-            response: httpx.Response | None = None
             try:
                 response = self._client.send(self._build(self._client, spec))
                 response.read()
             except httpx.HTTPError as exc:
-                if attempt < self.max_retries and _retryable(spec, exc, None):
-                    time.sleep(self._delay(attempt, None))
-                    attempt += 1
-                    continue
-                raise _map_exception(exc) from exc
-            if response.status_code < 400:
-                return response
-            if attempt < self.max_retries and _retryable(spec, None, response):
-                time.sleep(self._delay(attempt, response))
-                attempt += 1
-                continue
-            raise _status_error(response)
+                delay = self._retry_delay(spec, attempt, exc, None)
+                if delay is None:
+                    raise _map_exception(exc) from exc
+            else:
+                if response.status_code < 400:
+                    return response
+                delay = self._retry_delay(spec, attempt, None, response)
+                if delay is None:
+                    raise _status_error(response)
+            time.sleep(delay)
+            attempt += 1
 
 
 class AsyncTransport(_Base):
@@ -246,20 +251,18 @@ class AsyncTransport(_Base):
         """Send ``spec`` with retries; return the 2xx/3xx response or raise an ``APIError``."""
         attempt = 0
         while True:
-            response: httpx.Response | None = None
             try:
                 response = await self._client.send(self._build(self._client, spec))
                 await response.aread()
             except httpx.HTTPError as exc:
-                if attempt < self.max_retries and _retryable(spec, exc, None):
-                    await asyncio.sleep(self._delay(attempt, None))
-                    attempt += 1
-                    continue
-                raise _map_exception(exc) from exc
-            if response.status_code < 400:
-                return response
-            if attempt < self.max_retries and _retryable(spec, None, response):
-                await asyncio.sleep(self._delay(attempt, response))
-                attempt += 1
-                continue
-            raise _status_error(response)
+                delay = self._retry_delay(spec, attempt, exc, None)
+                if delay is None:
+                    raise _map_exception(exc) from exc
+            else:
+                if response.status_code < 400:
+                    return response
+                delay = self._retry_delay(spec, attempt, None, response)
+                if delay is None:
+                    raise _status_error(response)
+            await asyncio.sleep(delay)
+            attempt += 1
