@@ -89,10 +89,18 @@ class VoxelScene:
         voxel[~np.isfinite(t_hit)] = -1
         return voxel, t_hit
 
-    def visible(self, view: View, camera: Camera | None = None) -> np.ndarray:
-        """Sorted ``int64`` indices of the voxels ``view`` sees."""
+    def visible(self, view: View, camera: Camera | None = None, *, among: np.ndarray | None = None) -> np.ndarray:
+        """Sorted ``int64`` indices of the voxels ``view`` sees.
+
+        ``among``: sorted voxel indices to test (e.g. the surface voxels); default all. Voxels
+        outside it still occlude.
+        """
         camera = camera or Camera()
-        candidates = np.flatnonzero(camera.in_frustum(self.centers, view))
+        if among is None:
+            candidates = np.flatnonzero(camera.in_frustum(self.centers, view))
+        else:
+            among = np.asarray(among, dtype=np.int64)
+            candidates = among[camera.in_frustum(self.centers[among], view)]
         if candidates.size == 0:
             return candidates.astype(np.int64)
         hit, _ = self.first_hits(view.position, self.centers[candidates])
@@ -101,11 +109,29 @@ class VoxelScene:
     def visibility_matrix(self, views: Iterable[View], camera: Camera | None = None) -> sp.csr_matrix:
         """Boolean ``(V, M)`` CSR matrix: entry (v, i) is set when view v sees voxel i."""
         camera = camera or Camera()
-        rows = [self.visible(view, camera) for view in views]
-        indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
-        indices = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-        data = np.ones(len(indices), dtype=bool)
-        return sp.csr_matrix((data, indices, indptr), shape=(len(rows), len(self.centers)))
+        return rows_to_matrix([self.visible(view, camera) for view in views], len(self.centers))
+
+
+def rows_to_matrix(rows: list[np.ndarray], n_columns: int) -> sp.csr_matrix:
+    """Boolean ``(len(rows), n_columns)`` CSR matrix whose row k is set at the indices ``rows[k]``."""
+    indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
+    indices = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+    return sp.csr_matrix((np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(rows), n_columns))
+
+
+def table_plane(z: float, center_xy, size: float) -> np.ndarray:
+    """Two triangles (2, 3, 3) of a ``size`` square at height ``z`` centred at ``center_xy``."""
+    cx, cy = float(center_xy[0]), float(center_xy[1])
+    h = 0.5 * float(size)
+    a, b, c, d = ([cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z])
+    return np.array([[a, b, c], [a, c, d]], dtype=np.float64)
+
+
+def table_under(centers: np.ndarray, voxel_size: float, size: float, *, z: float | None = None) -> np.ndarray:
+    """The hemisphere setting's table: a ``size`` square just under the voxels, centred below them."""
+    if z is None:
+        z = float(centers[:, 2].min()) - 0.5 * voxel_size - 1e-4
+    return table_plane(z, centers[:, :2].mean(axis=0), size)
 
 
 def voxelize(points: np.ndarray, voxel_size: float, *, origin=None) -> np.ndarray:

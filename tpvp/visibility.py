@@ -23,7 +23,7 @@ import scipy.sparse as sp
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
-from tpvp.raycast import VoxelScene
+from tpvp.raycast import VoxelScene, rows_to_matrix, table_plane, table_under
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
 
@@ -114,14 +114,6 @@ def surface_voxels(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, n
     return (keys + 0.5) * voxel_size, surface
 
 
-def table_plane(z: float, center_xy: Sequence[float], size: float) -> np.ndarray:
-    """Two triangles (2, 3, 3) of a ``size`` square at height ``z`` centred at ``center_xy``."""
-    cx, cy = float(center_xy[0]), float(center_xy[1])
-    h = 0.5 * float(size)
-    a, b, c, d = ([cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z])
-    return np.array([[a, b, c], [a, c, d]], dtype=np.float64)
-
-
 def compute_visibility(
     points: np.ndarray,
     views: Sequence[View],
@@ -160,24 +152,14 @@ def compute_visibility(
     _check_clearance(centers, views, min_view_clearance + 0.5 * np.sqrt(3) * voxel_size)
     occluders = None
     if table:
-        z = float(centers[:, 2].min()) - 0.5 * voxel_size - 1e-4 if table_z is None else float(table_z)
-        occluders = table_plane(z, centers[:, :2].mean(axis=0), table_size)
+        occluders = table_under(centers, voxel_size, table_size,
+                                z=None if table_z is None else float(table_z))
     scene = VoxelScene(centers, voxel_size, occluders=occluders)
     surf_idx = np.flatnonzero(surface)
-    surf_centers = centers[surf_idx]
-    rows = []
-    for view in views:  # one batched ray cast per view
-        cand = np.flatnonzero(camera.in_frustum(surf_centers, view))
-        if cand.size:
-            hit, _ = scene.first_hits(view.position, surf_centers[cand])
-            cand = cand[hit == surf_idx[cand]]
-        rows.append(cand.astype(np.int64))
-    indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
-    indices = np.concatenate(rows)
-    matrix = sp.csr_matrix(
-        (np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(views), len(surf_idx))
-    )
-    return SurfaceVisibility(surf_centers, matrix, float(voxel_size), len(centers),
+    # One batched ray cast per view; columns are positions in surf_idx (sorted, so searchsorted).
+    rows = [np.searchsorted(surf_idx, scene.visible(view, camera, among=surf_idx)) for view in views]
+    matrix = rows_to_matrix(rows, len(surf_idx))
+    return SurfaceVisibility(centers[surf_idx], matrix, float(voxel_size), len(centers),
                              time.perf_counter() - t0)
 
 

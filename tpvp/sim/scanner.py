@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from tpvp.raycast import VoxelScene, voxelize
+from tpvp.raycast import VoxelScene, rows_to_matrix, table_under, voxelize
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View, ViewSpace
 
@@ -50,12 +50,7 @@ class GroundTruth:
 
 def table_triangles(ground_truth: GroundTruth, size: float = TABLE_SIZE) -> np.ndarray:
     """Two triangles ``(2, 3, 3)``: a ``size`` square just under the plant, centred below it."""
-    c = ground_truth.centers
-    z = float(c[:, 2].min()) - 0.5 * ground_truth.voxel_size - 1e-4
-    cx, cy = c[:, 0].mean(), c[:, 1].mean()
-    h = 0.5 * size
-    a, b, d, e = ([cx - h, cy - h, z], [cx + h, cy - h, z], [cx + h, cy + h, z], [cx - h, cy + h, z])
-    return np.array([[a, b, d], [a, d, e]])
+    return table_under(ground_truth.centers, ground_truth.voxel_size, size)
 
 
 @dataclass(frozen=True)
@@ -132,11 +127,7 @@ class Scanner:
         key = (view_space.positions.tobytes(), np.array([v.orientation for v in view_space]).tobytes())
         if key not in self._cache:
             rows = [self.seen_voxels(v) for v in view_space]
-            indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
-            indices = np.concatenate(rows)
-            self._cache[key] = sp.csr_matrix(
-                (np.ones(len(indices), dtype=bool), indices, indptr), shape=(len(rows), len(self.ground_truth))
-            )
+            self._cache[key] = rows_to_matrix(rows, len(self.ground_truth))
         return self._cache[key]
 
 
