@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from tpvp.cli import run_parsed
+
 from .cli import register
 
 
@@ -14,12 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except (ValueError, OSError) as exc:
-        print(f"tpvp {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    return run_parsed(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -57,9 +57,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = argv[0] if argv and not argv[0].startswith("-") else None
     parser = build_parser(command)
-    if argv[:1] == ["bench"] and (len(argv) == 1 or argv[1].startswith("-")) and argv[1:2] != ["-h"]:
+    if argv[:1] == ["bench"] and (len(argv) == 1 or argv[1].startswith("-")) and argv[1:2] not in (["-h"], ["--help"]):
         argv.insert(1, "planning")  # `tpvp bench --quick` runs the paper's benchmark
-    args = parser.parse_args(argv)
+    return run_parsed(parser.parse_args(argv))
+
+
+def run_parsed(args: argparse.Namespace) -> int:
+    """Run a parsed sub-command; bad input ends with one line on stderr and exit status 2."""
     try:
         return int(args.func(args) or 0)
     except (ValueError, OSError) as exc:

@@ -20,19 +20,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     suites = bench.add_subparsers(dest="suite", metavar="SUITE")
     for name, (module_name, help_text) in _SUITES.items():
         parser = suites.add_parser(name, help=help_text)
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            parser.set_defaults(func=_missing(name))
-            continue
+        module = importlib.import_module(module_name)
         module.add_arguments(parser)
         parser.set_defaults(func=module.run)
-
-
-def _missing(name: str):
-    def run(args: argparse.Namespace) -> int:
-        raise ValueError(f"the {name} benchmark is not available in this build")
-
-    return run
