@@ -203,10 +203,13 @@ def test_diverging_optimisation_stops_and_reports():
     assert np.isfinite(result.warped).all()
 
 
-def test_nan_loss_raises(monkeypatch):
+@pytest.mark.parametrize("gradient", ["analytic", "autograd"])
+def test_nan_loss_raises(monkeypatch, gradient):
     monkeypatch.setattr(reg._Problem, "loss", lambda self, omega, tau: (omega * np.nan).sum())
+    monkeypatch.setattr(reg._Problem, "loss_and_grad",
+                        lambda self, omega, tau: ((omega * np.nan).sum(), omega * np.nan, tau * np.nan))
     with pytest.raises(RegistrationError, match="NaN"):
-        register(strip(), bend(strip()))
+        register(strip(), bend(strip()), config=get_profile("default").model_copy(update={"gradient": gradient}))
 
 
 def test_nan_energy_raises_in_gauss_newton(monkeypatch):
@@ -332,3 +335,134 @@ def test_gauss_newton_identity_and_known_bend():
 def test_gauss_newton_needs_kdtree_correspondences():
     with pytest.raises(ValueError, match="correspondences"):
         register(strip(), strip(), config=GN.model_copy(update={"correspondences": "sampled"}))
+
+
+# --------------------------------------------------------------------------- analytic gradient, L-BFGS
+
+
+def test_left_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(11)
+    h = 1e-6
+    for omega in (rng.normal(size=3), 1e-5 * rng.normal(size=3), np.zeros(3)):
+        jac = reg.so3_left_jacobian(torch.tensor(omega, dtype=torch.float64)).numpy()
+        base = Rotation.from_rotvec(omega)
+        for c in range(3):
+            # exp(omega + h e_c) = exp([J_l e_c h]_x) exp(omega) to first order
+            step = (Rotation.from_rotvec(omega + h * np.eye(3)[c]) * base.inv()).as_rotvec() / h
+            np.testing.assert_allclose(jac[:, c], step, atol=1e-6)
+
+
+def test_joint_exp_and_left_jacobian_equal_the_separate_functions():
+    rng = np.random.default_rng(12)
+    omega = torch.tensor(np.vstack([rng.normal(size=(20, 3)), 1e-5 * rng.normal(size=(3, 3)), np.zeros((1, 3))]))
+    rotation, left = reg._so3_exp_and_left_jacobian(omega)
+    torch.testing.assert_close(rotation, so3_exp(omega), atol=1e-12, rtol=0)
+    torch.testing.assert_close(left, reg.so3_left_jacobian(omega), atol=1e-12, rtol=0)
+
+
+def torch_problem(config, seed=0):
+    """The strip bent onto an arc as observation, a random node state, correspondences fixed."""
+    rng = np.random.default_rng(seed)
+    prior = strip(40, 8)
+    graph = reg.build_graph(prior, prior, config)
+    problem = reg._Problem(prior, bend(prior, 6.0), graph, config, torch.device("cpu"), np.random.default_rng(seed))
+    omega = torch.tensor(0.2 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
+    tau = torch.tensor(0.5 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
+    problem.refresh(omega, tau)
+    return problem, omega, tau
+
+
+@pytest.mark.parametrize("update", [
+    {},
+    {"chamfer_trim": 0.004},
+    {"laplacian_acts": False},
+    {"w_arap": 0.0},
+    {"w_laplacian": 0.0, "w_chamfer": 1.0},
+])
+def test_analytic_gradient_equals_autograd(update):
+    config = get_profile("default").model_copy(update=update)
+    problem, omega, tau = torch_problem(config)
+    leaf_o, leaf_t = omega.clone().requires_grad_(True), tau.clone().requires_grad_(True)
+    loss = problem.loss(leaf_o, leaf_t)
+    loss.backward()
+    with torch.no_grad():
+        value, g_omega, g_tau = problem.loss_and_grad(omega, tau)
+    assert float(value) == pytest.approx(float(loss.detach()), rel=1e-5)
+    torch.testing.assert_close(g_omega, leaf_o.grad, rtol=0, atol=1e-5 * float(leaf_o.grad.abs().max()))
+    torch.testing.assert_close(g_tau, leaf_t.grad, rtol=0, atol=1e-5 * float(leaf_t.grad.abs().max()))
+
+
+def test_lbfgs_reaches_the_minimum_of_a_quadratic_and_of_rosenbrock():
+    rng = np.random.default_rng(13)
+    m = rng.normal(size=(30, 30))
+    a = torch.tensor(m @ m.T + 30 * np.eye(30))
+    b = torch.tensor(rng.normal(size=30))
+
+    def quadratic(x):
+        return float(0.5 * x @ a @ x - b @ x), a @ x - b
+
+    x0 = torch.zeros(30, dtype=torch.float64)
+    x = reg._lbfgs(quadratic, x0, *quadratic(x0), steps=200, memory=[])
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), atol=1e-7, rtol=0)
+
+    def rosenbrock(x):
+        u, v = float(x[0]), float(x[1])
+        f = (1 - u) ** 2 + 100 * (v - u * u) ** 2
+        g = torch.tensor([-2 * (1 - u) - 400 * u * (v - u * u), 200 * (v - u * u)], dtype=torch.float64)
+        return f, g
+
+    start = torch.tensor([-1.2, 1.0], dtype=torch.float64)
+    x = reg._lbfgs(rosenbrock, start, *rosenbrock(start), steps=500, memory=[])
+    torch.testing.assert_close(x, torch.ones(2, dtype=torch.float64), atol=1e-5, rtol=0)
+
+
+def test_lbfgs_evaluation_budget_is_respected():
+    calls = []
+
+    def counted(x):
+        calls.append(1)
+        return float((x**4).sum()), 4 * x**3
+
+    x0 = torch.full((5,), 2.0, dtype=torch.float64)
+    reg._lbfgs(counted, x0, *counted(x0), steps=50, memory=[], budget=7)
+    assert len(calls) - 1 <= 7
+
+
+def test_strong_wolfe_step_meets_both_conditions():
+    def f(x):
+        return float((x - 3.0).pow(2).sum() + (x.pow(4)).sum() * 0.01), 2 * (x - 3.0) + 0.04 * x**3
+
+    x = torch.zeros(4, dtype=torch.float64)
+    f0, g0 = f(x)
+    d = -g0
+    slope0 = float(g0 @ d)
+    t, f1, g1, _ = reg._strong_wolfe(f, x, f0, g0, d, slope0, 1e-3)
+    assert f1 <= f0 + 1e-4 * t * slope0
+    assert abs(float(g1 @ d)) <= 0.9 * abs(slope0)
+
+
+def test_gradient_modes_reach_the_same_warp():
+    prior = strip()
+    observation = bend(prior)
+    base = get_profile("default")
+    analytic = register(prior, observation, config=base)
+    autograd = register(prior, observation, config=base.model_copy(update={"gradient": "autograd"}))
+    assert chamfer(analytic.warped, autograd.warped) < 2e-4
+    assert analytic.chamfer_after == pytest.approx(autograd.chamfer_after, abs=2e-4)
+
+
+def test_coarse_start_lowers_the_loss_and_counts_its_iterations():
+    config = get_profile("default")
+    prior = strip()
+    observation = bend(prior)
+    graph = reg.build_graph(prior, prior, config)
+    problem = reg._Problem(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
+    zeros = torch.zeros((len(graph.nodes), 3))
+    omega, tau, iterations = reg._coarse_start(prior, observation, graph, problem, config, torch.device("cpu"),
+                                               np.random.default_rng(1))
+    assert omega.shape == tau.shape == (len(graph.nodes), 3)
+    assert 1 <= iterations <= config.coarse_iterations
+    problem.refresh(zeros, zeros)
+    at_identity = float(problem.loss(zeros, zeros))
+    problem.refresh(omega, tau)
+    assert float(problem.loss(omega, tau)) < 0.5 * at_identity

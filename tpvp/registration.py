@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -41,10 +42,11 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from scipy import sparse
-from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from tpvp.data.readers import validate_points
 from tpvp.errors import RegistrationError
+from tpvp.neighbours import Neighbours
 
 __all__ = [
     "RegistrationConfig",
@@ -109,6 +111,25 @@ class RegistrationConfig(BaseModel):
         "splu", description="'gauss_newton': sparse LU of the damped normal equations, or "
         "conjugate gradients with a Jacobi preconditioner."
     )
+    gradient: Literal["analytic", "autograd"] = Field(
+        "analytic", description="'lbfgs' with 'kdtree' correspondences: the loss gradient "
+        "written out by hand (one forward and one reverse pass, no autograd graph) or "
+        "torch autograd; the same numbers to float32 rounding, the first several times faster."
+    )
+    inner_evaluations: int | None = Field(
+        None, ge=1, description="'lbfgs': at most this many loss evaluations per outer iteration "
+        "(line-search trials included; None: no limit beyond `inner_iterations` steps)."
+    )
+    coarse_iterations: int = Field(
+        0, ge=0, description="'lbfgs': outer iterations on a coarser graph (nodes every "
+        "`coarse_factor` x node_voxel) whose warp initialises the node transforms (0: start "
+        "from the identity). The fine stage then runs `iterations` on the paper's graph."
+    )
+    coarse_factor: float = Field(
+        3.0, gt=1, description="Node spacing (and anchor kernel) of the coarse graph relative "
+        "to the fine one."
+    )
+    reset_history: bool = Field(True, description="'lbfgs': clear the curvature history at each refresh.")
     iterations: int = Field(300, ge=1, description="Adam steps, or outer L-BFGS iterations.")
     inner_iterations: int = Field(5, ge=1, description="L-BFGS steps per outer iteration.")
     learning_rate: float = Field(0.001, gt=0, description="Adam learning rate (released 0.001).")
@@ -187,8 +208,11 @@ PROFILES: dict[str, RegistrationConfig] = {
     "default": RegistrationConfig(
         name="default",
         optimizer="lbfgs",
-        iterations=25,
+        coarse_iterations=10,
+        coarse_factor=3.0,
+        iterations=10,
         inner_iterations=6,
+        inner_evaluations=7,
         correspondences="kdtree",
         chamfer_samples=3000,
         max_prior_points=3000,
@@ -266,6 +290,54 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
 
 
+def so3_left_jacobian(omega: torch.Tensor) -> torch.Tensor:
+    """Left Jacobian of SO(3), batched: ``(..., 3)`` -> ``(..., 3, 3)``.
+
+    ``exp(omega + d) = exp([J_l d]_x) exp(omega)`` to first order in ``d``;
+    ``J_l = I + B [w]_x + C [w]_x^2`` with ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3``
+    (Taylor series below ``t = 1e-3``).
+    """
+    theta2 = (omega * omega).sum(-1)
+    small = theta2 < 1e-6
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    safe = safe2.sqrt()
+    b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(safe)) / safe2)
+    c = torch.where(small, 1 / 6 - theta2 / 120 + theta2 * theta2 / 5040, (safe - torch.sin(safe)) / (safe2 * safe))
+    k = _skew(omega)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(k)
+    return eye + b[..., None, None] * k + c[..., None, None] * (k @ k)
+
+
+def _so3_exp_and_left_jacobian(omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`so3_exp` and :func:`so3_left_jacobian` of ``omega (J, 3)`` sharing their terms.
+
+    With ``[w]_x^2 = w w^T - t^2 I``: ``R = (1 - B t^2) I + A [w]_x + B w w^T`` and
+    ``J_l = (1 - C t^2) I + B [w]_x + C w w^T``, assembled as ``(J, 9)`` rows (no 3 x 3
+    products).
+    """
+    theta2 = (omega * omega).sum(-1, keepdim=True)
+    small = theta2 < 1e-6
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    safe = safe2.sqrt()
+    sin, cos = torch.sin(safe), torch.cos(safe)
+    t4 = theta2 * theta2
+    a = torch.where(small, 1 - theta2 / 6 + t4 / 120, sin / safe)
+    b = torch.where(small, 0.5 - theta2 / 24 + t4 / 720, (1 - cos) / safe2)
+    c = torch.where(small, 1 / 6 - theta2 / 120 + t4 / 5040, (safe - sin) / (safe2 * safe))
+    skew = _skew(omega).reshape(-1, 9)
+    outer = (omega[:, :, None] * omega[:, None, :]).reshape(-1, 9)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).reshape(1, 9)
+    rotation = eye * (1 - b * theta2) + a * skew + b * outer
+    left = eye * (1 - c * theta2) + b * skew + c * outer
+    return rotation.view(-1, 3, 3), left.view(-1, 3, 3)
+
+
+def _skew(omega: torch.Tensor) -> torch.Tensor:
+    x, y, z = omega.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*omega.shape[:-1], 3, 3)
+
+
 # ---------------------------------------------------------------------------------------------
 # Deformation graph
 
@@ -300,13 +372,14 @@ def voxel_nodes(points: np.ndarray, voxel: float) -> np.ndarray:
     return sums / counts[:, None]
 
 
-def anchor_weights(points: np.ndarray, nodes: np.ndarray, k: int, sigma: float, tree=None):
+def anchor_weights(points: np.ndarray, nodes: np.ndarray, k: int, sigma: float, tree: Neighbours | None = None):
     """The ``k`` nearest nodes of each point and their normalised Gaussian weights.
 
     Returns ``(index (P, k) int64, weight (P, k) float64)``; rows of ``weight`` sum to one.
+    ``tree``: a :class:`Neighbours` over ``nodes`` when already built.
     """
     k = min(k, len(nodes))
-    tree = cKDTree(nodes) if tree is None else tree
+    tree = Neighbours(nodes) if tree is None else tree
     dist, index = tree.query(points, k=k)
     dist = dist.reshape(len(points), k)
     index = index.reshape(len(points), k)
@@ -319,8 +392,12 @@ def anchor_weights(points: np.ndarray, nodes: np.ndarray, k: int, sigma: float, 
 
 def build_graph(prior: np.ndarray, points: np.ndarray, config: RegistrationConfig) -> DeformationGraph:
     """ED graph of ``prior (N, 3)`` with anchors for ``points (P, 3)`` (a subset of it)."""
-    nodes = voxel_nodes(prior, config.length(config.node_voxel))
-    tree = cKDTree(nodes)
+    return graph_on_nodes(voxel_nodes(prior, config.length(config.node_voxel)), points, config)
+
+
+def graph_on_nodes(nodes: np.ndarray, points: np.ndarray, config: RegistrationConfig) -> DeformationGraph:
+    """The ED graph on given ``nodes (J, 3)``: k-NN edges with 1/d weights, anchors for ``points``."""
+    tree = Neighbours(nodes)
     k = min(config.graph_k, len(nodes) - 1)
     if k >= 1:
         dist, edges = tree.query(nodes, k=k + 1)
@@ -406,7 +483,7 @@ class _LeastSquares:
         self.rng = rng
         self.points = points
         self.obs = observation
-        self.obs_tree = cKDTree(observation)
+        self.obs_tree = Neighbours(observation)
         self.nodes = graph.nodes
         self.index = graph.anchor_index
         self.weight = graph.anchor_weight
@@ -441,7 +518,7 @@ class _LeastSquares:
         lk = min(config.laplacian_k, n_pts - 1)
         self.lap = None
         if lk >= 1 and config.w_laplacian > 0:
-            nb = cKDTree(points).query(points, k=lk + 1)[1][:, 1:].reshape(n_pts, lk)
+            nb = Neighbours(points).query(points, k=lk + 1)[1][:, 1:].reshape(n_pts, lk)
             lap = sparse.identity(n_pts, format="csr") - sparse.csr_matrix(
                 (np.full(nb.size, 1.0 / lk), nb.ravel(), np.arange(0, nb.size + 1, lk)), shape=(n_pts, n_pts))
             self.lap = sparse.kron(lap, sparse.identity(3), format="csr")  # rows 3 i + a
@@ -461,8 +538,8 @@ class _LeastSquares:
         warped, _ = self.warp(rotations, translations)
         n_obs = min(self.config.chamfer_samples, len(self.obs))
         obs_idx = self.rng.choice(len(self.obs), n_obs, replace=False)
-        to_obs = self.obs_tree.query(warped, k=1)[1]
-        to_prior = cKDTree(warped).query(self.obs[obs_idx], k=1)[1]
+        to_obs = self.obs_tree.query(warped)[1]
+        to_prior = Neighbours(warped).query(self.obs[obs_idx])[1]
         self.pairs = (to_obs, obs_idx, to_prior)
 
     def _arap_residual(self, rotations, translations):
@@ -566,12 +643,12 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: cKDTree | None = None, tree_a: cKDTree | None = None) -> float:
+def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: Neighbours | None = None, tree_a: Neighbours | None = None) -> float:
     """Symmetric Chamfer: mean of the two mean nearest-neighbour distances, metres."""
-    tree_b = cKDTree(b) if tree_b is None else tree_b
-    tree_a = cKDTree(a) if tree_a is None else tree_a
-    ab = tree_b.query(a, k=1)[0].mean()
-    ba = tree_a.query(b, k=1)[0].mean()
+    tree_b = Neighbours(b) if tree_b is None else tree_b
+    tree_a = Neighbours(a) if tree_a is None else tree_a
+    ab = tree_b.query(a)[0].mean()
+    ba = tree_a.query(b)[0].mean()
     return float(0.5 * (ab + ba))
 
 
@@ -594,18 +671,21 @@ class _Problem:
         # Laplacian neighbourhoods on the undeformed (sub)sampled prior: first-order umbrella
         lk = min(config.laplacian_k, len(prior_sub) - 1)
         if lk >= 1:
-            _, nb = cKDTree(prior_sub).query(prior_sub, k=lk + 1)
+            _, nb = Neighbours(prior_sub).query(prior_sub, k=lk + 1)
             self.lap_nb = as_t(nb[:, 1:].reshape(len(prior_sub), lk), torch.int64)
             self.lap_rest = self._laplacian(self.points)
         else:
             self.lap_nb = None
-        self.obs_tree = cKDTree(observation)
+        self.obs_tree = Neighbours(observation)
         self.obs_np = observation
         # lbfgs works in node-voxel units of translation, which balances it against radians
         self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else 1.0
         self.loss_unit = self.t_unit**2
         self.pairs = None
         self.trim = None
+        self.ops = self.targets = None
+        if config.gradient == "analytic" and config.correspondences == "kdtree":
+            self._build_operators()
 
     def _laplacian(self, x):
         return x - x[self.lap_nb].mean(1)
@@ -651,11 +731,16 @@ class _Problem:
     def refresh(self, omega, tau):
         """Fix KD-tree correspondences at the current warp (the 'kdtree' mode)."""
         with torch.no_grad():
-            warped = self.warp(*self.transforms(omega, tau)).cpu().numpy().astype(np.float64)
+            rotations, translations = self.transforms(omega, tau)
+            if self.ops is not None:
+                warped = self._warp_csr(rotations, translations)
+            else:
+                warped = self.warp(rotations, translations)
+            warped = warped.cpu().numpy().astype(np.float64)
         n_obs = min(self.config.chamfer_samples, len(self.obs_np))
         obs_idx = self.rng.choice(len(self.obs_np), n_obs, replace=False)
-        to_obs = self.obs_tree.query(warped, k=1)[1]
-        to_prior = cKDTree(warped).query(self.obs_np[obs_idx], k=1)[1]
+        to_obs = self.obs_tree.query(warped)[1]
+        to_prior = Neighbours(warped).query(self.obs_np[obs_idx])[1]
         dev = self.device
         if self.config.chamfer_trim is not None:
             dist = np.linalg.norm(warped - self.obs_np[to_obs], axis=1)
@@ -665,6 +750,8 @@ class _Problem:
             torch.as_tensor(obs_idx, dtype=torch.int64, device=dev),
             torch.as_tensor(to_prior, dtype=torch.int64, device=dev),
         )
+        if self.ops is not None:
+            self._set_targets(to_obs, obs_idx, to_prior)
 
     def chamfer(self, rotations, translations):
         """Symmetric Chamfer of mean squared NN distances (sum of both directions), m^2.
@@ -701,9 +788,138 @@ class _Problem:
         return total
 
 
+    def _build_operators(self):
+        """Sparse (CSR) operators of the analytic gradient, built once per problem.
+
+        ``blend (P x J)`` holds the anchor weights, so ``blend @ table`` is eq. (1)'s blend of
+        the per-node ``(J, 12)`` table and ``blend^T @ g`` pulls a per-point gradient back;
+        ``lap (P x P)`` is the umbrella Laplacian ``I - mean over neighbours``; ``diff
+        (J k x J)`` maps node translations to the ARAP edge differences ``t_j - t_m``. CSR
+        products are an order of magnitude cheaper than ``index_add_`` / gathers on CPU and run
+        the same on CUDA.
+        """
+        idx = self.anchor_index.cpu().numpy()
+        n_pts, n_nodes = idx.shape[0], len(self.nodes)
+        blend = sparse.csr_matrix(
+            (self.anchor_weight.cpu().numpy().ravel().astype(np.float64), idx.ravel(),
+             np.arange(0, idx.size + 1, idx.shape[1])), shape=(n_pts, n_nodes))
+        ops = {"blend": blend, "blend_t": blend.T.tocsr()}
+        if self.lap_nb is not None:
+            nb = self.lap_nb.cpu().numpy()
+            k = nb.shape[1]
+            lap = sparse.identity(n_pts, format="csr") - sparse.csr_matrix(
+                (np.full(nb.size, 1.0 / k), nb.ravel(), np.arange(0, nb.size + 1, k)), shape=(n_pts, n_pts))
+            ops.update(lap=lap.tocsr(), lap_t=lap.T.tocsr())
+        edges = self.edges.cpu().numpy()
+        if edges.shape[1]:
+            rows = np.arange(edges.size)
+            diff = sparse.csr_matrix(
+                (np.concatenate([np.ones(edges.size), -np.ones(edges.size)]),
+                 (np.concatenate([rows, rows]), np.concatenate([np.repeat(np.arange(n_nodes), edges.shape[1]),
+                                                                edges.ravel()]))),
+                shape=(edges.size, n_nodes))
+            ops.update(diff=diff, diff_t=diff.T.tocsr())
+        self.ops = {name: _torch_csr(m, self.device) for name, m in ops.items()}
+
+    def _set_targets(self, to_obs, obs_idx, to_prior):
+        """Per-refresh constants of the analytic gradient: matched observation points and the
+        ``(M x P)`` selection of the prior points nearest to the observation samples."""
+        n_pts, n_obs = len(self.points), len(to_prior)
+        order = np.argsort(to_prior, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(np.bincount(to_prior, minlength=n_pts))])
+        ones = np.ones(n_obs)
+        self.targets = (
+            self.obs[torch.as_tensor(to_obs, device=self.device)],
+            self.obs[torch.as_tensor(obs_idx, device=self.device)],
+            _torch_csr((np.arange(n_obs + 1), to_prior, ones), (n_obs, n_pts), self.device),
+            _torch_csr((starts, order, ones), (n_pts, n_obs), self.device),
+        )
+
+    def _warp_csr(self, rotations, translations):
+        """Eq. (1) for the optimisation points through the ``(J, 12)`` table
+        ``[R_j, n_j + t_j - R_j n_j]`` and the CSR anchor-weight matrix."""
+        offsets = self.nodes + translations - torch.bmm(rotations, self.nodes[:, :, None])[..., 0]
+        blend = self.ops["blend"] @ torch.cat([rotations.reshape(-1, 9), offsets], 1)
+        return torch.bmm(blend[:, :9].view(-1, 3, 3), self.points[:, :, None])[..., 0] + blend[:, 9:]
+
+    def loss_and_grad(self, omega, tau):
+        """Eq. (2) in m^2 and its gradient ``(d/d omega, d/d tau)``, without autograd.
+
+        'kdtree' correspondences only. One forward pass and one hand-written reverse pass:
+        the per-point gradient ``G = dL/dp~`` (Chamfer both ways, Laplacian through ``L^T``)
+        is pulled back through eq. (1) to the ``(J, 12)`` table of blended rotations and
+        offsets by one sparse product, the ARAP term adds its own, and the rotation part
+        reaches the axis-angle through the left Jacobian of SO(3):
+        ``dL/d omega = J_l(omega)^T vee(G_R R^T)`` with ``vee(M) = (M21 - M12, M02 - M20,
+        M10 - M01)``. The same numbers as :meth:`loss` with ``backward()`` (tested), several
+        times cheaper than autograd on these small tensors.
+        """
+        config, ops = self.config, self.ops
+        rotations, left_jac = _so3_exp_and_left_jacobian(omega)
+        translations = tau * self.t_unit
+        pts, nodes = self.points, self.nodes
+        n_pts, n_nodes = len(pts), len(nodes)
+        warped = self._warp_csr(rotations, translations)
+        # Chamfer, both directions, and its gradient on the warped points
+        obs_a, obs_b, pick, pick_t = self.targets
+        diff_a = warped - obs_a
+        diff_b = pick @ warped - obs_b
+        n_obs = len(obs_b)
+        if self.trim is None:
+            cd_a = (diff_a * diff_a).sum() / n_pts
+            grad = diff_a * (2.0 * config.w_chamfer / n_pts)
+        else:
+            norm = self.trim.sum().clamp(min=1)
+            cd_a = ((diff_a * diff_a).sum(-1) * self.trim).sum() / norm
+            grad = diff_a * (self.trim[:, None] * (2.0 * config.w_chamfer / norm))
+        cd_b = (diff_b * diff_b).sum() / n_obs
+        grad = grad + pick_t @ (diff_b * (2.0 * config.w_chamfer / n_obs))
+        total = config.w_chamfer * (cd_a + cd_b)
+        if config.w_laplacian > 0 and self.lap_nb is not None:
+            dev = ops["lap"] @ warped - self.lap_rest
+            total = total + config.w_laplacian * (dev * dev).sum() / n_pts
+            if config.laplacian_acts:
+                grad = grad + ops["lap_t"] @ (dev * (2.0 * config.w_laplacian / n_pts))
+        # pull back through eq. (1) to the table
+        per_point = torch.cat([torch.bmm(grad[:, :, None], pts[:, None, :]).reshape(-1, 9), grad], 1)
+        g_table = ops["blend_t"] @ per_point
+        g_trans = g_table[:, 9:]
+        g_rot = g_table[:, :9].view(-1, 3, 3) - torch.bmm(g_trans[:, :, None], nodes[:, None, :])
+        if config.w_arap > 0 and "diff" in ops:
+            k = self.edges.shape[1]
+            rotated = torch.bmm(self.edge_offsets, rotations.transpose(1, 2))  # R_j e_jk, (J, k, 3)
+            residual = rotated - self.edge_offsets + (ops["diff"] @ translations).view(n_nodes, k, 3)
+            total = total + config.w_arap * (self.edge_weights * (residual * residual).sum(-1)).sum() / n_nodes
+            q = residual * (self.edge_weights[..., None] * (2.0 * config.w_arap / n_nodes))
+            g_rot = g_rot + torch.bmm(q.transpose(1, 2), self.edge_offsets)
+            g_trans = g_trans + ops["diff_t"] @ q.reshape(-1, 3)
+        m = torch.bmm(g_rot, rotations.transpose(1, 2))
+        vee = torch.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], 1)
+        g_omega = torch.bmm(left_jac.transpose(1, 2), vee[:, :, None])[..., 0]  # J_l^T vee
+        return total, g_omega, g_trans * self.t_unit
+
+
+def _torch_csr(matrix, shape_or_device, device=None) -> torch.Tensor:
+    """A float32 torch CSR tensor with int32 indices (the fast path of CPU sparse products).
+
+    ``_torch_csr(scipy_csr, device)`` or ``_torch_csr((indptr, indices, data), shape, device)``.
+    """
+    if device is None:
+        matrix, device = matrix.tocsr(), shape_or_device
+        indptr, indices, data, shape = matrix.indptr, matrix.indices, matrix.data, matrix.shape
+    else:
+        (indptr, indices, data), shape = matrix, shape_or_device
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": products are all we use
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(
+            torch.as_tensor(indptr, dtype=torch.int32), torch.as_tensor(indices, dtype=torch.int32),
+            torch.as_tensor(data, dtype=torch.float32), size=shape, check_invariants=False,
+        ).to(device)
+
+
 def _check_overlap(nodes: np.ndarray, observation: np.ndarray, margin: float) -> None:
     """RegistrationError when no observation point is within ``margin`` of a graph node."""
-    nearest = cKDTree(nodes).query(observation, k=1, distance_upper_bound=margin)[0]
+    nearest = Neighbours(nodes).query(observation, distance_upper_bound=margin)[0]
     if not np.isfinite(nearest).any():
         raise RegistrationError(
             f"prior and observation do not overlap: no observation point within {margin:.3g} m "
@@ -745,6 +961,7 @@ def register(
     sub = _subsample(prior, config.max_prior_points, rng)
     graph = build_graph(prior, sub, config)
     _check_overlap(graph.nodes, observation, config.length(config.no_overlap_margin + config.node_voxel))
+    sigma = config.length(config.anchor_sigma)
     if config.optimizer == "gauss_newton":
         if config.correspondences != "kdtree":
             raise ValueError("config.correspondences must be 'kdtree' with optimizer 'gauss_newton'")
@@ -752,30 +969,38 @@ def register(
         rotations, translations, iterations, converged, message = _run_gauss_newton(lsq)
     else:
         problem = _Problem(sub, observation, graph, config, device, rng)
-        omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device, requires_grad=True)
-        tau = torch.zeros_like(omega, requires_grad=True)
+        coarse_iterations = 0
+        if config.coarse_iterations > 0 and config.optimizer == "lbfgs":
+            # 2a. a coarse graph first: large motions cross it in a few iterations
+            omega, tau, coarse_iterations = _coarse_start(sub, observation, graph, problem, config, device, rng)
+        else:
+            omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device)
+            tau = torch.zeros_like(omega)
+        omega.requires_grad_(True)
+        tau.requires_grad_(True)
 
         # 2. optimise the node transforms
         run = _run_adam if config.optimizer == "adam" else _run_lbfgs
         omega_best, tau_best, iterations, converged, message = run(problem, omega, tau)
+        iterations += coarse_iterations
         rotations = so3_exp(omega_best.double()).cpu().numpy()
         translations = (tau_best.double() * problem.t_unit).cpu().numpy()
 
     # 3. warp every prior point once with the best node transforms (float64)
     warped = apply_warp(
         prior, graph.nodes, rotations, translations,
-        anchors=config.anchors, sigma=config.length(config.anchor_sigma),
+        anchors=config.anchors, sigma=sigma,
     )
 
     # 4. quality figures on at most `metric_points` points of each cloud
     metric_rng = np.random.default_rng(config.seed + 1)
     keep = _subsample(np.arange(len(prior)), config.metric_points, metric_rng)
     obs_m = _subsample(observation, config.metric_points, metric_rng)
-    obs_tree = cKDTree(obs_m)
+    obs_tree = Neighbours(obs_m)
     before = _chamfer(prior[keep], obs_m, obs_tree)
-    after_tree = cKDTree(warped[keep])
+    after_tree = Neighbours(warped[keep])
     after = _chamfer(warped[keep], obs_m, obs_tree, after_tree)
-    near = after_tree.query(obs_m, k=1)[0] < config.length(config.overlap_distance)
+    near = after_tree.query(obs_m)[0] < config.length(config.overlap_distance)
     explained = float(near.mean())
     low = explained < config.min_overlap or "diverged" in message
     if explained < config.min_overlap:
@@ -791,6 +1016,44 @@ def register(
         message=message,
         profile=config.name,
     )
+
+
+def _coarse_start(points, observation, graph, problem, config, device, rng):
+    """Initial fine-graph transforms from a registration on a coarser graph.
+
+    The coarse graph's nodes are the fine nodes voxel-down-sampled at ``coarse_factor x
+    node_voxel`` (its anchor kernel widened by the same factor); ``coarse_iterations`` outer
+    L-BFGS iterations on the same points and observation fit it. Each fine node then takes
+    the coarse warp's translation of its own position and the rotation nearest (SVD
+    projection) to the coarse warp's blended linear part there, so the fine warp starts as
+    the coarse one and the fine optimisation minimises the unchanged eq. (2).
+    Returns ``(omega (J, 3), tau (J, 3) in the fine problem's units, iterations used)``.
+    """
+    factor = config.coarse_factor
+    coarse_config = config.model_copy(update={
+        "node_voxel": config.node_voxel * factor, "anchor_sigma": config.anchor_sigma * factor,
+        "iterations": config.coarse_iterations,
+    })
+    coarse_nodes = voxel_nodes(graph.nodes, coarse_config.length(coarse_config.node_voxel))
+    if len(coarse_nodes) < 2:
+        zeros = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device)
+        return zeros, zeros.clone(), 0
+    coarse_graph = graph_on_nodes(coarse_nodes, points, coarse_config)
+    coarse = _Problem(points, observation, coarse_graph, coarse_config, device, rng)
+    zeros = torch.zeros((len(coarse_nodes), 3), dtype=torch.float32, device=device)
+    omega_c, tau_c, iterations, _, _ = _run_lbfgs(coarse, zeros, zeros.clone())
+    rotations = so3_exp(omega_c.double()).cpu().numpy()
+    translations = (tau_c.double() * coarse.t_unit).cpu().numpy()
+    # the coarse warp at the fine nodes: blended linear part and moved position
+    index, weight = anchor_weights(graph.nodes, coarse_nodes, coarse_config.anchors,
+                                   coarse_config.length(coarse_config.anchor_sigma))
+    offsets = coarse_nodes + translations - np.einsum("jab,jb->ja", rotations, coarse_nodes)
+    linear = np.einsum("pk,pkab->pab", weight, rotations[index])
+    moved = np.einsum("pab,pb->pa", linear, graph.nodes) + np.einsum("pk,pka->pa", weight, offsets[index])
+    omega = Rotation.from_matrix(linear).as_rotvec()  # nearest rotation of each blend
+    tau = (moved - graph.nodes) / problem.t_unit
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
+    return as_t(omega), as_t(tau), iterations
 
 
 def _nan_error(iteration: int) -> RegistrationError:
@@ -823,46 +1086,188 @@ def _run_adam(problem: _Problem, omega, tau):
 
 
 def _run_lbfgs(problem: _Problem, omega, tau):
+    """Outer iterations of (refresh correspondences, ``inner_iterations`` L-BFGS steps).
+
+    The node transforms are one flat vector ``[omega (J x 3), tau (J x 3)]``; the loss is
+    scaled by ``problem.loss_unit`` (translations in node-voxel units balance radians).
+    Returns the lowest loss seen at refreshed correspondences.
+    """
     config = problem.config
-    opt = torch.optim.LBFGS(
-        [omega, tau], lr=1.0, max_iter=config.inner_iterations, history_size=10,
-        line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12,
-    )
+    n_nodes = omega.shape[0]
+    x = torch.cat([omega.detach().reshape(-1), tau.detach().reshape(-1)])
+    analytic = config.gradient == "analytic" and config.correspondences == "kdtree"
+
+    def fun(flat):
+        o, t = flat[: 3 * n_nodes].view(n_nodes, 3), flat[3 * n_nodes :].view(n_nodes, 3)
+        if analytic:
+            with torch.no_grad():
+                loss, g_o, g_t = problem.loss_and_grad(o, t)
+            grad = torch.cat([g_o.reshape(-1), g_t.reshape(-1)])
+        else:
+            leaf = flat.detach().requires_grad_(True)
+            loss = problem.loss(leaf[: 3 * n_nodes].view(n_nodes, 3), leaf[3 * n_nodes :].view(n_nodes, 3))
+            (grad,) = torch.autograd.grad(loss, leaf)
+        return float(loss.detach()) / problem.loss_unit, grad / problem.loss_unit
+
+    def split(flat):
+        return flat[: 3 * n_nodes].view(n_nodes, 3).clone(), flat[3 * n_nodes :].view(n_nodes, 3).clone()
+
     previous = math.inf
-    best = (math.inf, omega.detach().clone(), tau.detach().clone())
-
-    def closure():
-        opt.zero_grad()
-        loss = problem.loss(omega, tau) / problem.loss_unit
-        loss.backward()
-        return loss
-
+    best = (math.inf, x.clone())
+    memory: list = []
     for it in range(1, config.iterations + 1):
-        problem.refresh(omega, tau)
-        opt.state.clear()  # the correspondences changed: a fresh curvature history
-        with torch.no_grad():
-            start_value = float(problem.loss(omega, tau)) / problem.loss_unit
-        if not math.isfinite(start_value):
+        problem.refresh(*split(x))
+        if config.reset_history:
+            memory.clear()  # the correspondences changed: a fresh curvature history
+        value, grad = fun(x)
+        if not math.isfinite(value):
             raise _nan_error(it)
-        if start_value < best[0]:
-            best = (start_value, omega.detach().clone(), tau.detach().clone())
-        elif start_value > config.divergence_factor * best[0]:
-            return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
-        if start_value * problem.loss_unit < config.loss_tolerance:
-            return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
-        if abs(previous - start_value) < config.relative_tolerance * previous:
-            return best[1], best[2], it, True, f"loss change below {config.relative_tolerance:g}"
-        previous = start_value
-        opt.step(closure)
-        if not (torch.isfinite(omega).all() and torch.isfinite(tau).all()):
+        if value < best[0]:
+            best = (value, x.clone())
+        elif value > config.divergence_factor * best[0]:
+            return *split(best[1]), it, False, f"diverged at iteration {it} (loss rising)"
+        if value * problem.loss_unit < config.loss_tolerance:
+            return *split(best[1]), it, True, f"loss below {config.loss_tolerance:g}"
+        if abs(previous - value) < config.relative_tolerance * previous:
+            return *split(best[1]), it, True, f"loss change below {config.relative_tolerance:g}"
+        previous = value
+        x = _lbfgs(fun, x, value, grad, config.inner_iterations, memory, budget=config.inner_evaluations)
+        if not torch.isfinite(x).all():
             raise _nan_error(it)
     # score the last step's parameters at fresh correspondences
-    problem.refresh(omega, tau)
-    with torch.no_grad():
-        value = float(problem.loss(omega, tau)) / problem.loss_unit
+    problem.refresh(*split(x))
+    value, _ = fun(x)
     if math.isfinite(value) and value < best[0]:
-        best = (value, omega.detach().clone(), tau.detach().clone())
-    return best[1], best[2], config.iterations, False, "iteration budget used"
+        best = (value, x.clone())
+    return *split(best[1]), config.iterations, False, "iteration budget used"
+
+
+def _lbfgs(fun, x, f, g, steps: int, memory: list, size: int = 10, budget: int | None = None) -> torch.Tensor:
+    """``steps`` limited-memory BFGS iterations from ``x`` (loss ``f``, gradient ``g``).
+
+    ``fun(x) -> (loss float, gradient)``; ``memory`` holds the curvature pairs
+    ``(s, y, 1 / y.s)`` (at most ``size``, updated in place). Directions by the two-loop
+    recursion with the initial scaling ``s.y / y.y``; without history a gradient step of
+    length ``min(1, 1/|g|_1)``; steps by a strong-Wolfe line search. Stops early when the
+    gradient (max-norm) is below 1e-9 or a step moves no coordinate by more than 1e-12, or
+    once ``budget`` loss evaluations were spent (None: no limit).
+    """
+    spent = 0
+    for _ in range(steps):
+        if budget is not None and spent >= budget:
+            break
+        if float(g.abs().max()) <= 1e-9:
+            break
+        if memory:
+            q = -g
+            alphas = []
+            for s, y, rho in reversed(memory):
+                a = rho * float(torch.dot(s, q))
+                q = q - a * y
+                alphas.append(a)
+            s, y, _ = memory[-1]
+            q = q * (float(torch.dot(s, y)) / float(torch.dot(y, y)))
+            for (s, y, rho), a in zip(memory, reversed(alphas)):
+                q = q + (a - rho * float(torch.dot(y, q))) * s
+            direction, t = q, 1.0
+        else:
+            direction, t = -g, min(1.0, 1.0 / float(g.abs().sum()))
+        slope = float(torch.dot(g, direction))
+        if slope > -1e-20:  # not a descent direction (rounding): restart from the gradient
+            memory.clear()
+            direction, t = -g, min(1.0, 1.0 / float(g.abs().sum()))
+            slope = float(torch.dot(g, direction))
+        limit = 25 if budget is None else max(1, budget - spent)
+        t, f_new, g_new, evals = _strong_wolfe(fun, x, f, g, direction, slope, t, max_evals=limit)
+        spent += evals
+        step = t * direction
+        x = x + step
+        y = g_new - g
+        ys = float(torch.dot(y, step))
+        if ys > 1e-10:
+            if len(memory) == size:
+                memory.pop(0)
+            memory.append((step, y, 1.0 / ys))
+        converged = float(step.abs().max()) <= 1e-12 or abs(f_new - f) < 1e-12
+        f, g = f_new, g_new
+        if converged:
+            break
+    return x
+
+
+def _strong_wolfe(fun, x, f0, g0, direction, slope0, t, c1=1e-4, c2=0.9, max_evals=25):
+    """A step ``t`` along ``direction`` meeting the strong Wolfe conditions (or the best
+    point found within ``max_evals`` evaluations): bracketing by extrapolation, then
+    sectioning with safeguarded cubic interpolation (Nocedal & Wright, Algorithms 3.5, 3.6).
+    Returns ``(t, f(x + t d), grad(x + t d), evaluations)``.
+    """
+    def at(step):
+        f, g = fun(x + step * direction)
+        return step, f, g, float(torch.dot(g, direction))
+
+    lo = (0.0, f0, g0, slope0)
+    evals = 0
+    hi = None
+    while evals < max_evals:
+        cur = at(t)
+        evals += 1
+        _, f, _, slope = cur
+        if not math.isfinite(f):
+            hi = cur
+            break
+        if f > f0 + c1 * t * slope0 or (evals > 1 and f >= lo[1]):
+            hi = cur
+            break
+        if abs(slope) <= -c2 * slope0:
+            return cur[0], cur[1], cur[2], evals
+        if slope >= 0:
+            lo, hi = cur, lo
+            break
+        previous, lo = lo, cur
+        t = _cubic_minimum(previous, cur, t + 0.01 * (t - previous[0]), 10 * t)
+    else:
+        return lo[0], lo[1], lo[2], evals
+    while evals < max_evals:
+        width = abs(hi[0] - lo[0])
+        if width * float(direction.abs().max()) < 1e-12:
+            break
+        left, right = min(lo[0], hi[0]), max(lo[0], hi[0])
+        if not math.isfinite(hi[1]):
+            t = 0.5 * (lo[0] + hi[0])
+        else:
+            t = _cubic_minimum(lo, hi, left + 0.1 * width, right - 0.1 * width)
+        cur = at(t)
+        evals += 1
+        _, f, _, slope = cur
+        if not math.isfinite(f) or f > f0 + c1 * t * slope0 or f >= lo[1]:
+            hi = cur
+        else:
+            if abs(slope) <= -c2 * slope0:
+                return cur[0], cur[1], cur[2], evals
+            if slope * (hi[0] - lo[0]) >= 0:
+                hi = lo
+            lo = cur
+    if lo[0] == 0.0:  # no decrease found: stay
+        return 0.0, f0, g0, evals
+    return lo[0], lo[1], lo[2], evals
+
+
+def _cubic_minimum(a, b, lower, upper):
+    """Minimiser of the cubic through ``(t, f, slope)`` points ``a`` and ``b``, clamped to
+    ``[lower, upper]`` (their midpoint when the cubic has no minimum)."""
+    (t1, f1, d1), (t2, f2, d2) = (a[0], a[1], a[3]), (b[0], b[1], b[3])
+    if t1 == t2:
+        return 0.5 * (lower + upper)
+    e1 = d1 + d2 - 3 * (f1 - f2) / (t1 - t2)
+    disc = e1 * e1 - d1 * d2
+    if disc < 0 or not math.isfinite(disc):
+        return 0.5 * (lower + upper)
+    e2 = math.copysign(math.sqrt(disc), t2 - t1)
+    denom = d2 - d1 + 2 * e2
+    if denom == 0:
+        return 0.5 * (lower + upper)
+    t = t2 - (t2 - t1) * (d2 + e2 - e1) / denom
+    return min(max(t, lower), upper) if math.isfinite(t) else 0.5 * (lower + upper)
 
 
 def _run_gauss_newton(problem: _LeastSquares):
@@ -950,7 +1355,7 @@ def rigid_icp(
     )
     transform = np.asarray(fit.transformation)
     warped = prior @ transform[:3, :3].T + transform[:3, 3]
-    tree = cKDTree(observation)
+    tree = Neighbours(observation)
     return RegistrationResult(
         warped=warped,
         chamfer_before=_chamfer(prior, observation, tree),
