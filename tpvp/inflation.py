@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.spatial import cKDTree
 
 from tpvp.data.readers import validate_points
+from tpvp.neighbours import Neighbours
 
 __all__ = ["InflationConfig", "Inflation", "inflate", "candidate_grid"]
 
@@ -85,10 +85,10 @@ def inflate(
     margin = config.length(config.margin)
     candidates = _near_candidates(observation, grid, margin, near)
     if len(candidates):
-        d_obs = cKDTree(observation).query(candidates, k=1, distance_upper_bound=near)[0]
+        d_obs = Neighbours(observation).query(candidates, distance_upper_bound=near)[0]
         candidates = candidates[d_obs < near]
     if len(candidates):
-        d_prior = cKDTree(warped).query(candidates, k=1, distance_upper_bound=far + grid)[0]
+        d_prior = Neighbours(warped).query(candidates, distance_upper_bound=far + grid)[0]
         candidates = candidates[d_prior > far]
     points = np.ascontiguousarray(candidates, dtype=np.float64).reshape(-1, 3)
     return Inflation(points=points, approximation=np.vstack([warped, observation, points]))
@@ -106,6 +106,11 @@ def _near_candidates(observation: np.ndarray, grid: float, margin: float, near: 
     base = np.rint(observation / grid).astype(np.int64)
     offsets = np.arange(-reach, reach + 1)
     shifts = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), -1).reshape(-1, 3)
-    cells = np.unique((base[:, None, :] + shifts[None, :, :]).reshape(-1, 3), axis=0)
-    inside = np.all((cells >= low) & (cells <= high), axis=1)
-    return cells[inside].astype(np.float64) * grid
+    cells = (base[:, None, :] + shifts[None, :, :]).reshape(-1, 3)
+    cells = cells[np.all((cells >= low) & (cells <= high), axis=1)]
+    # unique cells through one int64 key per cell (much cheaper than np.unique(axis=0))
+    rel = cells - low
+    dims = high - low + 1
+    keys = np.unique((rel[:, 0] * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2])
+    unique = np.stack([keys // (dims[1] * dims[2]), (keys // dims[2]) % dims[1], keys % dims[2]], 1) + low
+    return unique.astype(np.float64) * grid
