@@ -41,7 +41,7 @@ class ComputePool:
 
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=tasks.init_worker, initargs=(self._warm,))
+                                   initializer=tasks.init_worker, initargs=(self._warm, self.workers))
 
     @property
     def depth(self) -> int:

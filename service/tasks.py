@@ -21,10 +21,17 @@ from tpvp.errors import TPVPError
 WORKER_NICENESS = 5
 
 
-def init_worker(warm: bool) -> None:
-    """Process initialiser: lower the priority, import the heavy modules once (open3d, torch, OR-Tools)."""
+def init_worker(warm: bool, processes: int = 1) -> None:
+    """Process initialiser: share the cores, lower the priority, import the heavy modules once.
+
+    ``processes`` planning processes share the machine: unless the operator set
+    ``OMP_NUM_THREADS``, each gets ``cores // processes`` OpenMP threads (pykdtree's large
+    neighbour queries, open3d), set before the libraries load.
+    """
     import os
 
+    if "OMP_NUM_THREADS" not in os.environ:
+        os.environ["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // max(1, processes)))
     try:
         os.nice(WORKER_NICENESS)
     except (AttributeError, OSError):  # not on this platform, or not permitted

@@ -49,3 +49,19 @@ def test_overrides_merge_and_bounds():
                 {"x": float("nan")}, {"x": [1, 2]}, {"setcover": {"num_workers": 64}}):
         with pytest.raises(ValueError):
             tasks.check_bounds(bad, max_seconds=10)
+
+
+def test_worker_initialiser_shares_the_cores_unless_the_operator_chose(monkeypatch):
+    import os
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    monkeypatch.setattr(os, "nice", lambda increment: 0)  # keep the test process's priority
+    tasks.init_worker(False, 3)
+    assert os.environ["OMP_NUM_THREADS"] == "2"
+    monkeypatch.setenv("OMP_NUM_THREADS", "5")
+    tasks.init_worker(False, 3)
+    assert os.environ["OMP_NUM_THREADS"] == "5"
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    tasks.init_worker(False, 16)
+    assert os.environ["OMP_NUM_THREADS"] == "1"
