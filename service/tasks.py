@@ -131,7 +131,7 @@ def check_bounds(overrides: Any, *, max_seconds: float, path: str = "config") ->
         raise ValueError(f"{path}={value:g} is out of range (|value| <= 1e6)")
     if "time_limit" in leaf and value > max_seconds:
         raise ValueError(f"{path}={value:g} exceeds the request time limit of {max_seconds:g} s")
-    if leaf in ("iterations", "inner_iterations") and value > 5000:
+    if (leaf.endswith("iterations") or leaf.endswith("evaluations")) and value > 5000:
         raise ValueError(f"{path}={value:g} exceeds 5000")
     if ("samples" in leaf or "points" in leaf or "views" in leaf) and value > 1_000_000:
         raise ValueError(f"{path}={value:g} exceeds 1000000")

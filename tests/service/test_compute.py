@@ -65,3 +65,20 @@ def test_worker_initialiser_shares_the_cores_unless_the_operator_chose(monkeypat
     monkeypatch.delenv("OMP_NUM_THREADS")
     tasks.init_worker(False, 16)
     assert os.environ["OMP_NUM_THREADS"] == "1"
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"registration": {"coarse_iterations": 10000}}, "coarse_iterations=10000 exceeds 5000"),
+    ({"registration": {"inner_evaluations": 6000}}, "inner_evaluations=6000 exceeds 5000"),
+    ({"registration": {"iterations": 5001}}, "iterations=5001 exceeds 5000"),
+    ({"setcover": {"time_limit_s": 500}}, "exceeds the request time limit"),
+    ({"registration": {"threads": 64}}, "exceeds 16"),
+])
+def test_override_bounds_name_the_offending_setting(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        tasks.check_bounds(overrides, max_seconds=120)
+
+
+def test_override_bounds_accept_ordinary_settings():
+    tasks.check_bounds({"registration": {"coarse_iterations": 20, "inner_evaluations": 9, "iterations": 40},
+                        "setcover": {"time_limit_s": 10}}, max_seconds=120)
