@@ -18,9 +18,11 @@ Two named profiles (:data:`PROFILES`):
   step, and a Laplacian term that is evaluated without gradient (so it never acts).
 * ``default`` is the same model solved quickly: the prior is represented by a fixed
   subsample during the optimisation (the warp is applied to all points once at the end),
-  Chamfer correspondences come from KD-trees refreshed every outer step, and each outer step
-  runs a few L-BFGS iterations on the resulting least-squares problem. Its Laplacian term acts
-  (with gradient). See ``docs/registration.md`` for the measurements behind the choice.
+  Chamfer correspondences come from KD-trees refreshed every outer step, each outer step runs
+  a few L-BFGS iterations (the project's own, :func:`_lbfgs`) on a hand-written gradient
+  (:meth:`_Problem.loss_and_grad`), and a first stage on a coarser graph supplies the starting
+  transforms (:func:`_coarse_start`). Its Laplacian term acts (with gradient). See
+  ``docs/registration.md`` for the measurements behind the choice.
 * ``gauss_newton`` solves the same least-squares energy by Levenberg-Marquardt with an analytic
   sparse Jacobian (numpy / scipy.sparse, CPU only): one damped Gauss-Newton step per KD-tree
   refresh. Measured less accurate than ``default`` on the tomato pairs at a similar CPU time,
