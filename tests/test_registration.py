@@ -466,3 +466,18 @@ def test_coarse_start_lowers_the_loss_and_counts_its_iterations():
     at_identity = float(problem.loss(zeros, zeros))
     problem.refresh(omega, tau)
     assert float(problem.loss(omega, tau)) < 0.5 * at_identity
+
+
+def test_scipy_neighbours_give_the_same_registration(monkeypatch):
+    # without pykdtree tpvp.neighbours falls back to scipy's cKDTree; both are exact, so on a
+    # cloud without equidistant neighbours (the strip's grid jittered) they build the same graph
+    from tpvp import neighbours
+
+    jitter = np.random.default_rng(21).normal(scale=2e-5, size=strip().shape)
+    prior = strip() + jitter
+    observation = bend(prior)
+    fast = register(prior, observation)
+    monkeypatch.setattr(neighbours, "BACKEND", "scipy")
+    fallback = register(prior, observation)
+    np.testing.assert_allclose(fallback.warped, fast.warped, atol=1e-6)
+    assert fallback.chamfer_after == pytest.approx(fast.chamfer_after, abs=1e-7)
