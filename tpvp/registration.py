@@ -25,8 +25,8 @@ Two named profiles (:data:`PROFILES`):
   ``docs/registration.md`` for the measurements behind the choice.
 * ``gauss_newton`` solves the same least-squares energy by Levenberg-Marquardt with an analytic
   sparse Jacobian (numpy / scipy.sparse, CPU only): one damped Gauss-Newton step per KD-tree
-  refresh. Measured less accurate than ``default`` on the tomato pairs at a similar CPU time,
-  so it is an option, not the default.
+  refresh. Measured less accurate and slower than ``default`` (registration benchmark, 36
+  cases: 1.116 against 0.902 mm, p50 0.91 against 0.43 s), so it is an option, not the default.
 
 All lengths are metres; the defaults assume a plant normalised to about 0.12 m (see
 ``RegistrationConfig.scale`` for other sizes).
