@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tpvp.sim.camera import Camera
-from tpvp.viewspace import View, hemisphere, look_at, sphere
+from tpvp.viewspace import View, look_at, sphere
 from tpvp.visibility import compute_visibility, surface_voxels
 
 VOXEL = 0.004

@@ -66,7 +66,7 @@ def plan_svg(
 
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{size}" height="{size + 24}" '
            f'viewBox="0 0 {size} {size + 24}" font-family="sans-serif">',
-           f'<rect width="100%" height="100%" fill="white"/>']
+           '<rect width="100%" height="100%" fill="white"/>']
     if title:
         out.append(f'<text x="{size / 2}" y="18" text-anchor="middle" font-size="14">{escape(title)}</text>')
     out.append('<g transform="translate(0,24)">')

@@ -311,10 +311,10 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
     if code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         chosen = np.array([solver.BooleanValue(xv) for xv in x], dtype=bool)
         status = "optimal" if code == cp_model.OPTIMAL else "feasible"
-        raw_obj, raw_bound = solver.ObjectiveValue(), solver.BestObjectiveBound()
+        raw_bound = solver.BestObjectiveBound()
     elif code == cp_model.UNKNOWN:
         chosen, status = hint.copy(), "greedy"
-        raw_obj = raw_bound = None
+        raw_bound = None
     else:
         raise SolverError(f"CP-SAT returned {solver.StatusName(code)} on the set cover")
     timed_out = status != "optimal"
