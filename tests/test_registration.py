@@ -458,8 +458,7 @@ def test_coarse_start_lowers_the_loss_and_counts_its_iterations():
     graph = reg.build_graph(prior, prior, config)
     problem = reg._Problem(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
     zeros = torch.zeros((len(graph.nodes), 3))
-    omega, tau, iterations = reg._coarse_start(prior, observation, graph, problem, config, torch.device("cpu"),
-                                               np.random.default_rng(1))
+    omega, tau, iterations = reg._coarse_start(prior, graph, problem, config)
     assert omega.shape == tau.shape == (len(graph.nodes), 3)
     assert 1 <= iterations <= config.coarse_iterations
     problem.refresh(zeros, zeros)

@@ -18,9 +18,9 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from tpvp.data.readers import validate_points
+from tpvp.neighbours import symmetric_chamfer
 
 #: Radius of the ball a "sphere" move avoids for the paper's 0.12 m object, metres.
 PAPER_DETOUR_RADIUS = 0.12 * math.sqrt(2.0)
@@ -110,8 +110,4 @@ def movement_cost(positions, *, metric: str = "sphere", center=(0.0, 0.0, 0.0),
 
 def chamfer_distance(a, b) -> float:
     """Symmetric mean nearest-neighbour distance between clouds ``a`` (N, 3) and ``b`` (M, 3)."""
-    a = validate_points(a, "a")
-    b = validate_points(b, "b")
-    d_ab, _ = cKDTree(b).query(a, workers=-1)
-    d_ba, _ = cKDTree(a).query(b, workers=-1)
-    return 0.5 * (float(d_ab.mean()) + float(d_ba.mean()))
+    return symmetric_chamfer(validate_points(a, "a"), validate_points(b, "b"))

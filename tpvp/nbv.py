@@ -16,10 +16,10 @@ from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from tpvp.data.readers import validate_points
 from tpvp.errors import PlanningError
+from tpvp.neighbours import Neighbours
 from tpvp.raycast import VoxelScene, voxelize
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View, ViewSpace
@@ -87,7 +87,7 @@ def prior_guided(
     obs_vox = voxelize(observation, voxel_size)
     # one scene of prior and observed voxels (same grid, so equal centres are one voxel)
     centers, inverse = np.unique(np.vstack([prior_vox, obs_vox]), axis=0, return_inverse=True)
-    unobserved = cKDTree(observation).query(prior_vox, k=1, distance_upper_bound=voxel_size)[0] > voxel_size
+    unobserved = Neighbours(observation).query(prior_vox, distance_upper_bound=voxel_size)[0] > voxel_size
     target = np.zeros(len(centers), dtype=bool)
     target[inverse.reshape(-1)[: len(prior_vox)][unobserved]] = True
     scene = VoxelScene(centers, voxel_size)

@@ -20,7 +20,7 @@ try:  # pragma: no branch - exercised by whichever backend is installed
 except ImportError:  # pragma: no cover - the fallback
     _PyKDTree = None
 
-__all__ = ["Neighbours", "BACKEND"]
+__all__ = ["Neighbours", "BACKEND", "symmetric_chamfer"]
 
 BACKEND = "pykdtree" if _PyKDTree is not None else "scipy"
 
@@ -68,3 +68,13 @@ class Neighbours:
             dist, index = self._tree.query(x, k=k, distance_upper_bound=bound)
             index = np.asarray(index, dtype=np.int64)
         return dist, index
+
+
+def symmetric_chamfer(a: np.ndarray, b: np.ndarray, tree_a: Neighbours | None = None,
+                      tree_b: Neighbours | None = None) -> float:
+    """Symmetric Chamfer distance: the mean of the two mean nearest-neighbour distances between
+    ``a (N, 3)`` and ``b (M, 3)`` (metres in, metres out). ``tree_a`` / ``tree_b``: trees over
+    ``a`` / ``b`` when already built."""
+    tree_a = Neighbours(a) if tree_a is None else tree_a
+    tree_b = Neighbours(b) if tree_b is None else tree_b
+    return 0.5 * (float(tree_b.query(a)[0].mean()) + float(tree_a.query(b)[0].mean()))

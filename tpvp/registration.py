@@ -34,6 +34,7 @@ All lengths are metres; the defaults assume a plant normalised to about 0.12 m (
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 import warnings
@@ -48,7 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from tpvp.data.readers import validate_points
 from tpvp.errors import RegistrationError
-from tpvp.neighbours import Neighbours
+from tpvp.neighbours import Neighbours, symmetric_chamfer
 
 __all__ = [
     "RegistrationConfig",
@@ -285,9 +286,7 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     safe = safe2.sqrt()
     a = torch.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, torch.sin(safe) / safe)
     b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(safe)) / safe2)
-    x, y, z = omega.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*omega.shape[:-1], 3, 3)
+    k = _skew(omega)
     eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(k)
     return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
 
@@ -299,23 +298,14 @@ def so3_left_jacobian(omega: torch.Tensor) -> torch.Tensor:
     ``J_l = I + B [w]_x + C [w]_x^2`` with ``B = (1 - cos t)/t^2``, ``C = (t - sin t)/t^3``
     (Taylor series below ``t = 1e-3``).
     """
-    theta2 = (omega * omega).sum(-1)
-    small = theta2 < 1e-6
-    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
-    safe = safe2.sqrt()
-    b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(safe)) / safe2)
-    c = torch.where(small, 1 / 6 - theta2 / 120 + theta2 * theta2 / 5040, (safe - torch.sin(safe)) / (safe2 * safe))
-    k = _skew(omega)
-    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(k)
-    return eye + b[..., None, None] * k + c[..., None, None] * (k @ k)
+    return _so3_exp_and_left_jacobian(omega)[1]
 
 
 def _so3_exp_and_left_jacobian(omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`so3_exp` and :func:`so3_left_jacobian` of ``omega (J, 3)`` sharing their terms.
+    """:func:`so3_exp` and :func:`so3_left_jacobian` of ``omega (..., 3)`` sharing their terms.
 
     With ``[w]_x^2 = w w^T - t^2 I``: ``R = (1 - B t^2) I + A [w]_x + B w w^T`` and
-    ``J_l = (1 - C t^2) I + B [w]_x + C w w^T``, assembled as ``(J, 9)`` rows (no 3 x 3
-    products).
+    ``J_l = (1 - C t^2) I + B [w]_x + C w w^T``, assembled as rows of 9 (no 3 x 3 products).
     """
     theta2 = (omega * omega).sum(-1, keepdim=True)
     small = theta2 < 1e-6
@@ -326,15 +316,17 @@ def _so3_exp_and_left_jacobian(omega: torch.Tensor) -> tuple[torch.Tensor, torch
     a = torch.where(small, 1 - theta2 / 6 + t4 / 120, sin / safe)
     b = torch.where(small, 0.5 - theta2 / 24 + t4 / 720, (1 - cos) / safe2)
     c = torch.where(small, 1 / 6 - theta2 / 120 + t4 / 5040, (safe - sin) / (safe2 * safe))
-    skew = _skew(omega).reshape(-1, 9)
-    outer = (omega[:, :, None] * omega[:, None, :]).reshape(-1, 9)
-    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).reshape(1, 9)
+    batch = omega.shape[:-1]
+    skew = _skew(omega).reshape(*batch, 9)
+    outer = (omega[..., :, None] * omega[..., None, :]).reshape(*batch, 9)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).reshape(9)
     rotation = eye * (1 - b * theta2) + a * skew + b * outer
     left = eye * (1 - c * theta2) + b * skew + c * outer
-    return rotation.view(-1, 3, 3), left.view(-1, 3, 3)
+    return rotation.view(*batch, 3, 3), left.view(*batch, 3, 3)
 
 
 def _skew(omega: torch.Tensor) -> torch.Tensor:
+    """``[w]_x`` for ``omega (..., 3)``, shape ``(..., 3, 3)``."""
     x, y, z = omega.unbind(-1)
     zero = torch.zeros_like(x)
     return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*omega.shape[:-1], 3, 3)
@@ -442,16 +434,34 @@ def apply_warp(
     with ``c_j = n_j + t_j - R_j n_j``, and both blends are one sparse product with the
     ``(N, J)`` anchor-weight matrix, which avoids gathering ``(N, K_a, 3, 3)`` arrays.
     """
+    return _blend_warp(points, nodes, rotations, translations, anchors, sigma)[1]
+
+
+def _blend_warp(points, nodes, rotations, translations, anchors, sigma):
+    """Eq. (1) at ``points``: ``(linear (N, 3, 3) = sum_j w_ij R_j, warped points (N, 3))``."""
     index, weight = anchor_weights(points, nodes, anchors, sigma)
-    k = index.shape[1]
-    blend = sparse.csr_matrix(
-        (weight.ravel(), index.ravel(), np.arange(0, k * len(points) + 1, k)),
-        shape=(len(points), len(nodes)),
-    )
+    blend = _anchor_matrix(index, weight, len(nodes))
     offsets = nodes + translations - np.einsum("jab,jb->ja", rotations, nodes)
     per_point = blend @ np.concatenate([rotations.reshape(-1, 9), offsets], axis=1)
     linear = per_point[:, :9].reshape(-1, 3, 3)
-    return np.einsum("pab,pb->pa", linear, points) + per_point[:, 9:]
+    return linear, np.einsum("pab,pb->pa", linear, points) + per_point[:, 9:]
+
+
+def _anchor_matrix(index: np.ndarray, weight: np.ndarray, n_nodes: int) -> sparse.csr_matrix:
+    """The ``(P, J)`` CSR matrix of anchor weights: row ``i`` holds ``weight[i]`` at ``index[i]``."""
+    k = index.shape[1]
+    return sparse.csr_matrix(
+        (np.asarray(weight, dtype=np.float64).ravel(), index.ravel(), np.arange(0, k * len(index) + 1, k)),
+        shape=(len(index), n_nodes),
+    )
+
+
+def _umbrella_laplacian(neighbours: np.ndarray) -> sparse.csr_matrix:
+    """``L = I - mean over neighbours`` as a ``(P, P)`` CSR matrix; ``neighbours (P, k)``."""
+    n, k = neighbours.shape
+    mean = sparse.csr_matrix(
+        (np.full(neighbours.size, 1.0 / k), neighbours.ravel(), np.arange(0, neighbours.size + 1, k)), shape=(n, n))
+    return (sparse.identity(n, format="csr") - mean).tocsr()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,8 +531,7 @@ class _LeastSquares:
         self.lap = None
         if lk >= 1 and config.w_laplacian > 0:
             nb = Neighbours(points).query(points, k=lk + 1)[1][:, 1:].reshape(n_pts, lk)
-            lap = sparse.identity(n_pts, format="csr") - sparse.csr_matrix(
-                (np.full(nb.size, 1.0 / lk), nb.ravel(), np.arange(0, nb.size + 1, lk)), shape=(n_pts, n_pts))
+            lap = _umbrella_laplacian(nb)
             self.lap = sparse.kron(lap, sparse.identity(3), format="csr")  # rows 3 i + a
             self.lap_rest = (lap @ points)
             self.lap_gram = (config.w_laplacian / n_pts) * (self.lap.T @ self.lap).tocsr()
@@ -645,30 +654,14 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _chamfer(a: np.ndarray, b: np.ndarray, tree_b: Neighbours | None = None, tree_a: Neighbours | None = None) -> float:
-    """Symmetric Chamfer: mean of the two mean nearest-neighbour distances, metres."""
-    tree_b = Neighbours(b) if tree_b is None else tree_b
-    tree_a = Neighbours(a) if tree_a is None else tree_a
-    ab = tree_b.query(a)[0].mean()
-    ba = tree_a.query(b)[0].mean()
-    return float(0.5 * (ab + ba))
-
-
 class _Problem:
     """The ED loss of one prior/observation pair on one device (float32 tensors)."""
 
     def __init__(self, prior_sub, observation, graph, config, device, rng):
-        self.config = config
         self.device = device
         as_t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=device)  # noqa: E731
         self.points = as_t(prior_sub)
         self.obs = as_t(observation)
-        self.nodes = as_t(graph.nodes)
-        self.anchor_index = as_t(graph.anchor_index, torch.int64)
-        self.anchor_weight = as_t(graph.anchor_weight)
-        self.edges = as_t(graph.edges, torch.int64)
-        self.edge_weights = as_t(graph.edge_weights)
-        self.edge_offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
         self.rng = rng
         # Laplacian neighbourhoods on the undeformed (sub)sampled prior: first-order umbrella
         lk = min(config.laplacian_k, len(prior_sub) - 1)
@@ -680,6 +673,22 @@ class _Problem:
             self.lap_nb = None
         self.obs_tree = Neighbours(observation)
         self.obs_np = observation
+        self.lap_ops = {}
+        if self.lap_nb is not None and config.gradient == "analytic" and config.correspondences == "kdtree":
+            lap = _umbrella_laplacian(self.lap_nb.cpu().numpy())
+            self.lap_ops = {name: _torch_csr(m, device) for name, m in (("lap", lap), ("lap_t", lap.T.tocsr()))}
+        self._use_graph(graph, config)
+
+    def _use_graph(self, graph, config):
+        """The graph-dependent state: nodes, anchors, edges, units, the analytic operators."""
+        self.config = config
+        as_t = lambda a, dt=torch.float32: torch.as_tensor(a, dtype=dt, device=self.device)  # noqa: E731
+        self.nodes = as_t(graph.nodes)
+        self.anchor_index = as_t(graph.anchor_index, torch.int64)
+        self.anchor_weight = as_t(graph.anchor_weight)
+        self.edges = as_t(graph.edges, torch.int64)
+        self.edge_weights = as_t(graph.edge_weights)
+        self.edge_offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
         # lbfgs works in node-voxel units of translation, which balances it against radians
         self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else 1.0
         self.loss_unit = self.t_unit**2
@@ -688,6 +697,12 @@ class _Problem:
         self.ops = self.targets = None
         if config.gradient == "analytic" and config.correspondences == "kdtree":
             self._build_operators()
+
+    def on_graph(self, graph, config) -> "_Problem":
+        """The same points, observation and Laplacian on another graph (the coarse stage)."""
+        other = copy.copy(self)
+        other._use_graph(graph, config)
+        return other
 
     def _laplacian(self, x):
         return x - x[self.lap_nb].mean(1)
@@ -795,23 +810,15 @@ class _Problem:
 
         ``blend (P x J)`` holds the anchor weights, so ``blend @ table`` is eq. (1)'s blend of
         the per-node ``(J, 12)`` table and ``blend^T @ g`` pulls a per-point gradient back;
-        ``lap (P x P)`` is the umbrella Laplacian ``I - mean over neighbours``; ``diff
+        ``lap (P x P)``, the umbrella Laplacian ``I - mean over neighbours``, is built once in
+        ``__init__`` (it does not depend on the graph); ``diff
         (J k x J)`` maps node translations to the ARAP edge differences ``t_j - t_m``. CSR
         products are an order of magnitude cheaper than ``index_add_`` / gathers on CPU and run
         the same on CUDA.
         """
-        idx = self.anchor_index.cpu().numpy()
-        n_pts, n_nodes = idx.shape[0], len(self.nodes)
-        blend = sparse.csr_matrix(
-            (self.anchor_weight.cpu().numpy().ravel().astype(np.float64), idx.ravel(),
-             np.arange(0, idx.size + 1, idx.shape[1])), shape=(n_pts, n_nodes))
+        n_nodes = len(self.nodes)
+        blend = _anchor_matrix(self.anchor_index.cpu().numpy(), self.anchor_weight.cpu().numpy(), n_nodes)
         ops = {"blend": blend, "blend_t": blend.T.tocsr()}
-        if self.lap_nb is not None:
-            nb = self.lap_nb.cpu().numpy()
-            k = nb.shape[1]
-            lap = sparse.identity(n_pts, format="csr") - sparse.csr_matrix(
-                (np.full(nb.size, 1.0 / k), nb.ravel(), np.arange(0, nb.size + 1, k)), shape=(n_pts, n_pts))
-            ops.update(lap=lap.tocsr(), lap_t=lap.T.tocsr())
         edges = self.edges.cpu().numpy()
         if edges.shape[1]:
             rows = np.arange(edges.size)
@@ -821,7 +828,7 @@ class _Problem:
                                                                 edges.ravel()]))),
                 shape=(edges.size, n_nodes))
             ops.update(diff=diff, diff_t=diff.T.tocsr())
-        self.ops = {name: _torch_csr(m, self.device) for name, m in ops.items()}
+        self.ops = {**self.lap_ops, **{name: _torch_csr(m, self.device) for name, m in ops.items()}}
 
     def _set_targets(self, to_obs, obs_idx, to_prior):
         """Per-refresh constants of the analytic gradient: matched observation points and the
@@ -974,7 +981,7 @@ def register(
         coarse_iterations = 0
         if config.coarse_iterations > 0 and config.optimizer == "lbfgs":
             # 2a. a coarse graph first: large motions cross it in a few iterations
-            omega, tau, coarse_iterations = _coarse_start(sub, observation, graph, problem, config, device, rng)
+            omega, tau, coarse_iterations = _coarse_start(sub, graph, problem, config)
         else:
             omega = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device)
             tau = torch.zeros_like(omega)
@@ -999,9 +1006,9 @@ def register(
     keep = _subsample(np.arange(len(prior)), config.metric_points, metric_rng)
     obs_m = _subsample(observation, config.metric_points, metric_rng)
     obs_tree = Neighbours(obs_m)
-    before = _chamfer(prior[keep], obs_m, obs_tree)
+    before = symmetric_chamfer(prior[keep], obs_m, tree_b=obs_tree)
     after_tree = Neighbours(warped[keep])
-    after = _chamfer(warped[keep], obs_m, obs_tree, after_tree)
+    after = symmetric_chamfer(warped[keep], obs_m, tree_a=after_tree, tree_b=obs_tree)
     near = after_tree.query(obs_m)[0] < config.length(config.overlap_distance)
     explained = float(near.mean())
     low = explained < config.min_overlap or "diverged" in message
@@ -1020,42 +1027,39 @@ def register(
     )
 
 
-def _coarse_start(points, observation, graph, problem, config, device, rng):
+def _coarse_start(points, graph, problem, config):
     """Initial fine-graph transforms from a registration on a coarser graph.
 
     The coarse graph's nodes are the fine nodes voxel-down-sampled at ``coarse_factor x
     node_voxel`` (its anchor kernel widened by the same factor); ``coarse_iterations`` outer
-    L-BFGS iterations on the same points and observation fit it. Each fine node then takes
-    the coarse warp's translation of its own position and the rotation nearest (SVD
-    projection) to the coarse warp's blended linear part there, so the fine warp starts as
-    the coarse one and the fine optimisation minimises the unchanged eq. (2).
-    Returns ``(omega (J, 3), tau (J, 3) in the fine problem's units, iterations used)``.
+    L-BFGS iterations on the same points and observation (``problem.on_graph``) fit it. Each
+    fine node then takes the coarse warp's translation of its own position and the rotation
+    nearest (SVD projection) to the coarse warp's blended linear part there, so the fine warp
+    starts as the coarse one and the fine optimisation minimises the unchanged eq. (2).
+    ``points``: the optimisation points (numpy). Returns ``(omega (J, 3), tau (J, 3) in the
+    fine problem's units, iterations used)``.
     """
     factor = config.coarse_factor
     coarse_config = config.model_copy(update={
         "node_voxel": config.node_voxel * factor, "anchor_sigma": config.anchor_sigma * factor,
         "iterations": config.coarse_iterations,
     })
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=problem.device)  # noqa: E731
     coarse_nodes = voxel_nodes(graph.nodes, coarse_config.length(coarse_config.node_voxel))
     if len(coarse_nodes) < 2:
-        zeros = torch.zeros((len(graph.nodes), 3), dtype=torch.float32, device=device)
+        zeros = as_t(np.zeros((len(graph.nodes), 3)))
         return zeros, zeros.clone(), 0
-    coarse_graph = graph_on_nodes(coarse_nodes, points, coarse_config)
-    coarse = _Problem(points, observation, coarse_graph, coarse_config, device, rng)
-    zeros = torch.zeros((len(coarse_nodes), 3), dtype=torch.float32, device=device)
+    coarse = problem.on_graph(graph_on_nodes(coarse_nodes, points, coarse_config), coarse_config)
+    zeros = as_t(np.zeros((len(coarse_nodes), 3)))
     omega_c, tau_c, iterations, _, _ = _run_lbfgs(coarse, zeros, zeros.clone())
-    rotations = so3_exp(omega_c.double()).cpu().numpy()
-    translations = (tau_c.double() * coarse.t_unit).cpu().numpy()
     # the coarse warp at the fine nodes: blended linear part and moved position
-    index, weight = anchor_weights(graph.nodes, coarse_nodes, coarse_config.anchors,
-                                   coarse_config.length(coarse_config.anchor_sigma))
-    offsets = coarse_nodes + translations - np.einsum("jab,jb->ja", rotations, coarse_nodes)
-    linear = np.einsum("pk,pkab->pab", weight, rotations[index])
-    moved = np.einsum("pab,pb->pa", linear, graph.nodes) + np.einsum("pk,pka->pa", weight, offsets[index])
+    linear, moved = _blend_warp(
+        graph.nodes, coarse_nodes, so3_exp(omega_c.double()).cpu().numpy(),
+        (tau_c.double() * coarse.t_unit).cpu().numpy(),
+        coarse_config.anchors, coarse_config.length(coarse_config.anchor_sigma),
+    )
     omega = Rotation.from_matrix(linear).as_rotvec()  # nearest rotation of each blend
-    tau = (moved - graph.nodes) / problem.t_unit
-    as_t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)  # noqa: E731
-    return as_t(omega), as_t(tau), iterations
+    return as_t(omega), as_t((moved - graph.nodes) / problem.t_unit), iterations
 
 
 def _nan_error(iteration: int) -> RegistrationError:
@@ -1172,10 +1176,8 @@ def _lbfgs(fun, x, f, g, steps: int, memory: list, size: int = 10, budget: int |
             for (s, y, rho), a in zip(memory, reversed(alphas)):
                 q = q + (a - rho * float(torch.dot(y, q))) * s
             direction, t = q, 1.0
-        else:
-            direction, t = -g, min(1.0, 1.0 / float(g.abs().sum()))
-        slope = float(torch.dot(g, direction))
-        if slope > -1e-20:  # not a descent direction (rounding): restart from the gradient
+        slope = float(torch.dot(g, direction)) if memory else 0.0
+        if slope > -1e-20:  # no history, or not a descent direction (rounding): a gradient step
             memory.clear()
             direction, t = -g, min(1.0, 1.0 / float(g.abs().sum()))
             slope = float(torch.dot(g, direction))
@@ -1360,8 +1362,8 @@ def rigid_icp(
     tree = Neighbours(observation)
     return RegistrationResult(
         warped=warped,
-        chamfer_before=_chamfer(prior, observation, tree),
-        chamfer_after=_chamfer(warped, observation, tree),
+        chamfer_before=symmetric_chamfer(prior, observation, tree_b=tree),
+        chamfer_after=symmetric_chamfer(warped, observation, tree_b=tree),
         iterations=iterations,
         seconds=time.perf_counter() - start,
         converged=True,

@@ -23,6 +23,7 @@ import scipy.sparse as sp
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
+from tpvp.neighbours import Neighbours
 from tpvp.raycast import VoxelScene, rows_to_matrix, table_plane, table_under
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
@@ -164,10 +165,8 @@ def compute_visibility(
 
 
 def _check_clearance(centers: np.ndarray, views: Sequence[View], clearance: float) -> None:
-    from scipy.spatial import cKDTree
-
     positions = np.array([v.position for v in views])
-    dist, _ = cKDTree(centers).query(positions)
+    dist, _ = Neighbours(centers).query(positions)
     inside = [views[i].id for i in np.flatnonzero(dist < clearance)]
     if inside:
         raise ValueError(f"views {inside} lie inside the plant (closer than {clearance:.4f} m)")
