@@ -21,7 +21,7 @@ Example::
 from __future__ import annotations
 
 import asyncio
-from typing import Any, Awaitable, Callable, Mapping, Sequence
+from typing import Any, Awaitable, Callable, Mapping, Self, Sequence
 
 import httpx
 import numpy as np
@@ -41,9 +41,28 @@ class _Facade:
     """
 
     _local: Any = None
+    _transport: Any = None
 
     def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    @classmethod
+    def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> Self:
+        """A client whose backend runs ``tpvp`` in this process (no server, state in memory).
+
+        ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
+        """
+        from clients.sdk.local import LocalBackend
+
+        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
+
+    @property
+    def base_url(self) -> str | None:
+        return None if self._transport is None else self._transport.base_url
+
+    def __repr__(self) -> str:
+        name = type(self).__name__
+        return f"{name}(in_process)" if self._local is not None else f"{name}({self.base_url!r})"
 
     @property
     def is_local(self) -> bool:
@@ -249,20 +268,6 @@ class Client(_Facade):
                 http_client=http_client, default_headers=default_headers,
             )
 
-    @classmethod
-    def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> "Client":
-        """A client whose backend runs ``tpvp`` in this process (no server, state in memory).
-
-        ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
-        """
-        from clients.sdk.local import LocalBackend
-
-        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
-
-    @property
-    def base_url(self) -> str | None:
-        return None if self._transport is None else self._transport.base_url
-
     def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:
         if self._local is not None:
             return getattr(self._local, name)(*args, **kwargs)
@@ -278,9 +283,6 @@ class Client(_Facade):
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
-
-    def __repr__(self) -> str:
-        return "Client(in_process)" if self._local is not None else f"Client({self.base_url!r})"
 
 
 class AsyncClient(_Facade):
@@ -309,16 +311,6 @@ class AsyncClient(_Facade):
                 http_client=http_client, default_headers=default_headers,
             )
 
-    @classmethod
-    def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> "AsyncClient":
-        from clients.sdk.local import LocalBackend
-
-        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
-
-    @property
-    def base_url(self) -> str | None:
-        return None if self._transport is None else self._transport.base_url
-
     def _run(self, name: str, *args: Any, **kwargs: Any) -> Awaitable[Any]:
         if self._local is not None:
             fn: Callable[..., Any] = getattr(self._local, name)
@@ -339,6 +331,3 @@ class AsyncClient(_Facade):
 
     async def __aexit__(self, *exc: Any) -> None:
         await self.close()
-
-    def __repr__(self) -> str:
-        return "AsyncClient(in_process)" if self._local is not None else f"AsyncClient({self.base_url!r})"
