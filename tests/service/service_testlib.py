@@ -2,11 +2,125 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import socket
+import subprocess
+import sys
 import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import httpx
 import numpy as np
+import pytest
 
+if TYPE_CHECKING:  # the planning processes import this module for crash/echo: keep it light
+    from service.storage import Store
+
+PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
+
+
+def pg_available() -> bool:
+    try:
+        import psycopg
+        with psycopg.connect(PG_ADMIN_DSN, connect_timeout=3):
+            return True
+    except Exception:  # noqa: BLE001 - any failure means: skip the PostgreSQL run
+        return False
+
+
+def pg_admin(sql: str) -> None:
+    import psycopg
+    with psycopg.connect(PG_ADMIN_DSN, autocommit=True) as conn:
+        conn.execute(sql)
+
+
+@contextlib.contextmanager
+def fresh_database(backend: str, directory: Path, prefix: str) -> Iterator[str]:
+    """The SQLAlchemy URL of an empty database: a SQLite file in ``directory``, or a new
+    PostgreSQL database ``<prefix>_<random>`` (skips the test when PostgreSQL is unreachable),
+    dropped on exit."""
+    if backend != "postgres":
+        yield f"sqlite:///{directory / 'tpvp.sqlite3'}"
+        return
+    if not pg_available():
+        pytest.skip("PostgreSQL on 127.0.0.1:5432 is not reachable")
+    dbname = f"{prefix}_{uuid.uuid4().hex[:12]}"
+    pg_admin(f'CREATE DATABASE "{dbname}"')
+    try:
+        yield f"postgresql+psycopg://postgres@127.0.0.1:5432/{dbname}"
+    finally:
+        pg_admin(f'DROP DATABASE IF EXISTS "{dbname}" WITH (FORCE)')
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Server:
+    url: str
+    backend: str
+    store: Store
+    key_a: str
+    key_b: str
+    proc: subprocess.Popen
+
+    def client(self, key: str | None = "a", **kw) -> httpx.Client:
+        headers = {}
+        secret = {"a": self.key_a, "b": self.key_b}.get(key, key) if key else None
+        if secret:
+            headers["Authorization"] = f"Bearer {secret}"
+        return httpx.Client(base_url=self.url, headers=headers, timeout=kw.pop("timeout", 120), **kw)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m service serve`` without waiting for it."""
+    port = port or free_port()
+    env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
+           **env_extra}
+    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
+                             "--log-level", "warning", *args], env=env, cwd=ROOT)
+    return proc, f"http://127.0.0.1:{port}"
+
+
+def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
+    proc, url = spawn_server(env_extra, port=port, args=args)
+    wait_live(proc, url)
+    return proc, url
+
+
+def wait_live(proc: subprocess.Popen, url: str) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
+        try:
+            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("tpvp serve did not start in 60 s")
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 def ready(server: Server, timeout: float = 120) -> None:
     """Wait until the server's planning processes are up."""

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from conftest import ROOT
+from service_testlib import ROOT
 
 pytestmark = pytest.mark.slow
 

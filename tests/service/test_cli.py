@@ -9,7 +9,7 @@ import sys
 
 import httpx
 
-from conftest import ROOT, start_server, stop_server
+from service_testlib import ROOT, start_server, stop_server
 
 
 def tpvp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:

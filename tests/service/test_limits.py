@@ -13,7 +13,7 @@ import pytest
 from service.storage import Store
 from tpvp.data.readers import encode_cloud
 
-from conftest import start_server, stop_server
+from service_testlib import start_server, stop_server
 from service_testlib import cloud, ready
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import threading
-import uuid
 
 import httpx
 import numpy as np
@@ -15,8 +14,7 @@ from sqlalchemy import text
 from service.storage import Store
 from tpvp.data.readers import encode_cloud
 
-from conftest import _pg_admin, _pg_available, spawn_server, stop_server, wait_live
-from service_testlib import cloud
+from service_testlib import cloud, fresh_database, spawn_server, stop_server, wait_live
 
 pytestmark = pytest.mark.postgres
 
@@ -24,25 +22,20 @@ NPY = {"Content-Type": "application/x-npy"}
 
 
 @pytest.fixture
-def replicas():
-    if not _pg_available():
-        pytest.skip("PostgreSQL on 127.0.0.1:5432 is not reachable")
-    dbname = f"tpvp_replicas_{uuid.uuid4().hex[:12]}"
-    _pg_admin(f'CREATE DATABASE "{dbname}"')
-    url = f"postgresql+psycopg://postgres@127.0.0.1:5432/{dbname}"
-    env = {"TPVP_DATABASE_URL": url, "TPVP_WARM_WORKERS": "false"}
-    servers = [spawn_server(env) for _ in range(3)]  # all three migrate at once
-    try:
-        for proc, base in servers:
-            wait_live(proc, base)
-        store = Store(url)
-        _, key = store.create_key("greenhouse-r")
-        store.close()
-        yield [base for _, base in servers], key, url
-    finally:
-        for proc, _ in servers:
-            stop_server(proc)
-        _pg_admin(f'DROP DATABASE IF EXISTS "{dbname}" WITH (FORCE)')
+def replicas(tmp_path):
+    with fresh_database("postgres", tmp_path, "tpvp_replicas") as url:
+        env = {"TPVP_DATABASE_URL": url, "TPVP_WARM_WORKERS": "false"}
+        servers = [spawn_server(env) for _ in range(3)]  # all three migrate at once
+        try:
+            for proc, base in servers:
+                wait_live(proc, base)
+            store = Store(url)
+            _, key = store.create_key("greenhouse-r")
+            store.close()
+            yield [base for _, base in servers], key, url
+        finally:
+            for proc, _ in servers:
+                stop_server(proc)
 
 
 def test_replicas_share_one_schema_and_one_winner(replicas):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import uuid
 
 import numpy as np
 import pytest
@@ -12,29 +11,18 @@ from service.storage import NotFound, PreconditionFailed, Store, StoreError
 from service.storage import schema as s
 from service.storage import store as store_module
 
-from conftest import _pg_admin, _pg_available
-from service_testlib import cloud
+from service_testlib import cloud, fresh_database
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def store(request, tmp_path):
-    dbname = None
-    if request.param == "postgres":
-        if not _pg_available():
-            pytest.skip("PostgreSQL on 127.0.0.1:5432 is not reachable")
-        dbname = f"tpvp_store_{uuid.uuid4().hex[:12]}"
-        _pg_admin(f'CREATE DATABASE "{dbname}"')
-        url = f"postgresql+psycopg://postgres@127.0.0.1:5432/{dbname}"
-    else:
-        url = f"sqlite:///{tmp_path / 'tpvp.sqlite3'}"
-    st = Store(url)
-    st.migrate()
-    try:
-        yield st
-    finally:
-        st.close()
-        if dbname:
-            _pg_admin(f'DROP DATABASE IF EXISTS "{dbname}" WITH (FORCE)')
+    with fresh_database(request.param, tmp_path, "tpvp_store") as url:
+        st = Store(url)
+        st.migrate()
+        try:
+            yield st
+        finally:
+            st.close()
 
 
 def test_schema_is_versioned_and_migrate_is_idempotent(store):
