@@ -146,13 +146,12 @@ def list_versions(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page
 
 
 def download_prior(plant_id: str, version: int) -> Op[np.ndarray]:
-    spec = RequestSpec(
-        "GET",
-        f"{_plant(plant_id)}/prior/versions/{int(version)}/cloud",
-        params={"format": "npy"},
-        headers={"Accept": NPY_MEDIA_TYPE},
-        idempotent=True,
-    )
+    return _download_npy(f"{_plant(plant_id)}/prior/versions/{int(version)}/cloud")
+
+
+def _download_npy(path: str) -> Op[np.ndarray]:
+    """GET a cloud as ``.npy`` and decode it to ``(N, 3)`` float64."""
+    spec = RequestSpec("GET", path, params={"format": "npy"}, headers={"Accept": NPY_MEDIA_TYPE}, idempotent=True)
     return Op(spec, lambda r: decode_points(r.content, "npy"))
 
 
@@ -189,9 +188,8 @@ def list_registrations(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op
 
 
 def download_approximation(plant_id: str, registration_id: str) -> Op[np.ndarray]:
-    path = f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}/approximation"
-    spec = RequestSpec("GET", path, params={"format": "npy"}, headers={"Accept": NPY_MEDIA_TYPE}, idempotent=True)
-    return Op(spec, lambda r: decode_points(r.content, "npy"))
+    return _download_npy(
+        f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}/approximation")
 
 
 # -- plan, NBV, path --------------------------------------------------------------------------

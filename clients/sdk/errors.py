@@ -135,12 +135,18 @@ class UnprocessableError(APIStatusError):
     """422: the input is well-formed but invalid (NaN, too few points, millimetres, ...)."""
 
 
-class RateLimitedError(APIStatusError):
-    """429: too many requests; ``retry_after`` is the server's hint in seconds, if any."""
+class _RetryAfter:
+    """``retry_after``: the server's ``Retry-After`` hint in seconds, if any."""
+
+    headers: Mapping[str, str]
 
     @property
     def retry_after(self) -> float | None:
         return _retry_after(self.headers)
+
+
+class RateLimitedError(_RetryAfter, APIStatusError):
+    """429: too many requests; ``retry_after`` is the server's hint in seconds, if any."""
 
 
 class InternalServerError(APIStatusError):
@@ -151,12 +157,8 @@ class ComputeTimeoutError(InternalServerError):
     """504: the registration or plan ran past the service's per-request time limit."""
 
 
-class UnavailableError(APIStatusError):
+class UnavailableError(_RetryAfter, APIStatusError):
     """503: the planning queue is full or the service is not ready; retried with backoff."""
-
-    @property
-    def retry_after(self) -> float | None:
-        return _retry_after(self.headers)
 
 
 _BY_STATUS: dict[int, type[APIStatusError]] = {
