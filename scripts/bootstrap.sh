@@ -1,22 +1,26 @@
 #!/usr/bin/env bash
 # Create or update the project's virtual environment (.venv) and make sure the Debian
-# libraries open3d needs are present. Called by `make demo` and `make test`; safe to re-run.
+# libraries open3d needs are present, and Debian's chromium (the browser the tests open the 3D
+# plan pages in, driven by Playwright; no browser is downloaded). Called by `make demo` and
+# `make test`; safe to re-run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON="${PYTHON:-python3}"
 VENV="${VENV:-.venv}"
 DEBIAN_LIBS="libgl1 libegl1 libgomp1 libusb-1.0-0"
+# Only the browser tests need it; without it they skip, saying why.
+DEBIAN_TEST_PKGS="chromium"
 
 missing_libs() {
     command -v dpkg-query >/dev/null 2>&1 || return 0
     local lib
-    for lib in $DEBIAN_LIBS; do
+    for lib in "$@"; do
         dpkg-query -W -f='${Status}' "$lib" 2>/dev/null | grep -q "install ok installed" || printf '%s ' "$lib"
     done
 }
 
-libs="$(missing_libs)"
+libs="$(missing_libs $DEBIAN_LIBS)"
 if [ -n "$libs" ]; then
     if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
         echo "bootstrap: installing Debian libraries for open3d: $libs"
@@ -25,6 +29,16 @@ if [ -n "$libs" ]; then
         echo "bootstrap: open3d needs these Debian libraries, missing here: $libs" >&2
         echo "bootstrap: run: sudo apt-get install -y $libs" >&2
         exit 1
+    fi
+fi
+
+test_pkgs="$(missing_libs $DEBIAN_TEST_PKGS)"
+if [ -n "$test_pkgs" ]; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        echo "bootstrap: installing Debian packages for the browser tests: $test_pkgs"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $test_pkgs >/dev/null
+    else
+        echo "bootstrap: the browser tests skip without: $test_pkgs (run: sudo apt-get install -y $test_pkgs)" >&2
     fi
 fi
 

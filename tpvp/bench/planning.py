@@ -103,7 +103,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--markdown", type=Path, default=None, metavar="FILE",
                         help="write the markdown tables here")
     parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
-                        help="write pictures here (SVG plans; charts when matplotlib is installed)")
+                        help="write pictures here: charts (PNG, SVG, their data as JSON), one 3D plan "
+                        "page (HTML) and one SVG plan per view space")
+    parser.add_argument("--page-case", type=int, default=1, metavar="N",
+                        help="with --plots: the plan pages show the N-th case of each view space (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no per-case progress lines")
 
 
@@ -132,11 +135,20 @@ def run(args: argparse.Namespace) -> int:
     if not pairs:
         raise ValueError("no plant pairs to benchmark")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    if args.page_case < 1:
+        raise ValueError(f"--page-case must be >= 1, got {args.page_case}")
+    pages: dict[str, str] = {}
+
+    def keep_page(case: dict, page: Callable[[], str]) -> None:
+        if args.plots and case["case"] == args.page_case:
+            pages[case["view_space"]] = page()
+
     checkpoint = None
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         checkpoint = args.json.with_name(args.json.name + ".partial")
-    result = run_benchmark(pairs, settings, limit=args.limit, progress=progress, checkpoint=checkpoint)
+    result = run_benchmark(pairs, settings, limit=args.limit, progress=progress, checkpoint=checkpoint,
+                           on_plan=keep_page)
     if checkpoint is not None:
         checkpoint.unlink(missing_ok=True)
     text = markdown_report(result)
@@ -148,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text)
     if args.plots:
-        for line in write_plots(result, pairs, settings, args.plots):
+        for line in write_plots(result, pairs, settings, args.plots, pages=pages):
             print(line)
     return 0
 
@@ -164,11 +176,15 @@ def run_benchmark(
     limit: int | None = None,
     progress: Callable[[str], None] | None = None,
     checkpoint: Path | None = None,
+    on_plan: Callable[[dict, Callable[[], str]], None] | None = None,
 ) -> dict:
     """Run every case and method; returns ``{"cases", "summary", "by_kind", "targets", "meta"}``.
 
     ``pairs`` are :class:`tpvp.data.series.PlantPair` (normalised prior and current clouds).
     With ``checkpoint`` the case records so far are rewritten to that JSON file after each case.
+    ``on_plan(case, page)`` is called after each ``tpvp`` plan with the case (its ``view_space``,
+    ``pair``, ``rotation_deg``, ``initial_view`` and 1-based ``case`` number in its view space)
+    and a function that builds the plan's 3D page (:func:`tpvp.viewer.plan_page`).
     """
     unknown = set(settings.methods) - set(METHODS)
     if unknown:
@@ -182,7 +198,8 @@ def run_benchmark(
                  for init in settings.initial_views]
         for n, (pair, rot, init) in enumerate(cases[:limit] if limit else cases, start=1):
             t0 = time.perf_counter()
-            out = _run_case(pair, rot, init, space, space_name, table, settings, path_cache)
+            out = _run_case(pair, rot, init, space, space_name, table, settings, path_cache,
+                            on_plan=None if on_plan is None else (lambda info, page: on_plan({**info, "case": n}, page)))
             records += out
             if checkpoint is not None:
                 checkpoint.write_text(json.dumps({"cases": records}, default=_json_default))
@@ -206,7 +223,7 @@ def run_benchmark(
     return result
 
 
-def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, settings, path_cache):
+def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, settings, path_cache, on_plan=None):
     from tpvp import nbv
     from tpvp.sim.scanner import GroundTruth, Scanner
 
@@ -259,6 +276,8 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
             tpvp_plan = plan_cycle(prior, obs, space, visited=visited, config=config)
             if "tpvp" in methods:
                 planned("tpvp", tpvp_plan, [init, second], nbv_s)
+                if on_plan is not None:
+                    on_plan(info, _page_builder(tpvp_plan, space, info, prior, obs, visited, config))
         if "tpvp_paper" in methods:
             plan = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
                               config=paper)
@@ -469,40 +488,33 @@ def markdown_report(result: dict) -> str:
     return "\n".join(lines)
 
 
-def write_plots(result: dict, pairs, settings: BenchSettings, directory: Path) -> list[str]:
-    """Write pictures into ``directory``; returns lines saying what was written (or skipped)."""
-    directory.mkdir(parents=True, exist_ok=True)
-    notes = []
-    try:
-        import matplotlib
+def write_plots(result: dict, pairs, settings: BenchSettings, directory: Path, *,
+                pages: dict[str, str] | None = None) -> list[str]:
+    """Write the charts (:func:`tpvp.charts.bench_charts`), the SVG plans and the plan pages
+    (``pages``: view space -> HTML) into ``directory``; returns lines saying what was written."""
+    from tpvp.charts import bench_charts
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        plt = None
-        notes.append("plots: matplotlib is not installed; coverage charts skipped (SVG plans only)")
-    if plt is not None:
-        for space, methods in result["summary"].items():
-            fig, ax = plt.subplots(figsize=(6, 4))
-            curve = methods.get("nbv_curve")
-            if curve:
-                ax.plot(range(1, len(curve) + 1), curve, "-", color="grey", label="NBV (no prior)")
-            for method in METHODS:
-                m = methods.get(method)
-                if m and not method.startswith("nbv_"):
-                    ax.errorbar(m["views"], m["coverage"], xerr=m["views_std"], yerr=m["coverage_std"],
-                                fmt="o", capsize=3, label=method)
-            ax.set_xlabel("views")
-            ax.set_ylabel("surface coverage %")
-            ax.set_title(space)
-            ax.legend(fontsize=7)
-            fig.tight_layout()
-            path = directory / f"coverage_{space}.png"
-            fig.savefig(path, dpi=120)
-            plt.close(fig)
-            notes.append(f"plots: wrote {path}")
+    directory.mkdir(parents=True, exist_ok=True)
+    notes = [f"plots: wrote {path}" for path in bench_charts(result, directory)]
     notes += _plan_pictures(result, pairs, directory)
+    for space_name, html in (pages or {}).items():
+        path = directory / f"plan_{space_name}.html"
+        path.write_text(html, encoding="utf-8")
+        notes.append(f"plots: wrote {path} ({len(html.encode()):,} bytes)")
     return notes
+
+
+def _page_builder(plan, space: ViewSpace, info: dict, prior, observation, visited, config: PlannerConfig):
+    """A function building the plan's 3D page (deferred: only the chosen case's page is built)."""
+    def build() -> str:
+        from tpvp.viewer import plan_page
+
+        title = (f"TPVP plan: {info['pair']}, rotation {info['rotation_deg']:g} deg, initial view "
+                 f"{info['initial_view']}, {info['view_space']} ({len(space)} views)")
+        return plan_page(plan, space, title=title, prior=prior, observation=observation, visited=visited,
+                         sphere_radius=config.path.sphere_radius)
+
+    return build
 
 
 def _plan_pictures(result: dict, pairs, directory: Path) -> list[str]:

@@ -1,0 +1,362 @@
+"""Interactive 3D pages of a plan or a registration: one self-contained HTML file each.
+
+:func:`viewer_page` draws point layers (the prior, the warped prior P~, the growth points I, the
+observation Q, the approximation P~+), every candidate view as a small marker, the views already
+captured (initial view, next-best view) and the planned views as camera frusta numbered in path
+order, and the robot's route along the path metric; the plan's figures stand beside the plot.
+Each layer is one legend entry; a click on it hides or shows the layer. Layers with more than
+``max_points`` points are randomly down-sampled (seed 0) for display and the page says so;
+layers the caller could not supply (never stored, or pruned) are listed as missing.
+
+The JavaScript is plotly's own bundle from the installed ``plotly`` package: inlined in the page
+(``plotly_js="inline"``, the default: the file opens anywhere, offline) or referenced as
+``plotly.min.js`` beside the page (``plotly_js="directory"``, for many pages in one folder; write
+it with :func:`write_plotly_js`). The page never loads anything from the network.
+
+:func:`plan_page` builds the page of a :class:`tpvp.planner.Plan` computed in this process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from html import escape
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal, Mapping, Sequence
+
+import numpy as np
+
+from tpvp.plot import route_polyline
+from tpvp.sim.camera import Camera
+from tpvp.viewspace import View
+
+if TYPE_CHECKING:
+    from tpvp.planner import Plan
+    from tpvp.viewspace import ViewSpace
+
+__all__ = ["LAYERS", "PLOTLY_JS_NAME", "plan_figures", "plan_page", "registration_figures",
+           "split_approximation", "viewer_page", "write_plotly_js"]
+
+#: Point layers a page can show: name -> (legend label, colour, shown at first).
+LAYERS: dict[str, tuple[str, str, bool]] = {
+    "prior": ("prior P (previous cycle)", "#90a4ae", True),
+    "warped": ("warped prior P~", "#2e7d32", True),
+    "growth": ("growth points I", "#ef6c00", True),
+    "observation": ("observation Q", "#1565c0", True),
+    "approximation": ("approximation P~+", "#8e24aa", False),
+}
+
+#: File name of plotly's bundle next to pages written with ``plotly_js="directory"``.
+PLOTLY_JS_NAME = "plotly.min.js"
+
+#: The plot element's id (the page's tests find it by this id).
+PLOT_ID = "tpvp-plot"
+
+_PLANNED = "#d32f2f"
+_VISITED = "#000000"
+_ROUTE = "#7b1fa2"
+_CANDIDATE = "#9e9e9e"
+
+
+@dataclass(frozen=True)
+class _Views:
+    candidates: tuple[View, ...]
+    visited: tuple[View, ...]
+    planned: tuple[View, ...]
+    start: View | None
+
+
+def viewer_page(
+    *,
+    title: str,
+    clouds: Mapping[str, np.ndarray],
+    missing: Mapping[str, str] | None = None,
+    figures: Mapping[str, str] | None = None,
+    candidates: Sequence[View] = (),
+    visited: Sequence[str] = (),
+    planned: Sequence[str] = (),
+    current_view: str | None = None,
+    path_metric: str = "euclidean",
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    sphere_radius: float | None = None,
+    camera: Camera | None = None,
+    max_points: int = 20000,
+    plotly_js: Literal["inline", "directory"] = "inline",
+) -> str:
+    """The HTML page (a ``str``) of one plan or registration.
+
+    Parameters
+    ----------
+    title: heading of the page (escaped).
+    clouds: layer name (a key of :data:`LAYERS`) -> ``(N, 3)`` cloud, metres, world frame.
+    missing: layer name -> why it is not shown (e.g. "pruned by retention"); listed on the page.
+    figures: label -> value, shown in a table beside the plot (in the given order).
+    candidates: every candidate view of the view space (small markers).
+    visited: ids of the views captured before planning, in capture order: the first is the
+        initial view, the next ones the next-best views.
+    planned: ids of the planned views in path order, numbered 1, 2, ... on their frusta.
+    current_view: start of the route (default the last visited view).
+    path_metric: ``"euclidean"`` or ``"sphere"``: the route is drawn as the robot moves, with
+        detour arcs around the ball of ``sphere_radius`` about ``center`` for ``"sphere"``.
+    camera: intrinsics giving the frusta their aspect (default the simulated scanner's).
+    max_points: layers with more points are randomly down-sampled for display.
+    plotly_js: ``"inline"`` (self-contained) or ``"directory"`` (``plotly.min.js`` beside it).
+    """
+    unknown = (set(clouds) | set(missing or {})) - set(LAYERS)
+    if unknown:
+        raise ValueError(f"clouds: unknown layers {sorted(unknown)}; choose from {list(LAYERS)}")
+    if max_points < 1:
+        raise ValueError(f"max_points must be >= 1, got {max_points}")
+    if path_metric not in ("euclidean", "sphere"):
+        raise ValueError(f"path_metric must be 'euclidean' or 'sphere', got {path_metric!r}")
+    if plotly_js not in ("inline", "directory"):
+        raise ValueError(f"plotly_js must be 'inline' or 'directory', got {plotly_js!r}")
+    views = _resolve_views(candidates, visited, planned, current_view)
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    notes = []
+    for name, (label, colour, shown) in LAYERS.items():
+        if name not in clouds:
+            continue
+        pts = _checked_cloud(clouds[name], name)
+        drawn = _downsample(pts, max_points)
+        if len(drawn) < len(pts):
+            notes.append(f"{label}: {len(pts):,} points, {len(drawn):,} drawn (random sample)")
+        fig.add_trace(go.Scatter3d(
+            x=drawn[:, 0], y=drawn[:, 1], z=drawn[:, 2], mode="markers", name=label,
+            marker={"size": 2, "color": colour}, hoverinfo="skip", visible=True if shown else "legendonly"))
+    _add_views(fig, views, path_metric, np.asarray(center, dtype=np.float64), sphere_radius, camera or Camera())
+    fig.update_layout(
+        margin={"l": 0, "r": 0, "t": 0, "b": 0}, paper_bgcolor="white",
+        legend={"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.85)", "itemsizing": "constant"},
+        scene={"aspectmode": "data", "xaxis_title": "x (m)", "yaxis_title": "y (m)", "zaxis_title": "z (m)",
+               "camera": {"eye": {"x": 1.05, "y": -1.05, "z": 0.7}}},
+    )
+    plot = fig.to_html(full_html=False, include_plotlyjs=False, div_id=PLOT_ID,
+                       default_width="100%", default_height="100%", config={"displaylogo": False})
+    return _document(title, plot, figures or {}, notes, missing or {}, plotly_js)
+
+
+def plan_figures(*, views: int, visited: int, predicted_coverage: float, solver_status: str,
+                 stage_seconds: Mapping[str, float], path_cost: float | None = None,
+                 path_metric: str | None = None, flags: Sequence[str] = ()) -> dict[str, str]:
+    """The figures table of a plan page (labels -> formatted values).
+
+    ``predicted_coverage`` is a fraction in [0, 1]; ``stage_seconds`` as in
+    :attr:`tpvp.planner.Plan.stage_seconds`.
+    """
+    out = {"planned views": str(views), "visited views": str(visited),
+           "predicted coverage": f"{100.0 * predicted_coverage:.2f} %", "solver status": solver_status}
+    if path_cost is not None:
+        out["route length"] = f"{path_cost:.2f} m" + (f" ({path_metric})" if path_metric else "")
+    for stage, secs in stage_seconds.items():
+        out[f"{stage} s"] = f"{secs:.3f}"
+    if flags:
+        out["flags"] = ", ".join(flags)
+    return out
+
+
+def registration_figures(*, chamfer_before: float, chamfer_after: float, seconds: Mapping[str, float],
+                         observation_points: int, approximation_points: int,
+                         low_confidence: bool = False) -> dict[str, str]:
+    """The figures table of a registration page (Chamfer distances in metres, shown in mm)."""
+    out = {"Chamfer before": f"{1000.0 * chamfer_before:.3f} mm", "Chamfer after": f"{1000.0 * chamfer_after:.3f} mm",
+           "observation points": f"{observation_points:,}", "approximation points": f"{approximation_points:,}"}
+    if low_confidence:
+        out["flags"] = "registration_low_confidence"
+    for stage, secs in seconds.items():
+        out[f"{stage} s"] = f"{secs:.3f}"
+    return out
+
+
+def split_approximation(approximation: np.ndarray, observation: np.ndarray,
+                        warped_points: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The warped prior P~ and the growth points I of ``approximation = P~ u Q u I``.
+
+    The approximation's rows are P~ (``warped_points`` rows: one per prior point), then the
+    observation Q, then I. Returns ``(P~ (W, 3), I (K, 3))`` (I empty without inflation: then the
+    approximation is P~ alone), or None when the rows are not laid out so.
+    """
+    a = np.asarray(approximation, dtype=np.float64).reshape(-1, 3)
+    o = np.asarray(observation, dtype=np.float64).reshape(-1, 3)
+    if warped_points < 0:
+        raise ValueError(f"warped_points must be >= 0, got {warped_points}")
+    if len(a) == warped_points:
+        return a, a[:0]
+    head = warped_points + len(o)
+    if len(a) < head or not np.array_equal(a[warped_points:head], o):
+        return None
+    return a[:warped_points], a[head:]
+
+
+def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.ndarray | None,
+              observation: np.ndarray, visited: Sequence[str], current_view: str | None = None,
+              sphere_radius: float | None = None, camera: Camera | None = None, max_points: int = 20000,
+              plotly_js: Literal["inline", "directory"] = "inline") -> str:
+    """The page of a plan computed in this process (:func:`tpvp.planner.plan_cycle`'s result).
+
+    ``prior`` and ``observation`` are the clouds the plan was computed from; ``visited`` the ids
+    passed to :func:`~tpvp.planner.plan_cycle`; ``sphere_radius`` that of its path settings
+    (default the paper's detour radius).
+    """
+    clouds: dict[str, np.ndarray] = {"observation": observation}
+    missing: dict[str, str] = {}
+    if prior is not None:
+        clouds["prior"] = prior
+    else:
+        missing["prior"] = "no prior (first cycle)"
+    if plan.registration is not None:
+        clouds["warped"] = plan.registration.warped
+        parts = split_approximation(plan.approximation, observation, len(plan.registration.warped))
+        if parts is None:
+            missing["growth"] = "the approximation is not P~ u Q u I"
+        else:
+            clouds["growth"] = parts[1]
+    else:
+        missing["warped"] = "no registration"
+    clouds["approximation"] = plan.approximation
+    figures = plan_figures(views=len(plan.views), visited=len(visited),
+                           predicted_coverage=plan.predicted_coverage, solver_status=plan.solver_status,
+                           stage_seconds=plan.stage_seconds, path_cost=plan.path_cost,
+                           path_metric=plan.path_metric, flags=plan.flags)
+    return viewer_page(title=title, clouds=clouds, missing=missing, figures=figures, candidates=list(view_space),
+                       visited=visited, planned=plan.view_ids, current_view=current_view,
+                       path_metric=plan.path_metric, center=view_space.center,
+                       sphere_radius=sphere_radius,
+                       camera=camera, max_points=max_points, plotly_js=plotly_js)
+
+
+def write_plotly_js(directory: Path) -> Path:
+    """Write plotly's bundle as ``directory/plotly.min.js`` (for ``plotly_js="directory"`` pages)."""
+    from plotly.offline import get_plotlyjs
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / PLOTLY_JS_NAME
+    path.write_text(get_plotlyjs(), encoding="utf-8")
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Pieces
+
+
+def _resolve_views(candidates, visited, planned, current_view) -> _Views:
+    by_id = {v.id: v for v in candidates}
+
+    def get(ids: Sequence[str], name: str) -> tuple[View, ...]:
+        absent = [i for i in ids if i not in by_id]
+        if absent:
+            raise ValueError(f"{name}: ids {absent} are not among the candidate views")
+        return tuple(by_id[i] for i in ids)
+
+    visited_v, planned_v = get(list(visited), "visited"), get(list(planned), "planned")
+    start = get([current_view], "current_view")[0] if current_view else (visited_v[-1] if visited_v else None)
+    return _Views(tuple(candidates), visited_v, planned_v, start)
+
+
+def _checked_cloud(points, name: str) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"clouds[{name!r}] must have shape (N, 3), got {pts.shape}")
+    return pts
+
+
+def _downsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    if len(points) > max_points:
+        points = points[np.sort(np.random.default_rng(0).choice(len(points), max_points, replace=False))]
+    return points.astype(np.float32)
+
+
+def _frustum_lines(views: Sequence[View], depth: float, camera: Camera) -> np.ndarray:
+    """Polylines ``(5 * 9, 3)`` per view, NaN-separated: apex to the 4 corners and the image rectangle."""
+    hw, hh = 0.5 * camera.width / camera.fx * depth, 0.5 * camera.height / camera.fy * depth
+    corners_cam = np.array([[-hw, -hh, depth], [hw, -hh, depth], [hw, hh, depth], [-hw, hh, depth]])
+    out = []
+    gap = np.full((1, 3), np.nan)
+    for v in views:
+        apex = np.asarray(v.position, dtype=np.float64)
+        c = corners_cam @ v.rotation.T + apex
+        out += [np.array([apex, c[0], c[1], apex, c[2], c[3], apex]), np.array([c[0], c[3]]),
+                np.array([c[1], c[2]]), gap]
+    return np.vstack(out) if out else np.zeros((0, 3))
+
+
+def _add_views(fig, views: _Views, metric: str, center: np.ndarray, radius: float | None, camera: Camera) -> None:
+    import plotly.graph_objects as go
+
+    if not views.candidates:
+        return
+    pos = np.array([v.position for v in views.candidates])
+    fig.add_trace(go.Scatter3d(
+        x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], mode="markers", name="candidate views",
+        text=[v.id for v in views.candidates], hovertemplate="view %{text}<extra></extra>",
+        marker={"size": 2.5, "color": _CANDIDATE}))
+    depth = 0.12 * float(np.median(np.linalg.norm(pos - center, axis=1)))
+    if views.start is not None and views.planned:
+        route = route_polyline(np.array([v.position for v in (views.start, *views.planned)]), metric=metric,
+                               center=center, radius=radius)
+        fig.add_trace(go.Scatter3d(x=route[:, 0], y=route[:, 1], z=route[:, 2], mode="lines",
+                                   name=f"robot route ({metric})", line={"color": _ROUTE, "width": 4},
+                                   hoverinfo="skip"))
+    labels = ["initial view"] + ["next-best view"] * (len(views.visited) - 1)
+    _add_frusta(fig, views.visited, [f"{lab} {v.id}" for lab, v in zip(labels, views.visited)],
+                ["init" if i == 0 else "NBV" for i in range(len(views.visited))],
+                "initial + next-best views", _VISITED, depth, camera)
+    _add_frusta(fig, views.planned, [f"planned {k}: view {v.id}" for k, v in enumerate(views.planned, 1)],
+                [str(k) for k in range(1, len(views.planned) + 1)], "planned views (path order)", _PLANNED,
+                depth, camera)
+
+
+def _add_frusta(fig, views, hover, labels, name, colour, depth, camera) -> None:
+    import plotly.graph_objects as go
+
+    if not views:
+        return
+    lines = _frustum_lines(views, depth, camera)
+    fig.add_trace(go.Scatter3d(x=lines[:, 0], y=lines[:, 1], z=lines[:, 2], mode="lines", name=name,
+                               legendgroup=name, line={"color": colour, "width": 3}, hoverinfo="skip"))
+    # The number sits just behind the camera centre, on the optical axis.
+    at = np.array([np.asarray(v.position) - 0.35 * depth * v.forward for v in views])
+    fig.add_trace(go.Scatter3d(
+        x=at[:, 0], y=at[:, 1], z=at[:, 2], mode="markers+text", name=f"{name}: labels", legendgroup=name,
+        showlegend=False, text=labels, hovertext=hover, hoverinfo="text", textposition="middle center",
+        textfont={"color": "white", "size": 11}, marker={"size": 11, "color": colour}))
+
+
+_CSS = """
+body { margin: 0; font-family: sans-serif; color: #212121; }
+header { padding: 8px 14px; border-bottom: 1px solid #ddd; }
+header h1 { font-size: 17px; margin: 0; }
+main { display: flex; height: calc(100vh - 42px); }
+#tpvp-plot-box { order: 1; flex: 1; min-width: 0; }
+aside { order: 2; flex: 0 0 300px; padding: 10px 14px; border-left: 1px solid #ddd; overflow-y: auto; font-size: 13px; }
+aside h2 { font-size: 14px; margin: 12px 0 6px; }
+table { border-collapse: collapse; width: 100%; }
+td { padding: 2px 4px; border-bottom: 1px solid #eee; vertical-align: top; }
+td.v { text-align: right; font-variant-numeric: tabular-nums; }
+.missing { color: #b71c1c; }
+"""
+
+
+def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence[str],
+              missing: Mapping[str, str], plotly_js: str) -> str:
+    if plotly_js == "inline":
+        from plotly.offline import get_plotlyjs
+
+        script = f"<script>{get_plotlyjs()}</script>"
+    else:
+        script = f'<script src="{PLOTLY_JS_NAME}"></script>'
+    rows = "".join(f'<tr><td>{escape(k)}</td><td class="v">{escape(v)}</td></tr>' for k, v in figures.items())
+    side = [f"<h2>Figures</h2><table>{rows}</table>"] if figures else []
+    if missing:
+        items = "".join(f"<li>{escape(LAYERS[k][0])}: {escape(why)}</li>" for k, why in missing.items())
+        side.append(f'<h2 class="missing">Missing layers</h2><ul id="tpvp-missing" class="missing">{items}</ul>')
+    if notes:
+        side.append("<h2>Down-sampled for display</h2><ul>" + "".join(f"<li>{escape(n)}</li>" for n in notes)
+                    + "</ul>")
+    side.append("<p>Click a legend entry to hide or show that layer; drag to rotate, scroll to zoom.</p>")
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{escape(title)}</title><style>{_CSS}</style>{script}</head><body>"
+            f"<header><h1>{escape(title)}</h1></header><main><aside>{''.join(side)}</aside>"
+            f"<div id=\"tpvp-plot-box\">{plot}</div></main></body></html>\n")
