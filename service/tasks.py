@@ -223,6 +223,11 @@ def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, 
         "objective": _num(plan.objective), "bound": _num(plan.bound),
         "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
         "path": None,
+        # what the plan's 3D page draws besides the plan (not part of PlanPublic)
+        "scene": {"candidates": [_view(v) for v in view_space], "visited": list(visited),
+                  "current_view": current_view or (visited[-1] if visited else None),
+                  "path_metric": cfg.path.metric, "sphere_radius": float(cfg.path.sphere_radius),
+                  "center": [float(x) for x in view_space.center]},
     }
     if include_path:
         start = current_view or (visited[-1] if visited else None)

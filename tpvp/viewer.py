@@ -71,6 +71,7 @@ def viewer_page(
     clouds: Mapping[str, np.ndarray],
     missing: Mapping[str, str] | None = None,
     figures: Mapping[str, str] | None = None,
+    notes: Sequence[str] = (),
     candidates: Sequence[View] = (),
     visited: Sequence[str] = (),
     planned: Sequence[str] = (),
@@ -90,6 +91,7 @@ def viewer_page(
     clouds: layer name (a key of :data:`LAYERS`) -> ``(N, 3)`` cloud, metres, world frame.
     missing: layer name -> why it is not shown (e.g. "pruned by retention"); listed on the page.
     figures: label -> value, shown in a table beside the plot (in the given order).
+    notes: further remarks listed beside the plot.
     candidates: every candidate view of the view space (small markers).
     visited: ids of the views captured before planning, in capture order: the first is the
         initial view, the next ones the next-best views.
@@ -114,14 +116,14 @@ def viewer_page(
     import plotly.graph_objects as go
 
     fig = go.Figure()
-    notes = []
+    sampled = []
     for name, (label, colour, shown) in LAYERS.items():
         if name not in clouds:
             continue
         pts = _checked_cloud(clouds[name], name)
         drawn = _downsample(pts, max_points)
         if len(drawn) < len(pts):
-            notes.append(f"{label}: {len(pts):,} points, {len(drawn):,} drawn (random sample)")
+            sampled.append(f"{label}: {len(pts):,} points, {len(drawn):,} drawn (random sample)")
         fig.add_trace(go.Scatter3d(
             x=drawn[:, 0], y=drawn[:, 1], z=drawn[:, 2], mode="markers", name=label,
             marker={"size": 2, "color": colour}, hoverinfo="skip", visible=True if shown else "legendonly"))
@@ -134,7 +136,7 @@ def viewer_page(
     )
     plot = fig.to_html(full_html=False, include_plotlyjs=False, div_id=PLOT_ID,
                        default_width="100%", default_height="100%", config={"displaylogo": False})
-    return _document(title, plot, figures or {}, notes, missing or {}, plotly_js)
+    return _document(title, plot, figures or {}, notes, sampled, missing or {}, plotly_js)
 
 
 def plan_figures(*, views: int, visited: int, predicted_coverage: float, solver_status: str,
@@ -339,7 +341,7 @@ td.v { text-align: right; font-variant-numeric: tabular-nums; }
 """
 
 
-def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence[str],
+def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence[str], sampled: Sequence[str],
               missing: Mapping[str, str], plotly_js: str) -> str:
     if plotly_js == "inline":
         from plotly.offline import get_plotlyjs
@@ -353,7 +355,9 @@ def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence
         items = "".join(f"<li>{escape(LAYERS[k][0])}: {escape(why)}</li>" for k, why in missing.items())
         side.append(f'<h2 class="missing">Missing layers</h2><ul id="tpvp-missing" class="missing">{items}</ul>')
     if notes:
-        side.append("<h2>Down-sampled for display</h2><ul>" + "".join(f"<li>{escape(n)}</li>" for n in notes)
+        side.append("<h2>Notes</h2><ul>" + "".join(f"<li>{escape(n)}</li>" for n in notes) + "</ul>")
+    if sampled:
+        side.append("<h2>Down-sampled for display</h2><ul>" + "".join(f"<li>{escape(n)}</li>" for n in sampled)
                     + "</ul>")
     side.append("<p>Click a legend entry to hide or show that layer; drag to rotate, scroll to zoom.</p>")
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
