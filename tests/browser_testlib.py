@@ -77,9 +77,11 @@ class OpenedPage:
 
 
 @contextlib.contextmanager
-def open_page(browser: _Browser, url: str, *, width: int = 1400, height: int = 860) -> Iterator[OpenedPage]:
-    """Open ``url`` and wait until the plot is drawn; every request the page makes is recorded."""
-    page = browser.browser.new_page(viewport={"width": width, "height": height})
+def open_page(browser: _Browser, url: str, *, headers: dict[str, str] | None = None, width: int = 1400,
+              height: int = 860) -> Iterator[OpenedPage]:
+    """Open ``url`` (sending ``headers``) and wait until the plot is drawn; every request the
+    page makes is recorded."""
+    page = browser.browser.new_page(viewport={"width": width, "height": height}, extra_http_headers=headers)
     opened = OpenedPage(page)
     page.on("request", lambda r: opened.requests.append(r.url))
     try:

@@ -48,6 +48,7 @@ def test_missing_layers_and_downsampling_are_stated():
     assert missing == "<li>warped prior P~: registration pruned by retention</li>"
     assert "prior P (previous cycle): 500 points, 100 drawn (random sample)" in html
     assert "tpvp-missing" not in _page()
+    assert "growth points I: 0 points (nothing to draw)" in _page(clouds={"growth": np.zeros((0, 3))})
 
 
 @pytest.mark.parametrize("kw, match", [

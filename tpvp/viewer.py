@@ -116,11 +116,14 @@ def viewer_page(
     import plotly.graph_objects as go
 
     fig = go.Figure()
-    sampled = []
+    notes, sampled = list(notes), []
     for name, (label, colour, shown) in LAYERS.items():
         if name not in clouds:
             continue
         pts = _checked_cloud(clouds[name], name)
+        if not len(pts):
+            notes.append(f"{label}: 0 points (nothing to draw)")
+            continue
         drawn = _downsample(pts, max_points)
         if len(drawn) < len(pts):
             sampled.append(f"{label}: {len(pts):,} points, {len(drawn):,} drawn (random sample)")
