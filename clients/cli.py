@@ -73,6 +73,9 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         help="metric the service orders planned views by (default sphere, the paper's)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
     parser.add_argument("--markdown", type=Path, default=None, metavar="FILE", help="write the table as markdown")
+    parser.add_argument("--report", type=Path, default=None, metavar="DIR",
+                        help="write one 3D page per cycle (HTML), the season chart (PNG, SVG) and an index page "
+                        "(index.html) into DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -120,9 +123,11 @@ def _progress(args: argparse.Namespace):
 
 
 def _run(client, args: argparse.Namespace, series) -> int:
-    from clients.simulate import format_table, simulate, summarise, write_outputs
+    from clients.simulate import format_table, simulate, summarise, write_outputs, write_report
 
-    report = simulate(client, series, _options(args), progress=_progress(args))
+    if args.report:
+        args.report.mkdir(parents=True, exist_ok=True)
+    report = simulate(client, series, _options(args), progress=_progress(args), report=args.report)
     print(format_table(report.cycles))
     summary = summarise(report.cycles)
     for kind in ("first", "planned"):
@@ -133,6 +138,9 @@ def _run(client, args: argparse.Namespace, series) -> int:
                   f"planner p50 {s['planner_seconds_p50']:.2f} s")
     print(f"server {report.server}; wall time {report.seconds:.0f} s; failed cycles {summary['failed']}")
     write_outputs(report, json_path=args.json, markdown_path=args.markdown)
+    if args.report:
+        print(f"report: {len(write_report(report, args.report))} files and the cycle pages in {args.report} "
+              f"(open {args.report / 'index.html'})")
     return 1 if summary["failed"] else 0
 
 

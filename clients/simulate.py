@@ -248,6 +248,8 @@ class _Plant:
     spec: ViewSpaceSpec
     progress: Progress
     etag: str | None = None
+    report: Path | None = None  # write one 3D page per cycle here (``tpvp simulate --report``)
+    prior: np.ndarray | None = None  # the prior uploaded last (the previous cycle's fusion)
 
     def world(self, index: int) -> _World:
         points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
@@ -263,6 +265,7 @@ class _Plant:
             self.plant_id, fused, label=label, if_match=self.etag, create_only=self.etag is None
         )
         self.etag = version.etag
+        self.prior = fused
 
     def first_cycle(self, world: _World) -> dict[str, Any]:
         """No prior: next-best views by information gain until the gain fades or the budget ends
@@ -316,7 +319,9 @@ class _Plant:
         for view_id in planned:
             scans.append(world.scanner.capture(self.view_space.get(view_id)))
         approximation = self.client.download_approximation(self.plant_id, reg.id)
+        page = None if self.report is None else self.planned_page(observation, plan, approximation, [first, nbv_id])
         return {
+            "page": page,
             "scans": scans,
             "visited": [first, nbv_id, *planned],
             "nbv_seconds": nbv_seconds,
@@ -328,6 +333,28 @@ class _Plant:
             "predicted_coverage": plan.predicted_coverage,
             "solver_status": plan.solver_status,
         }
+
+    def planned_page(self, observation: np.ndarray, plan: Any, approximation: np.ndarray, visited: list[str]) -> str:
+        """The 3D page of a planned cycle: the plan as the service returned it, the clouds this
+        client sent and downloaded (P~ is the approximation's first rows, one per prior point)."""
+        from tpvp.viewer import approximation_layers, plan_scene, stored_plan_page
+
+        clouds, missing = approximation_layers(approximation, observation, warped_points=len(self.prior))
+        clouds["prior"] = self.prior
+        scene = plan_scene(self.view_space, visited=visited, current_view=visited[-1],
+                           path_metric=self.options.path_metric, sphere_radius=PAPER_DETOUR_RADIUS)
+        return stored_plan_page(plan.model_dump(mode="json"), scene, title=f"{self.plant_id}: plan {plan.id}",
+                                clouds=clouds, missing=missing, plotly_js="directory")
+
+    def first_page(self, fused: np.ndarray, visited: list[str], cycle: int) -> str:
+        """The 3D page of a first cycle: the next-best views taken and their fused scans."""
+        from tpvp.viewer import viewer_page
+
+        return viewer_page(title=f"{self.plant_id}: cycle {cycle}, next-best views only (no prior yet)",
+                           clouds={"observation": fused}, missing={"prior": "first cycle: no prior yet"},
+                           figures={"views taken": str(len(visited))}, candidates=list(self.view_space),
+                           visited=visited, path_metric=self.options.path_metric, center=self.view_space.center,
+                           sphere_radius=PAPER_DETOUR_RADIUS, plotly_js="directory")
 
     def run(self) -> list[CycleResult]:
         frames = self.series.frames[: self.options.max_cycles]
@@ -342,8 +369,11 @@ class _Plant:
             try:
                 world = self.world(index)
                 out = self.first_cycle(world) if kind == "first" else self.planned_cycle(world)
-                scans, visited = out.pop("scans"), out.pop("visited")
+                scans, visited, page = out.pop("scans"), out.pop("visited"), out.pop("page", None)
                 fused = _fuse(scans, self.options.fuse_voxel)
+                if self.report is not None:
+                    (self.report / cycle_page_name(self.plant_id, cycle)).write_text(
+                        page or self.first_page(fused, visited, cycle), encoding="utf-8")
                 self.upload(fused, label=f"cycle {cycle} {frame.name}")
                 row = CycleResult(
                     **base, status="ok", views=len(visited), view_ids=tuple(visited),
@@ -363,6 +393,11 @@ class _Plant:
                 f"{row.wall_seconds:.1f} s"
             )
         return rows
+
+
+def cycle_page_name(plant_id: str, cycle: int) -> str:
+    """File name of a cycle's 3D page in a ``--report`` directory."""
+    return f"{plant_id}-cycle{cycle:02d}.html"
 
 
 def _path_order(plan: Any) -> list[str]:
@@ -385,8 +420,10 @@ def simulate_series(
     *,
     token: str | None = None,
     progress: Progress | None = None,
+    report: str | Path | None = None,
 ) -> list[CycleResult]:
-    """Every cycle of one series for every rotation of ``options`` (one plant each)."""
+    """Every cycle of one series for every rotation of ``options`` (one plant each); with
+    ``report`` one 3D page per cycle is written into that directory."""
     progress = progress or _quiet
     token = token or secrets.token_hex(3)
     view_space = options.build_view_space()
@@ -397,6 +434,7 @@ def simulate_series(
         plant = _Plant(
             client, plant_id_for(options.plant_prefix, token, series.name, rotation), series,
             float(rotation), similarity, options, view_space, spec, progress,
+            report=None if report is None else Path(report),
         )
         rows += plant.run()
     return rows
@@ -408,8 +446,12 @@ def simulate(
     options: SimulationOptions = SimulationOptions(),
     *,
     progress: Progress | None = None,
+    report: str | Path | None = None,
 ) -> SimulationReport:
-    """The season of every series in ``series_list``; a failed plant does not stop the others."""
+    """The season of every series in ``series_list``; a failed plant does not stop the others.
+
+    With ``report`` (a directory) one 3D page per cycle is written there as it is played;
+    :func:`write_report` adds the index page and the season chart."""
     progress = progress or _quiet
     token = secrets.token_hex(3)
     t0 = time.perf_counter()
@@ -417,7 +459,7 @@ def simulate(
     for series in series_list:
         progress(f"plant series {series.name}: {len(series)} frames")
         try:
-            rows += simulate_series(client, series, options, token=token, progress=progress)
+            rows += simulate_series(client, series, options, token=token, progress=progress, report=report)
         except Exception as exc:  # noqa: BLE001 - e.g. an unreadable series: report, go on
             rows.append(CycleResult(plant_id="-", series=series.name, rotation=0.0, cycle=0, frame="-",
                                     kind="-", status="failed", error=f"{type(exc).__name__}: {exc}"))
@@ -497,3 +539,31 @@ def write_outputs(report: SimulationReport, *, json_path: str | Path | None, mar
     if markdown_path:
         Path(markdown_path).parent.mkdir(parents=True, exist_ok=True)
         Path(markdown_path).write_text(to_markdown(report))
+
+
+def write_report(report: SimulationReport, directory: str | Path) -> list[Path]:
+    """The season's index page (``index.html``: the season chart and the cycles table, each cycle
+    linked to its 3D page), the chart (:func:`tpvp.charts.season_charts`) and plotly's bundle the
+    cycle pages load; returns the files written."""
+    from tpvp.charts import season_charts
+    from tpvp.viewer import index_page, write_plotly_js
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = [write_plotly_js(directory)]
+    season = report.to_json()
+    images = []
+    if any(r.status == "ok" for r in report.cycles):
+        written += season_charts(season, directory)
+        images = ["season.png"]
+    links = [cycle_page_name(r.plant_id, r.cycle) if (directory / cycle_page_name(r.plant_id, r.cycle)).exists()
+             else None for r in report.cycles]
+    summary = summarise(report.cycles)
+    html = index_page(
+        title=f"Simulated season: view space {report.options.view_space}, server {report.server}",
+        columns=("plant id", *_COLUMNS), rows=[[r.plant_id, *_cells(r)] for r in report.cycles], links=links,
+        images=images, notes=[f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}. "
+                              "Each plant links to the 3D page of that cycle."])
+    index = directory / "index.html"
+    index.write_text(html, encoding="utf-8")
+    return [*written, index]

@@ -212,6 +212,7 @@ def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, 
     """One planning cycle (:func:`tpvp.planner.plan_cycle`) as plain data."""
     from tpvp.path import cost_matrix
     from tpvp.planner import plan_cycle
+    from tpvp.viewer import plan_scene
 
     cfg = planner_config(overrides)
     reg = registration_result(registration, warped) if registration is not None else None
@@ -224,10 +225,8 @@ def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, 
         "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
         "path": None,
         # what the plan's 3D page draws besides the plan (not part of PlanPublic)
-        "scene": {"candidates": [_view(v) for v in view_space], "visited": list(visited),
-                  "current_view": current_view or (visited[-1] if visited else None),
-                  "path_metric": cfg.path.metric, "sphere_radius": float(cfg.path.sphere_radius),
-                  "center": [float(x) for x in view_space.center]},
+        "scene": plan_scene(view_space, visited=visited, current_view=current_view, path_metric=cfg.path.metric,
+                            sphere_radius=cfg.path.sphere_radius),
     }
     if include_path:
         start = current_view or (visited[-1] if visited else None)

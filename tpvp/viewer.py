@@ -13,7 +13,9 @@ The JavaScript is plotly's own bundle from the installed ``plotly`` package: inl
 ``plotly.min.js`` beside the page (``plotly_js="directory"``, for many pages in one folder; write
 it with :func:`write_plotly_js`). The page never loads anything from the network.
 
-:func:`plan_page` builds the page of a :class:`tpvp.planner.Plan` computed in this process.
+:func:`plan_page` builds the page of a :class:`tpvp.planner.Plan` computed in this process;
+:func:`stored_plan_page` that of a plan in its JSON form (the service's record, or the SDK's
+plan) with its :func:`plan_scene` (the candidate and visited views, kept beside the plan).
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ if TYPE_CHECKING:
     from tpvp.planner import Plan
     from tpvp.viewspace import ViewSpace
 
-__all__ = ["LAYERS", "PLOTLY_JS_NAME", "plan_figures", "plan_page", "registration_figures",
-           "split_approximation", "viewer_page", "write_plotly_js"]
+__all__ = ["LAYERS", "PLOTLY_JS_NAME", "approximation_layers", "index_page", "plan_figures", "plan_page", "plan_scene",
+           "registration_figures", "split_approximation", "stored_plan_page", "viewer_page", "write_plotly_js"]
 
 #: Point layers a page can show: name -> (legend label, colour, shown at first).
 LAYERS: dict[str, tuple[str, str, bool]] = {
@@ -194,6 +196,70 @@ def split_approximation(approximation: np.ndarray, observation: np.ndarray,
     return a[:warped_points], a[head:]
 
 
+def approximation_layers(approximation: np.ndarray, observation: np.ndarray, *, warped: np.ndarray | None = None,
+                         warped_points: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """The page layers of an approximation P~+ = P~ u Q u I and its observation Q.
+
+    Give the warped prior P~ itself (``warped``) or only its number of points (``warped_points``,
+    the prior's). Returns ``(clouds, missing)`` for :func:`viewer_page`: ``warped``,
+    ``observation``, ``approximation`` and ``growth``; a layer that cannot be told apart (the rows
+    are not laid out as :func:`split_approximation` expects) is in ``missing`` with the reason.
+    """
+    if (warped is None) == (warped_points is None):
+        raise ValueError("give exactly one of warped and warped_points")
+    count = len(warped) if warped is not None else int(warped_points)
+    clouds = {"observation": observation, "approximation": approximation}
+    parts = split_approximation(approximation, observation, count)
+    why = "the approximation is not P~ u Q u I"
+    if warped is not None:
+        clouds["warped"] = warped
+    if parts is None:
+        return clouds, ({} if warped is not None else {"warped": why}) | {"growth": why}
+    clouds.setdefault("warped", parts[0])
+    clouds["growth"] = parts[1]
+    return clouds, {}
+
+
+def plan_scene(view_space: "ViewSpace", *, visited: Sequence[str], current_view: str | None,
+               path_metric: str, sphere_radius: float) -> dict:
+    """What a plan's page draws besides the plan itself, as JSON-ready data: the candidate views
+    (``id``, ``position``, ``orientation`` (x, y, z, w)), the visited ids, the route's start, its
+    metric, the view space's centre and the detour radius (metres). Stored beside a plan."""
+    return {"candidates": [{"id": v.id, "position": [float(x) for x in v.position],
+                            "orientation": [float(x) for x in v.orientation]} for v in view_space],
+            "visited": list(visited), "current_view": current_view or (visited[-1] if visited else None),
+            "path_metric": path_metric, "sphere_radius": float(sphere_radius),
+            "center": [float(x) for x in view_space.center]}
+
+
+def stored_plan_page(plan: Mapping, scene: Mapping | None, *, title: str, clouds: Mapping[str, np.ndarray],
+                     missing: Mapping[str, str] | None = None,
+                     plotly_js: Literal["inline", "directory"] = "inline") -> str:
+    """The page of a plan in its JSON form (the service's ``PlanPublic``: ``views`` with ``id``,
+    ``position``, ``orientation``; ``predicted_coverage``, ``solver_status``, ``stage_seconds``,
+    optional ``path`` and ``flags``) and its :func:`plan_scene` (None when it was not kept: then
+    only the planned views are drawn, and the page says so)."""
+    planned = [_view_of(v) for v in plan["views"]]
+    path = plan.get("path")
+    if scene is not None:
+        candidates = [_view_of(v) for v in scene["candidates"]]
+        visited, start = list(scene["visited"]), scene["current_view"]
+        metric, center, radius = scene["path_metric"], scene["center"], scene["sphere_radius"]
+        notes = []
+    else:
+        candidates, visited, start = planned, [], None
+        metric, center, radius = "euclidean", (0.0, 0.0, 0.0), None
+        notes = ["candidate and visited views were not stored with this plan: only the planned views are drawn"]
+    figures = plan_figures(
+        views=len(planned), visited=len(visited), predicted_coverage=plan["predicted_coverage"],
+        solver_status=plan["solver_status"], stage_seconds=plan["stage_seconds"],
+        path_cost=None if path is None else path["total_cost"], path_metric=None if path is None else path["metric"],
+        flags=plan.get("flags", ()))
+    return viewer_page(title=title, clouds=clouds, missing=missing, figures=figures, notes=notes,
+                       candidates=candidates, visited=visited, planned=[v.id for v in planned], current_view=start,
+                       path_metric=metric, center=center, sphere_radius=radius, plotly_js=plotly_js)
+
+
 def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.ndarray | None,
               observation: np.ndarray, visited: Sequence[str], current_view: str | None = None,
               sphere_radius: float | None = None, camera: Camera | None = None, max_points: int = 20000,
@@ -204,22 +270,14 @@ def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.nd
     passed to :func:`~tpvp.planner.plan_cycle`; ``sphere_radius`` that of its path settings
     (default the paper's detour radius).
     """
-    clouds: dict[str, np.ndarray] = {"observation": observation}
-    missing: dict[str, str] = {}
+    if plan.registration is not None:
+        clouds, missing = approximation_layers(plan.approximation, observation, warped=plan.registration.warped)
+    else:
+        clouds, missing = {"observation": observation, "approximation": plan.approximation}, {"warped": "no registration"}
     if prior is not None:
         clouds["prior"] = prior
     else:
         missing["prior"] = "no prior (first cycle)"
-    if plan.registration is not None:
-        clouds["warped"] = plan.registration.warped
-        parts = split_approximation(plan.approximation, observation, len(plan.registration.warped))
-        if parts is None:
-            missing["growth"] = "the approximation is not P~ u Q u I"
-        else:
-            clouds["growth"] = parts[1]
-    else:
-        missing["warped"] = "no registration"
-    clouds["approximation"] = plan.approximation
     figures = plan_figures(views=len(plan.views), visited=len(visited),
                            predicted_coverage=plan.predicted_coverage, solver_status=plan.solver_status,
                            stage_seconds=plan.stage_seconds, path_cost=plan.path_cost,
@@ -229,6 +287,28 @@ def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.nd
                        path_metric=plan.path_metric, center=view_space.center,
                        sphere_radius=sphere_radius,
                        camera=camera, max_points=max_points, plotly_js=plotly_js)
+
+
+def index_page(*, title: str, columns: Sequence[str], rows: Sequence[Sequence[str]],
+               links: Sequence[str | None] = (), images: Sequence[str] = (), notes: Sequence[str] = ()) -> str:
+    """A plain HTML page: ``images`` (relative paths), then a table of ``rows`` under ``columns``;
+    ``links[i]`` (a relative path, or None) makes row ``i``'s first cell a link to that page."""
+    if any(len(r) != len(columns) for r in rows):
+        raise ValueError(f"rows: every row needs {len(columns)} cells (one per column)")
+    head = "".join(f"<th>{escape(c)}</th>" for c in columns)
+    body = []
+    for i, row in enumerate(rows):
+        link = links[i] if i < len(links) else None
+        cells = [escape(c) for c in row]
+        if link:
+            cells[0] = f'<a href="{escape(link)}">{cells[0]}</a>'
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    pictures = "".join(f'<p><img src="{escape(src)}" alt="{escape(src)}" style="max-width:100%"></p>' for src in images)
+    remarks = "".join(f"<p>{escape(n)}</p>" for n in notes)
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{escape(title)}</title><style>{_CSS}</style></head><body>"
+            f"<header><h1>{escape(title)}</h1></header><div style=\"padding: 10px 14px\">{pictures}{remarks}"
+            f"<table class=\"index\"><tr>{head}</tr>{''.join(body)}</table></div></body></html>\n")
 
 
 def write_plotly_js(directory: Path) -> Path:
@@ -258,6 +338,10 @@ def _resolve_views(candidates, visited, planned, current_view) -> _Views:
     visited_v, planned_v = get(list(visited), "visited"), get(list(planned), "planned")
     start = get([current_view], "current_view")[0] if current_view else (visited_v[-1] if visited_v else None)
     return _Views(tuple(candidates), visited_v, planned_v, start)
+
+
+def _view_of(v: Mapping) -> View:
+    return View(v["id"], np.asarray(v["position"], dtype=np.float64), np.asarray(v["orientation"], dtype=np.float64))
 
 
 def _checked_cloud(points, name: str) -> np.ndarray:
@@ -341,6 +425,9 @@ table { border-collapse: collapse; width: 100%; }
 td { padding: 2px 4px; border-bottom: 1px solid #eee; vertical-align: top; }
 td.v { text-align: right; font-variant-numeric: tabular-nums; }
 .missing { color: #b71c1c; }
+table.index { width: auto; font-size: 13px; }
+table.index th { text-align: left; padding: 3px 8px; border-bottom: 2px solid #ccc; }
+table.index td { padding: 2px 8px; }
 """
 
 

@@ -110,3 +110,46 @@ def test_bad_options_raise():
         SimulationOptions(first_cycle_views=1)
     with pytest.raises(ValueError, match="not in view space"):
         SimulationOptions(initial_view="99").initial_view_id(SimulationOptions().build_view_space())
+
+
+@pytest.mark.slow
+def test_season_report_pages_and_chart(tomato, tmp_path):
+    from browser_testlib import chromium_or_skip, open_page
+
+    from clients.simulate import cycle_page_name, write_report
+    from tpvp.viewer import PLOTLY_JS_NAME
+
+    out = tmp_path / "report"
+    out.mkdir()
+    with tc.Client.in_process() as c:
+        report = simulate(c, [tomato], OPTIONS, report=out)
+    first, planned = report.cycles
+    written = write_report(report, out)
+    assert sorted(p.name for p in written) == sorted([PLOTLY_JS_NAME, "season.png", "season.svg", "season.json",
+                                                      "index.html"])
+    pages = [cycle_page_name(r.plant_id, r.cycle) for r in report.cycles]
+    assert sorted(p.name for p in out.glob("*-cycle*.html")) == sorted(pages)
+    index = (out / "index.html").read_text()
+    assert [f'<a href="{p}">' in index for p in pages] == [True, True]
+    season = json.loads((out / "season.json").read_text())["plants"][first.plant_id]
+    assert season == {"cycle": [1, 2], "kind": ["first", "planned"], "coverage": [first.coverage, planned.coverage],
+                      "views": [first.views, planned.views], "movement": [first.movement, planned.movement]}
+
+    browser = chromium_or_skip()
+    try:
+        for row, name in zip(report.cycles, pages):
+            with open_page(browser, (out / name).as_uri()) as page:
+                assert page.requests == [(out / name).as_uri(), (out / PLOTLY_JS_NAME).as_uri()]
+                traces = page.traces()
+                assert len(traces["candidate views"]["text"]) == 32
+                visited = traces["initial + next-best views: labels"]["text"]
+                if row.kind == "first":  # next-best views only, nothing planned
+                    assert visited == ["init"] + ["NBV"] * (row.views - 1)
+                    assert "planned views (path order): labels" not in traces
+                else:  # initial view + NBV, then the plan in path order
+                    assert visited == ["init", "NBV"]
+                    numbers = traces["planned views (path order): labels"]["text"]
+                    assert numbers == [str(k) for k in range(1, row.views - 1)]
+                    assert {"prior P (previous cycle)", "warped prior P~", "observation Q"} <= set(traces)
+    finally:
+        browser.close()

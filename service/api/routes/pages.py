@@ -9,14 +9,10 @@ the page as a missing layer instead of failing the page.
 
 from __future__ import annotations
 
-from typing import Any
-
-import numpy as np
 from fastapi import APIRouter
 from fastapi.responses import HTMLResponse
 
-from tpvp.viewer import plan_figures, registration_figures, split_approximation, viewer_page
-from tpvp.viewspace import View
+from tpvp.viewer import approximation_layers, registration_figures, stored_plan_page, viewer_page
 
 from ...errors import responses
 from ...storage import NotFound, Store
@@ -33,30 +29,10 @@ def view_plan(plant_id: PlantIdPath, plan_id: str, tenant: TenantDep, store: Sto
     """The plan in 3D: prior, warped prior, growth points, observation, candidate views, the
     planned views as numbered frusta in path order, the route, and the plan's figures."""
     result = store.get_plan(tenant, plant_id, plan_id).result
-    scene = result.get("scene")
     clouds, missing = _registration_clouds(store, tenant, plant_id, result.get("registration_id"))
     _add_prior(clouds, missing, store, tenant, plant_id, result["prior_version"])
-    planned = [_view(v) for v in result["views"]]
-    path = result.get("path")
-    if scene is not None:
-        candidates = [_view(v) for v in scene["candidates"]]
-        visited, start = scene["visited"], scene["current_view"]
-        metric, center, radius = scene["path_metric"], scene["center"], scene["sphere_radius"]
-        notes = []
-    else:  # a plan stored before the candidate views were kept with it
-        candidates, visited, start = planned, [], None
-        metric, center, radius = "euclidean", (0.0, 0.0, 0.0), None
-        notes = ["candidate and visited views were not stored with this plan: only the planned views are drawn"]
-    figures = plan_figures(
-        views=len(planned), visited=len(visited), predicted_coverage=result["predicted_coverage"],
-        solver_status=result["solver_status"], stage_seconds=result["stage_seconds"],
-        path_cost=None if path is None else path["total_cost"], path_metric=None if path is None else path["metric"],
-        flags=result.get("flags", ()))
-    html = viewer_page(
-        title=f"Plan {plan_id} of plant {plant_id}", clouds=clouds, missing=missing, figures=figures, notes=notes,
-        candidates=candidates, visited=visited, planned=[v.id for v in planned], current_view=start,
-        path_metric=metric, center=center, sphere_radius=radius)
-    return HTMLResponse(html)
+    return HTMLResponse(stored_plan_page(result, result.get("scene"), title=f"Plan {plan_id} of plant {plant_id}",
+                                         clouds=clouds, missing=missing))
 
 
 @router.get("/{plant_id}/registrations/{registration_id}/view", response_class=HTMLResponse,
@@ -78,7 +54,7 @@ def view_registration(plant_id: PlantIdPath, registration_id: str, tenant: Tenan
 
 
 def _registration_clouds(store: Store, tenant: str, plant_id: str,
-                         registration_id: str | None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+                         registration_id: str | None) -> tuple[dict, dict[str, str]]:
     layers = ("warped", "growth", "observation", "approximation")
     if registration_id is None:
         return {}, dict.fromkeys(layers, "the plan has no registration")
@@ -86,12 +62,7 @@ def _registration_clouds(store: Store, tenant: str, plant_id: str,
         _, arrays = store.load_registration(tenant, plant_id, registration_id)
     except NotFound:
         return {}, dict.fromkeys(layers, f"registration {registration_id} is no longer stored (pruned by retention)")
-    clouds = {k: arrays[k] for k in ("warped", "observation", "approximation")}
-    parts = split_approximation(arrays["approximation"], arrays["observation"], len(arrays["warped"]))
-    if parts is None:
-        return clouds, {"growth": "the stored approximation is not warped prior + observation + growth"}
-    clouds["growth"] = parts[1]
-    return clouds, {}
+    return approximation_layers(arrays["approximation"], arrays["observation"], warped=arrays["warped"])
 
 
 def _add_prior(clouds: dict, missing: dict, store: Store, tenant: str, plant_id: str, version: int) -> None:
@@ -100,6 +71,3 @@ def _add_prior(clouds: dict, missing: dict, store: Store, tenant: str, plant_id:
     except NotFound:
         missing["prior"] = f"prior version {version} is no longer stored"
 
-
-def _view(v: dict[str, Any]) -> View:
-    return View(v["id"], np.asarray(v["position"], dtype=np.float64), np.asarray(v["orientation"], dtype=np.float64))
