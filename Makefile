@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast bootstrap openapi bench
+.PHONY: demo test test-fast bootstrap openapi bench pictures
 
 bootstrap:
 	@./scripts/bootstrap.sh
@@ -22,3 +22,7 @@ openapi: bootstrap
 
 bench: bootstrap
 	$(VENV)/bin/tpvp bench --json bench-out/planning.json --markdown bench-out/planning.md
+
+# The README's and docs' pictures (docs/pictures/): benchmark charts, viewer screenshots, season chart.
+pictures: bootstrap
+	$(PY) scripts/docs_pictures.py

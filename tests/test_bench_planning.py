@@ -1,6 +1,7 @@
 """The quick planning benchmark end to end, with its numbers checked for sanity."""
 
 import json
+from html import escape
 
 import numpy as np
 import pytest
@@ -77,6 +78,19 @@ def test_quick_benchmark_writes_markdown_and_pictures(quick):
     assert "### targets" in text
     assert sorted(p.name for p in (quick / "plots").glob("plan_*.svg")) == ["plan_hemisphere.svg",
                                                                              "plan_sphere.svg"]
+    # one 3D page per view space, of its first case (--page-case 1), and the charts of this run
+    result = json.loads((quick / "r.json").read_text())
+    coverage = json.loads((quick / "plots" / "coverage_vs_views.json").read_text())["view_spaces"]
+    for space in ("hemisphere", "sphere"):
+        rows = [r for r in result["cases"] if r["view_space"] == space]
+        first = next(r for r in rows if r["method"] == "tpvp")
+        html = (quick / "plots" / f"plan_{space}.html").read_text()
+        assert escape(f"TPVP plan: {first['pair']}, rotation {first['rotation_deg']:g} deg, initial view "
+                      f"{first['initial_view']}, {space}") in html
+        assert f'<td>planned views</td><td class="v">{first["views"] - 2}</td>' in html
+        assert coverage[space]["tpvp"] == [[r["views"], r["coverage"]] for r in rows if r["method"] == "tpvp"]
+    for stem in ("coverage_vs_views", "methods", "stage_seconds"):
+        assert (quick / "plots" / f"{stem}.png").stat().st_size > 10_000
 
 
 def test_summary_and_targets_on_hand_made_records():

@@ -137,11 +137,13 @@ def run(args: argparse.Namespace) -> int:
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     if args.page_case < 1:
         raise ValueError(f"--page-case must be >= 1, got {args.page_case}")
-    pages: dict[str, str] = {}
+    pages: dict[str, tuple[str, float]] = {}
 
     def keep_page(case: dict, page: Callable[[], str]) -> None:
         if args.plots and case["case"] == args.page_case:
-            pages[case["view_space"]] = page()
+            t = time.perf_counter()
+            html = page()
+            pages[case["view_space"]] = html, time.perf_counter() - t
 
     checkpoint = None
     if args.json:
@@ -489,18 +491,19 @@ def markdown_report(result: dict) -> str:
 
 
 def write_plots(result: dict, pairs, settings: BenchSettings, directory: Path, *,
-                pages: dict[str, str] | None = None) -> list[str]:
+                pages: dict[str, tuple[str, float]] | None = None) -> list[str]:
     """Write the charts (:func:`tpvp.charts.bench_charts`), the SVG plans and the plan pages
-    (``pages``: view space -> HTML) into ``directory``; returns lines saying what was written."""
+    (``pages``: view space -> (HTML, seconds it took to build)) into ``directory``; returns lines
+    saying what was written."""
     from tpvp.charts import bench_charts
 
     directory.mkdir(parents=True, exist_ok=True)
     notes = [f"plots: wrote {path}" for path in bench_charts(result, directory)]
     notes += _plan_pictures(result, pairs, directory)
-    for space_name, html in (pages or {}).items():
+    for space_name, (html, seconds) in (pages or {}).items():
         path = directory / f"plan_{space_name}.html"
         path.write_text(html, encoding="utf-8")
-        notes.append(f"plots: wrote {path} ({len(html.encode()):,} bytes)")
+        notes.append(f"plots: wrote {path} ({len(html.encode()):,} bytes, built in {seconds:.2f} s)")
     return notes
 
 

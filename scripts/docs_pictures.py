@@ -1,0 +1,89 @@
+"""Regenerate the pictures of the README and docs/ (``make pictures``).
+
+1. ``tpvp bench --plots`` (the whole planning benchmark; ``--limit N`` its first N cases per view
+   space, ``--quick`` the quick one): the charts and the 3D plan page of the first case of each
+   view space;
+2. ``tpvp simulate --in-process --report`` on the bundled tomato: the season chart;
+3. the hemisphere's plan page opened in Debian's chromium (Playwright) and screenshotted, once as
+   it opens and once close to the plant with the prior hidden by a click on its legend entry.
+
+Writes docs/pictures/*.png (and the benchmark's JSON beside the charts' data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "pictures"
+CHARTS = ("coverage_vs_views", "methods", "stage_seconds")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the quick benchmark (2 cases per view space)")
+    parser.add_argument("--limit", type=int, default=None, metavar="N",
+                        help="only the first N cases per view space (default: all 36)")
+    parser.add_argument("--chromium", default="/usr/bin/chromium", help="the browser (default Debian's)")
+    args = parser.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="tpvp-pictures-") as tmp:
+        tmp = Path(tmp)
+        bench = [sys.executable, "-m", "tpvp.cli", "bench", "--quiet", "--json", str(tmp / "bench.json"),
+                 "--plots", str(tmp / "plots"), *(["--quick"] if args.quick else []),
+                 *(["--limit", str(args.limit)] if args.limit else [])]
+        _run(bench)
+        for stem in CHARTS:
+            for ext in ("png", "json"):
+                shutil.copy(tmp / "plots" / f"{stem}.{ext}", OUT / f"{stem}.{ext}")
+        page = tmp / "plots" / "plan_hemisphere.html"
+        print(f"plan page: {page.stat().st_size:,} bytes")
+        _run([sys.executable, "-m", "tpvp.cli", "simulate", "--in-process", "--quiet", "--report", str(tmp / "season")])
+        shutil.copy(tmp / "season" / "season.png", OUT / "season.png")
+        _screenshots(page, args.chromium)
+    for p in sorted(OUT.iterdir()):
+        print(f"wrote {p.relative_to(ROOT)} ({p.stat().st_size:,} bytes)")
+    return 0
+
+
+def _run(cmd: list[str]) -> None:
+    print("$ tpvp", " ".join(cmd[3:]), flush=True)
+    out = subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.PIPE, text=True).stdout
+    for line in out.splitlines():
+        if ".html" in line or "report:" in line:
+            print(line)
+
+
+def _screenshots(page: Path, chromium: str) -> None:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=["--enable-unsafe-swiftshader",
+                                                                      "--use-angle=swiftshader"])
+        try:
+            tab = browser.new_page(viewport={"width": 1400, "height": 860})
+            t0 = time.perf_counter()
+            tab.goto(page.as_uri())
+            tab.wait_for_function("() => { const g = document.getElementById('tpvp-plot');"
+                                  " return !!(g && g._fullLayout && g.querySelector('canvas')); }", timeout=120_000)
+            print(f"plan page drawn in chromium (SwiftShader) in {time.perf_counter() - t0:.1f} s")
+            tab.wait_for_timeout(1000)
+            tab.screenshot(path=str(OUT / "viewer_plan.png"))
+            # close to the plant, the prior hidden by a click on its legend entry
+            tab.locator(".legend .traces", has_text="prior P (previous cycle)").locator(".legendtoggle").click()
+            tab.evaluate("() => Plotly.relayout('tpvp-plot', {'scene.camera.eye': {x: 0.32, y: -0.32, z: 0.2}})")
+            tab.mouse.move(1, 1)
+            tab.wait_for_timeout(1500)
+            tab.screenshot(path=str(OUT / "viewer_plan_closeup.png"))
+        finally:
+            browser.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
