@@ -20,27 +20,24 @@ missing_libs() {
     done
 }
 
-libs="$(missing_libs $DEBIAN_LIBS)"
-if [ -n "$libs" ]; then
+# ensure_debian WHAT fatal|optional PKG...: install the missing packages (as root), else say how.
+ensure_debian() {
+    local what="$1" need="$2" missing
+    shift 2
+    missing="$(missing_libs "$@")"
+    [ -n "$missing" ] || return 0
     if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
-        echo "bootstrap: installing Debian libraries for open3d: $libs"
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $libs >/dev/null
+        echo "bootstrap: installing Debian packages for $what: $missing"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
     else
-        echo "bootstrap: open3d needs these Debian libraries, missing here: $libs" >&2
-        echo "bootstrap: run: sudo apt-get install -y $libs" >&2
-        exit 1
+        echo "bootstrap: $what needs these Debian packages, missing here: $missing" >&2
+        echo "bootstrap: run: sudo apt-get install -y $missing" >&2
+        [ "$need" = optional ] || exit 1
     fi
-fi
+}
 
-test_pkgs="$(missing_libs $DEBIAN_TEST_PKGS)"
-if [ -n "$test_pkgs" ]; then
-    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
-        echo "bootstrap: installing Debian packages for the browser tests: $test_pkgs"
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $test_pkgs >/dev/null
-    else
-        echo "bootstrap: the browser tests skip without: $test_pkgs (run: sudo apt-get install -y $test_pkgs)" >&2
-    fi
-fi
+ensure_debian open3d fatal $DEBIAN_LIBS
+ensure_debian "the browser tests (they skip without it)" optional $DEBIAN_TEST_PKGS
 
 if [ ! -x "$VENV/bin/python" ]; then
     echo "bootstrap: creating $VENV"
