@@ -22,9 +22,12 @@ router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["pages"])
 
 _HTML = {200: {"content": {"text/html": {"schema": {"type": "string"}}},
                "description": "A self-contained HTML page (plotly.js inlined; no network access)."}}
+# Errors stay JSON: declared by their schema (with ``model`` the route's text/html would be used).
+_ERRORS = {status: {"description": r["description"], "content": {"application/json": {
+    "schema": {"$ref": f"#/components/schemas/{r['model'].__name__}"}}}} for status, r in responses(404).items()}
 
 
-@router.get("/{plant_id}/plans/{plan_id}/view", response_class=HTMLResponse, responses={**_HTML, **responses(404)})
+@router.get("/{plant_id}/plans/{plan_id}/view", response_class=HTMLResponse, responses={**_HTML, **_ERRORS})
 def view_plan(plant_id: PlantIdPath, plan_id: str, tenant: TenantDep, store: StoreDep) -> HTMLResponse:
     """The plan in 3D: prior, warped prior, growth points, observation, candidate views, the
     planned views as numbered frusta in path order, the route, and the plan's figures."""
@@ -36,7 +39,7 @@ def view_plan(plant_id: PlantIdPath, plan_id: str, tenant: TenantDep, store: Sto
 
 
 @router.get("/{plant_id}/registrations/{registration_id}/view", response_class=HTMLResponse,
-            responses={**_HTML, **responses(404)})
+            responses={**_HTML, **_ERRORS})
 def view_registration(plant_id: PlantIdPath, registration_id: str, tenant: TenantDep, store: StoreDep) -> HTMLResponse:
     """The registration in 3D: prior, warped prior, observation, growth points and the
     approximation P~+, with the Chamfer distances and timings."""
