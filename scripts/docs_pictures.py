@@ -5,7 +5,8 @@
    view space;
 2. ``tpvp simulate --in-process --report`` on the bundled tomato: the season chart;
 3. the hemisphere's plan page opened in Debian's chromium (Playwright) and screenshotted, once as
-   it opens and once close to the plant with the prior hidden by a click on its legend entry.
+   it opens and once with the prior and the views hidden by clicks on their legend entries (the
+   plot then zooms to the plant: warped prior, growth points, observation).
 
 Writes docs/pictures/*.png (and the benchmark's JSON beside the charts' data).
 """
@@ -23,6 +24,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "pictures"
 CHARTS = ("coverage_vs_views", "methods", "stage_seconds")
+HIDDEN_IN_CLOSEUP = ("prior P (previous cycle)", "candidate views", "robot route", "initial + next-best views",
+                     "planned views (path order)")
 
 
 def main() -> int:
@@ -75,9 +78,10 @@ def _screenshots(page: Path, chromium: str) -> None:
             print(f"plan page drawn in chromium (SwiftShader) in {time.perf_counter() - t0:.1f} s")
             tab.wait_for_timeout(1000)
             tab.screenshot(path=str(OUT / "viewer_plan.png"))
-            # close to the plant, the prior hidden by a click on its legend entry
-            tab.locator(".legend .traces", has_text="prior P (previous cycle)").locator(".legendtoggle").click()
-            tab.evaluate("() => Plotly.relayout('tpvp-plot', {'scene.camera.eye': {x: 0.32, y: -0.32, z: 0.2}})")
+            # the plant alone: the prior and the views hidden by clicks on their legend entries
+            for name in HIDDEN_IN_CLOSEUP:
+                tab.locator(".legend .traces", has_text=name).locator(".legendtoggle").click()
+                tab.wait_for_timeout(300)
             tab.mouse.move(1, 1)
             tab.wait_for_timeout(1500)
             tab.screenshot(path=str(OUT / "viewer_plan_closeup.png"))

@@ -100,3 +100,11 @@ def test_season_chart_draws_the_ok_cycles(tmp_path):
 def test_season_chart_needs_a_successful_cycle(tmp_path):
     with pytest.raises(ValueError, match="report: no successful cycles"):
         season_charts({"cycles": [{"status": "failed"}]}, tmp_path)
+
+
+def test_chart_titles_say_what_was_run(tmp_path):
+    import re
+
+    bench_charts(_bench_result(), tmp_path)
+    svg = (tmp_path / "coverage_vs_views.svg").read_text()
+    assert re.search(r"<!-- Coverage against views: 3 cases per view space, profile fine -->", svg)

@@ -40,8 +40,10 @@ def bench_charts(result: Mapping[str, Any], directory: str | Path) -> list[Path]
     if not cases or not summary:
         raise ValueError("result: needs 'cases' and 'summary' (the output of run_benchmark)")
     spaces = list(summary)
-    run = (f"{meta.get('n_cases', '?')} cases per view space, profile {meta.get('profile', '?')}"
-           if meta else "planning benchmark")
+    counts = sorted({len({(c["pair"], c["rotation_deg"], c["initial_view"]) for c in cases if c["view_space"] == s})
+                     for s in spaces})
+    run = (f"{'/'.join(map(str, counts))} cases per view space"
+           + (f", profile {meta['profile']}" if meta.get("profile") else ""))
     written = _coverage_vs_views(plt, cases, summary, spaces, run, directory)
     written += _methods(plt, cases, spaces, run, directory)
     written += _stage_seconds(plt, summary, spaces, run, directory)
@@ -113,6 +115,7 @@ def _coverage_vs_views(plt, cases, summary, spaces, run, directory) -> list[Path
             if points[method]:
                 xs, ys = zip(*points[method])
                 ax.scatter(xs, ys, s=22, alpha=0.75, label=f"{method} ({len(xs)} cases)", **style)
+        ax.xaxis.get_major_locator().set_params(integer=True)
         ax.set_xlabel("views captured (initial view included)")
         ax.set_ylabel("surface coverage of the true plant (%)")
         ax.set_title(space)
