@@ -7,8 +7,11 @@
 3. the hemisphere's plan page opened in Debian's chromium (Playwright) and screenshotted, once as
    it opens and once with the prior and the views hidden by clicks on their legend entries (the
    plot then zooms to the plant: warped prior, growth points, observation).
+4. ``--service``: a real ``tpvp serve`` (SQLite, temporary) given a prior, a registration and a
+   plan of the bundled maize pair by the SDK; prints the sizes of its two pages and the time of
+   three GETs each (``--service-only``: this step alone).
 
-Writes docs/pictures/*.png (and the benchmark's JSON beside the charts' data).
+Writes docs/pictures/*.png and the charts' data (*.json).
 """
 
 from __future__ import annotations
@@ -34,7 +37,13 @@ def main() -> int:
     parser.add_argument("--limit", type=int, default=None, metavar="N",
                         help="only the first N cases per view space (default: all 36)")
     parser.add_argument("--chromium", default="/usr/bin/chromium", help="the browser (default Debian's)")
+    parser.add_argument("--service", action="store_true", help="also time the service's pages")
+    parser.add_argument("--service-only", action="store_true", help="only time the service's pages")
     args = parser.parse_args()
+    if args.service or args.service_only:
+        _service_pages()
+    if args.service_only:
+        return 0
     OUT.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="tpvp-pictures-") as tmp:
         tmp = Path(tmp)
@@ -53,6 +62,38 @@ def main() -> int:
     for p in sorted(OUT.iterdir()):
         print(f"wrote {p.relative_to(ROOT)} ({p.stat().st_size:,} bytes)")
     return 0
+
+
+def _service_pages() -> None:
+    import statistics
+
+    import httpx
+
+    import tpvp_client as tc
+    from clients.server import ServiceProcess
+    from service.bench import _case
+
+    pair, _, observation = _case("hemisphere")
+    with tempfile.TemporaryDirectory(prefix="tpvp-pictures-service-") as tmp:
+        service = ServiceProcess(Path(tmp), tenant="pictures")
+        service.start()
+        with service, tc.Client(service.base_url, api_key=service.api_key, timeout=300) as client:
+            client.put_prior("maize", pair.prior)
+            reg = client.register("maize", observation)
+            plan = client.plan("maize", tc.ViewSpaceSpec.preset("hemisphere"), registration_id=reg.id,
+                               visited=["17", "8"], include_path=True)
+            for what, url in (("plan", f"/v1/plants/maize/plans/{plan.id}/view"),
+                              ("registration", f"/v1/plants/maize/registrations/{reg.id}/view")):
+                times, size = [], 0
+                for _ in range(3):
+                    t0 = time.perf_counter()
+                    r = httpx.get(service.base_url + url, timeout=120,
+                                  headers={"Authorization": f"Bearer {service.api_key}"})
+                    times.append(time.perf_counter() - t0)
+                    r.raise_for_status()
+                    size = len(r.content)
+                print(f"service {what} page: {size:,} bytes, GET {statistics.median(times):.2f} s "
+                      f"median of 3 ({', '.join(f'{x:.2f}' for x in times)})")
 
 
 def _run(cmd: list[str]) -> None:
@@ -79,9 +120,10 @@ def _screenshots(page: Path, chromium: str) -> None:
             tab.wait_for_timeout(1000)
             tab.screenshot(path=str(OUT / "viewer_plan.png"))
             # the plant alone: the prior and the views hidden by clicks on their legend entries
-            for name in HIDDEN_IN_CLOSEUP:
+            for name in HIDDEN_IN_CLOSEUP:  # one click each, apart: two within 300 ms are a double click
                 tab.locator(".legend .traces", has_text=name).locator(".legendtoggle").click()
-                tab.wait_for_timeout(300)
+                tab.mouse.move(1, 1)
+                tab.wait_for_timeout(1000)
             tab.mouse.move(1, 1)
             tab.wait_for_timeout(1500)
             tab.screenshot(path=str(OUT / "viewer_plan_closeup.png"))
