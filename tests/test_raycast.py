@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tpvp.raycast import VoxelScene, voxelize
+from tpvp.raycast import VoxelScene, table_under, voxelize
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GroundTruth, Scanner, table_triangles
 from tpvp.viewspace import View, from_positions, look_at
@@ -145,3 +145,42 @@ def test_noise_and_dropout_are_seeded_and_bounded():
     assert 0 < offsets.mean() < 0.003
     with pytest.raises(ValueError, match="dropout"):
         Scanner(gt, dropout=1.0)
+
+
+def _one_ray_per_candidate(scene, views, camera, among):
+    """The visibility rule without any cull: every in-frustum candidate's ray is cast, one view
+    at a time (the caster as it was before the entry-face cull and the batched casts)."""
+    rows = []
+    for view in views:
+        candidates = among[camera.in_frustum(scene.centers[among], view)]
+        hit, _ = scene.first_hits(view.position, scene.centers[candidates])
+        rows.append(candidates[hit == candidates])
+    return rows
+
+
+@pytest.mark.parametrize("space,table", [("hemisphere", True), ("sphere", False)])
+def test_culled_batched_casts_equal_one_ray_per_candidate_on_paper_spaces(space, table):
+    from tpvp.data.series import bundled_series, series_pairs
+    from tpvp.viewspace import by_name
+    from tpvp.visibility import surface_voxels
+
+    camera = Camera()
+    for series in bundled_series():
+        plant = series_pairs(series, last=1)[0].current
+        for size in (0.002, 0.004):
+            centers, surface = surface_voxels(plant, size)
+            among = np.flatnonzero(surface)
+            occ = table_under(centers, size, 0.4) if table else None
+            scene = VoxelScene(centers, size, occluders=occ)
+            views = list(by_name(space))
+            fast = scene.visible_rows(views, camera, among=among, max_rays=5000)  # several blocks
+            slow = _one_ray_per_candidate(scene, views, camera, among)
+            assert sum(len(r) for r in slow) > 1000
+            for f, s in zip(fast, slow, strict=True):
+                np.testing.assert_array_equal(f, s)
+
+
+def test_entry_face_cull_applies_only_on_the_grid():
+    centers = voxelize(np.random.default_rng(4).normal(scale=0.01, size=(300, 3)), 0.002)
+    assert VoxelScene(centers, 0.002)._blocked is not None
+    assert VoxelScene(centers + 0.0003, 0.002)._blocked is None  # off-grid: no cull, still exact

@@ -19,6 +19,20 @@ from tpvp.data.readers import validate_points
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
 
+#: Offsets to the 6 face neighbours of a voxel, in the column order of :func:`occupied_faces`.
+FACE_OFFSETS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.int64
+)
+_KEY_BITS = 21  # per axis: +-1e6 voxels, far beyond any plant
+
+#: A ray is culled by its entry face only when the entry axis leads the others by this factor,
+#: so the ray runs at least about 1 % of a voxel edge inside the blocking neighbour (float32
+#: ray casting resolves that by orders of magnitude).
+_ENTRY_MARGIN = 1.01
+
+#: Rays cast per open3d call by :meth:`VoxelScene.visible_rows` (about 100 MB of rays and hits).
+_MAX_RAYS = 1 << 21
+
 # Unit cube corners and its 12 triangles (outward winding; Embree does not cull, so order is
 # only for tidiness).
 _CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
@@ -35,6 +49,40 @@ def cube_mesh(centers: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]
     vertices = (centers[:, None, :] + size * _CORNERS[None, :, :]).reshape(-1, 3)
     triangles = (_CUBE_TRIANGLES[None, :, :] + 8 * np.arange(m)[:, None, None]).reshape(-1, 3)
     return vertices.astype(np.float32), triangles.astype(np.uint32)
+
+
+def encode_keys(keys: np.ndarray) -> np.ndarray:
+    """Injective, order-preserving int64 code of ``(K, 3)`` integer grid keys (|k| < 2**20)."""
+    off = keys + (1 << (_KEY_BITS - 1))
+    if np.any(off < 0) or np.any(off >= (1 << _KEY_BITS)):
+        raise ValueError("points span more than 2**20 voxels per axis; use a larger voxel_size")
+    return (off[:, 0] << (2 * _KEY_BITS)) | (off[:, 1] << _KEY_BITS) | off[:, 2]
+
+
+def decode_keys(codes: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`encode_keys`: (K,) int64 codes -> (K, 3) integer keys."""
+    mask = (1 << _KEY_BITS) - 1
+    off = np.column_stack([codes >> (2 * _KEY_BITS), (codes >> _KEY_BITS) & mask, codes & mask])
+    return off - (1 << (_KEY_BITS - 1))
+
+
+def occupied_faces(keys: np.ndarray) -> np.ndarray:
+    """``(K, 6)`` bool: the neighbour of each voxel across each face (:data:`FACE_OFFSETS`) is
+    among ``keys`` (K, 3) int64; a sorted search over the keys' codes, no Python loop."""
+    codes = encode_keys(keys)
+    order = np.argsort(codes, kind="stable")
+    sorted_codes = codes[order]
+    neighbour_codes = encode_keys((keys[:, None, :] + FACE_OFFSETS[None, :, :]).reshape(-1, 3))
+    pos = np.minimum(np.searchsorted(sorted_codes, neighbour_codes), len(codes) - 1)
+    return (sorted_codes[pos] == neighbour_codes).reshape(-1, 6)
+
+
+def _grid_keys(centers: np.ndarray, voxel_size: float) -> np.ndarray | None:
+    """Keys of ``centers`` on the origin-anchored ``voxel_size`` grid, None when off it."""
+    keys = np.rint(centers / voxel_size - 0.5).astype(np.int64)
+    if not np.allclose((keys + 0.5) * voxel_size, centers, rtol=0.0, atol=1e-3 * voxel_size):
+        return None
+    return keys if len(np.unique(encode_keys(keys))) == len(keys) else None
 
 
 class VoxelScene:
@@ -65,6 +113,9 @@ class VoxelScene:
             base = len(vertices)
             vertices = np.vstack([vertices, occ.reshape(-1, 3).astype(np.float32)])
             triangles = np.vstack([triangles, (base + np.arange(3 * len(occ))).reshape(-1, 3).astype(np.uint32)])
+        keys = _grid_keys(self.centers, self.voxel_size) if len(self.centers) else None
+        # Occupied face neighbours of each voxel, for the exact entry-face cull of visible_rows.
+        self._blocked = None if keys is None else occupied_faces(keys)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
         self._o3d = o3d
@@ -78,10 +129,14 @@ class VoxelScene:
         Returns ``(voxel, distance)``: the index of the first voxel hit (-1 for an occluder or
         nothing) and the hit distance in metres (inf for nothing).
         """
-        directions = targets - origin
+        return self._cast(np.broadcast_to(origin, np.shape(targets)), targets)
+
+    def _cast(self, origins: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First hits of rays from ``origins`` (K, 3) toward ``targets`` (K, 3), one open3d call."""
+        directions = targets - origins
         lengths = np.linalg.norm(directions, axis=1, keepdims=True)
         directions = directions / np.maximum(lengths, 1e-12)
-        rays = np.hstack([np.broadcast_to(origin, directions.shape), directions]).astype(np.float32)
+        rays = np.hstack([origins, directions]).astype(np.float32)
         result = self._scene.cast_rays(self._o3d.core.Tensor(rays))
         prim = result["primitive_ids"].numpy().astype(np.int64)
         t_hit = result["t_hit"].numpy().astype(np.float64)
@@ -95,21 +150,75 @@ class VoxelScene:
         ``among``: sorted voxel indices to test (e.g. the surface voxels); default all. Voxels
         outside it still occlude.
         """
+        return self.visible_rows([view], camera, among=among)[0]
+
+    def visible_rows(self, views: Iterable[View], camera: Camera | None = None, *,
+                     among: np.ndarray | None = None, max_rays: int = _MAX_RAYS) -> list[np.ndarray]:
+        """:meth:`visible` of every view, its rays cast together in calls of up to ``max_rays``.
+
+        Two culls run before any ray is cast, both exact:
+
+        * the frustum: only voxels that project into the image within range are candidates;
+        * the entry face: a ray aimed at a voxel's centre enters its cube through the face
+          across the axis of the largest centre offset. When the neighbour across that face is
+          occupied, the ray runs through the neighbour first, so the voxel is not seen and its
+          ray need not be cast. The cull applies only when the entry axis leads the others by
+          ``_ENTRY_MARGIN`` and the camera is outside the neighbour cell, so the ray's path
+          through the neighbour is long against float32 precision.
+
+        The remaining rays of many views are cast together in one open3d call per block of up
+        to ``max_rays`` rays (per-call overhead dominates views of a few thousand rays).
+        """
         camera = camera or Camera()
-        if among is None:
-            candidates = np.flatnonzero(camera.in_frustum(self.centers, view))
-        else:
-            among = np.asarray(among, dtype=np.int64)
-            candidates = among[camera.in_frustum(self.centers[among], view)]
+        among = np.arange(len(self.centers)) if among is None else np.asarray(among, dtype=np.int64)
+        targets = self.centers[among]
+        rows: list[np.ndarray] = []
+        block: list[tuple[View, np.ndarray]] = []
+        pending = 0
+        blocked = None if self._blocked is None else self._blocked[among]
+        for view in views:
+            inside = camera.in_frustum(targets, view)
+            if blocked is not None:
+                inside &= ~self._entry_blocked(targets, blocked, view.position)
+            candidates = among[inside]
+            block.append((view, candidates))
+            pending += candidates.size
+            if pending >= max_rays:
+                rows += self._visible_block(block)
+                block, pending = [], 0
+        return rows + self._visible_block(block)
+
+    def _entry_blocked(self, targets: np.ndarray, blocked: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """(K,) bool: the ray from ``origin`` to each target centre passes an occupied face
+        neighbour (``blocked`` (K, 6)) before it reaches the target's own cube."""
+        offset = targets - origin
+        size = np.abs(offset)
+        axis = np.argmax(size, axis=1)
+        rows = np.arange(len(targets))
+        lead = size[rows, axis]
+        second = size.sum(axis=1) - lead - size.min(axis=1)  # the middle of the three
+        # The ray enters across the face opposite the offset's sign: FACE_OFFSETS row 2a for -, 2a+1 for +.
+        face = 2 * axis + (offset[rows, axis] > 0)
+        clear = (lead > _ENTRY_MARGIN * second) & (lead > 1.5 * self.voxel_size)
+        return blocked[rows, face] & clear
+
+    def _visible_block(self, block: list[tuple[View, np.ndarray]]) -> list[np.ndarray]:
+        """Seen voxels of each ``(view, candidate indices)`` pair, cast in one call."""
+        if not block:
+            return []
+        candidates = np.concatenate([c for _, c in block]).astype(np.int64)
+        counts = [c.size for _, c in block]
         if candidates.size == 0:
-            return candidates.astype(np.int64)
-        hit, _ = self.first_hits(view.position, self.centers[candidates])
-        return candidates[hit == candidates]
+            return [np.zeros(0, dtype=np.int64) for _ in block]
+        origins = np.repeat(np.array([v.position for v, _ in block]), counts, axis=0)
+        hit, _ = self._cast(origins, self.centers[candidates])
+        seen = hit == candidates
+        splits = np.cumsum(counts)[:-1]
+        return [c[s] for c, s in zip(np.split(candidates, splits), np.split(seen, splits))]
 
     def visibility_matrix(self, views: Iterable[View], camera: Camera | None = None) -> sp.csr_matrix:
         """Boolean ``(V, M)`` CSR matrix: entry (v, i) is set when view v sees voxel i."""
-        camera = camera or Camera()
-        return rows_to_matrix([self.visible(view, camera) for view in views], len(self.centers))
+        return rows_to_matrix(self.visible_rows(views, camera), len(self.centers))
 
 
 def rows_to_matrix(rows: list[np.ndarray], n_columns: int) -> sp.csr_matrix:

@@ -9,7 +9,8 @@ the ray to that centre is the voxel's own. In the hemisphere setting the table p
 plant occludes as it does in the simulator.
 
 Everything is vectorised: voxel keys are hashed into int64 codes and neighbours are found by a
-sorted search; rays are cast per view in one open3d call (no Python loop over voxels).
+sorted search; each view's frustum is culled, then the rays of many views are cast in one
+open3d call (no Python loop over voxels).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
 from tpvp.neighbours import Neighbours
-from tpvp.raycast import VoxelScene, rows_to_matrix, table_plane, table_under
+from tpvp.raycast import VoxelScene, decode_keys, encode_keys, occupied_faces, rows_to_matrix, table_plane, table_under
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
 
@@ -35,13 +36,6 @@ __all__ = [
     "surface_voxels",
     "table_plane",
 ]
-
-# Offsets to the 6 face neighbours of a voxel.
-_NEIGHBOURS = np.array(
-    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.int64
-)
-_KEY_BITS = 21  # per axis: +-1e6 voxels, far beyond any plant
-
 
 class VisibilityConfig(BaseModel):
     """Options of the visibility stage (paper Sec. III-B)."""
@@ -106,12 +100,9 @@ def surface_voxels(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, n
     pts = validate_points(points, "points")
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size!r}")
-    codes = np.unique(_encode(np.floor(pts / voxel_size).astype(np.int64)))  # ascending
-    keys = _decode(codes)  # lexicographic order, since the code preserves it
-    neighbour_codes = _encode((keys[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 3))
-    pos = np.searchsorted(codes, neighbour_codes)
-    found = (pos < len(codes)) & (codes[np.minimum(pos, len(codes) - 1)] == neighbour_codes)
-    surface = ~found.reshape(-1, 6).all(axis=1)
+    codes = np.unique(encode_keys(np.floor(pts / voxel_size).astype(np.int64)))  # ascending
+    keys = decode_keys(codes)  # lexicographic order, since the code preserves it
+    surface = ~occupied_faces(keys).all(axis=1)
     return (keys + 0.5) * voxel_size, surface
 
 
@@ -157,8 +148,8 @@ def compute_visibility(
                                 z=None if table_z is None else float(table_z))
     scene = VoxelScene(centers, voxel_size, occluders=occluders)
     surf_idx = np.flatnonzero(surface)
-    # One batched ray cast per view; columns are positions in surf_idx (sorted, so searchsorted).
-    rows = [np.searchsorted(surf_idx, scene.visible(view, camera, among=surf_idx)) for view in views]
+    # Rays of many views cast together; columns are positions in surf_idx (sorted: searchsorted).
+    rows = [np.searchsorted(surf_idx, r) for r in scene.visible_rows(views, camera, among=surf_idx)]
     matrix = rows_to_matrix(rows, len(surf_idx))
     return SurfaceVisibility(centers[surf_idx], matrix, float(voxel_size), len(centers),
                              time.perf_counter() - t0)
@@ -170,18 +161,3 @@ def _check_clearance(centers: np.ndarray, views: Sequence[View], clearance: floa
     inside = [views[i].id for i in np.flatnonzero(dist < clearance)]
     if inside:
         raise ValueError(f"views {inside} lie inside the plant (closer than {clearance:.4f} m)")
-
-
-def _encode(keys: np.ndarray) -> np.ndarray:
-    """Injective, order-preserving int64 code of integer keys (|k| < 2**20 per axis)."""
-    off = keys + (1 << (_KEY_BITS - 1))
-    if np.any(off < 0) or np.any(off >= (1 << _KEY_BITS)):
-        raise ValueError("points span more than 2**20 voxels per axis; use a larger voxel_size")
-    return (off[:, 0] << (2 * _KEY_BITS)) | (off[:, 1] << _KEY_BITS) | off[:, 2]
-
-
-def _decode(codes: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`_encode`: (K,) int64 codes -> (K, 3) integer keys."""
-    mask = (1 << _KEY_BITS) - 1
-    off = np.column_stack([codes >> (2 * _KEY_BITS), (codes >> _KEY_BITS) & mask, codes & mask])
-    return off - (1 << (_KEY_BITS - 1))
