@@ -92,3 +92,102 @@ def test_views_are_stable_ids_with_pose_equality():
     assert a[5] == b[5] and hash(a[5]) == hash(b[5]) and a[5] != a[6]
     sub = a.subset(["3", "1"])
     assert sub.ids == ("3", "1")
+
+
+# --- Poisson-disk builders -------------------------------------------------------------------
+
+def _naive_darts(pool, r, n):
+    """Dart throwing in plain Python: keep a candidate at least r from all kept before it."""
+    kept = []
+    for i, p in enumerate(pool):
+        if all(np.linalg.norm(p - pool[j]) >= r for j in kept):
+            kept.append(i)
+            if len(kept) == n:
+                break
+    return kept
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_poisson_disk_is_dart_throwing_at_the_largest_spacing(seed):
+    pool = np.random.default_rng(seed).uniform(0, 1, size=(600, 3))
+    picked, r = vs.poisson_disk(pool, 50, volume=1.0)
+    assert picked.tolist() == _naive_darts(pool, r, 50)
+    d = np.linalg.norm(pool[picked][:, None] - pool[picked][None], axis=2)
+    assert d[np.triu_indices(50, 1)].min() >= r
+    # Within the bisection's precision r is the largest spacing that still yields 50 darts.
+    assert len(_naive_darts(pool, r * 1.002, 50)) < 50
+
+
+def _local(space_positions, center, yaw_deg):
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return (space_positions - center) @ rot
+
+
+@pytest.mark.parametrize("side", ["both", "left", "right"])
+def test_box_views_lie_in_the_oriented_box_and_look_at_the_axis(side):
+    center, size, yaw = np.array([1.0, 2.0, 0.3]), np.array([1.2, 0.8, 0.6]), 30.0
+    space = vs.box(center, size, n=300, yaw_deg=yaw, side=side, target=[1.0, 2.0, 0.1],
+                   look_at_mode="axis", axis_z=(0.0, 0.4), clearance=0.15, seed=3)
+    assert len(space) == 300 and space.ids == tuple(str(i) for i in range(300)) and space.name == "box"
+    local = _local(space.positions, center, yaw)
+    assert (np.abs(local) <= size / 2 + 1e-12).all()
+    if side == "left":
+        assert (local[:, 1] >= 0).all()
+    if side == "right":
+        assert (local[:, 1] <= 0).all()
+    for view in space:
+        aim = np.array([1.0, 2.0, np.clip(view.position[2], 0.0, 0.4)])
+        assert np.linalg.norm(view.position - aim) > 0.15  # clearance from the axis segment
+        np.testing.assert_allclose(view.forward, (aim - view.position) / np.linalg.norm(aim - view.position), atol=1e-9)
+        assert view.band is None
+
+
+def test_shell_respects_radii_elevations_bands_and_clearance_from_points():
+    plant = np.random.default_rng(0).normal(scale=0.05, size=(500, 3)) + [0, 0, 0.2]
+    bands = [vs.HeightBand("low", 0.0, 0.3), vs.HeightBand("high", 0.3, 2.0)]
+    space = vs.shell([0, 0, 0.2], 0.3, 0.6, n=400, min_elevation_deg=-10, max_elevation_deg=60,
+                     bands=bands, points=plant, clearance=0.25, seed=1)
+    rel = space.positions - [0, 0, 0.2]
+    dist = np.linalg.norm(rel, axis=1)
+    assert ((dist >= 0.3 - 1e-12) & (dist <= 0.6 + 1e-12)).all()
+    elevation = np.degrees(np.arcsin(rel[:, 2] / dist))
+    assert elevation.min() >= -10 - 1e-9 and elevation.max() <= 60 + 1e-9
+    assert np.linalg.norm(space.positions[:, None] - plant[None], axis=2).min() >= 0.25
+    labels = [v.band for v in space]
+    assert set(labels) == {"low", "high"} and len(space) == 400
+    for v in space:
+        assert v.id.startswith(v.band + ":")
+        assert (v.position[2] < 0.3) == (v.band == "low")
+        np.testing.assert_allclose(v.forward, -rel[space.index(v.id)] / dist[space.index(v.id)], atol=1e-9)
+    # Shares follow the bands' volumes: the high band holds most of the shell above z = 0.3.
+    assert labels.count("high") > labels.count("low") > 0
+
+
+def test_builders_are_seeded_with_stable_ids():
+    a = vs.box([0, 0, 0], [1, 1, 1], n=200, clearance=0.2, seed=5)
+    b = vs.box([0, 0, 0], [1, 1, 1], n=200, clearance=0.2, seed=5)
+    c = vs.box([0, 0, 0], [1, 1, 1], n=200, clearance=0.2, seed=6)
+    assert a.views == b.views
+    assert not np.allclose(a.positions, c.positions)
+
+
+def test_builders_refuse_bad_input():
+    with pytest.raises(ValueError, match="size"):
+        vs.box([0, 0, 0], [1, 0, 1], n=10)
+    with pytest.raises(ValueError, match="side"):
+        vs.box([0, 0, 0], [1, 1, 1], n=10, side="top")
+    with pytest.raises(ValueError, match="inner_radius"):
+        vs.shell([0, 0, 0], 0.5, 0.4, n=10)
+    with pytest.raises(ValueError, match="elevation"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=10, min_elevation_deg=30, max_elevation_deg=20)
+    with pytest.raises(ValueError, match="n must be"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=0)
+    with pytest.raises(ValueError, match="look_at_mode"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=10, look_at_mode="up")
+    with pytest.raises(ValueError, match="no candidate position"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=10, clearance=1.0)
+    with pytest.raises(ValueError, match="labels must be unique"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=10, bands=[vs.HeightBand("a", 0, 1), vs.HeightBand("a", 1, 2)])
+    with pytest.raises(ValueError, match="z_min < z_max"):
+        vs.HeightBand("a", 1.0, 1.0)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from typing import Iterable, Iterator, Literal, Sequence
 
 import numpy as np
 
@@ -53,15 +53,20 @@ class View:
     """A candidate camera pose: ``id``, ``position`` (3,) metres, ``orientation`` (x, y, z, w).
 
     The orientation must be a unit quaternion (norm within 1e-6 of 1); it is stored with w >= 0.
+    ``band`` is the height band's label of a view built with height bands (:func:`box`,
+    :func:`shell`), else None.
     """
 
     id: str
     position: np.ndarray
     orientation: np.ndarray
+    band: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not self.id:
             raise ValueError(f"view id must be a non-empty string, got {self.id!r}")
+        if self.band is not None and not (isinstance(self.band, str) and self.band):
+            raise ValueError(f"view {self.id!r} band must be a non-empty string or None, got {self.band!r}")
         position = _as_vector(self.position, f"view {self.id!r} position", 3)
         quat = _as_vector(self.orientation, f"view {self.id!r} orientation", 4)
         norm = float(np.linalg.norm(quat))
@@ -99,10 +104,10 @@ class View:
         if not isinstance(other, View):
             return NotImplemented
         return (self.id == other.id and np.array_equal(self.position, other.position)
-                and np.array_equal(self.orientation, other.orientation))
+                and np.array_equal(self.orientation, other.orientation) and self.band == other.band)
 
     def __hash__(self) -> int:
-        return hash((self.id, self.position.tobytes(), self.orientation.tobytes()))
+        return hash((self.id, self.position.tobytes(), self.orientation.tobytes(), self.band))
 
     def __repr__(self) -> str:
         p = ", ".join(f"{v:.4f}" for v in self.position)
@@ -320,3 +325,265 @@ def by_name(name: str, *, n: int | None = None, radius: float = PAPER_VIEW_RADIU
     if name == "sphere":
         return sphere(63 if n is None else n, radius=radius, center=center)
     raise ValueError(f"unknown view space {name!r}; use 'hemisphere' or 'sphere'")
+
+
+# --------------------------------------------------------------------------------------------
+# Large reachable view spaces: Poisson-disk samples of a box or a spherical shell
+
+#: Candidate pool per requested view of :func:`poisson_disk`'s callers (the sampler picks among
+#: them; more candidates give a denser, more even sample at more cost).
+_POOL_PER_VIEW = 12
+
+#: Random sequential packing density of equal spheres in 3-D (about 0.38): n samples whose
+#: spacing is r fill about this fraction of the volume with balls of radius r / 2. Gives the
+#: sampler's first guess of the spacing.
+_PACKING_DENSITY = 0.38
+
+LookAt = Literal["centroid", "axis"]
+
+
+@dataclass(frozen=True)
+class HeightBand:
+    """A slab ``z_min <= z < z_max`` (world z, metres) of a view space, sampled on its own."""
+
+    label: str
+    z_min: float
+    z_max: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.label, str) or not self.label:
+            raise ValueError(f"height band label must be a non-empty string, got {self.label!r}")
+        if not (np.isfinite(self.z_min) and np.isfinite(self.z_max) and self.z_max > self.z_min):
+            raise ValueError(f"height band {self.label!r} needs finite z_min < z_max, got {self.z_min}, {self.z_max}")
+
+
+def poisson_disk(candidates: np.ndarray, n: int, *, volume: float) -> tuple[np.ndarray, float]:
+    """Pick ``n`` of ``candidates`` (M, 3) no two closer than a spacing as large as possible.
+
+    Dart throwing over a finite pool (the candidates, in their given, random order): a dart is
+    kept when it lies at least ``r`` from every dart kept before it, and throwing stops at ``n``
+    kept darts. The spacing ``r`` is bisected (relative precision 1e-3) to the largest value at
+    which the pool still yields ``n`` darts, starting from the spacing of a random sequential
+    packing of ``n`` points in ``volume`` (m^3). The result is a Poisson-disk sample: uniform
+    in the region, with a guaranteed minimum distance ``r`` between any two samples.
+
+    Returns:
+        ``(indices (n,) int64 into candidates in throwing order, r in metres)``.
+
+    Raises:
+        ValueError: When the pool holds fewer than ``n`` candidates.
+    """
+    from scipy.spatial import cKDTree
+
+    pool = np.asarray(candidates, dtype=np.float64)
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if len(pool) < n:
+        raise ValueError(f"only {len(pool)} candidate positions for n = {n} views; enlarge the region or lower n")
+    if n == 1:
+        return np.zeros(1, dtype=np.int64), 0.0
+    r_hi = 1.3 * (6.0 * _PACKING_DENSITY * max(volume, 1e-12) / (np.pi * n)) ** (1.0 / 3.0)
+    tree = cKDTree(pool)
+    pairs = tree.query_pairs(r_hi, output_type="ndarray")
+    graph = _neighbour_graph(pool, pairs)
+    while len(_throw(graph, r_hi, n)) >= n:  # the guess was too small: widen it
+        r_hi *= 2.0
+        graph = _neighbour_graph(pool, tree.query_pairs(r_hi, output_type="ndarray"))
+    r_lo = 0.0
+    while r_hi - r_lo > 1e-3 * r_hi:
+        r = 0.5 * (r_lo + r_hi)
+        r_lo, r_hi = (r, r_hi) if len(_throw(graph, r, n)) >= n else (r_lo, r)
+    return np.asarray(_throw(graph, r_lo, n), dtype=np.int64), float(r_lo)
+
+
+def _neighbour_graph(pool: np.ndarray, pairs: np.ndarray):
+    """CSR adjacency (indptr, neighbour, distance) of the candidate pairs, both directions."""
+    a = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    b = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    order = np.argsort(a, kind="stable")
+    a, b = a[order], b[order]
+    distance = np.linalg.norm(pool[a] - pool[b], axis=1)
+    indptr = np.searchsorted(a, np.arange(len(pool) + 1))
+    return indptr, b, distance
+
+
+def _throw(graph, r: float, n: int) -> list[int]:
+    """Greedy darts over the pool in order at spacing ``r``; at most ``n`` kept."""
+    indptr, neighbour, distance = graph
+    blocked = np.zeros(len(indptr) - 1, dtype=bool)
+    kept: list[int] = []
+    for i in range(len(blocked)):
+        if blocked[i]:
+            continue
+        kept.append(i)
+        if len(kept) == n:
+            break
+        lo, hi = indptr[i], indptr[i + 1]
+        blocked[neighbour[lo:hi][distance[lo:hi] < r]] = True
+    return kept
+
+
+def box(
+    center,
+    size,
+    *,
+    n: int = 1000,
+    yaw_deg: float = 0.0,
+    side: Literal["both", "left", "right"] = "both",
+    target=None,
+    look_at_mode: LookAt = "centroid",
+    axis_z: tuple[float, float] | None = None,
+    clearance: float = 0.0,
+    bands: Sequence[HeightBand] = (),
+    points: np.ndarray | None = None,
+    seed: int = 0,
+) -> ViewSpace:
+    """A Poisson-disk sample of ``n`` camera positions in an oriented box, each looking at the plant.
+
+    The box (a crop-row segment's reachable space) has centre ``center`` (3,) and edges
+    ``size`` (3,) metres along its own x (the row), y (across it) and z (up) axes, turned by
+    ``yaw_deg`` about world z. ``side`` keeps both halves across the row or only the half at
+    local y > 0 (``"left"``) or y < 0 (``"right"``): an arm on one side of the row. See
+    :func:`shell` for ``target``, ``look_at_mode``, ``axis_z``, ``clearance``, ``bands``,
+    ``points`` and ``seed``.
+    """
+    center = _as_vector(center, "center", 3)
+    size = _as_vector(size, "size", 3)
+    if not (size > 0).all():
+        raise ValueError(f"size must be positive along every axis, got {size.tolist()}")
+    if side not in ("both", "left", "right"):
+        raise ValueError(f"side must be 'both', 'left' or 'right', got {side!r}")
+    if not np.isfinite(yaw_deg):
+        raise ValueError(f"yaw_deg must be finite, got {yaw_deg!r}")
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    y_lo, y_hi = {"both": (-0.5, 0.5), "left": (0.0, 0.5), "right": (-0.5, 0.0)}[side]
+    lo = np.array([-0.5, y_lo, -0.5]) * size
+    hi = np.array([0.5, y_hi, 0.5]) * size
+
+    def draw(rng: np.random.Generator, m: int) -> np.ndarray:
+        return center + rng.uniform(lo, hi, size=(m, 3)) @ rotation.T
+
+    return _sampled_space(
+        "box", draw, float(np.prod(hi - lo)), n=n, center=center, target=target,
+        look_at_mode=look_at_mode, axis_z=axis_z, clearance=clearance, bands=bands,
+        points=points, seed=seed,
+    )
+
+
+def shell(
+    center,
+    inner_radius: float,
+    outer_radius: float,
+    *,
+    n: int = 1000,
+    min_elevation_deg: float = -90.0,
+    max_elevation_deg: float = 90.0,
+    target=None,
+    look_at_mode: LookAt = "centroid",
+    axis_z: tuple[float, float] | None = None,
+    clearance: float = 0.0,
+    bands: Sequence[HeightBand] = (),
+    points: np.ndarray | None = None,
+    seed: int = 0,
+) -> ViewSpace:
+    """A Poisson-disk sample of ``n`` camera positions in a spherical shell around ``center``.
+
+    Positions lie between ``inner_radius`` and ``outer_radius`` (metres) from ``center`` (3,),
+    at elevations (angle above the horizontal plane through the centre) in
+    ``[min_elevation_deg, max_elevation_deg]``. Common options of both builders:
+
+    Args:
+        target: The plant's centroid (3,) metres; default ``center``.
+        look_at_mode: ``"centroid"``: every view looks at ``target``; ``"axis"``: at the nearest
+            point of the plant's vertical axis (the segment through ``target`` from
+            ``axis_z[0]`` to ``axis_z[1]``), so low views look at the stem's base and high
+            views at its top.
+        axis_z: The axis' z range (world metres); default the target's height alone.
+        clearance: Minimum distance of a view from the plant, metres: from ``points`` when
+            given, else from the axis segment (from ``target`` in ``"centroid"`` mode without
+            ``axis_z``).
+        bands: Height bands; each is sampled on its own with a share of ``n`` proportional to
+            its part of the region's volume, and its label is kept on its views
+            (:attr:`View.band`) and prefixes their ids (``"<label>:<k>"``). Without bands the ids
+            are ``"0"`` ... ``"n-1"``.
+        points: Optional (N, 3) plant cloud, metres, for ``clearance``.
+        seed: Seed of the sample: the same arguments give the same views and ids.
+    """
+    center = _as_vector(center, "center", 3)
+    if not (np.isfinite(inner_radius) and np.isfinite(outer_radius) and 0 <= inner_radius < outer_radius):
+        raise ValueError(f"need 0 <= inner_radius < outer_radius, got {inner_radius}, {outer_radius}")
+    if not -90.0 <= min_elevation_deg < max_elevation_deg <= 90.0:
+        raise ValueError(
+            f"need -90 <= min_elevation_deg < max_elevation_deg <= 90, got {min_elevation_deg}, {max_elevation_deg}"
+        )
+    z_lo, z_hi = np.sin(np.radians([min_elevation_deg, max_elevation_deg]))
+
+    def draw(rng: np.random.Generator, m: int) -> np.ndarray:
+        # Uniform in volume: r^3 uniform between the radii, sin(elevation) uniform in its range.
+        r = np.cbrt(rng.uniform(inner_radius ** 3, outer_radius ** 3, m))
+        z = rng.uniform(z_lo, z_hi, m)
+        phi = rng.uniform(0.0, 2.0 * np.pi, m)
+        rho = np.sqrt(1.0 - z * z)
+        return center + r[:, None] * np.column_stack([rho * np.cos(phi), rho * np.sin(phi), z])
+
+    volume = 2.0 * np.pi / 3.0 * (outer_radius ** 3 - inner_radius ** 3) * (z_hi - z_lo)
+    return _sampled_space(
+        "shell", draw, volume, n=n, center=center, target=target, look_at_mode=look_at_mode,
+        axis_z=axis_z, clearance=clearance, bands=bands, points=points, seed=seed,
+    )
+
+
+def _sampled_space(name, draw, volume, *, n, center, target, look_at_mode, axis_z, clearance, bands,
+                   points, seed) -> ViewSpace:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if look_at_mode not in ("centroid", "axis"):
+        raise ValueError(f"look_at_mode must be 'centroid' or 'axis', got {look_at_mode!r}")
+    if not (np.isfinite(clearance) and clearance >= 0):
+        raise ValueError(f"clearance must be >= 0, got {clearance!r}")
+    target = center if target is None else _as_vector(target, "target", 3)
+    z0, z1 = (target[2], target[2]) if axis_z is None else _as_vector(axis_z, "axis_z", 2)
+    if z1 < z0:
+        raise ValueError(f"axis_z must be (bottom, top) with bottom <= top, got {[z0, z1]}")
+    bands = tuple(bands)
+    if len({b.label for b in bands}) != len(bands):
+        raise ValueError("height band labels must be unique")
+
+    rng = np.random.default_rng(seed)
+    m = _POOL_PER_VIEW * int(n)
+    pool = draw(rng, m)
+    on_axis = np.column_stack([np.broadcast_to(target[:2], (m, 2)), np.clip(pool[:, 2], z0, z1)])
+    away = np.linalg.norm(pool - on_axis, axis=1) > max(clearance, 1e-9)
+    if points is not None and clearance > 0:
+        from tpvp.neighbours import Neighbours
+
+        dist, _ = Neighbours(np.asarray(points, dtype=np.float64)).query(pool)
+        away &= dist >= clearance
+    groups = [(None, away)] if not bands else [
+        (b.label, away & (pool[:, 2] >= b.z_min) & (pool[:, 2] < b.z_max)) for b in bands
+    ]
+    counts = _shares(n, [int(g.sum()) for _, g in groups])
+    views: list[View] = []
+    for (label, member), k in zip(groups, counts):
+        if k == 0:
+            continue
+        idx = np.flatnonzero(member)
+        picked, _ = poisson_disk(pool[idx], k, volume=volume * len(idx) / m)
+        for j, p in enumerate(pool[idx[picked]]):
+            aim = target if look_at_mode == "centroid" else np.array([target[0], target[1], np.clip(p[2], z0, z1)])
+            views.append(View(str(j) if label is None else f"{label}:{j}", p, look_at(p, aim), label))
+    radius = float(np.linalg.norm(np.array([v.position for v in views]) - target, axis=1).mean())
+    return ViewSpace(tuple(views), target, radius, name)
+
+
+def _shares(n: int, sizes: list[int]) -> list[int]:
+    """Split ``n`` over groups proportionally to ``sizes`` (largest remainder, ties to the first)."""
+    total = sum(sizes)
+    if total == 0:
+        raise ValueError("no candidate position is left in the region (clearance, side or bands exclude all)")
+    exact = np.array(sizes, dtype=np.float64) * n / total
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]:
+        counts[i] += 1
+    return counts.tolist()
