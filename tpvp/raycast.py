@@ -176,10 +176,11 @@ class VoxelScene:
         block: list[tuple[View, np.ndarray]] = []
         pending = 0
         blocked = None if self._blocked is None else self._blocked[among]
+        columns = np.ascontiguousarray(targets.T)
         for view in views:
             inside = camera.in_frustum(targets, view)
             if blocked is not None:
-                inside &= ~self._entry_blocked(targets, blocked, view.position)
+                inside &= ~self._entry_blocked(columns, blocked, view.position)
             candidates = among[inside]
             block.append((view, candidates))
             pending += candidates.size
@@ -188,19 +189,22 @@ class VoxelScene:
                 block, pending = [], 0
         return rows + self._visible_block(block)
 
-    def _entry_blocked(self, targets: np.ndarray, blocked: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """(K,) bool: the ray from ``origin`` to each target centre passes an occupied face
-        neighbour (``blocked`` (K, 6)) before it reaches the target's own cube."""
-        offset = targets - origin
-        size = np.abs(offset)
-        axis = np.argmax(size, axis=1)
-        rows = np.arange(len(targets))
-        lead = size[rows, axis]
-        second = size.sum(axis=1) - lead - size.min(axis=1)  # the middle of the three
-        # The ray enters across the face opposite the offset's sign: FACE_OFFSETS row 2a for -, 2a+1 for +.
-        face = 2 * axis + (offset[rows, axis] > 0)
+    def _entry_blocked(self, columns: np.ndarray, blocked: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """(K,) bool: the ray from ``origin`` to each target centre (``columns`` (3, K), the
+        targets' x, y, z rows) passes an occupied face neighbour (``blocked`` (K, 6)) before it
+        reaches the target's own cube. Column arithmetic: no reductions over short rows."""
+        dx, dy, dz = columns[0] - origin[0], columns[1] - origin[1], columns[2] - origin[2]
+        ax, ay, az = np.abs(dx), np.abs(dy), np.abs(dz)
+        x_leads = (ax >= ay) & (ax >= az)  # ties go to the first axis, as argmax would
+        y_leads = ~x_leads & (ay >= az)
+        lead = np.maximum(np.maximum(ax, ay), az)
+        second = np.maximum(np.minimum(ax, ay), np.minimum(np.maximum(ax, ay), az))
+        # The ray enters across the face opposite the offset's sign: a positive offset along
+        # the leading axis a meets the neighbour at -1 (FACE_OFFSETS row 2a + 1), else +1 (2a).
+        positive = np.where(x_leads, dx > 0, np.where(y_leads, dy > 0, dz > 0))
+        face = np.where(x_leads, 0, np.where(y_leads, 2, 4)) + positive
         clear = (lead > _ENTRY_MARGIN * second) & (lead > 1.5 * self.voxel_size)
-        return blocked[rows, face] & clear
+        return blocked[np.arange(len(face)), face] & clear
 
     def _visible_block(self, block: list[tuple[View, np.ndarray]]) -> list[np.ndarray]:
         """Seen voxels of each ``(view, candidate indices)`` pair, cast in one call."""

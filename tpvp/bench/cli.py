@@ -12,6 +12,7 @@ import importlib
 _SUITES = {
     "planning": ("tpvp.bench.planning", "the paper's view-planning benchmark (default)"),
     "registration": ("tpvp.bench.registration", "non-rigid registration and next-best view"),
+    "large-space": ("tpvp.bench.large_space", "one plant planned over 1000 Poisson-disk box candidates"),
 }
 
 

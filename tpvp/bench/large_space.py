@@ -1,0 +1,138 @@
+"""``tpvp bench large-space``: planning one real plant over a large reachable view space.
+
+Protocol. The bundled tomato pair (prior 03-08, current 03-10, normalised to 0.12 m) stands on
+the hemisphere setting's table. The candidates are a Poisson-disk sample of ``n`` positions
+(default 1000) in an axis-aligned box 0.8 x 0.8 x 0.5 m over the table around the plant (a row
+segment's reachable space, both sides), at least 0.1 m from the prior's points, each looking at
+the nearest point of the plant's vertical axis. The noise-free simulated scanner captures two
+views (those nearest the paper's oblique initial view and its mirror about the plant's axis);
+:func:`tpvp.planner.plan_cycle` then plans from the prior and that observation. Each of
+``repeats`` runs plans the same inputs; the row reports the median (p50) seconds of the
+visibility and set cover stages and of the whole cycle, the set cover's status, objective and
+bound, and the coverage the scanner measures for the visited and planned views.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tpvp import viewspace
+from tpvp.planner import PROFILES, get_profile, plan_cycle
+
+#: The box around the plant: edges (metres) and its floor relative to the plant's lowest point.
+BOX_SIZE = (0.8, 0.8, 0.5)
+BOX_CLEARANCE = 0.1
+
+
+@dataclass(frozen=True)
+class LargeSpaceRow:
+    """One plant, ``n_views`` box candidates; seconds are medians over ``repeats`` runs."""
+
+    plant: str
+    n_views: int
+    repeats: int
+    profile: str
+    visibility_seconds: float
+    setcover_seconds: float
+    total_seconds: float
+    status: str
+    objective: float
+    bound: float
+    time_limit_s: float
+    planned_views: int
+    predicted_coverage: float
+    measured_coverage: float
+    surface_voxels: int
+    machine: str
+
+
+def large_space_case(n_views: int = 1000, seed: int = 0):
+    """``(pair, view space, scanner, visited ids, observation)`` of the benchmark's case."""
+    from tpvp.data.series import bundled_series, series_pairs
+    from tpvp.sim.scanner import GroundTruth, Scanner
+
+    tomato = next(s for s in bundled_series() if s.name == "tomato")
+    pair = series_pairs(tomato, last=1, kind="tomato")[0]
+    prior = pair.prior
+    bottom, top = float(prior[:, 2].min()), float(prior[:, 2].max())
+    centroid = prior.mean(axis=0)
+    center = [centroid[0], centroid[1], bottom + 0.5 * BOX_SIZE[2]]
+    space = viewspace.box(center, BOX_SIZE, n=n_views, target=centroid, look_at_mode="axis",
+                          axis_z=(bottom, top), clearance=BOX_CLEARANCE, points=prior, seed=seed)
+    oblique = viewspace.sphere().get(viewspace.PAPER_INITIAL_VIEWS["oblique"]).position
+    visited = []
+    for offset in (oblique, oblique * [-1.0, -1.0, 1.0]):
+        nearest = np.argmin(np.linalg.norm(space.positions - (centroid + offset), axis=1))
+        visited.append(space.ids[int(nearest)])
+    scanner = Scanner(GroundTruth.from_points(pair.current), table=True)
+    observation = np.vstack([scanner.capture(space.get(i)).points for i in visited])
+    return pair, space, scanner, visited, observation
+
+
+def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fine", seed: int = 0) -> LargeSpaceRow:
+    """Run the large-space case ``repeats`` times and return its row (see the module)."""
+    from tpvp.metrics import surface_coverage
+
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    pair, space, scanner, visited, observation = large_space_case(n_views, seed)
+    config = get_profile(profile)
+    config = config.model_copy(update={"visibility": config.visibility.model_copy(update={"table": True})})
+    plans = [plan_cycle(pair.prior, observation, space, visited=visited, config=config) for _ in range(repeats)]
+    plan = plans[-1]
+    seen = scanner.visibility(space)
+    captured = np.asarray(seen[space.indices(list(visited) + list(plan.view_ids))].sum(axis=0)).ravel()
+    coverage = surface_coverage(np.flatnonzero(captured), seen)
+
+    def p50(stage: str) -> float:
+        return float(statistics.median(p.stage_seconds[stage] for p in plans))
+
+    return LargeSpaceRow(
+        plant=pair.label, n_views=len(space), repeats=repeats, profile=profile,
+        visibility_seconds=p50("visibility"), setcover_seconds=p50("setcover"), total_seconds=p50("total"),
+        status=plan.solver_status, objective=plan.objective, bound=plan.bound,
+        time_limit_s=config.setcover.time_limit_s, planned_views=len(plan.views),
+        predicted_coverage=plan.predicted_coverage, measured_coverage=coverage,
+        surface_voxels=plan.cover.n_voxels if plan.cover is not None else 0,
+        machine=f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores",
+    )
+
+
+def format_row(row: LargeSpaceRow) -> str:
+    """The row as a small markdown table, with its case line."""
+    return "\n".join([
+        f"large space: {row.plant}, {row.n_views} box candidates, profile {row.profile}, "
+        f"p50 of {row.repeats} runs, {row.machine}",
+        "| candidates | visibility s | set cover s | total s | status | views (bound) | predicted % | measured % |",
+        "|---:|---:|---:|---:|---|---:|---:|---:|",
+        f"| {row.n_views} | {row.visibility_seconds:.2f} | {row.setcover_seconds:.2f} | {row.total_seconds:.2f} "
+        f"| {row.status} | {row.objective:g} ({row.bound:g}) | {100 * row.predicted_coverage:.2f} "
+        f"| {100 * row.measured_coverage:.2f} |",
+    ])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``tpvp bench large-space``."""
+    parser.add_argument("--views", type=int, default=1000, metavar="N", help="box candidates (default 1000)")
+    parser.add_argument("--repeats", type=int, default=3, metavar="R", help="runs; seconds are their p50 (default 3)")
+    parser.add_argument("--profile", choices=sorted(PROFILES), default="fine", help="planner profile (default fine)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the Poisson-disk sample (default 0)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the row as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the case, print the row, optionally write it as JSON; returns 0."""
+    row = large_space_row(args.views, repeats=args.repeats, profile=args.profile, seed=args.seed)
+    print(format_row(row))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(asdict(row), indent=2) + "\n")
+    return 0
