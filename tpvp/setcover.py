@@ -56,7 +56,8 @@ class SetCoverConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     time_limit_s: float = Field(
-        10.0, gt=0, description="CP-SAT wall-clock limit in seconds (released code: 10 s)."
+        10.0, gt=0, description="Wall-clock limit of the set cover stage in seconds, reductions "
+        "included; CP-SAT gets the rest (released code: 10 s for the solver)."
     )
     num_workers: int = Field(
         8,
@@ -143,7 +144,9 @@ def solve_set_cover(
             counting those the visited views already see.
         max_views: If given, maximise the covered voxels with at most this many new views
             (maximum coverage) instead of minimising cost; ties are broken by lower cost.
-        time_limit_s: CP-SAT time limit in seconds.
+        time_limit_s: Wall-clock limit of the call in seconds: CP-SAT runs for what the checks
+            and reductions leave of it (at least 0.05 s), then the best cover found is returned
+            with its bound.
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.
@@ -205,7 +208,9 @@ def solve_set_cover(
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views,
-        time_limit_s=time_limit_s, num_workers=num_workers, seed=seed,
+        # The limit bounds the whole call: the solver gets what the reductions left of it.
+        time_limit_s=max(0.05, time_limit_s - (time.perf_counter() - start)),
+        num_workers=num_workers, seed=seed,
     )
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
