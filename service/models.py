@@ -21,7 +21,7 @@ PLANT_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
 
 #: Upper bounds that hold whatever the deployment's settings (settings may lower them).
-MAX_VIEWS = 2048
+MAX_VIEWS = 5000
 
 PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
 ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]
@@ -165,19 +165,96 @@ class ViewCreate(_Strict):
         return v
 
 
+class HeightBandCreate(_Strict):
+    """A height band ``z_min <= z < z_max`` (world z, metres), sampled on its own."""
+
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$", description="Band label; prefixes its views' ids (`<label>:<k>`).")]
+    z_min: float
+    z_max: float
+
+    @model_validator(mode="after")
+    def _order(self) -> "HeightBandCreate":
+        _finite([self.z_min, self.z_max], "z_min/z_max")
+        if self.z_max <= self.z_min:
+            raise ValueError("z_max must be greater than z_min")
+        return self
+
+
+class _SampledBuilder(_Strict):
+    """Options both Poisson-disk builders share (see `tpvp.viewspace.shell`)."""
+
+    n: int = Field(default=1000, ge=1, le=MAX_VIEWS, description="Number of views sampled.")
+    target: Vec3 | None = Field(default=None, description="The plant's centroid the views look at (default: the builder's centre).")
+    aim: Literal["centroid", "axis"] = Field(default="centroid", description="Look at the centroid, or at the nearest point of the plant's vertical axis.")
+    axis_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Bottom and top z of the plant's vertical axis, metres.")
+    clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from the axis segment (or the target), metres.")
+    bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each sampled on its own with a share of `n` by volume.")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Seed of the sample: the same body gives the same views and ids.")
+
+    @model_validator(mode="after")
+    def _check_sampled(self) -> "_SampledBuilder":
+        for name in ("target", "axis_z"):
+            value = getattr(self, name)
+            if value is not None:
+                _finite(value, name)
+        if len({b.label for b in self.bands}) != len(self.bands):
+            raise ValueError("band labels must be unique")
+        return self
+
+    def params(self) -> dict[str, Any]:
+        """Keyword arguments of ``tpvp.viewspace.build``."""
+        return self.model_dump(exclude={"kind"})
+
+
+class BoxBuilderCreate(_SampledBuilder):
+    """Poisson-disk positions in an oriented box (a crop row's reachable space)."""
+
+    kind: Literal["box"]
+    center: Vec3
+    size: Vec3 = Field(description="Box edges along its x (the row), y (across) and z axes, metres.")
+    yaw_deg: float = Field(default=0.0, ge=-360.0, le=360.0, description="Turn of the box about world z, degrees.")
+    side: Literal["both", "left", "right"] = Field(default="both", description="Both halves across the row, or only local y > 0 (`left`) / y < 0 (`right`).")
+
+    @field_validator("center", "size")
+    @classmethod
+    def _finite_vec(cls, v: list[float]) -> list[float]:
+        return _finite(v, "center/size")
+
+
+class ShellBuilderCreate(_SampledBuilder):
+    """Poisson-disk positions in a spherical shell."""
+
+    kind: Literal["shell"]
+    center: Vec3
+    inner_radius: float = Field(ge=0.0, le=10.0, description="Inner radius, metres.")
+    outer_radius: float = Field(gt=0.0, le=10.0, description="Outer radius, metres.")
+    min_elevation_deg: float = Field(default=-90.0, ge=-90.0, le=90.0)
+    max_elevation_deg: float = Field(default=90.0, ge=-90.0, le=90.0)
+
+    @field_validator("center")
+    @classmethod
+    def _finite_vec(cls, v: list[float]) -> list[float]:
+        return _finite(v, "center")
+
+
+ViewSpaceBuilder = Annotated[BoxBuilderCreate | ShellBuilderCreate, Field(discriminator="kind")]
+
+
 class ViewSpaceCreate(_Strict):
-    """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``) or ``views``."""
+    """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``),
+    explicit ``views``, or a Poisson-disk ``builder`` (``{"kind": "box" | "shell", ...}``)."""
 
     preset: Literal["hemisphere", "sphere"] | None = Field(default=None)
     n: int | None = Field(default=None, ge=1, le=MAX_VIEWS, description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
     views: list[ViewCreate] | None = Field(default=None, max_length=MAX_VIEWS)
+    builder: ViewSpaceBuilder | None = Field(default=None, description="A Poisson-disk box or shell sampled by the server.")
 
     @model_validator(mode="after")
     def _one_source(self) -> "ViewSpaceCreate":
-        if (self.preset is None) == (self.views is None):
-            raise ValueError("give exactly one of `preset` or `views`")
+        if sum(x is not None for x in (self.preset, self.views, self.builder)) != 1:
+            raise ValueError("give exactly one of `preset`, `views` or `builder`")
         _finite(self.center, "center")
         if self.views is not None:
             if not self.views:

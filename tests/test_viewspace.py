@@ -128,7 +128,7 @@ def _local(space_positions, center, yaw_deg):
 def test_box_views_lie_in_the_oriented_box_and_look_at_the_axis(side):
     center, size, yaw = np.array([1.0, 2.0, 0.3]), np.array([1.2, 0.8, 0.6]), 30.0
     space = vs.box(center, size, n=300, yaw_deg=yaw, side=side, target=[1.0, 2.0, 0.1],
-                   look_at_mode="axis", axis_z=(0.0, 0.4), clearance=0.15, seed=3)
+                   aim="axis", axis_z=(0.0, 0.4), clearance=0.15, seed=3)
     assert len(space) == 300 and space.ids == tuple(str(i) for i in range(300)) and space.name == "box"
     local = _local(space.positions, center, yaw)
     assert (np.abs(local) <= size / 2 + 1e-12).all()
@@ -183,8 +183,8 @@ def test_builders_refuse_bad_input():
         vs.shell([0, 0, 0], 0.1, 0.4, n=10, min_elevation_deg=30, max_elevation_deg=20)
     with pytest.raises(ValueError, match="n must be"):
         vs.shell([0, 0, 0], 0.1, 0.4, n=0)
-    with pytest.raises(ValueError, match="look_at_mode"):
-        vs.shell([0, 0, 0], 0.1, 0.4, n=10, look_at_mode="up")
+    with pytest.raises(ValueError, match="aim"):
+        vs.shell([0, 0, 0], 0.1, 0.4, n=10, aim="up")
     with pytest.raises(ValueError, match="no candidate position"):
         vs.shell([0, 0, 0], 0.1, 0.4, n=10, clearance=1.0)
     with pytest.raises(ValueError, match="labels must be unique"):

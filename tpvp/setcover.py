@@ -79,6 +79,11 @@ class SetCoverConfig(BaseModel):
     )
     reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
     seed: int = Field(0, description="CP-SAT random seed.")
+    deterministic: bool = Field(
+        False, description="Interleave the CP-SAT workers in fixed batches (its `interleave_search`) "
+        "so one model always gives the same cover; parallel workers otherwise race, and among "
+        "several optimal covers any may come back. Slower on hard partial covers."
+    )
 
 
 @dataclass(frozen=True)
@@ -131,6 +136,7 @@ def solve_set_cover(
     num_workers: int = 8,
     reduce: bool = True,
     seed: int = 0,
+    deterministic: bool = False,
 ) -> CoverResult:
     """Choose the cheapest set of views that covers the surface voxels.
 
@@ -150,6 +156,8 @@ def solve_set_cover(
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.
+        deterministic: Run CP-SAT's workers interleaved in fixed batches, so the same input
+            gives the same cover (see :class:`SetCoverConfig`).
 
     Returns:
         A :class:`CoverResult`.
@@ -210,7 +218,7 @@ def solve_set_cover(
         need=None if full_cover else need, max_views=max_views,
         # The limit bounds the whole call: the solver gets what the reductions left of it.
         time_limit_s=max(0.05, time_limit_s - (time.perf_counter() - start)),
-        num_workers=num_workers, seed=seed,
+        num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
@@ -270,7 +278,7 @@ def greedy_cover(
 
 
 def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
-                  seed):
+                  seed, deterministic):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
     ``need=None`` means every column must be covered (the paper's ILP).
@@ -312,6 +320,7 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
     solver.parameters.max_time_in_seconds = float(time_limit_s)
     solver.parameters.num_workers = int(num_workers)
     solver.parameters.random_seed = int(seed)
+    solver.parameters.interleave_search = bool(deterministic)
     code = solver.Solve(model)
     if code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         chosen = np.array([solver.BooleanValue(xv) for xv in x], dtype=bool)

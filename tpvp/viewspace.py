@@ -339,7 +339,7 @@ _POOL_PER_VIEW = 12
 #: sampler's first guess of the spacing.
 _PACKING_DENSITY = 0.38
 
-LookAt = Literal["centroid", "axis"]
+Aim = Literal["centroid", "axis"]
 
 
 @dataclass(frozen=True)
@@ -431,7 +431,7 @@ def box(
     yaw_deg: float = 0.0,
     side: Literal["both", "left", "right"] = "both",
     target=None,
-    look_at_mode: LookAt = "centroid",
+    aim: Aim = "centroid",
     axis_z: tuple[float, float] | None = None,
     clearance: float = 0.0,
     bands: Sequence[HeightBand] = (),
@@ -444,7 +444,7 @@ def box(
     ``size`` (3,) metres along its own x (the row), y (across it) and z (up) axes, turned by
     ``yaw_deg`` about world z. ``side`` keeps both halves across the row or only the half at
     local y > 0 (``"left"``) or y < 0 (``"right"``): an arm on one side of the row. See
-    :func:`shell` for ``target``, ``look_at_mode``, ``axis_z``, ``clearance``, ``bands``,
+    :func:`shell` for ``target``, ``aim``, ``axis_z``, ``clearance``, ``bands``,
     ``points`` and ``seed``.
     """
     center = _as_vector(center, "center", 3)
@@ -466,7 +466,7 @@ def box(
 
     return _sampled_space(
         "box", draw, float(np.prod(hi - lo)), n=n, center=center, target=target,
-        look_at_mode=look_at_mode, axis_z=axis_z, clearance=clearance, bands=bands,
+        aim=aim, axis_z=axis_z, clearance=clearance, bands=bands,
         points=points, seed=seed,
     )
 
@@ -480,7 +480,7 @@ def shell(
     min_elevation_deg: float = -90.0,
     max_elevation_deg: float = 90.0,
     target=None,
-    look_at_mode: LookAt = "centroid",
+    aim: Aim = "centroid",
     axis_z: tuple[float, float] | None = None,
     clearance: float = 0.0,
     bands: Sequence[HeightBand] = (),
@@ -495,7 +495,7 @@ def shell(
 
     Args:
         target: The plant's centroid (3,) metres; default ``center``.
-        look_at_mode: ``"centroid"``: every view looks at ``target``; ``"axis"``: at the nearest
+        aim: ``"centroid"``: every view looks at ``target``; ``"axis"``: at the nearest
             point of the plant's vertical axis (the segment through ``target`` from
             ``axis_z[0]`` to ``axis_z[1]``), so low views look at the stem's base and high
             views at its top.
@@ -529,17 +529,17 @@ def shell(
 
     volume = 2.0 * np.pi / 3.0 * (outer_radius ** 3 - inner_radius ** 3) * (z_hi - z_lo)
     return _sampled_space(
-        "shell", draw, volume, n=n, center=center, target=target, look_at_mode=look_at_mode,
+        "shell", draw, volume, n=n, center=center, target=target, aim=aim,
         axis_z=axis_z, clearance=clearance, bands=bands, points=points, seed=seed,
     )
 
 
-def _sampled_space(name, draw, volume, *, n, center, target, look_at_mode, axis_z, clearance, bands,
+def _sampled_space(name, draw, volume, *, n, center, target, aim, axis_z, clearance, bands,
                    points, seed) -> ViewSpace:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
-    if look_at_mode not in ("centroid", "axis"):
-        raise ValueError(f"look_at_mode must be 'centroid' or 'axis', got {look_at_mode!r}")
+    if aim not in ("centroid", "axis"):
+        raise ValueError(f"aim must be 'centroid' or 'axis', got {aim!r}")
     if not (np.isfinite(clearance) and clearance >= 0):
         raise ValueError(f"clearance must be >= 0, got {clearance!r}")
     target = center if target is None else _as_vector(target, "target", 3)
@@ -571,8 +571,8 @@ def _sampled_space(name, draw, volume, *, n, center, target, look_at_mode, axis_
         idx = np.flatnonzero(member)
         picked, _ = poisson_disk(pool[idx], k, volume=volume * len(idx) / m)
         for j, p in enumerate(pool[idx[picked]]):
-            aim = target if look_at_mode == "centroid" else np.array([target[0], target[1], np.clip(p[2], z0, z1)])
-            views.append(View(str(j) if label is None else f"{label}:{j}", p, look_at(p, aim), label))
+            point = target if aim == "centroid" else np.array([target[0], target[1], np.clip(p[2], z0, z1)])
+            views.append(View(str(j) if label is None else f"{label}:{j}", p, look_at(p, point), label))
     radius = float(np.linalg.norm(np.array([v.position for v in views]) - target, axis=1).mean())
     return ViewSpace(tuple(views), target, radius, name)
 
@@ -587,3 +587,19 @@ def _shares(n: int, sizes: list[int]) -> list[int]:
     for i in np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]:
         counts[i] += 1
     return counts.tolist()
+
+
+#: The sampled view-space builders by name (the service's ``view_space.builder.kind``).
+BUILDERS = {"box": box, "shell": shell}
+
+
+def build(kind: str, /, **params) -> ViewSpace:
+    """The view space of builder ``kind`` (``"box"`` or ``"shell"``) with keyword ``params``.
+
+    ``bands`` may hold :class:`HeightBand` objects or mappings with ``label``, ``z_min`` and
+    ``z_max``; every other parameter is that of :func:`box` or :func:`shell`.
+    """
+    if kind not in BUILDERS:
+        raise ValueError(f"kind must be one of {sorted(BUILDERS)}, got {kind!r}")
+    bands = [b if isinstance(b, HeightBand) else HeightBand(**b) for b in params.pop("bands", None) or ()]
+    return BUILDERS[kind](**params, bands=bands)

@@ -48,7 +48,7 @@ __all__ = ["LocalBackend"]
 
 #: The service's default limits (``TPVP_MAX_POINTS``, ``TPVP_MAX_VIEWS``, ``TPVP_MAX_EXTENT_M``).
 MAX_POINTS = 500_000
-MAX_VIEWS = 512
+MAX_VIEWS = 2000
 MAX_EXTENT_M = 5.0
 MIN_POINTS = 10
 
@@ -465,8 +465,13 @@ def _register_and_inflate(prior: np.ndarray, observation: np.ndarray, cfg: Any):
 
 def _view_space(body: Mapping[str, Any]):
     """The library view space of a ``view_space`` body, its forbidden ids and per-view costs."""
-    from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, by_name
+    from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
 
+    if body.get("builder") is not None:
+        params = {k: v for k, v in body["builder"].items() if k != "kind"}
+        if int(params.get("n", 1000)) > MAX_VIEWS:
+            raise _error(422, "too_many_views", f"{params['n']} views exceed the limit of {MAX_VIEWS}")
+        return build(body["builder"]["kind"], **params), [], {}
     center = body.get("center", [0.0, 0.0, 0.0])
     if body.get("preset") is not None:
         radius = body.get("radius") or PAPER_VIEW_RADIUS

@@ -193,8 +193,10 @@ class Ready(_Model):
 class ViewSpaceSpec:
     """The view space a plan or NBV chooses from, as the service's ``view_space`` body.
 
-    Build it with :meth:`preset` (the server builds the library's hemisphere/sphere) or
-    :meth:`from_views` (explicit poses: what a robot can actually reach). A
+    Build it with :meth:`preset` (the server builds the library's hemisphere/sphere),
+    :meth:`box` / :meth:`shell` (the server samples a large reachable space, as
+    ``tpvp.viewspace.box`` / ``shell`` with the same arguments) or :meth:`from_views` (explicit
+    poses: what a robot can actually reach). A
     ``tpvp.viewspace.ViewSpace`` or a list of views may be passed wherever a spec is expected;
     it is sent as explicit views, so client and server use exactly the same poses and ids.
     """
@@ -219,6 +221,33 @@ class ViewSpaceSpec:
         if radius is not None:
             body["radius"] = float(radius)
         return cls(body)
+
+    @classmethod
+    def box(cls, center: Sequence[float], size: Sequence[float], **options: Any) -> "ViewSpaceSpec":
+        """Poisson-disk views in an oriented box; ``options``: ``n``, ``yaw_deg``, ``side``,
+        ``target``, ``aim``, ``axis_z``, ``clearance``, ``bands`` (``(label, z_min, z_max)``
+        tuples or dicts), ``seed`` (the service validates them)."""
+        return cls._builder("box", center=center, size=size, **options)
+
+    @classmethod
+    def shell(cls, center: Sequence[float], inner_radius: float, outer_radius: float,
+              **options: Any) -> "ViewSpaceSpec":
+        """Poisson-disk views in a spherical shell; ``options`` as :meth:`box` without ``size``,
+        ``yaw_deg`` and ``side``, plus ``min_elevation_deg`` and ``max_elevation_deg``."""
+        return cls._builder("shell", center=center, inner_radius=float(inner_radius),
+                            outer_radius=float(outer_radius), **options)
+
+    @classmethod
+    def _builder(cls, kind: str, **params: Any) -> "ViewSpaceSpec":
+        body: dict[str, Any] = {"kind": kind}
+        for name, value in params.items():
+            if name == "bands":
+                value = [dict(zip(("label", "z_min", "z_max"), b)) if not isinstance(b, Mapping) else dict(b)
+                         for b in value]
+            elif isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+                value = [float(v) for v in value]
+            body[name] = value
+        return cls({"builder": body})
 
     @classmethod
     def from_views(
@@ -261,4 +290,6 @@ class ViewSpaceSpec:
     def __repr__(self) -> str:
         if "preset" in self.body:
             return f"ViewSpaceSpec.preset({self.body['preset']!r}, ...)"
+        if "builder" in self.body:
+            return f"ViewSpaceSpec.{self.body['builder']['kind']}(n={self.body['builder'].get('n', 1000)}, ...)"
         return f"ViewSpaceSpec(<{len(self.body.get('views', []))} views>)"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, by_name
+from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
 
 from ..core.config import Settings
 from ..errors import APIError
@@ -14,9 +14,14 @@ from ..models import ViewSpaceCreate
 
 def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpace, list[str], dict[str, float] | None]:
     """The view space, the ids of unreachable views and the per-view costs (None when none given)."""
-    count = spec.n if spec.preset is not None else len(spec.views or ())
+    if spec.builder is not None:
+        count = spec.builder.n
+    else:
+        count = spec.n if spec.preset is not None else len(spec.views or ())
     if count is not None and count > settings.max_views:
         raise APIError(422, "too_many_views", f"{count} views exceed the limit of {settings.max_views}")
+    if spec.builder is not None:  # a ValueError (e.g. no room left by the clearance) is a 422
+        return build(spec.builder.kind, **spec.builder.params()), [], None
     if spec.preset is not None:
         radius = spec.radius if spec.radius is not None else PAPER_VIEW_RADIUS
         space = by_name(spec.preset, n=spec.n, radius=radius, center=spec.center)

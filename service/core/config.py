@@ -32,7 +32,7 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(default=64 * 1024 * 1024, ge=1024, description="Request body limit (413 above it).")
     max_points: int = Field(default=500_000, ge=10, description="Maximum points of one uploaded cloud.")
     max_json_points: int = Field(default=100_000, ge=10, description="Maximum points of a cloud sent as JSON.")
-    max_views: int = Field(default=512, ge=1, le=2048, description="Maximum views of a view space or path request.")
+    max_views: int = Field(default=2000, ge=1, le=5000, description="Maximum views of a view space (preset, explicit or built) or path request; at most 5000.")
     max_extent_m: float = Field(default=5.0, gt=0, description="Largest accepted bounding-box diagonal in metres (bigger looks like millimetres).")
     warm_workers: bool = Field(default=True, description="Import the library in every planning process at start-up.")
     idempotency_ttl_s: int = Field(default=24 * 3600, ge=60, description="How long a stored Idempotency-Key result is replayed.")

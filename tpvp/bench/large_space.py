@@ -3,8 +3,8 @@
 Protocol. The bundled tomato pair (prior 03-08, current 03-10, normalised to 0.12 m) stands on
 the hemisphere setting's table. The candidates are a Poisson-disk sample of ``n`` positions
 (default 1000) in an axis-aligned box 0.8 x 0.8 x 0.5 m over the table around the plant (a row
-segment's reachable space, both sides), at least 0.1 m from the prior's points, each looking at
-the nearest point of the plant's vertical axis. The noise-free simulated scanner captures two
+segment's reachable space, both sides), at least 0.17 m from the current plant's vertical axis
+(0.05 m more than the plant's radius), each looking at the nearest point of that axis. The noise-free simulated scanner captures two
 views (those nearest the paper's oblique initial view and its mirror about the plant's axis);
 :func:`tpvp.planner.plan_cycle` then plans from the prior and that observation. Each of
 ``repeats`` runs plans the same inputs; the row reports the median (p50) seconds of the
@@ -27,9 +27,11 @@ import numpy as np
 from tpvp import viewspace
 from tpvp.planner import PROFILES, get_profile, plan_cycle
 
-#: The box around the plant: edges (metres) and its floor relative to the plant's lowest point.
+#: The box around the plant, edges in metres (its floor at the plant's lowest point).
 BOX_SIZE = (0.8, 0.8, 0.5)
-BOX_CLEARANCE = 0.1
+#: Views keep this distance from the plant's vertical axis: the normalised plant's largest
+#: distance from its centroid (0.12 m, so no plant point is farther from the axis) plus 0.05 m.
+BOX_CLEARANCE = 0.17
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,17 @@ class LargeSpaceRow:
     machine: str
 
 
+def box_parameters(plant: np.ndarray, n_views: int = 1000, seed: int = 0) -> dict:
+    """Keyword arguments of ``tpvp.viewspace.build("box", ...)`` for the benchmark's box around
+    ``plant`` (N, 3): centred on its vertical axis (through its centroid, from its lowest to its
+    highest point), aimed at that axis. Plain numbers, so the same dict is a service body."""
+    bottom, top = float(plant[:, 2].min()), float(plant[:, 2].max())
+    centroid = [float(v) for v in plant.mean(axis=0)]
+    return {"n": int(n_views), "center": [centroid[0], centroid[1], bottom + 0.5 * BOX_SIZE[2]],
+            "size": list(BOX_SIZE), "target": centroid, "aim": "axis", "axis_z": [bottom, top],
+            "clearance": BOX_CLEARANCE, "seed": int(seed)}
+
+
 def large_space_case(n_views: int = 1000, seed: int = 0):
     """``(pair, view space, scanner, visited ids, observation)`` of the benchmark's case."""
     from tpvp.data.series import bundled_series, series_pairs
@@ -61,12 +74,8 @@ def large_space_case(n_views: int = 1000, seed: int = 0):
 
     tomato = next(s for s in bundled_series() if s.name == "tomato")
     pair = series_pairs(tomato, last=1, kind="tomato")[0]
-    prior = pair.prior
-    bottom, top = float(prior[:, 2].min()), float(prior[:, 2].max())
-    centroid = prior.mean(axis=0)
-    center = [centroid[0], centroid[1], bottom + 0.5 * BOX_SIZE[2]]
-    space = viewspace.box(center, BOX_SIZE, n=n_views, target=centroid, look_at_mode="axis",
-                          axis_z=(bottom, top), clearance=BOX_CLEARANCE, points=prior, seed=seed)
+    space = viewspace.build("box", **box_parameters(pair.current, n_views, seed))
+    centroid = pair.current.mean(axis=0)
     oblique = viewspace.sphere().get(viewspace.PAPER_INITIAL_VIEWS["oblique"]).position
     visited = []
     for offset in (oblique, oblique * [-1.0, -1.0, 1.0]):
