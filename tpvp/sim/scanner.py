@@ -95,7 +95,7 @@ class Scanner:
 
     def seen_voxels(self, view: View) -> np.ndarray:
         """Sorted ground-truth voxel indices ``view`` sees (noise-free, no dropout)."""
-        key = (view.id, view.position.tobytes(), view.orientation.tobytes())
+        key = _pose_key(view)
         if key not in self._seen:
             self._seen[key] = self._scene.visible(view, self.camera)
         return self._seen[key]
@@ -126,9 +126,17 @@ class Scanner:
         """
         key = (view_space.positions.tobytes(), np.array([v.orientation for v in view_space]).tobytes())
         if key not in self._cache:
+            missing = [v for v in view_space if _pose_key(v) not in self._seen]
+            # One batched cast for the views not seen yet (VoxelScene.visible_rows).
+            for view, row in zip(missing, self._scene.visible_rows(missing, self.camera)):
+                self._seen[_pose_key(view)] = row
             rows = [self.seen_voxels(v) for v in view_space]
             self._cache[key] = rows_to_matrix(rows, len(self.ground_truth))
         return self._cache[key]
+
+
+def _pose_key(view: View) -> tuple:
+    return (view.id, view.position.tobytes(), view.orientation.tobytes())
 
 
 def capture(ground_truth: GroundTruth, view: View, **options) -> Scan:
