@@ -178,10 +178,11 @@ class VoxelScene:
         blocked = None if self._blocked is None else self._blocked[among]
         columns = np.ascontiguousarray(targets.T)
         for view in views:
-            inside = camera.in_frustum(targets, view)
-            if blocked is not None:
-                inside &= ~self._entry_blocked(columns, blocked, view.position)
-            candidates = among[inside]
+            if blocked is None:
+                candidates = among[camera.in_frustum(targets, view)]
+            else:  # the entry-face cull is the cheaper one, so the frustum tests what it leaves
+                open_ = np.flatnonzero(~self._entry_blocked(columns, blocked, view.position))
+                candidates = among[open_[camera.in_frustum(targets[open_], view)]]
             block.append((view, candidates))
             pending += candidates.size
             if pending >= max_rays:
