@@ -8,8 +8,11 @@ segment's reachable space, both sides), at least 0.17 m from the current plant's
 views (those nearest the paper's oblique initial view and its mirror about the plant's axis);
 :func:`tpvp.planner.plan_cycle` then plans from the prior and that observation. Each of
 ``repeats`` runs plans the same inputs; the row reports the median (p50) seconds of the
-visibility and set cover stages and of the whole cycle, the set cover's status, objective and
-bound, and the coverage the scanner measures for the visited and planned views.
+visibility and set cover stages and of the whole cycle, the CPU seconds of those two stages run
+again on the same inputs (p50, all threads; unlike wall time not inflated by other work on a
+shared machine), the set
+cover's status, objective and bound, and the coverage the scanner measures for the visited and
+planned views.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import json
 import os
 import platform
 import statistics
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -26,6 +30,8 @@ import numpy as np
 
 from tpvp import viewspace
 from tpvp.planner import PROFILES, get_profile, plan_cycle
+from tpvp.setcover import solve_set_cover
+from tpvp.visibility import compute_visibility
 
 #: The box around the plant, edges in metres (its floor at the plant's lowest point).
 BOX_SIZE = (0.8, 0.8, 0.5)
@@ -43,7 +49,9 @@ class LargeSpaceRow:
     repeats: int
     profile: str
     visibility_seconds: float
+    visibility_cpu_seconds: float
     setcover_seconds: float
+    setcover_cpu_seconds: float
     total_seconds: float
     status: str
     objective: float
@@ -97,6 +105,8 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
     config = config.model_copy(update={"visibility": config.visibility.model_copy(update={"table": True})})
     plans = [plan_cycle(pair.prior, observation, space, visited=visited, config=config) for _ in range(repeats)]
     plan = plans[-1]
+    cpu = np.array([_stage_cpu_seconds(plan.approximation, space, space.indices(visited), config)
+                    for _ in range(repeats)])
     seen = scanner.visibility(space)
     captured = np.asarray(seen[space.indices(list(visited) + list(plan.view_ids))].sum(axis=0)).ravel()
     coverage = surface_coverage(np.flatnonzero(captured), seen)
@@ -106,7 +116,8 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
 
     return LargeSpaceRow(
         plant=pair.label, n_views=len(space), repeats=repeats, profile=profile,
-        visibility_seconds=p50("visibility"), setcover_seconds=p50("setcover"), total_seconds=p50("total"),
+        visibility_seconds=p50("visibility"), visibility_cpu_seconds=float(np.median(cpu[:, 0])),
+        setcover_seconds=p50("setcover"), setcover_cpu_seconds=float(np.median(cpu[:, 1])), total_seconds=p50("total"),
         status=plan.solver_status, objective=plan.objective, bound=plan.bound,
         time_limit_s=config.setcover.time_limit_s, planned_views=len(plan.views),
         predicted_coverage=plan.predicted_coverage, measured_coverage=coverage,
@@ -115,14 +126,32 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
     )
 
 
+def _stage_cpu_seconds(approximation: np.ndarray, space, visited: list[int], config) -> tuple[float, float]:
+    """CPU seconds (all threads of this process) of the visibility and set cover stages on the
+    plan's inputs: unlike wall time, not inflated by other work on a shared machine."""
+    vis, cover = config.visibility, config.setcover
+    start = time.process_time()
+    visibility = compute_visibility(approximation, space, voxel_size=vis.voxel_size, table=vis.table,
+                                    table_size=vis.table_size, table_z=vis.table_z,
+                                    min_view_clearance=vis.min_view_clearance)
+    middle = time.process_time()
+    solve_set_cover(visibility.matrix, visited=visited, target_coverage=cover.target_coverage,
+                    max_views=cover.max_views, time_limit_s=cover.time_limit_s,
+                    num_workers=cover.num_workers, reduce=cover.reduce, seed=cover.seed,
+                    deterministic=cover.deterministic)
+    return middle - start, time.process_time() - middle
+
+
 def format_row(row: LargeSpaceRow) -> str:
     """The row as a small markdown table, with its case line."""
     return "\n".join([
         f"large space: {row.plant}, {row.n_views} box candidates, profile {row.profile}, "
         f"p50 of {row.repeats} runs, {row.machine}",
-        "| candidates | visibility s | set cover s | total s | status | views (bound) | predicted % | measured % |",
+        "| candidates | visibility s (CPU s) | set cover s (CPU s) | total s | status | views (bound) "
+        "| predicted % | measured % |",
         "|---:|---:|---:|---:|---|---:|---:|---:|",
-        f"| {row.n_views} | {row.visibility_seconds:.2f} | {row.setcover_seconds:.2f} | {row.total_seconds:.2f} "
+        f"| {row.n_views} | {row.visibility_seconds:.2f} ({row.visibility_cpu_seconds:.2f}) "
+        f"| {row.setcover_seconds:.2f} ({row.setcover_cpu_seconds:.2f}) | {row.total_seconds:.2f} "
         f"| {row.status} | {row.objective:g} ({row.bound:g}) | {100 * row.predicted_coverage:.2f} "
         f"| {100 * row.measured_coverage:.2f} |",
     ])
