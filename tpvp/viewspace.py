@@ -427,25 +427,18 @@ def box(
     center,
     size,
     *,
-    n: int = 1000,
     yaw_deg: float = 0.0,
     side: Literal["both", "left", "right"] = "both",
-    target=None,
-    aim: Aim = "centroid",
-    axis_z: tuple[float, float] | None = None,
-    clearance: float = 0.0,
-    bands: Sequence[HeightBand] = (),
-    points: np.ndarray | None = None,
-    seed: int = 0,
+    **options,
 ) -> ViewSpace:
     """A Poisson-disk sample of ``n`` camera positions in an oriented box, each looking at the plant.
 
     The box (a crop-row segment's reachable space) has centre ``center`` (3,) and edges
     ``size`` (3,) metres along its own x (the row), y (across it) and z (up) axes, turned by
     ``yaw_deg`` about world z. ``side`` keeps both halves across the row or only the half at
-    local y > 0 (``"left"``) or y < 0 (``"right"``): an arm on one side of the row. See
-    :func:`shell` for ``target``, ``aim``, ``axis_z``, ``clearance``, ``bands``,
-    ``points`` and ``seed``.
+    local y > 0 (``"left"``) or y < 0 (``"right"``): an arm on one side of the row.
+    ``options``: ``n`` (default 1000), ``target``, ``aim``, ``axis_z``, ``clearance``,
+    ``bands``, ``points`` and ``seed``, as documented in :func:`shell`.
     """
     center = _as_vector(center, "center", 3)
     size = _as_vector(size, "size", 3)
@@ -464,11 +457,7 @@ def box(
     def draw(rng: np.random.Generator, m: int) -> np.ndarray:
         return center + rng.uniform(lo, hi, size=(m, 3)) @ rotation.T
 
-    return _sampled_space(
-        "box", draw, float(np.prod(hi - lo)), n=n, center=center, target=target,
-        aim=aim, axis_z=axis_z, clearance=clearance, bands=bands,
-        points=points, seed=seed,
-    )
+    return _sampled_space("box", draw, float(np.prod(hi - lo)), center=center, **options)
 
 
 def shell(
@@ -476,24 +465,18 @@ def shell(
     inner_radius: float,
     outer_radius: float,
     *,
-    n: int = 1000,
     min_elevation_deg: float = -90.0,
     max_elevation_deg: float = 90.0,
-    target=None,
-    aim: Aim = "centroid",
-    axis_z: tuple[float, float] | None = None,
-    clearance: float = 0.0,
-    bands: Sequence[HeightBand] = (),
-    points: np.ndarray | None = None,
-    seed: int = 0,
+    **options,
 ) -> ViewSpace:
     """A Poisson-disk sample of ``n`` camera positions in a spherical shell around ``center``.
 
     Positions lie between ``inner_radius`` and ``outer_radius`` (metres) from ``center`` (3,),
     at elevations (angle above the horizontal plane through the centre) in
-    ``[min_elevation_deg, max_elevation_deg]``. Common options of both builders:
+    ``[min_elevation_deg, max_elevation_deg]``. ``options``, common to both builders:
 
     Args:
+        n: Number of views (default 1000).
         target: The plant's centroid (3,) metres; default ``center``.
         aim: ``"centroid"``: every view looks at ``target``; ``"axis"``: at the nearest
             point of the plant's vertical axis (the segment through ``target`` from
@@ -528,14 +511,25 @@ def shell(
         return center + r[:, None] * np.column_stack([rho * np.cos(phi), rho * np.sin(phi), z])
 
     volume = 2.0 * np.pi / 3.0 * (outer_radius ** 3 - inner_radius ** 3) * (z_hi - z_lo)
-    return _sampled_space(
-        "shell", draw, volume, n=n, center=center, target=target, aim=aim,
-        axis_z=axis_z, clearance=clearance, bands=bands, points=points, seed=seed,
-    )
+    return _sampled_space("shell", draw, volume, center=center, **options)
 
 
-def _sampled_space(name, draw, volume, *, n, center, target, aim, axis_z, clearance, bands,
-                   points, seed) -> ViewSpace:
+def _sampled_space(
+    name: str,
+    draw,
+    volume: float,
+    *,
+    center: np.ndarray,
+    n: int = 1000,
+    target=None,
+    aim: Aim = "centroid",
+    axis_z: tuple[float, float] | None = None,
+    clearance: float = 0.0,
+    bands: Sequence[HeightBand] = (),
+    points: np.ndarray | None = None,
+    seed: int = 0,
+) -> ViewSpace:
+    """The views of ``n`` Poisson-disk positions from ``draw(rng, m)`` (region of ``volume`` m^3)."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     if aim not in ("centroid", "axis"):
