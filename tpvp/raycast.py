@@ -158,13 +158,15 @@ class VoxelScene:
 
         Two culls run before any ray is cast, both exact:
 
-        * the frustum: only voxels that project into the image within range are candidates;
-        * the entry face: a ray aimed at a voxel's centre enters its cube through the face
-          across the axis of the largest centre offset. When the neighbour across that face is
-          occupied, the ray runs through the neighbour first, so the voxel is not seen and its
-          ray need not be cast. The cull applies only when the entry axis leads the others by
-          ``_ENTRY_MARGIN`` and the camera is outside the neighbour cell, so the ray's path
-          through the neighbour is long against float32 precision.
+        * the entry face (first, the cheaper test): a ray aimed at a voxel's centre enters its
+          cube through the face across the axis of the largest centre offset. When the
+          neighbour across that face is occupied, the ray runs through the neighbour first, so
+          the voxel is not seen and its ray need not be cast. The cull applies only when the
+          entry axis leads the others by ``_ENTRY_MARGIN`` and the camera is outside the
+          neighbour cell, so the ray's path through the neighbour is long against float32
+          precision; and only when the centres lie on an origin-anchored grid of
+          ``voxel_size`` (as :func:`voxelize` makes them);
+        * the frustum: only voxels that project into the image within range are candidates.
 
         The remaining rays of many views are cast together in one open3d call per block of up
         to ``max_rays`` rays (per-call overhead dominates views of a few thousand rays).
