@@ -362,9 +362,10 @@ def poisson_disk(candidates: np.ndarray, n: int, *, volume: float) -> tuple[np.n
 
     Dart throwing over a finite pool (the candidates, in their given, random order): a dart is
     kept when it lies at least ``r`` from every dart kept before it, and throwing stops at ``n``
-    kept darts. The spacing ``r`` is bisected (relative precision 1e-3) to the largest value at
-    which the pool still yields ``n`` darts, starting from the spacing of a random sequential
-    packing of ``n`` points in ``volume`` (m^3). The result is a Poisson-disk sample: uniform
+    kept darts. The spacing ``r`` is bisected (relative precision 1e-3) between a spacing at
+    which the pool yields ``n`` darts and one at which it does not, the upper end starting at
+    1.3 times the spacing of a random sequential packing of ``n`` points in ``volume`` (m^3)
+    (doubled while the pool still yields ``n`` there). The result is a Poisson-disk sample: uniform
     in the region, with a guaranteed minimum distance ``r`` between any two samples.
 
     Returns:
