@@ -46,6 +46,10 @@ __all__ = [
     "solve_set_cover",
 ]
 
+#: Fraction of ``time_limit_s`` kept back from CP-SAT for stopping its workers and building the
+#: result (measured: about 0.5 s of a 10 s limit on a 2-core machine running 20 other jobs).
+_STOP_RESERVE = 0.05
+
 #: Integer resolution of per-view costs handed to CP-SAT (costs are scaled so the largest is this).
 _COST_SCALE = 1000
 
@@ -151,8 +155,9 @@ def solve_set_cover(
         max_views: If given, maximise the covered voxels with at most this many new views
             (maximum coverage) instead of minimising cost; ties are broken by lower cost.
         time_limit_s: Wall-clock limit of the call in seconds: CP-SAT runs for what the checks
-            and reductions leave of it (at least 0.05 s), then the best cover found is returned
-            with its bound.
+            and reductions leave of 95 % of it (at least 0.05 s; the rest is kept for stopping
+            the solver and building the result), then the best cover found is returned with its
+            bound.
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.
@@ -216,8 +221,9 @@ def solve_set_cover(
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views,
-        # The limit bounds the whole call: the solver gets what the reductions left of it.
-        time_limit_s=max(0.05, time_limit_s - (time.perf_counter() - start)),
+        # The limit bounds the whole call: the solver gets what the reductions left of it, less
+        # a reserve for its shutdown and the epilogue (both slow on a loaded machine).
+        time_limit_s=max(0.05, (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)),
         num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
