@@ -191,3 +191,7 @@ def test_builders_refuse_bad_input():
         vs.shell([0, 0, 0], 0.1, 0.4, n=10, bands=[vs.HeightBand("a", 0, 1), vs.HeightBand("a", 1, 2)])
     with pytest.raises(ValueError, match="z_min < z_max"):
         vs.HeightBand("a", 1.0, 1.0)
+    with pytest.raises(ValueError, match="band must be a non-empty string"):
+        View("v", [0, 0, 1], [0, 0, 0, 1], band="")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        vs.build("cone", center=[0, 0, 0])
