@@ -46,6 +46,10 @@ __all__ = [
     "solve_set_cover",
 ]
 
+#: Fraction of ``time_limit_s`` kept back from CP-SAT for stopping its workers and building the
+#: result (measured: about 0.5 s of a 10 s limit on a 2-core machine running 20 other jobs).
+_STOP_RESERVE = 0.05
+
 #: Integer resolution of per-view costs handed to CP-SAT (costs are scaled so the largest is this).
 _COST_SCALE = 1000
 
@@ -56,7 +60,8 @@ class SetCoverConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     time_limit_s: float = Field(
-        10.0, gt=0, description="CP-SAT wall-clock limit in seconds (released code: 10 s)."
+        10.0, gt=0, description="Wall-clock limit of the set cover stage in seconds, reductions "
+        "included; CP-SAT gets the rest (released code: 10 s for the solver)."
     )
     num_workers: int = Field(
         8,
@@ -78,6 +83,11 @@ class SetCoverConfig(BaseModel):
     )
     reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
     seed: int = Field(0, description="CP-SAT random seed.")
+    deterministic: bool = Field(
+        False, description="Interleave the CP-SAT workers in fixed batches (its `interleave_search`) "
+        "so one model always gives the same cover; parallel workers otherwise race, and among "
+        "several optimal covers any may come back. Slower on hard partial covers."
+    )
 
 
 @dataclass(frozen=True)
@@ -130,6 +140,7 @@ def solve_set_cover(
     num_workers: int = 8,
     reduce: bool = True,
     seed: int = 0,
+    deterministic: bool = False,
 ) -> CoverResult:
     """Choose the cheapest set of views that covers the surface voxels.
 
@@ -143,10 +154,15 @@ def solve_set_cover(
             counting those the visited views already see.
         max_views: If given, maximise the covered voxels with at most this many new views
             (maximum coverage) instead of minimising cost; ties are broken by lower cost.
-        time_limit_s: CP-SAT time limit in seconds.
+        time_limit_s: Wall-clock limit of the call in seconds: CP-SAT runs for what the checks
+            and reductions leave of 95 % of it (at least 0.05 s; the rest is kept for stopping
+            the solver and building the result), then the best cover found is returned with its
+            bound.
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.
+        deterministic: Run CP-SAT's workers interleaved in fixed batches, so the same input
+            gives the same cover (see :class:`SetCoverConfig`).
 
     Returns:
         A :class:`CoverResult`.
@@ -205,7 +221,10 @@ def solve_set_cover(
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views,
-        time_limit_s=time_limit_s, num_workers=num_workers, seed=seed,
+        # The limit bounds the whole call: the solver gets what the reductions left of it, less
+        # a reserve for its shutdown and the epilogue (both slow on a loaded machine).
+        time_limit_s=max(0.05, (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)),
+        num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
@@ -265,7 +284,7 @@ def greedy_cover(
 
 
 def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
-                  seed):
+                  seed, deterministic):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
     ``need=None`` means every column must be covered (the paper's ILP).
@@ -307,6 +326,7 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
     solver.parameters.max_time_in_seconds = float(time_limit_s)
     solver.parameters.num_workers = int(num_workers)
     solver.parameters.random_seed = int(seed)
+    solver.parameters.interleave_search = bool(deterministic)
     code = solver.Solve(model)
     if code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         chosen = np.array([solver.BooleanValue(xv) for xv in x], dtype=bool)
