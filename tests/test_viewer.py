@@ -151,3 +151,17 @@ def test_directory_pages_load_only_their_bundle(browser, real_plan, tmp_path):
         assert page.requests == [path.as_uri(), (tmp_path / PLOTLY_JS_NAME).as_uri()]
         assert distinct_colours(page.screenshot()) > 50
         assert "prior P (previous cycle): no prior (first cycle)" in page.page.inner_text("#tpvp-missing")
+
+
+def test_stored_plan_without_its_scene_draws_the_planned_views_and_says_so():
+    from tpvp.viewer import stored_plan_page
+
+    views = [{"id": v.id, "position": v.position.tolist(), "orientation": v.orientation.tolist()}
+             for v in (SPACE.get("3"), SPACE.get("5"))]
+    plan = {"views": views, "predicted_coverage": 0.987, "solver_status": "optimal",
+            "stage_seconds": {"setcover": 0.25}, "path": None}
+    html = stored_plan_page(plan, None, title="old plan", clouds={})
+    assert "candidate and visited views were not stored with this plan" in html
+    assert '<td>planned views</td><td class="v">2</td>' in html
+    assert '<td>predicted coverage</td><td class="v">98.70 %</td>' in html
+    assert '"text":["1","2"]' in html.replace(" ", "")
