@@ -1,4 +1,4 @@
-"""Sub-commands of ``tpvp`` from the service layer: serve, keys, openapi, service-bench.
+"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, gc, openapi, service-bench.
 
 Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
 """
@@ -17,7 +17,7 @@ DEFAULT_OPENAPI = Path("openapi/openapi.json")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``serve``, ``keys``, ``openapi`` and ``service-bench`` to the ``tpvp`` parser."""
+    """Add ``serve``, ``keys``, ``migrate``, ``gc``, ``openapi`` and ``service-bench`` to the ``tpvp`` parser."""
     serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
                                   description="Run the HTTP planning service. Settings come from TPVP_* variables; "
                                               "these options override them.")
@@ -43,6 +43,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     revoke = ksub.add_parser("revoke", help="revoke a key by id")
     revoke.add_argument("key_id", help="id from `tpvp keys list`")
     revoke.set_defaults(func=_keys_revoke)
+
+    migrate = subparsers.add_parser(
+        "migrate", help="create or migrate the store's schema (moves in-database clouds to the blob store)",
+        description="Bring the database named by TPVP_DATABASE_URL (default: SQLite in TPVP_DATA_DIR) to the current "
+                    "schema; clouds still in the database move to the blob store (TPVP_BLOB_URL), each verified by "
+                    "its SHA-256. The service does the same at start-up; this runs it on its own.")
+    migrate.set_defaults(func=_migrate)
+
+    gc = subparsers.add_parser(
+        "gc", help="apply the retention settings and delete blobs that no metadata refers to",
+        description="Prune prior versions and registrations beyond the retention settings (TPVP_KEEP_*, "
+                    "TPVP_*_MAX_AGE_DAYS), then delete blobs no row refers to (left by a crash between the blob "
+                    "and the metadata write, or by a blob store that was down when a plant was deleted).")
+    gc.add_argument("--grace-s", type=float, default=3600.0,
+                    help="only delete unreferenced blobs older than this (writes in flight; default 3600)")
+    gc.add_argument("--dry-run", action="store_true", help="count, delete nothing")
+    gc.set_defaults(func=_gc)
 
     openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
     openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")
@@ -77,11 +94,41 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _store():
-    from .storage import Store
-
-    store = Store(Settings().resolved_database_url())
+    store = Settings().open_store()
     store.migrate()
     return store
+
+
+def _migrate(args: argparse.Namespace) -> int:
+    from .storage import S3BlobStore
+
+    store = Settings().open_store()
+    try:
+        if isinstance(store.blobs, S3BlobStore):
+            store.blobs.ensure_bucket()
+        before = store.schema_version()
+        version = store.migrate()
+        moved = store.migrated
+    finally:
+        store.close()
+    print(f"schema version {before if before is not None else 'none'} -> {version}")
+    if moved:
+        print(f"moved to the blob store, each verified by SHA-256: {moved['prior_versions']} prior versions, "
+              f"{moved['registrations']} registrations ({moved['bytes']} bytes)")
+    return 0
+
+
+def _gc(args: argparse.Namespace) -> int:
+    store = _store()
+    try:
+        report = store.gc(grace_s=args.grace_s, dry_run=args.dry_run)
+    finally:
+        store.close()
+    verb = "would delete" if report.dry_run else "deleted"
+    print(f"pruned {report.pruned_versions} prior versions and {report.pruned_registrations} registrations; "
+          f"{report.blobs} blobs, {report.referenced} referenced; {verb} {report.deleted} unreferenced "
+          f"({report.deleted_bytes} bytes)")
+    return 0
 
 
 def _keys_create(args: argparse.Namespace) -> int:

@@ -17,7 +17,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from tpvp.errors import CloudFormatError, PlanningError, RegistrationError, SolverError, TPVPError
 
 from .models import ErrorPublic
-from .storage import NotFound, PreconditionFailed, PreconditionRequired, StoreError
+from .storage import (BlobCorrupt, BlobMissing, BlobUnavailable, NotFound, PreconditionFailed,
+                      PreconditionRequired, StoreError)
 
 log = logging.getLogger("tpvp.service")
 
@@ -44,6 +45,9 @@ def not_found(what: str, ident: str) -> APIError:
 _LIBRARY_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
     (PreconditionFailed, 412, "precondition_failed"),
     (PreconditionRequired, 428, "precondition_required"),
+    (BlobUnavailable, 503, "blob_store_unavailable"),
+    (BlobCorrupt, 500, "blob_corrupt"),
+    (BlobMissing, 500, "blob_missing"),
     (StoreError, 500, "store_error"),
     (CloudFormatError, 422, "invalid_cloud"),
     (RegistrationError, 422, "registration_failed"),
@@ -74,7 +78,7 @@ _DESCRIPTIONS = {400: "Bad request", 401: "Missing or invalid API key", 404: "No
                  413: "Request body too large", 415: "Unsupported Content-Type",
                  422: "Invalid input (validation, bad cloud, units, idempotency key reuse, planning failure)",
                  428: "Precondition required (If-Match needed to replace)",
-                 503: "Busy: planning queue full (Retry-After) or not ready", 504: "Computation time limit exceeded"}
+                 503: "Busy: planning queue full, or the blob store unreachable (Retry-After), or not ready", 504: "Computation time limit exceeded"}
 
 
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:

@@ -22,7 +22,6 @@ from .api.routes import health, path, plans, plants, registrations
 from .compute import ComputePool
 from .core.config import Settings, get_settings
 from .metrics import Metrics
-from .storage import Store
 
 log = logging.getLogger("tpvp.service")
 
@@ -45,7 +44,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = Store(settings.resolved_database_url())
+        store = settings.open_store()
         store.migrate()
         pool = ComputePool(settings.compute_workers, settings.queue_size, retry_after_s=settings.retry_after_s,
                            warm=settings.warm_workers, on_depth=metrics.queue_depth.set)

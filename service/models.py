@@ -348,3 +348,5 @@ class ReadyPublic(BaseModel):
     database: bool
     workers: bool
     schema_version: int | None = None
+    blob_store: bool = Field(default=False, description="The blob store of the clouds answers.")
+    reason: str | None = Field(default=None, description="Why the service is not ready.")

@@ -36,12 +36,37 @@ class Settings(BaseSettings):
     max_extent_m: float = Field(default=5.0, gt=0, description="Largest accepted bounding-box diagonal in metres (bigger looks like millimetres).")
     warm_workers: bool = Field(default=True, description="Import the library in every planning process at start-up.")
     idempotency_ttl_s: int = Field(default=24 * 3600, ge=60, description="How long a stored Idempotency-Key result is replayed.")
+    blob_url: str | None = Field(default=None, description="Blob store of the clouds: unset = `<data_dir>/blobs`; `file://PATH`; `http(s)://HOST:PORT` an S3-compatible endpoint; `s3://BUCKET[/PREFIX]` AWS S3. S3 credentials: AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY.")
+    blob_bucket: str = Field(default="tpvp", min_length=3, max_length=63, description="Bucket of an S3-compatible blob store (created by `tpvp migrate` when missing).")
+    keep_prior_versions: int = Field(default=0, ge=0, description="Prior versions kept per plant, the latest always among them (0 = all).")
+    prior_max_age_days: float = Field(default=0.0, ge=0, description="Prior versions older than this are pruned, never the latest (0 = no age limit).")
+    keep_registrations: int = Field(default=20, ge=1, description="Registrations kept per plant (newest first).")
+    registration_max_age_days: float = Field(default=0.0, ge=0, description="Registrations older than this are pruned (0 = no age limit).")
+    keep_plans: int = Field(default=20, ge=1, description="Plans kept per plant (newest first).")
 
     def resolved_database_url(self) -> str:
         """The SQLAlchemy URL of the store (SQLite file under ``data_dir`` by default)."""
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(Path(self.data_dir) / 'tpvp.sqlite3').resolve()}"
+
+    def retention(self):
+        """The :class:`~service.storage.Retention` every tenant's plants get."""
+        from ..storage import Retention
+
+        day = 86400.0
+        return Retention(prior_versions=self.keep_prior_versions or None,
+                         prior_max_age_s=self.prior_max_age_days * day or None,
+                         registrations=self.keep_registrations,
+                         registration_max_age_s=self.registration_max_age_days * day or None,
+                         plans=self.keep_plans)
+
+    def open_store(self):
+        """The :class:`~service.storage.Store` these settings name (database, blob store, retention)."""
+        from ..storage import Store, open_blob_store
+
+        blobs = open_blob_store(self.blob_url, self.data_dir, bucket=self.blob_bucket)
+        return Store(self.resolved_database_url(), blobs=blobs, retention=self.retention())
 
 
 def is_loopback(host: str) -> bool:

@@ -1,7 +1,11 @@
-"""Persistence of the service: plants' prior histories, registrations, plans, keys, idempotency."""
+"""Persistence of the service: metadata in SQL (plants' prior histories, registrations, plans, keys,
+idempotency) and the clouds in a content-addressed blob store (filesystem or S3)."""
 
-from .store import (IdempotentResult, KeyRecord, NotFound, PlanRecord, PlantRecord, PreconditionFailed,
-                    PreconditionRequired, PriorVersionRecord, RegistrationRecord, Store, StoreError)
+from .blobs import BlobCorrupt, BlobMissing, BlobStore, BlobUnavailable, FileBlobStore, S3BlobStore, open_blob_store
+from .store import (GcReport, IdempotentResult, KeyRecord, NotFound, PlanRecord, PlantRecord, PreconditionFailed,
+                    PreconditionRequired, PriorVersionRecord, RegistrationRecord, Retention, Store, StoreError)
 
-__all__ = ["IdempotentResult", "KeyRecord", "NotFound", "PlanRecord", "PlantRecord", "PreconditionFailed",
-           "PreconditionRequired", "PriorVersionRecord", "RegistrationRecord", "Store", "StoreError"]
+__all__ = ["BlobCorrupt", "BlobMissing", "BlobStore", "BlobUnavailable", "FileBlobStore", "GcReport",
+           "IdempotentResult", "KeyRecord", "NotFound", "PlanRecord", "PlantRecord", "PreconditionFailed",
+           "PreconditionRequired", "PriorVersionRecord", "RegistrationRecord", "Retention", "S3BlobStore", "Store",
+           "StoreError", "open_blob_store"]

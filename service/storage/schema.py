@@ -1,15 +1,21 @@
 """The versioned relational schema of the store (SQLAlchemy Core tables).
 
 ``SCHEMA_VERSION`` counts schema changes; :data:`MIGRATIONS` holds, for each version above 1, the
-statements that bring a store from the previous version. The store applies them at start-up.
+statements that bring a store from the previous version. The store applies them at start-up
+(``Store.migrate``); a step that has to move data (version 2: the clouds leave the database for
+the blob store) is Python code in the store, run between the statements that add the new columns
+and the ones that drop the old.
+
+The clouds themselves are not in SQL: a row holds the blob key (``<namespace>/<sha256>``, see
+``service.storage.blobs``), the stored size and the metadata.
 """
 
 from __future__ import annotations
 
-from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, LargeBinary, MetaData,
+from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, MetaData,
                         String, Table, Text, ForeignKeyConstraint, Index)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 metadata = MetaData()
 
@@ -51,8 +57,9 @@ prior_versions = Table(
     Column("point_count", BigInteger, nullable=False),
     Column("min_x", Float, nullable=False), Column("min_y", Float, nullable=False), Column("min_z", Float, nullable=False),
     Column("max_x", Float, nullable=False), Column("max_y", Float, nullable=False), Column("max_z", Float, nullable=False),
-    Column("sha256", String(64), nullable=False),
-    Column("cloud", LargeBinary, nullable=False),  # zlib-compressed .npy of float64 (N, 3)
+    Column("sha256", String(64), nullable=False),  # of the points as little-endian float64
+    Column("blob_key", String(140), nullable=False),  # zlib-compressed .npy, float32 when lossless
+    Column("stored_bytes", BigInteger, nullable=False),
     ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
 )
 
@@ -64,9 +71,9 @@ registrations = Table(
     Column("prior_version", Integer, nullable=False),
     Column("created_at", DateTime(timezone=True), nullable=False),
     Column("result", Text, nullable=False),  # JSON of the public fields
-    Column("observation", LargeBinary, nullable=False),
-    Column("warped", LargeBinary, nullable=False),
-    Column("approximation", LargeBinary, nullable=False),
+    Column("blob_key", String(140), nullable=False),  # one cloud holding warped, observation, inflation
+    Column("layout", Text, nullable=False),  # JSON {"warped": [start, stop], "observation": ..., "approximation": ...}
+    Column("stored_bytes", BigInteger, nullable=False),
     ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
     Index("ix_registrations_plant", "tenant", "plant_id", "created_at"),
 )
@@ -93,5 +100,20 @@ idempotency = Table(
     Column("created_at", DateTime(timezone=True), nullable=False),
 )
 
-# version -> DDL statements that migrate a store from version - 1 (none yet).
-MIGRATIONS: dict[int, tuple[str, ...]] = {}
+# version -> (statements before the data step, statements after it) that migrate a store from
+# version - 1. Version 2 moves the clouds to the blob store (``Store._move_clouds_to_blobs``).
+MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    2: (("ALTER TABLE prior_versions ADD COLUMN blob_key VARCHAR(140)",
+         "ALTER TABLE prior_versions ADD COLUMN stored_bytes BIGINT",
+         "ALTER TABLE registrations ADD COLUMN blob_key VARCHAR(140)",
+         "ALTER TABLE registrations ADD COLUMN layout TEXT",
+         "ALTER TABLE registrations ADD COLUMN stored_bytes BIGINT"),
+        ("ALTER TABLE prior_versions DROP COLUMN cloud",
+         "ALTER TABLE registrations DROP COLUMN observation",
+         "ALTER TABLE registrations DROP COLUMN warped",
+         "ALTER TABLE registrations DROP COLUMN approximation")),
+}
+
+#: The version-1 columns that held the clouds in the database (read once by the migration).
+V1_PRIOR_CLOUD = "cloud"
+V1_REGISTRATION_CLOUDS = ("observation", "warped", "approximation")

@@ -1,18 +1,19 @@
-"""The store: one small interface over SQLAlchemy 2 (SQLite embedded default, or PostgreSQL).
+"""The store: metadata in SQL (SQLite embedded default, or PostgreSQL), clouds in a blob store.
 
-Every write is one transaction, so a crash never leaves a half-written prior version, and an
+Every write is "blob first, then the metadata row in one transaction", so a crash never leaves
+a half-written prior version: at most an unreferenced blob, which :meth:`Store.gc` removes. An
 ETag-conditional replace is a compare-and-set on the plant's ``latest_version``: of two writers
-holding the same ETag exactly one wins, the other gets :class:`PreconditionFailed`.
+holding the same ETag exactly one wins, the other gets :class:`PreconditionFailed`. Blobs that
+pruning or a deleted plant leaves unreferenced are deleted after the metadata commits.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
+import logging
 import secrets
-import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
@@ -23,27 +24,40 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 
 from . import schema as s
+from .blobs import BlobStore, BlobUnavailable, FileBlobStore, blob_key
+from .codec import (decode_points, encode_points, namespace, points_sha256, registration_cloud,
+                    split_registration)
+from .errors import NotFound, PreconditionFailed, PreconditionRequired, StoreError
 
-#: Registrations and plans kept per plant (older ones are pruned on insert).
+log = logging.getLogger("tpvp.service")
+
+#: Registrations and plans kept per plant by default (older ones are pruned on insert).
 KEEP_LATEST = 20
 
 
-class StoreError(Exception):
-    """Base of the store's failures."""
+@dataclass(frozen=True)
+class Retention:
+    """How much history each plant keeps; ``None`` keeps everything of that kind.
 
+    The latest prior version is never pruned. Counts are applied on every insert, ages on insert
+    and by :meth:`Store.gc`.
+    """
 
-class NotFound(StoreError):
-    def __init__(self, what: str, ident: str) -> None:
-        super().__init__(f"{what.replace('_', ' ')} {ident!r} not found")
-        self.what = what
+    prior_versions: int | None = None
+    prior_max_age_s: float | None = None
+    registrations: int | None = KEEP_LATEST
+    registration_max_age_s: float | None = None
+    plans: int | None = KEEP_LATEST
 
-
-class PreconditionFailed(StoreError):
-    """If-Match does not name the current version, or If-None-Match: * and the plant exists."""
-
-
-class PreconditionRequired(StoreError):
-    """Replacing an existing prior needs If-Match."""
+    def __post_init__(self) -> None:
+        for name in ("prior_versions", "registrations", "plans"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name}: keep at least 1 (or None for all), got {value}")
+        for name in ("prior_max_age_s", "registration_max_age_s"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ValueError(f"{name}: must be positive (or None for no age limit), got {value}")
 
 
 def utcnow() -> datetime:
@@ -56,22 +70,6 @@ def _aware(t: datetime) -> datetime:
 
 # ------------------------------------------------------------------------------------------
 # Point-cloud blobs
-
-
-def points_sha256(points: np.ndarray) -> str:
-    """SHA-256 of ``points`` as little-endian float64 (N, 3) in C order."""
-    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
-
-
-def pack_points(points: np.ndarray) -> bytes:
-    """Compressed, lossless blob of a float64 (N, 3) array."""
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(points, dtype="<f8"), allow_pickle=False)
-    return zlib.compress(buf.getvalue(), 6)
-
-
-def unpack_points(blob: bytes) -> np.ndarray:
-    return np.load(io.BytesIO(zlib.decompress(blob)), allow_pickle=False)
 
 
 def hash_key(secret: str) -> str:
@@ -106,6 +104,7 @@ class PriorVersionRecord:
     bbox_min: tuple[float, float, float]
     bbox_max: tuple[float, float, float]
     sha256: str
+    stored_bytes: int | None = None
 
     @property
     def etag(self) -> str:
@@ -147,26 +146,61 @@ class IdempotentResult:
     response: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class GcReport:
+    """What :meth:`Store.gc` found and removed."""
+
+    blobs: int
+    referenced: int
+    deleted: int
+    deleted_bytes: int
+    pruned_versions: int
+    pruned_registrations: int
+    dry_run: bool
+
+
+@dataclass
+class _Freed:
+    """Blob keys a transaction stopped referencing (deleted once it commits) and what it pruned."""
+
+    keys: set[str] = field(default_factory=set)
+    versions: int = 0
+    registrations: int = 0
+
+
 def _version(row: Any) -> PriorVersionRecord:
     return PriorVersionRecord(
         plant_id=row.plant_id, version=row.version, created_at=_aware(row.created_at), label=row.label,
         point_count=int(row.point_count), bbox_min=(row.min_x, row.min_y, row.min_z),
-        bbox_max=(row.max_x, row.max_y, row.max_z), sha256=row.sha256)
+        bbox_max=(row.max_x, row.max_y, row.max_z), sha256=row.sha256,
+        stored_bytes=int(row.stored_bytes) if row.stored_bytes is not None else None)
 
 
-_VERSION_COLUMNS = [c for c in s.prior_versions.c if c.name != "cloud"]
+_VERSION_COLUMNS = [c for c in s.prior_versions.c if c.name != "blob_key"]
 
 
 class Store:
-    """The service's persistence; thread-safe (one SQLAlchemy engine, a connection per call)."""
+    """The service's persistence; thread-safe (one SQLAlchemy engine, a connection per call).
 
-    def __init__(self, url: str, *, echo: bool = False) -> None:
+    ``blobs`` holds the clouds; without it, a SQLite file store keeps them in ``blobs/`` next to
+    the database file (any other URL needs one for every cloud operation). ``retention`` bounds
+    each plant's history.
+    """
+
+    def __init__(self, url: str, *, blobs: BlobStore | None = None, retention: Retention | None = None,
+                 echo: bool = False) -> None:
         self.url = url
         self.is_sqlite = url.startswith("sqlite")
+        self.retention = retention or Retention()
+        self._blobs = blobs
+        #: Clouds moved out of the database by the last :meth:`migrate` (priors, registrations).
+        self.migrated: dict[str, int] = {}
         if self.is_sqlite:
             path = url.split("///", 1)[-1]
             if path and path != ":memory:":
                 Path(path).parent.mkdir(parents=True, exist_ok=True)
+                if blobs is None:
+                    self._blobs = FileBlobStore(Path(path).parent / "blobs")
             self.engine: Engine = create_engine(url, echo=echo, connect_args={"check_same_thread": False, "timeout": 30})
             _sqlite_events(self.engine)
         else:
@@ -178,8 +212,16 @@ class Store:
         """A write transaction (``BEGIN IMMEDIATE`` on SQLite, so writers queue instead of failing)."""
         return self.engine.connect().execution_options(tpvp_immediate=True)
 
+    @property
+    def blobs(self) -> BlobStore:
+        if self._blobs is None:
+            raise StoreError(f"no blob store configured for {self.engine.url.render_as_string()}")
+        return self._blobs
+
     def close(self) -> None:
         self.engine.dispose()
+        if self._blobs is not None:
+            self._blobs.close()
 
     # -- schema ------------------------------------------------------------------------------
 
@@ -196,7 +238,14 @@ class Store:
             if current > s.SCHEMA_VERSION:
                 raise StoreError(f"store schema version {current} is newer than this service ({s.SCHEMA_VERSION})")
             for version in range(current + 1, s.SCHEMA_VERSION + 1):
-                for statement in s.MIGRATIONS.get(version, ()):
+                before, after = s.MIGRATIONS.get(version, ((), ()))
+                for statement in before:
+                    conn.execute(text(statement))
+                if version == 2:
+                    from .migration import move_clouds_to_blobs
+
+                    self.migrated = move_clouds_to_blobs(conn, self.blobs)
+                for statement in after:
                     conn.execute(text(statement))
                 conn.execute(insert(s.schema_version).values(version=version, applied_at=utcnow()))
         return s.SCHEMA_VERSION
@@ -212,6 +261,10 @@ class Store:
             return True
         except Exception:  # noqa: BLE001 - readiness reports any failure as not ready
             return False
+
+    def check_blobs(self) -> str | None:
+        """None when the blob store answers, else why not (for ``/readyz``)."""
+        return self.blobs.check() if self._blobs is not None else "no blob store configured"
 
     # -- API keys ----------------------------------------------------------------------------
 
@@ -254,31 +307,30 @@ class Store:
 
         Raises :class:`PreconditionFailed` on a stale ``if_match`` (or ``if_none_match="*"`` when
         the plant exists) and :class:`PreconditionRequired` when replacing without ``if_match``.
+        The cloud's blob is written first (after a cheap check of the preconditions, so a refused
+        write uploads nothing), then the version row in one transaction that checks them again.
         """
         points = np.ascontiguousarray(points, dtype=np.float64)
         sha = points_sha256(points)
         now = utcnow()
         lo, hi = points.min(axis=0), points.max(axis=0)
-        blob = pack_points(points)
+        with self.engine.connect() as conn:
+            self._check_replace(conn, tenant, plant_id, if_match, if_none_match)
+        data = encode_points(points)
+        key = blob_key(namespace(tenant, plant_id), data)
+        self.blobs.put(key, data)
         p = s.plants.c
+        freed = _Freed()
         try:
             with self._write() as conn, conn.begin():
                 row = conn.execute(select(s.plants).where(p.tenant == tenant, p.plant_id == plant_id)
                                    .with_for_update()).first()
+                self._check_replace(conn, tenant, plant_id, if_match, if_none_match, row=row)
                 if row is None:
-                    if if_match is not None:
-                        raise PreconditionFailed(f"plant {plant_id!r} does not exist (If-Match given)")
                     version, created = 1, True
                     conn.execute(insert(s.plants).values(tenant=tenant, plant_id=plant_id, created_at=now,
                                                          updated_at=now, latest_version=1))
                 else:
-                    current = self._version_row(conn, tenant, plant_id, row.latest_version)
-                    if if_none_match is not None and if_none_match.strip() == "*":
-                        raise PreconditionFailed(f"plant {plant_id!r} already exists (If-None-Match: *)")
-                    if if_match is None:
-                        raise PreconditionRequired(f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
-                    if not _etag_matches(if_match, etag_of(current.version, current.sha256)):
-                        raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
                     version, created = row.latest_version + 1, False
                     res = conn.execute(update(s.plants).where(p.tenant == tenant, p.plant_id == plant_id,
                                                               p.latest_version == row.latest_version)
@@ -288,11 +340,32 @@ class Store:
                 conn.execute(insert(s.prior_versions).values(
                     tenant=tenant, plant_id=plant_id, version=version, created_at=now, label=label,
                     point_count=len(points), min_x=float(lo[0]), min_y=float(lo[1]), min_z=float(lo[2]),
-                    max_x=float(hi[0]), max_y=float(hi[1]), max_z=float(hi[2]), sha256=sha, cloud=blob))
+                    max_x=float(hi[0]), max_y=float(hi[1]), max_z=float(hi[2]), sha256=sha, blob_key=key,
+                    stored_bytes=len(data)))
+                self._prune_versions(conn, tenant, plant_id, version, now, freed)
         except IntegrityError as exc:  # a concurrent writer created the plant or the version first
             raise PreconditionFailed(f"plant {plant_id!r} changed concurrently") from exc
+        self._drop_blobs(freed.keys)
         return PriorVersionRecord(plant_id, version, now, label, len(points), tuple(map(float, lo)),
-                                  tuple(map(float, hi)), sha), created
+                                  tuple(map(float, hi)), sha, len(data)), created
+
+    def _check_replace(self, conn: Connection, tenant: str, plant_id: str, if_match: str | None,
+                       if_none_match: str | None, *, row: Any = ...) -> None:
+        """The preconditions of a prior write against the plant ``row`` (read here when not given)."""
+        p = s.plants.c
+        if row is ...:
+            row = conn.execute(select(s.plants).where(p.tenant == tenant, p.plant_id == plant_id)).first()
+        if row is None:
+            if if_match is not None:
+                raise PreconditionFailed(f"plant {plant_id!r} does not exist (If-Match given)")
+            return
+        current = self._version_row(conn, tenant, plant_id, row.latest_version)
+        if if_none_match is not None and if_none_match.strip() == "*":
+            raise PreconditionFailed(f"plant {plant_id!r} already exists (If-None-Match: *)")
+        if if_match is None:
+            raise PreconditionRequired(f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
+        if not _etag_matches(if_match, current.etag):
+            raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
 
     def _version_row(self, conn: Connection, tenant: str, plant_id: str, version: int) -> PriorVersionRecord:
         v = s.prior_versions.c
@@ -351,14 +424,15 @@ class Store:
         record = self.get_version(tenant, plant_id, version)
         v = s.prior_versions.c
         with self.engine.connect() as conn:
-            blob = conn.execute(select(v.cloud).where(v.tenant == tenant, v.plant_id == plant_id,
-                                                      v.version == record.version)).scalar()
-        if blob is None:
+            key = conn.execute(select(v.blob_key).where(v.tenant == tenant, v.plant_id == plant_id,
+                                                        v.version == record.version)).scalar()
+        if key is None:
             raise NotFound("prior_version", f"{plant_id}/{record.version}")
-        return record, unpack_points(blob)
+        return record, decode_points(self.blobs.get(key))
 
     def delete_plant(self, tenant: str, plant_id: str, *, if_match: str | None = None) -> None:
-        """Delete a plant with its history, registrations and plans."""
+        """Delete a plant with its history, registrations, plans and their blobs."""
+        freed = _Freed()
         with self._write() as conn, conn.begin():
             row = conn.execute(select(s.plants).where(s.plants.c.tenant == tenant, s.plants.c.plant_id == plant_id)
                                .with_for_update()).first()
@@ -368,23 +442,66 @@ class Store:
                 current = self._version_row(conn, tenant, plant_id, row.latest_version)
                 if not _etag_matches(if_match, current.etag):
                     raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
+            for table in (s.prior_versions, s.registrations):
+                freed.keys.update(conn.execute(select(table.c.blob_key).where(
+                    table.c.tenant == tenant, table.c.plant_id == plant_id)).scalars())
             for table in (s.plans, s.registrations, s.prior_versions, s.plants):
                 conn.execute(delete(table).where(table.c.tenant == tenant, table.c.plant_id == plant_id))
+        self._drop_blobs(freed.keys)
+
+    def _prune_versions(self, conn: Connection, tenant: str, plant_id: str, latest: int, now: datetime,
+                        freed: _Freed) -> None:
+        """Drop the versions beyond the retention (never ``latest``), collecting their blob keys."""
+        v = s.prior_versions.c
+        keep, age = self.retention.prior_versions, self.retention.prior_max_age_s
+        if keep is None and age is None:
+            return
+        rows = conn.execute(select(v.version, v.created_at, v.blob_key).where(
+            v.tenant == tenant, v.plant_id == plant_id).order_by(v.version.desc())).all()
+        cutoff = now - timedelta(seconds=age) if age is not None else None
+        drop = [r for i, r in enumerate(rows) if r.version != latest and (
+            (keep is not None and i >= keep) or (cutoff is not None and _aware(r.created_at) < cutoff))]
+        if drop:
+            conn.execute(delete(s.prior_versions).where(v.tenant == tenant, v.plant_id == plant_id,
+                                                        v.version.in_([r.version for r in drop])))
+            freed.keys.update(r.blob_key for r in drop)
+            freed.versions += len(drop)
+
+    def _drop_blobs(self, keys: set[str]) -> None:
+        """Delete the blobs of ``keys`` that no row refers to any more (after the commit that freed
+        them); a blob store that fails here leaves them to :meth:`gc`."""
+        keys = {k for k in keys if k}
+        if not keys:
+            return
+        with self.engine.connect() as conn:
+            for table in (s.prior_versions, s.registrations):
+                keys -= set(conn.execute(select(table.c.blob_key).where(table.c.blob_key.in_(keys))).scalars())
+        for key in keys:
+            try:
+                self.blobs.delete(key)
+            except BlobUnavailable as exc:
+                log.warning("blob %s stays for tpvp gc: %s", key, exc)
 
     # -- registrations -----------------------------------------------------------------------
 
     def add_registration(self, tenant: str, plant_id: str, prior_version: int, result: dict[str, Any], *,
                          observation: np.ndarray, warped: np.ndarray, approximation: np.ndarray) -> RegistrationRecord:
+        """Store a registration: its three clouds as one blob (see :func:`codec.registration_cloud`)."""
         reg_id = "reg_" + secrets.token_hex(8)
         now = utcnow()
         result = dict(result, id=reg_id, plant_id=plant_id, prior_version=prior_version, created_at=now.isoformat())
+        cloud, layout = registration_cloud(observation, warped, approximation)
+        data = encode_points(cloud)
+        key = blob_key(namespace(tenant, plant_id), data)
+        self.blobs.put(key, data)
+        freed = _Freed()
         with self._write() as conn, conn.begin():
             self._touch(conn, tenant, plant_id, latest_registration_id=reg_id)
             conn.execute(insert(s.registrations).values(
                 id=reg_id, tenant=tenant, plant_id=plant_id, prior_version=prior_version, created_at=now,
-                result=json.dumps(result), observation=pack_points(observation), warped=pack_points(warped),
-                approximation=pack_points(approximation)))
-            self._prune(conn, s.registrations, tenant, plant_id)
+                result=json.dumps(result), blob_key=key, layout=json.dumps(layout), stored_bytes=len(data)))
+            self._prune(conn, s.registrations, tenant, plant_id, freed=freed)
+        self._drop_blobs(freed.keys)
         return RegistrationRecord(reg_id, plant_id, prior_version, now, result)
 
     def get_registration(self, tenant: str, plant_id: str, reg_id: str) -> RegistrationRecord:
@@ -401,9 +518,10 @@ class Store:
         record = self.get_registration(tenant, plant_id, reg_id)
         r = s.registrations.c
         with self.engine.connect() as conn:
-            row = conn.execute(select(r.observation, r.warped, r.approximation).where(r.id == reg_id)).first()
-        return record, {"observation": unpack_points(row.observation), "warped": unpack_points(row.warped),
-                        "approximation": unpack_points(row.approximation)}
+            row = conn.execute(select(r.blob_key, r.layout).where(r.id == reg_id)).first()
+        if row is None:
+            raise NotFound("registration", reg_id)
+        return record, split_registration(decode_points(self.blobs.get(row.blob_key)), json.loads(row.layout))
 
     def list_registrations(self, tenant: str, plant_id: str) -> list[RegistrationRecord]:
         self.get_plant(tenant, plant_id)
@@ -449,12 +567,61 @@ class Store:
         if res.rowcount != 1:
             raise NotFound("plant", plant_id)
 
-    def _prune(self, conn: Connection, table, tenant: str, plant_id: str) -> None:
-        keep = (select(table.c.id).where(table.c.tenant == tenant, table.c.plant_id == plant_id)
-                .order_by(table.c.created_at.desc(), table.c.id).limit(KEEP_LATEST))
-        keep_ids = [r[0] for r in conn.execute(keep)]
-        conn.execute(delete(table).where(table.c.tenant == tenant, table.c.plant_id == plant_id,
-                                         table.c.id.not_in(keep_ids)))
+    def _prune(self, conn: Connection, table, tenant: str, plant_id: str, *, freed: _Freed | None = None) -> None:
+        """Keep the plant's newest registrations or plans within the retention (blob keys to ``freed``)."""
+        c = table.c
+        keep = self.retention.registrations if table is s.registrations else self.retention.plans
+        age = self.retention.registration_max_age_s if table is s.registrations else None
+        if keep is None and age is None:
+            return
+        kept = (select(c.id).where(c.tenant == tenant, c.plant_id == plant_id)
+                .order_by(c.created_at.desc(), c.id))
+        if keep is not None:
+            kept = kept.limit(keep)
+        if age is not None:
+            kept = kept.where(c.created_at >= utcnow() - timedelta(seconds=age))
+        doomed = delete(table).where(c.tenant == tenant, c.plant_id == plant_id,
+                                     c.id.not_in([r[0] for r in conn.execute(kept)]))
+        if freed is not None:
+            rows = conn.execute(doomed.returning(c.blob_key)).scalars().all()
+            freed.keys.update(rows)
+            freed.registrations += len(rows)
+        else:
+            conn.execute(doomed)
+
+    # -- garbage collection ------------------------------------------------------------------
+
+    def gc(self, *, grace_s: float = 3600.0, dry_run: bool = False) -> GcReport:
+        """Apply the age retention to every plant, then delete the blobs no row refers to.
+
+        Only blobs older than ``grace_s`` are deleted: a write in flight has stored its blob and
+        not yet committed its row ("blob first, then metadata"), so a young blob may still become
+        referenced. ``dry_run`` counts without deleting anything.
+        """
+        freed = _Freed()
+        if not dry_run:
+            for tenant, plant_id, latest in self._all_plants():
+                with self._write() as conn, conn.begin():
+                    self._prune_versions(conn, tenant, plant_id, latest, utcnow(), freed)
+                    self._prune(conn, s.registrations, tenant, plant_id, freed=freed)
+            self._drop_blobs(freed.keys)
+        listed = list(self.blobs.list())
+        with self.engine.connect() as conn:
+            referenced = set()
+            for table in (s.prior_versions, s.registrations):
+                referenced.update(conn.execute(select(table.c.blob_key)).scalars())
+        cutoff = utcnow() - timedelta(seconds=grace_s)
+        orphans = [b for b in listed if b.key not in referenced and _aware(b.modified) < cutoff]
+        if not dry_run:
+            for blob in orphans:
+                self.blobs.delete(blob.key)
+        return GcReport(len(listed), len(referenced), len(orphans), sum(b.size for b in orphans),
+                        freed.versions, freed.registrations, dry_run)
+
+    def _all_plants(self) -> list[tuple[str, str, int]]:
+        p = s.plants.c
+        with self.engine.connect() as conn:
+            return [tuple(r) for r in conn.execute(select(p.tenant, p.plant_id, p.latest_version))]
 
     # -- idempotency -------------------------------------------------------------------------
 

@@ -1,4 +1,5 @@
-"""The store on SQLite and PostgreSQL: versioned schema, atomic writes, pruning, key hashing."""
+"""The store on SQLite + filesystem blobs and PostgreSQL + S3 (SeaweedFS): versioned schema,
+atomic writes, pruning, key hashing."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from sqlalchemy import insert, text
 
-from service.storage import NotFound, PreconditionFailed, Store, StoreError
+from service.storage import BlobCorrupt, NotFound, PreconditionFailed, Retention, Store, StoreError
 from service.storage import schema as s
 from service.storage import store as store_module
 
@@ -17,7 +18,8 @@ from service_testlib import cloud, fresh_database
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def store(request, tmp_path):
     with fresh_database(request.param, tmp_path, "tpvp_store") as url:
-        st = Store(url)
+        # SQLite keeps its blobs next to the database file; PostgreSQL's go to the S3 server.
+        st = Store(url, blobs=request.getfixturevalue("s3").blob_store() if request.param == "postgres" else None)
         st.migrate()
         try:
             yield st
@@ -80,8 +82,8 @@ def test_stale_etag_and_concurrent_create(store):
     assert store.put_prior("t", "p", cloud(10, 3), if_match=f'"x", {v2.etag}')[0].version == 3  # an If-Match list
 
 
-def test_registrations_and_plans_are_pruned(store, monkeypatch):
-    monkeypatch.setattr(store_module, "KEEP_LATEST", 3)
+def test_registrations_and_plans_are_pruned(store):
+    store.retention = Retention(registrations=3, plans=3)
     store.put_prior("t", "p", cloud(10))
     arr = cloud(5)
     regs = [store.add_registration("t", "p", 1, {"x": i}, observation=arr, warped=arr, approximation=arr).id
@@ -99,3 +101,94 @@ def test_keys_store_only_hashes(store):
     assert secret not in repr(stored) and store_module.hash_key(secret) in repr(stored)
     assert store.tenant_of(secret) == "gh" and store.tenant_of(secret + "x") is None
     assert store.revoke_key(record.id) and store.tenant_of(secret) is None
+
+
+def _blob_keys(store) -> set[str]:
+    return {b.key for b in store.blobs.list()}
+
+
+def test_float32_upload_is_stored_as_float32_and_read_back_exactly(store):
+    pts32 = cloud(2000, seed=3).astype(np.float32)
+    v32, _ = store.put_prior("t", "p32", pts32)
+    v64, _ = store.put_prior("t", "p64", cloud(2000, seed=3))
+    _, back = store.load_prior("t", "p32")
+    assert back.dtype == np.float64 and np.array_equal(back, pts32.astype(np.float64))
+    assert v32.sha256 == store_module.points_sha256(pts32.astype(np.float64))
+    # zlib on random mantissas barely compresses: float32 halves the bytes of the float64 cloud
+    assert 0.45 < v32.stored_bytes / v64.stored_bytes < 0.55
+
+
+def test_registration_is_one_blob_without_copies(store):
+    store.put_prior("t", "p", cloud(10))
+    obs, warped, extra = cloud(300, seed=1), cloud(400, seed=2), cloud(50, seed=3)
+    approx = np.vstack([warped, obs, extra])  # the inflation's layout
+    before = _blob_keys(store)
+    reg = store.add_registration("t", "p", 1, {}, observation=obs, warped=warped, approximation=approx)
+    (key,) = _blob_keys(store) - before
+    assert len(store_module.decode_points(store.blobs.get(key))) == 750  # the approximation alone
+    _, arrays = store.load_registration("t", "p", reg.id)
+    for name, expected in (("observation", obs), ("warped", warped), ("approximation", approx)):
+        assert np.array_equal(arrays[name], expected), name
+    _, arrays = store.load_registration("t", "p", store.add_registration(
+        "t", "p", 1, {}, observation=obs, warped=warped, approximation=warped).id)  # inflation off
+    assert np.array_equal(arrays["approximation"], warped) and np.array_equal(arrays["observation"], obs)
+
+
+def test_deleting_a_plant_deletes_its_blobs_only(store):
+    store.put_prior("t", "keep", cloud(20, seed=9))
+    kept = _blob_keys(store)
+    v1, _ = store.put_prior("t", "gone", cloud(20, seed=1))
+    store.put_prior("t", "gone", cloud(20, seed=1), if_match=v1.etag)  # the same cloud again: one blob
+    store.add_registration("t", "gone", 1, {}, observation=cloud(5), warped=cloud(6), approximation=cloud(6))
+    assert len(_blob_keys(store) - kept) == 2
+    store.delete_plant("t", "gone")
+    assert _blob_keys(store) == kept
+    assert np.array_equal(store.load_prior("t", "keep")[1], cloud(20, seed=9))
+
+
+def test_prior_retention_by_count_and_age_keeps_the_latest(store):
+    store.retention = Retention(prior_versions=2)
+    etag = None
+    for i in range(4):
+        etag = store.put_prior("t", "p", cloud(10, seed=i), if_match=etag)[0].etag
+    assert [v.version for v in store.list_versions("t", "p", limit=10, offset=0)[0]] == [3, 4]
+    assert len(_blob_keys(store)) == 2
+    with store.engine.begin() as conn:  # age every version by two days
+        conn.execute(s.prior_versions.update().values(created_at=store_module.utcnow() - store_module.timedelta(days=2)))
+    store.retention = Retention(prior_max_age_s=86400)
+    report = store.gc(grace_s=0)
+    assert report.pruned_versions == 1 and report.deleted == 0
+    assert [v.version for v in store.list_versions("t", "p", limit=10, offset=0)[0]] == [4]
+    assert np.array_equal(store.load_prior("t", "p")[1], cloud(10, seed=3)) and len(_blob_keys(store)) == 1
+
+
+def test_gc_deletes_only_old_unreferenced_blobs(store):
+    store.put_prior("t", "p", cloud(10))
+    referenced = _blob_keys(store)
+    orphan = store_module.blob_key("ab" * 16, b"left by a crash before the metadata commit")
+    store.blobs.put(orphan, b"left by a crash before the metadata commit")
+    young = store.gc(grace_s=3600)
+    assert young.deleted == 0 and orphan in _blob_keys(store)  # a write in flight may still commit it
+    dry = store.gc(grace_s=0, dry_run=True)
+    assert dry.deleted == 1 and orphan in _blob_keys(store)
+    report = store.gc(grace_s=0)
+    assert (report.blobs, report.referenced, report.deleted) == (2, 1, 1)
+    assert _blob_keys(store) == referenced
+
+
+def test_a_corrupt_blob_is_never_served(store):
+    store.put_prior("t", "p", cloud(100))
+    (key,) = _blob_keys(store)
+    data = bytearray(store.blobs.get(key))
+    data[len(data) // 2] ^= 0xFF
+    _overwrite(store.blobs, key, bytes(data))
+    with pytest.raises(BlobCorrupt, match=key):
+        store.load_prior("t", "p")
+
+
+def _overwrite(blobs, key: str, data: bytes) -> None:
+    """Replace a blob's bytes behind the store's back (bit rot, a bad copy)."""
+    if hasattr(blobs, "root"):
+        (blobs.root / key).write_bytes(data)
+    else:
+        blobs._client.put_object(Bucket=blobs.bucket, Key=blobs.prefix + key, Body=data)

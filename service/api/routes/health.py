@@ -20,11 +20,15 @@ async def healthz() -> HealthPublic:
 
 @router.get("/readyz", responses={503: {"model": ReadyPublic, "description": "Not ready"}})
 async def readyz(store: StoreDep, pool: PoolDep) -> ReadyPublic:
-    """Readiness: the database answers and the planning processes have started."""
+    """Readiness: the database and the blob store answer and the planning processes have started;
+    ``reason`` says what is missing."""
     database = await run_in_threadpool(store.ping)
     version = await run_in_threadpool(store.schema_version) if database else None
-    body = ReadyPublic(status="ready" if database and pool.ready else "not_ready", database=database,
-                       workers=pool.ready, schema_version=version)
+    blob_problem = await run_in_threadpool(store.check_blobs)
+    reasons = [*([] if database else ["database unreachable"]), *([blob_problem] if blob_problem else []),
+               *([] if pool.ready else ["planning processes starting"])]
+    body = ReadyPublic(status="not_ready" if reasons else "ready", database=database, workers=pool.ready,
+                       schema_version=version, blob_store=blob_problem is None, reason="; ".join(reasons) or None)
     if body.status != "ready":
         return JSONResponse(body.model_dump(), status_code=503)  # type: ignore[return-value]
     return body

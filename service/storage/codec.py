@@ -1,0 +1,79 @@
+"""How clouds become blobs: the byte format, the per-plant namespace, a registration's layout.
+
+A cloud blob is a zlib-compressed ``.npy`` of an ``(N, 3)`` array in metres, ``float32`` when the
+points are exactly representable in float32 (every float32 upload is) and ``float64`` otherwise,
+so storing never loses a bit and never doubles a float32 upload. Readers always get ``float64``.
+
+A registration is one blob: the approximation P~+ is the warped prior, then the observation,
+then the inflation points (``tpvp.inflation``), so the three clouds the service keeps of it are
+ranges of one array (``layout``), not three copies.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import zlib
+
+import numpy as np
+
+#: zlib level of cloud blobs: level 1 is 3-5x faster than 6 and at most 20 % larger on plants.
+COMPRESSION_LEVEL = 1
+
+Layout = dict[str, tuple[int, int]]
+
+
+def points_sha256(points: np.ndarray) -> str:
+    """SHA-256 of ``points`` as little-endian float64 (N, 3) in C order."""
+    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
+
+
+def storage_dtype(points: np.ndarray) -> str:
+    """``"<f4"`` when every coordinate survives float32 exactly, else ``"<f8"``."""
+    if points.dtype == np.float32:
+        return "<f4"
+    narrow = points.astype(np.float32)
+    return "<f4" if np.array_equal(narrow, points) else "<f8"
+
+
+def encode_points(points: np.ndarray) -> bytes:
+    """The blob of an ``(N, 3)`` cloud (lossless; float32 when that is exact)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(points, dtype=storage_dtype(points)), allow_pickle=False)
+    return zlib.compress(buf.getvalue(), COMPRESSION_LEVEL)
+
+
+def decode_points(blob: bytes) -> np.ndarray:
+    """The ``float64 (N, 3)`` cloud of a blob (also reads the float64 blobs of schema version 1)."""
+    array = np.load(io.BytesIO(zlib.decompress(blob)), allow_pickle=False)
+    return np.ascontiguousarray(array, dtype=np.float64)
+
+
+def namespace(tenant: str, plant_id: str) -> str:
+    """The blob namespace of one plant: its blobs are deleted with it, whatever other plants hold."""
+    return hashlib.sha256(f"{tenant}\x00{plant_id}".encode("utf-8")).hexdigest()[:32]
+
+
+def registration_cloud(observation: np.ndarray, warped: np.ndarray,
+                       approximation: np.ndarray) -> tuple[np.ndarray, Layout]:
+    """One array holding the three clouds of a registration, and where each one lies in it.
+
+    The approximation normally starts with the warped prior and the observation (inflated) or is
+    the warped prior itself (inflation off); then nothing is stored twice. Any other approximation
+    is appended whole.
+    """
+    nw, no = len(warped), len(observation)
+    if len(approximation) >= nw + no and np.array_equal(approximation[:nw], warped) \
+            and np.array_equal(approximation[nw:nw + no], observation):
+        return approximation, {"warped": (0, nw), "observation": (nw, nw + no),
+                               "approximation": (0, len(approximation))}
+    head = np.vstack([warped, observation])
+    if np.array_equal(approximation, warped):
+        return head, {"warped": (0, nw), "observation": (nw, nw + no), "approximation": (0, nw)}
+    return np.vstack([head, approximation]), {"warped": (0, nw), "observation": (nw, nw + no),
+                                              "approximation": (nw + no, nw + no + len(approximation))}
+
+
+def split_registration(cloud: np.ndarray, layout: Layout) -> dict[str, np.ndarray]:
+    """The clouds ``warped``, ``observation``, ``approximation`` of a registration's array."""
+    return {name: cloud[start:stop] for name, (start, stop) in layout.items()}
