@@ -188,15 +188,17 @@ class S3BlobStore(BlobStore):
         return BlobUnavailable(f"object store {self.location}: cannot {action} {key}: {_describe(exc)}")
 
     def put(self, key: str, data: bytes) -> None:
+        name = self._object(key)
         try:
-            self._client.put_object(Bucket=self.bucket, Key=self._object(key), Body=data,
+            self._client.put_object(Bucket=self.bucket, Key=name, Body=data,
                                     ContentType="application/octet-stream")
         except Exception as exc:  # noqa: BLE001 - botocore raises many kinds; all mean: not stored
             raise self._unavailable("write", key, exc) from exc
 
     def get(self, key: str) -> bytes:
+        name = self._object(key)
         try:
-            data = self._client.get_object(Bucket=self.bucket, Key=self._object(key))["Body"].read()
+            data = self._client.get_object(Bucket=self.bucket, Key=name)["Body"].read()
         except Exception as exc:  # noqa: BLE001
             if _error_code(exc) in ("NoSuchKey", "404", "NotFound"):
                 raise BlobMissing(f"blob {key} is missing from {self.location}") from None
@@ -204,8 +206,9 @@ class S3BlobStore(BlobStore):
         return verified(key, data)
 
     def delete(self, key: str) -> None:
+        name = self._object(key)
         try:
-            self._client.delete_object(Bucket=self.bucket, Key=self._object(key))
+            self._client.delete_object(Bucket=self.bucket, Key=name)
         except Exception as exc:  # noqa: BLE001
             if _error_code(exc) not in ("NoSuchKey", "404", "NotFound"):
                 raise self._unavailable("delete", key, exc) from exc

@@ -1,4 +1,5 @@
-"""``tpvp keys``, ``tpvp serve --no-auth`` refusal and loopback behaviour, ``tpvp openapi``."""
+"""``tpvp keys``, ``tpvp serve --no-auth`` refusal and loopback behaviour, ``tpvp openapi``,
+``tpvp migrate`` and ``tpvp gc``."""
 
 from __future__ import annotations
 
@@ -65,7 +66,31 @@ def test_register_adds_the_service_commands():
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
     register(sub)
-    assert set(sub.choices) == {"serve", "keys", "openapi", "service-bench"}
+    assert set(sub.choices) == {"serve", "keys", "migrate", "gc", "openapi", "service-bench"}
     args = parser.parse_args(["serve", "--host", "127.0.0.1", "--port", "9", "--workers", "2", "--no-auth"])
     assert (args.host, args.port, args.workers, args.no_auth) == ("127.0.0.1", 9, 2, True) and callable(args.func)
     assert parser.parse_args(["keys", "revoke", "key_x"]).key_id == "key_x"
+
+
+def test_migrate_and_gc_commands(tmp_path):
+    from test_migration import make_v1_store
+
+    env = {"TPVP_DATA_DIR": str(tmp_path), "TPVP_DATABASE_URL": ""}
+    make_v1_store(f"sqlite:///{tmp_path / 'tpvp.sqlite3'}")
+    r = tpvp("migrate", env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [
+        "schema version 1 -> 2",
+        f"moved to the blob store, each verified by SHA-256: 2 prior versions, 1 registrations "
+        f"({sum(p.stat().st_size for p in (tmp_path / 'blobs').rglob('*') if p.is_file())} bytes)"]
+    orphan = tmp_path / "blobs" / ("a" * 32) / ("b" * 64)
+    orphan.parent.mkdir()
+    orphan.write_bytes(b"a blob no row refers to")
+    os.utime(orphan, (0, 0))  # written long ago
+    r = tpvp("gc", "--dry-run", env=env)
+    assert r.returncode == 0 and "would delete 1 unreferenced (23 bytes)" in r.stdout and orphan.exists()
+    r = tpvp("gc", env={**env, "TPVP_KEEP_PRIOR_VERSIONS": "1"})  # version 1 goes, and its blob at once
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ("pruned 1 prior versions and 0 registrations; 3 blobs, 2 referenced; "
+                                "deleted 1 unreferenced (23 bytes)")
+    assert not orphan.exists() and len([p for p in (tmp_path / "blobs").rglob("*") if p.is_file()]) == 2
