@@ -1,4 +1,5 @@
-"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, gc, openapi, service-bench.
+"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, gc, openapi, service-bench,
+capacity-bench.
 
 Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
 """
@@ -17,7 +18,8 @@ DEFAULT_OPENAPI = Path("openapi/openapi.json")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``serve``, ``keys``, ``migrate``, ``gc``, ``openapi`` and ``service-bench`` to the ``tpvp`` parser."""
+    """Add ``serve``, ``keys``, ``migrate``, ``gc``, ``openapi``, ``service-bench`` and ``capacity-bench``
+    to the ``tpvp`` parser."""
     serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
                                   description="Run the HTTP planning service. Settings come from TPVP_* variables; "
                                               "these options override them.")
@@ -70,6 +72,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_arguments(bench)
     bench.set_defaults(func=_bench)
 
+    from .capacity import add_arguments as add_capacity_arguments
+    capacity = subparsers.add_parser("capacity-bench", help="benchmark the store: bytes per plant per cycle, "
+                                     "latency on a full store, replicas with concurrent writers")
+    add_capacity_arguments(capacity)
+    capacity.set_defaults(func=_capacity)
+
 
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
@@ -100,12 +108,9 @@ def _store():
 
 
 def _migrate(args: argparse.Namespace) -> int:
-    from .storage import S3BlobStore
-
     store = Settings().open_store()
     try:
-        if isinstance(store.blobs, S3BlobStore):
-            store.blobs.ensure_bucket()
+        store.prepare_blobs()
         before = store.schema_version()
         version = store.migrate()
         moved = store.migrated
@@ -185,6 +190,12 @@ def _openapi(args: argparse.Namespace) -> int:
     args.output.write_text(text)
     print(f"wrote {args.output}")
     return 0
+
+
+def _capacity(args: argparse.Namespace) -> int:
+    from .capacity import run
+
+    return run(args)
 
 
 def _bench(args: argparse.Namespace) -> int:

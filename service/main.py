@@ -45,6 +45,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = settings.open_store()
+        store.prepare_blobs()
         store.migrate()
         pool = ComputePool(settings.compute_workers, settings.queue_size, retry_after_s=settings.retry_after_s,
                            warm=settings.warm_workers, on_depth=metrics.queue_depth.set)

@@ -3,6 +3,8 @@ so a bad view space is refused before it takes a planning slot)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, by_name
@@ -12,6 +14,12 @@ from ..errors import APIError
 from ..models import ViewSpaceCreate
 
 
+@functools.lru_cache(maxsize=64)
+def _preset(name: str, n: int | None, radius: float, center: tuple[float, ...]) -> ViewSpace:
+    """A preset view space, built once per process (15 ms each for the paper's hemisphere)."""
+    return by_name(name, n=n, radius=radius, center=center)
+
+
 def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpace, list[str], dict[str, float] | None]:
     """The view space, the ids of unreachable views and the per-view costs (None when none given)."""
     count = spec.n if spec.preset is not None else len(spec.views or ())
@@ -19,7 +27,7 @@ def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpa
         raise APIError(422, "too_many_views", f"{count} views exceed the limit of {settings.max_views}")
     if spec.preset is not None:
         radius = spec.radius if spec.radius is not None else PAPER_VIEW_RADIUS
-        space = by_name(spec.preset, n=spec.n, radius=radius, center=spec.center)
+        space = _preset(spec.preset, spec.n, float(radius), tuple(float(c) for c in spec.center))
         if len(space) > settings.max_views:
             raise APIError(422, "too_many_views", f"{len(space)} views exceed the limit of {settings.max_views}")
         return space, [], None

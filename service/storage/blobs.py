@@ -261,7 +261,9 @@ def open_blob_store(url: str | None, data_dir: str | os.PathLike, *, bucket: str
     raise ValueError(f"blob_url: {url!r} is neither file://PATH, http(s)://ENDPOINT nor s3://BUCKET")
 
 
-def _s3_client(endpoint_url: str | None, region: str | None, connect_timeout_s: float, read_timeout_s: float):
+def _s3_client(endpoint_url: str | None, region: str | None, connect_timeout_s: float, read_timeout_s: float,
+               *, access_key: str | None = None, secret_key: str | None = None):
+    """A boto3 S3 client; credentials from the arguments, else boto3's chain (AWS_* variables)."""
     import boto3
     from botocore.config import Config
 
@@ -269,6 +271,7 @@ def _s3_client(endpoint_url: str | None, region: str | None, connect_timeout_s: 
                     retries={"max_attempts": 2, "mode": "standard"}, s3={"addressing_style": "path"},
                     max_pool_connections=32)
     return boto3.session.Session().client("s3", endpoint_url=endpoint_url, config=config,
+                                          aws_access_key_id=access_key, aws_secret_access_key=secret_key,
                                           region_name=region or os.environ.get("AWS_REGION") or "us-east-1")
 
 

@@ -1,8 +1,12 @@
 """How clouds become blobs: the byte format, the per-plant namespace, a registration's layout.
 
-A cloud blob is a zlib-compressed ``.npy`` of an ``(N, 3)`` array in metres, ``float32`` when the
-points are exactly representable in float32 (every float32 upload is) and ``float64`` otherwise,
-so storing never loses a bit and never doubles a float32 upload. Readers always get ``float64``.
+A cloud blob is an ``.npy`` of an ``(N, 3)`` array in metres, ``float32`` when the points are
+exactly representable in float32 (every float32 upload is) and ``float64`` otherwise, so storing
+never loses a bit and never doubles a float32 upload. It is zlib-compressed when that pays: clouds
+on a grid (voxel models, quantised scanners) shrink to a third, but computed clouds (a warped
+prior) have noisy mantissas that zlib shrinks by under 10 % at 40 ms per 30k points, so a blob
+whose first 32 KiB compress by less than :data:`MIN_SAVING` is stored as plain ``.npy``. Readers
+tell the two apart by the ``.npy`` magic and always get ``float64``.
 
 A registration is one blob: the approximation P~+ is the warped prior, then the observation,
 then the inflation points (``tpvp.inflation``), so the three clouds the service keeps of it are
@@ -19,6 +23,10 @@ import numpy as np
 
 #: zlib level of cloud blobs: level 1 is 3-5x faster than 6 and at most 20 % larger on plants.
 COMPRESSION_LEVEL = 1
+#: Smallest saving of the compressed sample for a blob to be compressed.
+MIN_SAVING = 0.15
+_SAMPLE = 32 * 1024
+_NPY_MAGIC = b"\x93NUMPY"
 
 Layout = dict[str, tuple[int, int]]
 
@@ -40,12 +48,17 @@ def encode_points(points: np.ndarray) -> bytes:
     """The blob of an ``(N, 3)`` cloud (lossless; float32 when that is exact)."""
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(points, dtype=storage_dtype(points)), allow_pickle=False)
-    return zlib.compress(buf.getvalue(), COMPRESSION_LEVEL)
+    raw = buf.getvalue()
+    sample = raw[:_SAMPLE]
+    if len(zlib.compress(sample, COMPRESSION_LEVEL)) > (1.0 - MIN_SAVING) * len(sample):
+        return raw
+    return zlib.compress(raw, COMPRESSION_LEVEL)
 
 
 def decode_points(blob: bytes) -> np.ndarray:
     """The ``float64 (N, 3)`` cloud of a blob (also reads the float64 blobs of schema version 1)."""
-    array = np.load(io.BytesIO(zlib.decompress(blob)), allow_pickle=False)
+    raw = blob if blob.startswith(_NPY_MAGIC) else zlib.decompress(blob)
+    array = np.load(io.BytesIO(raw), allow_pickle=False)
     return np.ascontiguousarray(array, dtype=np.float64)
 
 

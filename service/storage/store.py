@@ -262,6 +262,17 @@ class Store:
         except Exception:  # noqa: BLE001 - readiness reports any failure as not ready
             return False
 
+    def prepare_blobs(self) -> None:
+        """Create the S3 bucket when it is missing; an unreachable store is logged, not fatal
+        (``/readyz`` reports it until it answers)."""
+        from .blobs import S3BlobStore
+
+        if isinstance(self._blobs, S3BlobStore):
+            try:
+                self._blobs.ensure_bucket()
+            except BlobUnavailable as exc:
+                log.warning("%s", exc)
+
     def check_blobs(self) -> str | None:
         """None when the blob store answers, else why not (for ``/readyz``)."""
         return self.blobs.check() if self._blobs is not None else "no blob store configured"

@@ -13,7 +13,8 @@ import pytest
 
 from service.storage import Store
 
-from service_testlib import S3Server, Server, fresh_database, s3_server, start_server, stop_server
+from service.storage.seaweed import LocalS3
+from service_testlib import Server, fresh_database, s3_server, start_server, stop_server
 
 
 @pytest.fixture(scope="session", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
@@ -41,7 +42,7 @@ def plant_id() -> str:
 
 
 @pytest.fixture(scope="session")
-def s3(tmp_path_factory) -> S3Server:
+def s3(tmp_path_factory) -> LocalS3:
     """One SeaweedFS S3 server for the session (each test takes its own bucket)."""
     with s3_server(tmp_path_factory.mktemp("seaweedfs")) as server:
         yield server

@@ -66,7 +66,7 @@ def test_register_adds_the_service_commands():
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
     register(sub)
-    assert set(sub.choices) == {"serve", "keys", "migrate", "gc", "openapi", "service-bench"}
+    assert set(sub.choices) == {"serve", "keys", "migrate", "gc", "openapi", "service-bench", "capacity-bench"}
     args = parser.parse_args(["serve", "--host", "127.0.0.1", "--port", "9", "--workers", "2", "--no-auth"])
     assert (args.host, args.port, args.workers, args.no_auth) == ("127.0.0.1", 9, 2, True) and callable(args.func)
     assert parser.parse_args(["keys", "revoke", "key_x"]).key_id == "key_x"
