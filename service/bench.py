@@ -3,7 +3,10 @@
 1. Overhead: ``POST /v1/plants/{id}/plan`` (inline observation as base64 ``.npy``, so the cycle
    registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle`
    timed inside a process like the server's planning processes, on the same prior, observation
-   and view space, the two interleaved: median seconds each, and their ratio.
+   and view space, the two interleaved: median seconds each, and their ratio. Because that ratio
+   compares two processes, it moves with the machine's other load; each response's own
+   ``stage_seconds.total`` gives a per-request figure as well: the round trip minus the server's
+   plan_cycle time (what HTTP, the store and the process hop add), and the ratio it implies.
 2. Throughput: plans per second with 1, 2 and 8 concurrent clients against one server.
 3. Liveness under load: ``/healthz`` latency (p50, p99, max) sampled while the 8 clients plan.
 
@@ -134,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
                                     range(args.compute_workers)):
                         r.raise_for_status()
                 # 1. the same plan in the library and over HTTP, one at a time, interleaved
-                http = []
+                http, http_cycle = [], []
                 for _ in range(args.repeats):
                     seconds, lib_views = library.submit(time_plan_cycle, pair.prior, observation, space, VISITED).result()
                     inproc.append(seconds)
@@ -142,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
                     r = c.post(path, json=body)
                     http.append(time.perf_counter() - t)
                     r.raise_for_status()
+                    http_cycle.append(r.json()["stage_seconds"]["total"])
                 http_plan = r.json()
                 library.shutdown()
 
@@ -204,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
         "overhead": {"inprocess_median_s": statistics.median(inproc), "http_median_s": statistics.median(http),
                      "ratio": statistics.median(http) / statistics.median(inproc),
                      "inprocess_s": inproc, "http_s": http, "same_views": same_views,
+                     # per request: the round trip minus the server's own plan_cycle time, so the
+                     # figure does not depend on how fast the separate library process ran
+                     "server_cycle_median_s": statistics.median(http_cycle),
+                     "http_added_median_s": statistics.median(h - c for h, c in zip(http, http_cycle)),
+                     "http_added_ratio": 1 + statistics.median(h - c for h, c in zip(http, http_cycle)) / statistics.median(inproc),
                      "views": len(lib_views)},
         "throughput": {str(k): v for k, v in throughput.items()},
         "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
@@ -227,6 +236,8 @@ def _print(out: dict[str, Any]) -> None:
     print(f"| plan_cycle in a planning process (no HTTP), median | {o['inprocess_median_s']:.3f} s |")
     print(f"| POST /plan over HTTP, median | {o['http_median_s']:.3f} s |")
     print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
+    print(f"| HTTP round trip minus the server's plan_cycle, median | {1000 * o['http_added_median_s']:.1f} ms |")
+    print(f"| ratio (in process + that) / in process | {o['http_added_ratio']:.2f} |")
     print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
     for level, t in out["throughput"].items():
         print(f"| throughput, {level} client(s) | {t['plans_per_s']:.2f} plans/s "

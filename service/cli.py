@@ -1,5 +1,5 @@
-"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, gc, openapi, service-bench,
-capacity-bench.
+"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, retention, gc, openapi,
+service-bench, capacity-bench.
 
 Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
 """
@@ -18,8 +18,8 @@ DEFAULT_OPENAPI = Path("openapi/openapi.json")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``serve``, ``keys``, ``migrate``, ``gc``, ``openapi``, ``service-bench`` and ``capacity-bench``
-    to the ``tpvp`` parser."""
+    """Add ``serve``, ``keys``, ``migrate``, ``retention``, ``gc``, ``openapi``, ``service-bench`` and
+    ``capacity-bench`` to the ``tpvp`` parser."""
     serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
                                   description="Run the HTTP planning service. Settings come from TPVP_* variables; "
                                               "these options override them.")
@@ -52,6 +52,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "schema; clouds still in the database move to the blob store (TPVP_BLOB_URL), each verified by "
                     "its SHA-256. The service does the same at start-up; this runs it on its own.")
     migrate.set_defaults(func=_migrate)
+
+    retention = subparsers.add_parser(
+        "retention", help="show or set how much history a tenant's plants keep",
+        description="Every tenant's plants keep what the TPVP_KEEP_* and TPVP_*_MAX_AGE_DAYS settings say; a tenant "
+                    "may have its own. Counts apply on the next write, ages on the next write and in `tpvp gc`.")
+    rsub = retention.add_subparsers(dest="retention_command", metavar="ACTION")
+    rsub.required = True
+    show = rsub.add_parser("show", help="the default and every tenant's own retention (or one tenant's)")
+    show.add_argument("--tenant", default=None, help="only this tenant's effective retention")
+    show.set_defaults(func=_retention_show)
+    rset = rsub.add_parser("set", help="give a tenant its own retention (options not given keep their current value)")
+    rset.add_argument("--tenant", required=True)
+    for flag, meaning in (("--keep-prior-versions", "prior versions per plant (0 = all)"),
+                          ("--prior-max-age-days", "age limit of prior versions (0 = none)"),
+                          ("--keep-registrations", "registrations per plant (0 = all)"),
+                          ("--registration-max-age-days", "age limit of registrations (0 = none)"),
+                          ("--keep-plans", "plans per plant (0 = all)")):
+        rset.add_argument(flag, type=float if "days" in flag else int, default=None, help=meaning)
+    rset.set_defaults(func=_retention_set)
+    reset = rsub.add_parser("reset", help="return a tenant to the default retention")
+    reset.add_argument("--tenant", required=True)
+    reset.set_defaults(func=_retention_reset)
 
     gc = subparsers.add_parser(
         "gc", help="apply the retention settings and delete blobs that no metadata refers to",
@@ -120,6 +142,70 @@ def _migrate(args: argparse.Namespace) -> int:
     if moved:
         print(f"moved to the blob store, each verified by SHA-256: {moved['prior_versions']} prior versions, "
               f"{moved['registrations']} registrations ({moved['bytes']} bytes)")
+    return 0
+
+
+_DAY = 86400.0
+
+
+def _describe_retention(r) -> str:
+    def count(n):
+        return "all" if n is None else str(n)
+
+    def age(seconds):
+        return "no age limit" if seconds is None else f"at most {seconds / _DAY:g} days old"
+
+    return (f"prior versions: {count(r.prior_versions)}, {age(r.prior_max_age_s)}; registrations: "
+            f"{count(r.registrations)}, {age(r.registration_max_age_s)}; plans: {count(r.plans)}")
+
+
+def _retention_show(args: argparse.Namespace) -> int:
+    store = _store()
+    try:
+        if args.tenant is not None:
+            retention, own = store.retention_for(args.tenant)
+            print(f"{args.tenant} ({'own' if own else 'default'}): {_describe_retention(retention)}")
+            return 0
+        print(f"default: {_describe_retention(store.retention)}")
+        for tenant, retention in store.list_retention().items():
+            print(f"{tenant}: {_describe_retention(retention)}")
+    finally:
+        store.close()
+    return 0
+
+
+def _retention_set(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    store = _store()
+    try:
+        current, _ = store.retention_for(args.tenant)
+        changes = {}
+        for option, field, scale in (("keep_prior_versions", "prior_versions", None),
+                                     ("prior_max_age_days", "prior_max_age_s", _DAY),
+                                     ("keep_registrations", "registrations", None),
+                                     ("registration_max_age_days", "registration_max_age_s", _DAY),
+                                     ("keep_plans", "plans", None)):
+            value = getattr(args, option)
+            if value is None:
+                continue
+            if value < 0:
+                raise ValueError(f"--{option.replace('_', '-')} must be >= 0 (0 = no limit), got {value:g}")
+            changes[field] = (value * scale if scale else value) or None
+        store.set_retention(args.tenant, dataclasses.replace(current, **changes))
+        print(f"{args.tenant} (own): {_describe_retention(store.retention_for(args.tenant)[0])}")
+    finally:
+        store.close()
+    return 0
+
+
+def _retention_reset(args: argparse.Namespace) -> int:
+    store = _store()
+    try:
+        store.set_retention(args.tenant, None)
+        print(f"{args.tenant} (default): {_describe_retention(store.retention)}")
+    finally:
+        store.close()
     return 0
 
 

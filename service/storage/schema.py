@@ -89,6 +89,19 @@ plans = Table(
     Index("ix_plans_plant", "tenant", "plant_id", "created_at"),
 )
 
+# A tenant's own retention (NULL: keep all of that kind / no age limit); tenants without a row
+# get the service's default (the TPVP_KEEP_* settings).
+tenant_retention = Table(
+    "tenant_retention", metadata,
+    Column("tenant", String(64), primary_key=True),
+    Column("prior_versions", Integer, nullable=True),
+    Column("prior_max_age_s", Float, nullable=True),
+    Column("registrations", Integer, nullable=True),
+    Column("registration_max_age_s", Float, nullable=True),
+    Column("plans", Integer, nullable=True),
+    Column("updated_at", DateTime(timezone=True), nullable=False),
+)
+
 idempotency = Table(
     "idempotency", metadata,
     Column("tenant", String(64), primary_key=True),

@@ -9,6 +9,7 @@ pruning or a deleted plant leaves unreferenced are deleted after the metadata co
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -40,7 +41,8 @@ class Retention:
     """How much history each plant keeps; ``None`` keeps everything of that kind.
 
     The latest prior version is never pruned. Counts are applied on every insert, ages on insert
-    and by :meth:`Store.gc`.
+    and by :meth:`Store.gc`. The store's ``retention`` is every tenant's default; a tenant may
+    have its own (:meth:`Store.set_retention`).
     """
 
     prior_versions: int | None = None
@@ -353,7 +355,7 @@ class Store:
                     point_count=len(points), min_x=float(lo[0]), min_y=float(lo[1]), min_z=float(lo[2]),
                     max_x=float(hi[0]), max_y=float(hi[1]), max_z=float(hi[2]), sha256=sha, blob_key=key,
                     stored_bytes=len(data)))
-                self._prune_versions(conn, tenant, plant_id, version, now, freed)
+                self._prune_versions(conn, tenant, plant_id, version, now, freed, self._retention(conn, tenant))
         except IntegrityError as exc:  # a concurrent writer created the plant or the version first
             raise PreconditionFailed(f"plant {plant_id!r} changed concurrently") from exc
         self._drop_blobs(freed.keys)
@@ -461,10 +463,10 @@ class Store:
         self._drop_blobs(freed.keys)
 
     def _prune_versions(self, conn: Connection, tenant: str, plant_id: str, latest: int, now: datetime,
-                        freed: _Freed) -> None:
-        """Drop the versions beyond the retention (never ``latest``), collecting their blob keys."""
+                        freed: _Freed, retention: Retention) -> None:
+        """Drop the versions beyond ``retention`` (never ``latest``), collecting their blob keys."""
         v = s.prior_versions.c
-        keep, age = self.retention.prior_versions, self.retention.prior_max_age_s
+        keep, age = retention.prior_versions, retention.prior_max_age_s
         if keep is None and age is None:
             return
         rows = conn.execute(select(v.version, v.created_at, v.blob_key).where(
@@ -511,7 +513,7 @@ class Store:
             conn.execute(insert(s.registrations).values(
                 id=reg_id, tenant=tenant, plant_id=plant_id, prior_version=prior_version, created_at=now,
                 result=json.dumps(result), blob_key=key, layout=json.dumps(layout), stored_bytes=len(data)))
-            self._prune(conn, s.registrations, tenant, plant_id, freed=freed)
+            self._prune(conn, s.registrations, tenant, plant_id, self._retention(conn, tenant), freed=freed)
         self._drop_blobs(freed.keys)
         return RegistrationRecord(reg_id, plant_id, prior_version, now, result)
 
@@ -553,7 +555,7 @@ class Store:
             self._touch(conn, tenant, plant_id, latest_plan_id=plan_id)
             conn.execute(insert(s.plans).values(id=plan_id, tenant=tenant, plant_id=plant_id, created_at=now,
                                                 result=json.dumps(result)))
-            self._prune(conn, s.plans, tenant, plant_id)
+            self._prune(conn, s.plans, tenant, plant_id, self._retention(conn, tenant))
         return PlanRecord(plan_id, plant_id, now, result)
 
     def get_plan(self, tenant: str, plant_id: str, plan_id: str) -> PlanRecord:
@@ -578,11 +580,12 @@ class Store:
         if res.rowcount != 1:
             raise NotFound("plant", plant_id)
 
-    def _prune(self, conn: Connection, table, tenant: str, plant_id: str, *, freed: _Freed | None = None) -> None:
-        """Keep the plant's newest registrations or plans within the retention (blob keys to ``freed``)."""
+    def _prune(self, conn: Connection, table, tenant: str, plant_id: str, retention: Retention, *,
+               freed: _Freed | None = None) -> None:
+        """Keep the plant's newest registrations or plans within ``retention`` (blob keys to ``freed``)."""
         c = table.c
-        keep = self.retention.registrations if table is s.registrations else self.retention.plans
-        age = self.retention.registration_max_age_s if table is s.registrations else None
+        keep = retention.registrations if table is s.registrations else retention.plans
+        age = retention.registration_max_age_s if table is s.registrations else None
         if keep is None and age is None:
             return
         kept = (select(c.id).where(c.tenant == tenant, c.plant_id == plant_id)
@@ -600,6 +603,35 @@ class Store:
         else:
             conn.execute(doomed)
 
+    # -- retention ---------------------------------------------------------------------------
+
+    def set_retention(self, tenant: str, retention: Retention | None) -> None:
+        """Give ``tenant`` its own retention, or (``None``) return it to the default."""
+        t = s.tenant_retention
+        with self._write() as conn, conn.begin():
+            conn.execute(delete(t).where(t.c.tenant == tenant))
+            if retention is not None:
+                conn.execute(insert(t).values(tenant=tenant, updated_at=utcnow(), **dataclasses.asdict(retention)))
+
+    def retention_for(self, tenant: str) -> tuple[Retention, bool]:
+        """The retention of ``tenant``'s plants, and whether it is the tenant's own."""
+        with self.engine.connect() as conn:
+            return self._retention(conn, tenant), self._own_retention(conn, tenant) is not None
+
+    def list_retention(self) -> dict[str, Retention]:
+        """Every tenant that has its own retention."""
+        t = s.tenant_retention
+        with self.engine.connect() as conn:
+            return {r.tenant: _retention_of(r) for r in conn.execute(select(t).order_by(t.c.tenant))}
+
+    def _own_retention(self, conn: Connection, tenant: str) -> Retention | None:
+        t = s.tenant_retention
+        row = conn.execute(select(t).where(t.c.tenant == tenant)).first()
+        return _retention_of(row) if row is not None else None
+
+    def _retention(self, conn: Connection, tenant: str) -> Retention:
+        return self._own_retention(conn, tenant) or self.retention
+
     # -- garbage collection ------------------------------------------------------------------
 
     def gc(self, *, grace_s: float = 3600.0, dry_run: bool = False) -> GcReport:
@@ -613,8 +645,9 @@ class Store:
         if not dry_run:
             for tenant, plant_id, latest in self._all_plants():
                 with self._write() as conn, conn.begin():
-                    self._prune_versions(conn, tenant, plant_id, latest, utcnow(), freed)
-                    self._prune(conn, s.registrations, tenant, plant_id, freed=freed)
+                    retention = self._retention(conn, tenant)
+                    self._prune_versions(conn, tenant, plant_id, latest, utcnow(), freed, retention)
+                    self._prune(conn, s.registrations, tenant, plant_id, retention, freed=freed)
             self._drop_blobs(freed.keys)
         listed = list(self.blobs.list())
         with self.engine.connect() as conn:
@@ -662,6 +695,10 @@ class Store:
                 return stored
             raise
         return IdempotentResult(body_hash, status, response)
+
+
+def _retention_of(row: Any) -> Retention:
+    return Retention(**{f.name: getattr(row, f.name) for f in dataclasses.fields(Retention)})
 
 
 def _etag_matches(header: str, etag: str) -> bool:

@@ -66,7 +66,8 @@ def test_register_adds_the_service_commands():
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
     register(sub)
-    assert set(sub.choices) == {"serve", "keys", "migrate", "gc", "openapi", "service-bench", "capacity-bench"}
+    assert set(sub.choices) == {"serve", "keys", "migrate", "retention", "gc", "openapi", "service-bench",
+                                "capacity-bench"}
     args = parser.parse_args(["serve", "--host", "127.0.0.1", "--port", "9", "--workers", "2", "--no-auth"])
     assert (args.host, args.port, args.workers, args.no_auth) == ("127.0.0.1", 9, 2, True) and callable(args.func)
     assert parser.parse_args(["keys", "revoke", "key_x"]).key_id == "key_x"
@@ -94,3 +95,20 @@ def test_migrate_and_gc_commands(tmp_path):
     assert r.stdout.strip() == ("pruned 1 prior versions and 0 registrations; 3 blobs, 2 referenced; "
                                 "deleted 1 unreferenced (23 bytes)")
     assert not orphan.exists() and len([p for p in (tmp_path / "blobs").rglob("*") if p.is_file()]) == 2
+
+
+def test_retention_per_tenant(tmp_path):
+    env = {"TPVP_DATA_DIR": str(tmp_path), "TPVP_DATABASE_URL": "", "TPVP_KEEP_REGISTRATIONS": "10"}
+    r = tpvp("retention", "set", "--tenant", "gh-1", "--keep-prior-versions", "3", "--prior-max-age-days", "30", env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ("gh-1 (own): prior versions: 3, at most 30 days old; registrations: 10, no age limit; "
+                                "plans: 20")
+    r = tpvp("retention", "show", env=env)
+    assert r.stdout.splitlines() == [
+        "default: prior versions: all, no age limit; registrations: 10, no age limit; plans: 20",
+        "gh-1: prior versions: 3, at most 30 days old; registrations: 10, no age limit; plans: 20"]
+    assert tpvp("retention", "show", "--tenant", "gh-2", env=env).stdout.startswith("gh-2 (default): prior versions: all")
+    r = tpvp("retention", "set", "--tenant", "gh-1", "--keep-plans", "-1", env=env)
+    assert r.returncode == 2 and "--keep-plans must be >= 0" in r.stderr
+    assert tpvp("retention", "reset", "--tenant", "gh-1", env=env).returncode == 0
+    assert tpvp("retention", "show", env=env).stdout.splitlines()[1:] == []

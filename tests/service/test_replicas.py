@@ -1,5 +1,5 @@
-"""Several replicas on one PostgreSQL (the compose deployment): started together they create the
-schema once, and an ETag race across replicas has exactly one winner."""
+"""Several replicas on one PostgreSQL and one S3 object store (the compose deployment): started
+together they create the schema once, and an ETag race across replicas has exactly one winner."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import pytest
 from sqlalchemy import text
 
 from service.storage import Store
+from service.storage.schema import SCHEMA_VERSION
 from tpvp.data.readers import encode_cloud
 
 from service_testlib import cloud, fresh_database, spawn_server, stop_server, wait_live
@@ -22,9 +23,11 @@ NPY = {"Content-Type": "application/x-npy"}
 
 
 @pytest.fixture
-def replicas(tmp_path):
+def replicas(tmp_path, s3):
     with fresh_database("postgres", tmp_path, "tpvp_replicas") as url:
-        env = {"TPVP_DATABASE_URL": url, "TPVP_WARM_WORKERS": "false"}
+        bucket = s3.blob_store().bucket
+        env = {"TPVP_DATABASE_URL": url, "TPVP_WARM_WORKERS": "false", "TPVP_DATA_DIR": str(tmp_path),
+               "TPVP_BLOB_URL": s3.endpoint, "TPVP_BLOB_BUCKET": bucket, **s3.env}
         servers = [spawn_server(env) for _ in range(3)]  # all three migrate at once
         try:
             for proc, base in servers:
@@ -43,7 +46,7 @@ def test_replicas_share_one_schema_and_one_winner(replicas):
     headers = {"Authorization": f"Bearer {key}"}
     store = Store(db_url)
     try:
-        assert store.schema_version() == 1
+        assert store.schema_version() == SCHEMA_VERSION
         with store.engine.connect() as conn:
             assert conn.execute(text("SELECT count(*) FROM tpvp_schema")).scalar() == 1
     finally:

@@ -192,3 +192,19 @@ def _overwrite(blobs, key: str, data: bytes) -> None:
         (blobs.root / key).write_bytes(data)
     else:
         blobs._client.put_object(Bucket=blobs.bucket, Key=blobs.prefix + key, Body=data)
+
+
+def test_a_tenant_may_have_its_own_retention(store):
+    store.set_retention("strict", Retention(prior_versions=1, registrations=1))
+    for tenant in ("strict", "default"):
+        etag = None
+        for i in range(3):
+            etag = store.put_prior(tenant, "p", cloud(10, seed=i), if_match=etag)[0].etag
+            store.add_registration(tenant, "p", i + 1, {}, observation=cloud(5), warped=cloud(6), approximation=cloud(6))
+    assert store.list_versions("strict", "p", limit=10, offset=0)[1] == 1
+    assert len(store.list_registrations("strict", "p")) == 1
+    assert store.list_versions("default", "p", limit=10, offset=0)[1] == 3  # the default keeps every version
+    assert len(store.list_registrations("default", "p")) == 3
+    assert store.retention_for("strict") == (Retention(prior_versions=1, registrations=1), True)
+    store.set_retention("strict", None)
+    assert store.retention_for("strict") == (store.retention, False)
