@@ -6,7 +6,7 @@
    and view space, the two interleaved: median seconds each, and their ratio. Because that ratio
    compares two processes, it moves with the machine's other load; each response's own
    ``stage_seconds.total`` gives a per-request figure as well: the round trip minus the server's
-   plan_cycle time (what HTTP, the store and the process hop add), and the ratio it implies.
+   plan_cycle time (what HTTP, the store and the process hop add), and the ratio of the two.
 2. Throughput: plans per second with 1, 2 and 8 concurrent clients against one server.
 3. Liveness under load: ``/healthz`` latency (p50, p99, max) sampled while the 8 clients plan.
 
@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
                      # figure does not depend on how fast the separate library process ran
                      "server_cycle_median_s": statistics.median(http_cycle),
                      "http_added_median_s": statistics.median(h - c for h, c in zip(http, http_cycle)),
-                     "http_added_ratio": 1 + statistics.median(h - c for h, c in zip(http, http_cycle)) / statistics.median(inproc),
+                     "http_added_ratio": statistics.median(h / c for h, c in zip(http, http_cycle)),
                      "views": len(lib_views)},
         "throughput": {str(k): v for k, v in throughput.items()},
         "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
@@ -237,7 +237,7 @@ def _print(out: dict[str, Any]) -> None:
     print(f"| POST /plan over HTTP, median | {o['http_median_s']:.3f} s |")
     print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
     print(f"| HTTP round trip minus the server's plan_cycle, median | {1000 * o['http_added_median_s']:.1f} ms |")
-    print(f"| ratio (in process + that) / in process | {o['http_added_ratio']:.2f} |")
+    print(f"| ratio HTTP / the same request's plan_cycle, median | {o['http_added_ratio']:.2f} |")
     print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
     for level, t in out["throughput"].items():
         print(f"| throughput, {level} client(s) | {t['plans_per_s']:.2f} plans/s "

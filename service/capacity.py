@@ -95,7 +95,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
     from tpvp.viewspace import hemisphere
 
     from . import tasks
-    from .storage.codec import encode_points, registration_cloud
+    from .storage.codec import encode_points, registration_cloud, storage_dtype
 
     pairs = paper_pairs()
     rows = []
@@ -112,6 +112,8 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
             warped, approx = out["warped"], out["approximation"]
             before = {"prior": _v1_blob(current), "registration": _v1_blob(observation) + _v1_blob(warped) + _v1_blob(approx)}
             cloud, _ = registration_cloud(observation, warped, approx)
+            if storage_dtype(observation) == "<f4":  # as Store.add_registration keeps it
+                cloud = cloud.astype(np.float32)
             after = {"prior": len(encode_points(current)), "registration": len(encode_points(cloud))}
             rows.append({"plant": pair.label, "upload": precision, "prior_points": len(current),
                          "observation_points": len(observation), "approximation_points": len(approx),

@@ -10,7 +10,9 @@ tell the two apart by the ``.npy`` magic and always get ``float64``.
 
 A registration is one blob: the approximation P~+ is the warped prior, then the observation,
 then the inflation points (``tpvp.inflation``), so the three clouds the service keeps of it are
-ranges of one array (``layout``), not three copies.
+ranges of one array (``layout``), not three copies. It is kept in the observation's precision: a
+float32 scan gives a float32 registration (the warped prior rounded to float32: about 1e-8 m at a
+plant's scale, five orders below the 2-4 mm voxels planning uses), a float64 one stays float64.
 """
 
 from __future__ import annotations

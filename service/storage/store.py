@@ -27,7 +27,7 @@ from sqlalchemy.exc import IntegrityError
 from . import schema as s
 from .blobs import BlobStore, BlobUnavailable, FileBlobStore, blob_key
 from .codec import (decode_points, encode_points, namespace, points_sha256, registration_cloud,
-                    split_registration)
+                    split_registration, storage_dtype)
 from .errors import NotFound, PreconditionFailed, PreconditionRequired, StoreError
 
 log = logging.getLogger("tpvp.service")
@@ -499,11 +499,14 @@ class Store:
 
     def add_registration(self, tenant: str, plant_id: str, prior_version: int, result: dict[str, Any], *,
                          observation: np.ndarray, warped: np.ndarray, approximation: np.ndarray) -> RegistrationRecord:
-        """Store a registration: its three clouds as one blob (see :func:`codec.registration_cloud`)."""
+        """Store a registration: its three clouds as one blob (see :func:`codec.registration_cloud`),
+        in the precision of the observation (float32 scans give a float32 blob)."""
         reg_id = "reg_" + secrets.token_hex(8)
         now = utcnow()
         result = dict(result, id=reg_id, plant_id=plant_id, prior_version=prior_version, created_at=now.isoformat())
         cloud, layout = registration_cloud(observation, warped, approximation)
+        if storage_dtype(observation) == "<f4":
+            cloud = cloud.astype(np.float32)
         data = encode_points(cloud)
         key = blob_key(namespace(tenant, plant_id), data)
         self.blobs.put(key, data)

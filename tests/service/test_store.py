@@ -134,6 +134,24 @@ def test_registration_is_one_blob_without_copies(store):
     assert np.array_equal(arrays["approximation"], warped) and np.array_equal(arrays["observation"], obs)
 
 
+def test_a_float32_scan_gives_a_float32_registration(store):
+    store.put_prior("t", "p", cloud(10))
+    obs32 = cloud(300, seed=1).astype(np.float32).astype(np.float64)
+    warped = cloud(400, seed=2)
+    for name, obs in (("f32", obs32), ("f64", cloud(300, seed=1))):
+        reg = store.add_registration("t", "p", 1, {}, observation=obs, warped=warped, approximation=np.vstack([warped, obs]))
+        _, arrays = store.load_registration("t", "p", reg.id)
+        assert np.array_equal(arrays["observation"], obs), name  # the observation is exact either way
+        if name == "f32":
+            assert np.array_equal(arrays["warped"], warped.astype(np.float32).astype(np.float64))
+            assert np.abs(arrays["warped"] - warped).max() < 1e-8  # float32 rounding at plant scale
+        else:
+            assert np.array_equal(arrays["warped"], warped)
+    with store.engine.connect() as conn:
+        stored = [r[0] for r in conn.execute(text("SELECT stored_bytes FROM registrations ORDER BY created_at"))]
+    assert 0.45 < stored[0] / stored[1] < 0.55
+
+
 def test_deleting_a_plant_deletes_its_blobs_only(store):
     store.put_prior("t", "keep", cloud(20, seed=9))
     kept = _blob_keys(store)
