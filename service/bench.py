@@ -65,27 +65,36 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple[subprocess.Popen, str]:
+def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: float = 180) -> tuple[subprocess.Popen, str]:
+    """``tpvp serve --no-auth`` on a free loopback port with ``env`` over this process's
+    environment; returns once ``wait_for`` answers 200."""
     import httpx
 
     port = _free_port()
-    env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_COMPUTE_WORKERS": str(compute_workers),
-           "TPVP_QUEUE_SIZE": str(queue_size), "TPVP_REQUEST_TIMEOUT_S": "600"}
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
-                             "--log-level", "warning"], env=env, stderr=subprocess.DEVNULL)
+                             "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
+    deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
         try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+            if httpx.get(url + wait_for, timeout=2).status_code == 200:
                 return proc, url
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
     proc.kill()
-    raise RuntimeError("the server was not ready within 180 s")
+    raise RuntimeError(f"the server did not answer {wait_for} within {timeout_s:g} s")
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
@@ -95,6 +104,15 @@ def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: 
     t = time.perf_counter()
     plan = plan_cycle(prior, observation, space, visited=visited, config=PlannerConfig())
     return time.perf_counter() - t, list(plan.view_ids)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -124,7 +142,9 @@ def run(args: argparse.Namespace) -> int:
     body = {"view_space": preset, "visited": VISITED, "include_path": True,
             "observation": {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}}
     with tempfile.TemporaryDirectory(prefix="tpvp-bench-") as data_dir:
-        proc, url = _start_server(data_dir, args.compute_workers, queue_size=max(levels) + 2)
+        proc, url = start_server({"TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_BLOB_URL": "",
+                                  "TPVP_COMPUTE_WORKERS": str(args.compute_workers),
+                                  "TPVP_QUEUE_SIZE": str(max(levels) + 2), "TPVP_REQUEST_TIMEOUT_S": "600"})
         try:
             with httpx.Client(base_url=url, timeout=600) as c:
                 r = c.put("/v1/plants/bench-plant/prior", content=encode_cloud(pair.prior, "npy"),
@@ -138,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
                         r.raise_for_status()
                 # 1. the same plan in the library and over HTTP, one at a time, interleaved
                 http, http_cycle = [], []
+                cpu_start = _cpu_seconds(proc.pid)
                 for _ in range(args.repeats):
                     seconds, lib_views = library.submit(time_plan_cycle, pair.prior, observation, space, VISITED).result()
                     inproc.append(seconds)
@@ -146,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
                     http.append(time.perf_counter() - t)
                     r.raise_for_status()
                     http_cycle.append(r.json()["stage_seconds"]["total"])
+                server_cpu = (_cpu_seconds(proc.pid) - cpu_start) / args.repeats
                 http_plan = r.json()
                 library.shutdown()
 
@@ -194,11 +216,7 @@ def run(args: argparse.Namespace) -> int:
                                      "latency_p50_s": _pct(latencies, 50), "latency_max_s": max(latencies),
                                      "rejected_503": rejected}
         finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_server(proc)
 
     same_views = [v["id"] for v in http_plan["views"]] == lib_views
     out: dict[str, Any] = {
@@ -213,6 +231,9 @@ def run(args: argparse.Namespace) -> int:
                      "server_cycle_median_s": statistics.median(http_cycle),
                      "http_added_median_s": statistics.median(h - c for h, c in zip(http, http_cycle)),
                      "http_added_ratio": statistics.median(h / c for h, c in zip(http, http_cycle)),
+                     # CPU seconds of the server process (not its planning processes) per plan:
+                     # what the HTTP layer and the store cost, nearly independent of other load
+                     "server_cpu_per_plan_s": server_cpu,
                      "views": len(lib_views)},
         "throughput": {str(k): v for k, v in throughput.items()},
         "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
@@ -238,6 +259,7 @@ def _print(out: dict[str, Any]) -> None:
     print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
     print(f"| HTTP round trip minus the server's plan_cycle, median | {1000 * o['http_added_median_s']:.1f} ms |")
     print(f"| ratio HTTP / the same request's plan_cycle, median | {o['http_added_ratio']:.2f} |")
+    print(f"| server process CPU per plan (HTTP, JSON, store; not the planning processes) | {1000 * o['server_cpu_per_plan_s']:.1f} ms |")
     print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
     for level, t in out["throughput"].items():
         print(f"| throughput, {level} client(s) | {t['plans_per_s']:.2f} plans/s "

@@ -20,7 +20,6 @@ import json
 import os
 import random
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -32,6 +31,8 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from .bench import stop_server
 
 PARTS = ("bytes", "latency", "replicas")
 
@@ -247,7 +248,7 @@ def latency(stack: str, args: argparse.Namespace) -> dict[str, Any]:
                     c.get(f"/v1/plants/{plant_id}/plans/{plan_id}").raise_for_status()
                     timings["get_plan"].append(time.perf_counter() - t)
         finally:
-            _stop(proc)
+            stop_server(proc)
     return {"plants": args.plants, "versions": args.versions, "points": args.points, "fill_s": fill_s,
             **{op: {"p50_ms": _pct(v, 50), "p99_ms": _pct(v, 99), "samples": len(v)} for op, v in timings.items()}}
 
@@ -263,36 +264,9 @@ def _print_latency(stack: str, r: dict[str, Any], args: argparse.Namespace) -> N
 
 
 def _serve(env: dict[str, str]) -> tuple[subprocess.Popen, str]:
-    import httpx
+    from .bench import start_server
 
-    with __import__("socket").socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    full = {**os.environ, "TPVP_WARM_WORKERS": "false", "TPVP_COMPUTE_WORKERS": "1", **env}
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
-                             "--log-level", "warning"], env=full, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
-        try:
-            if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("the server did not start within 120 s")
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    return start_server({"TPVP_WARM_WORKERS": "false", "TPVP_COMPUTE_WORKERS": "1", **env}, wait_for="/healthz")
 
 
 # ------------------------------------------------------------------------------------------
@@ -347,7 +321,7 @@ def replicas(args: argparse.Namespace) -> dict[str, Any]:
                         mixed += 1
         finally:
             for proc, _ in servers:
-                _stop(proc)
+                stop_server(proc)
     return {"clients": args.clients, "writes": len(written), "wall_s": wall, "lost": lost, "mixed": mixed,
             "rejected": rejected}
 

@@ -7,6 +7,7 @@ Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "se
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -129,6 +130,15 @@ def _store():
     return store
 
 
+@contextlib.contextmanager
+def _opened_store():
+    store = _store()
+    try:
+        yield store
+    finally:
+        store.close()
+
+
 def _migrate(args: argparse.Namespace) -> int:
     store = Settings().open_store()
     try:
@@ -160,8 +170,7 @@ def _describe_retention(r) -> str:
 
 
 def _retention_show(args: argparse.Namespace) -> int:
-    store = _store()
-    try:
+    with _opened_store() as store:
         if args.tenant is not None:
             retention, own = store.retention_for(args.tenant)
             print(f"{args.tenant} ({'own' if own else 'default'}): {_describe_retention(retention)}")
@@ -169,16 +178,13 @@ def _retention_show(args: argparse.Namespace) -> int:
         print(f"default: {_describe_retention(store.retention)}")
         for tenant, retention in store.list_retention().items():
             print(f"{tenant}: {_describe_retention(retention)}")
-    finally:
-        store.close()
     return 0
 
 
 def _retention_set(args: argparse.Namespace) -> int:
     import dataclasses
 
-    store = _store()
-    try:
+    with _opened_store() as store:
         current, _ = store.retention_for(args.tenant)
         changes = {}
         for option, field, scale in (("keep_prior_versions", "prior_versions", None),
@@ -194,27 +200,19 @@ def _retention_set(args: argparse.Namespace) -> int:
             changes[field] = (value * scale if scale else value) or None
         store.set_retention(args.tenant, dataclasses.replace(current, **changes))
         print(f"{args.tenant} (own): {_describe_retention(store.retention_for(args.tenant)[0])}")
-    finally:
-        store.close()
     return 0
 
 
 def _retention_reset(args: argparse.Namespace) -> int:
-    store = _store()
-    try:
+    with _opened_store() as store:
         store.set_retention(args.tenant, None)
         print(f"{args.tenant} (default): {_describe_retention(store.retention)}")
-    finally:
-        store.close()
     return 0
 
 
 def _gc(args: argparse.Namespace) -> int:
-    store = _store()
-    try:
+    with _opened_store() as store:
         report = store.gc(grace_s=args.grace_s, dry_run=args.dry_run)
-    finally:
-        store.close()
     verb = "would delete" if report.dry_run else "deleted"
     print(f"pruned {report.pruned_versions} prior versions and {report.pruned_registrations} registrations; "
           f"{report.blobs} blobs, {report.referenced} referenced; {verb} {report.deleted} unreferenced "

@@ -18,6 +18,8 @@ import httpx
 import numpy as np
 import pytest
 
+from service.bench import stop_server  # noqa: F401 - re-exported for the tests
+
 if TYPE_CHECKING:  # the planning processes import this module for crash/echo: keep it light
     from service.storage import Store
 
@@ -117,13 +119,6 @@ def wait_live(proc: subprocess.Popen, url: str) -> None:
     raise RuntimeError("tpvp serve did not start in 60 s")
 
 
-def stop_server(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 def ready(server: Server, timeout: float = 120) -> None:
     """Wait until the server's planning processes are up."""

@@ -16,7 +16,7 @@ import pytest
 
 from tpvp.data.readers import encode_cloud
 
-from service_testlib import cloud, free_port, spawn_server, start_server, stop_server
+from service_testlib import cloud, free_port, start_server, stop_server
 
 NPY = {"Content-Type": "application/x-npy"}
 
