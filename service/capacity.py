@@ -35,10 +35,12 @@ import numpy as np
 from .bench import stop_server
 
 PARTS = ("bytes", "latency", "replicas")
+STACKS = ("sqlite+files", "postgres+s3")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--parts", default=",".join(PARTS), help=f"comma-separated, of {', '.join(PARTS)}")
+    parser.add_argument("--stacks", default=",".join(STACKS), help=f"stacks of the latency part, of {', '.join(STACKS)}")
     parser.add_argument("--plants", type=int, default=10_000, help="plants in the store for the latency part")
     parser.add_argument("--versions", type=int, default=5, help="prior versions per plant for the latency part")
     parser.add_argument("--points", type=int, default=2_000, help="points of each synthetic prior")
@@ -53,16 +55,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = sorted(set(parts) - set(PARTS))
-    if unknown:
-        raise ValueError(f"--parts: unknown {', '.join(unknown)}; use {', '.join(PARTS)}")
+    stacks = [p.strip() for p in args.stacks.split(",") if p.strip()]
+    for option, given, known in (("--parts", parts, PARTS), ("--stacks", stacks, STACKS)):
+        unknown = sorted(set(given) - set(known))
+        if unknown:
+            raise ValueError(f"{option}: unknown {', '.join(unknown)}; use {', '.join(known)}")
     out: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "loadavg": os.getloadavg()}}
     if "bytes" in parts:
         out["bytes"] = bytes_per_cycle()
         _print_bytes(out["bytes"])
     if "latency" in parts:
         out["latency"] = {}
-        for stack in ("sqlite+files", "postgres+s3"):
+        for stack in stacks:
             out["latency"][stack] = latency(stack, args)
             _print_latency(stack, out["latency"][stack], args)
     if "replicas" in parts:
