@@ -100,7 +100,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
     from tpvp.viewspace import hemisphere
 
     from . import tasks
-    from .storage.codec import encode_points, registration_cloud, storage_dtype
+    from .storage.codec import PRIOR_LEVEL, encode_points, registration_cloud, storage_dtype
 
     pairs = paper_pairs()
     rows = []
@@ -119,7 +119,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
             cloud, _ = registration_cloud(observation, warped, approx)
             if storage_dtype(observation) == "<f4":  # as Store.add_registration keeps it
                 cloud = cloud.astype(np.float32)
-            after = {"prior": len(encode_points(current)), "registration": len(encode_points(cloud))}
+            after = {"prior": len(encode_points(current, level=PRIOR_LEVEL)), "registration": len(encode_points(cloud))}
             rows.append({"plant": pair.label, "upload": precision, "prior_points": len(current),
                          "observation_points": len(observation), "approximation_points": len(approx),
                          "before": before, "after": after,

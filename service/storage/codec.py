@@ -23,8 +23,11 @@ import zlib
 
 import numpy as np
 
-#: zlib level of cloud blobs: level 1 is 3-5x faster than 6 and at most 20 % larger on plants.
-COMPRESSION_LEVEL = 1
+#: zlib levels: a prior is written once per cycle and read by every plan, so it gets level 6
+#: (about 20 % smaller than level 1 on voxel models); a registration is written on the plan's
+#: path, so it gets level 1 (3-5x faster).
+PRIOR_LEVEL = 6
+REGISTRATION_LEVEL = 1
 #: Smallest saving of the compressed sample for a blob to be compressed.
 MIN_SAVING = 0.15
 _SAMPLE = 32 * 1024
@@ -46,15 +49,16 @@ def storage_dtype(points: np.ndarray) -> str:
     return "<f4" if np.array_equal(narrow, points) else "<f8"
 
 
-def encode_points(points: np.ndarray) -> bytes:
-    """The blob of an ``(N, 3)`` cloud (lossless; float32 when that is exact)."""
+def encode_points(points: np.ndarray, *, level: int = REGISTRATION_LEVEL) -> bytes:
+    """The blob of an ``(N, 3)`` cloud (lossless; float32 when that is exact; zlib ``level``
+    when a sample shows it pays)."""
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(points, dtype=storage_dtype(points)), allow_pickle=False)
     raw = buf.getvalue()
     sample = raw[:_SAMPLE]
-    if len(zlib.compress(sample, COMPRESSION_LEVEL)) > (1.0 - MIN_SAVING) * len(sample):
+    if len(zlib.compress(sample, 1)) > (1.0 - MIN_SAVING) * len(sample):
         return raw
-    return zlib.compress(raw, COMPRESSION_LEVEL)
+    return zlib.compress(raw, level)
 
 
 def decode_points(blob: bytes) -> np.ndarray:

@@ -17,7 +17,8 @@ from sqlalchemy import Connection, text
 
 from . import schema as s
 from .blobs import BlobStore, blob_key
-from .codec import decode_points, encode_points, namespace, points_sha256, registration_cloud, split_registration
+from .codec import (PRIOR_LEVEL, REGISTRATION_LEVEL, decode_points, encode_points, namespace, points_sha256,
+                    registration_cloud, split_registration)
 from .errors import StoreError
 
 
@@ -32,7 +33,7 @@ def move_clouds_to_blobs(conn: Connection, blobs: BlobStore) -> dict[str, int]:
         points = decode_points(blob)
         if points_sha256(points) != sha:
             raise StoreError(f"migration: {what} does not match its SHA-256 in the database; nothing migrated")
-        key, size = _put_checked(blobs, namespace(tenant, plant_id), points, what)
+        key, size = _put_checked(blobs, namespace(tenant, plant_id), points, what, level=PRIOR_LEVEL)
         conn.execute(text("UPDATE prior_versions SET blob_key = :k, stored_bytes = :n WHERE tenant = :t AND "
                           "plant_id = :p AND version = :v"),
                      {"k": key, "n": size, "t": tenant, "p": plant_id, "v": version})
@@ -44,7 +45,7 @@ def move_clouds_to_blobs(conn: Connection, blobs: BlobStore) -> dict[str, int]:
         clouds = {name: decode_points(blob) for name, blob in zip(s.V1_REGISTRATION_CLOUDS, row)}
         cloud, layout = registration_cloud(clouds["observation"], clouds["warped"], clouds["approximation"])
         what = f"registration {tenant}/{plant_id}/{reg_id}"
-        key, size = _put_checked(blobs, namespace(tenant, plant_id), cloud, what)
+        key, size = _put_checked(blobs, namespace(tenant, plant_id), cloud, what, level=REGISTRATION_LEVEL)
         back = split_registration(decode_points(blobs.get(key)), layout)
         for name, points in clouds.items():
             if points_sha256(back[name]) != points_sha256(points):
@@ -56,10 +57,10 @@ def move_clouds_to_blobs(conn: Connection, blobs: BlobStore) -> dict[str, int]:
     return moved
 
 
-def _put_checked(blobs: BlobStore, ns: str, points, what: str) -> tuple[str, int]:
+def _put_checked(blobs: BlobStore, ns: str, points, what: str, *, level: int) -> tuple[str, int]:
     """Write ``points`` as a blob, read it back (the hash check of :meth:`BlobStore.get`) and
     compare the points; returns the key and the stored size."""
-    data = encode_points(points)
+    data = encode_points(points, level=level)
     key = blob_key(ns, data)
     blobs.put(key, data)
     if points_sha256(decode_points(blobs.get(key))) != points_sha256(points):

@@ -26,7 +26,7 @@ from sqlalchemy.exc import IntegrityError
 
 from . import schema as s
 from .blobs import BlobStore, BlobUnavailable, FileBlobStore, blob_key
-from .codec import (decode_points, encode_points, namespace, points_sha256, registration_cloud,
+from .codec import (PRIOR_LEVEL, decode_points, encode_points, namespace, points_sha256, registration_cloud,
                     split_registration, storage_dtype)
 from .errors import NotFound, PreconditionFailed, PreconditionRequired, StoreError
 
@@ -329,7 +329,7 @@ class Store:
         lo, hi = points.min(axis=0), points.max(axis=0)
         with self.engine.connect() as conn:
             self._check_replace(conn, tenant, plant_id, if_match, if_none_match)
-        data = encode_points(points)
+        data = encode_points(points, level=PRIOR_LEVEL)
         key = blob_key(namespace(tenant, plant_id), data)
         self.blobs.put(key, data)
         p = s.plants.c
