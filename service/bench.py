@@ -3,7 +3,10 @@
 1. Overhead: ``POST /v1/plants/{id}/plan`` (inline observation as base64 ``.npy``, so the cycle
    registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle`
    timed inside a process like the server's planning processes, on the same prior, observation
-   and view space, the two interleaved: median seconds each, and their ratio.
+   and view space, the two interleaved: median seconds each, and their ratio. Because that ratio
+   compares two processes, it moves with the machine's other load; each response's own
+   ``stage_seconds.total`` gives a per-request figure as well: the round trip minus the server's
+   plan_cycle time (what HTTP, the store and the process hop add), and the ratio of the two.
 2. Throughput: plans per second with 1, 2 and 8 concurrent clients against one server.
 3. Liveness under load: ``/healthz`` latency (p50, p99, max) sampled while the 8 clients plan.
 
@@ -62,27 +65,36 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple[subprocess.Popen, str]:
+def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: float = 180) -> tuple[subprocess.Popen, str]:
+    """``tpvp serve --no-auth`` on a free loopback port with ``env`` over this process's
+    environment; returns once ``wait_for`` answers 200."""
     import httpx
 
     port = _free_port()
-    env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_COMPUTE_WORKERS": str(compute_workers),
-           "TPVP_QUEUE_SIZE": str(queue_size), "TPVP_REQUEST_TIMEOUT_S": "600"}
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
-                             "--log-level", "warning"], env=env, stderr=subprocess.DEVNULL)
+                             "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
+    deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
         try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+            if httpx.get(url + wait_for, timeout=2).status_code == 200:
                 return proc, url
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
     proc.kill()
-    raise RuntimeError("the server was not ready within 180 s")
+    raise RuntimeError(f"the server did not answer {wait_for} within {timeout_s:g} s")
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
@@ -92,6 +104,15 @@ def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: 
     t = time.perf_counter()
     plan = plan_cycle(prior, observation, space, visited=visited, config=PlannerConfig())
     return time.perf_counter() - t, list(plan.view_ids)
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -121,7 +142,9 @@ def run(args: argparse.Namespace) -> int:
     body = {"view_space": preset, "visited": VISITED, "include_path": True,
             "observation": {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}}
     with tempfile.TemporaryDirectory(prefix="tpvp-bench-") as data_dir:
-        proc, url = _start_server(data_dir, args.compute_workers, queue_size=max(levels) + 2)
+        proc, url = start_server({"TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": "", "TPVP_BLOB_URL": "",
+                                  "TPVP_COMPUTE_WORKERS": str(args.compute_workers),
+                                  "TPVP_QUEUE_SIZE": str(max(levels) + 2), "TPVP_REQUEST_TIMEOUT_S": "600"})
         try:
             with httpx.Client(base_url=url, timeout=600) as c:
                 r = c.put("/v1/plants/bench-plant/prior", content=encode_cloud(pair.prior, "npy"),
@@ -134,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
                                     range(args.compute_workers)):
                         r.raise_for_status()
                 # 1. the same plan in the library and over HTTP, one at a time, interleaved
-                http = []
+                http, http_cycle = [], []
+                cpu_start = _cpu_seconds(proc.pid)
                 for _ in range(args.repeats):
                     seconds, lib_views = library.submit(time_plan_cycle, pair.prior, observation, space, VISITED).result()
                     inproc.append(seconds)
@@ -142,6 +166,8 @@ def run(args: argparse.Namespace) -> int:
                     r = c.post(path, json=body)
                     http.append(time.perf_counter() - t)
                     r.raise_for_status()
+                    http_cycle.append(r.json()["stage_seconds"]["total"])
+                server_cpu = (_cpu_seconds(proc.pid) - cpu_start) / args.repeats
                 http_plan = r.json()
                 library.shutdown()
 
@@ -190,11 +216,7 @@ def run(args: argparse.Namespace) -> int:
                                      "latency_p50_s": _pct(latencies, 50), "latency_max_s": max(latencies),
                                      "rejected_503": rejected}
         finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_server(proc)
 
     same_views = [v["id"] for v in http_plan["views"]] == lib_views
     out: dict[str, Any] = {
@@ -204,6 +226,14 @@ def run(args: argparse.Namespace) -> int:
         "overhead": {"inprocess_median_s": statistics.median(inproc), "http_median_s": statistics.median(http),
                      "ratio": statistics.median(http) / statistics.median(inproc),
                      "inprocess_s": inproc, "http_s": http, "same_views": same_views,
+                     # per request: the round trip minus the server's own plan_cycle time, so the
+                     # figure does not depend on how fast the separate library process ran
+                     "server_cycle_median_s": statistics.median(http_cycle),
+                     "http_added_median_s": statistics.median(h - c for h, c in zip(http, http_cycle)),
+                     "http_added_ratio": statistics.median(h / c for h, c in zip(http, http_cycle)),
+                     # CPU seconds of the server process (not its planning processes) per plan:
+                     # what the HTTP layer and the store cost, nearly independent of other load
+                     "server_cpu_per_plan_s": server_cpu,
                      "views": len(lib_views)},
         "throughput": {str(k): v for k, v in throughput.items()},
         "healthz_under_load": {"samples": len(health), "p50_ms": 1000 * _pct(health, 50),
@@ -227,6 +257,9 @@ def _print(out: dict[str, Any]) -> None:
     print(f"| plan_cycle in a planning process (no HTTP), median | {o['inprocess_median_s']:.3f} s |")
     print(f"| POST /plan over HTTP, median | {o['http_median_s']:.3f} s |")
     print(f"| overhead ratio HTTP / in process | {o['ratio']:.2f} |")
+    print(f"| HTTP round trip minus the server's plan_cycle, median | {1000 * o['http_added_median_s']:.1f} ms |")
+    print(f"| ratio HTTP / the same request's plan_cycle, median | {o['http_added_ratio']:.2f} |")
+    print(f"| server process CPU per plan (HTTP, JSON, store; not the planning processes) | {1000 * o['server_cpu_per_plan_s']:.1f} ms |")
     print(f"| same views chosen | {'yes' if o['same_views'] else 'no'} ({o['views']} views) |")
     for level, t in out["throughput"].items():
         print(f"| throughput, {level} client(s) | {t['plans_per_s']:.2f} plans/s "

@@ -1,4 +1,5 @@
-"""Sub-commands of ``tpvp`` from the service layer: serve, keys, openapi, service-bench.
+"""Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, retention, gc, openapi,
+service-bench, capacity-bench.
 
 Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
 """
@@ -6,6 +7,7 @@ Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "se
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -17,7 +19,8 @@ DEFAULT_OPENAPI = Path("openapi/openapi.json")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``serve``, ``keys``, ``openapi`` and ``service-bench`` to the ``tpvp`` parser."""
+    """Add ``serve``, ``keys``, ``migrate``, ``retention``, ``gc``, ``openapi``, ``service-bench`` and
+    ``capacity-bench`` to the ``tpvp`` parser."""
     serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
                                   description="Run the HTTP planning service. Settings come from TPVP_* variables; "
                                               "these options override them.")
@@ -44,6 +47,45 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     revoke.add_argument("key_id", help="id from `tpvp keys list`")
     revoke.set_defaults(func=_keys_revoke)
 
+    migrate = subparsers.add_parser(
+        "migrate", help="create or migrate the store's schema (moves in-database clouds to the blob store)",
+        description="Bring the database named by TPVP_DATABASE_URL (default: SQLite in TPVP_DATA_DIR) to the current "
+                    "schema; clouds still in the database move to the blob store (TPVP_BLOB_URL), each verified by "
+                    "its SHA-256. The service does the same at start-up; this runs it on its own.")
+    migrate.set_defaults(func=_migrate)
+
+    retention = subparsers.add_parser(
+        "retention", help="show or set how much history a tenant's plants keep",
+        description="Every tenant's plants keep what the TPVP_KEEP_* and TPVP_*_MAX_AGE_DAYS settings say; a tenant "
+                    "may have its own. Counts apply on the next write, ages on the next write and in `tpvp gc`.")
+    rsub = retention.add_subparsers(dest="retention_command", metavar="ACTION")
+    rsub.required = True
+    show = rsub.add_parser("show", help="the default and every tenant's own retention (or one tenant's)")
+    show.add_argument("--tenant", default=None, help="only this tenant's effective retention")
+    show.set_defaults(func=_retention_show)
+    rset = rsub.add_parser("set", help="give a tenant its own retention (options not given keep their current value)")
+    rset.add_argument("--tenant", required=True)
+    for flag, meaning in (("--keep-prior-versions", "prior versions per plant (0 = all)"),
+                          ("--prior-max-age-days", "age limit of prior versions (0 = none)"),
+                          ("--keep-registrations", "registrations per plant (0 = all)"),
+                          ("--registration-max-age-days", "age limit of registrations (0 = none)"),
+                          ("--keep-plans", "plans per plant (0 = all)")):
+        rset.add_argument(flag, type=float if "days" in flag else int, default=None, help=meaning)
+    rset.set_defaults(func=_retention_set)
+    reset = rsub.add_parser("reset", help="return a tenant to the default retention")
+    reset.add_argument("--tenant", required=True)
+    reset.set_defaults(func=_retention_reset)
+
+    gc = subparsers.add_parser(
+        "gc", help="apply the retention settings and delete blobs that no metadata refers to",
+        description="Prune prior versions and registrations beyond the retention settings (TPVP_KEEP_*, "
+                    "TPVP_*_MAX_AGE_DAYS), then delete blobs no row refers to (left by a crash between the blob "
+                    "and the metadata write, or by a blob store that was down when a plant was deleted).")
+    gc.add_argument("--grace-s", type=float, default=3600.0,
+                    help="only delete unreferenced blobs older than this (writes in flight; default 3600)")
+    gc.add_argument("--dry-run", action="store_true", help="count, delete nothing")
+    gc.set_defaults(func=_gc)
+
     openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
     openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")
     openapi.set_defaults(func=_openapi)
@@ -52,6 +94,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     bench = subparsers.add_parser("service-bench", help="benchmark the service: HTTP overhead, throughput, /healthz under load")
     add_arguments(bench)
     bench.set_defaults(func=_bench)
+
+    from .capacity import add_arguments as add_capacity_arguments
+    capacity = subparsers.add_parser("capacity-bench", help="benchmark the store: bytes per plant per cycle, "
+                                     "latency on a full store, replicas with concurrent writers")
+    add_capacity_arguments(capacity)
+    capacity.set_defaults(func=_capacity)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -77,11 +125,99 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _store():
-    from .storage import Store
-
-    store = Store(Settings().resolved_database_url())
+    store = Settings().open_store()
     store.migrate()
     return store
+
+
+@contextlib.contextmanager
+def _opened_store():
+    store = _store()
+    try:
+        yield store
+    finally:
+        store.close()
+
+
+def _migrate(args: argparse.Namespace) -> int:
+    store = Settings().open_store()
+    try:
+        store.prepare_blobs()
+        before = store.schema_version()
+        version = store.migrate()
+        moved = store.migrated
+    finally:
+        store.close()
+    print(f"schema version {before if before is not None else 'none'} -> {version}")
+    if moved:
+        print(f"moved to the blob store, each verified by SHA-256: {moved['prior_versions']} prior versions, "
+              f"{moved['registrations']} registrations ({moved['bytes']} bytes)")
+    return 0
+
+
+_DAY = 86400.0
+
+
+def _describe_retention(r) -> str:
+    def count(n):
+        return "all" if n is None else str(n)
+
+    def age(seconds):
+        return "no age limit" if seconds is None else f"at most {seconds / _DAY:g} days old"
+
+    return (f"prior versions: {count(r.prior_versions)}, {age(r.prior_max_age_s)}; registrations: "
+            f"{count(r.registrations)}, {age(r.registration_max_age_s)}; plans: {count(r.plans)}")
+
+
+def _retention_show(args: argparse.Namespace) -> int:
+    with _opened_store() as store:
+        if args.tenant is not None:
+            retention, own = store.retention_for(args.tenant)
+            print(f"{args.tenant} ({'own' if own else 'default'}): {_describe_retention(retention)}")
+            return 0
+        print(f"default: {_describe_retention(store.retention)}")
+        for tenant, retention in store.list_retention().items():
+            print(f"{tenant}: {_describe_retention(retention)}")
+    return 0
+
+
+def _retention_set(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    with _opened_store() as store:
+        current, _ = store.retention_for(args.tenant)
+        changes = {}
+        for option, field, scale in (("keep_prior_versions", "prior_versions", None),
+                                     ("prior_max_age_days", "prior_max_age_s", _DAY),
+                                     ("keep_registrations", "registrations", None),
+                                     ("registration_max_age_days", "registration_max_age_s", _DAY),
+                                     ("keep_plans", "plans", None)):
+            value = getattr(args, option)
+            if value is None:
+                continue
+            if value < 0:
+                raise ValueError(f"--{option.replace('_', '-')} must be >= 0 (0 = no limit), got {value:g}")
+            changes[field] = (value * scale if scale else value) or None
+        store.set_retention(args.tenant, dataclasses.replace(current, **changes))
+        print(f"{args.tenant} (own): {_describe_retention(store.retention_for(args.tenant)[0])}")
+    return 0
+
+
+def _retention_reset(args: argparse.Namespace) -> int:
+    with _opened_store() as store:
+        store.set_retention(args.tenant, None)
+        print(f"{args.tenant} (default): {_describe_retention(store.retention)}")
+    return 0
+
+
+def _gc(args: argparse.Namespace) -> int:
+    with _opened_store() as store:
+        report = store.gc(grace_s=args.grace_s, dry_run=args.dry_run)
+    verb = "would delete" if report.dry_run else "deleted"
+    print(f"pruned {report.pruned_versions} prior versions and {report.pruned_registrations} registrations; "
+          f"{report.blobs} blobs, {report.referenced} referenced; {verb} {report.deleted} unreferenced "
+          f"({report.deleted_bytes} bytes)")
+    return 0
 
 
 def _keys_create(args: argparse.Namespace) -> int:
@@ -138,6 +274,12 @@ def _openapi(args: argparse.Namespace) -> int:
     args.output.write_text(text)
     print(f"wrote {args.output}")
     return 0
+
+
+def _capacity(args: argparse.Namespace) -> int:
+    from .capacity import run
+
+    return run(args)
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -3,6 +3,8 @@ so a bad view space is refused before it takes a planning slot)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
@@ -10,6 +12,12 @@ from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
 from ..core.config import Settings
 from ..errors import APIError
 from ..models import ViewSpaceCreate
+
+
+@functools.lru_cache(maxsize=64)
+def _preset(name: str, n: int | None, radius: float, center: tuple[float, ...]) -> ViewSpace:
+    """A preset view space, built once per process (15 ms each for the paper's hemisphere)."""
+    return by_name(name, n=n, radius=radius, center=center)
 
 
 def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpace, list[str], dict[str, float] | None]:
@@ -24,7 +32,7 @@ def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpa
         return build(spec.builder.kind, **spec.builder.params()), [], None
     if spec.preset is not None:
         radius = spec.radius if spec.radius is not None else PAPER_VIEW_RADIUS
-        space = by_name(spec.preset, n=spec.n, radius=radius, center=spec.center)
+        space = _preset(spec.preset, spec.n, float(radius), tuple(float(c) for c in spec.center))
         if len(space) > settings.max_views:
             raise APIError(422, "too_many_views", f"{len(space)} views exceed the limit of {settings.max_views}")
         return space, [], None

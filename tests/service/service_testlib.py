@@ -18,6 +18,8 @@ import httpx
 import numpy as np
 import pytest
 
+from service.bench import stop_server  # noqa: F401 - re-exported for the tests
+
 if TYPE_CHECKING:  # the planning processes import this module for crash/echo: keep it light
     from service.storage import Store
 
@@ -83,18 +85,21 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m service serve`` without waiting for it."""
+def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
+                 new_session: bool = False) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m service serve`` without waiting for it (``new_session``: in a process group
+    of its own, which ``os.killpg`` ends together with its planning processes)."""
     port = port or free_port()
     env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
            **env_extra}
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
-                             "--log-level", "warning", *args], env=env, cwd=ROOT)
+                             "--log-level", "warning", *args], env=env, cwd=ROOT, start_new_session=new_session)
     return proc, f"http://127.0.0.1:{port}"
 
 
-def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
-    proc, url = spawn_server(env_extra, port=port, args=args)
+def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
+                 new_session: bool = False) -> tuple[subprocess.Popen, str]:
+    proc, url = spawn_server(env_extra, port=port, args=args, new_session=new_session)
     wait_live(proc, url)
     return proc, url
 
@@ -114,13 +119,6 @@ def wait_live(proc: subprocess.Popen, url: str) -> None:
     raise RuntimeError("tpvp serve did not start in 60 s")
 
 
-def stop_server(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
 
 def ready(server: Server, timeout: float = 120) -> None:
     """Wait until the server's planning processes are up."""
@@ -145,3 +143,11 @@ def crash() -> None:
 
 def echo(value):
     return value
+
+
+
+def s3_server(directory: Path):
+    """A SeaweedFS S3 server on loopback for the tests (:func:`service.storage.seaweed.local_s3`)."""
+    from service.storage.seaweed import local_s3
+
+    return local_s3(directory)
