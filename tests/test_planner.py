@@ -33,7 +33,7 @@ def _box(n=9):
 
 
 def _no_registration_config(**kw):
-    return PlannerConfig(registration_mode="none", inflate=False, **kw)
+    return PlannerConfig(registration_mode="none", inflate=False, plant_scale=1.0, **kw)
 
 
 def test_one_view_sees_everything_gives_one_view():

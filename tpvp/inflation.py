@@ -7,10 +7,9 @@ closer than ``near`` (gamma_near, 0.003 m) and its nearest warped-prior point is
 growth. The approximation used for view planning is ``P~+ = P~ u Q u I``; the observation ``Q``
 is always part of it (the released code adds it only when ``I`` is non-empty).
 
-Sizes: all four lengths are for a plant normalised to about 0.12 m radius. For a plant of
-another size multiply them by one factor with ``scale``: a 1.5 m tall plant (radius about
-0.75 m) uses ``InflationConfig(scale=0.75 / 0.12)`` = 6.25, i.e. a 25 mm grid, 19 mm near and
-31 mm far. The grid box never uses ground truth: only the observation decides where growth can be.
+Sizes: all four lengths are for a plant of 0.12 m radius (plant scale 1) and are multiplied by
+``scale``, which the planner sets from its ``plant_scale`` (:mod:`tpvp.scale`). The grid box
+never uses ground truth: only the observation decides where growth can be.
 """
 
 from __future__ import annotations
@@ -39,7 +38,8 @@ class InflationConfig(BaseModel):
         "this much on every side, metres."
     )
     scale: float = Field(
-        1.0, gt=0, description="Multiplies grid, near, far and margin (plant radius / 0.12 m)."
+        1.0, gt=0, description="Plant scale s: multiplies grid, near, far and margin. The "
+        "planner sets it from its plant_scale; set it here only when calling inflate() on its own."
     )
 
     def length(self, value: float) -> float:

@@ -21,7 +21,8 @@ from tpvp.data.readers import validate_points
 from tpvp.errors import PlanningError
 from tpvp.neighbours import Neighbours
 from tpvp.raycast import VoxelScene, voxelize
-from tpvp.sim.camera import Camera
+from tpvp.scale import resolve_plant_scale
+from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import View, ViewSpace
 
 __all__ = ["NBVChoice", "prior_guided", "information_gain", "occupancy_map", "OccupancyMap"]
@@ -60,14 +61,20 @@ def _check_voxel(voxel_size: float) -> float:
     return float(voxel_size)
 
 
+#: The NBV voxel edge and the occupancy-map margin, metres at plant scale 1 (0.12 m radius).
+VOXEL_SIZE = 0.004
+MARGIN = 0.02
+
+
 def prior_guided(
     prior: np.ndarray,
     observation: np.ndarray,
     view_space: ViewSpace,
     visited: Iterable[str],
     *,
-    camera: Camera | None = None,
-    voxel_size: float = 0.004,
+    camera: Camera | str | None = None,
+    voxel_size: float = VOXEL_SIZE,
+    plant_scale: float | str = "auto",
 ) -> NBVChoice:
     """The unvisited view that sees the most not-yet-observed surface of the prior.
 
@@ -77,12 +84,17 @@ def prior_guided(
     voxels occlude as well). A prior voxel counts as *unobserved* when no observation point lies
     within ``voxel_size`` of its centre. The gain of a view is the number of unobserved prior
     voxels it sees (:meth:`tpvp.raycast.VoxelScene.visible`: in the frustum and first along its
-    ray). Raises :class:`PlanningError` when every view is visited.
+    ray). ``voxel_size`` is metres at plant scale 1, multiplied by ``plant_scale`` (``"auto"``:
+    the prior's radius / 0.12 m, :mod:`tpvp.scale`). ``camera``: a camera or preset name
+    (default ``paper``). Raises :class:`PlanningError` when every view is visited and
+    ValueError when the camera cannot see the prior from any view.
     """
     prior = validate_points(prior, "prior")
     observation = validate_points(observation, "observation")
-    voxel_size = _check_voxel(voxel_size)
+    voxel_size = _check_voxel(voxel_size) * resolve_plant_scale(plant_scale, prior)
+    camera = camera_from(camera)
     views = _unvisited(view_space, visited)
+    check_reach(camera, np.array([v.position for v in views]), prior)
     prior_vox = voxelize(prior, voxel_size)
     obs_vox = voxelize(observation, voxel_size)
     # one scene of prior and observed voxels (same grid, so equal centres are one voxel)
@@ -91,7 +103,7 @@ def prior_guided(
     target = np.zeros(len(centers), dtype=bool)
     target[inverse.reshape(-1)[: len(prior_vox)][unobserved]] = True
     scene = VoxelScene(centers, voxel_size)
-    seen = scene.visibility_matrix(views, camera or Camera())
+    seen = scene.visibility_matrix(views, camera)
     gains = np.asarray(seen[:, np.flatnonzero(target)].sum(axis=1), dtype=np.float64).ravel()
     return _choose(views, gains)
 
@@ -125,22 +137,26 @@ def occupancy_map(
     view_space: ViewSpace,
     visited: Iterable[str],
     *,
-    camera: Camera | None = None,
-    voxel_size: float = 0.004,
-    margin: float = 0.02,
+    camera: Camera | str | None = None,
+    voxel_size: float = VOXEL_SIZE,
+    margin: float = MARGIN,
+    plant_scale: float | str = 1.0,
 ) -> OccupancyMap:
     """Occupancy of the object region from ``observation (M, 3)`` seen from the ``visited`` views.
 
-    Region: the observation's bounding box grown by ``margin`` metres on every side, on a
-    ``voxel_size`` grid. Occupied: voxels holding observation points. Free: empty voxels that a
+    Region: the observation's bounding box grown by ``margin`` on every side, on a
+    ``voxel_size`` grid; both are metres at plant scale 1, times ``plant_scale`` (``"auto"``:
+    the observation's radius x 1.25 / 0.12 m, :mod:`tpvp.scale`). Occupied: voxels holding observation points. Free: empty voxels that a
     visited view's ray reaches before an occupied voxel (what a depth camera carves). Unknown:
     the remaining empty voxels.
     """
     observation = validate_points(observation, "observation")
-    voxel_size = _check_voxel(voxel_size)
+    scale = resolve_plant_scale(plant_scale, None, observation)
+    voxel_size = _check_voxel(voxel_size) * scale
     if not margin >= 0:
         raise ValueError(f"margin must be >= 0, got {margin}")
-    camera = camera or Camera()
+    margin = margin * scale
+    camera = camera_from(camera)
     occupied = voxelize(observation, voxel_size)
     low = np.floor((observation.min(axis=0) - margin) / voxel_size)
     high = np.floor((observation.max(axis=0) + margin) / voxel_size)
@@ -164,9 +180,10 @@ def information_gain(
     view_space: ViewSpace,
     visited: Iterable[str],
     *,
-    camera: Camera | None = None,
-    voxel_size: float = 0.004,
-    margin: float = 0.02,
+    camera: Camera | str | None = None,
+    voxel_size: float = VOXEL_SIZE,
+    margin: float = MARGIN,
+    plant_scale: float | str = "auto",
 ) -> NBVChoice:
     """The unvisited view whose rays would reach the most unknown voxels (no prior needed).
 
@@ -174,13 +191,18 @@ def information_gain(
     the visited views, unknown = the rest of the observation's bounding box grown by
     ``margin``), then counts, for every unvisited view, the unknown voxels in its frustum whose
     ray from the camera reaches them before an occupied voxel. Unknown voxels do not block
-    (optimistic about unexplored space). Raises :class:`PlanningError` when every view is visited.
+    (optimistic about unexplored space). Lengths as in :func:`occupancy_map`. Raises
+    :class:`PlanningError` when every view is visited and ValueError when the camera cannot see
+    the observation from any view.
     """
     observation = validate_points(observation, "observation")
     visited = [str(v) for v in visited]
     views = _unvisited(view_space, visited)
-    camera = camera or Camera()
-    occupancy = occupancy_map(observation, view_space, visited, camera=camera, voxel_size=voxel_size, margin=margin)
+    camera = camera_from(camera)
+    check_reach(camera, np.array([v.position for v in views]), observation)
+    scale = resolve_plant_scale(plant_scale, None, observation)
+    occupancy = occupancy_map(observation, view_space, visited, camera=camera, voxel_size=voxel_size,
+                              margin=margin, plant_scale=scale)
     scene = VoxelScene(occupancy.occupied, occupancy.voxel_size)
     gains = np.array(
         [_reached(scene, v, occupancy.unknown, camera, occupancy.voxel_size).sum() for v in views],

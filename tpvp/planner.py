@@ -26,15 +26,16 @@ from dataclasses import dataclass
 from typing import Callable, Literal, Mapping, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
 from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp
 from tpvp.registration import get_profile as registration_profile
+from tpvp.scale import PlantScale, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
-from tpvp.sim.camera import Camera
+from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import View, ViewSpace
 from tpvp.visibility import SurfaceVisibility, VisibilityConfig, compute_visibility
 
@@ -50,6 +51,9 @@ __all__ = [
     "merge_settings",
     "order_views",
     "plan_cycle",
+    "plant_scale_of",
+    "register_prior",
+    "scaled",
 ]
 
 STAGES = ("registration", "inflation", "visibility", "setcover", "path", "total")
@@ -60,6 +64,11 @@ class FirstCycleConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    plant_scale: PlantScale = Field(
+        "auto", description="Plant scale s of the first cycle's lengths (voxel_size and margin "
+        "are the values at s = 1): a number, or 'auto' = the initial scan's largest distance "
+        "from its centroid x 1.25 / 0.12 m, measured once per cycle (tpvp.scale)."
+    )
     gain_threshold: float = Field(
         0.001, ge=0, description="Stop when the best view's information gain (unknown voxels "
         "it would reveal) falls below this fraction of the first view's gain. The first NBV's "
@@ -70,7 +79,13 @@ class FirstCycleConfig(BaseModel):
     max_views: int = Field(
         20, ge=1, description="View budget of the first cycle, initial view included."
     )
-    voxel_size: float = Field(0.004, gt=0, description="Occupancy voxel edge of the gain, metres.")
+    voxel_size: float = Field(
+        0.004, gt=0, description="Occupancy voxel edge of the gain, metres at plant scale 1."
+    )
+    margin: float = Field(
+        0.02, ge=0, description="The occupancy map covers the observation's box grown by this, "
+        "metres at plant scale 1."
+    )
 
 
 class PlannerConfig(BaseModel):
@@ -78,6 +93,11 @@ class PlannerConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    plant_scale: PlantScale = Field(
+        "auto", description="Plant scale s: every length of every stage is its value here (the "
+        "paper's, for a plant of 0.12 m radius) times s. A number, or 'auto' = the prior's "
+        "largest distance from its centroid / 0.12 m (without a prior: the observation's x 1.25)."
+    )
     registration: RegistrationConfig = Field(
         default_factory=lambda: registration_profile("default"),
         description="Non-rigid registration (Sec. III-A).",
@@ -103,6 +123,53 @@ class PlannerConfig(BaseModel):
     first_cycle: FirstCycleConfig = Field(
         default_factory=FirstCycleConfig, description="Strategy for a plant with no prior."
     )
+
+    @model_validator(mode="after")
+    def _one_scale(self) -> "PlannerConfig":
+        for section in ("registration", "inflation"):
+            if getattr(self, section).scale != 1.0:
+                raise ValueError(f"config.{section}.scale is set from plant_scale; set plant_scale instead")
+        return self
+
+
+def plant_scale_of(config: PlannerConfig, prior: np.ndarray | None, observation: np.ndarray | None = None,
+                   registration: RegistrationResult | None = None) -> float:
+    """The plant scale of one cycle as a number: ``config.plant_scale``, or for ``"auto"`` the
+    prior's (given a registration: its warped prior's; neither: the observation's, with the
+    margin of :func:`tpvp.scale.resolve_plant_scale`)."""
+    reference = registration.warped if registration is not None else prior
+    return resolve_plant_scale(config.plant_scale, reference, observation)
+
+
+def scaled(config: PlannerConfig, scale: float) -> PlannerConfig:
+    """``config`` with the registration's and inflation's lengths multiplied by ``scale`` (their
+    ``scale`` fields); the other stages' lengths are multiplied where they are used."""
+    return config.model_copy(update={
+        "plant_scale": float(scale),
+        "registration": config.registration.model_copy(update={"scale": float(scale)}),
+        "inflation": config.inflation.model_copy(update={"scale": float(scale)}),
+    })
+
+
+#: Correspondence cut-off of the rigid-ICP ablation, metres at plant scale 1.
+RIGID_ICP_MAX_DISTANCE = 0.02
+
+
+def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, *,
+                   scale: float) -> RegistrationResult:
+    """Align ``prior (N, 3)`` to ``observation (M, 3)`` as ``config.registration_mode`` says, with
+    every length at plant scale ``scale`` ('none': the prior as it is, its Chamfer measured)."""
+    config = scaled(config, scale)
+    if config.registration_mode == "rigid":
+        return rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
+    if config.registration_mode == "none":
+        from tpvp.metrics import chamfer_distance
+
+        cd = float(chamfer_distance(prior, observation))
+        return RegistrationResult(warped=np.asarray(prior, dtype=np.float64), chamfer_before=cd, chamfer_after=cd,
+                                  iterations=0, seconds=0.0, converged=True, low_confidence=False,
+                                  message="registration_mode is none", profile="none")
+    return register(prior, observation, config=config.registration)
 
 
 def _fine_profile() -> PlannerConfig:
@@ -183,6 +250,7 @@ class Plan:
         flags: Warnings, e.g. "solver_timeout", "registration_low_confidence", "no_prior".
         cover: The full set cover result.
         path: The path result over [current view] + views (None when no view is planned).
+        plant_scale: The plant scale s every length of this cycle was multiplied by.
     """
 
     views: tuple[View, ...]
@@ -199,6 +267,7 @@ class Plan:
     flags: tuple[str, ...]
     cover: CoverResult | None = None
     path: PathResult | None = None
+    plant_scale: float = 1.0
 
     @property
     def view_ids(self) -> tuple[str, ...]:
@@ -234,32 +303,37 @@ def plan_cycle(
         config: Planner settings; default :class:`PlannerConfig`.
         registration: A registration already computed for this prior and observation; the
             registration stage is then skipped.
-        camera: Camera model of the visibility stage; default the simulator's.
+        camera: Camera of the visibility stage: a :class:`~tpvp.sim.camera.Camera`, a preset
+            name or a mapping of its fields; default the simulator's (``paper``).
 
     Returns:
         A :class:`Plan`.
 
     Raises:
-        ValueError: On malformed clouds, ids not in the view space, bad costs, or a view inside
-            the plant.
+        ValueError: On malformed clouds, ids not in the view space, bad costs, a bad camera, a
+            view inside the plant, or a view space from which the camera cannot see the plant.
         RegistrationError: When the prior and the observation cannot be registered.
         PlanningError: When every view not visited is forbidden while surface remains unseen.
     """
     config = config or PlannerConfig()
+    camera = camera_from(camera)
     t_start = time.perf_counter()
     seconds = dict.fromkeys(STAGES, 0.0)
     flags: list[str] = []
     observation = validate_points(observation, "observation")
+    prior = None if prior is None else validate_points(prior, "prior")
     visited_idx = _ids_to_indices(view_space, visited, "visited")
     forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
     costs = _view_costs(view_space, view_costs)
     if current_view is None and visited:
         current_view = visited[-1]
     start_idx = None if current_view is None else _ids_to_indices(view_space, [current_view], "current_view")[0]
+    # 0. One plant scale for every length of this cycle.
+    scale = plant_scale_of(config, prior, observation, registration)
 
     # 1. Non-rigid registration of the prior onto the observation -> P~.
     t = time.perf_counter()
-    warped, registration = _align(prior, observation, config, registration, flags)
+    warped, registration = _align(prior, observation, config, registration, flags, scale)
     seconds["registration"] = time.perf_counter() - t
 
     # 2. Inflation -> P~+ = P~ u Q u I (the ablation keeps P~ alone).
@@ -267,14 +341,15 @@ def plan_cycle(
     if warped is None:
         approximation = observation
     elif config.inflate:
-        approximation = inflate(warped, observation, config=config.inflation).approximation
+        approximation = inflate(warped, observation, config=scaled(config, scale).inflation).approximation
     else:
         approximation = warped
     seconds["inflation"] = time.perf_counter() - t
 
     # 3. Visibility of the surface voxels from every candidate view.
     t = time.perf_counter()
-    vis = _visibility(approximation, view_space, config.visibility, camera)
+    check_reach(camera, view_space.positions, approximation)
+    vis = _visibility(approximation, view_space, config.visibility, camera, scale)
     seconds["visibility"] = time.perf_counter() - t
 
     # 4. Set cover: the fewest views seeing what the visited views have not.
@@ -288,7 +363,7 @@ def plan_cycle(
     t = time.perf_counter()
     chosen = [view_space[i] for i in cover.views]
     path = order_views(chosen, start=None if start_idx is None else view_space[start_idx],
-                       config=config.path, center=view_space.center)
+                       config=config.path, center=view_space.center, plant_scale=scale)
     seconds["path"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t_start
 
@@ -310,6 +385,7 @@ def plan_cycle(
         flags=tuple(flags),
         cover=cover,
         path=path,
+        plant_scale=scale,
     )
 
 
@@ -319,8 +395,11 @@ def order_views(
     start: View | None = None,
     config: PathConfig | None = None,
     center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+    plant_scale: float = 1.0,
 ) -> PathResult | None:
-    """Shortest open path through ``views`` from ``start`` (REFERENCE 2: node 0 = current view).
+    """Shortest open path through ``views`` from ``start`` (node 0 = the current view).
+
+    The sphere metric's detour radius is ``config.sphere_radius`` (scale 1) x ``plant_scale``.
 
     Node 0 of the returned :class:`~tpvp.path.PathResult` is ``start``; nodes 1..K are
     ``views`` in the given order. Without ``start`` node 0 is a virtual start at zero cost to
@@ -332,7 +411,7 @@ def order_views(
     positions = np.array([v.position for v in views])
     if start is not None:
         positions = np.vstack([start.position, positions])
-    c = cost_matrix(positions, metric=config.metric, center=center, radius=config.sphere_radius)
+    c = cost_matrix(positions, metric=config.metric, center=center, radius=config.sphere_radius * plant_scale)
     if start is None:
         c = np.pad(c, ((1, 0), (1, 0)))  # virtual start node 0
     return shortest_path(
@@ -384,21 +463,24 @@ def first_cycle(
         view_space: Candidate views.
         initial_view: Id of the first view.
         config: Stopping rule; default :class:`FirstCycleConfig`.
-        camera: Camera model for the gain; default the simulator's.
+        camera: Camera for the gain (a camera, preset name or mapping); default ``paper``.
     """
     from tpvp import nbv
 
     config = config or FirstCycleConfig()
+    camera = camera_from(camera)
     view = view_space.get(initial_view)
     views, gains, clouds = [view], [math.nan], [validate_points(capture(view), "capture()")]
     reason, first_gain, planner_s = "max_views", None, 0.0
+    # one scale for the whole cycle (from the initial scan), so the occupancy grid stays put
+    scale = resolve_plant_scale(config.plant_scale, None, clouds[0])
     while len(views) < config.max_views:
         if len(views) == len(view_space):
             reason = "all_visited"
             break
         t = time.perf_counter()
-        choice = nbv.information_gain(np.vstack(clouds), view_space, [v.id for v in views],
-                                      camera=camera, voxel_size=config.voxel_size)
+        choice = nbv.information_gain(np.vstack(clouds), view_space, [v.id for v in views], camera=camera,
+                                      voxel_size=config.voxel_size, margin=config.margin, plant_scale=scale)
         planner_s += time.perf_counter() - t
         first_gain = choice.gain if first_gain is None else first_gain
         if choice.gain <= config.gain_threshold * max(first_gain, 1e-12) or choice.gain <= 0:
@@ -415,7 +497,7 @@ def first_cycle(
 # Stages
 
 
-def _align(prior, observation, config: PlannerConfig, registration, flags):
+def _align(prior, observation, config: PlannerConfig, registration, flags, scale: float):
     if registration is not None:
         if registration.low_confidence:
             flags.append("registration_low_confidence")
@@ -423,22 +505,19 @@ def _align(prior, observation, config: PlannerConfig, registration, flags):
     if prior is None:
         flags.append("no_prior")
         return None, None
-    prior = validate_points(prior, "prior")
     if config.registration_mode == "none":
         return prior, None
-    if config.registration_mode == "rigid":
-        result = rigid_icp(prior, observation)
-    else:
-        result = register(prior, observation, config=config.registration)
+    result = register_prior(prior, observation, config, scale=scale)
     if result.low_confidence:
         flags.append("registration_low_confidence")
     return result.warped, result
 
 
-def _visibility(points, view_space, cfg: VisibilityConfig, camera) -> SurfaceVisibility:
+def _visibility(points, view_space, cfg: VisibilityConfig, camera, scale: float) -> SurfaceVisibility:
     return compute_visibility(
-        points, view_space, voxel_size=cfg.voxel_size, camera=camera, table=cfg.table,
-        table_size=cfg.table_size, table_z=cfg.table_z, min_view_clearance=cfg.min_view_clearance,
+        points, view_space, voxel_size=cfg.voxel_size * scale, camera=camera, table=cfg.table,
+        table_size=cfg.table_size * scale, table_z=cfg.table_z,
+        min_view_clearance=cfg.min_view_clearance * scale,
     )
 
 

@@ -28,8 +28,8 @@ Two named profiles (:data:`PROFILES`):
   refresh. Measured less accurate and slower than ``default`` (registration benchmark, 36
   cases: 1.116 against 0.902 mm, p50 0.91 against 0.43 s), so it is an option, not the default.
 
-All lengths are metres; the defaults assume a plant normalised to about 0.12 m (see
-``RegistrationConfig.scale`` for other sizes).
+All lengths are metres for a plant of 0.12 m radius (plant scale 1) and are multiplied by
+``RegistrationConfig.scale``, which the planner sets from its ``plant_scale`` (:mod:`tpvp.scale`).
 """
 
 from __future__ import annotations
@@ -67,16 +67,18 @@ __all__ = [
 class RegistrationConfig(BaseModel):
     """Settings of the embedded-deformation registration (paper Sec. III-A, REFERENCE 2).
 
-    Every length is multiplied by ``scale`` (see :meth:`length`), so a plant ``s`` times larger
-    than the 0.12 m reference only needs ``scale = s``.
+    Every length is multiplied by ``scale`` (see :meth:`length`), the plant scale s: a plant
+    ``s`` times larger than the 0.12 m reference has ``scale = s``.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: str = Field("custom", description="Profile name reported in the result.")
     scale: float = Field(
-        1.0, gt=0, description="Multiplies every length below (node_voxel, anchor_sigma, "
-        "overlap_distance, no_overlap_margin); 1.0 for a plant of about 0.12 m radius."
+        1.0, gt=0, description="Plant scale s: node_voxel, anchor_sigma, chamfer_trim, "
+        "overlap_distance and no_overlap_margin are metres at s = 1 and are multiplied by it. "
+        "The planner sets it from its plant_scale (tpvp.scale); set it here only when calling "
+        "register() on its own."
     )
     node_voxel: float = Field(
         0.004, gt=0, description="Voxel size of the node down-sampling, metres (Sec. III-A)."
@@ -137,7 +139,10 @@ class RegistrationConfig(BaseModel):
     inner_iterations: int = Field(5, ge=1, description="L-BFGS steps per outer iteration.")
     learning_rate: float = Field(0.001, gt=0, description="Adam learning rate (released 0.001).")
     lr_decay: float = Field(0.999, gt=0, le=1, description="Exponential decay per Adam step.")
-    loss_tolerance: float = Field(1e-7, ge=0, description="Stop when the loss falls below this.")
+    loss_tolerance: float = Field(
+        1e-7, ge=0, description="Stop when the loss falls below this (square metres at plant "
+        "scale 1; times scale^2, as the loss is a sum of squared lengths)."
+    )
     relative_tolerance: float = Field(
         0.0, ge=0, description="Stop when an outer iteration lowers the loss by less than this "
         "fraction (0 disables; the released code has no such test)."
@@ -1083,7 +1088,7 @@ def _run_adam(problem: _Problem, omega, tau):
             best = (value, omega.detach().clone(), tau.detach().clone())
         elif value > config.divergence_factor * best[0]:
             return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
-        if value < config.loss_tolerance:
+        if value < config.loss_tolerance * config.scale**2:
             return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
         loss.backward()
         opt.step()
@@ -1132,7 +1137,7 @@ def _run_lbfgs(problem: _Problem, omega, tau):
             best = (value, x.clone())
         elif value > config.divergence_factor * best[0]:
             return *split(best[1]), it, False, f"diverged at iteration {it} (loss rising)"
-        if value * problem.loss_unit < config.loss_tolerance:
+        if value * problem.loss_unit < config.loss_tolerance * config.scale**2:
             return *split(best[1]), it, True, f"loss below {config.loss_tolerance:g}"
         if abs(previous - value) < config.relative_tolerance * previous:
             return *split(best[1]), it, True, f"loss change below {config.relative_tolerance:g}"
@@ -1296,7 +1301,7 @@ def _run_gauss_newton(problem: _LeastSquares):
             best = (value, rotations, translations)
         elif value > config.divergence_factor * best[0]:
             return best[1], best[2], it, False, f"diverged at iteration {it} (loss rising)"
-        if value < config.loss_tolerance:
+        if value < config.loss_tolerance * config.scale**2:
             return best[1], best[2], it, True, f"loss below {config.loss_tolerance:g}"
         if abs(previous - value) < config.relative_tolerance * previous:
             return best[1], best[2], it, True, f"loss change below {config.relative_tolerance:g}"

@@ -68,8 +68,9 @@ class Scanner:
 
     Parameters (keyword-only after ``ground_truth``)
     ------------------------------------------------
-    camera: intrinsics and range (default REFERENCE 3).
+    camera: intrinsics and range (default the ``paper`` camera).
     table: add the hemisphere setting's occluding table plane.
+    table_size: edge of that plane, metres (default the simulator's 0.4 m).
     noise_std: Gaussian depth noise along each ray, metres (0 = exact voxel centres).
     dropout: probability in [0, 1) that a seen point is lost.
     seed: seed of the noise and dropout generator.
@@ -78,6 +79,7 @@ class Scanner:
     ground_truth: GroundTruth
     camera: Camera = field(default_factory=Camera)
     table: bool = False
+    table_size: float = TABLE_SIZE
     noise_std: float = 0.0
     dropout: float = 0.0
     seed: int = 0
@@ -87,7 +89,9 @@ class Scanner:
             raise ValueError(f"noise_std must be >= 0, got {self.noise_std}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
-        occluders = table_triangles(self.ground_truth) if self.table else None
+        if not self.table_size > 0:
+            raise ValueError(f"table_size must be positive, got {self.table_size}")
+        occluders = table_triangles(self.ground_truth, self.table_size) if self.table else None
         self._scene = VoxelScene(self.ground_truth.centers, self.ground_truth.voxel_size, occluders=occluders)
         self._rng = np.random.default_rng(self.seed)
         self._cache: dict[tuple, sp.csr_matrix] = {}

@@ -1,0 +1,74 @@
+"""One plant scale (tpvp.scale): what 'auto' measures, and planning invariant under scaling."""
+
+import numpy as np
+import pytest
+
+from tpvp import nbv, viewspace
+from tpvp.data.series import bundled_series, series_pairs
+from tpvp.metrics import surface_coverage
+from tpvp.planner import PlannerConfig, config_with_overrides, plan_cycle
+from tpvp.scale import OBSERVATION_MARGIN, check_plant_scale, plant_radius, resolve_plant_scale
+from tpvp.sim.camera import Camera
+from tpvp.sim.scanner import GroundTruth, Scanner
+
+
+def test_auto_is_the_prior_radius_over_the_paper_radius():
+    rng = np.random.default_rng(3)
+    prior = rng.normal(size=(500, 3))
+    radius = float(np.linalg.norm(prior - prior.mean(0), axis=1).max())
+    assert plant_radius(prior) == pytest.approx(radius, rel=1e-12)
+    assert resolve_plant_scale("auto", prior) == pytest.approx(radius / 0.12, rel=1e-12)
+    # without a prior: the observation's, with the documented margin
+    assert resolve_plant_scale("auto", None, prior) == pytest.approx(OBSERVATION_MARGIN * radius / 0.12, rel=1e-12)
+    assert resolve_plant_scale(2.5, prior) == 2.5
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), "big", True, None])
+def test_bad_plant_scale_raises_naming_it(bad):
+    with pytest.raises(ValueError, match="plant_scale"):
+        check_plant_scale(bad)
+
+
+@pytest.mark.parametrize("bad", [0, -0.5, "huge"])
+def test_bad_plant_scale_in_the_config_names_the_field(bad):
+    with pytest.raises(ValueError, match="plant_scale"):
+        PlannerConfig(plant_scale=bad)
+
+
+def test_stage_scale_knobs_are_refused_in_favour_of_plant_scale():
+    with pytest.raises(ValueError, match="set plant_scale instead"):
+        config_with_overrides({"inflation": {"scale": 2.0}})
+
+
+def _plan_at(factor, pair, config):
+    """The real tomato case with every input (clouds, view space, camera range, the simulated
+    world) multiplied by ``factor``: its chosen views and measured coverage."""
+    space = viewspace.hemisphere(radius=0.4 * factor)
+    camera = Camera().scaled(factor)
+    scanner = Scanner(GroundTruth.from_points(pair.current * factor, 0.002 * factor), camera=camera,
+                      table=True, table_size=0.4 * factor)
+    first = scanner.capture(space.get("17")).points
+    second = nbv.prior_guided(pair.prior * factor, first, space, ["17"], camera=camera).view_id
+    observation = np.vstack([first, scanner.capture(space.get(second)).points])
+    plan = plan_cycle(pair.prior * factor, observation, space, visited=["17", second], config=config, camera=camera)
+    seen = np.unique(np.concatenate([scanner.seen_voxels(space.get(i)) for i in ["17", second, *plan.view_ids]]))
+    return second, plan, surface_coverage(seen, scanner.visibility(space))
+
+
+def test_planning_is_invariant_under_a_uniform_scaling_of_all_inputs():
+    pair = series_pairs(next(s for s in bundled_series() if s.name == "tomato"), last=1)[0]
+    # one CP-SAT worker: the parallel portfolio breaks ties between equally small covers at random
+    config = config_with_overrides({"profile": "fine", "visibility": {"table": True}, "setcover": {"num_workers": 1}})
+    runs = {k: _plan_at(k, pair, config) for k in (0.25, 1.0, 10.0)}
+    second, base, coverage = runs[1.0]
+    assert base.plant_scale == pytest.approx(plant_radius(pair.prior) / 0.12, rel=1e-9)
+    for k, (nbv_id, plan, cov) in runs.items():
+        assert plan.plant_scale == pytest.approx(k * base.plant_scale, rel=1e-9)
+        assert nbv_id == second
+        assert len(plan.views) == len(base.views)
+        # 0.25 is a power of two (every scaled coordinate is exact): the very same plan. x10
+        # rounds differently at voxel boundaries: at most two views swapped.
+        tolerance = 0 if k in (0.25, 1.0) else 4
+        assert len(set(plan.view_ids) ^ set(base.view_ids)) <= tolerance
+        assert plan.predicted_coverage == pytest.approx(base.predicted_coverage, abs=1e-3)
+        assert cov == pytest.approx(coverage, abs=0.003)  # 0.3 percentage points

@@ -1,0 +1,81 @@
+"""The plant scale: every length of the pipeline is the paper's value times one factor.
+
+The paper tunes its lengths for a plant normalised so that its largest distance from its
+centroid is 0.12 m (4 mm graph nodes, 3 / 5 mm inflation, 4 mm surface voxels, ...). A plant of
+another size is planned with the same lengths multiplied by its *plant scale*
+
+    s = (largest distance of the plant's points from their centroid) / 0.12 m,
+
+so a 3 cm seedling (radius 0.03 m) has s = 0.25 and a 2 m maize (radius about 1.2 m) s = 10.
+Planning is then invariant under a uniform scaling of all its inputs (clouds, view space,
+camera range). ``plant_scale`` is either ``"auto"`` (measured from the clouds) or a number.
+
+What ``"auto"`` measures: the prior (last cycle's model of the whole plant); without a prior,
+the observation, whose radius is multiplied by :data:`OBSERVATION_MARGIN`, since one or two
+scans see only part of the plant. The table of every length and its scale-1 value is in
+``docs/planning.md`` ("One plant scale").
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import Field
+
+from tpvp.data.readers import validate_points
+
+__all__ = [
+    "OBSERVATION_MARGIN",
+    "PAPER_PLANT_RADIUS",
+    "PlantScale",
+    "check_plant_scale",
+    "plant_radius",
+    "resolve_plant_scale",
+]
+
+#: Largest distance of the paper's normalised plant from its centroid, metres (scale 1).
+PAPER_PLANT_RADIUS = 0.12
+#: ``"auto"`` from an observation (no prior): its radius times this. The first scan of a plant
+#: sees one side of it; on the benchmark's 6 plants x 3 initial views its radius is 80-124 % of
+#: the whole plant's (median 95 %), so x 1.25 puts the lengths at 1.0-1.55 times the plant's
+#: own scale: coarser, never finer, than a full model would give.
+OBSERVATION_MARGIN = 1.25
+
+#: A config field: ``"auto"`` or a positive number.
+PlantScale = Union[Literal["auto"], Annotated[float, Field(gt=0, allow_inf_nan=False)]]
+
+
+def plant_radius(points: np.ndarray, name: str = "points") -> float:
+    """Largest distance of ``points (N, 3)`` (metres) from their centroid, metres."""
+    pts = validate_points(points, name)
+    radius = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).max())
+    if not radius > 0:
+        raise ValueError(f"{name} has zero extent (all points coincide); cannot measure its plant scale")
+    return radius
+
+
+def check_plant_scale(plant_scale: object) -> "float | str":
+    """``plant_scale`` as ``"auto"`` or a positive float; ValueError naming it otherwise."""
+    if isinstance(plant_scale, str) and plant_scale == "auto":
+        return "auto"
+    if isinstance(plant_scale, bool) or not isinstance(plant_scale, (int, float, np.floating, np.integer)):
+        raise ValueError(f"plant_scale must be 'auto' or a positive number, got {plant_scale!r}")
+    value = float(plant_scale)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"plant_scale must be 'auto' or a positive number, got {plant_scale!r}")
+    return value
+
+
+def resolve_plant_scale(plant_scale: "float | str", prior: np.ndarray | None,
+                        observation: np.ndarray | None = None) -> float:
+    """The plant scale as a number: ``plant_scale`` itself, or for ``"auto"`` the prior's radius
+    / 0.12 m (without a prior: the observation's radius x :data:`OBSERVATION_MARGIN` / 0.12 m)."""
+    value = check_plant_scale(plant_scale)
+    if value != "auto":
+        return value
+    if prior is not None:
+        return plant_radius(prior, "prior") / PAPER_PLANT_RADIUS
+    if observation is None:
+        raise ValueError("plant_scale 'auto' needs a prior or an observation to measure")
+    return OBSERVATION_MARGIN * plant_radius(observation, "observation") / PAPER_PLANT_RADIUS
