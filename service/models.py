@@ -14,7 +14,10 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+
+from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
+from tpvp.sim.camera import camera_from
 
 #: Plant ids and view ids: a safe charset, so they are usable in URLs, file names and logs.
 PLANT_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -195,6 +198,53 @@ class ViewPublic(BaseModel):
 
 
 # --------------------------------------------------------------------------------------------
+# Camera
+
+
+class CameraCreate(_Strict):
+    """A depth camera: pinhole intrinsics in pixels, plumb_bob distortion, depth range in metres."""
+
+    width: int = Field(description="Image width, pixels (> 0).")
+    height: int = Field(description="Image height, pixels (> 0).")
+    fx: float = Field(description="Focal length x, pixels (> 0).")
+    fy: float = Field(description="Focal length y, pixels (> 0).")
+    cx: float = Field(description="Principal point x, pixels.")
+    cy: float = Field(description="Principal point y, pixels.")
+    min_range: float = Field(default=0.0, description="Nearest depth the camera measures, metres (>= 0).")
+    max_range: float = Field(description="Farthest depth the camera measures, metres (> min_range).")
+    distortion: list[float] | None = Field(
+        default=None, description="plumb_bob coefficients k1, k2, p1, p2, k3 (5 numbers; none: no distortion).")
+
+
+CameraPreset = Literal[tuple(CAMERA_PRESETS)]  # type: ignore[valid-type]
+
+
+def _camera(value: Any) -> Any:
+    """Validate a camera with the library's own checks (one place), naming the bad field."""
+    if value is None or isinstance(value, CameraCreate):
+        return value
+    if isinstance(value, (str, dict)):
+        camera = camera_from(value)  # ValueError naming camera.<field> or the preset
+        return value if isinstance(value, str) else CameraCreate(**camera.to_dict())
+    raise ValueError("camera must be a preset name or a camera object")
+
+
+#: ``camera`` of the requests that compute visibility: a preset name or the full model.
+CameraSpec = Annotated[
+    CameraPreset | CameraCreate | None, BeforeValidator(_camera),
+    Field(default=None, description="Camera of the visibility computation: a preset "
+          f"({', '.join(CAMERA_PRESETS)}; default `paper`, the simulator's) or the full model."),
+]
+
+
+def library_camera(spec: "str | CameraCreate | None"):
+    """The library's camera of a request's ``camera`` (None: the default)."""
+    if spec is None or isinstance(spec, str):
+        return camera_from(spec)
+    return camera_from(spec.model_dump())
+
+
+# --------------------------------------------------------------------------------------------
 # Registration
 
 
@@ -222,6 +272,7 @@ class RegistrationPublic(BaseModel):
     approximation_points: int
     approximation_url: str = Field(description="Download of the inflated approximation cloud.")
     seconds: dict[str, float] = Field(description="Timings: `registration`, `inflation`, `total`.")
+    plant_scale: float | None = Field(default=None, description="Plant scale s the registration's lengths were multiplied by.")
 
 
 class RegistrationsPublic(BaseModel):
@@ -284,6 +335,7 @@ class PlanCreate(_Strict):
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
+    camera: CameraSpec = None
 
     @model_validator(mode="after")
     def _one_source(self) -> "PlanCreate":
@@ -307,6 +359,7 @@ class PlanPublic(BaseModel):
     path: PathPublic | None = None
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
+    plant_scale: float | None = Field(default=None, description="Plant scale s the plan's lengths were multiplied by (paper's lengths x s).")
 
 
 class PlansPublic(BaseModel):
@@ -325,6 +378,10 @@ class NBVCreate(_Strict):
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS)
     observation: CloudCreate
     method: Literal["prior_guided", "information_gain"] = "prior_guided"
+    camera: CameraSpec = None
+    plant_scale: Literal["auto"] | Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(
+        default="auto", description="Plant scale of the NBV's voxels: a number or `auto` (the prior's radius / 0.12 m; "
+        "information_gain: the observation's x 1.25).")
 
 
 class NBVPublic(BaseModel):

@@ -8,7 +8,6 @@ server, where :mod:`service.errors` maps them to HTTP.
 from __future__ import annotations
 
 import functools
-import time
 from typing import Any, Callable
 
 import numpy as np
@@ -164,36 +163,17 @@ def registration_result(stored: dict[str, Any], warped: np.ndarray):
     return RegistrationResult(**{k: v for k, v in values.items() if k in names})
 
 
-def _register(prior: np.ndarray, observation: np.ndarray, cfg):
-    from tpvp.registration import RegistrationResult, register, rigid_icp
-
-    if cfg.registration_mode == "rigid":
-        return rigid_icp(prior, observation)
-    if cfg.registration_mode == "none":
-        from tpvp.metrics import chamfer_distance
-
-        cd = float(chamfer_distance(prior, observation))
-        return RegistrationResult(warped=prior, chamfer_before=cd, chamfer_after=cd, iterations=0, seconds=0.0,
-                                  converged=True, low_confidence=False, message="registration_mode is none",
-                                  profile="none")
-    return register(prior, observation, config=cfg.registration)
-
-
 @_portable
 def register_task(prior: np.ndarray, observation: np.ndarray, overrides: dict[str, Any] | None) -> dict[str, Any]:
     """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate: the approximation P~+."""
-    from tpvp.inflation import inflate
+    from tpvp.planner import register_and_inflate
 
-    cfg = planner_config(overrides)
-    t0 = time.perf_counter()
-    result = _register(prior, observation, cfg)
-    t1 = time.perf_counter()
-    approximation = inflate(result.warped, observation, config=cfg.inflation).approximation if cfg.inflate else result.warped
-    t2 = time.perf_counter()
-    fields = _registration_fields(result)
-    fields["seconds"] = {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0}
-    return {"result": fields, "warped": np.asarray(result.warped, dtype=np.float64),
-            "approximation": np.asarray(approximation, dtype=np.float64)}
+    out = register_and_inflate(prior, observation, planner_config(overrides))
+    fields = _registration_fields(out.registration)
+    fields["seconds"] = dict(out.seconds)
+    fields["plant_scale"] = float(out.plant_scale)
+    return {"result": fields, "warped": np.asarray(out.registration.warped, dtype=np.float64),
+            "approximation": out.points}
 
 
 # ------------------------------------------------------------------------------------------
@@ -208,27 +188,29 @@ def _view(v) -> dict[str, Any]:
 def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, visited: list[str],
               current_view: str | None, forbidden: list[str], view_costs: dict[str, float] | None,
               overrides: dict[str, Any] | None, registration: dict[str, Any] | None,
-              warped: np.ndarray | None, include_path: bool) -> dict[str, Any]:
+              warped: np.ndarray | None, include_path: bool, camera=None) -> dict[str, Any]:
     """One planning cycle (:func:`tpvp.planner.plan_cycle`) as plain data."""
     from tpvp.path import cost_matrix
     from tpvp.planner import plan_cycle
 
     cfg = planner_config(overrides)
     reg = registration_result(registration, warped) if registration is not None else None
+    if reg is not None and cfg.plant_scale == "auto" and registration.get("plant_scale"):
+        cfg = cfg.model_copy(update={"plant_scale": float(registration["plant_scale"])})  # the registration's
     plan = plan_cycle(prior, observation, view_space, visited=visited, current_view=current_view,
-                      forbidden=forbidden, view_costs=view_costs, config=cfg, registration=reg)
+                      forbidden=forbidden, view_costs=view_costs, config=cfg, registration=reg, camera=camera)
     out: dict[str, Any] = {
         "views": [_view(v) for v in plan.views], "predicted_coverage": float(plan.predicted_coverage),
         "uncovered_voxels": int(plan.uncovered_voxels), "solver_status": str(plan.solver_status),
         "objective": _num(plan.objective), "bound": _num(plan.bound),
         "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
-        "path": None,
+        "path": None, "plant_scale": float(plan.plant_scale),
     }
     if include_path:
         start = current_view or (visited[-1] if visited else None)
         nodes = ([view_space.get(start)] if start else []) + list(plan.views)
         costs = cost_matrix(np.array([v.position for v in nodes]).reshape(-1, 3), metric=cfg.path.metric,
-                            center=view_space.center, radius=cfg.path.sphere_radius) if nodes else np.zeros((0, 0))
+                            center=view_space.center, radius=cfg.path.sphere_radius * plan.plant_scale) if nodes else np.zeros((0, 0))
         legs = [{"source": nodes[i].id, "target": nodes[i + 1].id, "cost": float(costs[i, i + 1])}
                 for i in range(len(nodes) - 1)]
         out["path"] = {"order": [v.id for v in nodes], "legs": legs, "total_cost": float(sum(l["cost"] for l in legs)),
@@ -239,6 +221,7 @@ def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, 
         fields["seconds"] = {"registration": float(plan.stage_seconds.get("registration", 0.0)),
                              "inflation": float(plan.stage_seconds.get("inflation", 0.0)),
                              "total": float(plan.stage_seconds.get("registration", 0.0) + plan.stage_seconds.get("inflation", 0.0))}
+        fields["plant_scale"] = float(plan.plant_scale)
         out["new_registration"] = {"result": fields, "warped": np.asarray(plan.registration.warped, dtype=np.float64),
                                    "approximation": np.asarray(plan.approximation, dtype=np.float64)}
     return out
@@ -257,13 +240,14 @@ def _num(value: Any) -> float | None:
 
 
 @_portable
-def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visited: list[str], method: str) -> dict[str, Any]:
+def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visited: list[str], method: str,
+             camera=None, plant_scale: float | str = "auto") -> dict[str, Any]:
     """One next-best view (:mod:`tpvp.nbv`): prior-guided or by information gain."""
     from tpvp import nbv
 
     if method == "prior_guided":
-        choice = nbv.prior_guided(prior, observation, view_space, visited)
+        choice = nbv.prior_guided(prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)
     else:
-        choice = nbv.information_gain(observation, view_space, visited)
+        choice = nbv.information_gain(observation, view_space, visited, camera=camera, plant_scale=plant_scale)
     return {"view": _view(view_space.get(choice.view_id)), "gain": float(choice.gain),
             "gains": {str(k): float(v) for k, v in choice.gains.items()}, "method": method}

@@ -78,6 +78,8 @@ def test_unknown_preset_and_unknown_field_are_refused():
         camera_from("kinect_v1")
     with pytest.raises(ValueError, match=r"unknown fields \['focal'\]"):
         camera_from({"focal": 3.0})
+    with pytest.raises(ValueError, match=r"missing fields \[.fx.\]"):
+        camera_from({k: v for k, v in Camera().to_dict().items() if k != "fx"})
 
 
 def test_a_view_space_out_of_range_everywhere_is_refused_with_the_distances():

@@ -52,6 +52,7 @@ __all__ = [
     "order_views",
     "plan_cycle",
     "plant_scale_of",
+    "register_and_inflate",
     "register_prior",
     "scaled",
 ]
@@ -135,9 +136,9 @@ class PlannerConfig(BaseModel):
 def plant_scale_of(config: PlannerConfig, prior: np.ndarray | None, observation: np.ndarray | None = None,
                    registration: RegistrationResult | None = None) -> float:
     """The plant scale of one cycle as a number: ``config.plant_scale``, or for ``"auto"`` the
-    prior's (given a registration: its warped prior's; neither: the observation's, with the
-    margin of :func:`tpvp.scale.resolve_plant_scale`)."""
-    reference = registration.warped if registration is not None else prior
+    prior's (no prior but a registration: its warped prior's; neither: the observation's, with
+    the margin of :func:`tpvp.scale.resolve_plant_scale`)."""
+    reference = prior if prior is not None or registration is None else registration.warped
     return resolve_plant_scale(config.plant_scale, reference, observation)
 
 
@@ -418,6 +419,37 @@ def order_views(
         c, start=0, return_to_start=config.return_to_start and start is not None,
         exact_max_nodes=config.exact_max_nodes, time_limit_s=config.time_limit_s,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class Approximation:
+    """Steps 1-2 of a cycle on their own: the registration, P~+, the plant scale and timings
+    (seconds: ``registration``, ``inflation``, ``total``)."""
+
+    registration: RegistrationResult
+    points: np.ndarray
+    plant_scale: float
+    seconds: dict[str, float]
+
+
+def register_and_inflate(prior: np.ndarray, observation: np.ndarray,
+                         config: PlannerConfig | None = None) -> Approximation:
+    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate (``config.inflate``):
+    the approximation a later :func:`plan_cycle` plans on, at the cycle's plant scale."""
+    config = config or PlannerConfig()
+    prior = validate_points(prior, "prior")
+    observation = validate_points(observation, "observation")
+    scale = plant_scale_of(config, prior, observation)
+    t0 = time.perf_counter()
+    result = register_prior(prior, observation, config, scale=scale)
+    t1 = time.perf_counter()
+    if config.inflate:
+        points = inflate(result.warped, observation, config=scaled(config, scale).inflation).approximation
+    else:
+        points = np.asarray(result.warped, dtype=np.float64)
+    t2 = time.perf_counter()
+    return Approximation(result, np.asarray(points, dtype=np.float64), scale,
+                         {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0})
 
 
 # --------------------------------------------------------------------------------------------

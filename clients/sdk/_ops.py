@@ -195,6 +195,17 @@ def download_approximation(plant_id: str, registration_id: str) -> Op[np.ndarray
 # -- plan, NBV, path --------------------------------------------------------------------------
 
 
+def camera_body(camera: Any) -> str | dict[str, Any] | None:
+    """A request's ``camera``: a preset name, a mapping of camera fields or a ``tpvp`` Camera."""
+    if camera is None or isinstance(camera, str):
+        return camera
+    if hasattr(camera, "to_dict"):
+        return camera.to_dict()
+    if isinstance(camera, Mapping):
+        return dict(camera)
+    raise ValueError(f"camera must be a preset name, a mapping of camera fields or a Camera, got {type(camera).__name__}")
+
+
 def plan_body(
     view_space: Any,
     *,
@@ -207,6 +218,7 @@ def plan_body(
     config: Mapping[str, Any] | None = None,
     include_path: bool = False,
     path_metric: str | None = None,
+    camera: Any = None,
 ) -> dict[str, Any]:
     if (registration_id is None) == (observation is None):
         raise ValueError("give exactly one of registration_id or observation")
@@ -231,6 +243,8 @@ def plan_body(
         body["prior_version"] = int(prior_version)
     if config is not None:
         body["config"] = dict(config)
+    if camera is not None:
+        body["camera"] = camera_body(camera)
     return body
 
 
@@ -256,15 +270,21 @@ def nbv(
     *,
     visited: Sequence[str] = (),
     method: str = "prior_guided",
+    camera: Any = None,
+    plant_scale: float | str = "auto",
 ) -> Op[NBV]:
     if method not in ("prior_guided", "information_gain"):
         raise ValueError(f"method must be 'prior_guided' or 'information_gain', got {method!r}")
-    body = {
+    body: dict[str, Any] = {
         "view_space": ViewSpaceSpec.coerce(view_space).body,
         "visited": [str(v) for v in visited],
         "observation": cloud_body(observation, "observation"),
         "method": method,
     }
+    if camera is not None:
+        body["camera"] = camera_body(camera)
+    if plant_scale != "auto":
+        body["plant_scale"] = plant_scale
     # A pure function of its body: safe to repeat.
     spec = RequestSpec("POST", f"{_plant(plant_id)}/nbv", json=body, idempotent=True)
     return Op(spec, _model(NBV))

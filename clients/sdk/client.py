@@ -179,6 +179,7 @@ class _Facade:
         config: Mapping[str, Any] | None = None,
         include_path: bool = False,
         path_metric: str | None = None,
+        camera: Any = None,
         idempotency_key: str | None = None,
     ) -> Plan:
         """Plan this cycle's views: the least set that covers the predicted plant.
@@ -194,12 +195,14 @@ class _Facade:
             include_path: order the views into a short path from ``current_view``.
             path_metric: ``"euclidean"`` or ``"sphere"`` (detour around the plant; the
                 planner's default, ``sphere``, when None).
+            camera: the robot's depth camera: a preset name (``"realsense_d405"`` ...), a
+                mapping of its fields or a ``tpvp`` ``Camera`` (None: the service's ``paper``).
             idempotency_key: as in :meth:`register`; a retried plan is never planned twice.
         """
         return self._run(
             "plan", plant_id, view_space, visited=tuple(visited), current_view=current_view,
             forbidden=tuple(forbidden), registration_id=registration_id, observation=observation, prior_version=prior_version,
-            config=config, include_path=include_path, path_metric=path_metric,
+            config=config, include_path=include_path, path_metric=path_metric, camera=camera,
             idempotency_key=idempotency_key,
         )
 
@@ -217,10 +220,14 @@ class _Facade:
         *,
         visited: Sequence[str] = (),
         method: str = "prior_guided",
+        camera: Any = None,
+        plant_scale: float | str = "auto",
     ) -> NBV:
         """The next best view for an observation: ``prior_guided`` (needs the plant's prior) or
-        ``information_gain`` (occupancy-map gain, for a plant with no prior yet)."""
-        return self._run("nbv", plant_id, observation, view_space, visited=tuple(visited), method=method)
+        ``information_gain`` (occupancy-map gain, for a plant with no prior yet). ``camera`` as in
+        :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale)."""
+        return self._run("nbv", plant_id, observation, view_space, visited=tuple(visited), method=method,
+                         camera=camera, plant_scale=plant_scale)
 
     def path(
         self,

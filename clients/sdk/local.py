@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import math
 import threading
-import time
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -290,7 +289,10 @@ class LocalBackend:
                   overrides: Mapping[str, Any] | None) -> Registration:
         cfg = self._planner_config(overrides)
         version = self._version(plant, prior_version)
-        result, approximation, seconds = self._library(_register_and_inflate, version.points, obs, cfg)
+        from tpvp.planner import register_and_inflate
+
+        out = self._library(register_and_inflate, version.points, obs, cfg)
+        result, approximation, seconds = out.registration, out.points, dict(out.seconds)
         reg_id = f"reg_{uuid.uuid4().hex[:20]}"
         model = Registration(
             id=reg_id, plant_id=plant.plant_id, prior_version=version.model.version, created_at=_now(),
@@ -299,7 +301,7 @@ class LocalBackend:
             low_confidence=bool(result.low_confidence), message=result.message or None,
             profile=getattr(result, "profile", None), observation_points=len(obs), approximation_points=len(approximation),
             approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation",
-            seconds=seconds,
+            seconds=seconds, plant_scale=float(out.plant_scale),
         )
         with self._lock:
             plant.registrations[reg_id] = _Registration(model, result, obs, approximation)
@@ -328,13 +330,13 @@ class LocalBackend:
              current_view: str | None = None, forbidden: Sequence[str] = (),
              registration_id: str | None = None, observation: Any = None,
              prior_version: int | None = None, config: Mapping[str, Any] | None = None,
-             include_path: bool = False, path_metric: str | None = None,
+             include_path: bool = False, path_metric: str | None = None, camera: Any = None,
              idempotency_key: str | None = None) -> Plan:
         body = _ops.plan_body(
             view_space, visited=visited, current_view=current_view, forbidden=forbidden,
             registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config,
-            include_path=include_path, path_metric=path_metric,
+            include_path=include_path, path_metric=path_metric, camera=camera,
         )
         plant = self._plant(plant_id)
         key_body = {k: v for k, v in body.items() if k != "observation"}
@@ -358,12 +360,14 @@ class LocalBackend:
             reg = plant.registrations[reg_model.id]
         version = self._version(plant, reg.model.prior_version)
         from tpvp.planner import plan_cycle
+        from tpvp.sim.camera import camera_from
 
+        camera = self._library(camera_from, body.get("camera"))
         result = self._library(
             plan_cycle, version.points, reg.observation, space, visited=body["visited"],
             current_view=body.get("current_view"), forbidden=[*forbidden, *body.get("forbidden", [])],
             view_costs=costs or None,
-            config=cfg, registration=reg.result,
+            config=cfg, registration=reg.result, camera=camera,
         )
         path = None
         if body["include_path"]:
@@ -376,6 +380,7 @@ class LocalBackend:
             uncovered_voxels=int(result.uncovered_voxels), solver_status=str(result.solver_status),
             objective=_finite_or_none(result.objective), bound=_finite_or_none(result.bound), path=path,
             stage_seconds={k: float(v) for k, v in result.stage_seconds.items()}, flags=list(result.flags),
+            plant_scale=float(result.plant_scale),
         )
         with self._lock:
             plant.plans[plan_id] = model
@@ -393,17 +398,21 @@ class LocalBackend:
         return Page[Plan](data=plans[offset: offset + limit], count=len(plans))
 
     def nbv(self, plant_id: str, observation: Any, view_space: Any, *, visited: Sequence[str] = (),
-            method: str = "prior_guided") -> NBV:
-        body = _ops.nbv(plant_id, observation, view_space, visited=visited, method=method).spec.json
+            method: str = "prior_guided", camera: Any = None, plant_scale: float | str = "auto") -> NBV:
+        body = _ops.nbv(plant_id, observation, view_space, visited=visited, method=method, camera=camera,
+                        plant_scale=plant_scale).spec.json
         space, _, _ = _view_space(body["view_space"])
         obs = _cloud(observation, "observation")
         from tpvp import nbv as nbv_lib
+        from tpvp.sim.camera import camera_from
 
+        cam = self._library(camera_from, body.get("camera"))
+        options = {"camera": cam, "plant_scale": plant_scale}
         if method == "prior_guided":
             prior = self._plant(plant_id).versions[-1].points
-            choice = self._library(nbv_lib.prior_guided, prior, obs, space, list(visited))
+            choice = self._library(nbv_lib.prior_guided, prior, obs, space, list(visited), **options)
         else:
-            choice = self._library(nbv_lib.information_gain, obs, space, list(visited))
+            choice = self._library(nbv_lib.information_gain, obs, space, list(visited), **options)
         return NBV(
             plant_id=plant_id, view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
             gains={k: float(v) for k, v in choice.gains.items()}, method=method,
@@ -432,35 +441,6 @@ def _finite_or_none(value: Any) -> float | None:
         return None
     value = float(value)
     return value if math.isfinite(value) else None
-
-
-def _register_and_inflate(prior: np.ndarray, observation: np.ndarray, cfg: Any):
-    from tpvp.inflation import inflate
-    from tpvp.registration import register
-
-    t0 = time.perf_counter()
-    if cfg.registration_mode == "rigid":
-        from tpvp.registration import rigid_icp
-
-        result = rigid_icp(prior, observation)
-    elif cfg.registration_mode == "none":
-        from tpvp.metrics import chamfer_distance
-        from tpvp.registration import RegistrationResult
-
-        cd = float(chamfer_distance(prior, observation))
-        result = RegistrationResult(warped=prior, chamfer_before=cd, chamfer_after=cd, iterations=0, seconds=0.0,
-                                    converged=True, low_confidence=False, message="registration_mode is none",
-                                    profile="none")
-    else:
-        result = register(prior, observation, config=cfg.registration)
-    t1 = time.perf_counter()
-    if cfg.inflate:
-        approximation = inflate(result.warped, observation, config=cfg.inflation).approximation
-    else:
-        approximation = np.asarray(result.warped)
-    t2 = time.perf_counter()
-    seconds = {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0}
-    return result, np.asarray(approximation, dtype=np.float64), seconds
 
 
 def _view_space(body: Mapping[str, Any]):
@@ -498,7 +478,8 @@ def _path_of(result: Any, space: Any, start: str | None, cfg: Any) -> PathPlan |
         return None
     positions = np.array([space.get(i).position for i in ids])
     metric = cfg.path.metric
-    costs = cost_matrix(positions, metric=metric, center=space.center, radius=cfg.path.sphere_radius)
+    costs = cost_matrix(positions, metric=metric, center=space.center,
+                        radius=cfg.path.sphere_radius * result.plant_scale)
     legs = [PathLeg(source=ids[i], target=ids[i + 1], cost=float(costs[i, i + 1])) for i in range(len(ids) - 1)]
     method = result.path.method if result.path is not None else "trivial"
     optimal = bool(result.path.optimal) if result.path is not None else True

@@ -127,6 +127,7 @@ class Registration(_Model):
     approximation_points: int
     approximation_url: str | None = None
     seconds: dict[str, float]
+    plant_scale: float | None = Field(default=None, description="Plant scale s of the registration's lengths.")
 
 
 class PathLeg(_Model):
@@ -163,6 +164,7 @@ class Plan(_Model):
     path: PathPlan | None = None
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
+    plant_scale: float | None = Field(default=None, description="Plant scale s of the plan's lengths.")
 
     @property
     def view_ids(self) -> list[str]:

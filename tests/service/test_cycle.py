@@ -50,15 +50,16 @@ def registered(server, plant_id, case):
 
 def test_full_cycle_matches_library(server, plant_id, case, registered):
     from tpvp.inflation import inflate
-    from tpvp.planner import PlannerConfig, plan_cycle
-    from tpvp.registration import register
+    from tpvp.planner import PlannerConfig, plan_cycle, register_and_inflate, scaled
 
     prior, space, observation = case
     reg = registered
     cfg = PlannerConfig()
     assert reg["prior_version"] == 1 and reg["observation_points"] == len(observation)
     assert reg["chamfer_after"] < reg["chamfer_before"]
-    lib_reg = register(prior, observation, config=cfg.registration)
+    lib_out = register_and_inflate(prior, observation, cfg)
+    lib_reg = lib_out.registration
+    assert reg["plant_scale"] == pytest.approx(lib_out.plant_scale, rel=1e-12)
     assert reg["chamfer_before"] == pytest.approx(lib_reg.chamfer_before, rel=1e-9)
     assert reg["chamfer_after"] == pytest.approx(lib_reg.chamfer_after, rel=0.05, abs=2e-4)
 
@@ -72,7 +73,8 @@ def test_full_cycle_matches_library(server, plant_id, case, registered):
         assert r.status_code == 201, r.text
         plan = r.json()
         # the same inputs in the library: the stored warp as the registration
-        assert np.allclose(approx, inflate(warped, observation, config=cfg.inflation).approximation)
+        assert np.allclose(approx, inflate(warped, observation,
+                                           config=scaled(cfg, lib_out.plant_scale).inflation).approximation)
         lib_reg_stored = type(lib_reg)(**{**lib_reg.__dict__, "warped": warped})
         lib = plan_cycle(prior, observation, space, visited=VISITED, config=cfg, registration=lib_reg_stored)
         assert plan["registration_id"] == reg["id"] and plan["prior_version"] == 1

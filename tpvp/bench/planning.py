@@ -49,7 +49,8 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from tpvp import viewspace
-from tpvp.metrics import movement_cost, surface_coverage
+from tpvp.data.series import UNITS
+from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
 from tpvp.planner import PROFILES, PlannerConfig, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
@@ -76,6 +77,9 @@ class BenchSettings:
     profile: str = "fine"
     voxel_size: float | None = None
     target_coverage: float | None = None
+    true_size: bool = False
+    """Plants at their true size in metres (file units converted), the view space, the camera
+    range and the simulated world scaled to the plant; False: the paper's normalised plants."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,6 +108,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the markdown tables here")
     parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
                         help="write pictures here (SVG plans; charts when matplotlib is installed)")
+    parser.add_argument("--true-size", action="store_true",
+                        help="run the tpvp method on the same cases twice, normalised and at the "
+                        "plants' true size in metres, and print both side by side")
+    parser.add_argument("--units", choices=sorted(UNITS), default=None,
+                        help="with --dataset: the files' unit (needed by --true-size)")
     parser.add_argument("--quiet", action="store_true", help="no per-case progress lines")
 
 
@@ -112,12 +121,12 @@ def run(args: argparse.Namespace) -> int:
     from tpvp.data.series import dataset_pairs, paper_pairs
 
     if args.dataset:
-        pairs = dataset_pairs(args.dataset, last=args.last)
+        pairs = dataset_pairs(args.dataset, last=args.last, units=args.units)
     else:
         pairs = paper_pairs(quick=args.quick)
     settings = BenchSettings(
         view_spaces=tuple(args.view_space or VIEW_SPACES),
-        methods=tuple(args.method or METHODS),
+        methods=tuple(args.method or (("tpvp",) if args.true_size else METHODS)),
         profile=args.profile,
         voxel_size=args.voxel_size,
         target_coverage=args.target_coverage,
@@ -129,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
                                  methods=settings.methods, profile=settings.profile,
                                  voxel_size=settings.voxel_size,
                                  target_coverage=settings.target_coverage)
+    if args.true_size:
+        return _run_true_size(pairs, settings, args)
     if not pairs:
         raise ValueError("no plant pairs to benchmark")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
@@ -151,6 +162,64 @@ def run(args: argparse.Namespace) -> int:
         for line in write_plots(result, pairs, settings, args.plots):
             print(line)
     return 0
+
+
+def _run_true_size(pairs, settings: BenchSettings, args: argparse.Namespace) -> int:
+    """``--true-size``: the same cases normalised and at true size, printed side by side."""
+    from dataclasses import replace
+
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    runs = {}
+    for size in ("normalised", "true size"):
+        runs[size] = run_benchmark(pairs, replace(settings, true_size=size == "true size"),
+                                   limit=args.limit, progress=progress)
+    text = true_size_report(runs["normalised"], runs["true size"])
+    print(text)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(runs, indent=1, default=_json_default))
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text)
+    return 0
+
+
+#: ``--true-size`` targets: the true-size run within this of the normalised one.
+TRUE_SIZE_COVERAGE_PP = 0.3
+TRUE_SIZE_VIEWS = 1.0
+
+
+def true_size_report(normalised: dict, true_size: dict) -> str:
+    """The normalised and true-size runs side by side (markdown), with the agreement targets.
+
+    One table row per view space and size; further sections (another view space, a large
+    candidate space) are separate tables after it.
+    """
+    lines = [f"Planning benchmark at true size: {true_size['meta']['n_cases']} cases per run, wall time "
+             f"{normalised['meta']['wall_seconds'] + true_size['meta']['wall_seconds']:.0f} s, "
+             f"{true_size['meta']['machine']}.", "",
+             "| view space | plants | views | coverage % | min coverage % | plan s p50 | plant scale (range) |",
+             "|---|---|---|---|---|---|---|"]
+    targets = []
+    for space in true_size["summary"]:
+        rows = {}
+        for size, result in (("normalised (0.12 m)", normalised), ("true size (m)", true_size)):
+            m = result["summary"][space]["tpvp"]
+            scales = [r["plant_scale"] for r in result["cases"] if r["view_space"] == space and r["method"] == "tpvp"]
+            rows[size] = m
+            lines.append(f"| {space} | {size} | {m['views']:.2f} ± {m['views_std']:.2f} | "
+                         f"{m['coverage']:.2f} ± {m['coverage_std']:.2f} | {m['coverage_min']:.2f} | "
+                         f"{m['plan_seconds_p50']:.2f} | {min(scales):.3g}-{max(scales):.3g} |")
+        a, b = rows.values()
+        d_cov, d_views = b["coverage"] - a["coverage"], b["views"] - a["views"]
+        targets.append(_target(f"coverage within {TRUE_SIZE_COVERAGE_PP} pp", space, d_cov,
+                               TRUE_SIZE_COVERAGE_PP, abs(d_cov) <= TRUE_SIZE_COVERAGE_PP))
+        targets.append(_target(f"views within {TRUE_SIZE_VIEWS}", space, d_views, TRUE_SIZE_VIEWS,
+                               abs(d_views) <= TRUE_SIZE_VIEWS))
+    lines += ["", "| target | view space | true size - normalised | threshold | met |", "|---|---|---|---|---|"]
+    lines += [f"| {t['name']} | {t['view_space']} | {t['value']:+.2f} | {t['threshold']:.2f} | "
+              f"{'yes' if t['met'] else 'no'} |" for t in targets]
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,16 +277,25 @@ def run_benchmark(
 
 def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, settings, path_cache):
     from tpvp import nbv
-    from tpvp.sim.scanner import GroundTruth, Scanner
+    from tpvp.sim.camera import Camera
+    from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
 
     prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
-    scanner = Scanner(GroundTruth.from_points(current), table=table)
+    camera, size = None, 1.0
+    if settings.true_size:  # the same case at the plant's true size: every input times `size`
+        size = pair.metres_per_normalised_metre
+        prior, current = pair.true_size(prior), pair.true_size(current)
+        space = viewspace.by_name(space.name, n=len(space), radius=space.radius * size,
+                                  center=pair.true_size(space.center[None])[0])
+        camera = Camera().scaled(size)
+    scanner = Scanner(GroundTruth.from_points(current, GROUND_TRUTH_VOXEL * size), camera=camera or Camera(),
+                      table=table, table_size=TABLE_SIZE * size)
     visibility = scanner.visibility(space)
     base = _planner_config(settings)
     config = _with_table(base, table)
     paper = _with_table(get_profile("paper"), table)
     info = dict(view_space=space_name, pair=pair.label, kind=pair.label.split("/")[0],
-                rotation_deg=float(rotation_deg), initial_view=init_id)
+                rotation_deg=float(rotation_deg), initial_view=init_id, size=size)
     init = space.get(init_id)
     obs0 = scanner.capture(init).points
     methods = set(settings.methods)
@@ -229,7 +307,8 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         positions = np.array([v.position for v in views])
         rec = dict(info, method=method, views=len(views), view_ids=[v.id for v in views],
                    coverage=100.0 * surface_coverage(seen, visibility),
-                   movement_sphere=movement_cost(positions, metric="sphere", center=space.center),
+                   movement_sphere=movement_cost(positions, metric="sphere", center=space.center,
+                                                 radius=PAPER_DETOUR_RADIUS * size),
                    movement_euclidean=movement_cost(positions, metric="euclidean", center=space.center))
         rec["movement"] = rec["movement_sphere"]
         rec.update(extra)
@@ -243,42 +322,42 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         record(method, [*visited_views, *plan.views], plan_seconds=stages["total"],
                stage_seconds=stages, nbv_seconds=nbv_seconds,
                predicted_coverage=100.0 * plan.predicted_coverage, solver_status=plan.solver_status,
-               flags=list(plan.flags),
+               flags=list(plan.flags), plant_scale=plan.plant_scale,
                chamfer_after_mm=None if plan.registration is None else 1000 * plan.registration.chamfer_after)
 
     need_nbv = methods & {"tpvp", "tpvp_paper", "tpvp_no_inflation", "rigid_prior"}
     if need_nbv:
         t = time.perf_counter()
-        choice = nbv.prior_guided(prior, obs0, space, [init_id])
+        choice = nbv.prior_guided(prior, obs0, space, [init_id], camera=camera)
         nbv_s = time.perf_counter() - t
         second = space.get(choice.view_id)
         obs = np.vstack([obs0, scanner.capture(second).points])
         visited = [init_id, second.id]
         tpvp_plan = None
         if methods & {"tpvp", "tpvp_no_inflation", "tpvp_paper"}:
-            tpvp_plan = plan_cycle(prior, obs, space, visited=visited, config=config)
+            tpvp_plan = plan_cycle(prior, obs, space, visited=visited, config=config, camera=camera)
             if "tpvp" in methods:
                 planned("tpvp", tpvp_plan, [init, second], nbv_s)
         if "tpvp_paper" in methods:
             plan = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
-                              config=paper)
+                              config=paper, camera=camera)
             planned("tpvp_paper", plan, [init, second], nbv_s, reg_seconds=tpvp_plan.registration.seconds)
         if "tpvp_no_inflation" in methods:
             ablation = plan_cycle(prior, obs, space, visited=visited, registration=tpvp_plan.registration,
-                                  config=config.model_copy(update={"inflate": False}))
+                                  config=config.model_copy(update={"inflate": False}), camera=camera)
             planned("tpvp_no_inflation", ablation, [init, second], nbv_s,
                     reg_seconds=tpvp_plan.registration.seconds)
         if "rigid_prior" in methods:
-            rigid = plan_cycle(prior, obs, space, visited=visited,
+            rigid = plan_cycle(prior, obs, space, visited=visited, camera=camera,
                                config=config.model_copy(update={"registration_mode": "rigid"}))
             planned("rigid_prior", rigid, [init, second], nbv_s)
     if "tpvp_initial_only" in methods:
-        plan = plan_cycle(prior, obs0, space, visited=[init_id], config=config)
+        plan = plan_cycle(prior, obs0, space, visited=[init_id], config=config, camera=camera)
         planned("tpvp_initial_only", plan, [init], 0.0)
     nbv_methods = [f"nbv_{k}" for k in NBV_BUDGETS if f"nbv_{k}" in methods]
     if nbv_methods:
         budget = max(int(m.split("_")[1]) for m in nbv_methods)
-        views, seconds = _nbv_sequence(scanner, space, init, budget)
+        views, seconds = _nbv_sequence(scanner, space, init, budget, camera)
         curve = _coverage_curve(scanner, visibility, views)
         for m in nbv_methods:
             k = int(m.split("_")[1])
@@ -290,28 +369,32 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
                                 time_limit_s=base.setcover.time_limit_s,
                                 num_workers=base.setcover.num_workers)
         chosen = [space[i] for i in cover.views]
-        path = order_views(chosen, start=init, config=base.path, center=space.center)
+        path = order_views(chosen, start=init, config=base.path, center=space.center, plant_scale=size)
         ordered = [chosen[i - 1] for i in path.order[1:]] if path else []
         record("oracle", [init, *ordered], plan_seconds=time.perf_counter() - t,
                solver_status=cover.status)
     if "all_views" in methods:
-        key = (space_name, init_id)
+        key = (space_name, init_id, size)
         if key not in path_cache:
             others = [v for v in space if v.id != init_id]
-            path = order_views(others, start=init, config=base.path, center=space.center)
+            path = order_views(others, start=init, config=base.path, center=space.center, plant_scale=size)
             path_cache[key] = [init, *[others[i - 1] for i in path.order[1:]]]
         record("all_views", path_cache[key])
     return out
 
 
-def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int) -> tuple[list[View], list[float]]:
-    """Next-best views by information gain with no prior, up to ``budget`` views in total."""
+def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int, camera=None) -> tuple[list[View], list[float]]:
+    """Next-best views by information gain with no prior, up to ``budget`` views in total (one
+    plant scale for the sequence, from the initial scan)."""
     from tpvp import nbv
+    from tpvp.scale import resolve_plant_scale
 
     views, seconds, clouds = [init], [0.0], [scanner.capture(init).points]
+    scale = resolve_plant_scale("auto", None, clouds[0])
     while len(views) < min(budget, len(space)):
         t = time.perf_counter()
-        choice = nbv.information_gain(np.vstack(clouds), space, [v.id for v in views])
+        choice = nbv.information_gain(np.vstack(clouds), space, [v.id for v in views], camera=camera,
+                                      plant_scale=scale)
         seconds.append(time.perf_counter() - t)
         view = space.get(choice.view_id)
         views.append(view)

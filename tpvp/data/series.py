@@ -21,6 +21,8 @@ from tpvp.data.readers import _SUFFIX_FORMAT, read_cloud, validate_points
 
 #: Largest distance of the normalised current plant from its centroid, metres (paper Sec. III).
 PAPER_RADIUS = 0.12
+#: Metres per file unit, by name (``--units`` of the benchmarks).
+UNITS = {"mm": 0.001, "cm": 0.01, "m": 1.0}
 
 _SAMPLES = Path(__file__).with_name("samples")
 
@@ -128,12 +130,30 @@ def normalise_pair(
 
 @dataclass(frozen=True)
 class PlantPair:
-    """A normalised (prior, current) pair of one plant: ``label`` like ``tomato/03-08->03-10``."""
+    """A normalised (prior, current) pair of one plant: ``label`` like ``tomato/03-08->03-10``.
+
+    ``metres_per_unit``: the files' unit in metres (None when not known), so that
+    :meth:`true_size` can put normalised points back at the plant's true size.
+    """
 
     label: str
     prior: np.ndarray
     current: np.ndarray
     similarity: Similarity
+    metres_per_unit: float | None = None
+
+    def true_size(self, points: np.ndarray) -> np.ndarray:
+        """Normalised ``(N, 3)`` points at the plant's true size and place: metres, file frame."""
+        if self.metres_per_unit is None:
+            raise ValueError(f"pair {self.label!r}: the files' unit is not known (give the units)")
+        return self.similarity.invert(points) * self.metres_per_unit
+
+    @property
+    def metres_per_normalised_metre(self) -> float:
+        """The true plant's size over the normalised one (its plant scale at 0.12 m)."""
+        if self.metres_per_unit is None:
+            raise ValueError(f"pair {self.label!r}: the files' unit is not known (give the units)")
+        return self.metres_per_unit / self.similarity.scale
 
 
 def bundled_dir() -> Path:
@@ -156,17 +176,22 @@ def shared_plants_dir() -> Path | None:
     return next((c for c in candidates if c.is_dir()), None)
 
 
-#: The paper's protocol on the shared data: (series directory, kind, number of last pairs).
-PAPER_SERIES = (("prbonn_4d_tomato", "tomato", 3), ("phenotrack3d_maize_2022", "maize", 3))
+#: The paper's protocol on the shared data: (series directory, kind, number of last pairs, units
+#: of the files: both in millimetres, see the data notes).
+PAPER_SERIES = (("prbonn_4d_tomato", "tomato", 3, "mm"), ("phenotrack3d_maize_2022", "maize", 3, "mm"))
 
 
 def series_pairs(series: PlantSeries, *, last: int | None = None, kind: str | None = None,
-                 radius: float = PAPER_RADIUS) -> list[PlantPair]:
-    """Every consecutive pair of ``series`` (or the ``last`` ones), normalised."""
+                 radius: float = PAPER_RADIUS, units: str | None = None) -> list[PlantPair]:
+    """Every consecutive pair of ``series`` (or the ``last`` ones), normalised; ``units`` (a key
+    of :data:`UNITS`) records the files' unit for :meth:`PlantPair.true_size`."""
+    if units is not None and units not in UNITS:
+        raise ValueError(f"units must be one of {sorted(UNITS)}, got {units!r}")
     out = []
     for prior_f, current_f in series.pairs(last):
         prior, current, sim = normalise_pair(prior_f.load(), current_f.load(), radius=radius)
-        out.append(PlantPair(f"{kind or series.name}/{prior_f.name}->{current_f.name}", prior, current, sim))
+        out.append(PlantPair(f"{kind or series.name}/{prior_f.name}->{current_f.name}", prior, current, sim,
+                             None if units is None else UNITS[units]))
     return out
 
 
@@ -176,20 +201,21 @@ def paper_pairs(root: str | os.PathLike | None = None, *, quick: bool = False) -
     ``quick`` returns the bundled sample's pairs instead (no shared data needed). ``root`` is a
     ``plants`` directory holding ``prbonn_4d_tomato`` and ``phenotrack3d_maize_2022``.
     """
-    if quick:
-        return [pair for s in bundled_series() for pair in series_pairs(s, last=2, kind=s.name)]
+    if quick:  # the bundled samples keep the shared files' millimetres
+        return [pair for s in bundled_series() for pair in series_pairs(s, last=2, kind=s.name, units="mm")]
     base = Path(root) if root is not None else shared_plants_dir()
     if base is None or not base.is_dir():
         raise ValueError("the shared plant data was not found: pass its directory or set TPVP_PLANTS_DIR")
     pairs: list[PlantPair] = []
-    for folder, kind, last in PAPER_SERIES:
-        pairs += series_pairs(load_series(base / folder), last=last, kind=kind)
+    for folder, kind, last, units in PAPER_SERIES:
+        pairs += series_pairs(load_series(base / folder), last=last, kind=kind, units=units)
     return pairs
 
 
-def dataset_pairs(directories, *, last: int | None = None) -> list[PlantPair]:
-    """Normalised consecutive pairs of any plant-series directories given by a user."""
+def dataset_pairs(directories, *, last: int | None = None, units: str | None = None) -> list[PlantPair]:
+    """Normalised consecutive pairs of any plant-series directories given by a user (files in
+    ``units``, when given)."""
     pairs: list[PlantPair] = []
     for directory in directories:
-        pairs += series_pairs(load_series(directory), last=last)
+        pairs += series_pairs(load_series(directory), last=last, units=units)
     return pairs

@@ -168,8 +168,12 @@ PRESETS: dict[str, Camera] = {
 }
 
 
+#: Fields a camera given as a mapping must have (min_range defaults to 0, distortion to none).
+_REQUIRED = ("width", "height", "fx", "fy", "cx", "cy", "max_range")
+
+
 def camera_from(spec: "Camera | str | Mapping[str, Any] | None") -> Camera:
-    """A :class:`Camera` from a preset name, a mapping of its fields or a camera (None: ``paper``).
+    """A :class:`Camera` from a preset name, a full mapping of its fields or a camera (None: ``paper``).
 
     Raises ValueError naming the field that is wrong (``camera.fx`` ...), an unknown field or
     an unknown preset.
@@ -185,6 +189,9 @@ def camera_from(spec: "Camera | str | Mapping[str, Any] | None") -> Camera:
         unknown = sorted(set(spec) - known)
         if unknown:
             raise ValueError(f"camera: unknown fields {unknown}; known: {sorted(known)}")
+        missing = [name for name in _REQUIRED if name not in spec]
+        if missing:
+            raise ValueError(f"camera: missing fields {missing} (a full camera needs {list(_REQUIRED)})")
         values = dict(spec)
         if values.get("distortion") is None:
             values.pop("distortion", None)

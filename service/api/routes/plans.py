@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 
 from ... import tasks
 from ...errors import APIError, responses
-from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic
+from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic, library_camera
 from ...storage import NotFound
 from ..clouds import parse_inline
 from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
@@ -35,6 +35,7 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store
 
     async def compute() -> tuple[int, dict[str, Any]]:
         space, forbidden, costs = build_view_space(body.view_space, settings)
+        camera = library_camera(body.camera)
         overrides = dict(body.config or {})
         if body.path_metric is not None:
             overrides["path"] = {**overrides.get("path", {}), "metric": body.path_metric}
@@ -52,7 +53,7 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store
         job = functools.partial(
             tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
             forbidden=[*forbidden, *body.forbidden], view_costs=costs, overrides=overrides or None,
-            registration=registration, warped=warped, include_path=body.include_path)
+            registration=registration, warped=warped, include_path=body.include_path, camera=camera)
         out = await pool.run(job, timeout_s=settings.request_timeout_s)
         metrics.observe_stages({k: v for k, v in out["stage_seconds"].items() if k != "total"})
         metrics.solver_status.labels(status=out["solver_status"]).inc()
@@ -95,5 +96,5 @@ async def next_best_view(plant_id: PlantIdPath, body: NBVCreate, tenant: TenantD
             raise APIError(404, "plant_not_found", f"plant {plant_id!r} not found (prior_guided needs its prior; "
                            "use method information_gain on a first cycle)") from None
     out = await pool.run(tasks.nbv_task, prior, observation, space, body.visited, body.method,
-                         timeout_s=settings.request_timeout_s)
+                         library_camera(body.camera), body.plant_scale, timeout_s=settings.request_timeout_s)
     return NBVPublic(plant_id=plant_id, **out)
