@@ -60,6 +60,11 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         help="plant rotations about z, degrees; each is a separate plant (default 0; paper 0,45)")
     parser.add_argument("--initial-view", default="near_horizontal",
                         help=f"{' / '.join(PAPER_INITIAL_VIEWS)} or a view id (default near_horizontal)")
+    parser.add_argument("--camera", default="paper", metavar="PRESET",
+                        help="camera of the simulated scanner and of the plans: paper (default), realsense_d435, "
+                        "realsense_d405 or azure_kinect_nfov")
+    parser.add_argument("--profile", choices=("paper", "fine"), default="fine",
+                        help="planner profile of every registration and plan (default fine, as tpvp bench)")
     parser.add_argument("--noise", type=float, default=0.0, metavar="METRES", help="depth noise std of the camera")
     parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropout")
@@ -87,7 +92,8 @@ def _options(args: argparse.Namespace):
         view_space=args.view_space, n_views=args.views, radius=args.radius, rotations=rotations or (0.0,),
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
-        max_cycles=args.cycles, path_metric=args.path_metric,
+        max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
+        profile=args.profile,
     )
 
 
@@ -128,9 +134,10 @@ def _run(client, args: argparse.Namespace, series) -> int:
     for kind in ("first", "planned"):
         if kind in summary:
             s = summary[kind]
+            gap = f", gap mean {s['gap_mean'] * 100:+.2f} pp" if "gap_mean" in s else ""
             print(f"{kind:>8} cycles: {s['cycles']}, mean views {s['views']:.2f}, mean coverage "
-                  f"{s['coverage'] * 100:.2f} %, mean movement {s['movement']:.2f} m, "
-                  f"planner p50 {s['planner_seconds_p50']:.2f} s")
+                  f"{s['coverage'] * 100:.2f} % (min {s['coverage_min'] * 100:.2f} %){gap}, mean movement "
+                  f"{s['movement']:.2f} m, planner p50 {s['planner_seconds_p50']:.2f} s")
     print(f"server {report.server}; wall time {report.seconds:.0f} s; failed cycles {summary['failed']}")
     write_outputs(report, json_path=args.json, markdown_path=args.markdown)
     return 1 if summary["failed"] else 0

@@ -10,9 +10,16 @@ created on the service and every frame of the series becomes one *cycle*:
   (``prior_guided``, the stored prior's unseen surface) and scan it; register the prior onto the
   union of both scans (``/register``); plan with ``include_path`` (``/plan``); scan the planned
   views in path order;
-- after each cycle the fused scans (voxelised at ``fuse_voxel``) are uploaded as the plant's next
-  prior (``PUT /prior`` with ``If-Match``): the prior of cycle k+1 is what the robot saw in cycle
-  k, never the ground truth.
+- after each cycle the fused scans (voxelised at the scanner's resolution) are uploaded as the
+  plant's next prior (``PUT /prior`` with ``If-Match``): the prior of cycle k+1 is what the robot
+  saw in cycle k, never the ground truth.
+
+**Each cycle at its plant's scale.** The service plans every cycle at the plant scale of that
+cycle's prior (``plant_scale`` ``"auto"``), and the simulated world follows the plant as well: its
+ground truth is voxelised at the paper's 2 mm times the cycle's plant scale (the plant's largest
+distance from its centroid / 0.12 m), so coverage is scored at the same relative resolution on
+the first small plant as on the grown one. The first cycle's next-best views use one plant scale
+measured on the initial scan (:func:`tpvp.scale.resolve_plant_scale`).
 
 Coverage is measured against the ground truth the scanner simulated (REFERENCE 3: observed
 ground-truth voxels over those the whole view space can see), movement as the path length over
@@ -45,7 +52,9 @@ import numpy as np
 from tpvp.data.series import PlantSeries, Similarity, normalising_similarity
 from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, movement_cost, surface_coverage
 from tpvp.raycast import voxelize
-from tpvp.sim.scanner import GroundTruth, Scan, Scanner
+from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius, resolve_plant_scale
+from tpvp.sim.camera import camera_from
+from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scan, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name
 
 from clients.sdk.client import Client
@@ -94,8 +103,14 @@ class SimulationOptions:
     """Only the first ``max_cycles`` frames of each series."""
     path_metric: str = "sphere"
     """Metric the service orders the planned views by (``"sphere"`` or ``"euclidean"``)."""
-    fuse_voxel: float = 0.002
-    """Voxel edge the fused scans are reduced to before upload, metres."""
+    fuse_voxel: float | None = None
+    """Voxel edge the fused scans are reduced to before upload, metres (None: the simulated
+    scanner's own resolution, 2 mm x the cycle's plant scale)."""
+    camera: str = "paper"
+    """Camera preset of the simulated scanner, sent with every NBV and plan."""
+    profile: str | None = "fine"
+    """Planner profile sent with every registration and plan (None: the service's default,
+    ``paper``); ``fine``, as ``tpvp bench``, is what the season targets were measured with."""
     plant_prefix: str = "sim"
     """Plant ids are ``<prefix>-<run token>-<series>-r<rotation>``."""
 
@@ -110,8 +125,9 @@ class SimulationOptions:
             raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
         if self.path_metric not in ("sphere", "euclidean"):
             raise ValueError(f"path_metric must be 'sphere' or 'euclidean', got {self.path_metric!r}")
-        if not self.fuse_voxel > 0:
+        if self.fuse_voxel is not None and not self.fuse_voxel > 0:
             raise ValueError(f"fuse_voxel must be positive, got {self.fuse_voxel}")
+        camera_from(self.camera)  # ValueError for an unknown preset
 
     def build_view_space(self) -> ViewSpace:
         return by_name(self.view_space, n=self.n_views, radius=self.radius)
@@ -155,6 +171,7 @@ class CycleResult:
     approximation_chamfer_gt_mm: float = math.nan  # approximation to the ground truth
     predicted_coverage: float = math.nan
     solver_status: str | None = None
+    plant_scale: float = math.nan  # the plan's (planned) or the first cycle's NBV scale
     prior_points: int = 0  # points of the prior uploaded after this cycle
     wall_seconds: float = math.nan
 
@@ -220,6 +237,7 @@ class _World:
     scanner: Scanner
     visibility: Any
     points: np.ndarray
+    fuse_voxel: float
 
     def coverage(self, scans: Sequence[Scan]) -> float:
         ids = np.concatenate([s.voxel_ids for s in scans]) if scans else np.zeros(0, np.int64)
@@ -251,12 +269,14 @@ class _Plant:
 
     def world(self, index: int) -> _World:
         points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
-        gt = GroundTruth.from_points(points)
+        # the paper's 2 mm ground truth at this cycle's plant scale
+        gt = GroundTruth.from_points(points, GROUND_TRUTH_VOXEL * plant_radius(points) / PAPER_PLANT_RADIUS)
         scanner = Scanner(
-            gt, table=self.options.view_space == "hemisphere", noise_std=self.options.noise_std,
-            dropout=self.options.dropout, seed=self.options.seed + 1000 * index,
+            gt, camera=camera_from(self.options.camera), table=self.options.view_space == "hemisphere",
+            noise_std=self.options.noise_std, dropout=self.options.dropout, seed=self.options.seed + 1000 * index,
         )
-        return _World(gt, scanner, scanner.visibility(self.view_space), points)
+        fuse = self.options.fuse_voxel or gt.voxel_size
+        return _World(gt, scanner, scanner.visibility(self.view_space), points, fuse)
 
     def upload(self, fused: np.ndarray, label: str) -> None:
         version = self.client.put_prior(
@@ -274,11 +294,12 @@ class _Plant:
         visited = [first]
         first_gain: float | None = None
         nbv_seconds = 0.0
+        scale = resolve_plant_scale("auto", None, scans[0].points)  # one grid for the whole cycle
         while len(visited) < min(budget, len(self.view_space)):
             t0 = time.perf_counter()
             choice = self.client.nbv(
-                self.plant_id, _fuse(scans, o.fuse_voxel), self.spec, visited=visited,
-                method="information_gain",
+                self.plant_id, _fuse(scans, world.fuse_voxel), self.spec, visited=visited,
+                method="information_gain", camera=o.camera, plant_scale=scale,
             )
             nbv_seconds += time.perf_counter() - t0
             first_gain = choice.gain if first_gain is None else first_gain
@@ -287,7 +308,8 @@ class _Plant:
             visited.append(choice.view.id)
             scans.append(world.scanner.capture(self.view_space.get(choice.view.id)))
             self.progress(f"    nbv {len(visited)}: view {choice.view.id} (gain {choice.gain:.0f})")
-        return {"scans": scans, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds}
+        return {"scans": scans, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds,
+                "plant_scale": scale}
 
     def planned_cycle(self, world: _World) -> dict[str, Any]:
         """Initial view, NBV, register, plan with path, scan the plan in order."""
@@ -295,17 +317,19 @@ class _Plant:
         first = o.initial_view_id(self.view_space)
         scans = [world.scanner.capture(self.view_space.get(first))]
         t0 = time.perf_counter()
-        choice = self.client.nbv(self.plant_id, scans[0].points, self.spec, visited=[first], method="prior_guided")
+        choice = self.client.nbv(self.plant_id, scans[0].points, self.spec, visited=[first], method="prior_guided",
+                                 camera=o.camera)
         nbv_seconds = time.perf_counter() - t0
         nbv_id = choice.view.id
         scans.append(world.scanner.capture(self.view_space.get(nbv_id)))
-        observation = _fuse(scans, o.fuse_voxel)
+        observation = _fuse(scans, world.fuse_voxel)
 
         t0 = time.perf_counter()
-        reg = self.client.register(self.plant_id, observation)
+        config = None if o.profile is None else {"profile": o.profile}
+        reg = self.client.register(self.plant_id, observation, config=config)
         plan = self.client.plan(
-            self.plant_id, self.spec, registration_id=reg.id, visited=[first, nbv_id],
-            current_view=nbv_id, include_path=True, path_metric=o.path_metric,
+            self.plant_id, self.spec, registration_id=reg.id, visited=[first, nbv_id], config=config,
+            current_view=nbv_id, include_path=True, path_metric=o.path_metric, camera=o.camera,
         )
         planner_seconds = time.perf_counter() - t0
         planned = [v for v in _path_order(plan) if v not in (first, nbv_id)]
@@ -327,6 +351,7 @@ class _Plant:
             "approximation_chamfer_gt_mm": chamfer_distance(approximation, world.points) * 1e3,
             "predicted_coverage": plan.predicted_coverage,
             "solver_status": plan.solver_status,
+            "plant_scale": plan.plant_scale if plan.plant_scale is not None else math.nan,
         }
 
     def run(self) -> list[CycleResult]:
@@ -343,7 +368,7 @@ class _Plant:
                 world = self.world(index)
                 out = self.first_cycle(world) if kind == "first" else self.planned_cycle(world)
                 scans, visited = out.pop("scans"), out.pop("visited")
-                fused = _fuse(scans, self.options.fuse_voxel)
+                fused = _fuse(scans, world.fuse_voxel)
                 self.upload(fused, label=f"cycle {cycle} {frame.name}")
                 row = CycleResult(
                     **base, status="ok", views=len(visited), view_ids=tuple(visited),
@@ -440,15 +465,21 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             "cycles": len(ok),
             "views": float(np.mean([r.views for r in ok])),
             "coverage": float(np.mean([r.coverage for r in ok])),
+            "coverage_min": float(np.min([r.coverage for r in ok])),
             "movement": float(np.mean([r.movement for r in ok])),
             "planner_seconds_p50": float(np.median([r.planner_seconds for r in ok])),
         }
+        gaps = [r.coverage - r.predicted_coverage for r in ok if math.isfinite(r.predicted_coverage)]
+        if gaps:  # measured - predicted
+            out[kind]["gap_mean"] = float(np.mean(gaps))
+            out[kind]["gap_min"] = float(np.min(gaps))
     out["failed"] = sum(r.status != "ok" for r in rows)
     return out
 
 
-_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "views", "coverage %", "movement m",
-            "planner s", "reg. Chamfer mm", "status")
+_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "coverage %", "predicted %", "gap pp",
+            "movement m", "planner s", "reg. Chamfer mm", "status")
+_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12)
 
 
 def _cells(r: CycleResult) -> list[str]:
@@ -456,8 +487,9 @@ def _cells(r: CycleResult) -> list[str]:
         return "-" if not math.isfinite(v) else format(v, fmt)
 
     status = "ok" if r.status == "ok" else f"FAILED: {r.error}"
-    return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, str(r.views) if r.status == "ok" else "-",
-            f(r.coverage * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
+    return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, f(r.plant_scale, ".3f"),
+            str(r.views) if r.status == "ok" else "-", f(r.coverage * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
+            f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
             f(r.registration_chamfer_mm, ".2f"), status]
 
 
@@ -465,7 +497,7 @@ def format_table(rows: Sequence[CycleResult]) -> str:
     """A fixed-width text table of the cycles (what the terminal shows)."""
     cells = [list(_COLUMNS)] + [_cells(r) for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(_COLUMNS))]
-    lines = ["  ".join(c.rjust(w) if i in (1, 2, 5, 6, 7, 8, 9) else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
+    lines = ["  ".join(c.rjust(w) if i in _RIGHT else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
              for row in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(line.rstrip() for line in lines)
@@ -476,12 +508,14 @@ def to_markdown(report: SimulationReport) -> str:
     lines = ["| " + " | ".join(_COLUMNS) + " |", "|" + "---|" * len(_COLUMNS)]
     lines += ["| " + " | ".join(_cells(r)) + " |" for r in report.cycles]
     summary = summarise(report.cycles)
-    lines += ["", "| cycles | n | mean views | mean coverage % | mean movement m | planner s p50 |", "|---|---|---|---|---|---|"]
+    lines += ["", "| cycles | n | mean views | mean coverage % | min coverage % | mean gap pp | worst gap pp | "
+                  "mean movement m | planner s p50 |", "|---|---|---|---|---|---|---|---|---|"]
     for kind in ("first", "planned"):
         if kind in summary:
             s = summary[kind]
+            gap = (f"{s['gap_mean'] * 100:+.2f} | {s['gap_min'] * 100:+.2f}" if "gap_mean" in s else "- | -")
             lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {s['coverage'] * 100:.2f} | "
-                         f"{s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
+                         f"{s['coverage_min'] * 100:.2f} | {gap} | {s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
     lines.append("")
     lines.append(f"View space: {report.options.view_space}; server: {report.server}; "
                  f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}.")

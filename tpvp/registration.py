@@ -694,8 +694,9 @@ class _Problem:
         self.edges = as_t(graph.edges, torch.int64)
         self.edge_weights = as_t(graph.edge_weights)
         self.edge_offsets = self.nodes[self.edges] - self.nodes[:, None, :]  # (J, k, 3)
-        # lbfgs works in node-voxel units of translation, which balances it against radians
-        self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else 1.0
+        # lbfgs works in node-voxel units of translation, which balances it against radians; the
+        # others in metres at plant scale 1 (so Adam's step and LM's damping follow the plant)
+        self.t_unit = config.length(config.node_voxel) if config.optimizer == "lbfgs" else config.scale
         self.loss_unit = self.t_unit**2
         self.pairs = None
         self.trim = None
