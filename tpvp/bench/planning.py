@@ -152,12 +152,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint.unlink(missing_ok=True)
     text = markdown_report(result)
     print(text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1, default=_json_default))
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text)
+    _write_outputs(args, result, text)
     if args.plots:
         for line in write_plots(result, pairs, settings, args.plots):
             print(line)
@@ -175,13 +170,18 @@ def _run_true_size(pairs, settings: BenchSettings, args: argparse.Namespace) -> 
                                    limit=args.limit, progress=progress)
     text = true_size_report(runs["normalised"], runs["true size"])
     print(text)
+    _write_outputs(args, runs, text)
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, result: dict, text: str) -> None:
+    """``--json`` and ``--markdown`` files of a run."""
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(runs, indent=1, default=_json_default))
+        args.json.write_text(json.dumps(result, indent=1, default=_json_default))
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text)
-    return 0
 
 
 #: ``--true-size`` targets: the true-size run within this of the normalised one.
