@@ -105,7 +105,7 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
     config = config.model_copy(update={"visibility": config.visibility.model_copy(update={"table": True})})
     plans = [plan_cycle(pair.prior, observation, space, visited=visited, config=config) for _ in range(repeats)]
     plan = plans[-1]
-    cpu = np.array([_stage_cpu_seconds(plan.approximation, space, space.indices(visited), config)
+    cpu = np.array([_stage_cpu_seconds(plan.approximation, space, space.indices(visited), config, plan.plant_scale)
                     for _ in range(repeats)])
     seen = scanner.visibility(space)
     captured = np.asarray(seen[space.indices(list(visited) + list(plan.view_ids))].sum(axis=0)).ravel()
@@ -126,14 +126,16 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
     )
 
 
-def _stage_cpu_seconds(approximation: np.ndarray, space, visited: list[int], config) -> tuple[float, float]:
+def _stage_cpu_seconds(approximation: np.ndarray, space, visited: list[int], config,
+                       scale: float) -> tuple[float, float]:
     """CPU seconds (all threads of this process) of the visibility and set cover stages on the
-    plan's inputs: unlike wall time, not inflated by other work on a shared machine."""
+    plan's inputs (its lengths at the plan's plant ``scale``): unlike wall time, not inflated by
+    other work on a shared machine."""
     vis, cover = config.visibility, config.setcover
     start = time.process_time()
-    visibility = compute_visibility(approximation, space, voxel_size=vis.voxel_size, table=vis.table,
-                                    table_size=vis.table_size, table_z=vis.table_z,
-                                    min_view_clearance=vis.min_view_clearance)
+    visibility = compute_visibility(approximation, space, voxel_size=vis.voxel_size * scale, table=vis.table,
+                                    table_size=vis.table_size * scale, table_z=vis.table_z,
+                                    min_view_clearance=vis.min_view_clearance * scale)
     middle = time.process_time()
     solve_set_cover(visibility.matrix, visited=visited, target_coverage=cover.target_coverage,
                     max_views=cover.max_views, time_limit_s=cover.time_limit_s,
