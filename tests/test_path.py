@@ -102,3 +102,25 @@ def test_bad_input_raises_value_error(costs, kwargs):
 def test_bad_metric_raises_value_error():
     with pytest.raises(ValueError):
         cost_matrix(np.zeros((2, 3)), metric="manhattan")
+
+
+def _nearest_neighbour_cost(c: np.ndarray, start: int) -> float:
+    """Naive reference: from ``start`` always to the cheapest unvisited node (an open path)."""
+    order, left = [start], set(range(len(c))) - {start}
+    while left:
+        nxt = min(left, key=lambda j: (c[order[-1], j], j))
+        order.append(nxt)
+        left.remove(nxt)
+    return float(sum(c[a, b] for a, b in zip(order, order[1:])))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_deterministic_routing_repeats_and_descends_from_the_nearest_neighbour_path(seed):
+    pts = np.random.default_rng(seed).uniform(-0.4, 0.4, size=(40, 3))
+    c = cost_matrix(pts)
+    runs = [shortest_path(c, start=3, exact_max_nodes=15, deterministic=True) for _ in range(3)]
+    assert runs[0].method == "routing"
+    assert runs[0].order == runs[1].order == runs[2].order
+    assert runs[0].order[0] == 3 and sorted(runs[0].order) == list(range(40))
+    assert runs[0].cost <= _nearest_neighbour_cost(c, 3) + 1e-4  # arcs are rounded to micrometres
+    assert runs[0].cost == pytest.approx(sum(c[a, b] for a, b in zip(runs[0].order, runs[0].order[1:])))

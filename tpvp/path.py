@@ -54,6 +54,11 @@ class PathConfig(BaseModel):
         0.2, gt=0, description="OR-Tools routing time limit beyond exact_max_nodes (seconds); "
         "guided local search always runs to it (0.2 s is within a few % of 1 s on 16-63 views)."
     )
+    deterministic: bool = Field(
+        False, description="Beyond exact_max_nodes, descend greedily from the cheapest-arc path to "
+        "a local minimum instead of running guided local search against the clock: the same input "
+        "gives the same path under any machine load (usually a slightly longer one)."
+    )
     sphere_radius: float = Field(
         0.12 * 2**0.5,
         gt=0,
@@ -132,6 +137,7 @@ def shortest_path(
     return_to_start: bool = False,
     exact_max_nodes: int = 15,
     time_limit_s: float = 0.2,
+    deterministic: bool = False,
 ) -> PathResult:
     """Shortest Hamiltonian path over all nodes from ``start`` (open end, or a closed tour).
 
@@ -141,6 +147,8 @@ def shortest_path(
         return_to_start: Close the tour at ``start``.
         exact_max_nodes: Held-Karp up to this many nodes, OR-Tools routing beyond.
         time_limit_s: Routing time limit in seconds.
+        deterministic: Routing by greedy descent to a local minimum (no clock), see
+            :class:`PathConfig`.
 
     Returns:
         A :class:`PathResult`.
@@ -162,7 +170,8 @@ def shortest_path(
         order = held_karp(c, start=start, return_to_start=return_to_start)
         method, optimal = "held_karp", True
     else:
-        order = _routing(c, start=start, return_to_start=return_to_start, time_limit_s=time_limit_s)
+        order = _routing(c, start=start, return_to_start=return_to_start, time_limit_s=time_limit_s,
+                         deterministic=deterministic)
         method, optimal = "routing", False
     return PathResult(tuple(order), _path_cost(c, order), method, optimal, time.perf_counter() - t0)
 
@@ -219,7 +228,8 @@ def held_karp(costs: np.ndarray, *, start: int = 0, return_to_start: bool = Fals
     return path + [start] if return_to_start else path
 
 
-def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: float) -> list[int]:
+def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: float,
+             deterministic: bool = False) -> list[int]:
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     n = len(c)
@@ -237,13 +247,22 @@ def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: 
         return table[manager.IndexToNode(i)][manager.IndexToNode(j)]
 
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(arc))
+    metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = (
-        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    )
-    params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
+    if deterministic:
+        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
+    else:
+        params.local_search_metaheuristic = metaheuristic.GUIDED_LOCAL_SEARCH
+        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
     solution = routing.SolveWithParameters(params)
+    if solution is None and not deterministic:
+        # On a loaded machine the clock can run out before the first solution: fall back to the
+        # clock-free descent, which always ends with a path.
+        params = pywrapcp.DefaultRoutingSearchParameters()
+        params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
+        solution = routing.SolveWithParameters(params)
     if solution is None:
         raise SolverError("OR-Tools routing found no path")
     order, index = [], routing.Start(0)

@@ -418,6 +418,7 @@ def order_views(
     return shortest_path(
         c, start=0, return_to_start=config.return_to_start and start is not None,
         exact_max_nodes=config.exact_max_nodes, time_limit_s=config.time_limit_s,
+        deterministic=config.deterministic,
     )
 
 

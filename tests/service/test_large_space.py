@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 
 NPY = {"Content-Type": "application/x-npy"}
 #: Deterministic CP-SAT, so the server and the library return the same one of several optimal covers.
-CONFIG = {"visibility": {"table": True}, "setcover": {"deterministic": True}}
+CONFIG = {"visibility": {"table": True}, "setcover": {"deterministic": True}, "path": {"deterministic": True}}
 
 
 @pytest.fixture(scope="module")

@@ -78,9 +78,8 @@ def test_plan_page_in_chromium(server, planned, browser):
         assert traces["initial + next-best views: labels"]["text"] == ["init", "NBV"]
         for layer in ("prior P (previous cycle)", "warped prior P~", "observation Q"):
             assert traces[layer]["visible"] is True
-        # this maize pair grows little: the inflation adds no point, and the page says so
-        assert "growth points I" not in traces
-        assert "growth points I: 0 points (nothing to draw)" in page.page.inner_text("aside")
+        # at this pair's plant scale the inflation adds growth candidates, and the page draws them
+        assert traces["growth points I"]["visible"] is True
         page.toggle_legend("warped prior P~")
         assert page.traces()["warped prior P~"]["visible"] == "legendonly"
         assert (abs(page.screenshot().astype(int) - before.astype(int)).sum(axis=2) > 30).sum() > 100
@@ -93,7 +92,8 @@ def test_registration_page_in_chromium(server, planned, browser):
         assert page.requests == [url]
         assert distinct_colours(page.screenshot()) > 50
         names = set(page.traces())
-        assert names == {"prior P (previous cycle)", "warped prior P~", "observation Q", "approximation P~+"}
+        assert names == {"prior P (previous cycle)", "warped prior P~", "observation Q", "growth points I",
+                         "approximation P~+"}
         assert f"{1000 * reg['chamfer_after']:.3f} mm" in page.page.inner_text("aside")
 
 
