@@ -163,11 +163,13 @@ def _demo(args: argparse.Namespace) -> int:
         except RuntimeError as exc:
             print(f"tpvp demo: error: {exc}", file=sys.stderr)
             return 2
-        with service:
+        try:
             say(f"service ready at {service.base_url} in {time.perf_counter() - t0:.1f} s "
                 f"(tenant 'demo', key {service.api_key[:10]}...)")
             with Client(service.base_url, service.api_key) as client:
                 code = _run(client, args, series)
             say("stopping the service ...")
+        finally:
+            service.stop()
         say(f"service stopped; demo done in {time.perf_counter() - t0:.0f} s")
     return code

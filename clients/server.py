@@ -80,12 +80,16 @@ class ServiceProcess:
         return match.group(1)
 
     def start(self) -> "ServiceProcess":
+        """Start the service and wait until it is ready; a running service is left as it is."""
+        if self.running:
+            return self
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.api_key = self.create_key()
         self._log = open(self.log_path, "ab")
+        # its own process group, so that stop() reaches the planning processes too
         self._proc = subprocess.Popen(
             [*_tpvp_command(), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
-            env=self._env, stdout=self._log, stderr=subprocess.STDOUT,
+            env=self._env, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True,
         )
         self.wait_ready()
         return self
@@ -118,7 +122,7 @@ class ServiceProcess:
         return self._proc is not None and self._proc.poll() is None
 
     def stop(self, timeout: float = 20.0) -> int | None:
-        """Stop the service gracefully; returns its exit code."""
+        """Stop the service gracefully (then its whole process group); returns its exit code."""
         proc, self._proc = self._proc, None
         code = None
         if proc is not None:
@@ -131,6 +135,10 @@ class ServiceProcess:
                 except subprocess.TimeoutExpired:
                     continue
             code = proc.returncode
+            try:  # planning processes left behind by a server that did not shut down cleanly
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
         if self._log is not None:
             self._log.close()
             self._log = None

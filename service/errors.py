@@ -6,6 +6,7 @@ Every error body is :class:`service.models.ErrorPublic` (``code``, ``message``, 
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -13,6 +14,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from sqlalchemy.exc import DisconnectionError, InterfaceError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from tpvp.errors import CloudFormatError, PlanningError, RegistrationError, SolverError, TPVPError
 
@@ -39,9 +43,17 @@ def not_found(what: str, ident: str) -> APIError:
     return APIError(404, f"{what}_not_found", f"{what.replace('_', ' ')} {ident!r} not found")
 
 
+#: The database driver's "cannot reach the database" failures, whatever the route: a restart,
+#: a network cut, a full connection pool. They answer 503 ``database_unavailable`` with
+#: ``Retry-After``; the connection pool drops dead connections, so the service recovers by
+#: itself once the database is back.
+DATABASE_UNAVAILABLE: tuple[type[BaseException], ...] = (OperationalError, InterfaceError, DisconnectionError,
+                                                         PoolTimeout)
+
 # (exception type, status, code), most specific first: the one mapping of library and store
 # failures to HTTP.
 _LIBRARY_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
+    *((kind, 503, "database_unavailable") for kind in DATABASE_UNAVAILABLE),
     (PreconditionFailed, 412, "precondition_failed"),
     (PreconditionRequired, 428, "precondition_required"),
     (StoreError, 500, "store_error"),
@@ -61,7 +73,10 @@ def from_library(exc: BaseException) -> APIError | None:
     for kind, status, code in _LIBRARY_ERRORS:
         if isinstance(exc, kind):
             headers = {"Retry-After": "5"} if status == 503 else None
-            return APIError(status, code, str(exc) or kind.__name__, headers=headers)
+            # the driver's own text names hosts and statements: not for clients
+            message = ("the database is unavailable; retry later" if code == "database_unavailable"
+                       else str(exc) or kind.__name__)
+            return APIError(status, code, message, headers=headers)
     return None
 
 
@@ -74,12 +89,15 @@ _DESCRIPTIONS = {400: "Bad request", 401: "Missing or invalid API key", 404: "No
                  413: "Request body too large", 415: "Unsupported Content-Type",
                  422: "Invalid input (validation, bad cloud, units, idempotency key reuse, planning failure)",
                  428: "Precondition required (If-Match needed to replace)",
-                 503: "Busy: planning queue full (Retry-After) or not ready", 504: "Computation time limit exceeded"}
+                 500: "Internal error (a defect; the body never carries internals)",
+                 503: "Unavailable (Retry-After): planning queue full, planning process died, database unreachable",
+                 504: "Computation time limit exceeded (the computation was stopped)"}
 
 
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses`` declaring the given error statuses (401 and 422 always)."""
-    wanted = sorted({401, 422, *statuses})
+    """OpenAPI ``responses`` of a ``/v1`` route declaring the given error statuses, and always
+    400 (unparsable body), 401, 422, 500 and 503 (database unreachable)."""
+    wanted = sorted({400, 401, 422, 500, 503, *statuses})
     return {s: {"model": ErrorPublic, "description": _DESCRIPTIONS.get(s, "Error")} for s in wanted}
 
 
@@ -109,22 +127,36 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
-        return JSONResponse(_body(code, str(exc.detail)), status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        headers = getattr(exc, "headers", None)
+        if exc.status_code == 405 and (allowed := allowed_methods(request)):
+            headers = {**(headers or {}), "Allow": ", ".join(allowed)}  # Starlette names only one route
+        return JSONResponse(_body(code, str(exc.detail)), status_code=exc.status_code, headers=headers)
 
     async def _mapped(request: Request, exc: Exception) -> JSONResponse:
         mapped = from_library(exc)
         if mapped is None or mapped.status >= 500 and mapped.status != 503:
             log.error("error on %s %s: %r", request.method, request.url.path, exc)
+        elif mapped.code == "database_unavailable":
+            log.warning("database unavailable on %s %s: %s", request.method, request.url.path, exc)
         return error_response(mapped or APIError(500, "internal_error", "internal server error"))
 
-    for kind in (StoreError, TPVPError, ValueError):
+    for kind in (StoreError, TPVPError, ValueError, *DATABASE_UNAVAILABLE):
         app.add_exception_handler(kind, _mapped)
 
     @app.exception_handler(Exception)
     async def _other(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return JSONResponse(_body("internal_error", "internal server error"), status_code=500)
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method the app's OpenAPI document declares on the request's path (for ``Allow``)."""
+    methods: set[str] = set()
+    for template, item in request.app.openapi()["paths"].items():
+        pattern = re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template))
+        if re.fullmatch(pattern, request.url.path):
+            methods |= {m.upper() for m in item}
+    return sorted(methods)
 
 
 class DeclaredBodyLimit:

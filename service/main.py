@@ -48,7 +48,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         store = Store(settings.resolved_database_url())
         store.migrate()
         pool = ComputePool(settings.compute_workers, settings.queue_size, retry_after_s=settings.retry_after_s,
-                           warm=settings.warm_workers, on_depth=metrics.queue_depth.set)
+                           warm=settings.warm_workers, on_depth=metrics.queue_depth.set,
+                           queue_timeout_s=settings.queue_timeout_s)
         pool.start()
         app.state.store, app.state.pool = store, pool
         try:

@@ -22,17 +22,33 @@ VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
 
 #: Upper bounds that hold whatever the deployment's settings (settings may lower them).
 MAX_VIEWS = 2048
+#: Largest version number, offset or count a request may carry (a 32-bit signed integer, as
+#: stored); larger ones are 422, never an overflow in the database driver.
+MAX_INT = 2**31 - 1
 
 PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
 ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z in metres.")]
-Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w.")]
+#: Components of a quaternion all within this of 0 make no rotation (refused).
+ZERO_QUATERNION = 1e-9
+Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w; not all components 0.",
+                                    json_schema_extra={"not": {"items": {"minimum": -ZERO_QUATERNION,
+                                                                         "maximum": ZERO_QUATERNION}}})]
+#: Labels are free text without NUL characters (databases cannot store those).
+LABEL_PATTERN = r"^[^\x00]*$"
 CloudFormat = Literal["npy", "ply", "pcd", "json"]
 PathMetric = Literal["euclidean", "sphere"]
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+def _exactly_one(*groups: list[str]) -> dict[str, Any]:
+    """JSON schema: exactly one of the field ``groups`` is present (the models' "exactly one of"
+    validators, written in the contract too). Optional fields of these groups are not nullable
+    in the schema: leave a field out instead of sending null."""
+    return {"oneOf": [{"required": list(group)} for group in groups]}
 
 
 def _finite(values: list[float], name: str) -> list[float]:
@@ -63,9 +79,11 @@ class CloudCreate(_Strict):
     JSON points suit small clouds; large clouds are cheaper as binary bodies (``.npy``).
     """
 
-    points: list[Vec3] | None = Field(default=None, description="(N, 3) points in metres.")
-    data: str | None = Field(default=None, description="Base64 of a binary cloud file (npy, ply or pcd).")
-    format: Literal["npy", "ply", "pcd"] | None = Field(default=None, description="Format of `data`.")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["points"], ["data", "format"]))
+
+    points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) points in metres.")
+    data: str = Field(default=None, min_length=1, description="Base64 of a binary cloud file (npy, ply or pcd).")
+    format: Literal["npy", "ply", "pcd"] = Field(default=None, description="Format of `data` (required with it).")
 
     @model_validator(mode="after")
     def _one_source(self) -> "CloudCreate":
@@ -82,8 +100,8 @@ class CloudCreate(_Strict):
 class PriorCreate(_Strict):
     """JSON body of ``PUT /v1/plants/{plant_id}/prior`` (small clouds; binary bodies also work)."""
 
-    points: list[Vec3] = Field(description="(N, 3) prior model points in metres.")
-    label: str | None = Field(default=None, max_length=128, description="Client label, e.g. a cycle number or date.")
+    points: list[Vec3] = Field(min_length=1, description="(N, 3) prior model points in metres.")
+    label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. a cycle number or date.")
 
     @field_validator("points")
     @classmethod
@@ -160,31 +178,27 @@ class ViewCreate(_Strict):
     @field_validator("orientation")
     @classmethod
     def _nonzero(cls, v: list[float]) -> list[float]:
-        if math.sqrt(sum(x * x for x in v)) < 1e-9:
-            raise ValueError("orientation must be a non-zero quaternion")
+        if all(abs(x) <= ZERO_QUATERNION for x in v):
+            raise ValueError(f"orientation must be a non-zero quaternion (some |component| > {ZERO_QUATERNION:g})")
         return v
 
 
 class ViewSpaceCreate(_Strict):
     """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``) or ``views``."""
 
-    preset: Literal["hemisphere", "sphere"] | None = Field(default=None)
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["preset"], ["views"]))
+
+    preset: Literal["hemisphere", "sphere"] = Field(default=None, description="A built-in view space.")
     n: int | None = Field(default=None, ge=1, le=MAX_VIEWS, description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
-    views: list[ViewCreate] | None = Field(default=None, max_length=MAX_VIEWS)
+    views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, description="Explicit candidate views.")
 
     @model_validator(mode="after")
     def _one_source(self) -> "ViewSpaceCreate":
         if (self.preset is None) == (self.views is None):
             raise ValueError("give exactly one of `preset` or `views`")
         _finite(self.center, "center")
-        if self.views is not None:
-            if not self.views:
-                raise ValueError("`views` must not be empty")
-            ids = [v.id for v in self.views]
-            if len(set(ids)) != len(ids):
-                raise ValueError("view ids must be unique")
         return self
 
 
@@ -202,7 +216,7 @@ class RegistrationCreate(_Strict):
     """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work)."""
 
     observation: CloudCreate
-    prior_version: int | None = Field(default=None, ge=1, description="Prior version to register (latest when omitted).")
+    prior_version: int | None = Field(default=None, ge=1, le=MAX_INT, description="Prior version to register (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
 
 
@@ -251,20 +265,12 @@ class PathPublic(BaseModel):
 class PathCreate(_Strict):
     """``POST /v1/path``: order views into a short open path from ``start``."""
 
-    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS)
-    start: ViewId | None = Field(default=None, description="Id (among `views`) of the view the path starts at.")
+    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS, description="Views with unique ids (422 `invalid_views` otherwise).")
+    start: ViewId | None = Field(default=None, description="Id (among `views`; 422 `invalid_views` otherwise) of the view the path starts at.")
     metric: PathMetric = "euclidean"
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius for the `sphere` metric.")
 
-    @model_validator(mode="after")
-    def _check(self) -> "PathCreate":
-        ids = [v.id for v in self.views]
-        if len(set(ids)) != len(ids):
-            raise ValueError("view ids must be unique")
-        if self.start is not None and self.start not in ids:
-            raise ValueError("`start` must be the id of one of `views`")
-        return self
 
 
 # --------------------------------------------------------------------------------------------
@@ -278,9 +284,11 @@ class PlanCreate(_Strict):
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids (besides views with `reachable: false`).")
-    registration_id: str | None = Field(default=None, description="A registration of this plant to plan from.")
-    observation: CloudCreate | None = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
-    prior_version: int | None = Field(default=None, ge=1, description="With `observation`: prior version (latest when omitted).")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["registration_id"], ["observation"]))
+
+    registration_id: str = Field(default=None, pattern=PLANT_ID_PATTERN, description="A registration of this plant to plan from.")
+    observation: CloudCreate = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
+    prior_version: int | None = Field(default=None, ge=1, le=MAX_INT, description="With `observation`: prior version (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")

@@ -49,6 +49,31 @@ def ping() -> int:
     return os.getpid()
 
 
+def worker_main(conn, warm: bool, processes: int) -> None:  # noqa: ANN001 - a multiprocessing Connection
+    """A planning process: run ``(fn, args)`` tasks from ``conn`` one at a time until ``None``
+    or the end of the pipe; answer ``("ok", result)`` or ``("error", exception)``."""
+    import pickle
+
+    init_worker(warm, processes)
+    conn.send(("started", ping()))
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        fn, args = task
+        try:
+            answer = ("ok", fn(*args))
+        except Exception as exc:  # noqa: BLE001 - every failure goes back to the server
+            answer = ("error", exc)
+        try:
+            conn.send(answer)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            conn.send(("error", RuntimeError(f"{type(answer[1]).__name__}: {answer[1]}")))
+
+
 def _portable(fn: Callable[..., Any]) -> Callable[..., Any]:
     @functools.wraps(fn)
     def run(*args: Any, **kwargs: Any) -> Any:
@@ -137,6 +162,40 @@ def check_bounds(overrides: Any, *, max_seconds: float, path: str = "config") ->
         raise ValueError(f"{path}={value:g} exceeds 1000000")
     if leaf in ("num_workers", "threads") and value > 16:
         raise ValueError(f"{path}={value:g} exceeds 16")
+    if leaf in _GRID_LENGTHS and value < MIN_GRID_M:
+        raise ValueError(f"{path}={value:g} is below the smallest grid of {MIN_GRID_M:g} m")
+
+
+#: Grid and node spacings (metres) an override may not make finer than :data:`MIN_GRID_M`.
+_GRID_LENGTHS = ("node_voxel", "voxel_size", "grid")
+MIN_GRID_M = 0.001
+
+#: Most registration work one request may ask for: optimisation steps x points per step (the
+#: `released` profile on a 500 000-point prior fits; the default profile needs 840 000).
+MAX_REGISTRATION_WORK = 1.6e8
+
+
+def registration_work(cfg, prior_points: int, observation_points: int) -> float:
+    """Optimisation steps x points per step of one registration with ``cfg`` (a
+    :class:`~tpvp.planner.PlannerConfig`): the count :data:`MAX_REGISTRATION_WORK` bounds."""
+    reg = cfg.registration
+    if cfg.registration_mode != "nonrigid":
+        return 0.0
+    steps = reg.iterations + (reg.coarse_iterations if reg.optimizer == "lbfgs" else 0)
+    if reg.optimizer == "lbfgs":
+        steps *= reg.inner_evaluations or reg.inner_iterations
+    moving = min(reg.max_prior_points or prior_points, prior_points)
+    return float(steps) * (moving + min(reg.chamfer_samples, observation_points))
+
+
+def check_work(overrides: dict[str, Any] | None, *, prior_points: int, observation_points: int) -> None:
+    """Bound the total work of a registration: steps x points <= :data:`MAX_REGISTRATION_WORK`
+    (each override may be within its own bound and their product still far too much)."""
+    work = registration_work(planner_config(overrides), prior_points, observation_points)
+    if work > MAX_REGISTRATION_WORK:
+        raise ValueError(f"config: the registration would take {work:.3g} point-steps (optimisation steps x "
+                         f"points per step, {prior_points} prior and {observation_points} observation points); "
+                         f"the limit is {MAX_REGISTRATION_WORK:.0e}: lower the iterations or the samples")
 
 
 # ------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Header, Path, Request
+from fastapi import Depends, Header, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 
@@ -12,7 +12,7 @@ from ..compute import ComputePool
 from ..core.config import Settings
 from ..errors import APIError
 from ..metrics import Metrics
-from ..models import PLANT_ID_PATTERN
+from ..models import MAX_INT, PLANT_ID_PATTERN
 from ..storage import Store
 
 #: Tenant of every request when authentication is off (``tpvp serve --no-auth``).
@@ -62,5 +62,8 @@ async def get_tenant(request: Request, settings: SettingsDep, store: StoreDep,
 
 TenantDep = Annotated[str, Depends(get_tenant)]
 PlantIdPath = Annotated[str, Path(pattern=PLANT_ID_PATTERN, max_length=64, description="Plant id inside the tenant.")]
+RecordIdPath = Annotated[str, Path(pattern=PLANT_ID_PATTERN, max_length=64, description="Id of a registration or plan (`reg_...`, `plan_...`).")]
+VersionPath = Annotated[int, Path(ge=1, le=MAX_INT, description="Prior version number (1, 2, ...).")]
+PriorVersionQuery = Annotated[int | None, Query(ge=1, le=MAX_INT, description="With a binary body: prior version (latest when omitted).")]
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=128, pattern=r"^[A-Za-z0-9._:-]{1,128}$",
                                               description="Retries with the same key replay the stored result.")]

@@ -12,6 +12,18 @@ from ..errors import APIError
 from ..models import ViewSpaceCreate
 
 
+def check_view_ids(ids: list[str], start: str | None = None) -> None:
+    """422 ``invalid_views`` unless the view ids are unique and ``start`` (if given) is one of them.
+
+    (Rules a JSON schema cannot state, so they are semantic checks here, not validation errors.)"""
+    seen: set[str] = set()
+    repeated = sorted({i for i in ids if i in seen or seen.add(i)})
+    if repeated:
+        raise APIError(422, "invalid_views", f"view ids must be unique; repeated: {', '.join(repeated[:5])}")
+    if start is not None and start not in seen:
+        raise APIError(422, "invalid_views", f"start {start!r} is not the id of one of the views")
+
+
 def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpace, list[str], dict[str, float] | None]:
     """The view space, the ids of unreachable views and the per-view costs (None when none given)."""
     count = spec.n if spec.preset is not None else len(spec.views or ())
@@ -23,6 +35,7 @@ def build_view_space(spec: ViewSpaceCreate, settings: Settings) -> tuple[ViewSpa
         if len(space) > settings.max_views:
             raise APIError(422, "too_many_views", f"{len(space)} views exceed the limit of {settings.max_views}")
         return space, [], None
+    check_view_ids([v.id for v in spec.views or ()])
     center = np.asarray(spec.center, dtype=np.float64)
     views = []
     for v in spec.views or ():

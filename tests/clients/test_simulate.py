@@ -90,13 +90,16 @@ def test_a_failed_cycle_is_reported_and_the_next_plant_goes_on(service, tomato):
 
 
 @pytest.mark.slow
-def test_demo_command(tmp_path):
+def test_demo_command(tmp_path, live_pids_with):
+    data_dir = tmp_path / "demo-data"
     out = subprocess.run(
         [sys.executable, "-m", "tpvp.cli", "demo", "--cycles", "2", "--first-cycle-views", "4", "--quiet",
-         "--json", str(tmp_path / "demo.json")],
+         "--json", str(tmp_path / "demo.json"), "--keep-data", str(data_dir)],
         capture_output=True, text=True, timeout=900,
     )
     assert out.returncode == 0, out.stderr[-3000:]
+    # the service and its planning processes (TPVP_DATA_DIR in their environment) are gone
+    assert live_pids_with(f"TPVP_DATA_DIR={data_dir}\0") == []
     assert "coverage %" in out.stdout and "03-06" in out.stdout
     data = json.loads((tmp_path / "demo.json").read_text())
     assert [c["status"] for c in data["cycles"]] == ["ok", "ok"]

@@ -11,26 +11,13 @@ import uuid
 
 import pytest
 
-from service.storage import Store
-
-from service_testlib import Server, fresh_database, start_server, stop_server
+from service_testlib import Server, running_server
 
 
 @pytest.fixture(scope="session", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def server(request, tmp_path_factory) -> Server:
-    backend = request.param
-    data_dir = tmp_path_factory.mktemp(f"tpvp-{backend}")
-    with fresh_database(backend, data_dir, "tpvp_test") as url:
-        store = Store(url)
-        store.migrate()
-        _, key_a = store.create_key("greenhouse-a", "tests")
-        _, key_b = store.create_key("greenhouse-b", "tests")
-        proc, base = start_server({"TPVP_DATA_DIR": str(data_dir), "TPVP_DATABASE_URL": url})
-        try:
-            yield Server(base, backend, store, key_a, key_b, proc)
-        finally:
-            stop_server(proc)
-            store.close()
+    with running_server(request.param, tmp_path_factory.mktemp(f"tpvp-{request.param}")) as server:
+        yield server
 
 
 @pytest.fixture

@@ -122,6 +122,25 @@ def stop_server(proc: subprocess.Popen) -> None:
         proc.kill()
         proc.wait()
 
+@contextlib.contextmanager
+def running_server(backend: str, data_dir: Path, *, env: dict[str, str] | None = None) -> Iterator[Server]:
+    """``tpvp serve`` on a fresh ``backend`` database (``sqlite`` or ``postgres``) with keys of the
+    tenants ``greenhouse-a`` and ``greenhouse-b``; stopped and dropped on exit."""
+    with fresh_database(backend, data_dir, "tpvp_test") as url:
+        from service.storage import Store
+
+        store = Store(url)
+        store.migrate()
+        _, key_a = store.create_key("greenhouse-a", "tests")
+        _, key_b = store.create_key("greenhouse-b", "tests")
+        proc, base = start_server({"TPVP_DATA_DIR": str(data_dir), "TPVP_DATABASE_URL": url, **(env or {})})
+        try:
+            yield Server(base, backend, store, key_a, key_b, proc)
+        finally:
+            stop_server(proc)
+            store.close()
+
+
 def ready(server: Server, timeout: float = 120) -> None:
     """Wait until the server's planning processes are up."""
     deadline = time.monotonic() + timeout
@@ -145,3 +164,17 @@ def crash() -> None:
 
 def echo(value):
     return value
+
+
+def sleeper(seconds: float) -> int:
+    """A task that computes for ``seconds`` without ever yielding (for the time-limit tests)."""
+    import os
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        pass
+    return os.getpid()
+
+
+def pid() -> int:
+    import os
+    return os.getpid()

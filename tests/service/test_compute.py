@@ -12,6 +12,7 @@ from service.errors import APIError, from_library
 from tpvp.errors import PlanningError
 from tpvp.planner import merge_settings
 
+import service_testlib
 from service_testlib import crash, echo
 
 
@@ -82,3 +83,65 @@ def test_override_bounds_name_the_offending_setting(overrides, message):
 def test_override_bounds_accept_ordinary_settings():
     tasks.check_bounds({"registration": {"coarse_iterations": 20, "inner_evaluations": 9, "iterations": 40},
                         "setcover": {"time_limit_s": 10}}, max_seconds=120)
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` is a running (not zombie) process."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_computation_past_its_limit_is_stopped_and_its_slot_freed(pool):
+    first = asyncio.run(pool.run(service_testlib.pid, timeout_s=60))
+    with pytest.raises(APIError) as err:
+        asyncio.run(pool.run(service_testlib.sleeper, 600, timeout_s=0.5))
+    assert (err.value.status, err.value.code) == (504, "compute_timeout")
+    # the worker that ran past the limit is gone by the time the 504 is raised, and the slot is free
+    assert not _alive(first)
+    assert pool.depth == 0
+    second = asyncio.run(pool.run(service_testlib.pid, timeout_s=60))
+    assert second != first and _alive(second)
+
+
+def test_time_in_the_queue_is_not_compute_time():
+    p = ComputePool(1, 1, retry_after_s=3, warm=False)
+    try:
+        asyncio.run(p.run(service_testlib.pid, timeout_s=60))  # the worker is up
+        p.queue_timeout_s = 0.5
+
+        async def both():
+            busy = asyncio.create_task(p.run(service_testlib.sleeper, 3, timeout_s=60))
+            await asyncio.sleep(0.2)
+            try:
+                await p.run(service_testlib.pid, timeout_s=60)
+            except APIError as exc:
+                return exc, await busy
+            raise AssertionError("the queued request was served while the only worker was busy")
+
+        err, busy_pid = asyncio.run(both())
+        assert (err.status, err.code, err.headers) == (503, "queue_full", {"Retry-After": "3"})
+        assert isinstance(busy_pid, int)
+        assert p.depth == 0
+    finally:
+        p.shutdown()
+
+
+def test_a_short_limit_does_not_count_the_wait_for_a_worker():
+    p = ComputePool(1, 1, retry_after_s=3, warm=False, queue_timeout_s=30)
+    try:
+        asyncio.run(p.run(service_testlib.pid, timeout_s=60))
+
+        async def both():
+            busy = asyncio.create_task(p.run(service_testlib.sleeper, 1.5, timeout_s=60))
+            await asyncio.sleep(0.2)
+            # waits about 1.3 s for the worker, then computes for 0.3 s: within its own 1 s limit
+            quick = await p.run(service_testlib.sleeper, 0.3, timeout_s=1.0)
+            return await busy, quick
+
+        busy_pid, quick_pid = asyncio.run(both())
+        assert busy_pid == quick_pid
+    finally:
+        p.shutdown()

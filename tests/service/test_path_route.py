@@ -47,7 +47,7 @@ def test_path_free_start_and_sphere_metric(server):
 
 
 @pytest.mark.parametrize("patch,code", [
-    ({"start": "nope"}, "validation_error"),
+    ({"start": "nope"}, "invalid_views"),
     ({"metric": "manhattan"}, "validation_error"),
     ({"views": []}, "validation_error"),
 ])
@@ -65,7 +65,7 @@ def test_path_duplicate_ids_and_nan(server):
         dup = c.post("/v1/path", json={"views": vs})
         nan = c.post("/v1/path", content=b'{"views": [{"id": "a", "position": [NaN, 0, 0], "orientation": [0,0,0,1]}]}',
                      headers={"Content-Type": "application/json"})
-    assert dup.status_code == 422 and "unique" in dup.json()["message"]
+    assert dup.status_code == 422 and dup.json()["code"] == "invalid_views" and "unique" in dup.json()["message"]
     assert nan.status_code == 422
 
 

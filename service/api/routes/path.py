@@ -8,6 +8,7 @@ from fastapi import APIRouter
 from ...errors import APIError, responses
 from ...models import PathCreate, PathPublic
 from ... import tasks
+from ..viewspaces import check_view_ids
 from ..deps import API_PREFIX, MetricsDep, PoolDep, SettingsDep, TenantDep
 
 router = APIRouter(prefix=f"{API_PREFIX}/path", tags=["path"])
@@ -20,6 +21,7 @@ async def plan_path(body: PathCreate, tenant: TenantDep, settings: SettingsDep, 
     if len(body.views) > settings.max_views:
         raise APIError(422, "too_many_views", f"{len(body.views)} views exceed the limit of {settings.max_views}")
     ids = [v.id for v in body.views]
+    check_view_ids(ids, body.start)
     positions = np.array([v.position for v in body.views], dtype=np.float64)
     start = ids.index(body.start) if body.start is not None else None
     result = await pool.run(tasks.path_task, positions, ids, start, body.metric, body.center, body.radius,

@@ -14,7 +14,7 @@ from ...errors import APIError, responses
 from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic
 from ...storage import NotFound
 from ..clouds import parse_inline
-from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, IdempotencyKey, RecordIdPath, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..viewspaces import build_view_space
 from .registrations import store_registration
@@ -48,6 +48,7 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store
         else:
             observation = parse_inline(body.observation, settings, name="observation")
             record, prior = await run_in_threadpool(store.load_prior, tenant, plant_id, body.prior_version)
+            tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
             prior_version = record.version
         job = functools.partial(
             tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
@@ -75,7 +76,7 @@ def list_plans(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep) -> Pla
 
 
 @router.get("/{plant_id}/plans/{plan_id}", responses=responses(404))
-def get_plan(plant_id: PlantIdPath, plan_id: str, tenant: TenantDep, store: StoreDep) -> PlanPublic:
+def get_plan(plant_id: PlantIdPath, plan_id: RecordIdPath, tenant: TenantDep, store: StoreDep) -> PlanPublic:
     """One plan."""
     return PlanPublic.model_validate(store.get_plan(tenant, plant_id, plan_id).result)
 

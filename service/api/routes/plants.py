@@ -8,16 +8,16 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from ...errors import APIError, responses
-from ...models import PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
+from ...models import LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, check_points, cloud_response, media_type, parse_binary
-from ..deps import API_PREFIX, PlantIdPath, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, PlantIdPath, VersionPath, SettingsDep, StoreDep, TenantDep
 from ..public import json_schema_of, parse_json, plant_public, version_public
 
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plants"])
 
 Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
-Offset = Annotated[int, Query(ge=0, description="Items to skip.")]
-Label = Annotated[str | None, Query(max_length=128, description="Client label of a binary upload (cycle, date).")]
+Offset = Annotated[int, Query(ge=0, le=MAX_INT, description="Items to skip.")]
+Label = Annotated[str | None, Query(max_length=128, pattern=LABEL_PATTERN, description="Client label of a binary upload (cycle, date).")]
 IfMatch = Annotated[str | None, Header(alias="If-Match", max_length=256, description="ETag of the version being replaced.")]
 IfNoneMatch = Annotated[str | None, Header(alias="If-None-Match", max_length=256,
                                            description="`*` to create only (412 when the plant exists).")]
@@ -97,7 +97,7 @@ def list_versions(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, lim
 
 
 @router.get("/{plant_id}/prior/versions/{version}", responses=responses(404))
-def get_version(plant_id: PlantIdPath, version: int, tenant: TenantDep, store: StoreDep,
+def get_version(plant_id: PlantIdPath, version: VersionPath, tenant: TenantDep, store: StoreDep,
                 response: Response) -> PriorVersionPublic:
     """Metadata of one prior version."""
     record = store.get_version(tenant, plant_id, version)
@@ -108,7 +108,7 @@ def get_version(plant_id: PlantIdPath, version: int, tenant: TenantDep, store: S
 @router.get("/{plant_id}/prior/versions/{version}/cloud", response_model=PointsPublic, responses={
     200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values() if t != "application/json"},
           "description": "The cloud in the chosen format"}, **responses(404)})
-def download_version(plant_id: PlantIdPath, version: int, tenant: TenantDep, store: StoreDep,
+def download_version(plant_id: PlantIdPath, version: VersionPath, tenant: TenantDep, store: StoreDep,
                      format: Literal["npy", "ply", "pcd", "json"] = "npy",
                      binary: Annotated[bool, Query(description="Binary PLY/PCD (false: ascii).")] = True) -> Response:
     """One prior version's points in ``format`` (float64 metres for npy)."""

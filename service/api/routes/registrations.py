@@ -13,7 +13,7 @@ from ...errors import responses
 from ...models import RegistrationCreate, RegistrationPublic, RegistrationsPublic
 from ...storage import RegistrationRecord, Store
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_type, parse_binary, parse_inline
-from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, IdempotencyKey, RecordIdPath, MetricsDep, PlantIdPath, PoolDep, PriorVersionQuery, SettingsDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..public import json_schema_of, parse_json
 
@@ -41,7 +41,7 @@ async def store_registration(store: Store, tenant: str, plant_id: str, prior_ver
         "application/json": {"schema": json_schema_of(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
 async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, store: StoreDep,
                    settings: SettingsDep, pool: PoolDep, metrics: MetricsDep, idempotency_key: IdempotencyKey = None,
-                   prior_version: Annotated[int | None, Query(ge=1, description="With a binary body: prior version (latest when omitted).")] = None):
+                   prior_version: PriorVersionQuery = None):
     """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud).
 
     Returns the registration: Chamfer distances before and after, timings and the link to the
@@ -62,6 +62,7 @@ async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, s
             observation = parse_binary(raw, ctype, settings, name="observation")
         tasks.check_bounds(config or {}, max_seconds=settings.request_timeout_s)
         record, prior = await run_in_threadpool(store.load_prior, tenant, plant_id, prior_version)
+        tasks.check_work(config, prior_points=len(prior), observation_points=len(observation))
         out = await pool.run(tasks.register_task, prior, observation, config, timeout_s=settings.request_timeout_s)
         metrics.observe_stages({k: v for k, v in out["result"]["seconds"].items() if k != "total"})
         reg = await store_registration(store, tenant, plant_id, record.version, out, observation)
@@ -78,7 +79,7 @@ def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep
 
 
 @router.get("/{plant_id}/registrations/{registration_id}", responses=responses(404))
-def get_registration(plant_id: PlantIdPath, registration_id: str, tenant: TenantDep, store: StoreDep) -> RegistrationPublic:
+def get_registration(plant_id: PlantIdPath, registration_id: RecordIdPath, tenant: TenantDep, store: StoreDep) -> RegistrationPublic:
     """One registration."""
     return registration_public(store.get_registration(tenant, plant_id, registration_id))
 
@@ -86,7 +87,7 @@ def get_registration(plant_id: PlantIdPath, registration_id: str, tenant: Tenant
 @router.get("/{plant_id}/registrations/{registration_id}/approximation", response_model=None, responses={
     200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()},
           "description": "The approximation P~+ (warped prior, observation and inflation points)"}, **responses(404)})
-def download_approximation(plant_id: PlantIdPath, registration_id: str, tenant: TenantDep, store: StoreDep,
+def download_approximation(plant_id: PlantIdPath, registration_id: RecordIdPath, tenant: TenantDep, store: StoreDep,
                            format: Literal["npy", "ply", "pcd", "json"] = "npy",
                            binary: Annotated[bool, Query(description="Binary PLY/PCD (false: ascii).")] = True,
                            cloud: Annotated[Literal["approximation", "warped", "observation"], Query(

@@ -1,0 +1,29 @@
+"""The reliability suite: fuzzing of the served contract, a bad-input corpus, tenant isolation,
+crash and outage tests. Each test starts the servers it needs (``tpvp serve`` subprocesses);
+the helpers are shared with the service tests (``service_testlib``)."""
+
+from __future__ import annotations
+
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+
+from service_testlib import Server, running_server  # noqa: E402 - after the path above
+
+
+@pytest.fixture(scope="session", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def server(request, tmp_path_factory) -> Server:
+    """A server per store with two tenants' keys (``a``, ``b``), a short time limit and small limits."""
+    env = {"TPVP_REQUEST_TIMEOUT_S": "20", "TPVP_QUEUE_SIZE": "4", "TPVP_MAX_JSON_POINTS": "5000",
+           "TPVP_MAX_BODY_BYTES": str(4 * 1024 * 1024), "TPVP_MAX_POINTS": "200000"}
+    with running_server(request.param, tmp_path_factory.mktemp(f"reliability-{request.param}"), env=env) as server:
+        yield server
+
+
+@pytest.fixture
+def plant_id() -> str:
+    return f"rel-{uuid.uuid4().hex[:10]}"
