@@ -48,7 +48,11 @@ def _exactly_one(*groups: list[str]) -> dict[str, Any]:
     """JSON schema: exactly one of the field ``groups`` is present (the models' "exactly one of"
     validators, written in the contract too). Optional fields of these groups are not nullable
     in the schema: leave a field out instead of sending null."""
-    return {"oneOf": [{"required": list(group)} for group in groups]}
+    def branch(group: list[str]) -> dict[str, Any]:
+        others = [name for g in groups if g is not group for name in g[:1]]
+        return {"required": list(group), "not": {"anyOf": [{"required": [name]} for name in others]}}
+
+    return {"oneOf": [branch(group) for group in groups]}
 
 
 def _finite(values: list[float], name: str) -> list[float]:

@@ -64,9 +64,15 @@ def test_every_v1_operation_declares_the_statuses_it_can_answer(server):
 
 def test_the_exactly_one_of_rules_are_in_the_schema(server):
     schemas = httpx.get(server.url + "/openapi.json").json()["components"]["schemas"]
-    assert schemas["CloudCreate"]["oneOf"] == [{"required": ["points"]}, {"required": ["data", "format"]}]
-    assert schemas["ViewSpaceCreate"]["oneOf"] == [{"required": ["preset"]}, {"required": ["views"]}]
-    assert schemas["PlanCreate"]["oneOf"] == [{"required": ["registration_id"]}, {"required": ["observation"]}]
+    def without(name: str) -> dict:
+        return {"not": {"anyOf": [{"required": [name]}]}}
+
+    assert schemas["CloudCreate"]["oneOf"] == [{"required": ["points"], **without("data")},
+                                               {"required": ["data", "format"], **without("points")}]
+    assert schemas["ViewSpaceCreate"]["oneOf"] == [{"required": ["preset"], **without("views")},
+                                                   {"required": ["views"], **without("preset")}]
+    assert schemas["PlanCreate"]["oneOf"] == [{"required": ["registration_id"], **without("observation")},
+                                              {"required": ["observation"], **without("registration_id")}]
     assert schemas["CloudCreate"]["properties"]["points"]["minItems"] == 1
     assert schemas["ViewSpaceCreate"]["properties"]["views"]["minItems"] == 1
     assert schemas["ViewCreate"]["properties"]["orientation"]["not"] == {"items": {"minimum": -1e-9, "maximum": 1e-9}}

@@ -145,3 +145,20 @@ def test_a_short_limit_does_not_count_the_wait_for_a_worker():
         assert busy_pid == quick_pid
     finally:
         p.shutdown()
+
+
+def test_override_bounds_bound_the_total_work():
+    # each setting within its own bound, together about 2.8e8 point-steps on 5000-point clouds
+    heavy = {"registration": {"iterations": 5000, "inner_iterations": 5000, "loss_tolerance": 0,
+                              "relative_tolerance": 0, "node_voxel": 0.002, "chamfer_samples": 5000}}
+    tasks.check_bounds(heavy, max_seconds=120)
+    with pytest.raises(ValueError, match="point-steps"):
+        tasks.check_work(heavy, prior_points=5000, observation_points=5000)
+    # the default profile on the largest cloud, and the released (Adam) profile, stay accepted
+    assert tasks.registration_work(tasks.planner_config(None), 500_000, 500_000) == 140 * 6000
+    tasks.check_work(None, prior_points=500_000, observation_points=500_000)
+    released = {"registration": {"optimizer": "adam", "iterations": 300, "correspondences": "sampled",
+                                 "chamfer_samples": 1000, "max_prior_points": None}}
+    tasks.check_work(released, prior_points=500_000, observation_points=500_000)
+    with pytest.raises(ValueError, match="smallest grid"):
+        tasks.check_bounds({"visibility": {"voxel_size": 0.0001}}, max_seconds=120)

@@ -22,8 +22,12 @@ from .registrations import store_registration
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plans"])
 
 
-@router.post("/{plant_id}/plan", status_code=201, response_model=PlanPublic,
-             responses=responses(404, 413, 503, 504))
+@router.post("/{plant_id}/plan", status_code=201, response_model=PlanPublic, responses={
+    201: {"description": "Planned", "links": {
+        "path": {"operationId": "path-plan_path", "requestBody": {"views": "$response.body#/views"}},
+        "get_plan": {"operationId": "plans-get_plan", "parameters": {
+            "plant_id": "$response.body#/plant_id", "plan_id": "$response.body#/id"}}}},
+    **responses(404, 413, 503, 504)})
 async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store: StoreDep, settings: SettingsDep,
                pool: PoolDep, metrics: MetricsDep, idempotency_key: IdempotencyKey = None):
     """Plan one cycle: the fewest views that cover the approximation, with poses and coverage.

@@ -46,8 +46,14 @@ def delete_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, if_m
 
 
 @router.put(
-    "/{plant_id}/prior", status_code=201, responses={200: {"model": PriorVersionPublic, "description": "Replaced"},
-                                                      **responses(412, 413, 415, 428)},
+    "/{plant_id}/prior", status_code=201, responses={
+        200: {"model": PriorVersionPublic, "description": "Replaced"},
+        201: {"description": "Created", "links": {
+            "register": {"operationId": "registrations-register", "parameters": {"plant_id": "$response.body#/plant_id"}},
+            "get_plant": {"operationId": "plants-get_plant", "parameters": {"plant_id": "$response.body#/plant_id"}},
+            "get_version": {"operationId": "plants-get_version", "parameters": {
+                "plant_id": "$response.body#/plant_id", "version": "$response.body#/version"}}}},
+        **responses(412, 413, 415, 428)},
     openapi_extra={"requestBody": {"required": True, "content": {
         "application/json": {"schema": json_schema_of(PriorCreate)}, **BINARY_CLOUD_CONTENT}}})
 async def put_prior(plant_id: PlantIdPath, request: Request, response: Response, tenant: TenantDep,

@@ -36,7 +36,12 @@ async def store_registration(store: Store, tenant: str, plant_id: str, prior_ver
 
 @router.post(
     "/{plant_id}/register", status_code=201, response_model=RegistrationPublic,
-    responses=responses(404, 413, 415, 503, 504),
+    responses={201: {"description": "Registered", "links": {
+        "plan": {"operationId": "plans-plan", "parameters": {"plant_id": "$response.body#/plant_id"},
+                 "requestBody": {"registration_id": "$response.body#/id", "view_space": {"preset": "hemisphere", "n": 8}}},
+        "get_registration": {"operationId": "registrations-get_registration", "parameters": {
+            "plant_id": "$response.body#/plant_id", "registration_id": "$response.body#/id"}}}},
+        **responses(404, 413, 415, 503, 504)},
     openapi_extra={"requestBody": {"required": True, "content": {
         "application/json": {"schema": json_schema_of(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
 async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, store: StoreDep,

@@ -1,0 +1,60 @@
+"""schemathesis over the served OpenAPI document, with authentication, every check, and the
+stateful links prior -> register -> plan -> path, on SQLite and PostgreSQL: no server error, no
+undocumented status, no schema-valid request refused by validation."""
+
+from __future__ import annotations
+
+import copy
+
+import httpx
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, settings
+
+from fuzz import ADDITIONAL, EXCLUDED, load
+from service.cli import openapi_document
+
+pytestmark = pytest.mark.slow
+
+#: Examples per operation in CI (``tpvp bench reliability --fuzz-examples`` runs more).
+CI_EXAMPLES = 25
+
+
+#: The document the server serves (``test_the_fuzzed_document_is_the_served_one`` checks it); built
+#: in-process so that the cases exist at collection time, before any server runs (schemathesis
+#: gets a copy: it rewrites its document).
+DOCUMENT = openapi_document()
+KEY: list[str] = []  # the running server's key of tenant a
+schema = load(copy.deepcopy(DOCUMENT), lambda: KEY[-1] if KEY else "no-server-yet")
+
+
+@pytest.fixture(autouse=True)
+def _key(server):
+    KEY.append(server.key_a)
+
+
+def test_the_fuzzed_document_is_the_served_one(server):
+    assert httpx.get(server.url + "/openapi.json").json() == DOCUMENT
+
+
+@schema.parametrize()
+@settings(max_examples=CI_EXAMPLES, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
+def test_every_operation(case, server):
+    case.call_and_validate(base_url=server.url, timeout=60,
+                           excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
+
+
+def test_stateful_links(server):
+    machine = schema.as_state_machine()
+
+    class Links(machine):  # type: ignore[misc, valid-type]
+        def get_call_kwargs(self, case):  # noqa: ANN001, ANN201 - schemathesis API
+            return {"base_url": server.url, "timeout": 60}
+
+        def validate_response(self, response, case, additional_checks=(), **kwargs):  # noqa: ANN001, ANN201
+            case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
+
+    schemathesis.stateful.run_state_machine_as_test(
+        Links, settings=settings(max_examples=15, stateful_step_count=6, deadline=None, derandomize=True,
+                                 suppress_health_check=list(HealthCheck)))
