@@ -27,3 +27,13 @@ def server(request, tmp_path_factory) -> Server:
 @pytest.fixture
 def plant_id() -> str:
     return f"rel-{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_process_left_behind(tmp_path_factory, live_pids_with):
+    """After the suite (every server stopped): no process still runs on one of its data directories."""
+    base = str(tmp_path_factory.getbasetemp())
+    yield
+    left = live_pids_with(f"TPVP_DATA_DIR={base}")
+    if left:
+        pytest.fail(f"processes left behind by the reliability suite: {left}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import pwd
 import shutil
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from service_testlib import free_port
@@ -126,3 +128,81 @@ class Load:
         self._stop.set()
         for t in self._workers:
             t.join(60)
+
+
+@dataclass
+class CrashResult:
+    """One kill -9 during concurrent uploads: what was acknowledged, and what survived."""
+
+    attempted: int
+    acknowledged: int
+    lost: int
+    corrupt: int
+
+
+def crash_during_uploads(url: str, data_dir: Path, *, uploads: int = 100, threads: int = 8,
+                         kill_after: int = 30) -> CrashResult:
+    """Start a server on the database ``url``, upload ``uploads`` priors from ``threads`` clients,
+    SIGKILL the server's whole process group once ``kill_after`` were acknowledged, restart it
+    and check that every acknowledged prior is there with the acknowledged SHA-256."""
+    import hashlib
+    import signal
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.storage import Store
+    from service_testlib import spawn_server, stop_server, wait_live
+    from tpvp.data.readers import encode_cloud
+    from service_testlib import cloud
+
+    store = Store(url)
+    store.migrate()
+    _, key = store.create_key("crash")
+    store.close()
+    auth = {"Authorization": f"Bearer {key}"}
+    env = {"TPVP_DATA_DIR": str(data_dir), "TPVP_DATABASE_URL": url, "TPVP_WARM_WORKERS": "false"}
+    proc, base = spawn_server(env, new_session=True)
+    wait_live(proc, base)
+    acknowledged: dict[str, str] = {}
+    lock = threading.Lock()
+    killed = threading.Event()
+
+    def upload(i: int) -> None:
+        points = cloud(2000, 1000 + i)
+        if killed.is_set():
+            return
+        try:
+            r = httpx.put(f"{base}/v1/plants/crash-{i}/prior", content=encode_cloud(points, "npy"),
+                          headers={**auth, "Content-Type": "application/x-npy"}, timeout=30)
+        except httpx.HTTPError:
+            return
+        if r.status_code == 201:
+            sha = hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
+            assert r.json()["sha256"] == sha
+            with lock:
+                acknowledged[f"crash-{i}"] = sha
+                if len(acknowledged) >= kill_after and not killed.is_set():
+                    killed.set()
+                    os.killpg(proc.pid, signal.SIGKILL)
+
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(upload, range(uploads)))
+    if not killed.is_set():
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+    proc, base = spawn_server(env, port=None)
+    try:
+        wait_live(proc, base)
+        lost = corrupt = 0
+        with httpx.Client(base_url=base, headers=auth, timeout=30) as c:
+            for plant, sha in acknowledged.items():
+                meta = c.get(f"/v1/plants/{plant}/prior")
+                if meta.status_code != 200:
+                    lost += 1
+                    continue
+                data = c.get(f"/v1/plants/{plant}/prior/versions/1/cloud", params={"format": "npy"})
+                points = np.load(io.BytesIO(data.content), allow_pickle=False)
+                digest = hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
+                corrupt += int(meta.json()["sha256"] != sha or digest != sha)
+    finally:
+        stop_server(proc)
+    return CrashResult(uploads, len(acknowledged), lost, corrupt)

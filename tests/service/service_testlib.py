@@ -83,13 +83,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = ()) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m service serve`` without waiting for it."""
+def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
+                 new_session: bool = False) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m service serve`` without waiting for it (``new_session``: in its own
+    process group, which ``os.killpg`` then reaches whole)."""
     port = port or free_port()
     env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
            **env_extra}
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
-                             "--log-level", "warning", *args], env=env, cwd=ROOT)
+                             "--log-level", "warning", *args], env=env, cwd=ROOT, start_new_session=new_session)
     return proc, f"http://127.0.0.1:{port}"
 
 
