@@ -5,6 +5,8 @@ undocumented status, no schema-valid request refused by validation."""
 from __future__ import annotations
 
 import copy
+import json
+import os
 
 import httpx
 import pytest
@@ -16,8 +18,16 @@ from service.cli import openapi_document
 
 pytestmark = pytest.mark.slow
 
-#: Examples per operation in CI (``tpvp bench reliability --fuzz-examples`` runs more).
-CI_EXAMPLES = 25
+#: Examples per operation: 25 in CI; ``tpvp bench reliability --fuzz-examples N`` runs more and
+#: collects every answer's status in ``TPVP_FUZZ_LOG``.
+EXAMPLES = int(os.environ.get("TPVP_FUZZ_EXAMPLES", "25"))
+LOG = os.environ.get("TPVP_FUZZ_LOG")
+
+
+def _logged(response, case) -> None:  # noqa: ANN001 - schemathesis objects
+    if LOG:
+        with open(LOG, "a") as f:
+            f.write(json.dumps({"operation": case.operation.label, "status": response.status_code}) + "\n")
 
 
 #: The document the server serves (``test_the_fuzzed_document_is_the_served_one`` checks it); built
@@ -38,11 +48,12 @@ def test_the_fuzzed_document_is_the_served_one(server):
 
 
 @schema.parametrize()
-@settings(max_examples=CI_EXAMPLES, deadline=None, derandomize=True,
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 def test_every_operation(case, server):
-    case.call_and_validate(base_url=server.url, timeout=60,
-                           excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
+    response = case.call(base_url=server.url, timeout=60)
+    _logged(response, case)
+    case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
 
 
 def test_stateful_links(server):
@@ -53,8 +64,9 @@ def test_stateful_links(server):
             return {"base_url": server.url, "timeout": 60}
 
         def validate_response(self, response, case, additional_checks=(), **kwargs):  # noqa: ANN001, ANN201
+            _logged(response, case)
             case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
 
     schemathesis.stateful.run_state_machine_as_test(
-        Links, settings=settings(max_examples=15, stateful_step_count=6, deadline=None, derandomize=True,
+        Links, settings=settings(max_examples=max(15, EXAMPLES // 4), stateful_step_count=6, deadline=None, derandomize=True,
                                  suppress_health_check=list(HealthCheck)))

@@ -1,13 +1,15 @@
 """``tpvp bench [planning|registration] ...``: the benchmark commands.
 
 ``tpvp bench`` alone runs the paper's view-planning benchmark (``planning``);
-``tpvp bench registration`` runs the registration benchmark.
+``tpvp bench registration`` runs the registration benchmark; the upper layers add theirs through
+the ``tpvp.bench`` entry points (``tpvp bench reliability``, from the service).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+from importlib import metadata
 
 _SUITES = {
     "planning": ("tpvp.bench.planning", "the paper's view-planning benchmark (default)"),
@@ -19,7 +21,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     bench = subparsers.add_parser("bench", help="run a benchmark and print its figures")
     suites = bench.add_subparsers(dest="suite", metavar="SUITE")
     for name, (module_name, help_text) in _SUITES.items():
-        parser = suites.add_parser(name, help=help_text)
-        module = importlib.import_module(module_name)
-        module.add_arguments(parser)
-        parser.set_defaults(func=module.run)
+        _add_suite(suites, name, importlib.import_module(module_name), help_text)
+    # Suites of the upper layers (``tpvp bench reliability`` from the service), through the
+    # ``tpvp.bench`` entry-point group: this package never imports them itself.
+    for entry in metadata.entry_points(group="tpvp.bench"):
+        module_name = entry.value.partition(":")[0]
+        try:
+            module = entry.load()
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:  # a real import error inside the module
+                raise
+            continue  # that layer is not installed
+        _add_suite(suites, entry.name, module, (module.__doc__ or entry.name).splitlines()[0])
+
+
+def _add_suite(suites: argparse._SubParsersAction, name: str, module, help_text: str) -> None:  # noqa: ANN001
+    parser = suites.add_parser(name, help=help_text)
+    module.add_arguments(parser)
+    parser.set_defaults(func=module.run)
