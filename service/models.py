@@ -310,7 +310,8 @@ class PlanPublic(BaseModel):
     prior_version: int
     registration_id: str | None = Field(description="The registration planned from (stored when the plan registered an inline observation).")
     created_at: datetime
-    views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`).")
+    views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`); empty, with the flag "
+                                    "`nothing_to_plan`, when the visited views already see the whole approximation.")
     predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
     uncovered_voxels: int
     solver_status: str = Field(description="Set-cover solver status: `optimal`, `feasible`, `greedy` or `trivial`.")

@@ -1,6 +1,9 @@
 """``tpvp bench reliability``: the reliability runs too long for CI.
 
-1. Soak: ``--clients`` robot clients for ``--soak-seconds`` against one ``tpvp serve`` (with
+1. Time limit: a registration past its 2 s limit on the only planning process: the 504, the
+   queue depth when it comes, and how soon the next small ``/v1/path`` is served (its process
+   was killed and replaced).
+2. Soak: ``--clients`` robot clients for ``--soak-seconds`` against one ``tpvp serve`` (with
    ``--compute-workers`` planning processes, on ``--database-url``, PostgreSQL for the figures
    in docs/reliability.md). Each client runs whole cycles on its own plant, the bundled real
    tomato: register an observation, plan from the registration (hemisphere, 32 views), order
@@ -8,12 +11,12 @@
    every third cycle upload a new prior version with ``If-Match``. A 503 is retried after its
    ``Retry-After``. Printed: totals by status, p50 / p99 latency per route, RSS of every server
    process (server and planning processes) at the start and the end.
-2. Fuzz: the reliability suite's schemathesis test (``tests/reliability/test_fuzz.py``, SQLite
+3. Fuzz: the reliability suite's schemathesis test (``tests/reliability/test_fuzz.py``, SQLite
    and PostgreSQL) with ``--fuzz-examples`` examples per operation: cases, statuses, 5xx.
-3. Crash: the suite's kill -9 test repeated ``--crash-runs`` times per store: acknowledged,
+4. Crash: the suite's kill -9 test repeated ``--crash-runs`` times per store: acknowledged,
    lost and corrupt uploads.
 
-Parts 2 and 3 run the test suite of a source checkout (``pytest``); they are skipped, with a
+Parts 3 and 4 run the test suite of a source checkout (``pytest``); they are skipped, with a
 message, where there is none.
 """
 
@@ -41,7 +44,7 @@ SUITE = Path(__file__).resolve().parents[1] / "tests" / "reliability"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument("--soak-seconds", type=float, default=600.0, help="length of the soak (default 600)")
+    parser.add_argument("--soak-seconds", type=float, default=600.0, help="length of the soak (default 600; 0 skips it)")
     parser.add_argument("--clients", type=int, default=8, help="concurrent robot clients of the soak (default 8)")
     parser.add_argument("--compute-workers", type=int, default=2, help="planning processes of the server (default 2)")
     parser.add_argument("--database-url", default=None,
@@ -93,6 +96,95 @@ def process_tree(root: int) -> dict[int, dict[str, Any]]:
             cmd = ""
         role = "server" if pid == root else "planning" if "spawn_main" in cmd else "helper"
         out[pid] = {"role": role, "rss_mib": round(rss / 1024, 1)}
+    return out
+
+
+def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: float) -> tuple[subprocess.Popen, str]:
+    """``tpvp serve`` (own process group) on ``url``; returns once ``/readyz`` answers 200."""
+    import httpx
+
+    port = _free_port()
+    env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": url, "TPVP_COMPUTE_WORKERS": str(workers),
+           "TPVP_QUEUE_SIZE": str(queue), "TPVP_REQUEST_TIMEOUT_S": str(timeout_s)}
+    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--port", str(port), "--log-level", "warning"],
+                            env=env, stderr=subprocess.DEVNULL, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 180
+    while True:
+        try:
+            if httpx.get(base + "/readyz", timeout=2).status_code == 200:
+                return proc, base
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline or proc.poll() is not None:
+            _stop(proc)
+            raise RuntimeError("the server did not become ready")
+        time.sleep(0.2)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # anything of its group left behind
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _key(url: str) -> str:
+    from .storage import Store
+
+    store = Store(url)
+    store.migrate()
+    _, key = store.create_key("bench")
+    store.close()
+    return key
+
+
+#: A registration inside every override bound (about 8e7 point-steps on the tomato) that computes
+#: far longer than the probe's 2 s time limit.
+SLOW_REGISTRATION = {"registration": {"iterations": 2000, "coarse_iterations": 0, "relative_tolerance": 0,
+                                      "loss_tolerance": 0}}
+
+
+def timeout_probe(say) -> dict[str, Any]:  # noqa: ANN001 - a print function
+    """A computation past its 2 s limit on the only planning process: when the 504 comes, how
+    full the queue is then, and how soon the next small ``/v1/path`` is served."""
+    import httpx
+
+    from tpvp.data.readers import encode_cloud
+
+    pair, _, observation = _case("hemisphere")
+    obs = {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}
+    path = {"views": [{"id": f"v{i}", "position": [0.4 * np.cos(i), 0.4 * np.sin(i), 0.1], "orientation": [0, 0, 0, 1]}
+                      for i in range(4)]}
+    with tempfile.TemporaryDirectory(prefix="tpvp-probe-") as tmp:
+        url = f"sqlite:///{Path(tmp) / 'tpvp.sqlite3'}"
+        key = _key(url)
+        proc, base = _serve(tmp, url, 1, 2, timeout_s=2.0)
+        try:
+            with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=120) as http:
+                http.put("/v1/plants/probe/prior", content=encode_cloud(pair.prior, "npy"),
+                         headers={"Content-Type": "application/x-npy"})
+                before = [pid for pid, p in process_tree(proc.pid).items() if p["role"] == "planning"]
+                t0 = time.perf_counter()
+                slow = http.post("/v1/plants/probe/register", json={"observation": obs, "config": SLOW_REGISTRATION})
+                t504 = time.perf_counter()
+                depth = next(float(line.split()[-1]) for line in http.get("/metrics").text.splitlines()
+                             if line.startswith("tpvp_compute_queue_depth"))
+                fast = http.post("/v1/path", json=path)
+                served = time.perf_counter()
+                after = [pid for pid, p in process_tree(proc.pid).items() if p["role"] == "planning"]
+        finally:
+            _stop(proc)
+    out = {"status": slow.status_code, "code": slow.json().get("code"), "answer_s": round(t504 - t0, 2),
+           "queue_depth_at_504": depth, "next_path_status": fast.status_code,
+           "next_path_served_after_s": round(served - t504, 2), "planning_pids_before": before, "planning_pids_after": after}
+    say(f"timeout probe: {out}")
     return out
 
 
@@ -156,35 +248,12 @@ def _client_loop(base: str, key: str, index: int, stop: float, rec: _Recorder, p
 
 
 def soak(args: argparse.Namespace, say) -> dict[str, Any]:  # noqa: ANN001 - a print function
-    import httpx
-
-    from .storage import Store
-
     pair, _, observation = _case("hemisphere")
     with tempfile.TemporaryDirectory(prefix="tpvp-soak-") as tmp:
         url = args.database_url or f"sqlite:///{Path(tmp) / 'tpvp.sqlite3'}"
-        store = Store(url)
-        store.migrate()
-        _, key = store.create_key("soak")
-        store.close()
-        port = _free_port()
-        env = {**os.environ, "TPVP_DATA_DIR": tmp, "TPVP_DATABASE_URL": url,
-               "TPVP_COMPUTE_WORKERS": str(args.compute_workers), "TPVP_QUEUE_SIZE": str(args.clients),
-               "TPVP_REQUEST_TIMEOUT_S": "120"}
-        proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--port", str(port), "--log-level", "warning"],
-                                env=env, stderr=subprocess.DEVNULL, start_new_session=True)
-        base = f"http://127.0.0.1:{port}"
+        key = _key(url)
+        proc, base = _serve(tmp, url, args.compute_workers, args.clients, timeout_s=120)
         try:
-            deadline = time.monotonic() + 180
-            while True:
-                try:
-                    if httpx.get(base + "/readyz", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise RuntimeError("the soak server did not become ready")
-                time.sleep(0.2)
             start_rss = process_tree(proc.pid)
             say(f"soak: {args.clients} clients x {args.soak_seconds:g} s, {args.compute_workers} planning processes, "
                 f"{'PostgreSQL' if url.startswith('postgresql') else 'SQLite'}")
@@ -200,12 +269,7 @@ def soak(args: argparse.Namespace, say) -> dict[str, Any]:  # noqa: ANN001 - a p
             seconds = time.perf_counter() - t0
             end_rss = process_tree(proc.pid)
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            _stop(proc)
     routes = {route: {"count": len(v), "p50_s": round(_pct(v, 50), 3), "p99_s": round(_pct(v, 99), 3)}
               for route, v in sorted(rec.latency.items())}
     return {"clients": args.clients, "seconds": round(seconds, 1), "compute_workers": args.compute_workers,
@@ -252,7 +316,9 @@ def crash(args: argparse.Namespace, say) -> dict[str, Any]:  # noqa: ANN001
 
 def run(args: argparse.Namespace) -> int:
     say = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
-    out: dict[str, Any] = {"soak": soak(args, say)}
+    out: dict[str, Any] = {"timeout": timeout_probe(say)}
+    if args.soak_seconds > 0:
+        out["soak"] = soak(args, say)
     if args.fuzz_examples or args.crash_runs:
         if not SUITE.is_dir():
             say(f"no test suite at {SUITE}: the fuzz and crash runs need a source checkout")
@@ -264,12 +330,23 @@ def run(args: argparse.Namespace) -> int:
     _print(out)
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")
-    ok = all(part.get("passed", True) for part in out.values())
+    probe = out["timeout"]
+    ok = all(part.get("passed", True) for part in out.values()) and probe["status"] == 504 \
+        and probe["next_path_status"] == 200
     return 0 if ok else 1
 
 
 def _print(out: dict[str, Any]) -> None:
-    s = out["soak"]
+    t = out["timeout"]
+    print(f"timeout: {t['status']} {t['code']} after {t['answer_s']} s (limit 2 s); queue depth at the 504 "
+          f"{t['queue_depth_at_504']:g}; next /v1/path {t['next_path_status']} after {t['next_path_served_after_s']} s; "
+          f"planning process {t['planning_pids_before']} -> {t['planning_pids_after']}")
+    if "soak" in out:
+        _print_soak(out["soak"])
+    _print_suite(out)
+
+
+def _print_soak(s: dict[str, Any]) -> None:
     print(f"soak: {s['clients']} clients, {s['seconds']:g} s, {s['compute_workers']} planning processes, {s['database']}")
     print(f"  requests {s['requests']}; by status: " + ", ".join(f"{k}: {v}" for k, v in s["statuses"].items()))
     print(f"  {'route':<58} {'count':>6} {'p50 s':>7} {'p99 s':>7}")
@@ -277,6 +354,9 @@ def _print(out: dict[str, Any]) -> None:
         print(f"  {route:<58} {r['count']:>6} {r['p50_s']:>7.3f} {r['p99_s']:>7.3f}")
     for when in ("rss_start", "rss_end"):
         print(f"  RSS {when[4:]:<5}: " + ", ".join(f"{p['role']} {pid} {p['rss_mib']} MiB" for pid, p in s[when].items()))
+
+
+def _print_suite(out: dict[str, Any]) -> None:
     if "fuzz" in out:
         f = out["fuzz"]
         print(f"fuzz: {f['cases']} cases ({f['examples_per_operation']} examples per operation and store), "

@@ -28,13 +28,17 @@ def test_the_service_registers_its_bench_suite(monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_short_soak_reports_statuses_latencies_and_rss(tmp_path, capsys):
+def test_the_timeout_probe_and_a_short_soak(tmp_path, capsys):
     parser = reliability_bench.add_arguments(argparse.ArgumentParser())
     out = tmp_path / "rel.json"
     args = parser.parse_args(["--soak-seconds", "8", "--clients", "2", "--compute-workers", "1",
                               "--fuzz-examples", "0", "--crash-runs", "0", "--json", str(out)])
     assert reliability_bench.run(args) == 0
-    soak = json.loads(out.read_text())["soak"]
+    figures = json.loads(out.read_text())
+    probe, soak = figures["timeout"], figures["soak"]
+    assert (probe["status"], probe["code"], probe["queue_depth_at_504"], probe["next_path_status"]) == \
+        (504, "compute_timeout", 0.0, 200)
+    assert len(probe["planning_pids_after"]) == 1 and probe["planning_pids_after"] != probe["planning_pids_before"]
     assert set(soak["statuses"]) <= {"200", "201", "503"} and soak["requests"] == sum(soak["statuses"].values())
     assert "POST /v1/plants/{plant_id}/register" in soak["routes"]
     roles = sorted(p["role"] for p in soak["rss_end"].values())

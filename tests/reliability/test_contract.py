@@ -98,3 +98,20 @@ def test_rules_a_schema_cannot_state_are_semantic_errors(server, body):
     with server.client() as c:
         r = c.post("/v1/path", json=body)
     assert r.status_code == 422 and r.json()["code"] == "invalid_views"
+
+
+def test_a_plan_with_every_view_visited_is_201_with_no_views(server, plant_id):
+    from tpvp.viewspace import by_name
+
+    every = [v.id for v in by_name("hemisphere", n=8)]
+    with server.client() as c:
+        c.put(f"/v1/plants/{plant_id}/prior", **_npy(300))
+        reg = c.post(f"/v1/plants/{plant_id}/register", json={"observation": {"points": cloud(60, 1).tolist()}})
+        assert reg.status_code == 201, reg.text
+        plan = c.post(f"/v1/plants/{plant_id}/plan", json={
+            "view_space": {"preset": "hemisphere", "n": 8}, "registration_id": reg.json()["id"], "visited": every})
+    assert plan.status_code == 201, plan.text
+    body = plan.json()
+    assert (body["views"], body["solver_status"], "nothing_to_plan" in body["flags"]) == ([], "trivial", True)
+    described = httpx.get(server.url + "/openapi.json").json()["components"]["schemas"]["PlanPublic"]
+    assert "nothing_to_plan" in described["properties"]["views"]["description"]
