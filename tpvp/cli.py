@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from importlib import metadata
-from typing import Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 # name -> "module:function" of a function(subparsers) that adds one sub-command.
 _LIBRARY_COMMANDS: dict[str, str] = {
@@ -41,16 +41,22 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             _load(spec)(sub)
     if command in _LIBRARY_COMMANDS:
         return parser
-    for entry in metadata.entry_points(group="tpvp.commands"):
+    for _, register in installed_entry_points("tpvp.commands"):
+        register(sub)
+    return parser
+
+
+def installed_entry_points(group: str) -> Iterator[tuple[str, Any]]:
+    """``(name, loaded object)`` of each entry point of ``group`` whose layer is installed."""
+    for entry in metadata.entry_points(group=group):
         module_name = entry.value.partition(":")[0]
         try:
-            register = entry.load()
+            loaded = entry.load()
         except ModuleNotFoundError as exc:
             if exc.name != module_name:  # a real import error inside the module
                 raise
             continue  # that layer is not installed
-        register(sub)
-    return parser
+        yield entry.name, loaded
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,12 +15,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 from service_testlib import Server, running_server  # noqa: E402 - after the path above
 
 
+#: The reliability servers' settings: a short time limit and small limits (the corpus relies on them).
+ENV = {"TPVP_REQUEST_TIMEOUT_S": "20", "TPVP_QUEUE_SIZE": "4", "TPVP_MAX_JSON_POINTS": "5000",
+       "TPVP_MAX_BODY_BYTES": str(4 * 1024 * 1024), "TPVP_MAX_POINTS": "200000"}
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory) -> Server:
+    """A server on SQLite with two tenants' keys (``a``, ``b``) and the limits of :data:`ENV`."""
+    with running_server("sqlite", tmp_path_factory.mktemp("reliability-sqlite"), env=ENV) as server:
+        yield server
+
+
 @pytest.fixture(scope="session", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def server(request, tmp_path_factory) -> Server:
-    """A server per store with two tenants' keys (``a``, ``b``), a short time limit and small limits."""
-    env = {"TPVP_REQUEST_TIMEOUT_S": "20", "TPVP_QUEUE_SIZE": "4", "TPVP_MAX_JSON_POINTS": "5000",
-           "TPVP_MAX_BODY_BYTES": str(4 * 1024 * 1024), "TPVP_MAX_POINTS": "200000"}
-    with running_server(request.param, tmp_path_factory.mktemp(f"reliability-{request.param}"), env=env) as server:
+def each_store(request, tmp_path_factory) -> Server:
+    """:func:`server`, and the same on PostgreSQL (for the tests whose answers depend on the store)."""
+    if request.param == "sqlite":
+        yield request.getfixturevalue("server")
+        return
+    with running_server("postgres", tmp_path_factory.mktemp("reliability-postgres"), env=ENV) as server:
         yield server
 
 

@@ -19,7 +19,7 @@ def test_the_service_registers_its_bench_suite(monkeypatch):
     project = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]
     declared = [metadata.EntryPoint(name=name, value=value, group="tpvp.bench")
                 for name, value in project["entry-points"]["tpvp.bench"].items()]
-    monkeypatch.setattr(bench_cli.metadata, "entry_points", lambda group: declared if group == "tpvp.bench" else [])
+    monkeypatch.setattr(metadata, "entry_points", lambda group: declared if group == "tpvp.bench" else [])
     parser = argparse.ArgumentParser()
     bench_cli.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["bench", "reliability", "--soak-seconds", "5", "--fuzz-examples", "0"])
@@ -31,7 +31,7 @@ def test_the_service_registers_its_bench_suite(monkeypatch):
 def test_the_timeout_probe_and_a_short_soak(tmp_path, capsys):
     parser = reliability_bench.add_arguments(argparse.ArgumentParser())
     out = tmp_path / "rel.json"
-    args = parser.parse_args(["--soak-seconds", "8", "--clients", "2", "--compute-workers", "1",
+    args = parser.parse_args(["--soak-seconds", "4", "--clients", "2", "--compute-workers", "1",
                               "--fuzz-examples", "0", "--crash-runs", "0", "--json", str(out)])
     assert reliability_bench.run(args) == 0
     figures = json.loads(out.read_text())

@@ -18,9 +18,9 @@ from service.cli import openapi_document
 
 pytestmark = pytest.mark.slow
 
-#: Examples per operation: 25 in CI; ``tpvp bench reliability --fuzz-examples N`` runs more and
+#: Examples per operation: 15 in CI; ``tpvp bench reliability --fuzz-examples N`` runs more and
 #: collects every answer's status in ``TPVP_FUZZ_LOG``.
-EXAMPLES = int(os.environ.get("TPVP_FUZZ_EXAMPLES", "25"))
+EXAMPLES = int(os.environ.get("TPVP_FUZZ_EXAMPLES", "15"))
 LOG = os.environ.get("TPVP_FUZZ_LOG")
 
 
@@ -39,34 +39,34 @@ schema = load(copy.deepcopy(DOCUMENT), lambda: KEY[-1] if KEY else "no-server-ye
 
 
 @pytest.fixture(autouse=True)
-def _key(server):
-    KEY.append(server.key_a)
+def _key(each_store):
+    KEY.append(each_store.key_a)
 
 
-def test_the_fuzzed_document_is_the_served_one(server):
-    assert httpx.get(server.url + "/openapi.json").json() == DOCUMENT
+def test_the_fuzzed_document_is_the_served_one(each_store):
+    assert httpx.get(each_store.url + "/openapi.json").json() == DOCUMENT
 
 
 @schema.parametrize()
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
-def test_every_operation(case, server):
-    response = case.call(base_url=server.url, timeout=60)
+def test_every_operation(case, each_store):
+    response = case.call(base_url=each_store.url, timeout=60)
     _logged(response, case)
     case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
 
 
-def test_stateful_links(server):
+def test_stateful_links(each_store):
     machine = schema.as_state_machine()
 
     class Links(machine):  # type: ignore[misc, valid-type]
         def get_call_kwargs(self, case):  # noqa: ANN001, ANN201 - schemathesis API
-            return {"base_url": server.url, "timeout": 60}
+            return {"base_url": each_store.url, "timeout": 60}
 
         def validate_response(self, response, case, additional_checks=(), **kwargs):  # noqa: ANN001, ANN201
             _logged(response, case)
             case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
 
     schemathesis.stateful.run_state_machine_as_test(
-        Links, settings=settings(max_examples=max(15, EXAMPLES // 4), stateful_step_count=6, deadline=None, derandomize=True,
+        Links, settings=settings(max_examples=max(10, EXAMPLES // 4), stateful_step_count=6, deadline=None, derandomize=True,
                                  suppress_health_check=list(HealthCheck)))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-from importlib import metadata
 
 _SUITES = {
     "planning": ("tpvp.bench.planning", "the paper's view-planning benchmark (default)"),
@@ -24,15 +23,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         _add_suite(suites, name, importlib.import_module(module_name), help_text)
     # Suites of the upper layers (``tpvp bench reliability`` from the service), through the
     # ``tpvp.bench`` entry-point group: this package never imports them itself.
-    for entry in metadata.entry_points(group="tpvp.bench"):
-        module_name = entry.value.partition(":")[0]
-        try:
-            module = entry.load()
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:  # a real import error inside the module
-                raise
-            continue  # that layer is not installed
-        _add_suite(suites, entry.name, module, (module.__doc__ or entry.name).splitlines()[0])
+    from ..cli import installed_entry_points
+
+    for name, module in installed_entry_points("tpvp.bench"):
+        _add_suite(suites, name, module, (module.__doc__ or name).splitlines()[0])
 
 
 def _add_suite(suites: argparse._SubParsersAction, name: str, module, help_text: str) -> None:  # noqa: ANN001
