@@ -3,7 +3,9 @@
 :class:`ServiceProcess` creates an API key with ``tpvp keys create`` against a data directory,
 starts ``tpvp serve`` on ``127.0.0.1`` with the embedded SQLite store in that directory, waits
 for ``/readyz``, and on :meth:`stop` sends SIGINT (uvicorn's graceful shutdown), falling back to
-SIGTERM and SIGKILL. It talks to the service only through its command line and HTTP, never by
+SIGTERM and SIGKILL, then kills whatever is left of its process group (the server runs in a
+session of its own, so its planning processes never outlive it). :meth:`start` on a running
+service does nothing, so ``start()`` followed by ``with service:`` starts one server, not two. It talks to the service only through its command line and HTTP, never by
 importing the server's code.
 """
 

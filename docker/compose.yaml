@@ -24,6 +24,7 @@ x-tpvp: &tpvp
     TPVP_DATABASE_URL: postgresql+psycopg://tpvp:tpvp@db:5432/tpvp
     TPVP_COMPUTE_WORKERS: "1"
     TPVP_QUEUE_SIZE: "4"
+    TPVP_QUEUE_TIMEOUT_S: "60"
     TPVP_REQUEST_TIMEOUT_S: "120"
     TPVP_RETRY_AFTER_S: "5"
     TPVP_MAX_BODY_BYTES: "67108864"

@@ -14,7 +14,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, field_validator, model_validator
 
 #: Plant ids and view ids: a safe charset, so they are usable in URLs, file names and logs.
 PLANT_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -40,19 +40,48 @@ CloudFormat = Literal["npy", "ply", "pcd", "json"]
 PathMetric = Literal["euclidean", "sphere"]
 
 
+def _json_integer(value: Any) -> Any:
+    """A JSON Schema integer: an int or an integral float (``5.0``), never a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError("must be an integer")
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError("must be an integer")
+        return int(value)
+    return value
+
+
+def json_int(ge: int, le: int):  # noqa: ANN201 - an Annotated type
+    """An integer field of a received body in ``[ge, le]`` (the received models are otherwise strict)."""
+    return Annotated[int, Field(ge=ge, le=le), Strict(False), BeforeValidator(_json_integer)]
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A received body: no unknown fields, and JSON types as the schema states them (no `true`
+    for a number, no `"1.5"` for a float)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
-def _exactly_one(*groups: list[str]) -> dict[str, Any]:
+def _exactly_one(*groups: list[str]):  # noqa: ANN202 - a pydantic json_schema_extra callable
     """JSON schema: exactly one of the field ``groups`` is present (the models' "exactly one of"
-    validators, written in the contract too). Optional fields of these groups are not nullable
-    in the schema: leave a field out instead of sending null."""
-    def branch(group: list[str]) -> dict[str, Any]:
-        others = [name for g in groups if g is not group for name in g[:1]]
-        return {"required": list(group), "not": {"anyOf": [{"required": [name]} for name in others]}}
+    validators, written in the contract too). Each ``oneOf`` branch is the whole object schema
+    with its group required and the other groups absent, so a generator that draws from one
+    branch alone still draws valid bodies. Optional fields of these groups are not nullable in
+    the schema: leave a field out instead of sending null."""
 
-    return {"oneOf": [branch(group) for group in groups]}
+    def extra(schema: dict[str, Any]) -> None:
+        base = {k: v for k, v in schema.items() if k in ("type", "properties", "additionalProperties")}
+        required = list(schema.get("required", []))
+
+        def branch(group: list[str]) -> dict[str, Any]:
+            others = [name for g in groups if g is not group for name in g[:1]]
+            return {**base, "required": [*required, *group],
+                    "not": {"anyOf": [{"required": [name]} for name in others]}}
+
+        schema["oneOf"] = [branch(group) for group in groups]
+
+    return extra
 
 
 def _finite(values: list[float], name: str) -> list[float]:
@@ -83,7 +112,7 @@ class CloudCreate(_Strict):
     JSON points suit small clouds; large clouds are cheaper as binary bodies (``.npy``).
     """
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["points"], ["data", "format"]))
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["points"], ["data", "format"]))
 
     points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) points in metres.")
     data: str = Field(default=None, min_length=1, description="Base64 of a binary cloud file (npy, ply or pcd).")
@@ -190,10 +219,10 @@ class ViewCreate(_Strict):
 class ViewSpaceCreate(_Strict):
     """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``) or ``views``."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["preset"], ["views"]))
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["preset"], ["views"]))
 
     preset: Literal["hemisphere", "sphere"] = Field(default=None, description="A built-in view space.")
-    n: int | None = Field(default=None, ge=1, le=MAX_VIEWS, description="Number of views of the preset (library default when omitted).")
+    n: json_int(1, MAX_VIEWS) | None = Field(default=None, description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
     views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, description="Explicit candidate views.")
@@ -220,7 +249,7 @@ class RegistrationCreate(_Strict):
     """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work)."""
 
     observation: CloudCreate
-    prior_version: int | None = Field(default=None, ge=1, le=MAX_INT, description="Prior version to register (latest when omitted).")
+    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="Prior version to register (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
 
 
@@ -288,11 +317,11 @@ class PlanCreate(_Strict):
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids (besides views with `reachable: false`).")
-    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one(["registration_id"], ["observation"]))
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["registration_id"], ["observation"]))
 
     registration_id: str = Field(default=None, pattern=PLANT_ID_PATTERN, description="A registration of this plant to plan from.")
     observation: CloudCreate = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
-    prior_version: int | None = Field(default=None, ge=1, le=MAX_INT, description="With `observation`: prior version (latest when omitted).")
+    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="With `observation`: prior version (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")

@@ -38,10 +38,22 @@ def _live_pids_with(marker: str) -> list[int]:
     return found
 
 
+def _left_behind(marker: str, settle_s: float = 10.0) -> list[int]:
+    """The processes naming ``marker`` still alive after up to ``settle_s`` seconds (helpers such as
+    multiprocessing's resource tracker exit a moment after the process they serve)."""
+    import time
+
+    deadline = time.monotonic() + settle_s
+    while (alive := _live_pids_with(marker)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return alive
+
+
 @pytest.fixture(scope="session")
 def live_pids_with():
-    """``find(marker)``: the live processes that name ``marker`` (a unique data directory, a port)
-    in their command line or environment; a test asserts none is left behind."""
+    """``find(marker)``: the processes that name ``marker`` (a unique data directory, a port) in
+    their command line or environment and are still alive after a short settling time; a test
+    asserts none is left behind."""
     if not os.path.isdir("/proc/self"):
         pytest.skip("no /proc process table on this platform")
-    return _live_pids_with
+    return _left_behind

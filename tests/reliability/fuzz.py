@@ -12,29 +12,27 @@ from schemathesis.specs.openapi.checks import positive_data_acceptance
 schemathesis.serializer.alias(["application/x-npy", "application/x-ply", "application/x-pcd"],
                               "application/octet-stream")
 
-#: Unknown query parameters are ignored, as HTTP APIs do; the negative cases do not add them.
-CONFIG = {"generation": {"allow-extra-parameters": False}}
+#: Unknown query parameters are ignored, as HTTP APIs do; the negative cases do not add them. The
+#: Authorization header is a valid key sent with every call, not a generated one (the corpus and
+#: the isolation test cover missing, wrong and revoked keys).
+CONFIG = {"generation": {"allow-extra-parameters": False, "with-security-parameters": False}}
 
 
-def load(document: dict, key: object) -> "schemathesis.schemas.BaseSchema":
-    """The schemathesis schema of ``document`` whose cases authenticate with ``key()``'s API key."""
-    schema = schemathesis.openapi.from_dict(document, config=SchemathesisConfig.from_dict(CONFIG))
+def load(document: dict) -> "schemathesis.schemas.BaseSchema":
+    """The schemathesis schema of ``document``; each call sends a valid key (:func:`auth`)."""
+    return schemathesis.openapi.from_dict(document, config=SchemathesisConfig.from_dict(CONFIG))
 
-    @schema.auth(refresh_interval=None)
-    class Bearer:
-        def get(self, case, ctx):  # noqa: ANN001, ANN201 - schemathesis API
-            return key()  # type: ignore[operator]
 
-        def set(self, case, data, ctx):  # noqa: ANN001, ANN201
-            case.headers = {**(case.headers or {}), "Authorization": f"Bearer {data}"}
-
-    return schema
+def auth(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
 
 
 @schemathesis.check
 def schema_valid_requests_pass_validation(ctx, response, case) -> bool | None:  # noqa: ANN001 - check API
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or response.status_code != 422:
+        return None
+    if not _body_is_valid(case):  # some "positive" coverage cases still carry a broken body
         return None
     try:
         code = response.json().get("code")
@@ -43,6 +41,17 @@ def schema_valid_requests_pass_validation(ctx, response, case) -> bool | None:  
     if code == "validation_error":
         raise AssertionError(f"a schema-valid request failed validation: {response.text[:500]}")
     return None
+
+
+def _body_is_valid(case) -> bool:  # noqa: ANN001 - a schemathesis Case
+    """Whether the case's JSON body (if any) is valid for its operation's request-body schema."""
+    from jsonschema import Draft202012Validator
+
+    if case.media_type != "application/json" or case.body is None or not hasattr(case.body, "__len__") \
+            and not isinstance(case.body, (int, float, bool)):
+        return True
+    body = case.operation.get_body_for_media_type(case.media_type)
+    return body is None or Draft202012Validator(body.validation_schema).is_valid(case.body)
 
 
 #: schemathesis's positive-data check counts every 422 as a rejection, semantic ones included;

@@ -64,15 +64,19 @@ def test_every_v1_operation_declares_the_statuses_it_can_answer(server):
 
 def test_the_exactly_one_of_rules_are_in_the_schema(server):
     schemas = httpx.get(server.url + "/openapi.json").json()["components"]["schemas"]
-    def without(name: str) -> dict:
-        return {"not": {"anyOf": [{"required": [name]}]}}
+    def branches(name: str) -> list[tuple[list[str], dict]]:
+        return [(b["required"], b["not"]) for b in schemas[name]["oneOf"]]
 
-    assert schemas["CloudCreate"]["oneOf"] == [{"required": ["points"], **without("data")},
-                                               {"required": ["data", "format"], **without("points")}]
-    assert schemas["ViewSpaceCreate"]["oneOf"] == [{"required": ["preset"], **without("views")},
-                                                   {"required": ["views"], **without("preset")}]
-    assert schemas["PlanCreate"]["oneOf"] == [{"required": ["registration_id"], **without("observation")},
-                                              {"required": ["observation"], **without("registration_id")}]
+    def without(field: str) -> dict:
+        return {"anyOf": [{"required": [field]}]}
+
+    assert branches("CloudCreate") == [(["points"], without("data")), (["data", "format"], without("points"))]
+    assert branches("ViewSpaceCreate") == [(["preset"], without("views")), (["views"], without("preset"))]
+    assert branches("PlanCreate") == [(["view_space", "registration_id"], without("observation")),
+                                      (["view_space", "observation"], without("registration_id"))]
+    for name in ("CloudCreate", "ViewSpaceCreate", "PlanCreate"):  # each branch is the whole object
+        for branch in schemas[name]["oneOf"]:
+            assert branch["properties"] == schemas[name]["properties"] and branch["additionalProperties"] is False
     assert schemas["CloudCreate"]["properties"]["points"]["minItems"] == 1
     assert schemas["ViewSpaceCreate"]["properties"]["views"]["minItems"] == 1
     assert schemas["ViewCreate"]["properties"]["orientation"]["not"] == {"items": {"minimum": -1e-9, "maximum": 1e-9}}

@@ -13,7 +13,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 
-from fuzz import ADDITIONAL, EXCLUDED, load
+from fuzz import ADDITIONAL, EXCLUDED, auth, load
 from service.cli import openapi_document
 
 pytestmark = pytest.mark.slow
@@ -27,20 +27,15 @@ LOG = os.environ.get("TPVP_FUZZ_LOG")
 def _logged(response, case) -> None:  # noqa: ANN001 - schemathesis objects
     if LOG:
         with open(LOG, "a") as f:
-            f.write(json.dumps({"operation": case.operation.label, "status": response.status_code}) + "\n")
+            mode = case.meta.generation.mode.value if case.meta else None
+            f.write(json.dumps({"operation": case.operation.label, "mode": mode, "status": response.status_code}) + "\n")
 
 
 #: The document the server serves (``test_the_fuzzed_document_is_the_served_one`` checks it); built
 #: in-process so that the cases exist at collection time, before any server runs (schemathesis
 #: gets a copy: it rewrites its document).
 DOCUMENT = openapi_document()
-KEY: list[str] = []  # the running server's key of tenant a
-schema = load(copy.deepcopy(DOCUMENT), lambda: KEY[-1] if KEY else "no-server-yet")
-
-
-@pytest.fixture(autouse=True)
-def _key(each_store):
-    KEY.append(each_store.key_a)
+schema = load(copy.deepcopy(DOCUMENT))
 
 
 def test_the_fuzzed_document_is_the_served_one(each_store):
@@ -51,9 +46,10 @@ def test_the_fuzzed_document_is_the_served_one(each_store):
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
           suppress_health_check=list(HealthCheck))
 def test_every_operation(case, each_store):
-    response = case.call(base_url=each_store.url, timeout=60)
+    response = case.call(base_url=each_store.url, headers=auth(each_store.key_a), timeout=60)
     _logged(response, case)
-    case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
+    case.validate_response(response, headers=auth(each_store.key_a), excluded_checks=EXCLUDED,
+                           additional_checks=ADDITIONAL)
 
 
 def test_stateful_links(each_store):
@@ -61,11 +57,12 @@ def test_stateful_links(each_store):
 
     class Links(machine):  # type: ignore[misc, valid-type]
         def get_call_kwargs(self, case):  # noqa: ANN001, ANN201 - schemathesis API
-            return {"base_url": each_store.url, "timeout": 60}
+            return {"base_url": each_store.url, "headers": auth(each_store.key_a), "timeout": 60}
 
         def validate_response(self, response, case, additional_checks=(), **kwargs):  # noqa: ANN001, ANN201
             _logged(response, case)
-            case.validate_response(response, excluded_checks=EXCLUDED, additional_checks=ADDITIONAL)
+            case.validate_response(response, headers=auth(each_store.key_a), excluded_checks=EXCLUDED,
+                                   additional_checks=ADDITIONAL)
 
     schemathesis.stateful.run_state_machine_as_test(
         Links, settings=settings(max_examples=max(10, EXAMPLES // 4), stateful_step_count=6, deadline=None, derandomize=True,
