@@ -76,7 +76,7 @@ def test_another_tenant_never_reaches_a_plant(server, owned):
             if expected == 404:
                 assert r.json()["code"] in ("plant_not_found", "prior_version_not_found",
                                             "registration_not_found", "plan_not_found")
-        assert len(operations) >= 17
+        assert len(operations) >= 17  # every /v1 operation of the document
         # b sees only its own plant of that id: version 1, none of a's registrations or plans
         mine = b.get(f"/v1/plants/{owned['plant_id']}").json()
         assert mine["latest_version"] == 1 and mine["latest_registration_id"] is None
