@@ -14,7 +14,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, field_validator, model_validator
 
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
 from tpvp.sim.camera import camera_from
@@ -25,17 +25,66 @@ VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
 
 #: Upper bounds that hold whatever the deployment's settings (settings may lower them).
 MAX_VIEWS = 5000
+#: Largest version number, offset or count a request may carry (a 32-bit signed integer, as
+#: stored); larger ones are 422, never an overflow in the database driver.
+MAX_INT = 2**31 - 1
 
 PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
 ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z in metres.")]
-Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w.")]
+#: Components of a quaternion all within this of 0 make no rotation (refused).
+ZERO_QUATERNION = 1e-9
+Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w; not all components 0.",
+                                    json_schema_extra={"not": {"items": {"minimum": -ZERO_QUATERNION,
+                                                                         "maximum": ZERO_QUATERNION}}})]
+#: Labels are free text without NUL characters (databases cannot store those).
+LABEL_PATTERN = r"^[^\x00]*$"
 CloudFormat = Literal["npy", "ply", "pcd", "json"]
 PathMetric = Literal["euclidean", "sphere"]
 
 
+def _json_integer(value: Any) -> Any:
+    """A JSON Schema integer: an int or an integral float (``5.0``), never a bool or a string."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError("must be an integer")
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError("must be an integer")
+        return int(value)
+    return value
+
+
+def json_int(ge: int, le: int):  # noqa: ANN201 - an Annotated type
+    """An integer field of a received body in ``[ge, le]`` (the received models are otherwise strict)."""
+    return Annotated[int, Field(ge=ge, le=le), Strict(False), BeforeValidator(_json_integer)]
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A received body: no unknown fields, and JSON types as the schema states them (no `true`
+    for a number, no `"1.5"` for a float)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+def _exactly_one(*groups: list[str]):  # noqa: ANN202 - a pydantic json_schema_extra callable
+    """JSON schema: exactly one of the field ``groups`` is present (the models' "exactly one of"
+    validators, written in the contract too). Each ``oneOf`` branch is the whole object schema
+    with its group required and the other groups absent, so a generator that draws from one
+    branch alone still draws valid bodies. Optional fields of these groups are not nullable in
+    the schema: leave a field out instead of sending null."""
+
+    def extra(schema: dict[str, Any]) -> None:
+        base = {k: v for k, v in schema.items() if k in ("type", "properties", "additionalProperties")}
+        required = list(schema.get("required", []))
+
+        def branch(group: list[str]) -> dict[str, Any]:
+            others = [name for g in groups if g is not group for name in g[:1]]
+            return {**base, "required": [*required, *group],
+                    "not": {"anyOf": [{"required": [name]} for name in others]}}
+
+        schema["oneOf"] = [branch(group) for group in groups]
+
+    return extra
 
 
 def _finite(values: list[float], name: str) -> list[float]:
@@ -66,9 +115,11 @@ class CloudCreate(_Strict):
     JSON points suit small clouds; large clouds are cheaper as binary bodies (``.npy``).
     """
 
-    points: list[Vec3] | None = Field(default=None, description="(N, 3) points in metres.")
-    data: str | None = Field(default=None, description="Base64 of a binary cloud file (npy, ply or pcd).")
-    format: Literal["npy", "ply", "pcd"] | None = Field(default=None, description="Format of `data`.")
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["points"], ["data", "format"]))
+
+    points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) points in metres.")
+    data: str = Field(default=None, min_length=1, description="Base64 of a binary cloud file (npy, ply or pcd).")
+    format: Literal["npy", "ply", "pcd"] = Field(default=None, description="Format of `data` (required with it).")
 
     @model_validator(mode="after")
     def _one_source(self) -> "CloudCreate":
@@ -85,8 +136,8 @@ class CloudCreate(_Strict):
 class PriorCreate(_Strict):
     """JSON body of ``PUT /v1/plants/{plant_id}/prior`` (small clouds; binary bodies also work)."""
 
-    points: list[Vec3] = Field(description="(N, 3) prior model points in metres.")
-    label: str | None = Field(default=None, max_length=128, description="Client label, e.g. a cycle number or date.")
+    points: list[Vec3] = Field(min_length=1, description="(N, 3) prior model points in metres.")
+    label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. a cycle number or date.")
 
     @field_validator("points")
     @classmethod
@@ -163,8 +214,8 @@ class ViewCreate(_Strict):
     @field_validator("orientation")
     @classmethod
     def _nonzero(cls, v: list[float]) -> list[float]:
-        if math.sqrt(sum(x * x for x in v)) < 1e-9:
-            raise ValueError("orientation must be a non-zero quaternion")
+        if all(abs(x) <= ZERO_QUATERNION for x in v):
+            raise ValueError(f"orientation must be a non-zero quaternion (some |component| > {ZERO_QUATERNION:g})")
         return v
 
 
@@ -186,13 +237,13 @@ class HeightBandCreate(_Strict):
 class _SampledBuilder(_Strict):
     """Options both Poisson-disk builders share (see `tpvp.viewspace.shell`)."""
 
-    n: int = Field(default=1000, ge=1, le=MAX_VIEWS, description="Number of views sampled.")
+    n: json_int(1, MAX_VIEWS) = Field(default=1000, description="Number of views sampled.")
     target: Vec3 | None = Field(default=None, description="The plant's centroid the views look at (default: the builder's centre).")
     aim: Literal["centroid", "axis"] = Field(default="centroid", description="Look at the centroid, or at the nearest point of the plant's vertical axis.")
     axis_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Bottom and top z of the plant's vertical axis, metres.")
     clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from the axis segment (or the target), metres.")
     bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each sampled on its own with a share of `n` by volume.")
-    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Seed of the sample: the same body gives the same views and ids.")
+    seed: json_int(0, MAX_INT) = Field(default=0, description="Seed of the sample: the same body gives the same views and ids.")
 
     @model_validator(mode="after")
     def _check_sampled(self) -> "_SampledBuilder":
@@ -247,24 +298,20 @@ class ViewSpaceCreate(_Strict):
     """A view space: a preset (``hemisphere``/``sphere`` with ``n``, ``center``, ``radius``),
     explicit ``views``, or a Poisson-disk ``builder`` (``{"kind": "box" | "shell", ...}``)."""
 
-    preset: Literal["hemisphere", "sphere"] | None = Field(default=None)
-    n: int | None = Field(default=None, ge=1, le=MAX_VIEWS, description="Number of views of the preset (library default when omitted).")
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["preset"], ["views"], ["builder"]))
+
+    preset: Literal["hemisphere", "sphere"] = Field(default=None, description="A built-in view space.")
+    n: json_int(1, MAX_VIEWS) | None = Field(default=None, description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
-    views: list[ViewCreate] | None = Field(default=None, max_length=MAX_VIEWS)
-    builder: ViewSpaceBuilder | None = Field(default=None, description="A Poisson-disk box or shell sampled by the server.")
+    views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, description="Explicit candidate views.")
+    builder: ViewSpaceBuilder = Field(default=None, description="A Poisson-disk box or shell sampled by the server.")
 
     @model_validator(mode="after")
     def _one_source(self) -> "ViewSpaceCreate":
         if sum(x is not None for x in (self.preset, self.views, self.builder)) != 1:
             raise ValueError("give exactly one of `preset`, `views` or `builder`")
         _finite(self.center, "center")
-        if self.views is not None:
-            if not self.views:
-                raise ValueError("`views` must not be empty")
-            ids = [v.id for v in self.views]
-            if len(set(ids)) != len(ids):
-                raise ValueError("view ids must be unique")
         return self
 
 
@@ -281,8 +328,8 @@ class ViewPublic(BaseModel):
 class CameraCreate(_Strict):
     """A depth camera: pinhole intrinsics in pixels, plumb_bob distortion, depth range in metres."""
 
-    width: int = Field(description="Image width, pixels (> 0).")
-    height: int = Field(description="Image height, pixels (> 0).")
+    width: json_int(1, 65535) = Field(description="Image width, pixels.")
+    height: json_int(1, 65535) = Field(description="Image height, pixels.")
     fx: float = Field(description="Focal length x, pixels (> 0).")
     fy: float = Field(description="Focal length y, pixels (> 0).")
     cx: float = Field(description="Principal point x, pixels.")
@@ -329,7 +376,7 @@ class RegistrationCreate(_Strict):
     """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work)."""
 
     observation: CloudCreate
-    prior_version: int | None = Field(default=None, ge=1, description="Prior version to register (latest when omitted).")
+    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="Prior version to register (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
 
 
@@ -379,20 +426,12 @@ class PathPublic(BaseModel):
 class PathCreate(_Strict):
     """``POST /v1/path``: order views into a short open path from ``start``."""
 
-    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS)
-    start: ViewId | None = Field(default=None, description="Id (among `views`) of the view the path starts at.")
+    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS, description="Views with unique ids (422 `invalid_views` otherwise).")
+    start: ViewId | None = Field(default=None, description="Id (among `views`; 422 `invalid_views` otherwise) of the view the path starts at.")
     metric: PathMetric = "euclidean"
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius for the `sphere` metric.")
 
-    @model_validator(mode="after")
-    def _check(self) -> "PathCreate":
-        ids = [v.id for v in self.views]
-        if len(set(ids)) != len(ids):
-            raise ValueError("view ids must be unique")
-        if self.start is not None and self.start not in ids:
-            raise ValueError("`start` must be the id of one of `views`")
-        return self
 
 
 # --------------------------------------------------------------------------------------------
@@ -406,9 +445,11 @@ class PlanCreate(_Strict):
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids (besides views with `reachable: false`).")
-    registration_id: str | None = Field(default=None, description="A registration of this plant to plan from.")
-    observation: CloudCreate | None = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
-    prior_version: int | None = Field(default=None, ge=1, description="With `observation`: prior version (latest when omitted).")
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["registration_id"], ["observation"]))
+
+    registration_id: str = Field(default=None, pattern=PLANT_ID_PATTERN, description="A registration of this plant to plan from.")
+    observation: CloudCreate = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
+    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="With `observation`: prior version (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
@@ -427,7 +468,8 @@ class PlanPublic(BaseModel):
     prior_version: int
     registration_id: str | None = Field(description="The registration planned from (stored when the plan registered an inline observation).")
     created_at: datetime
-    views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`).")
+    views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`); empty, with the flag "
+                                    "`nothing_to_plan`, when the visited views already see the whole approximation.")
     predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
     uncovered_voxels: int
     solver_status: str = Field(description="Set-cover solver status: `optimal`, `feasible`, `greedy` or `trivial`.")

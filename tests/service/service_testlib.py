@@ -120,6 +120,25 @@ def wait_live(proc: subprocess.Popen, url: str) -> None:
 
 
 
+@contextlib.contextmanager
+def running_server(backend: str, data_dir: Path, *, env: dict[str, str] | None = None) -> Iterator[Server]:
+    """``tpvp serve`` on a fresh ``backend`` database (``sqlite`` or ``postgres``) with keys of the
+    tenants ``greenhouse-a`` and ``greenhouse-b``; stopped and dropped on exit."""
+    with fresh_database(backend, data_dir, "tpvp_test") as url:
+        from service.storage import Store
+
+        store = Store(url)
+        store.migrate()
+        _, key_a = store.create_key("greenhouse-a", "tests")
+        _, key_b = store.create_key("greenhouse-b", "tests")
+        proc, base = start_server({"TPVP_DATA_DIR": str(data_dir), "TPVP_DATABASE_URL": url, **(env or {})})
+        try:
+            yield Server(base, backend, store, key_a, key_b, proc)
+        finally:
+            stop_server(proc)
+            store.close()
+
+
 def ready(server: Server, timeout: float = 120) -> None:
     """Wait until the server's planning processes are up."""
     deadline = time.monotonic() + timeout
@@ -151,3 +170,17 @@ def s3_server(directory: Path):
     from service.storage.seaweed import local_s3
 
     return local_s3(directory)
+
+
+def sleeper(seconds: float) -> int:
+    """A task that computes for ``seconds`` without ever yielding (for the time-limit tests)."""
+    import os
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        pass
+    return os.getpid()
+
+
+def pid() -> int:
+    import os
+    return os.getpid()

@@ -14,7 +14,7 @@ from ...errors import APIError, responses
 from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic, library_camera
 from ...storage import NotFound
 from ..clouds import parse_inline
-from ..deps import API_PREFIX, IdempotencyKey, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
+from ..deps import API_PREFIX, IdempotencyKey, RecordIdPath, MetricsDep, PlantIdPath, PoolDep, SettingsDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..viewspaces import build_view_space
 from .registrations import store_registration
@@ -22,8 +22,12 @@ from .registrations import store_registration
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plans"])
 
 
-@router.post("/{plant_id}/plan", status_code=201, response_model=PlanPublic,
-             responses=responses(404, 413, 503, 504))
+@router.post("/{plant_id}/plan", status_code=201, response_model=PlanPublic, responses={
+    201: {"description": "Planned", "links": {
+        "path": {"operationId": "path-plan_path", "requestBody": {"views": "$response.body#/views"}},
+        "get_plan": {"operationId": "plans-get_plan", "parameters": {
+            "plant_id": "$response.body#/plant_id", "plan_id": "$response.body#/id"}}}},
+    **responses(404, 413, 503, 504)})
 async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store: StoreDep, settings: SettingsDep,
                pool: PoolDep, metrics: MetricsDep, idempotency_key: IdempotencyKey = None):
     """Plan one cycle: the fewest views that cover the approximation, with poses and coverage.
@@ -49,6 +53,7 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, tenant: TenantDep, store
         else:
             observation = parse_inline(body.observation, settings, name="observation")
             record, prior = await run_in_threadpool(store.load_prior, tenant, plant_id, body.prior_version)
+            tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
             prior_version = record.version
         job = functools.partial(
             tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
@@ -76,7 +81,7 @@ def list_plans(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep) -> Pla
 
 
 @router.get("/{plant_id}/plans/{plan_id}", responses=responses(404))
-def get_plan(plant_id: PlantIdPath, plan_id: str, tenant: TenantDep, store: StoreDep) -> PlanPublic:
+def get_plan(plant_id: PlantIdPath, plan_id: RecordIdPath, tenant: TenantDep, store: StoreDep) -> PlanPublic:
     """One plan."""
     return PlanPublic.model_validate(store.get_plan(tenant, plant_id, plan_id).result)
 
