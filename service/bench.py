@@ -21,6 +21,7 @@ import argparse
 import base64
 import json
 import os
+import signal
 import socket
 import statistics
 import subprocess
@@ -72,7 +73,8 @@ def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: f
 
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
-                             "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL)
+                             "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -84,17 +86,33 @@ def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: f
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
-    proc.kill()
+    stop_server(proc, grace_s=0)
     raise RuntimeError(f"the server did not answer {wait_for} within {timeout_s:g} s")
 
 
-def stop_server(proc: subprocess.Popen) -> None:
+def stop_server(proc: subprocess.Popen, *, grace_s: float = 20) -> None:
+    """Stop a server: SIGTERM, SIGKILL after ``grace_s``; when it leads its own process group
+    (started with ``start_new_session``), whatever of that group is left (its planning
+    processes, should the server have been killed) is killed too."""
+    own_group = _leads_group(proc.pid)
     proc.terminate()
     try:
-        proc.wait(20)
+        proc.wait(grace_s)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+    if own_group:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def _leads_group(pid: int) -> bool:
+    try:
+        return os.getpgid(pid) == pid
+    except ProcessLookupError:
+        return False
 
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:

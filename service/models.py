@@ -14,7 +14,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
 from tpvp.sim.camera import camera_from
@@ -228,9 +228,9 @@ class HeightBandCreate(_Strict):
 
     @model_validator(mode="after")
     def _order(self) -> "HeightBandCreate":
+        # z_max > z_min is checked by the library with the request (422 `invalid_input`): the
+        # schema cannot state a rule across two fields
         _finite([self.z_min, self.z_max], "z_min/z_max")
-        if self.z_max <= self.z_min:
-            raise ValueError("z_max must be greater than z_min")
         return self
 
 
@@ -330,26 +330,35 @@ class CameraCreate(_Strict):
 
     width: json_int(1, 65535) = Field(description="Image width, pixels.")
     height: json_int(1, 65535) = Field(description="Image height, pixels.")
-    fx: float = Field(description="Focal length x, pixels (> 0).")
-    fy: float = Field(description="Focal length y, pixels (> 0).")
+    fx: float = Field(gt=0, description="Focal length x, pixels.")
+    fy: float = Field(gt=0, description="Focal length y, pixels.")
     cx: float = Field(description="Principal point x, pixels.")
     cy: float = Field(description="Principal point y, pixels.")
-    min_range: float = Field(default=0.0, description="Nearest depth the camera measures, metres (>= 0).")
-    max_range: float = Field(description="Farthest depth the camera measures, metres (> min_range).")
+    min_range: float = Field(default=0.0, ge=0, description="Nearest depth the camera measures, metres.")
+    max_range: float = Field(gt=0, description="Farthest depth the camera measures, metres (> min_range: "
+                             "checked with the request, 422 `invalid_input` naming `camera.min_range`).")
     distortion: list[float] | None = Field(
-        default=None, description="plumb_bob coefficients k1, k2, p1, p2, k3 (5 numbers; none: no distortion).")
+        default=None, min_length=5, max_length=5,
+        description="plumb_bob coefficients k1, k2, p1, p2, k3 (none: no distortion).")
 
 
 CameraPreset = Literal[tuple(CAMERA_PRESETS)]  # type: ignore[valid-type]
 
 
 def _camera(value: Any) -> Any:
-    """Validate a camera with the library's own checks (one place), naming the bad field."""
+    """A preset name is checked against the library's presets; a full model is left to the schema's
+    checks (those across fields, such as min_range < max_range, are the library's, with the request)."""
     if value is None or isinstance(value, CameraCreate):
         return value
-    if isinstance(value, (str, dict)):
-        camera = camera_from(value)  # ValueError naming camera.<field> or the preset
-        return value if isinstance(value, str) else CameraCreate(**camera.to_dict())
+    if isinstance(value, str):
+        camera_from(value)  # ValueError naming the presets
+        return value
+    if isinstance(value, dict):
+        try:  # one model, so the message names the field (not the union's branches)
+            return CameraCreate.model_validate(value)
+        except ValidationError as exc:
+            error = exc.errors()[0]
+            raise ValueError(f"camera.{'.'.join(map(str, error['loc']))}: {error['msg']}") from None
     raise ValueError("camera must be a preset name or a camera object")
 
 

@@ -27,7 +27,6 @@ import base64
 import collections
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -123,16 +122,9 @@ def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: floa
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)  # anything of its group left behind
-    except (ProcessLookupError, PermissionError):
-        pass
+    from service.bench import stop_server
+
+    stop_server(proc, grace_s=30)
 
 
 def _key(url: str) -> str:

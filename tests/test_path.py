@@ -104,13 +104,18 @@ def test_bad_metric_raises_value_error():
         cost_matrix(np.zeros((2, 3)), metric="manhattan")
 
 
-def _nearest_neighbour_cost(c: np.ndarray, start: int) -> float:
+def _nearest_neighbour(c: np.ndarray, start: int) -> list[int]:
     """Naive reference: from ``start`` always to the cheapest unvisited node (an open path)."""
     order, left = [start], set(range(len(c))) - {start}
     while left:
         nxt = min(left, key=lambda j: (c[order[-1], j], j))
         order.append(nxt)
         left.remove(nxt)
+    return order
+
+
+def _nearest_neighbour_cost(c: np.ndarray, start: int) -> float:
+    order = _nearest_neighbour(c, start)
     return float(sum(c[a, b] for a, b in zip(order, order[1:])))
 
 
@@ -124,3 +129,12 @@ def test_deterministic_routing_repeats_and_descends_from_the_nearest_neighbour_p
     assert runs[0].order[0] == 3 and sorted(runs[0].order) == list(range(40))
     assert runs[0].cost <= _nearest_neighbour_cost(c, 3) + 1e-4  # arcs are rounded to micrometres
     assert runs[0].cost == pytest.approx(sum(c[a, b] for a, b in zip(runs[0].order, runs[0].order[1:])))
+
+
+def test_routing_without_a_first_solution_in_time_falls_back_to_the_nearest_neighbour_path():
+    # 400 nodes: OR-Tools cannot build its first path (160k arc evaluations) within 1 ms
+    pts = np.random.default_rng(4).uniform(-0.4, 0.4, size=(400, 3))
+    c = cost_matrix(pts)
+    result = shortest_path(c, start=7, time_limit_s=0.001)
+    assert list(result.order) == _nearest_neighbour(c, 7)
+    assert result.method == "routing" and not result.optimal

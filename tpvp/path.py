@@ -252,23 +252,33 @@ def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: 
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
     if deterministic:
         params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
+        # a safety net only: the descent ends by itself long before it on plan-sized paths
+        params.time_limit.FromSeconds(max(30, int(time_limit_s)))
     else:
         params.local_search_metaheuristic = metaheuristic.GUIDED_LOCAL_SEARCH
         params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
     solution = routing.SolveWithParameters(params)
     if solution is None and not deterministic:
-        # On a loaded machine the clock can run out before the first solution: fall back to the
-        # clock-free descent, which always ends with a path.
-        params = pywrapcp.DefaultRoutingSearchParameters()
-        params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
-        solution = routing.SolveWithParameters(params)
+        # On a loaded machine (or with hundreds of nodes) the clock can run out before the first
+        # solution: fall back to the nearest-neighbour path, which never fails.
+        return _nearest_neighbour(c, start=start, return_to_start=return_to_start)
     if solution is None:
         raise SolverError("OR-Tools routing found no path")
     order, index = [], routing.Start(0)
     while not routing.IsEnd(index):
         order.append(manager.IndexToNode(index))
         index = solution.Value(routing.NextVar(index))
+    return order + [start] if return_to_start else order
+
+
+def _nearest_neighbour(c: np.ndarray, *, start: int, return_to_start: bool) -> list[int]:
+    """From ``start`` always on to the cheapest unvisited node (ties: the lowest index)."""
+    order, left = [start], np.ones(len(c), dtype=bool)
+    left[start] = False
+    for _ in range(len(c) - 1):
+        row = np.where(left, c[order[-1]], np.inf)
+        order.append(int(np.argmin(row)))
+        left[order[-1]] = False
     return order + [start] if return_to_start else order
 
 

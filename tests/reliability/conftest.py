@@ -44,9 +44,12 @@ def plant_id() -> str:
 
 @pytest.fixture(scope="session", autouse=True)
 def no_process_left_behind(tmp_path_factory, live_pids_with):
-    """After the suite (every server stopped): no process still runs on one of its data directories."""
-    base = str(tmp_path_factory.getbasetemp())
+    """After the suite (every server stopped): no process still runs on one of its data directories.
+    Servers that other folders' session fixtures started before this suite began (and stop after
+    it) are not this suite's."""
+    marker = f"TPVP_DATA_DIR={tmp_path_factory.getbasetemp()}"
+    before = set(live_pids_with(marker, settle_s=0))
     yield
-    left = live_pids_with(f"TPVP_DATA_DIR={base}")
+    left = sorted(set(live_pids_with(marker)) - before)
     if left:
         pytest.fail(f"processes left behind by the reliability suite: {left}")

@@ -163,8 +163,8 @@ CORPUS = [
     post("quaternion-nan", "/v1/path", None, 422, "validation_error", content=b'{"views": [{"id": "a", '
          b'"position": [0.4, 0, 0], "orientation": [0, 0, NaN, 1]}]}', headers={"Content-Type": "application/json"}),
     post("views-1e5", "/v1/path", {"views": views(100_000)}, 413, "body_too_large"),
-    post("views-3000", "/v1/path", {"views": views(3000)}, 422, "validation_error"),
-    post("views-over-setting", "/v1/path", {"views": views(600)}, 422, "too_many_views"),
+    post("views-5001", "/v1/path", {"views": views(5001)}, 422, "validation_error"),  # the schema's bound
+    post("views-over-setting", "/v1/path", {"views": views(2001)}, 422, "too_many_views"),  # TPVP_MAX_VIEWS 2000
     post("views-duplicate", "/v1/path", {"views": views(2) + views(1)}, 422, "invalid_views"),
     post("path-start-unknown", "/v1/path", {"views": views(3), "start": "v9"}, 422, "invalid_views"),
     post("view-id-space", "/v1/path", {"views": [{**views(1)[0], "id": "a b"}]}, 422, "validation_error"),

@@ -67,11 +67,13 @@ def test_the_exactly_one_of_rules_are_in_the_schema(server):
     def branches(name: str) -> list[tuple[list[str], dict]]:
         return [(b["required"], b["not"]) for b in schemas[name]["oneOf"]]
 
-    def without(field: str) -> dict:
-        return {"anyOf": [{"required": [field]}]}
+    def without(*fields: str) -> dict:
+        return {"anyOf": [{"required": [field]} for field in fields]}
 
     assert branches("CloudCreate") == [(["points"], without("data")), (["data", "format"], without("points"))]
-    assert branches("ViewSpaceCreate") == [(["preset"], without("views")), (["views"], without("preset"))]
+    assert branches("ViewSpaceCreate") == [(["preset"], without("views", "builder")),
+                                           (["views"], without("preset", "builder")),
+                                           (["builder"], without("preset", "views"))]
     assert branches("PlanCreate") == [(["view_space", "registration_id"], without("observation")),
                                       (["view_space", "observation"], without("registration_id"))]
     for name in ("CloudCreate", "ViewSpaceCreate", "PlanCreate"):  # each branch is the whole object

@@ -86,7 +86,7 @@ def free_port() -> int:
 
 
 def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
-                 new_session: bool = False) -> tuple[subprocess.Popen, str]:
+                 new_session: bool = True) -> tuple[subprocess.Popen, str]:
     """Start ``python -m service serve`` without waiting for it (``new_session``: in a process group
     of its own, which ``os.killpg`` ends together with its planning processes)."""
     port = port or free_port()
@@ -98,7 +98,7 @@ def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tu
 
 
 def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
-                 new_session: bool = False) -> tuple[subprocess.Popen, str]:
+                 new_session: bool = True) -> tuple[subprocess.Popen, str]:
     proc, url = spawn_server(env_extra, port=port, args=args, new_session=new_session)
     wait_live(proc, url)
     return proc, url

@@ -81,8 +81,7 @@ def test_camera_and_plant_scale_errors_name_the_field(server, plant_id, seedling
         assert c.put(f"/v1/plants/{plant_id}/prior", content=encode_cloud(prior, "npy"), headers=NPY).status_code == 201
         cases = [
             ({**good, "fx": 0}, "camera.fx"), ({**good, "height": -480}, "camera.height"),
-            ({**good, "min_range": 0.5}, "camera.min_range"), ({**good, "distortion": [0.1, 0.0]}, "camera.distortion"),
-            ("kinect_v1", "camera preset must be one of"),
+            ({**good, "distortion": [0.1, 0.0]}, "camera.distortion"), ("kinect_v1", "camera preset must be one of"),
         ]
         for camera, needle in cases:
             for route, body in (("plan", {"view_space": space, "visited": VISITED, "observation": obs}),
@@ -90,6 +89,12 @@ def test_camera_and_plant_scale_errors_name_the_field(server, plant_id, seedling
                 r = c.post(f"/v1/plants/{plant_id}/{route}", json={**body, "camera": camera})
                 assert r.status_code == 422, (route, camera, r.text)
                 assert r.json()["code"] == "validation_error" and needle in r.json()["message"], r.text
+        # a rule across fields is the library's, checked with the request
+        for route in ("plan", "nbv"):
+            r = c.post(f"/v1/plants/{plant_id}/{route}", json={"view_space": space, "visited": VISITED,
+                                                               "observation": obs, "camera": {**good, "min_range": 0.5}})
+            assert r.status_code == 422 and r.json()["code"] == "invalid_input", r.text
+            assert "camera.min_range" in r.json()["message"], r.text
         r = c.post(f"/v1/plants/{plant_id}/plan", json={"view_space": space, "visited": VISITED, "observation": obs,
                                                          "config": {"plant_scale": -2}})
         assert r.status_code == 422 and r.json()["code"] == "invalid_input" and "plant_scale" in r.json()["message"]
