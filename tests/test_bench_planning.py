@@ -62,6 +62,17 @@ def test_quick_benchmark_cases_are_consistent(quick):
     for rec in cases:
         keys.setdefault(rec["method"], set()).add((rec["view_space"], rec["pair"], rec["initial_view"]))
     assert len({frozenset(v) for v in keys.values()}) == 1
+    # oracle_equal reaches at least tpvp's coverage in each case; proven optimal, it needs no
+    # more views than tpvp (tpvp's own views reach that coverage)
+    for rec in cases:
+        if rec["method"] == "oracle_equal":
+            tp = next(r for r in cases if r["method"] == "tpvp" and all(
+                r[k] == rec[k] for k in ("view_space", "pair", "rotation_deg", "initial_view")))
+            assert rec["target_coverage"] == pytest.approx(tp["coverage"], abs=1e-9)
+            assert rec["coverage"] >= tp["coverage"] - 1e-9
+            if rec["solver_status"] == "optimal":
+                assert rec["views"] <= tp["views"]
+                assert rec["views_lower_bound"] == rec["views"]
     # the oracle is a lower bound on the views of any full-coverage method
     for rec in cases:
         if rec["method"] == "all_views":
@@ -111,6 +122,56 @@ def test_summary_and_targets_on_hand_made_records():
     assert targets["coverage >= 99.0 %"]["met"]
     assert targets["views <= oracle + 1"]["met"]
     assert targets["planner p50 <= 1.0 s"]["met"]
+
+
+def test_ratio_to_oracle_equal_is_the_mean_of_per_case_ratios():
+    def rec(method, views, rotation):
+        return dict(view_space="sphere", pair="p", kind="k", rotation_deg=rotation, initial_view="8",
+                    method=method, views=views, view_ids=[str(i) for i in range(views)], coverage=99.0,
+                    movement=1.0, movement_sphere=1.0, movement_euclidean=0.9)
+
+    records = [rec("tpvp", 10, 0.0), rec("tpvp", 12, 45.0), rec("oracle_equal", 8, 0.0),
+               rec("oracle_equal", 12, 45.0)]
+    summary = planning.summarise(records)
+    tp = summary["sphere"]["tpvp"]
+    # (10 / 8 + 12 / 12) / 2, not 22 / 20
+    assert tp["views_ratio_to_oracle_equal"] == pytest.approx(1.125, abs=1e-12)
+    assert tp["views_ratio_to_oracle_equal_max"] == pytest.approx(1.25, abs=1e-12)
+    targets = {t["name"]: t for t in planning.check_targets({"summary": summary})}
+    assert not targets["views / oracle_equal views <= 1.10"]["met"]
+    text = planning.markdown_report({"summary": summary, "meta": {"n_cases": 2, "wall_seconds": 1.0,
+                                                                  "machine": "m"}, "targets": []})
+    assert "| oracle_equal | 10.00 ± 2.00 |" in text
+    assert "tpvp views / oracle_equal views (same coverage per case): mean 1.125, max 1.250" in text
+
+
+def test_oracle_equal_reaches_the_given_coverage_with_the_fewest_views():
+    import scipy.sparse as sp
+
+    from tpvp import viewspace
+    from tpvp.planner import get_profile
+
+    space = viewspace.hemisphere()
+    init = space.get("8")
+    vis = np.zeros((len(space), 100), dtype=bool)
+    vis[space.index("8"), :50] = True           # the initial view: half the plant
+    a, b, c = [i for i in range(len(space)) if i != space.index("8")][:3]
+    vis[a, 50:80] = True
+    vis[b, 80:100] = True
+    vis[c, 50:90] = True
+    config = get_profile("fine")
+    # 90 % from the initial view and c alone; 100 % needs two more views (a and b, or c and b)
+    views, extra = planning._oracle_views(sp.csr_matrix(vis), space, init, config, 1.0, target_coverage=0.9)
+    assert [v.id for v in views] == ["8", space[c].id]
+    assert extra["solver_status"] == "optimal" and extra["views_lower_bound"] == 2
+    views, extra = planning._oracle_views(sp.csr_matrix(vis), space, init, config, 1.0)
+    assert views[0].id == "8" and len(views) == 3 and space[b].id in {v.id for v in views[1:]}
+    assert extra["solver_status"] == "optimal"
+
+
+def test_oracle_equal_needs_tpvp_in_the_run():
+    with pytest.raises(ValueError, match="'tpvp' must run too"):
+        planning.run_benchmark([], planning.BenchSettings(methods=("oracle_equal",)))
 
 
 def test_rotation_about_z_keeps_heights_and_radii():

@@ -187,6 +187,15 @@ def _fine_profile() -> PlannerConfig:
 #: (docs/planning.md).
 PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {"paper": PlannerConfig, "fine": _fine_profile}
 
+#: The profile the library, the service and its clients plan with when no config is given: the
+#: best measured one (docs/planning.md). ``PlannerConfig()`` itself keeps the paper's values.
+DEFAULT_PROFILE = "fine"
+
+
+def default_config() -> PlannerConfig:
+    """The settings used when none are given: profile :data:`DEFAULT_PROFILE`."""
+    return get_profile(DEFAULT_PROFILE)
+
 
 def get_profile(name: str) -> PlannerConfig:
     """The named planner profile ("paper" or "fine")."""
@@ -214,7 +223,7 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
 
     A top-level ``"profile"`` key (``"paper"`` or ``"fine"``) picks the :func:`get_profile`
     profile the other overrides are merged onto; without it they go onto ``base`` (default
-    ``PlannerConfig()``). Unknown keys raise :class:`ValueError`; invalid values raise pydantic's
+    :func:`default_config`, profile ``fine``). Unknown keys raise :class:`ValueError`; invalid values raise pydantic's
     ``ValidationError`` (a ``ValueError`` too).
     """
     overrides = dict(overrides or {})
@@ -223,7 +232,7 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
         raise ValueError(f"config.profile must be a profile name, got {profile!r}")
     if profile is not None:
         base = get_profile(profile)
-    base = base or PlannerConfig()
+    base = base or default_config()
     if not overrides:
         return base
     return PlannerConfig.model_validate(merge_settings(base.model_dump(), overrides))
@@ -301,7 +310,8 @@ def plan_cycle(
             visited view; with neither the path starts at whichever planned view is best.
         forbidden: Ids of unreachable views.
         view_costs: Optional per-view costs (id -> cost > 0; missing ids cost 1).
-        config: Planner settings; default :class:`PlannerConfig`.
+        config: Planner settings; default :func:`default_config` (profile ``fine``;
+            ``get_profile("paper")`` gives the paper's settings).
         registration: A registration already computed for this prior and observation; the
             registration stage is then skipped.
         camera: Camera of the visibility stage: a :class:`~tpvp.sim.camera.Camera`, a preset
@@ -316,7 +326,7 @@ def plan_cycle(
         RegistrationError: When the prior and the observation cannot be registered.
         PlanningError: When every view not visited is forbidden while surface remains unseen.
     """
-    config = config or PlannerConfig()
+    config = config or default_config()
     camera = camera_from(camera)
     t_start = time.perf_counter()
     seconds = dict.fromkeys(STAGES, 0.0)
@@ -436,7 +446,7 @@ def register_and_inflate(prior: np.ndarray, observation: np.ndarray,
                          config: PlannerConfig | None = None) -> Approximation:
     """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate (``config.inflate``):
     the approximation a later :func:`plan_cycle` plans on, at the cycle's plant scale."""
-    config = config or PlannerConfig()
+    config = config or default_config()
     prior = validate_points(prior, "prior")
     observation = validate_points(observation, "observation")
     scale = plant_scale_of(config, prior, observation)

@@ -7,7 +7,10 @@ from tpvp.planner import PlannerConfig, get_profile
 
 
 def test_profile_picks_the_base_and_overrides_still_apply():
-    assert planner_config(None) == PlannerConfig()
+    # no profile: the best measured one, "fine"; "paper" stays selectable
+    assert planner_config(None) == get_profile("fine") != PlannerConfig()
+    assert planner_config({"profile": "paper"}) == PlannerConfig()
+    assert planner_config({"setcover": {"time_limit_s": 3}}).visibility == get_profile("fine").visibility
     fine = planner_config({"profile": "fine"})
     assert fine == get_profile("fine") and fine != PlannerConfig()
     tuned = planner_config({"profile": "fine", "setcover": {"time_limit_s": 3}})

@@ -30,6 +30,11 @@ Methods, all on the same cases in one run:
                         views (the role GMC plays in the paper's Table I);
 ``oracle``              set cover on the true current plant's visibility from the initial view:
                         the fewest views reaching full coverage (a lower bound);
+``oracle_equal``        the same set cover with the target coverage set to the coverage ``tpvp``
+                        reached in that case: the fewest views that see as much of the true plant
+                        as tpvp saw (the fair lower bound; needs ``tpvp`` in the same run). The
+                        summary's ``tpvp`` entry carries ``views_ratio_to_oracle_equal``, the mean
+                        over cases of tpvp views / oracle_equal views;
 ``all_views``           every view of the space, ordered by the path planner.
 """
 
@@ -57,7 +62,7 @@ from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
 
 METHODS = (
     "tpvp", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
-    "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "all_views",
+    "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "oracle_equal", "all_views",
 )
 #: The methods the issue names (``tpvp_paper`` is an extra: the paper's planner settings).
 REQUIRED_METHODS = tuple(m for m in METHODS if m != "tpvp_paper")
@@ -260,6 +265,9 @@ def run_benchmark(
     unknown = set(settings.methods) - set(METHODS)
     if unknown:
         raise ValueError(f"methods: unknown {sorted(unknown)}; choose from {METHODS}")
+    if "oracle_equal" in settings.methods and "tpvp" not in settings.methods:
+        raise ValueError("methods: 'oracle_equal' sets its target to the coverage 'tpvp' reached, "
+                         "so 'tpvp' must run too")
     started = time.perf_counter()
     records: list[dict] = []
     path_cache: dict = {}
@@ -385,15 +393,14 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
             record(m, views[:k], plan_seconds=float(sum(seconds[:k])), nbv_seconds=float(sum(seconds[:k])),
                    coverage_curve=curve[:k])
     if "oracle" in methods:
-        t = time.perf_counter()
-        cover = solve_set_cover(visibility, visited=[space.index(init_id)],
-                                time_limit_s=base.setcover.time_limit_s,
-                                num_workers=base.setcover.num_workers)
-        chosen = [space[i] for i in cover.views]
-        path = order_views(chosen, start=init, config=base.path, center=space.center, plant_scale=size)
-        ordered = [chosen[i - 1] for i in path.order[1:]] if path else []
-        record("oracle", [init, *ordered], plan_seconds=time.perf_counter() - t,
-               solver_status=cover.status)
+        views, extra = _oracle_views(visibility, space, init, base, size)
+        record("oracle", views, **extra)
+    if "oracle_equal" in methods:
+        tp = next(r for r in out if r["method"] == "tpvp")
+        seen = np.unique(np.concatenate([scanner.seen_voxels(space.get(v)) for v in tp["view_ids"]]))
+        target = surface_coverage(seen, visibility)
+        views, extra = _oracle_views(visibility, space, init, base, size, target_coverage=target)
+        record("oracle_equal", views, target_coverage=100.0 * target, **extra)
     if "all_views" in methods:
         key = (space_name, init_id, size)
         if key not in path_cache:
@@ -402,6 +409,21 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
             path_cache[key] = [init, *[others[i - 1] for i in path.order[1:]]]
         record("all_views", path_cache[key])
     return out
+
+
+def _oracle_views(visibility, space: ViewSpace, init: View, config: PlannerConfig, size: float, *,
+                  target_coverage: float = 1.0) -> tuple[list[View], dict]:
+    """The set cover on the true plant's visibility from the initial view, reaching
+    ``target_coverage`` of the voxels the space sees, in path order; and its record fields."""
+    t = time.perf_counter()
+    cover = solve_set_cover(visibility, visited=[space.index(init.id)], target_coverage=target_coverage,
+                            time_limit_s=config.setcover.time_limit_s,
+                            num_workers=config.setcover.num_workers)
+    chosen = [space[i] for i in cover.views]
+    path = order_views(chosen, start=init, config=config.path, center=space.center, plant_scale=size)
+    ordered = [chosen[i - 1] for i in path.order[1:]] if path else []
+    return [init, *ordered], dict(plan_seconds=time.perf_counter() - t, solver_status=cover.status,
+                                  views_lower_bound=1.0 + cover.bound)
 
 
 def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int, camera=None) -> tuple[list[View], list[float]]:
@@ -473,12 +495,29 @@ def summarise(records: Iterable[dict]) -> dict:
             if flags:
                 entry["flags"] = {f: flags.count(f) for f in sorted(set(flags))}
             summary[space][method] = entry
+        ratios = _ratios_to_oracle_equal(by_method.get("tpvp", []), by_method.get("oracle_equal", []))
+        if ratios:
+            summary[space]["tpvp"]["views_ratio_to_oracle_equal"] = float(np.mean(ratios))
+            summary[space]["tpvp"]["views_ratio_to_oracle_equal_max"] = float(np.max(ratios))
         curves = [r["coverage_curve"] for r in by_method.get("nbv_20", by_method.get("nbv_15", []))
                   if r.get("coverage_curve")]
         if curves:
             k = min(len(c) for c in curves)
             summary[space]["nbv_curve"] = [float(np.mean([c[i] for c in curves])) for i in range(k)]
     return summary
+
+
+def _ratios_to_oracle_equal(tpvp_rows: list[dict], oracle_rows: list[dict]) -> list[float]:
+    """Per case (pair, rotation, initial view, size): tpvp views / oracle_equal views."""
+    def key(r):
+        return r["pair"], r["rotation_deg"], r["initial_view"], r.get("size", 1.0)
+
+    bound = {key(r): r["views"] for r in oracle_rows}
+    return [r["views"] / bound[key(r)] for r in tpvp_rows if key(r) in bound]
+
+
+#: The issue's bound on tpvp views over the equal-coverage oracle's (mean of per-case ratios).
+ORACLE_EQUAL_RATIO = 1.10
 
 
 def check_targets(result: dict) -> list[dict]:
@@ -492,6 +531,11 @@ def check_targets(result: dict) -> list[dict]:
         if "oracle" in s:
             bound = s["oracle"]["views"] + 1.0
             out.append(_target("views <= oracle + 1", space, tp["views"], bound, tp["views"] <= bound))
+        if "views_ratio_to_oracle_equal" in tp:
+            ratio = tp["views_ratio_to_oracle_equal"]
+            out.append(_target(f"views / oracle_equal views <= {ORACLE_EQUAL_RATIO:.2f}", space, ratio,
+                               ORACLE_EQUAL_RATIO, ratio <= ORACLE_EQUAL_RATIO,
+                               note="mean of per-case ratios"))
         curve = s.get("nbv_curve")
         if curve:
             k = next((i + 1 for i, c in enumerate(curve) if c >= tp["coverage"]), None)
@@ -547,21 +591,27 @@ def markdown_report(result: dict) -> str:
                 f"{m['movement_euclidean']:.2f} ± {m['movement_euclidean_std']:.2f} | "
                 f"{'-' if p50 is None else f'{p50:.2f}'} |")
         tp = methods.get("tpvp", {})
+        if "views_ratio_to_oracle_equal" in tp:
+            lines += ["", f"tpvp views / oracle_equal views (same coverage per case): mean "
+                      f"{tp['views_ratio_to_oracle_equal']:.3f}, max {tp['views_ratio_to_oracle_equal_max']:.3f}"]
         if "stage_seconds_p50" in tp:
             st = tp["stage_seconds_p50"]
             lines += ["", "tpvp stage seconds (p50): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
                       + f"; NBV choice p50 {tp.get('nbv_seconds_p50', 0):.3f} s"]
     by_kind = result.get("by_kind", {})
     if by_kind:
-        lines += ["", "### by plant type (tpvp / tpvp_no_inflation)", "",
-                  "| view space | plant | method | views | coverage % |", "|---|---|---|---|---|"]
+        lines += ["", "### by plant type (tpvp / tpvp_no_inflation / oracle_equal)", "",
+                  "| view space | plant | method | views | coverage % | views / oracle_equal |",
+                  "|---|---|---|---|---|---|"]
         for space, kinds in by_kind.items():
             for kind, methods in kinds.items():
-                for method in ("tpvp", "tpvp_no_inflation"):
+                for method in ("tpvp", "tpvp_no_inflation", "oracle_equal"):
                     m = methods.get(method)
                     if m:
+                        ratio = m.get("views_ratio_to_oracle_equal")
                         lines.append(f"| {space} | {kind} | {method} | {m['views']:.2f} ± {m['views_std']:.2f}"
-                                     f" | {m['coverage']:.2f} ± {m['coverage_std']:.2f} |")
+                                     f" | {m['coverage']:.2f} ± {m['coverage_std']:.2f} | "
+                                     f"{'-' if ratio is None else f'{ratio:.3f}'} |")
     if result.get("targets"):
         lines += ["", "### targets", "", "| target | view space | value | threshold | met |",
                   "|---|---|---|---|---|"]
