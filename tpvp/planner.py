@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
-from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp
+from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment
 from tpvp.registration import get_profile as registration_profile
 from tpvp.scale import PlantScale, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
@@ -107,6 +107,12 @@ class PlannerConfig(BaseModel):
         "nonrigid", description="'nonrigid': embedded deformation (the method); 'rigid': ICP "
         "only (the rigid-prior ablation); 'none': the prior as it is."
     )
+    registration_choice: bool = Field(
+        True, description="With 'nonrigid': keep the warp only where it explains the observation "
+        "clearly better than the rigid alignment and the prior as it is (one-sided distance of the "
+        "observation to each; tpvp.registration.choose_alignment), else the simpler one; the "
+        "registration result's `alignment` says which."
+    )
     inflation: InflationConfig = Field(
         default_factory=InflationConfig, description="Growth inflation (Sec. III-B)."
     )
@@ -155,6 +161,10 @@ def scaled(config: PlannerConfig, scale: float) -> PlannerConfig:
 #: Correspondence cut-off of the rigid-ICP ablation, metres at plant scale 1.
 RIGID_ICP_MAX_DISTANCE = 0.02
 
+#: ``registration_choice``: a simpler alignment is kept when its mean distance to the observation
+#: is at most this many times the best candidate's (measured, docs/registration.md).
+ALIGNMENT_FACTOR = 2.0
+
 
 def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, *,
                    scale: float) -> RegistrationResult:
@@ -170,7 +180,12 @@ def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerCo
         return RegistrationResult(warped=np.asarray(prior, dtype=np.float64), chamfer_before=cd, chamfer_after=cd,
                                   iterations=0, seconds=0.0, converged=True, low_confidence=False,
                                   message="registration_mode is none", profile="none")
-    return register(prior, observation, config=config.registration)
+    result = register(prior, observation, config=config.registration)
+    if not config.registration_choice:
+        return result
+    rigid = rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
+    return select_alignment(result, prior, observation, rigid=rigid.warped,
+                            factor=ALIGNMENT_FACTOR)
 
 
 def _fine_profile() -> PlannerConfig:

@@ -12,6 +12,9 @@ Registration methods, all on the observation of the prior-guided next-best view:
 ``none``         the prior as it is;
 ``rigid_icp``    open3d point-to-point ICP, 0.02 m correspondence cut-off;
 ``ed``           embedded deformation, profile ``default``;
+``ed_choice``    ``ed`` followed by the planner's choice (``registration_choice``) between the
+                 warp, the rigid ICP alignment and the prior as it is, by how close each lies to
+                 the observation (no ground truth); the case records which was kept;
 ``ed_released``  embedded deformation, profile ``released`` (the authors' settings);
 ``ed_gn``        embedded deformation, profile ``gauss_newton`` (Levenberg-Marquardt; only when
                  named in ``--methods``);
@@ -45,12 +48,16 @@ import numpy as np
 from tpvp.data.series import paper_pairs
 from tpvp.metrics import chamfer_distance
 from tpvp.raycast import voxelize
-from tpvp.registration import get_profile, register, rigid_icp
+from tpvp.planner import ALIGNMENT_FACTOR, RIGID_ICP_MAX_DISTANCE
+from tpvp.registration import get_profile, register, rigid_icp, select_alignment
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
 
-METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd", "ed_gn")
-DEFAULT_METHODS = ("none", "rigid_icp", "ed", "ed_released", "cpd")
+METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd", "ed_gn")
+DEFAULT_METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
+#: A method "ends worse than no registration" when its Chamfer exceeds ``none``'s by more than
+#: this, mm (the spread of one method over the rotations of the same case is of this order).
+WORSE_THAN_NONE_MM = 0.05
 NBV_CHOICES = ("prior_guided", "information_gain", "initial_only")
 CPD_POINTS = 1000
 
@@ -142,6 +149,13 @@ def _case(prior, current, view_space, initial, rng, methods):
     ed, cpu = timed(register, prior, obs, config=get_profile("default"))
     record("ed", ed.warped, ed.seconds, cpu, iterations=ed.iterations, converged=ed.converged,
            low_confidence=ed.low_confidence)
+    if "ed_choice" in methods:
+        t, cpu0 = time.perf_counter(), time.process_time()
+        rigid = rigid_icp(prior, obs, max_distance=RIGID_ICP_MAX_DISTANCE)
+        chosen = select_alignment(ed, prior, obs, rigid=rigid.warped, factor=ALIGNMENT_FACTOR)
+        record("ed_choice", chosen.warped, ed.seconds + time.perf_counter() - t,
+               cpu + time.process_time() - cpu0, alignment=chosen.alignment,
+               alignment_scores_mm={k: 1000 * v for k, v in chosen.alignment_scores.items()})
     if "ed_released" in methods:
         r, cpu = timed(register, prior, obs, config=get_profile("released"))
         record("ed_released", r.warped, r.seconds, cpu, iterations=r.iterations)
@@ -173,7 +187,13 @@ def _summary(cases: list[dict]) -> tuple[dict, dict]:
                           "seconds_p50": float(np.percentile(secs, 50)),
                           "seconds_p90": float(np.percentile(secs, 90)),
                           "cpu_seconds_p50": float(np.percentile(cpu, 50)),
-                          "cpu_seconds_p90": float(np.percentile(cpu, 90)), "cases": len(rows)}
+                          "cpu_seconds_p90": float(np.percentile(cpu, 90)), "cases": len(rows),
+                          "worse_than_none": sum(
+                              r["chamfer_mm"] > c["methods"]["none"]["chamfer_mm"] + WORSE_THAN_NONE_MM
+                              for c in cases for r in [c["methods"].get(m)] if r is not None)}
+            kept = [r["alignment"] for r in rows if "alignment" in r]
+            if kept:
+                summary[m]["alignment"] = {a: kept.count(a) for a in sorted(set(kept))}
     nbv = {n: {"chamfer_mm": float(np.mean([c["nbv"][n]["chamfer_mm"] for c in cases])),
                "chamfer_std": float(np.std([c["nbv"][n]["chamfer_mm"] for c in cases]))}
            for n in NBV_CHOICES if cases}
@@ -264,11 +284,14 @@ def _case_line(case: dict) -> str:
 
 def _table(summary: dict, nbv: dict, n: int, missing_cpd: bool) -> str:
     lines = [f"\nregistration benchmark, {n} cases (sphere 63 views; Chamfer to the full current plant, mm)",
-             f"{'method':14s} {'chamfer mm':>16s} {'p50 s':>8s} {'p90 s':>8s} {'cpu p50':>8s} {'cpu p90':>8s}"]
+             f"{'method':14s} {'chamfer mm':>16s} {'p50 s':>8s} {'p90 s':>8s} {'cpu p50':>8s} {'cpu p90':>8s} "
+             f"worse than none (> {WORSE_THAN_NONE_MM} mm)"]
     for m, s in summary.items():
+        kept = s.get("alignment")
         lines.append(f"{m:14s} {s['chamfer_mm']:8.3f} +- {s['chamfer_std']:5.3f} "
                      f"{s['seconds_p50']:8.3f} {s['seconds_p90']:8.3f} "
-                     f"{s['cpu_seconds_p50']:8.3f} {s['cpu_seconds_p90']:8.3f}")
+                     f"{s['cpu_seconds_p50']:8.3f} {s['cpu_seconds_p90']:8.3f} {s['worse_than_none']:3d}"
+                     + ("" if not kept else "   kept: " + ", ".join(f"{a} {n}" for a, n in kept.items())))
     if missing_cpd:
         lines.append("cpd            skipped: pycpd is not installed (pip install pycpd)")
     lines.append(f"\n{'nbv (then ed)':18s} {'chamfer mm':>16s}")
