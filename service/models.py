@@ -345,6 +345,9 @@ class RegistrationPublic(BaseModel):
     low_confidence: bool
     message: str | None = None
     profile: str | None = Field(default=None, description="Registration profile used.")
+    alignment: str | None = Field(default=None, description="Which alignment became the prior: `warp` "
+                                  "(the non-rigid registration), `rigid` (rigid ICP) or `none` (the prior "
+                                  "unchanged), chosen by how close each lies to the observation.")
     observation_points: int
     approximation_points: int
     approximation_url: str = Field(description="Download of the inflated approximation cloud.")

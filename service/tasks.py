@@ -146,7 +146,7 @@ def _registration_fields(result) -> dict[str, Any]:
     return {"chamfer_before": float(result.chamfer_before), "chamfer_after": float(result.chamfer_after),
             "iterations": int(result.iterations), "converged": bool(result.converged),
             "low_confidence": bool(result.low_confidence), "message": str(result.message or "") or None,
-            "profile": getattr(result, "profile", None)}
+            "profile": getattr(result, "profile", None), "alignment": getattr(result, "alignment", None)}
 
 
 def registration_result(stored: dict[str, Any], warped: np.ndarray):
@@ -157,7 +157,8 @@ def registration_result(stored: dict[str, Any], warped: np.ndarray):
     values = {"warped": warped, "seconds": float(stored.get("seconds", {}).get("registration", 0.0)),
               "message": stored.get("message") or "", **{k: v for k, v in stored.items()
                                                         if k in ("chamfer_before", "chamfer_after", "iterations",
-                                                                 "converged", "low_confidence", "profile")}}
+                                                                 "converged", "low_confidence", "profile",
+                                                                 "alignment") and v is not None}}
     names = {f.name for f in dataclasses.fields(RegistrationResult)}
     values.setdefault("profile", "stored")
     return RegistrationResult(**{k: v for k, v in values.items() if k in names})

@@ -40,6 +40,14 @@ def test_quick_run_writes_the_documented_json(tmp_path, capsys):
     for case in report["cases"]:
         assert case["nbv"]["prior_guided"]["view"] != "8"  # never the visited initial view
         assert case["nbv"]["information_gain"]["view"] != "8"
+    # ed_choice is ed's warp, the rigid alignment or the prior itself, as it records
+    assert "ed_choice" in methods
+    for case in report["cases"]:
+        picked = case["methods"]["ed_choice"]
+        source = {"warp": "ed", "rigid": "rigid_icp", "none": "none"}[picked["alignment"]]
+        assert picked["chamfer_mm"] == pytest.approx(case["methods"][source]["chamfer_mm"], abs=1e-9)
+        assert set(picked["alignment_scores_mm"]) == {"none", "rigid", "warp"}
+    assert report["summary"]["none"]["worse_than_none"] == 0
     # sanity: the default ED registration beats leaving the prior where it is
     assert report["summary"]["ed"]["chamfer_mm"] < report["summary"]["none"]["chamfer_mm"]
     printed = capsys.readouterr().out

@@ -299,7 +299,7 @@ class LocalBackend:
             chamfer_before=float(result.chamfer_before), chamfer_after=float(result.chamfer_after),
             iterations=int(result.iterations), converged=bool(result.converged),
             low_confidence=bool(result.low_confidence), message=result.message or None,
-            profile=getattr(result, "profile", None), observation_points=len(obs), approximation_points=len(approximation),
+            profile=getattr(result, "profile", None), alignment=result.alignment, observation_points=len(obs), approximation_points=len(approximation),
             approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation",
             seconds=seconds, plant_scale=float(out.plant_scale),
         )

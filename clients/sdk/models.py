@@ -123,6 +123,8 @@ class Registration(_Model):
     low_confidence: bool
     message: str | None = None
     profile: str | None = None
+    alignment: str | None = Field(default=None, description="Which alignment became the prior: "
+                                  "'warp', 'rigid' or 'none'.")
     observation_points: int
     approximation_points: int
     approximation_url: str | None = None

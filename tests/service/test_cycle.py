@@ -50,11 +50,11 @@ def registered(server, plant_id, case):
 
 def test_full_cycle_matches_library(server, plant_id, case, registered):
     from tpvp.inflation import inflate
-    from tpvp.planner import PlannerConfig, plan_cycle, register_and_inflate, scaled
+    from tpvp.planner import default_config, plan_cycle, register_and_inflate, scaled
 
     prior, space, observation = case
     reg = registered
-    cfg = PlannerConfig()
+    cfg = default_config()  # what the service plans with when not told otherwise
     assert reg["prior_version"] == 1 and reg["observation_points"] == len(observation)
     assert reg["chamfer_after"] < reg["chamfer_before"]
     lib_out = register_and_inflate(prior, observation, cfg)
@@ -62,6 +62,7 @@ def test_full_cycle_matches_library(server, plant_id, case, registered):
     assert reg["plant_scale"] == pytest.approx(lib_out.plant_scale, rel=1e-12)
     assert reg["chamfer_before"] == pytest.approx(lib_reg.chamfer_before, rel=1e-9)
     assert reg["chamfer_after"] == pytest.approx(lib_reg.chamfer_after, rel=0.05, abs=2e-4)
+    assert reg["alignment"] == lib_reg.alignment  # the choice between warp, rigid and the prior
 
     with server.client() as c:
         warped = load(c.get(reg["approximation_url"], params={"cloud": "warped"}).content)

@@ -152,10 +152,10 @@ def _case(prior, current, view_space, initial, rng, methods):
     if "ed_choice" in methods:
         t, cpu0 = time.perf_counter(), time.process_time()
         rigid = rigid_icp(prior, obs, max_distance=RIGID_ICP_MAX_DISTANCE)
-        chosen = select_alignment(ed, prior, obs, rigid=rigid.warped, factor=ALIGNMENT_FACTOR)
-        record("ed_choice", chosen.warped, ed.seconds + time.perf_counter() - t,
-               cpu + time.process_time() - cpu0, alignment=chosen.alignment,
-               alignment_scores_mm={k: 1000 * v for k, v in chosen.alignment_scores.items()})
+        picked = select_alignment(ed, prior, obs, rigid=rigid.warped, factor=ALIGNMENT_FACTOR)
+        record("ed_choice", picked.warped, ed.seconds + time.perf_counter() - t,
+               cpu + time.process_time() - cpu0, alignment=picked.alignment,
+               alignment_scores_mm={k: 1000 * v for k, v in picked.alignment_scores.items()})
     if "ed_released" in methods:
         r, cpu = timed(register, prior, obs, config=get_profile("released"))
         record("ed_released", r.warped, r.seconds, cpu, iterations=r.iterations)
