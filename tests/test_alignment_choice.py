@@ -63,9 +63,9 @@ def test_the_planner_reports_its_choice_and_can_skip_it():
     rng = np.random.default_rng(4)
     prior = _plant(rng)
     obs = prior[prior[:, 0] > 0]
-    chosen = register_prior(prior, obs, PlannerConfig(), scale=1.0)
+    chosen = register_prior(prior, obs, PlannerConfig(registration_choice=True), scale=1.0)
     # the observation is part of the prior itself: nothing to warp, the prior is kept
     assert chosen.alignment == "none" and chosen.alignment_scores["none"] == 0.0
     np.testing.assert_array_equal(chosen.warped, prior)
-    plain = register_prior(prior, obs, PlannerConfig(registration_choice=False), scale=1.0)
+    plain = register_prior(prior, obs, PlannerConfig(), scale=1.0)  # off by default
     assert plain.alignment == "warp" and plain.alignment_scores is None

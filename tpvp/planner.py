@@ -108,10 +108,12 @@ class PlannerConfig(BaseModel):
         "only (the rigid-prior ablation); 'none': the prior as it is."
     )
     registration_choice: bool = Field(
-        True, description="With 'nonrigid': keep the warp only where it explains the observation "
+        False, description="With 'nonrigid': keep the warp only where it explains the observation "
         "clearly better than the rigid alignment and the prior as it is (one-sided distance of the "
         "observation to each; tpvp.registration.choose_alignment), else the simpler one; the "
-        "registration result's `alignment` says which."
+        "registration result's `alignment` says which. Off by default: it never leaves the prior "
+        "worse than unregistered, but on the planning benchmark it cost views and time "
+        "(docs/registration.md)."
     )
     inflation: InflationConfig = Field(
         default_factory=InflationConfig, description="Growth inflation (Sec. III-B)."
