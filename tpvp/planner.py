@@ -240,8 +240,8 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
 
     A top-level ``"profile"`` key (``"paper"`` or ``"fine"``) picks the :func:`get_profile`
     profile the other overrides are merged onto; without it they go onto ``base`` (default
-    :func:`default_config`, profile ``fine``). Unknown keys raise :class:`ValueError`; invalid values raise pydantic's
-    ``ValidationError`` (a ``ValueError`` too).
+    :func:`default_config`, profile ``fine``). Unknown keys raise :class:`ValueError`; invalid
+    values raise pydantic's ``ValidationError`` (a ``ValueError`` too).
     """
     overrides = dict(overrides or {})
     profile = overrides.pop("profile", None)
