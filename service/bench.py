@@ -87,10 +87,10 @@ def _start_server(data_dir: str, compute_workers: int, queue_size: int) -> tuple
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
     """Seconds of one :func:`tpvp.planner.plan_cycle` call, and its view ids (run in a child)."""
-    from tpvp.planner import PlannerConfig, plan_cycle
+    from tpvp.planner import default_config, plan_cycle
 
     t = time.perf_counter()
-    plan = plan_cycle(prior, observation, space, visited=visited, config=PlannerConfig())
+    plan = plan_cycle(prior, observation, space, visited=visited, config=default_config())  # as the service
     return time.perf_counter() - t, list(plan.view_ids)
 
 

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 
 NPY = {"Content-Type": "application/x-npy"}
 #: Deterministic CP-SAT, so the server and the library return the same one of several optimal covers.
-CONFIG = {"visibility": {"table": True}, "setcover": {"deterministic": True}}
+CONFIG = {"profile": "paper", "visibility": {"table": True}, "setcover": {"deterministic": True}}
 
 
 @pytest.fixture(scope="module")
@@ -31,12 +31,12 @@ def _box_body(pair, n=1000):
 
 
 def test_thousand_view_space_plans_as_the_library(server, plant_id, case):
-    from tpvp.planner import PlannerConfig, plan_cycle
+    from tpvp.planner import config_with_overrides, plan_cycle
     from tpvp.registration import register
 
     pair, space, _, visited, observation = case
     ready(server)
-    cfg = PlannerConfig.model_validate(CONFIG)
+    cfg = config_with_overrides(CONFIG)
     with server.client() as c:
         assert c.put(f"/v1/plants/{plant_id}/prior", content=encode_cloud(pair.prior, "npy"), headers=NPY).status_code == 201
         reg = c.post(f"/v1/plants/{plant_id}/register", content=encode_cloud(observation, "npy"), headers=NPY)
