@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
-from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp
+from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment
 from tpvp.registration import get_profile as registration_profile
 from tpvp.scale import PlantScale, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
@@ -107,6 +107,14 @@ class PlannerConfig(BaseModel):
         "nonrigid", description="'nonrigid': embedded deformation (the method); 'rigid': ICP "
         "only (the rigid-prior ablation); 'none': the prior as it is."
     )
+    registration_choice: bool = Field(
+        False, description="With 'nonrigid': keep the warp only where it explains the observation "
+        "clearly better than the rigid alignment and the prior as it is (one-sided distance of the "
+        "observation to each; tpvp.registration.choose_alignment), else the simpler one; the "
+        "registration result's `alignment` says which. Off by default: it never leaves the prior "
+        "worse than unregistered, but on the planning benchmark it cost views and time "
+        "(docs/registration.md)."
+    )
     inflation: InflationConfig = Field(
         default_factory=InflationConfig, description="Growth inflation (Sec. III-B)."
     )
@@ -155,6 +163,10 @@ def scaled(config: PlannerConfig, scale: float) -> PlannerConfig:
 #: Correspondence cut-off of the rigid-ICP ablation, metres at plant scale 1.
 RIGID_ICP_MAX_DISTANCE = 0.02
 
+#: ``registration_choice``: a simpler alignment is kept when its mean distance to the observation
+#: is at most this many times the best candidate's (measured, docs/registration.md).
+ALIGNMENT_FACTOR = 2.0
+
 
 def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, *,
                    scale: float) -> RegistrationResult:
@@ -170,7 +182,12 @@ def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerCo
         return RegistrationResult(warped=np.asarray(prior, dtype=np.float64), chamfer_before=cd, chamfer_after=cd,
                                   iterations=0, seconds=0.0, converged=True, low_confidence=False,
                                   message="registration_mode is none", profile="none")
-    return register(prior, observation, config=config.registration)
+    result = register(prior, observation, config=config.registration)
+    if not config.registration_choice:
+        return result
+    rigid = rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
+    return select_alignment(result, prior, observation, rigid=rigid.warped,
+                            factor=ALIGNMENT_FACTOR)
 
 
 def _fine_profile() -> PlannerConfig:
@@ -186,6 +203,15 @@ def _fine_profile() -> PlannerConfig:
 #: coverage (over 99 % on both benchmark view spaces) at a moderate cost in views
 #: (docs/planning.md).
 PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {"paper": PlannerConfig, "fine": _fine_profile}
+
+#: The profile the library, the service and its clients plan with when no config is given: the
+#: best measured one (docs/planning.md). ``PlannerConfig()`` itself keeps the paper's values.
+DEFAULT_PROFILE = "fine"
+
+
+def default_config() -> PlannerConfig:
+    """The settings used when none are given: profile :data:`DEFAULT_PROFILE`."""
+    return get_profile(DEFAULT_PROFILE)
 
 
 def get_profile(name: str) -> PlannerConfig:
@@ -214,8 +240,8 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
 
     A top-level ``"profile"`` key (``"paper"`` or ``"fine"``) picks the :func:`get_profile`
     profile the other overrides are merged onto; without it they go onto ``base`` (default
-    ``PlannerConfig()``). Unknown keys raise :class:`ValueError`; invalid values raise pydantic's
-    ``ValidationError`` (a ``ValueError`` too).
+    :func:`default_config`, profile ``fine``). Unknown keys raise :class:`ValueError`; invalid
+    values raise pydantic's ``ValidationError`` (a ``ValueError`` too).
     """
     overrides = dict(overrides or {})
     profile = overrides.pop("profile", None)
@@ -223,7 +249,7 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
         raise ValueError(f"config.profile must be a profile name, got {profile!r}")
     if profile is not None:
         base = get_profile(profile)
-    base = base or PlannerConfig()
+    base = base or default_config()
     if not overrides:
         return base
     return PlannerConfig.model_validate(merge_settings(base.model_dump(), overrides))
@@ -301,7 +327,8 @@ def plan_cycle(
             visited view; with neither the path starts at whichever planned view is best.
         forbidden: Ids of unreachable views.
         view_costs: Optional per-view costs (id -> cost > 0; missing ids cost 1).
-        config: Planner settings; default :class:`PlannerConfig`.
+        config: Planner settings; default :func:`default_config` (profile ``fine``;
+            ``get_profile("paper")`` gives the paper's settings).
         registration: A registration already computed for this prior and observation; the
             registration stage is then skipped.
         camera: Camera of the visibility stage: a :class:`~tpvp.sim.camera.Camera`, a preset
@@ -316,7 +343,7 @@ def plan_cycle(
         RegistrationError: When the prior and the observation cannot be registered.
         PlanningError: When every view not visited is forbidden while surface remains unseen.
     """
-    config = config or PlannerConfig()
+    config = config or default_config()
     camera = camera_from(camera)
     t_start = time.perf_counter()
     seconds = dict.fromkeys(STAGES, 0.0)
@@ -437,7 +464,7 @@ def register_and_inflate(prior: np.ndarray, observation: np.ndarray,
                          config: PlannerConfig | None = None) -> Approximation:
     """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate (``config.inflate``):
     the approximation a later :func:`plan_cycle` plans on, at the cycle's plant scale."""
-    config = config or PlannerConfig()
+    config = config or default_config()
     prior = validate_points(prior, "prior")
     observation = validate_points(observation, "observation")
     scale = plant_scale_of(config, prior, observation)
