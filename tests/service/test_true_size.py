@@ -44,7 +44,8 @@ def test_true_size_plant_with_a_camera_preset_matches_the_library(server, plant_
     from tpvp.planner import config_with_overrides, plan_cycle, register_and_inflate
 
     prior, observation, space, center = seedling
-    overrides = {"visibility": {"table": True}, "setcover": {"num_workers": 1}}
+    # one CP-SAT worker and the clock-free path: the same input gives the same plan on both sides
+    overrides = {"visibility": {"table": True}, "setcover": {"num_workers": 1}, "path": {"deterministic": True}}
     ready(server)
     with server.client() as c:
         assert c.put(f"/v1/plants/{plant_id}/prior", content=encode_cloud(prior, "npy"), headers=NPY).status_code == 201
