@@ -142,3 +142,66 @@ def test_bad_arguments_raise_value_error(kwargs):
 def test_empty_view_space_raises_value_error():
     with pytest.raises(ValueError):
         solve_set_cover(np.zeros((0, 4), dtype=bool))
+
+
+def _brute_group_min_cost(matrix, costs, group, targets):
+    """Cheapest subset of views reaching every group's own target of its coverable voxels."""
+    coverable = matrix.any(axis=0)
+    need = [int(np.ceil(t * (coverable & (group == g)).sum() - 1e-9)) for g, t in enumerate(targets)]
+    best = np.inf
+    for r in range(matrix.shape[0] + 1):
+        for subset in itertools.combinations(range(matrix.shape[0]), r):
+            covered = matrix[list(subset)].any(axis=0) if subset else np.zeros(matrix.shape[1], bool)
+            if all((covered & (group == g)).sum() >= k for g, k in enumerate(need)):
+                best = min(best, sum(costs[v] for v in subset))
+    return best
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_group_targets_match_brute_force(seed):
+    matrix = _random_instance(seed, n_views=9, n_voxels=45)
+    rng = np.random.default_rng(100 + seed)
+    group = rng.integers(0, 3, size=45)
+    costs = rng.uniform(0.5, 2.0, size=9)
+    targets = [0.6, 0.9, 0.75]
+    result = solve_set_cover(matrix, costs=costs, groups=group, group_targets=targets)
+    assert result.status == "optimal"
+    assert result.objective == pytest.approx(_brute_group_min_cost(matrix, costs, group, targets), rel=1e-3)
+    covered = matrix[list(result.views)].any(axis=0)
+    coverable = matrix.any(axis=0)
+    for g, t in enumerate(targets):
+        assert (covered & (group == g)).sum() >= np.ceil(t * (coverable & (group == g)).sum() - 1e-9)
+
+
+def test_group_targets_are_not_one_pooled_target():
+    # Group 0: voxels 0-9 seen only by view 0; group 1: voxels 10-11 seen only by view 1.
+    # Pooled, 80 % of the 12 voxels (10) is reached by view 0 alone; per group both views are needed.
+    matrix = np.zeros((2, 12), dtype=bool)
+    matrix[0, :10] = True
+    matrix[1, 10:] = True
+    group = np.array([0] * 10 + [1] * 2)
+    assert solve_set_cover(matrix, target_coverage=0.8).views == (0,)
+    assert solve_set_cover(matrix, groups=group, group_targets=[0.8, 0.8]).views == (0, 1)
+    greedy = greedy_cover(matrix, np.ones(12, dtype=np.int64), np.ones(2), need=0,
+                          group_needs=(group, np.array([8, 2])))
+    assert greedy.tolist() == [True, True]
+
+
+def test_group_targets_of_one_give_the_plain_full_cover():
+    matrix = _random_instance(7)
+    group = np.arange(40) % 2
+    plain = solve_set_cover(matrix, deterministic=True)
+    grouped = solve_set_cover(matrix, groups=group, group_targets=[1.0, 1.0], deterministic=True)
+    assert grouped.views == plain.views and grouped.objective == plain.objective
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"groups": np.zeros(40, dtype=int)}, "groups and group_targets must be given together"),
+    ({"groups": np.zeros(39, dtype=int), "group_targets": [1.0]}, "groups must hold one integer per voxel"),
+    ({"groups": np.full(40, 2), "group_targets": [1.0]}, r"groups must lie in \[0, 1\)"),
+    ({"groups": np.zeros(40, dtype=int), "group_targets": [1.5]}, "group_targets must lie in"),
+    ({"groups": np.zeros(40, dtype=int), "group_targets": [1.0], "max_views": 2}, "cannot be combined with max_views"),
+])
+def test_group_targets_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        solve_set_cover(_random_instance(0), **kwargs)

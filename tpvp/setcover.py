@@ -141,6 +141,8 @@ def solve_set_cover(
     reduce: bool = True,
     seed: int = 0,
     deterministic: bool = False,
+    groups: Sequence[int] | np.ndarray | None = None,
+    group_targets: Sequence[float] | None = None,
 ) -> CoverResult:
     """Choose the cheapest set of views that covers the surface voxels.
 
@@ -163,6 +165,11 @@ def solve_set_cover(
         seed: CP-SAT random seed.
         deterministic: Run CP-SAT's workers interleaved in fixed batches, so the same input
             gives the same cover (see :class:`SetCoverConfig`).
+        groups: Optional (S,) integer group of every voxel in ``[0, G)`` (a crop row: the
+            plant it belongs to). With ``group_targets`` each group must reach its own
+            coverage target instead of ``target_coverage`` over all voxels.
+        group_targets: (G,) fractions in (0, 1], one per group, of the group's coverable
+            voxels that must end up covered. Not combinable with ``max_views``.
 
     Returns:
         A :class:`CoverResult`.
@@ -187,6 +194,8 @@ def solve_set_cover(
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers!r}")
 
+    group_of = _groups(groups, group_targets, n_voxels, max_views)
+
     allowed = np.ones(n_views, dtype=bool)
     allowed[forbidden_idx] = False
     allowed[visited_idx] = False
@@ -200,6 +209,13 @@ def solve_set_cover(
 
     # Voxels still to cover for the target (counting what the visited views already see).
     need = math.ceil(float(target_coverage) * n_coverable - 1e-9) - int(seen_visited.sum())
+    if group_of is not None:
+        # Per-group needs; the total need is their sum, so "nothing needed" reads as before.
+        group_need = np.array([
+            max(0, math.ceil(float(t) * int(coverable[group_of == g].sum()) - 1e-9)
+                - int(seen_visited[group_of == g].sum()))
+            for g, t in enumerate(group_targets)], dtype=np.int64)
+        need = int(group_need.sum())
     if not allowed.any() and len(forbidden_idx) and not seen_visited.all():
         raise PlanningError("every view not yet visited is forbidden, so nothing more can be seen")
     if not open_voxels.any() or (max_views is None and need <= 0):
@@ -208,19 +224,30 @@ def solve_set_cover(
 
     # Reduced problem: rows = candidate views, columns = merged voxel patterns with weights.
     view_ids = np.flatnonzero(allowed)
-    sub = matrix[view_ids][:, np.flatnonzero(open_voxels)].tocsc()
-    patterns, weights = _merge_identical_columns(sub, enabled=reduce)
+    open_idx = np.flatnonzero(open_voxels)
+    sub = matrix[view_ids][:, open_idx].tocsc()
+    full_cover = max_views is None and need >= int(open_voxels.sum())
+    column_group = None
+    if group_of is not None and not full_cover:
+        # Columns merge only within a group; the group rides along as one extra key row.
+        sub = sp.vstack([sub, sp.csc_matrix(group_of[open_idx][None, :] + 1)]).tocsc()
+        patterns, weights = _merge_identical_columns(sub, enabled=reduce, keyed_last_row=True)
+        column_group, patterns = patterns[-1].astype(np.int64) - 1, patterns[:-1].astype(bool)
+    else:
+        patterns, weights = _merge_identical_columns(sub, enabled=reduce)
     keep_views = _undominated_views(patterns, cost[view_ids], enabled=reduce)
     view_ids, patterns = view_ids[keep_views], patterns[keep_views]
     full_cover = max_views is None and need >= int(weights.sum())
     if full_cover and reduce:
         keep_cols = _unimplied_columns(patterns)
         patterns, weights = patterns[:, keep_cols], weights[keep_cols]
+    group_needs = None if full_cover or column_group is None else (column_group, group_need)
 
-    hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views)
+    hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views,
+                        group_needs=group_needs)
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
-        need=None if full_cover else need, max_views=max_views,
+        need=None if full_cover else need, max_views=max_views, group_needs=group_needs,
         # The limit bounds the whole call: the solver gets what the reductions left of it, less
         # a reserve for its shutdown and the epilogue (both slow on a loaded machine).
         time_limit_s=max(0.05, (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)),
@@ -239,6 +266,7 @@ def greedy_cover(
     *,
     need: int,
     max_views: int | None = None,
+    group_needs: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Greedy set cover: repeatedly take the view with the most new weight per cost.
 
@@ -248,6 +276,9 @@ def greedy_cover(
         costs: (V,) positive view costs.
         need: Weight to reach; ignored when ``max_views`` is given (the budget is filled).
         max_views: Optional view budget.
+        group_needs: Optional ``(group (U,) int, need (G,) int)``: each group's columns must
+            reach its own weight instead of ``need`` over all; a view's gain then counts only
+            the groups still short.
 
     Returns:
         (V,) boolean selection. Redundant views (whose removal keeps the target) are dropped
@@ -260,6 +291,27 @@ def greedy_cover(
     uncovered = np.ones(patterns.shape[1], dtype=bool)
     got = 0
     budget = n_views if max_views is None else min(int(max_views), n_views)
+    if group_needs is not None:
+        group, group_need = group_needs
+        group_need = np.minimum(group_need, np.bincount(group, weights, minlength=len(group_need)))
+
+        def short(mask: np.ndarray) -> np.ndarray:
+            return _group_covered(patterns, weights, group, mask, len(group_need)) < group_need
+
+        while chosen.sum() < budget and short(chosen).any():
+            live = uncovered & short(chosen)[group]
+            gain = patterns[:, live].astype(np.int64) @ weights[live]
+            gain[chosen] = 0
+            if gain.max() <= 0:
+                break
+            best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
+            chosen[best] = True
+            uncovered &= ~patterns[best]
+        for v in np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]:
+            chosen[v] = False
+            if short(chosen).any():
+                chosen[v] = True
+        return chosen
     while chosen.sum() < budget and (max_views is not None or got < need):
         gain = patterns[:, uncovered].astype(np.int64) @ weights[uncovered]
         gain[chosen] = 0
@@ -284,10 +336,11 @@ def greedy_cover(
 
 
 def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
-                  seed, deterministic):
+                  seed, deterministic, group_needs=None):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
-    ``need=None`` means every column must be covered (the paper's ILP).
+    ``need=None`` means every column must be covered (the paper's ILP); ``group_needs``
+    ``(group (U,), need (G,))`` replaces the one ``need`` by one constraint per group.
     """
     from ortools.sat.python import cp_model
 
@@ -308,7 +361,14 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
         for u, views in enumerate(col_views):
             model.AddBoolOr([x[v] for v in views] + [y[u].Not()])  # y_u -> some view sees u
         covered = cp_model.LinearExpr.WeightedSum(y, [int(w) for w in weights])
-        if max_views is None:
+        if max_views is None and group_needs is not None:
+            group, group_need = group_needs
+            for g, k in enumerate(group_need):
+                cols = np.flatnonzero(group == g)
+                if k > 0:
+                    model.Add(cp_model.LinearExpr.WeightedSum([y[u] for u in cols],
+                                                              [int(weights[u]) for u in cols]) >= int(k))
+        elif max_views is None:
             model.Add(covered >= int(need))
         else:
             model.Add(sum(x) <= int(max_views))
@@ -365,15 +425,29 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
 # Reductions
 
 
-def _merge_identical_columns(sub: sp.csc_matrix, *, enabled: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Dense (V, U) patterns of the distinct voxel columns and (U,) their multiplicities."""
-    dense = sub.toarray().astype(bool)
+def _merge_identical_columns(sub: sp.csc_matrix, *, enabled: bool,
+                             keyed_last_row: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Dense (V, U) patterns of the distinct voxel columns and (U,) their multiplicities.
+
+    ``keyed_last_row``: the last row holds an integer key (a group) that is part of a column's
+    identity; it is returned as the last row, as it came."""
+    if keyed_last_row:
+        dense = sub.toarray()
+        key = dense[-1].astype(np.int64)
+        dense = dense[:-1].astype(bool)
+    else:
+        dense = sub.toarray().astype(bool)
     if not enabled:
-        return dense, np.ones(dense.shape[1], dtype=np.int64)
+        ones = np.ones(dense.shape[1], dtype=np.int64)
+        return (np.vstack([dense, key]) if keyed_last_row else dense), ones
     packed = np.packbits(dense, axis=0)  # (ceil(V/8), S) bytes: one key per column
+    if keyed_last_row:
+        packed = np.vstack([packed, key.astype(">i8").view(np.uint8).reshape(-1, 8).T])
     _, first, counts = np.unique(packed.T, axis=0, return_index=True, return_counts=True)
     order = np.argsort(first)
-    return dense[:, first[order]], counts[order].astype(np.int64)
+    picked = first[order]
+    merged = np.vstack([dense[:, picked], key[picked]]) if keyed_last_row else dense[:, picked]
+    return merged, counts[order].astype(np.int64)
 
 
 def _undominated_views(patterns: np.ndarray, costs: np.ndarray, *, enabled: bool) -> np.ndarray:
@@ -463,6 +537,31 @@ def _union(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray
     if len(rows):
         mask[matrix[np.asarray(rows, dtype=np.int64)].indices] = True
     return mask
+
+
+def _groups(groups, group_targets, n_voxels: int, max_views) -> np.ndarray | None:
+    """(S,) int64 voxel groups checked against ``group_targets``; None without groups."""
+    if groups is None and group_targets is None:
+        return None
+    if groups is None or group_targets is None:
+        raise ValueError("groups and group_targets must be given together")
+    if max_views is not None:
+        raise ValueError("group_targets cannot be combined with max_views")
+    group_of = np.asarray(groups).reshape(-1)
+    targets = np.asarray(list(group_targets), dtype=np.float64)
+    if group_of.shape != (n_voxels,) or not np.issubdtype(group_of.dtype, np.integer):
+        raise ValueError(f"groups must hold one integer per voxel ({n_voxels}), got shape {group_of.shape}")
+    if group_of.size and (group_of.min() < 0 or group_of.max() >= len(targets)):
+        raise ValueError(f"groups must lie in [0, {len(targets)}) (one per group target)")
+    if not np.all((targets > 0) & (targets <= 1)):
+        raise ValueError(f"group_targets must lie in (0, 1], got {targets.tolist()}")
+    return group_of.astype(np.int64)
+
+
+def _group_covered(patterns, weights, group, chosen, n_groups: int) -> np.ndarray:
+    """(G,) covered weight per group of the columns the ``chosen`` views see."""
+    seen = patterns[chosen].any(axis=0) if chosen.any() else np.zeros(patterns.shape[1], dtype=bool)
+    return np.bincount(group[seen], weights[seen], minlength=n_groups)
 
 
 def _weight_covered(patterns: np.ndarray, weights: np.ndarray, chosen: np.ndarray) -> int:

@@ -1,0 +1,149 @@
+"""Crop rows (tpvp.rows): a synthetic row of three plants whose answer is known."""
+
+import numpy as np
+import pytest
+
+from tpvp.neighbours import Neighbours
+from tpvp.planner import PlannerConfig
+from tpvp.rows import RowConfig, RowPlant, plan_row, row_axis, row_view_space, split_observation
+from tpvp.sim.scanner import GroundTruth, Scanner
+from tpvp.viewspace import HeightBand, View, ViewSpace, look_at
+from tpvp.visibility import compute_visibility
+
+POSITIONS = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.4, 0.0, 0.0]])
+INITIAL = list(range(0, 200, 20))  # ten initial views spread over the row's candidates
+
+
+def _plant(center, seed):
+    """A closed shell (two 2 mm voxels thick) of an upright ellipsoid, 0.06 x 0.06 x 0.09 m."""
+    axes = np.array([0.06, 0.06, 0.09])
+    g = np.arange(-0.1, 0.1, 0.002)
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    r = np.linalg.norm(grid / axes, axis=1)
+    shell = grid[(r <= 1.0) & (r >= 1.0 - 0.004 / 0.06)]
+    jitter = np.random.default_rng(seed).uniform(-2e-4, 2e-4, size=shell.shape)
+    return center + shell + jitter
+
+
+@pytest.fixture(scope="module")
+def row():
+    truth = [_plant(p + [0.0, 0.0, 0.1], i) for i, p in enumerate(POSITIONS)]
+    space = row_view_space(POSITIONS, width=0.8, height=(0.0, 0.35), margin=0.1, n=200, clearance=0.15,
+                           points=np.vstack(truth), seed=3)
+    scanner = Scanner(GroundTruth.from_points(np.vstack(truth), voxel_size=0.004))  # the planner's grid
+    observation, _ = scanner.capture_many([space[i] for i in INITIAL])
+    plants = [RowPlant(f"p{i}", t, p) for i, (t, p) in enumerate(zip(truth, POSITIONS))]
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"))
+    plan = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
+    return truth, space, scanner, observation, plants, plan
+
+
+def test_row_axis_runs_from_first_to_last_plant():
+    center, axis = row_axis(np.array([[1.0, 1.0, 0.0], [1.0, 0.0, 0.0], [1.0, -1.0, 0.0]]))
+    np.testing.assert_allclose(center, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(axis, [0.0, -1.0, 0.0], atol=1e-12)
+
+
+def test_split_goes_to_the_nearest_prior_and_ignores_points_near_none():
+    a, b = np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    observation = np.array([[0.1, 0, 0], [0.45, 0, 0], [0.55, 0, 0], [0.9, 0, 0], [0.5, 0.5, 0], [3.0, 0, 0]])
+    (share_a, share_b), ignored = split_observation(observation, [a, b], 0.5)
+    np.testing.assert_array_equal(share_a, observation[[0, 1]])
+    np.testing.assert_array_equal(share_b, observation[[2, 3]])
+    assert ignored == 2  # (0.5, 0.5, 0) is 0.707 m from both, (3, 0, 0) 2 m from b
+
+
+def test_row_view_space_looks_across_the_row():
+    space = row_view_space(POSITIONS, width=0.6, height=(0.05, 0.3), margin=0.05, n=120, side="left",
+                           bands=[HeightBand("low", 0.05, 0.15), HeightBand("high", 0.15, 0.3)], seed=1)
+    assert len(space) == 120 and space.name == "row"
+    p = space.positions
+    assert p[:, 0].min() >= -0.05 - 1e-9 and p[:, 0].max() <= 0.45 + 1e-9
+    assert (p[:, 1] >= 0).all() and (p[:, 1] <= 0.3 + 1e-9).all()
+    assert {v.band for v in space} == {"low", "high"}
+    forward = np.array([v.forward for v in space])
+    np.testing.assert_allclose(forward[:, 0], 0.0, atol=1e-9)  # perpendicular to the row (x)
+    assert (forward[:, 1] < 0).all()  # from the left side towards the row
+
+
+def test_every_plant_reaches_its_target(row):
+    truth, space, scanner, _, plants, plan = row
+    assert plan.solver_status == "optimal"
+    assert plan.plant_coverage == {"p0": 1.0, "p1": 1.0, "p2": 1.0}
+    assert plan.ignored_points == 0
+    # Ground truth: what the visited and planned views really see of each plant, against what
+    # the whole view space could see of it (the neighbours occlude in both).
+    truth_vis = scanner.visibility(space)
+    rows = INITIAL + [space.index(v.id) for v in plan.views]
+    seen = np.zeros(truth_vis.shape[1], dtype=bool)
+    seen[truth_vis[rows].indices] = True
+    seeable = np.asarray(truth_vis.sum(axis=0)).ravel() > 0
+    owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truth]), axis=1)
+    for i in range(3):
+        assert (seen & (owner == i)).sum() / (seeable & (owner == i)).sum() >= 0.99
+
+
+def test_joint_visibility_lets_neighbours_occlude(row):
+    truth, space, _, _, plants, plan = row
+    # A view on the row axis beyond plant p0, looking along the row: p1 and p2 are behind p0.
+    end = View("end", [-0.3, 0.0, 0.1], look_at([-0.3, 0.0, 0.1], [0.4, 0.0, 0.1]))
+    union = np.vstack([plan.approximations[p.id] for p in plants])
+    joint = compute_visibility(union, [end], voxel_size=0.004)
+    alone = compute_visibility(plan.approximations["p2"], [end], voxel_size=0.004)
+    seen = joint.centers[joint.matrix[0].indices]
+    assert alone.matrix[0].nnz > 0 and seen[:, 0].max() < 0.1  # only p0's near side
+
+
+def test_fewer_views_than_planning_each_plant_alone(row):
+    truth, space, _, observation, plants, plan = row
+    single = RowConfig(planner=PlannerConfig(registration_mode="none"))
+    alone = 0
+    for plant in plants:
+        one = plan_row([plant], observation, space, visited=[space[i].id for i in INITIAL], config=single)
+        alone += len(one.views)
+    assert len(plan.views) < alone
+
+
+def test_monotone_path_runs_along_the_row(row):
+    truth, space, _, observation, plants, plan = row
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"), monotone=True)
+    mono = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
+    along = [v.position[0] for v in mono.views]
+    assert along == sorted(along) or along == sorted(along, reverse=True)
+    points = np.array([space[INITIAL[-1]].position] + [v.position for v in mono.views])
+    assert mono.path_cost == pytest.approx(np.linalg.norm(np.diff(points, axis=0), axis=1).sum(), rel=1e-12)
+    assert mono.path_cost >= plan.path_cost - 1e-9  # the free path is the shortest
+
+
+def test_overlapping_priors_are_refused(row):
+    truth, space, _, observation, plants, _ = row
+    twin = RowPlant("twin", plants[0].prior + [0.001, 0.0, 0.0], plants[0].position)
+    with pytest.raises(ValueError, match="priors of plants 'p0' and 'twin' overlap"):
+        plan_row([plants[0], twin], observation, space)
+
+
+def test_observation_touching_no_plant_is_refused(row):
+    _, space, _, _, plants, _ = row
+    with pytest.raises(ValueError, match="observation touches no plant"):
+        plan_row(plants, np.full((50, 3), 5.0), space)
+
+
+def test_observation_missing_a_plant_names_it(row):
+    _, space, _, observation, plants, _ = row
+    near_p0 = observation[observation[:, 0] < 0.1]
+    with pytest.raises(ValueError, match=r"touches no point of plant\(s\) 'p1', 'p2'"):
+        plan_row(plants, near_p0, space)
+
+
+def test_row_wider_than_the_view_space_is_refused(row):
+    _, space, _, observation, plants, _ = row
+    far = RowPlant("far", plants[2].prior + [0.6, 0.0, 0.0], plants[2].position + [0.6, 0.0, 0.0])
+    short = ViewSpace(tuple(v for v in space if v.position[0] < 0.45), space.center, space.radius, "row")
+    with pytest.raises(ValueError, match="the row is wider than the view space: plant 'far'"):
+        plan_row(plants + [far], observation, short)
+
+
+def test_duplicate_plant_ids_are_refused(row):
+    _, space, _, observation, plants, _ = row
+    with pytest.raises(ValueError, match="duplicate plant id"):
+        plan_row([plants[0], RowPlant("p0", plants[1].prior, plants[1].position)], observation, space)

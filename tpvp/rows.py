@@ -1,0 +1,404 @@
+"""Crop rows: several plants planned in one robot pass.
+
+In a greenhouse the plants stand in rows and a robot on a rail (or a mobile base) scans a row
+segment at a time; neighbours occlude each other. A row cycle plans every plant of the segment
+at once from each plant's previous-cycle model:
+
+1. split the row observation per plant (:func:`split_observation`): every point goes to the
+   plant whose prior has the nearest point, and a point farther than ``split_distance`` (x the
+   plant's scale) from every prior belongs to no plant and is ignored (a stake, the floor, a
+   plant outside the segment);
+2. register and inflate each plant's prior onto its own share, at its own plant scale
+   (:func:`tpvp.planner.register_and_inflate`);
+3. one visibility over the union of the approximations, at the finest plant's voxel size: every
+   plant occludes the others; each surface voxel belongs to the plant whose approximation is
+   nearest to it;
+4. one set cover in which each plant's surface voxels must reach that plant's coverage target
+   (``config.planner.setcover.target_coverage`` for every plant);
+5. one path through the chosen views: the shortest Euclidean open path, or with
+   ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
+
+:func:`row_view_space` builds the candidates: a Poisson-disk sample in an oriented box around
+the row segment (:func:`tpvp.viewspace.box`, both sides or one, height bands) with every view
+looking across the row, at the nearest point of the row's centre line.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal, Mapping, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tpvp.data.readers import validate_points
+from tpvp.neighbours import Neighbours
+from tpvp.path import PathConfig, PathResult
+from tpvp.planner import PlannerConfig, _ids_to_indices, _view_costs, order_views, plant_scale_of, register_and_inflate
+from tpvp.setcover import CoverResult, solve_set_cover
+from tpvp.sim.camera import Camera, camera_from, check_reach
+from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at
+from tpvp.visibility import compute_visibility
+
+__all__ = [
+    "RowConfig",
+    "RowPlan",
+    "RowPlant",
+    "plan_row",
+    "row_axis",
+    "row_view_space",
+    "split_observation",
+]
+
+STAGES = ("split", "registration", "inflation", "visibility", "setcover", "path", "total")
+
+
+class RowConfig(BaseModel):
+    """Settings of a row cycle: the single-plant planner's, plus the row's own."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    planner: PlannerConfig = Field(
+        default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
+        "setcover.target_coverage is each plant's own coverage target."
+    )
+    split_distance: float = Field(
+        0.03, gt=0, description="An observed point farther than this from every plant's prior "
+        "belongs to no plant and is ignored, metres at plant scale 1 (x each plant's scale)."
+    )
+    overlap_distance: float = Field(
+        0.004, ge=0, description="Two priors closer than this anywhere overlap and are refused, "
+        "metres at plant scale 1 (the surface voxel edge)."
+    )
+    monotone: bool = Field(
+        False, description="Order the views along the row axis (a rail robot moving one way) "
+        "instead of the shortest Euclidean path."
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class RowPlant:
+    """One plant of a row: its id, its prior (N, 3) and its position (3,), world frame, metres.
+
+    ``position`` is where the plant stands (its stem's base); the row axis runs through the
+    plants' positions."""
+
+    id: str
+    prior: np.ndarray
+    position: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.id, str) or not self.id:
+            raise ValueError(f"plant id must be a non-empty string, got {self.id!r}")
+        object.__setattr__(self, "prior", validate_points(self.prior, f"plants[{self.id!r}].prior"))
+        position = np.asarray(self.position, dtype=np.float64).reshape(-1)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise ValueError(f"plants[{self.id!r}].position must be 3 finite numbers")
+        object.__setattr__(self, "position", position)
+
+
+@dataclass(frozen=True, eq=False)
+class RowPlan:
+    """The outcome of one row cycle.
+
+    Attributes:
+        views: The views to capture, in path order (visited views not included).
+        plant_coverage: Plant id -> fraction of that plant's view-space-visible surface voxels
+            the visited and planned views see.
+        plant_voxels: Plant id -> its number of surface voxels in the joint visibility.
+        predicted_coverage: The same fraction over the whole row.
+        solver_status: Set cover status ("optimal", "feasible", "greedy", "trivial").
+        path_cost: Euclidean length of the path from the current view through ``views``, metres.
+        stage_seconds: Wall-clock seconds per stage (split, registration, inflation,
+            visibility, setcover, path, total).
+        approximations: Plant id -> (K, 3) its approximation P~+.
+        plant_scale: Plant id -> its plant scale.
+        ignored_points: Observed points near no plant.
+        flags: Warnings, e.g. "registration_low_confidence:<id>", "solver_timeout".
+        cover: The set cover result.
+        path: The path over [current view] + views (None for no view or a monotone path).
+    """
+
+    views: tuple[View, ...]
+    plant_coverage: dict[str, float]
+    plant_voxels: dict[str, int]
+    predicted_coverage: float
+    solver_status: str
+    path_cost: float
+    stage_seconds: dict[str, float]
+    approximations: dict[str, np.ndarray]
+    plant_scale: dict[str, float]
+    ignored_points: int
+    flags: tuple[str, ...]
+    cover: CoverResult | None = None
+    path: PathResult | None = None
+
+    @property
+    def view_ids(self) -> tuple[str, ...]:
+        return tuple(v.id for v in self.views)
+
+
+def row_axis(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The row's centre point (3,) and horizontal unit axis (3,) through plant ``positions`` (P, 3).
+
+    The axis is the principal direction of the positions in the ground plane, pointing from the
+    first plant towards the last; one plant gives world x.
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    center = positions.mean(axis=0)
+    xy = positions[:, :2] - center[:2]
+    if len(positions) < 2 or np.allclose(xy, 0.0):
+        return center, np.array([1.0, 0.0, 0.0])
+    direction = np.linalg.svd(xy, full_matrices=False)[2][0]
+    if np.dot(positions[-1, :2] - positions[0, :2], direction) < 0:
+        direction = -direction
+    return center, np.array([direction[0], direction[1], 0.0])
+
+
+def split_observation(observation: np.ndarray, priors: Sequence[np.ndarray],
+                      max_distance: Sequence[float] | float) -> tuple[list[np.ndarray], int]:
+    """Split a row ``observation (M, 3)`` over the plants' ``priors`` (each (N_i, 3)), metres.
+
+    Rule: a point goes to the plant with the nearest prior point; a point whose nearest prior
+    point is farther than that plant's ``max_distance`` (one per plant, or one for all) is
+    ignored.
+
+    Returns:
+        ``(shares, ignored)``: one (M_i, 3) array per plant, and the number of ignored points.
+    """
+    observation = validate_points(observation, "observation")
+    limits = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (len(priors),))
+    distance = np.column_stack([Neighbours(p).query(observation)[0] for p in priors])
+    owner = np.argmin(distance, axis=1)
+    near = distance[np.arange(len(owner)), owner] <= limits[owner]
+    shares = [observation[near & (owner == i)] for i in range(len(priors))]
+    return shares, int((~near).sum())
+
+
+def row_view_space(
+    positions: np.ndarray,
+    *,
+    width: float,
+    height: tuple[float, float],
+    margin: float = 0.0,
+    side: Literal["both", "left", "right"] = "both",
+    aim_z: tuple[float, float] | None = None,
+    n: int = 1000,
+    bands: Sequence[HeightBand] = (),
+    clearance: float = 0.0,
+    points: np.ndarray | None = None,
+    seed: int = 0,
+) -> ViewSpace:
+    """Candidate views for a row: Poisson-disk positions in an oriented box around the segment.
+
+    Args:
+        positions: (P, 3) the plants' positions, metres; the box is centred on the segment from
+            the first to the last plant along :func:`row_axis`.
+        width: The box's edge across the row, metres (the views lie within width/2 of the axis).
+        height: ``(z_min, z_max)`` world heights of the box, metres.
+        margin: Extra length of the box beyond the end plants along the row, metres.
+        side: Both sides of the row, or only ``"left"`` / ``"right"`` of the axis.
+        aim_z: Heights of the row's centre line that views look at: each view looks at the
+            nearest point of the line at its own height clipped into ``aim_z``; default
+            ``height``.
+        n, bands, clearance, points, seed: As :func:`tpvp.viewspace.box`.
+
+    Returns:
+        A :class:`~tpvp.viewspace.ViewSpace` named ``"row"``, centred on the row's centre.
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if not len(positions) or not np.all(np.isfinite(positions)):
+        raise ValueError("positions must hold at least one finite (x, y, z) position")
+    z_min, z_max = (float(v) for v in height)
+    if not z_max > z_min:
+        raise ValueError(f"height must be (z_min, z_max) with z_min < z_max, got {height!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"margin must be >= 0, got {margin!r}")
+    center, axis = row_axis(positions)
+    along = (positions - center) @ axis
+    length = float(along.max() - along.min()) + 2.0 * float(margin)
+    if not length > 0:
+        raise ValueError("a row of one plant needs margin > 0")
+    mid = center + axis * 0.5 * float(along.max() + along.min())
+    mid[2] = 0.5 * (z_min + z_max)
+    yaw = float(np.degrees(np.arctan2(axis[1], axis[0])))
+    space = box(mid, (length, width, z_max - z_min), yaw_deg=yaw, side=side, n=n, target=mid,
+                clearance=clearance, bands=bands, points=points, seed=seed)
+    a_lo, a_hi = (z_min, z_max) if aim_z is None else (float(aim_z[0]), float(aim_z[1]))
+    views = []
+    for v in space:
+        foot = mid + axis * float((v.position - mid) @ axis)  # nearest point of the centre line
+        foot[2] = np.clip(v.position[2], a_lo, a_hi)
+        views.append(View(v.id, v.position, look_at(v.position, foot), v.band))
+    return ViewSpace(tuple(views), mid, space.radius, "row")
+
+
+def plan_row(
+    plants: Sequence[RowPlant],
+    observation: np.ndarray,
+    view_space: ViewSpace,
+    *,
+    visited: Sequence[str] = (),
+    current_view: str | None = None,
+    forbidden: Sequence[str] = (),
+    view_costs: Mapping[str, float] | None = None,
+    config: RowConfig | None = None,
+    camera: Camera | str | Mapping | None = None,
+) -> RowPlan:
+    """Plan one cycle of a crop row: the views that cover every plant to its target.
+
+    Args:
+        plants: The row's plants (unique ids, priors in one world frame).
+        observation: (M, 3) this cycle's fused scans of the row, metres.
+        view_space, visited, current_view, forbidden, view_costs: As
+            :func:`tpvp.planner.plan_cycle`.
+        config: Row settings; default :class:`RowConfig`.
+        camera: Camera of the visibility stage (a camera, preset name or mapping).
+
+    Raises:
+        ValueError: On no plants, duplicate ids, overlapping priors, an observation touching
+            no plant (or missing one), a row wider than the view space, and as ``plan_cycle``.
+    """
+    config = config or RowConfig()
+    planner = config.planner
+    camera = camera_from(camera)
+    t_start = time.perf_counter()
+    seconds = dict.fromkeys(STAGES, 0.0)
+    flags: list[str] = []
+    plants = list(plants)
+    _check_plants(plants)
+    observation = validate_points(observation, "observation")
+    visited_idx = _ids_to_indices(view_space, visited, "visited")
+    forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
+    costs = _view_costs(view_space, view_costs)
+    if current_view is None and visited:
+        current_view = visited[-1]
+    start = None if current_view is None else view_space[_ids_to_indices(view_space, [current_view], "current_view")[0]]
+    scales = [plant_scale_of(planner, p.prior) for p in plants]
+    _check_overlap(plants, [config.overlap_distance * s for s in scales])
+    _check_extent(plants, view_space)
+
+    # 1. Split the observation per plant (nearest prior; points near no plant ignored).
+    t = time.perf_counter()
+    shares, ignored = split_observation(observation, [p.prior for p in plants],
+                                        [config.split_distance * s for s in scales])
+    if not any(len(s) for s in shares):
+        raise ValueError(f"observation touches no plant: none of its {len(observation)} points lies within "
+                         f"split_distance of a prior")
+    empty = [p.id for p, s in zip(plants, shares) if not len(s)]
+    if empty:
+        raise ValueError(f"observation touches no point of plant(s) {', '.join(map(repr, empty))}; "
+                         f"capture the row's initial views so that every plant is seen")
+    seconds["split"] = time.perf_counter() - t
+
+    # 2. Registration and inflation per plant, each at its own scale.
+    approximations: dict[str, np.ndarray] = {}
+    for plant, share in zip(plants, shares):
+        approx = register_and_inflate(plant.prior, share, planner)
+        if approx.registration.low_confidence:
+            flags.append(f"registration_low_confidence:{plant.id}")
+        approximations[plant.id] = approx.points
+        seconds["registration"] += approx.seconds["registration"]
+        seconds["inflation"] += approx.seconds["inflation"]
+
+    # 3. One visibility over the union: every plant occludes the others.
+    t = time.perf_counter()
+    union = np.vstack(list(approximations.values()))
+    check_reach(camera, view_space.positions, union)
+    fine = min(scales)
+    vis = compute_visibility(union, view_space, voxel_size=planner.visibility.voxel_size * fine, camera=camera,
+                             min_view_clearance=planner.visibility.min_view_clearance * fine)
+    distance = np.column_stack([Neighbours(a).query(vis.centers)[0] for a in approximations.values()])
+    owner = np.argmin(distance, axis=1)
+    seconds["visibility"] = time.perf_counter() - t
+
+    # 4. One set cover, each plant to its own target.
+    t = time.perf_counter()
+    sc = planner.setcover
+    cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
+                            time_limit_s=sc.time_limit_s, num_workers=sc.num_workers, reduce=sc.reduce,
+                            seed=sc.seed, deterministic=sc.deterministic, groups=owner,
+                            group_targets=[sc.target_coverage] * len(plants))
+    if cover.timed_out:
+        flags.append("solver_timeout")
+    seconds["setcover"] = time.perf_counter() - t
+
+    # 5. One path through the chosen views (Euclidean; or monotone along the row).
+    t = time.perf_counter()
+    chosen = [view_space[i] for i in cover.views]
+    _, axis = row_axis(np.array([p.position for p in plants]))
+    path, ordered, path_cost = _row_path(chosen, start, axis, config.monotone, planner.path)
+    seconds["path"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - t_start
+
+    seen = np.zeros(vis.matrix.shape[1], dtype=bool)
+    rows = np.array(list(visited_idx) + list(cover.views), dtype=np.int64)
+    if len(rows):
+        seen[vis.matrix[rows].indices] = True
+    seeable = vis.seeable
+    plant_coverage, plant_voxels = {}, {}
+    for i, plant in enumerate(plants):
+        mine = owner == i
+        plant_voxels[plant.id] = int(mine.sum())
+        plant_coverage[plant.id] = float((seen & mine).sum() / max(1, (seeable & mine).sum()))
+    return RowPlan(
+        views=tuple(ordered), plant_coverage=plant_coverage, plant_voxels=plant_voxels,
+        predicted_coverage=cover.covered_fraction, solver_status=cover.status, path_cost=path_cost,
+        stage_seconds=seconds, approximations=approximations,
+        plant_scale={p.id: s for p, s in zip(plants, scales)}, ignored_points=ignored,
+        flags=tuple(flags), cover=cover, path=path,
+    )
+
+
+def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone: bool, cfg: PathConfig):
+    """(path result or None, views in path order, Euclidean length from ``start``)."""
+    if not chosen:
+        return None, [], 0.0
+    if monotone:
+        s = np.array([v.position @ axis for v in chosen])
+        z = np.array([v.position[2] for v in chosen])
+        ordered = [chosen[i] for i in np.lexsort((z, s))]
+        if start is not None and start.position @ axis > 0.5 * (s.min() + s.max()):
+            ordered = ordered[::-1]  # start from the end of the row the robot is nearer to
+        points = np.array(([start.position] if start is not None else []) + [v.position for v in ordered])
+        return None, ordered, float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    path = order_views(chosen, start=start, config=cfg.model_copy(update={"metric": "euclidean"}))
+    ordered = [chosen[i - 1] for i in path.order[1:] if i != 0]
+    return path, ordered, float(path.cost)
+
+
+def _check_plants(plants: list[RowPlant]) -> None:
+    if not plants:
+        raise ValueError("plants must hold at least one plant")
+    for p in plants:
+        if not isinstance(p, RowPlant):
+            raise ValueError(f"plants must be RowPlant objects, got {type(p).__name__}")
+    ids = [p.id for p in plants]
+    duplicate = sorted({i for i in ids if ids.count(i) > 1})
+    if duplicate:
+        raise ValueError(f"plants: duplicate plant id(s) {', '.join(map(repr, duplicate))}")
+
+
+def _check_overlap(plants: list[RowPlant], gaps: list[float]) -> None:
+    """Refuse two priors with points closer than the smaller of their gaps."""
+    for i in range(len(plants)):
+        tree = Neighbours(plants[i].prior)
+        for j in range(i + 1, len(plants)):
+            nearest = float(tree.query(plants[j].prior)[0].min())
+            if nearest < min(gaps[i], gaps[j]):
+                raise ValueError(f"the priors of plants {plants[i].id!r} and {plants[j].id!r} overlap "
+                                 f"({nearest:.4f} m apart at the closest); a row's plants must be apart")
+
+
+def _check_extent(plants: list[RowPlant], view_space: ViewSpace) -> None:
+    """Refuse a row wider than its view space: a plant standing past the views along the row."""
+    _, axis = row_axis(np.array([p.position for p in plants]))
+    along = view_space.positions @ axis
+    lo, hi = float(along.min()), float(along.max())
+    for p in plants:
+        s = float(p.position @ axis)
+        if s < lo or s > hi:
+            raise ValueError(f"the row is wider than the view space: plant {p.id!r} stands at "
+                             f"{s:.3f} m along the row but the views span only {lo:.3f}..{hi:.3f} m; "
+                             f"extend the view space along the row")
