@@ -1,0 +1,231 @@
+"""``tpvp bench rows``: crop rows of real plants planned in one pass, against the alternatives.
+
+Protocol. A row of ``N`` plants is built from real (prior, current) pairs, normalised as the
+planning benchmark's (current plant's largest distance from its centroid 0.12 m): plant ``k``
+stands at ``x = k * spacing`` (default 0.24 m, the normalised plants' width), its lowest current
+point at ``z = 0``; the pairs are taken in turn from the shared tomato and maize series (the
+bundled sample with ``--quick`` or when the shared data is absent). The candidates are
+:func:`tpvp.rows.row_view_space`: ``n`` Poisson-disk positions (default 1000) in a box 0.8 m
+across the row, from 0 to 0.5 m high, 0.12 m longer than the segment at each end, at least
+0.05 m from every prior, each looking across the row. The noise-free simulated scanner sees the
+union of the current plants (the neighbours occlude). The row observation is one initial view
+per plant, the candidate nearest to (plant + (0, -0.3, 0.25) m), i.e. one side of the row.
+
+Methods, on the same cases:
+
+- ``row``: :func:`tpvp.rows.plan_row` (profile ``fine``);
+- ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
+  observation, the same candidates, neighbours unknown to it), executed plant after plant;
+- ``nbv``: next-best views by information gain over the row with no prior, from the same
+  initial views, as many views as the row plan captures;
+- ``oracle``: the set cover on the true row (every plant's ground-truth voxels each fully
+  covered) from the scanner's own visibility.
+
+Coverage is measured per plant: the fraction of its ground-truth voxels that some candidate
+sees which the captured views (initial + planned) see. Movement is the Euclidean length of the
+visit sequence from the last initial view. ``plan_seconds`` is the planner's wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from tpvp.neighbours import Neighbours
+from tpvp.path import PathConfig
+from tpvp.planner import get_profile, order_views, plan_cycle
+from tpvp.rows import RowConfig, RowPlant, plan_row, row_view_space, split_observation
+from tpvp.setcover import solve_set_cover
+
+METHODS = ("row", "per_plant", "nbv", "oracle")
+#: Spacing of the plants along the row, metres: the normalised plants' width (2 x 0.12 m).
+SPACING = 0.24
+#: The candidate box: width across the row and height range, metres; its extra length per end.
+ROW_WIDTH, ROW_HEIGHT, ROW_MARGIN = 0.8, (0.0, 0.5), 0.12
+#: Views keep this distance from every prior point, metres.
+ROW_CLEARANCE = 0.05
+#: Offset of each plant's initial view from the plant's position, metres.
+INITIAL_OFFSET = np.array([0.0, -0.3, 0.25])
+
+
+def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float = SPACING, seed: int = 0):
+    """``(plants, truth clouds, view space, scanner, initial view ids, observation)`` of a row
+    of ``n_plants`` made of ``pairs`` taken in turn."""
+    from tpvp.sim.scanner import GroundTruth, Scanner
+
+    priors, truths, positions = [], [], []
+    for k in range(n_plants):
+        pair = pairs[k % len(pairs)]
+        shift = np.array([k * spacing, 0.0, -float(pair.current[:, 2].min())])
+        priors.append(pair.prior + shift)
+        truths.append(pair.current + shift)
+        positions.append(np.array([k * spacing, 0.0, 0.0]))
+    space = row_view_space(np.array(positions), width=ROW_WIDTH, height=ROW_HEIGHT, margin=ROW_MARGIN,
+                           n=n_views, clearance=ROW_CLEARANCE, points=np.vstack(priors), seed=seed)
+    initial = [space.ids[int(np.argmin(np.linalg.norm(space.positions - (p + INITIAL_OFFSET), axis=1)))]
+               for p in positions]
+    scanner = Scanner(GroundTruth.from_points(np.vstack(truths)))
+    observation = np.vstack([scanner.capture(space.get(i)).points for i in initial])
+    plants = [RowPlant(f"{pairs[k % len(pairs)].label}#{k}", priors[k], positions[k]) for k in range(n_plants)]
+    return plants, truths, space, scanner, initial, observation
+
+
+def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=METHODS) -> dict:
+    """One row through every method: ``{"plants": N, "methods": {method: figures}}``."""
+    plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views)
+    visibility = scanner.visibility(space)
+    owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
+    config = get_profile(profile)
+    out = {}
+    for method in methods:
+        t = time.perf_counter()
+        budget = out["row"]["views"] if "row" in out else 10  # nbv: as many views as the row plan
+        views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
+                                                  visibility, owner, budget)
+        wall = time.perf_counter() - t
+        coverage = _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))
+        out[method] = {
+            "coverage": [100.0 * c for c in coverage], "views": len(views),
+            "movement": _movement(space, initial[-1:] + views), "plan_seconds": seconds,
+            "wall_seconds": wall, "stage_seconds": stages,
+        }
+    return {"plants": n_plants, "candidates": len(space), "labels": [p.id for p in plants], "methods": out}
+
+
+def _row(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+    plan = plan_row(plants, observation, space, visited=initial, config=RowConfig(planner=config))
+    return list(plan.view_ids), plan.stage_seconds["total"], plan.stage_seconds
+
+
+def _per_plant(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+    shares, _ = split_observation(observation, [p.prior for p in plants], RowConfig().split_distance)
+    views, seconds, stages = [], 0.0, {}
+    current = initial[-1]
+    for plant, share in zip(plants, shares):
+        plan = plan_cycle(plant.prior, share, space, visited=initial, current_view=current, config=config)
+        views += [v for v in plan.view_ids if v not in views]
+        current = views[-1] if views else current
+        seconds += plan.stage_seconds["total"]
+        for stage, value in plan.stage_seconds.items():
+            stages[stage] = stages.get(stage, 0.0) + value
+    return views, seconds, stages
+
+
+def _nbv(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+    from tpvp import nbv
+
+    visited, clouds, seconds = list(initial), [observation], 0.0
+    while len(visited) - len(initial) < budget:
+        t = time.perf_counter()
+        choice = nbv.information_gain(np.vstack(clouds), space, visited, plant_scale=1.0)
+        seconds += time.perf_counter() - t
+        visited.append(choice.view_id)
+        clouds.append(scanner.capture(space.get(choice.view_id)).points)
+    return visited[len(initial):], seconds, {"nbv": seconds}
+
+
+def _oracle(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+    cover = solve_set_cover(visibility, visited=space.indices(initial), groups=owner,
+                            group_targets=[1.0] * len(plants), time_limit_s=config.setcover.time_limit_s,
+                            num_workers=config.setcover.num_workers)
+    ids = [space[i].id for i in cover.views]
+    path = order_views([space.get(i) for i in ids], start=space.get(initial[-1]),
+                       config=PathConfig(metric="euclidean"))
+    ordered = ids if path is None else [ids[i - 1] for i in path.order[1:] if i != 0]
+    return ordered, cover.seconds, {"setcover": cover.seconds}
+
+
+_METHODS = {"row": _row, "per_plant": _per_plant, "nbv": _nbv, "oracle": _oracle}
+
+
+def _plant_coverage(visibility, owner, rows, n_plants: int) -> list[float]:
+    seen = np.zeros(visibility.shape[1], dtype=bool)
+    seen[visibility[rows].indices] = True
+    seeable = np.asarray(visibility.sum(axis=0)).ravel() > 0
+    return [float((seen & (owner == i)).sum() / max(1, (seeable & (owner == i)).sum())) for i in range(n_plants)]
+
+
+def _movement(space, ids) -> float:
+    points = np.array([space.get(i).position for i in ids])
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+
+
+def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine") -> dict:
+    """Every row size through every method; ``{"cases", "summary", "meta"}``."""
+    t0 = time.perf_counter()
+    cases = []
+    for n in sizes:
+        cases.append(run_case(pairs, n, n_views=n_views, profile=profile))
+    return {"cases": cases, "summary": summarise(cases), "meta": {
+        "wall_seconds": time.perf_counter() - t0, "candidates": n_views, "profile": profile,
+        "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
+
+
+def summarise(cases) -> dict:
+    """``{"<plants>": {method: {coverage_mean, coverage_min, views, movement, plan_seconds_p50}}}``."""
+    out: dict = {}
+    for n in sorted({c["plants"] for c in cases}):
+        mine = [c for c in cases if c["plants"] == n]
+        out[str(n)] = {}
+        for method in METHODS:
+            rows = [c["methods"][method] for c in mine if method in c["methods"]]
+            if not rows:
+                continue
+            out[str(n)][method] = {
+                "coverage_mean": float(np.mean([np.mean(r["coverage"]) for r in rows])),
+                "coverage_min": float(min(min(r["coverage"]) for r in rows)),
+                "views": float(np.mean([r["views"] for r in rows])),
+                "movement": float(np.mean([r["movement"] for r in rows])),
+                "plan_seconds_p50": float(statistics.median(r["plan_seconds"] for r in rows)),
+            }
+    return out
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'plants':>6} {'method':<10} {'cov mean %':>10} {'cov min %':>9} {'views':>6} "
+             f"{'movement m':>10} {'plan s p50':>10}"]
+    for n, methods in result["summary"].items():
+        for method, s in methods.items():
+            lines.append(f"{n:>6} {method:<10} {s['coverage_mean']:>10.2f} {s['coverage_min']:>9.2f} "
+                         f"{s['views']:>6.1f} {s['movement']:>10.2f} {s['plan_seconds_p50']:>10.2f}")
+    for case in result["cases"]:
+        stages = case["methods"]["row"]["stage_seconds"]
+        lines.append(f"row of {case['plants']}: stages " + ", ".join(
+            f"{k} {v:.2f} s" for k, v in stages.items()) + "; per-plant coverage % " + ", ".join(
+            f"{c:.1f}" for c in case["methods"]["row"]["coverage"]))
+    meta = result["meta"]
+    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}; wall {meta['wall_seconds']:.0f} s "
+                 f"on {meta['machine']}")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true",
+                        help="one row of 2 plants over 300 candidates on the bundled sample")
+    parser.add_argument("--plants", type=int, nargs="+", default=[3, 5], help="row sizes (default 3 5)")
+    parser.add_argument("--views", type=int, default=1000, help="candidate views (default 1000)")
+    parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tpvp.data.series import bundled_series, paper_pairs, series_pairs, shared_plants_dir
+
+    if args.quick or shared_plants_dir() is None:
+        series = {s.name: s for s in bundled_series()}
+        pairs = [series_pairs(series[k], last=1, kind=k)[0] for k in ("tomato", "maize")]
+    else:
+        every = paper_pairs()
+        pairs = [p for pair in zip(every[:3], every[3:]) for p in pair]  # tomato and maize in turn
+    sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
+    result = run_benchmark(pairs, sizes, n_views=n_views)
+    print(format_table(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
+    return 0
