@@ -35,7 +35,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from tpvp.data.readers import validate_points
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
-from tpvp.planner import PlannerConfig, _ids_to_indices, _view_costs, order_views, plant_scale_of, register_and_inflate
+from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
+                          register_and_inflate)
 from tpvp.setcover import CoverResult, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at
@@ -364,7 +365,7 @@ def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone
         points = np.array(([start.position] if start is not None else []) + [v.position for v in ordered])
         return None, ordered, float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
     path = order_views(chosen, start=start, config=cfg.model_copy(update={"metric": "euclidean"}))
-    ordered = [chosen[i - 1] for i in path.order[1:] if i != 0]
+    ordered = [chosen[i] for i in _path_order(path, start is not None)]
     return path, ordered, float(path.cost)
 
 

@@ -7,9 +7,10 @@ point at ``z = 0``; the pairs are taken in turn from the shared tomato and maize
 bundled sample with ``--quick`` or when the shared data is absent). The candidates are
 :func:`tpvp.rows.row_view_space`: ``n`` Poisson-disk positions (default 1000) in a box 0.8 m
 across the row, from 0 to 0.5 m high, 0.12 m longer than the segment at each end, at least
-0.05 m from every prior, each looking across the row. The noise-free simulated scanner sees the
+0.05 m from every prior, each looking across the row at the nearest point of the row's centre
+line between the priors' lowest and highest points. The noise-free simulated scanner sees the
 union of the current plants (the neighbours occlude). The row observation is one initial view
-per plant, the candidate nearest to (plant + (0, -0.3, 0.25) m), i.e. one side of the row.
+per plant, the candidate nearest to (plant + (0, -0.3, 0.15) m), i.e. one side of the row.
 
 Methods, on the same cases:
 
@@ -40,7 +41,7 @@ import numpy as np
 
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig
-from tpvp.planner import get_profile, order_views, plan_cycle
+from tpvp.planner import _path_order, get_profile, order_views, plan_cycle
 from tpvp.rows import RowConfig, RowPlant, plan_row, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
@@ -52,7 +53,7 @@ ROW_WIDTH, ROW_HEIGHT, ROW_MARGIN = 0.8, (0.0, 0.5), 0.12
 #: Views keep this distance from every prior point, metres.
 ROW_CLEARANCE = 0.05
 #: Offset of each plant's initial view from the plant's position, metres.
-INITIAL_OFFSET = np.array([0.0, -0.3, 0.25])
+INITIAL_OFFSET = np.array([0.0, -0.3, 0.15])
 
 
 def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float = SPACING, seed: int = 0):
@@ -67,8 +68,10 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float = SPAC
         priors.append(pair.prior + shift)
         truths.append(pair.current + shift)
         positions.append(np.array([k * spacing, 0.0, 0.0]))
+    every = np.vstack(priors)
     space = row_view_space(np.array(positions), width=ROW_WIDTH, height=ROW_HEIGHT, margin=ROW_MARGIN,
-                           n=n_views, clearance=ROW_CLEARANCE, points=np.vstack(priors), seed=seed)
+                           aim_z=(float(every[:, 2].min()), float(every[:, 2].max())), n=n_views,
+                           clearance=ROW_CLEARANCE, points=every, seed=seed)
     initial = [space.ids[int(np.argmin(np.linalg.norm(space.positions - (p + INITIAL_OFFSET), axis=1)))]
                for p in positions]
     scanner = Scanner(GroundTruth.from_points(np.vstack(truths)))
@@ -138,7 +141,7 @@ def _oracle(plants, space, scanner, initial, observation, config, visibility, ow
     ids = [space[i].id for i in cover.views]
     path = order_views([space.get(i) for i in ids], start=space.get(initial[-1]),
                        config=PathConfig(metric="euclidean"))
-    ordered = ids if path is None else [ids[i - 1] for i in path.order[1:] if i != 0]
+    ordered = ids if path is None else [ids[i] for i in _path_order(path, True)]
     return ordered, cover.seconds, {"setcover": cover.seconds}
 
 

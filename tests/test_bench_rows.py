@@ -1,0 +1,26 @@
+"""The row benchmark's summary (tpvp.bench.rows.summarise) on hand-made cases."""
+
+import pytest
+
+from tpvp.bench.rows import format_table, summarise
+
+
+def _case(plants, coverage, views, movement, seconds):
+    return {"plants": plants, "methods": {"row": {"coverage": coverage, "views": views, "movement": movement,
+                                                  "plan_seconds": seconds, "stage_seconds": {"total": seconds}}}}
+
+
+def test_summary_is_per_row_size_and_method_in_the_issue_format():
+    cases = [_case(3, [99.0, 100.0, 98.0], 10, 2.0, 4.0), _case(3, [100.0, 97.0, 100.0], 12, 3.0, 6.0),
+             _case(3, [100.0, 100.0, 100.0], 14, 4.0, 9.0), _case(5, [96.0] * 5, 20, 5.0, 8.0)]
+    summary = summarise(cases)
+    assert set(summary) == {"3", "5"} and set(summary["3"]) == {"row"}
+    three = summary["3"]["row"]
+    assert three["coverage_mean"] == pytest.approx((99.0 + 99.0 + 100.0) / 3)
+    assert three["coverage_min"] == 97.0
+    assert three["views"] == 12.0 and three["movement"] == 3.0 and three["plan_seconds_p50"] == 6.0
+    assert summary["5"]["row"] == {"coverage_mean": 96.0, "coverage_min": 96.0, "views": 20.0,
+                                   "movement": 5.0, "plan_seconds_p50": 8.0}
+    text = format_table({"cases": cases[:1], "summary": summary,
+                         "meta": {"candidates": 1000, "profile": "fine", "wall_seconds": 1.0, "machine": "m"}})
+    assert "     3 row             99.33     97.00   12.0       3.00       6.00" in text
