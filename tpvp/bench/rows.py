@@ -111,6 +111,8 @@ def _per_plant(plants, space, scanner, initial, observation, config, visibility,
     shares, _ = split_observation(observation, [p.prior for p in plants], RowConfig().split_distance)
     views, seconds, stages = [], 0.0, {}
     current = initial[-1]
+    # Euclidean moves, as the row plan's (the sphere detour is around one plant, not a row).
+    config = config.model_copy(update={"path": config.path.model_copy(update={"metric": "euclidean"})})
     for plant, share in zip(plants, shares):
         plan = plan_cycle(plant.prior, share, space, visited=initial, current_view=current, config=config)
         views += [v for v in plan.view_ids if v not in views]
@@ -160,12 +162,12 @@ def _movement(space, ids) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
-def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine") -> dict:
-    """Every row size through every method; ``{"cases", "summary", "meta"}``."""
+def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=METHODS) -> dict:
+    """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
     t0 = time.perf_counter()
     cases = []
     for n in sizes:
-        cases.append(run_case(pairs, n, n_views=n_views, profile=profile))
+        cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods))
     return {"cases": cases, "summary": summarise(cases), "meta": {
         "wall_seconds": time.perf_counter() - t0, "candidates": n_views, "profile": profile,
         "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
@@ -198,7 +200,7 @@ def format_table(result: dict) -> str:
         for method, s in methods.items():
             lines.append(f"{n:>6} {method:<10} {s['coverage_mean']:>10.2f} {s['coverage_min']:>9.2f} "
                          f"{s['views']:>6.1f} {s['movement']:>10.2f} {s['plan_seconds_p50']:>10.2f}")
-    for case in result["cases"]:
+    for case in (c for c in result["cases"] if "row" in c["methods"]):
         stages = case["methods"]["row"]["stage_seconds"]
         lines.append(f"row of {case['plants']}: stages " + ", ".join(
             f"{k} {v:.2f} s" for k, v in stages.items()) + "; per-plant coverage % " + ", ".join(
@@ -214,6 +216,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one row of 2 plants over 300 candidates on the bundled sample")
     parser.add_argument("--plants", type=int, nargs="+", default=[3, 5], help="row sizes (default 3 5)")
     parser.add_argument("--views", type=int, default=1000, help="candidate views (default 1000)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
+                        help="methods to run (default all; 'row' runs first, nbv takes its view count)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
@@ -227,7 +231,8 @@ def run(args: argparse.Namespace) -> int:
         every = paper_pairs()
         pairs = [p for pair in zip(every[:3], every[3:]) for p in pair]  # tomato and maize in turn
     sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
-    result = run_benchmark(pairs, sizes, n_views=n_views)
+    methods = [m for m in METHODS if m in args.methods]
+    result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods)
     print(format_table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
