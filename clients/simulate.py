@@ -21,7 +21,7 @@ distance from its centroid / 0.12 m), so coverage is scored at the same relative
 the first small plant as on the grown one. The first cycle's next-best views use one plant scale
 measured on the initial scan (:func:`tpvp.scale.resolve_plant_scale`).
 
-Coverage is measured against the ground truth the scanner simulated (REFERENCE 3: observed
+Coverage is measured against the ground truth the scanner simulated (docs/method.md#the-simulator-behind-the-published-numbers: observed
 ground-truth voxels over those the whole view space can see), movement as the path length over
 the scanned views in scanning order (``sphere`` detour metric and straight ``euclidean``).
 
@@ -79,7 +79,7 @@ class SimulationOptions:
     """Knobs of the simulated season (defaults: the paper's hemisphere setting)."""
 
     view_space: str = "hemisphere"
-    """``"hemisphere"`` (with the occluding table, REFERENCE 3) or ``"sphere"`` (no table)."""
+    """``"hemisphere"`` (with the occluding table, docs/method.md#the-simulator-behind-the-published-numbers) or ``"sphere"`` (no table)."""
     n_views: int | None = None
     """Views in the view space (paper: 32 hemisphere, 63 sphere)."""
     radius: float = PAPER_VIEW_RADIUS

@@ -1,6 +1,6 @@
 """The paper's metrics: surface coverage, movement cost and the Chamfer distance.
 
-- Surface coverage (REFERENCE 3): ``|unique ground-truth voxels observed| / |ground-truth voxels
+- Surface coverage (docs/method.md#the-simulator-behind-the-published-numbers): ``|unique ground-truth voxels observed| / |ground-truth voxels
   visible from the union of all views of the view space|`` (table voxels are never ground truth).
 - Movement cost of an ordered view sequence: the sum of its legs, each either the straight
   segment (``"euclidean"``) or, for ``"sphere"`` (the simulator's metric), the shortest path that

@@ -10,7 +10,7 @@ path) and uses the movement metric as edge cost. Here:
   dummy end node at zero cost for an open path.
 
 Edge costs come from :func:`cost_matrix`: ``"euclidean"`` (straight segment) or ``"sphere"`` (the
-segment, or secant + arc + secant when it cuts the sphere around the plant; REFERENCE 3), through
+segment, or secant + arc + secant when it cuts the sphere around the plant; docs/method.md#the-simulator-behind-the-published-numbers), through
 :func:`tpvp.metrics.segment_cost`, or any callable ``cost(a, b) -> float``.
 """
 
@@ -42,7 +42,7 @@ class PathConfig(BaseModel):
         "sphere",
         description="Edge cost: 'euclidean' segment, or 'sphere' detour around the plant "
         "(secant + arc + secant when the segment cuts the sphere of radius object size * sqrt 2; "
-        "REFERENCE 3, the released code's metric).",
+        "docs/method.md#the-simulator-behind-the-published-numbers, the released code's metric).",
     )
     return_to_start: bool = Field(
         False, description="Close the tour at the start view (released code: open end)."

@@ -3,7 +3,7 @@
 Shared by the simulated scanner (ground truth at 0.002 m) and the planner's visibility model
 (the approximation at 0.004 m), so both use the same camera model. A view *sees* a voxel when
 the voxel's centre projects into the image within range and the first surface hit by the ray
-from the camera centre to that voxel centre belongs to the voxel itself (REFERENCE 3: "the first
+from the camera centre to that voxel centre belongs to the voxel itself (docs/method.md#the-simulator-behind-the-published-numbers: "the first
 occupied voxel along the ray to it is that voxel"). Occluders (the table plane) block rays but
 are never reported.
 """

@@ -12,7 +12,7 @@ and the loss ``L = l_arap L_arap + l_cd L_cd + l_lap L_lap`` (2) with weights 1.
 
 Two named profiles (:data:`PROFILES`):
 
-* ``released`` reproduces the authors' released code (REFERENCE section 2): Adam, learning
+* ``released`` reproduces the authors' released code (docs/method.md#the-released-implementation): Adam, learning
   rate 0.001 with 0.999 decay, 300 steps, early stop below 1e-7, ``K_a = 4``, 8-NN node graph
   with 1/d weights, anchor sigma 1.5 x 0.004 m, Chamfer on 1000 random points of each cloud per
   step, and a Laplacian term that is evaluated without gradient (so it never acts).
@@ -70,7 +70,7 @@ __all__ = [
 
 
 class RegistrationConfig(BaseModel):
-    """Settings of the embedded-deformation registration (paper Sec. III-A, REFERENCE 2).
+    """Settings of the embedded-deformation registration (paper Sec. III-A, docs/method.md#the-released-implementation).
 
     Every length is multiplied by ``scale`` (see :meth:`length`), the plant scale s: a plant
     ``s`` times larger than the 0.12 m reference has ``scale = s``.

@@ -68,7 +68,7 @@ class SetCoverConfig(BaseModel):
         ge=1,
         le=64,
         description="CP-SAT search workers. Set explicitly: with 1-2 workers CP-SAT may not prove "
-        "optimality of a 100 x 10k cover within a minute (REFERENCE 5).",
+        "optimality of a 100 x 10k cover within a minute (docs/method.md#engineering-facts-measured-on-the-projects-2-core-machines).",
     )
     target_coverage: float = Field(
         1.0,

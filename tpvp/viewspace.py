@@ -27,7 +27,7 @@ import numpy as np
 
 _FILES = Path(__file__).with_name("data") / "viewspaces"
 
-#: The released code's initial views (REFERENCE 3): ids in the paper's view-space files.
+#: The released code's initial views (docs/method.md#the-simulator-behind-the-published-numbers): ids in the paper's view-space files.
 PAPER_INITIAL_VIEWS = {"near_horizontal": "17", "oblique": "8", "near_top": "21"}
 
 #: Radius of the paper's view spaces, metres.

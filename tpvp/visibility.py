@@ -48,7 +48,7 @@ class VisibilityConfig(BaseModel):
     )
     table: bool = Field(
         False, description="Add an occluding table plane under the plant (the hemisphere "
-        "setting of the simulator, REFERENCE 3)."
+        "setting of the simulator, docs/method.md#the-simulator-behind-the-published-numbers)."
     )
     table_size: float = Field(0.4, gt=0, description="Edge of the square table plane, metres.")
     table_z: float | None = Field(
@@ -123,7 +123,7 @@ def compute_visibility(
         points: (N, 3) approximation of the plant (P~+), metres.
         views: Candidate views (a :class:`~tpvp.viewspace.ViewSpace` or any sequence of views).
         voxel_size: Voxel edge, metres.
-        camera: Camera model; default the simulator's (REFERENCE 3).
+        camera: Camera model; default the simulator's (docs/method.md#the-simulator-behind-the-published-numbers).
         table: Add the occluding table plane under the plant.
         table_size: Table edge, metres.
         table_z: Table height, metres; None puts it just under the lowest voxel.

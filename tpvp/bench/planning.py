@@ -1,4 +1,4 @@
-"""``tpvp bench planning``: the paper's view-planning benchmark (REFERENCE 3, paper Sec. IV).
+"""``tpvp bench planning``: the paper's view-planning benchmark (docs/method.md#the-simulator-behind-the-published-numbers, paper Sec. IV).
 
 Protocol. Each plant pair (prior = previous day, current = this day, normalised to 0.12 m) is
 turned about z by 0 and 45 degrees and started from each of the three initial views of the
@@ -8,7 +8,7 @@ cases per view space. View spaces: the 32-view hemisphere with the occluding tab
 noise-free scanner; every method's views are "captured" with it and scored on it:
 
 * ``views``: number of views captured, the initial and next-best views included;
-* ``coverage``: surface coverage in percent (REFERENCE 3: observed ground-truth voxels over those
+* ``coverage``: surface coverage in percent (docs/method.md#the-simulator-behind-the-published-numbers: observed ground-truth voxels over those
   visible from the whole view space);
 * ``movement``: path length from the initial view through the views in capture order, metres,
   with the simulator's sphere-detour metric (``movement_sphere``) and straight segments

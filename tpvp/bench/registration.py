@@ -1,4 +1,4 @@
-"""``tpvp bench registration``: how good is the bent prior? (issue 3, paper Table IV).
+"""``tpvp bench registration``: how good is the bent prior? (paper Table IV).
 
 Protocol. Each plant pair (prior = previous day, current = this day, one common similarity that
 puts the current plant at radius 0.12 m) is turned about z by 0 and 45 degrees (prior and current

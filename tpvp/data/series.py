@@ -6,7 +6,7 @@ by file name (dates such as ``03-05`` or Unix times sort correctly). Consecutive
 
 The paper works at one scale: each pair is mapped by one similarity (the same for prior and
 current) so the current plant's centroid is at the origin and its largest distance from that
-centroid is 0.12 m (REFERENCE 1, "All lengths assume a plant normalised to about 0.12 m").
+centroid is 0.12 m (docs/method.md#the-pipeline, "All lengths assume a plant normalised to about 0.12 m").
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The simulated depth scanner: what a camera at a view sees of a ground-truth plant.
 
-Ground truth is the plant as 0.002 m voxels (REFERENCE 3). :meth:`Scanner.capture` returns the
+Ground truth is the plant as 0.002 m voxels (docs/method.md#the-simulator-behind-the-published-numbers). :meth:`Scanner.capture` returns the
 centres of the voxels the camera sees (inside the frustum, within range, with a line of sight:
 the first voxel along the ray to it is that voxel), optionally with Gaussian depth noise along
 the ray and random dropout. In the hemisphere setting a 0.4 m x 0.4 m table plane under the plant
@@ -19,7 +19,7 @@ from tpvp.raycast import VoxelScene, rows_to_matrix, table_under, voxelize
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View, ViewSpace
 
-#: Ground-truth voxel size of the simulator, metres (REFERENCE 3).
+#: Ground-truth voxel size of the simulator, metres (docs/method.md#the-simulator-behind-the-published-numbers).
 GROUND_TRUTH_VOXEL = 0.002
 #: Edge of the hemisphere setting's table plane, metres.
 TABLE_SIZE = 0.4
