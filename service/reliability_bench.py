@@ -217,8 +217,8 @@ def _client_loop(base: str, key: str, index: int, stop: float, rec: _Recorder, p
     obs = {"data": base64.b64encode(encode_cloud(observation, "npy")).decode(), "format": "npy"}
     npy = {"Content-Type": "application/x-npy"}
     with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=300) as http:
-        r = rec.call(http, "/v1/plants/{plant_id}/prior", "PUT", f"/v1/plants/{plant}/prior",
-                     content=encode_cloud(prior, "npy"), headers=npy)
+        rec.call(http, "/v1/plants/{plant_id}/prior", "PUT", f"/v1/plants/{plant}/prior",
+                 content=encode_cloud(prior, "npy"), headers=npy)
         cycle = 0
         while time.monotonic() < stop:
             cycle += 1
