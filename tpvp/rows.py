@@ -39,7 +39,7 @@ from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_cos
                           register_and_inflate)
 from tpvp.setcover import CoverResult, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
-from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at
+from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_ids
 from tpvp.visibility import compute_visibility
 
 __all__ = [
@@ -375,8 +375,7 @@ def _check_plants(plants: list[RowPlant]) -> None:
     for p in plants:
         if not isinstance(p, RowPlant):
             raise ValueError(f"plants must be RowPlant objects, got {type(p).__name__}")
-    ids = [p.id for p in plants]
-    duplicate = sorted({i for i in ids if ids.count(i) > 1})
+    duplicate = repeated_ids(p.id for p in plants)
     if duplicate:
         raise ValueError(f"plants: duplicate plant id(s) {', '.join(map(repr, duplicate))}")
 

@@ -114,6 +114,12 @@ class View:
         return f"View(id={self.id!r}, position=({p}))"
 
 
+def repeated_ids(ids) -> list[str]:
+    """The ids that occur more than once in ``ids``, sorted (empty when all are unique)."""
+    seen: set[str] = set()
+    return sorted({i for i in ids if i in seen or seen.add(i)})
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion given as (x, y, z, w)."""
     x, y, z, w = np.asarray(q, dtype=np.float64)
@@ -185,9 +191,8 @@ class ViewSpace:
         for v in views:
             if not isinstance(v, View):
                 raise ValueError(f"view space entries must be View objects, got {type(v).__name__}")
-        ids = [v.id for v in views]
-        if len(set(ids)) != len(ids):
-            dup = sorted({i for i in ids if ids.count(i) > 1})
+        dup = repeated_ids(v.id for v in views)
+        if dup:
             raise ValueError(f"duplicate view ids in view space: {', '.join(dup)}")
         center = _as_vector(self.center, "view space center", 3)
         if not (np.isfinite(self.radius) and self.radius > 0):

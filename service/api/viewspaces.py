@@ -7,7 +7,7 @@ import functools
 
 import numpy as np
 
-from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
+from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name, repeated_ids
 
 from ..core.config import Settings
 from ..errors import APIError
@@ -24,11 +24,10 @@ def check_view_ids(ids: list[str], start: str | None = None) -> None:
     """422 ``invalid_views`` unless the view ids are unique and ``start`` (if given) is one of them.
 
     (Rules a JSON schema cannot state, so they are semantic checks here, not validation errors.)"""
-    seen: set[str] = set()
-    repeated = sorted({i for i in ids if i in seen or seen.add(i)})
+    repeated = repeated_ids(ids)
     if repeated:
         raise APIError(422, "invalid_views", f"view ids must be unique; repeated: {', '.join(repeated[:5])}")
-    if start is not None and start not in seen:
+    if start is not None and start not in ids:
         raise APIError(422, "invalid_views", f"start {start!r} is not the id of one of the views")
 
 
