@@ -177,14 +177,14 @@ MAX_REGISTRATION_WORK = 1.6e8
 def registration_work(cfg, prior_points: int, observation_points: int) -> float:
     """Optimisation steps x points per step of one registration with ``cfg`` (a
     :class:`~tpvp.planner.PlannerConfig`): the count :data:`MAX_REGISTRATION_WORK` bounds."""
-    reg = cfg.registration
     if cfg.registration_mode != "nonrigid":
         return 0.0
-    steps = reg.iterations + (reg.coarse_iterations if reg.optimizer == "lbfgs" else 0)
-    if reg.optimizer == "lbfgs":
-        steps *= reg.inner_evaluations or reg.inner_iterations
-    moving = min(reg.max_prior_points or prior_points, prior_points)
-    return float(steps) * (moving + min(reg.chamfer_samples, observation_points))
+    optimiser, loss = cfg.registration.optimiser, cfg.registration.loss
+    steps = optimiser.iterations
+    if optimiser.method == "lbfgs":
+        steps = (steps + optimiser.coarse_iterations) * (optimiser.inner_evaluations or optimiser.inner_iterations)
+    moving = min(loss.max_prior_points or prior_points, prior_points)
+    return float(steps) * (moving + min(loss.chamfer_samples, observation_points))
 
 
 def check_work(overrides: dict[str, Any] | None, *, prior_points: int, observation_points: int) -> None:

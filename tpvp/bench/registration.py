@@ -16,8 +16,6 @@ Registration methods, all on the observation of the prior-guided next-best view:
                  warp, the rigid ICP alignment and the prior as it is, by how close each lies to
                  the observation (no ground truth); the case records which was kept;
 ``ed_released``  embedded deformation, profile ``released`` (the authors' settings);
-``ed_gn``        embedded deformation, profile ``gauss_newton`` (Levenberg-Marquardt; only when
-                 named in ``--methods``);
 ``cpd``          Coherent Point Drift (``pycpd`` DeformableRegistration, alpha 2, beta 2, w 0.1,
                  at most 50 iterations, tolerance 1e-3) on 1000 random points of each cloud,
                  both normalised by one similarity (observation centroid at 0, unit RMS radius)
@@ -53,7 +51,7 @@ from tpvp.registration import get_profile, register, rigid_icp, select_alignment
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
 
-METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd", "ed_gn")
+METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
 DEFAULT_METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
 #: A method "ends worse than no registration" when its Chamfer exceeds ``none``'s by more than
 #: this, mm (the spread of one method over the rotations of the same case is of this order).
@@ -159,9 +157,6 @@ def _case(prior, current, view_space, initial, rng, methods):
     if "ed_released" in methods:
         r, cpu = timed(register, prior, obs, config=get_profile("released"))
         record("ed_released", r.warped, r.seconds, cpu, iterations=r.iterations)
-    if "ed_gn" in methods:
-        r, cpu = timed(register, prior, obs, config=get_profile("gauss_newton"))
-        record("ed_gn", r.warped, r.seconds, cpu, iterations=r.iterations)
     if "cpd" in methods:
         fitted, cpu = timed(_cpd, prior, obs, rng)
         if fitted is not None:
