@@ -139,8 +139,8 @@ def _key(url: str) -> str:
 
 #: A registration inside every override bound (about 8e7 point-steps on the tomato) that computes
 #: far longer than the probe's 2 s time limit.
-SLOW_REGISTRATION = {"registration": {"iterations": 2000, "coarse_iterations": 0, "relative_tolerance": 0,
-                                      "loss_tolerance": 0}}
+SLOW_REGISTRATION = {"registration": {"optimiser": {"iterations": 2000, "coarse_iterations": 0,
+                                                    "relative_tolerance": 0, "loss_tolerance": 0}}}
 
 
 def timeout_probe(say) -> dict[str, Any]:  # noqa: ANN001 - a print function

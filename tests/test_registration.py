@@ -1,14 +1,20 @@
 """Embedded-deformation registration: oracles, synthetic ground truth, bad input."""
 
 import numpy as np
+import pydantic
 import pytest
 import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from tpvp.errors import RegistrationError
-from tpvp import registration as reg
-from tpvp.registration import PROFILES, RegistrationConfig, get_profile, register, rigid_icp, so3_exp
+from tpvp.registration import (LossConfig, OptimiserConfig, RegistrationConfig, apply_warp, build_graph,
+                               get_profile, register, rigid_icp, so3_exp, voxel_nodes)
+from tpvp.registration.graph import anchor_weights, warp_points
+from tpvp.registration.lbfgs import lbfgs, strong_wolfe
+from tpvp.registration.loss import EDLoss
+from tpvp.registration.so3 import so3_exp_and_left_jacobian, so3_left_jacobian
+from tpvp.registration.solver import coarse_start
 
 
 def strip(n_u=60, n_v=12, length=0.10, width=0.02):
@@ -26,6 +32,12 @@ def bend(points, curvature=8.0):
 
 def chamfer(a, b):
     return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+
+
+def with_(config, **stages):
+    """``config`` with fields of its stages replaced: ``with_(c, loss={"w_arap": 0.0})``."""
+    return config.model_copy(update={name: getattr(config, name).model_copy(update=fields)
+                                      for name, fields in stages.items()})
 
 
 # --------------------------------------------------------------------------- rotations
@@ -58,6 +70,26 @@ def test_so3_exp_jacobian_matches_scipy_finite_differences():
         np.testing.assert_allclose(jac[..., c], numeric, atol=1e-8)
 
 
+def test_left_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(11)
+    h = 1e-6
+    for omega in (rng.normal(size=3), 1e-5 * rng.normal(size=3), np.zeros(3)):
+        jac = so3_left_jacobian(torch.tensor(omega, dtype=torch.float64)).numpy()
+        base = Rotation.from_rotvec(omega)
+        for c in range(3):
+            # exp(omega + h e_c) = exp([J_l e_c h]_x) exp(omega) to first order
+            step = (Rotation.from_rotvec(omega + h * np.eye(3)[c]) * base.inv()).as_rotvec() / h
+            np.testing.assert_allclose(jac[:, c], step, atol=1e-6)
+
+
+def test_joint_exp_and_left_jacobian_equal_the_separate_functions():
+    rng = np.random.default_rng(12)
+    omega = torch.tensor(np.vstack([rng.normal(size=(20, 3)), 1e-5 * rng.normal(size=(3, 3)), np.zeros((1, 3))]))
+    rotation, left = so3_exp_and_left_jacobian(omega)
+    torch.testing.assert_close(rotation, so3_exp(omega), atol=1e-12, rtol=0)
+    torch.testing.assert_close(left, so3_left_jacobian(omega), atol=1e-12, rtol=0)
+
+
 # --------------------------------------------------------------------------- warp
 
 
@@ -76,41 +108,140 @@ def naive_warp(points, nodes, rotations, translations, k, sigma):
 def test_apply_warp_matches_naive_eq1():
     rng = np.random.default_rng(5)
     points = rng.uniform(-0.02, 0.02, size=(200, 3))
-    nodes = reg.voxel_nodes(points, 0.008)
+    nodes = voxel_nodes(points, 0.008)
     rotations = Rotation.from_rotvec(0.3 * rng.normal(size=(len(nodes), 3))).as_matrix()
     translations = 0.005 * rng.normal(size=(len(nodes), 3))
-    fast = reg.apply_warp(points, nodes, rotations, translations, anchors=4, sigma=0.006)
+    fast = apply_warp(points, nodes, rotations, translations, anchors=4, sigma=0.006)
     np.testing.assert_allclose(fast, naive_warp(points, nodes, rotations, translations, 4, 0.006), atol=1e-12)
     # the torch warp used in the optimisation agrees too
-    index, weight = reg.anchor_weights(points, nodes, 4, 0.006)
+    index, weight = anchor_weights(points, nodes, 4, 0.006)
     t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
-    torch_warp = reg._warp(t(points), t(nodes), torch.as_tensor(index), t(weight), t(rotations), t(translations))
+    torch_warp = warp_points(t(points), t(nodes), torch.as_tensor(index), t(weight), t(rotations), t(translations))
     np.testing.assert_allclose(torch_warp.numpy(), fast, atol=1e-12)
 
 
 def test_voxel_nodes_are_voxel_centroids():
     points = np.array([[0.001, 0.001, 0.001], [0.003, 0.001, 0.001], [0.009, 0.0, 0.0]])
-    nodes = reg.voxel_nodes(points, 0.004)
+    nodes = voxel_nodes(points, 0.004)
     np.testing.assert_allclose(sorted(map(tuple, nodes)), [(0.002, 0.001, 0.001), (0.009, 0.0, 0.0)])
 
 
-def test_laplacian_acts_only_when_enabled():
+# --------------------------------------------------------------------------- loss and its gradient
+
+
+def loss_problem(config, seed=0):
+    """The strip bent onto an arc as observation, a random node state, correspondences fixed."""
+    rng = np.random.default_rng(seed)
+    prior = strip(40, 8)
+    graph = build_graph(prior, prior, config)
+    problem = EDLoss(prior, bend(prior, 6.0), graph, config, torch.device("cpu"), np.random.default_rng(seed))
+    omega = torch.tensor(0.2 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
+    tau = torch.tensor(0.5 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
+    problem.refresh(omega, tau)
+    return problem, omega, tau
+
+
+@pytest.mark.parametrize("loss", [
+    {},
+    {"laplacian_acts": False},
+    {"w_arap": 0.0},
+    {"w_laplacian": 0.0, "w_chamfer": 1.0},
+])
+def test_hand_written_gradient_equals_autograd(loss):
+    problem, omega, tau = loss_problem(with_(get_profile("default"), loss=loss))
+    leaf_o, leaf_t = omega.clone().requires_grad_(True), tau.clone().requires_grad_(True)
+    reference = problem.value(leaf_o, leaf_t)
+    reference.backward()
+    with torch.no_grad():
+        value, g_omega, g_tau = problem.value_and_grad(omega, tau)
+    assert float(value) == pytest.approx(float(reference.detach()), rel=1e-5)
+    torch.testing.assert_close(g_omega, leaf_o.grad, rtol=0, atol=1e-5 * float(leaf_o.grad.abs().max()))
+    torch.testing.assert_close(g_tau, leaf_t.grad, rtol=0, atol=1e-5 * float(leaf_t.grad.abs().max()))
+
+
+@pytest.mark.parametrize("profile, acts", [("default", True), ("released", False)])
+def test_laplacian_has_a_gradient_in_default_and_none_in_released(profile, acts):
+    # only the Laplacian weighted: the released code evaluates it without gradient
+    config = with_(get_profile(profile), loss={"w_arap": 0.0, "w_chamfer": 0.0, "w_laplacian": 1.0})
+    problem, _, _ = loss_problem(config)
+    twist = np.random.default_rng(1).normal(scale=0.2, size=(len(problem.nodes), 3))
+    omega = torch.tensor(twist, dtype=torch.float32, requires_grad=True)
+    tau = torch.zeros_like(omega, requires_grad=True)
+    value = problem.value(omega, tau)
+    assert float(value.detach()) > 0  # the term is evaluated in both
+    value.backward()
+    if acts:
+        assert float(omega.grad.abs().sum()) > 1e-9  # m^2-scale loss: small but non-zero
+    else:
+        assert omega.grad is None or float(omega.grad.abs().sum()) == 0.0
+
+
+def test_coarse_start_lowers_the_loss_and_counts_its_iterations():
+    config = get_profile("default")
     prior = strip()
     observation = bend(prior)
-    grads = {}
-    for acts in (True, False):
-        config = RegistrationConfig(w_arap=0.0, w_chamfer=0.0, w_laplacian=1.0, laplacian_acts=acts,
-                                    optimizer="lbfgs", correspondences="kdtree")
-        graph = reg.build_graph(prior, prior, config)
-        problem = reg._Problem(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
-        twist = np.random.default_rng(1).normal(scale=0.2, size=(len(graph.nodes), 3))
-        omega = torch.tensor(twist, dtype=torch.float32, requires_grad=True)
-        tau = torch.zeros_like(omega, requires_grad=True)
-        problem.refresh(omega, tau)
-        problem.loss(omega, tau).backward()
-        grads[acts] = float(omega.grad.abs().sum())
-    assert grads[True] > 1e-9  # m^2-scale loss: small but non-zero
-    assert grads[False] == 0.0
+    graph = build_graph(prior, prior, config)
+    problem = EDLoss(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
+    zeros = torch.zeros((len(graph.nodes), 3))
+    omega, tau, iterations = coarse_start(prior, graph, problem)
+    assert omega.shape == tau.shape == (len(graph.nodes), 3)
+    assert 1 <= iterations <= config.optimiser.coarse_iterations
+    problem.refresh(zeros, zeros)
+    at_identity = float(problem.value(zeros, zeros))
+    problem.refresh(omega, tau)
+    assert float(problem.value(omega, tau)) < 0.5 * at_identity
+
+
+# --------------------------------------------------------------------------- L-BFGS
+
+
+def test_lbfgs_reaches_the_minimum_of_a_quadratic_and_of_rosenbrock():
+    rng = np.random.default_rng(13)
+    m = rng.normal(size=(30, 30))
+    a = torch.tensor(m @ m.T + 30 * np.eye(30))
+    b = torch.tensor(rng.normal(size=30))
+
+    def quadratic(x):
+        return float(0.5 * x @ a @ x - b @ x), a @ x - b
+
+    x0 = torch.zeros(30, dtype=torch.float64)
+    x = lbfgs(quadratic, x0, *quadratic(x0), steps=200, memory=[])
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), atol=1e-7, rtol=0)
+
+    def rosenbrock(x):
+        u, v = float(x[0]), float(x[1])
+        f = (1 - u) ** 2 + 100 * (v - u * u) ** 2
+        g = torch.tensor([-2 * (1 - u) - 400 * u * (v - u * u), 200 * (v - u * u)], dtype=torch.float64)
+        return f, g
+
+    start = torch.tensor([-1.2, 1.0], dtype=torch.float64)
+    x = lbfgs(rosenbrock, start, *rosenbrock(start), steps=500, memory=[])
+    torch.testing.assert_close(x, torch.ones(2, dtype=torch.float64), atol=1e-5, rtol=0)
+
+
+def test_lbfgs_evaluation_budget_is_respected():
+    calls = []
+
+    def counted(x):
+        calls.append(1)
+        return float((x**4).sum()), 4 * x**3
+
+    x0 = torch.full((5,), 2.0, dtype=torch.float64)
+    lbfgs(counted, x0, *counted(x0), steps=50, memory=[], budget=7)
+    assert len(calls) - 1 == 7  # the start's evaluation, then exactly the budget
+
+
+def test_strong_wolfe_step_meets_both_conditions():
+    def f(x):
+        return float((x - 3.0).pow(2).sum() + (x.pow(4)).sum() * 0.01), 2 * (x - 3.0) + 0.04 * x**3
+
+    x = torch.zeros(4, dtype=torch.float64)
+    f0, g0 = f(x)
+    d = -g0
+    slope0 = float(g0 @ d)
+    step = strong_wolfe(f, x, f0, g0, d, slope0, 1e-3)
+    assert step.f <= f0 + 1e-4 * step.t * slope0
+    assert abs(float(step.g @ d)) <= 0.9 * abs(slope0)
 
 
 # --------------------------------------------------------------------------- registration
@@ -146,20 +277,33 @@ def test_released_profile_recovers_a_known_bend():
     assert chamfer(result.warped, truth) < 0.0005
 
 
-def test_released_profile_matches_reference_settings():
-    r = PROFILES["released"]
-    assert (r.optimizer, r.learning_rate, r.lr_decay, r.iterations, r.loss_tolerance) == ("adam", 0.001, 0.999, 300, 1e-7)
-    assert (r.anchors, r.graph_k, r.anchor_sigma, r.node_voxel) == (4, 8, 1.5 * 0.004, 0.004)
-    assert (r.w_arap, r.w_chamfer, r.w_laplacian, r.laplacian_acts) == (1.0, 0.1, 0.01, False)
-    assert (r.correspondences, r.chamfer_samples, r.max_prior_points) == ("sampled", 1000, None)
-    assert PROFILES["default"].laplacian_acts
-    with pytest.raises(ValueError, match="name"):
+@pytest.mark.parametrize("s", [0.25, 6.25])
+def test_default_registration_is_scale_equivariant(s):
+    # a plant s times larger with scale = s: the same warp, s times larger, up to float32 rounding
+    # amplified by the iterations (measured: mean 1e-6 m, max 2.3e-5 m at s = 6.25 on this 3.4 mm
+    # bend; tolerance 1e-5 m mean, 1e-4 m max, a fortieth of the 4 mm node spacing)
+    prior = strip()
+    truth = bend(prior)
+    small = register(prior, truth)
+    large = register(s * prior, s * truth, config=get_profile("default").model_copy(update={"scale": s}))
+    error = np.linalg.norm(large.warped / s - small.warped, axis=1)
+    assert error.mean() < 1e-5 and error.max() < 1e-4
+    assert large.iterations == small.iterations
+
+
+def test_profiles_by_name():
+    assert get_profile("default") == RegistrationConfig(name="default")
+    with pytest.raises(ValueError, match="'fast'"):
         get_profile("fast")
 
 
-def test_scale_multiplies_lengths():
-    config = RegistrationConfig(scale=6.25)
-    assert config.length(config.node_voxel) == pytest.approx(0.025)
+def test_flat_or_unknown_settings_are_refused_naming_them():
+    with pytest.raises(pydantic.ValidationError, match="w_arap"):
+        RegistrationConfig(w_arap=1.0)
+    with pytest.raises(pydantic.ValidationError, match="gradient"):
+        OptimiserConfig(gradient="autograd")
+    with pytest.raises(pydantic.ValidationError, match="correspondences 'kdtree'"):
+        RegistrationConfig(loss=LossConfig(correspondences="sampled"))
 
 
 # --------------------------------------------------------------------------- bad input
@@ -188,34 +332,28 @@ def test_no_overlap_raises_registration_error():
 def test_unexplained_observation_is_low_confidence():
     prior = strip()
     # no Chamfer pull: the prior cannot move onto an observation 3 cm away
-    config = RegistrationConfig(w_chamfer=0.0, optimizer="lbfgs", correspondences="kdtree", iterations=2)
+    config = RegistrationConfig(loss=LossConfig(w_chamfer=0.0), optimiser=OptimiserConfig(iterations=2))
     result = register(prior, prior + [0.0, 0.0, 0.03], config=config)
     assert result.low_confidence
-    assert "observation" in result.message
+    assert "only 0% of the observation" in result.message
 
 
 def test_diverging_optimisation_stops_and_reports():
     prior = strip()
-    config = RegistrationConfig(optimizer="adam", learning_rate=5.0, lr_decay=1.0, iterations=100)
+    config = with_(get_profile("released"), optimiser={"learning_rate": 5.0, "lr_decay": 1.0, "iterations": 100})
     result = register(prior, bend(prior), config=config)
     assert not result.converged and result.low_confidence
     assert "diverged" in result.message
     assert np.isfinite(result.warped).all()
 
 
-@pytest.mark.parametrize("gradient", ["analytic", "autograd"])
-def test_nan_loss_raises(monkeypatch, gradient):
-    monkeypatch.setattr(reg._Problem, "loss", lambda self, omega, tau: (omega * np.nan).sum())
-    monkeypatch.setattr(reg._Problem, "loss_and_grad",
+@pytest.mark.parametrize("profile", ["default", "released"])
+def test_nan_loss_raises(monkeypatch, profile):
+    monkeypatch.setattr(EDLoss, "value", lambda self, omega, tau: (omega * np.nan).sum())
+    monkeypatch.setattr(EDLoss, "value_and_grad",
                         lambda self, omega, tau: ((omega * np.nan).sum(), omega * np.nan, tau * np.nan))
     with pytest.raises(RegistrationError, match="NaN"):
-        register(strip(), bend(strip()), config=get_profile("default").model_copy(update={"gradient": gradient}))
-
-
-def test_nan_energy_raises_in_gauss_newton(monkeypatch):
-    monkeypatch.setattr(reg._LeastSquares, "energy", lambda self, rotations, translations: float("nan"))
-    with pytest.raises(RegistrationError, match="NaN"):
-        register(strip(), bend(strip()), config=GN)
+        register(strip(), bend(strip()), config=get_profile(profile))
 
 
 def test_cuda_request_without_cuda_is_value_error():
@@ -236,235 +374,6 @@ def test_rigid_icp_recovers_a_small_rigid_motion():
     result = rigid_icp(prior, observation)
     np.testing.assert_allclose(result.warped, observation, atol=1e-5)
     assert result.chamfer_after < 1e-5 < result.chamfer_before
-
-
-# --------------------------------------------------------------------------- Gauss-Newton
-
-GN = RegistrationConfig(optimizer="gauss_newton", correspondences="kdtree", iterations=15,
-                        linear_solver="cg", lm_damping=0.01)
-
-
-def small_problem(config, *, seed=0, noise=0.002):
-    """A wavy 15 x 6 strip, a noisy copy as observation, and a random node state."""
-    rng = np.random.default_rng(seed)
-    u, v = np.meshgrid(np.linspace(-0.02, 0.02, 15), np.linspace(-0.01, 0.01, 6))
-    prior = np.column_stack([u.ravel(), v.ravel(), 0.002 * np.sin(100 * u.ravel())])
-    observation = prior + noise * rng.normal(size=prior.shape)
-    graph = reg.build_graph(prior, prior, config)
-    problem = reg._LeastSquares(prior, observation, graph, config, np.random.default_rng(seed + 1))
-    n = len(graph.nodes)
-    rotations = Rotation.from_rotvec(0.1 * rng.normal(size=(n, 3))).as_matrix()
-    translations = 0.002 * rng.normal(size=(n, 3))
-    return problem, graph, rotations, translations
-
-
-def perturbed_energy(problem, rotations, translations, x):
-    """Energy after the left increment x = (dw_j, dt_j) per node, the solver's update rule."""
-    x = x.reshape(-1, 6)
-    return problem.energy(Rotation.from_rotvec(x[:, :3]).as_matrix() @ rotations, translations + x[:, 3:])
-
-
-@pytest.mark.parametrize("hessian", ["full", "diagonal"])
-def test_gauss_newton_gradient_matches_finite_differences(hessian):
-    config = GN.model_copy(update={"chamfer_samples": 50, "laplacian_hessian": hessian})
-    problem, graph, rotations, translations = small_problem(config)
-    problem.refresh(rotations, translations)
-    _, grad = problem.normal_equations(rotations, translations)
-    h = 1e-6
-    numeric = np.array([
-        (perturbed_energy(problem, rotations, translations, h * e)
-         - perturbed_energy(problem, rotations, translations, -h * e)) / (2 * h)
-        for e in np.eye(grad.size)
-    ])
-    # energy = sum of weighted squared residuals, g = J^T W r = half its gradient
-    np.testing.assert_allclose(numeric, 2 * grad, rtol=0, atol=1e-7 * np.abs(grad).max())
-
-
-def test_gauss_newton_hessian_matches_finite_differences_at_zero_residual():
-    # at zero residuals (observation = prior, identity state) the Gauss-Newton matrix J^T W J is
-    # the exact half Hessian, so H d must equal the directional derivative of g
-    config = GN.model_copy(update={"laplacian_hessian": "full"})
-    problem, graph, _, _ = small_problem(config, noise=0.0)
-    problem.obs = problem.points.copy()
-    problem.obs_tree = cKDTree(problem.obs)
-    n = len(graph.nodes)
-    eye, zero = np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), np.zeros((n, 3))
-    problem.refresh(eye, zero)
-    hess, grad = problem.normal_equations(eye, zero)
-    np.testing.assert_allclose(grad, 0.0, atol=1e-15)
-    d = np.random.default_rng(7).normal(size=6 * n)
-    h = 1e-6
-
-    def grad_at(x):
-        x = x.reshape(-1, 6)
-        return problem.normal_equations(Rotation.from_rotvec(x[:, :3]).as_matrix(), x[:, 3:])[1]
-
-    numeric = (grad_at(h * d) - grad_at(-h * d)) / (2 * h)
-    np.testing.assert_allclose(numeric, hess @ d, rtol=0, atol=1e-6 * np.abs(hess @ d).max())
-
-
-def test_gauss_newton_energy_equals_the_torch_loss():
-    config = GN.model_copy(update={"chamfer_samples": 50})
-    problem, graph, rotations, translations = small_problem(config)
-    problem.refresh(rotations, translations)
-    torch_config = config.model_copy(update={"optimizer": "lbfgs"})
-    reference = reg._Problem(problem.points, problem.obs, graph, torch_config, torch.device("cpu"),
-                             np.random.default_rng(0))
-    for name in ("points", "obs", "nodes", "anchor_weight", "edge_weights", "edge_offsets", "lap_rest"):
-        setattr(reference, name, getattr(reference, name).double())
-    reference.t_unit = 1.0
-    reference.pairs = tuple(torch.as_tensor(a) for a in problem.pairs)
-    omega = torch.as_tensor(Rotation.from_matrix(rotations).as_rotvec())
-    expected = float(reference.loss(omega, torch.as_tensor(translations)))
-    assert problem.energy(rotations, translations) == pytest.approx(expected, rel=1e-9)
-
-
-def test_gauss_newton_identity_and_known_bend():
-    prior = strip()
-    same = register(prior, prior, config=GN)
-    np.testing.assert_allclose(same.warped, prior, atol=1e-9)
-    assert same.converged
-    truth = bend(prior)
-    for solver in ("cg", "splu"):
-        result = register(prior, truth, config=GN.model_copy(update={"linear_solver": solver}))
-        # same 0.5 mm tolerance as the default profile's test, against 3.4 mm before
-        assert chamfer(result.warped, truth) < 0.0005
-        assert np.linalg.norm(result.warped - truth, axis=1).mean() < 0.0005
-
-
-def test_gauss_newton_needs_kdtree_correspondences():
-    with pytest.raises(ValueError, match="correspondences"):
-        register(strip(), strip(), config=GN.model_copy(update={"correspondences": "sampled"}))
-
-
-# --------------------------------------------------------------------------- analytic gradient, L-BFGS
-
-
-def test_left_jacobian_matches_finite_differences():
-    rng = np.random.default_rng(11)
-    h = 1e-6
-    for omega in (rng.normal(size=3), 1e-5 * rng.normal(size=3), np.zeros(3)):
-        jac = reg.so3_left_jacobian(torch.tensor(omega, dtype=torch.float64)).numpy()
-        base = Rotation.from_rotvec(omega)
-        for c in range(3):
-            # exp(omega + h e_c) = exp([J_l e_c h]_x) exp(omega) to first order
-            step = (Rotation.from_rotvec(omega + h * np.eye(3)[c]) * base.inv()).as_rotvec() / h
-            np.testing.assert_allclose(jac[:, c], step, atol=1e-6)
-
-
-def test_joint_exp_and_left_jacobian_equal_the_separate_functions():
-    rng = np.random.default_rng(12)
-    omega = torch.tensor(np.vstack([rng.normal(size=(20, 3)), 1e-5 * rng.normal(size=(3, 3)), np.zeros((1, 3))]))
-    rotation, left = reg._so3_exp_and_left_jacobian(omega)
-    torch.testing.assert_close(rotation, so3_exp(omega), atol=1e-12, rtol=0)
-    torch.testing.assert_close(left, reg.so3_left_jacobian(omega), atol=1e-12, rtol=0)
-
-
-def torch_problem(config, seed=0):
-    """The strip bent onto an arc as observation, a random node state, correspondences fixed."""
-    rng = np.random.default_rng(seed)
-    prior = strip(40, 8)
-    graph = reg.build_graph(prior, prior, config)
-    problem = reg._Problem(prior, bend(prior, 6.0), graph, config, torch.device("cpu"), np.random.default_rng(seed))
-    omega = torch.tensor(0.2 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
-    tau = torch.tensor(0.5 * rng.normal(size=(len(graph.nodes), 3)), dtype=torch.float32)
-    problem.refresh(omega, tau)
-    return problem, omega, tau
-
-
-@pytest.mark.parametrize("update", [
-    {},
-    {"chamfer_trim": 0.004},
-    {"laplacian_acts": False},
-    {"w_arap": 0.0},
-    {"w_laplacian": 0.0, "w_chamfer": 1.0},
-])
-def test_analytic_gradient_equals_autograd(update):
-    config = get_profile("default").model_copy(update=update)
-    problem, omega, tau = torch_problem(config)
-    leaf_o, leaf_t = omega.clone().requires_grad_(True), tau.clone().requires_grad_(True)
-    loss = problem.loss(leaf_o, leaf_t)
-    loss.backward()
-    with torch.no_grad():
-        value, g_omega, g_tau = problem.loss_and_grad(omega, tau)
-    assert float(value) == pytest.approx(float(loss.detach()), rel=1e-5)
-    torch.testing.assert_close(g_omega, leaf_o.grad, rtol=0, atol=1e-5 * float(leaf_o.grad.abs().max()))
-    torch.testing.assert_close(g_tau, leaf_t.grad, rtol=0, atol=1e-5 * float(leaf_t.grad.abs().max()))
-
-
-def test_lbfgs_reaches_the_minimum_of_a_quadratic_and_of_rosenbrock():
-    rng = np.random.default_rng(13)
-    m = rng.normal(size=(30, 30))
-    a = torch.tensor(m @ m.T + 30 * np.eye(30))
-    b = torch.tensor(rng.normal(size=30))
-
-    def quadratic(x):
-        return float(0.5 * x @ a @ x - b @ x), a @ x - b
-
-    x0 = torch.zeros(30, dtype=torch.float64)
-    x = reg._lbfgs(quadratic, x0, *quadratic(x0), steps=200, memory=[])
-    torch.testing.assert_close(x, torch.linalg.solve(a, b), atol=1e-7, rtol=0)
-
-    def rosenbrock(x):
-        u, v = float(x[0]), float(x[1])
-        f = (1 - u) ** 2 + 100 * (v - u * u) ** 2
-        g = torch.tensor([-2 * (1 - u) - 400 * u * (v - u * u), 200 * (v - u * u)], dtype=torch.float64)
-        return f, g
-
-    start = torch.tensor([-1.2, 1.0], dtype=torch.float64)
-    x = reg._lbfgs(rosenbrock, start, *rosenbrock(start), steps=500, memory=[])
-    torch.testing.assert_close(x, torch.ones(2, dtype=torch.float64), atol=1e-5, rtol=0)
-
-
-def test_lbfgs_evaluation_budget_is_respected():
-    calls = []
-
-    def counted(x):
-        calls.append(1)
-        return float((x**4).sum()), 4 * x**3
-
-    x0 = torch.full((5,), 2.0, dtype=torch.float64)
-    reg._lbfgs(counted, x0, *counted(x0), steps=50, memory=[], budget=7)
-    assert len(calls) - 1 <= 7
-
-
-def test_strong_wolfe_step_meets_both_conditions():
-    def f(x):
-        return float((x - 3.0).pow(2).sum() + (x.pow(4)).sum() * 0.01), 2 * (x - 3.0) + 0.04 * x**3
-
-    x = torch.zeros(4, dtype=torch.float64)
-    f0, g0 = f(x)
-    d = -g0
-    slope0 = float(g0 @ d)
-    t, f1, g1, _ = reg._strong_wolfe(f, x, f0, g0, d, slope0, 1e-3)
-    assert f1 <= f0 + 1e-4 * t * slope0
-    assert abs(float(g1 @ d)) <= 0.9 * abs(slope0)
-
-
-def test_gradient_modes_reach_the_same_warp():
-    prior = strip()
-    observation = bend(prior)
-    base = get_profile("default")
-    analytic = register(prior, observation, config=base)
-    autograd = register(prior, observation, config=base.model_copy(update={"gradient": "autograd"}))
-    assert chamfer(analytic.warped, autograd.warped) < 2e-4
-    assert analytic.chamfer_after == pytest.approx(autograd.chamfer_after, abs=2e-4)
-
-
-def test_coarse_start_lowers_the_loss_and_counts_its_iterations():
-    config = get_profile("default")
-    prior = strip()
-    observation = bend(prior)
-    graph = reg.build_graph(prior, prior, config)
-    problem = reg._Problem(prior, observation, graph, config, torch.device("cpu"), np.random.default_rng(0))
-    zeros = torch.zeros((len(graph.nodes), 3))
-    omega, tau, iterations = reg._coarse_start(prior, graph, problem, config)
-    assert omega.shape == tau.shape == (len(graph.nodes), 3)
-    assert 1 <= iterations <= config.coarse_iterations
-    problem.refresh(zeros, zeros)
-    at_identity = float(problem.loss(zeros, zeros))
-    problem.refresh(omega, tau)
-    assert float(problem.loss(omega, tau)) < 0.5 * at_identity
 
 
 def test_scipy_neighbours_give_the_same_registration(monkeypatch):

@@ -182,12 +182,13 @@ CORPUS = [
     post("config-unknown-key", f"/v1/plants/{PLANT}/register", {"observation": OBS, "config": {"nope": 1}},
          422, "invalid_input"),
     post("config-iterations-1e6", f"/v1/plants/{PLANT}/register",
-         {"observation": OBS, "config": {"registration": {"iterations": 10**6}}}, 422, "invalid_input"),
+         {"observation": OBS, "config": {"registration": {"optimiser": {"iterations": 10**6}}}}, 422, "invalid_input"),
     post("config-total-work", f"/v1/plants/{PLANT}/register", {"observation": {"points": cloud(5000, 3).tolist()},
-         "config": {"registration": {"iterations": 5000, "inner_iterations": 5000, "chamfer_samples": 5000}}},
+         "config": {"registration": {"optimiser": {"iterations": 5000, "inner_iterations": 5000},
+                                     "loss": {"chamfer_samples": 5000}}}},
          422, "invalid_input"),
     post("config-nan", f"/v1/plants/{PLANT}/register", None, 422, "invalid_input", content=b'{"observation": '
-         b'{"points": [[0, 0, 0]]}, "config": {"registration": {"w_arap": NaN}}}', headers={"Content-Type": "application/json"}),
+         b'{"points": [[0, 0, 0]]}, "config": {"registration": {"loss": {"w_arap": NaN}}}}', headers={"Content-Type": "application/json"}),
     # conditional requests and idempotency
     put("replace-without-if-match", GOOD_NPY, NPY, 428, "precondition_required"),
     put("replace-stale-if-match", GOOD_NPY, NPY, 412, "precondition_failed", **{"If-Match": '"v1-0000000000000000"'}),

@@ -46,7 +46,7 @@ def test_overrides_merge_and_bounds():
     with pytest.raises(ValueError, match="config.a.x"):
         merge_settings({"a": {"b": 1}}, {"a": {"x": 1}})
     tasks.check_bounds({"setcover": {"time_limit_s": 5}}, max_seconds=10)
-    for bad in ({"setcover": {"time_limit_s": 11}}, {"registration": {"iterations": 5001}},
+    for bad in ({"setcover": {"time_limit_s": 11}}, {"registration": {"optimiser": {"iterations": 5001}}},
                 {"x": float("nan")}, {"x": [1, 2]}, {"setcover": {"num_workers": 64}}):
         with pytest.raises(ValueError):
             tasks.check_bounds(bad, max_seconds=10)
@@ -69,9 +69,10 @@ def test_worker_initialiser_shares_the_cores_unless_the_operator_chose(monkeypat
 
 
 @pytest.mark.parametrize("overrides, message", [
-    ({"registration": {"coarse_iterations": 10000}}, "coarse_iterations=10000 exceeds 5000"),
-    ({"registration": {"inner_evaluations": 6000}}, "inner_evaluations=6000 exceeds 5000"),
-    ({"registration": {"iterations": 5001}}, "iterations=5001 exceeds 5000"),
+    ({"registration": {"optimiser": {"coarse_iterations": 10000}}},
+     "config.registration.optimiser.coarse_iterations=10000 exceeds 5000"),
+    ({"registration": {"optimiser": {"inner_evaluations": 6000}}}, "inner_evaluations=6000 exceeds 5000"),
+    ({"registration": {"optimiser": {"iterations": 5001}}}, "iterations=5001 exceeds 5000"),
     ({"setcover": {"time_limit_s": 500}}, "exceeds the request time limit"),
     ({"registration": {"threads": 64}}, "exceeds 16"),
 ])
@@ -81,7 +82,8 @@ def test_override_bounds_name_the_offending_setting(overrides, message):
 
 
 def test_override_bounds_accept_ordinary_settings():
-    tasks.check_bounds({"registration": {"coarse_iterations": 20, "inner_evaluations": 9, "iterations": 40},
+    tasks.check_bounds({"registration": {"optimiser": {"coarse_iterations": 20, "inner_evaluations": 9,
+                                                       "iterations": 40}},
                         "setcover": {"time_limit_s": 10}}, max_seconds=120)
 
 
@@ -149,16 +151,18 @@ def test_a_short_limit_does_not_count_the_wait_for_a_worker():
 
 def test_override_bounds_bound_the_total_work():
     # each setting within its own bound, together about 2.8e8 point-steps on 5000-point clouds
-    heavy = {"registration": {"iterations": 5000, "inner_iterations": 5000, "loss_tolerance": 0,
-                              "relative_tolerance": 0, "node_voxel": 0.002, "chamfer_samples": 5000}}
+    heavy = {"registration": {"optimiser": {"iterations": 5000, "inner_iterations": 5000, "loss_tolerance": 0,
+                                            "relative_tolerance": 0},
+                              "graph": {"node_voxel": 0.002}, "loss": {"chamfer_samples": 5000}}}
     tasks.check_bounds(heavy, max_seconds=120)
     with pytest.raises(ValueError, match="point-steps"):
         tasks.check_work(heavy, prior_points=5000, observation_points=5000)
     # the default profile on the largest cloud, and the released (Adam) profile, stay accepted
     assert tasks.registration_work(tasks.planner_config(None), 500_000, 500_000) == 140 * 6000
     tasks.check_work(None, prior_points=500_000, observation_points=500_000)
-    released = {"registration": {"optimizer": "adam", "iterations": 300, "correspondences": "sampled",
-                                 "chamfer_samples": 1000, "max_prior_points": None}}
+    released = {"registration": {"optimiser": {"method": "adam", "iterations": 300},
+                                 "loss": {"correspondences": "sampled", "chamfer_samples": 1000,
+                                          "max_prior_points": None}}}
     tasks.check_work(released, prior_points=500_000, observation_points=500_000)
     with pytest.raises(ValueError, match="smallest grid"):
         tasks.check_bounds({"visibility": {"voxel_size": 0.0001}}, max_seconds=120)

@@ -115,7 +115,7 @@ def test_time_limit_is_504_and_queue_full_is_503(limited):
 def test_config_bounds(limited):
     limited.put("/v1/plants/cfg/prior", content=encode_cloud(cloud(100), "npy"), headers={"Content-Type": "application/x-npy"})
     obs = {"points": cloud(20).tolist()}
-    for config in ({"setcover": {"time_limit_s": 100}}, {"registration": {"iterations": 10**6}},
+    for config in ({"setcover": {"time_limit_s": 100}}, {"registration": {"optimiser": {"iterations": 10**6}}},
                    {"path": {"metric": "sphere", "time_limit_s": -1e9}}):
         r = limited.post("/v1/plants/cfg/register", json={"observation": obs, "config": config})
         assert r.status_code == 422 and r.json()["code"] == "invalid_input", (config, r.text)
