@@ -1,6 +1,7 @@
 """The cycle planner (tpvp.planner) on synthetic scenes whose answer is known."""
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from tpvp.errors import PlanningError
 from tpvp.metrics import movement_cost
 from tpvp.planner import PlannerConfig, first_cycle, order_views, plan_cycle
 from tpvp.viewspace import View, ViewSpace, from_positions, hemisphere, look_at, sphere
+from tpvp.visibility import compute_visibility
 
 VOXEL = 0.004
 
@@ -55,18 +57,48 @@ def test_visited_view_that_sees_everything_leaves_nothing_to_plan():
     assert again.views == () and again.solver_status == "trivial" and "nothing_to_plan" in again.flags
 
 
-def test_box_plan_covers_all_faces_and_respects_visited_and_forbidden():
+def _fewest_views(matrix, visited, allowed):
+    """Brute force: the smallest subsets of ``allowed`` rows of the boolean (V, S) ``matrix`` that,
+    with the ``visited`` rows, see every voxel any of them sees; returns (size, their union)."""
+    base = matrix[visited].any(0) if visited else np.zeros(matrix.shape[1], bool)
+    reachable = base | matrix[allowed].any(0)
+    for k in range(len(allowed) + 1):
+        for subset in itertools.combinations(allowed, k):
+            seen = base | matrix[list(subset)].any(0) if subset else base
+            if seen[reachable].all():
+                return k, reachable
+    raise AssertionError("unreachable: all allowed views together cover the reachable voxels")
+
+
+@pytest.mark.parametrize("visited, forbidden", [([], []), ([0], [4]), ([0], [4, 9])])
+def test_box_plan_takes_the_brute_force_minimum_of_views(visited, forbidden):
+    # 10 views: every one of the 2^10 subsets can be tried; the box needs one view per face
     box = _box()
-    space = sphere(26)
-    base = plan_cycle(None, box, space, config=_no_registration_config())
-    assert 2 <= len(base.views) <= 6 and base.predicted_coverage == 1.0
-    visited = [space.ids[0]]
-    forbidden = [base.views[0].id]
-    plan = plan_cycle(None, box, space, visited=visited, forbidden=forbidden,
-                      config=_no_registration_config())
-    ids = plan.view_ids
-    assert not set(ids) & set(visited + forbidden)
-    assert plan.predicted_coverage == 1.0 or plan.uncovered_voxels > 0
+    space = sphere(10)
+    matrix = compute_visibility(box, space).matrix.toarray().astype(bool)
+    allowed = [i for i in range(len(space)) if i not in visited + forbidden]
+    fewest, reachable = _fewest_views(matrix, visited, allowed)
+    plan = plan_cycle(None, box, space, visited=[space.ids[i] for i in visited],
+                      forbidden=[space.ids[i] for i in forbidden], config=_no_registration_config())
+    chosen = [space.index(v.id) for v in plan.views]
+    assert len(chosen) == fewest
+    assert set(chosen) <= set(allowed)
+    seen = matrix[visited + chosen].any(0)
+    assert seen[reachable].all()
+    # what no allowed or visited view sees is reported, the rest is covered in full
+    assert plan.uncovered_voxels == int((matrix.any(0) & ~reachable).sum())
+    assert plan.predicted_coverage == 1.0
+
+
+def test_box_brute_force_cases_are_what_they_claim():
+    # the cases above: the box takes 6 views; forbidding view 4 costs nothing (another view
+    # sees that face), forbidding 4 and 9 leaves a face no allowed view sees
+    matrix = compute_visibility(_box(), sphere(10)).matrix.toarray().astype(bool)
+    every = list(range(10))
+    assert matrix.any(0).all()  # every surface voxel is seen by some view
+    assert _fewest_views(matrix, [], every)[0] == 6
+    assert _fewest_views(matrix, [0], [i for i in every if i not in (0, 4)])[1].all()
+    assert not _fewest_views(matrix, [0], [i for i in every if i not in (0, 4, 9)])[1].all()
 
 
 def test_path_order_starts_at_current_view_and_matches_movement_cost():
@@ -119,7 +151,9 @@ def test_observation_no_view_can_see_is_reported_not_failed():
     plate = _plate()
     away = from_positions(np.array([[0.4, 0, 0.0], [0, 0.4, 0]]), center=(1.0, 1.0, 0.0))
     plan = plan_cycle(None, plate, away, config=_no_registration_config())
-    assert plan.views == () and plan.uncovered_voxels > 0 and plan.predicted_coverage == 1.0
+    surface = compute_visibility(plate, away).matrix.shape[1]
+    assert surface == len(plate)  # one voxel per plate point, none of them seen
+    assert plan.views == () and plan.uncovered_voxels == surface and plan.predicted_coverage == 1.0
 
 
 @pytest.mark.parametrize("kwargs", [dict(visited=["nope"]), dict(current_view="nope"),
@@ -157,19 +191,45 @@ def test_order_views_without_start_is_the_best_open_path():
     assert path.order[0] == 0 and sorted(path.order[1:]) == [1, 2, 3, 4, 5]
 
 
-def test_first_cycle_stops_by_gain_or_budget():
-    box = _box()
-    space = sphere(26)
-    from tpvp.visibility import compute_visibility
-
-    vis = compute_visibility(box, space)
+def _first_cycle(space, **config):
+    """The first cycle on the box, scans = the voxels each view sees, from the space's first view."""
+    vis = compute_visibility(_box(), space)
 
     def capture(view):
         return vis.centers[vis.matrix[space.index(view.id)].indices]
 
-    result = first_cycle(capture, space, initial_view=space.ids[0],
-                         config=planner.FirstCycleConfig(max_views=6))
-    assert 1 <= len(result.views) <= 6 and result.views[0].id == space.ids[0]
-    assert len(set(v.id for v in result.views)) == len(result.views)
-    assert result.stop_reason in ("gain_threshold", "max_views", "all_visited")
+    return first_cycle(capture, space, initial_view=space.ids[0], config=planner.FirstCycleConfig(**config))
+
+
+def test_first_cycle_stops_at_the_view_budget():
+    # the first next-best view always reveals something, so a budget of 2 is what stops it
+    result = _first_cycle(sphere(26), max_views=2)
+    assert result.stop_reason == "max_views"
+    assert len(result.views) == 2 and result.views[0].id == sphere(26).ids[0]
+    assert result.gains[1] > 0
     assert result.observation.shape[1] == 3
+
+
+def test_first_cycle_stops_when_the_gain_falls_below_the_threshold():
+    # with no threshold and a budget of 4: the greedy choices and their gains g_1 > g_2 > g_3;
+    # threshold t then keeps exactly the views whose gain exceeds t * g_1
+    free = _first_cycle(sphere(26), gain_threshold=0.0, max_views=4)
+    assert free.stop_reason == "max_views" and len(free.views) == 4
+    gains = free.gains[1:]
+    assert gains[0] > gains[1] > gains[2] > 0
+    t = (gains[1] + gains[2]) / 2 / gains[0]  # between the second and the third gain
+    result = _first_cycle(sphere(26), gain_threshold=t, max_views=4)
+    assert result.stop_reason == "gain_threshold"
+    assert [v.id for v in result.views] == [v.id for v in free.views[:3]]
+    # t = 1: no next-best view gains more than the first one does, so it stops at the first
+    only = _first_cycle(sphere(26), gain_threshold=1.0)
+    assert only.stop_reason == "gain_threshold" and [v.id for v in only.views] == [sphere(26).ids[0]]
+
+
+def test_first_cycle_stops_when_every_view_is_visited():
+    # two views facing opposite faces: the second always reveals the far side, then none is left
+    centre = (0.002, 0.002, 0.002)
+    space = from_positions(np.array([[0.3, 0.0, 0.002], [-0.3, 0.0, 0.002]]), center=centre)
+    result = _first_cycle(space, gain_threshold=0.0, max_views=20)
+    assert result.stop_reason == "all_visited"
+    assert [v.id for v in result.views] == list(space.ids)
