@@ -170,9 +170,21 @@ def test_planning_error_paths(server, plant_id, case, registered):
         assert r.status_code == 422 and r.json()["code"] == "validation_error"
         r = c.post(f"/v1/plants/{plant_id}/register", json={"observation": {"points": [[0.0, 0.0, 0.0]]}})
         assert r.status_code == 422 and r.json()["code"] == "invalid_input"
+        # 2 m away, far beyond the no-overlap margin (0.05 m + one node voxel at this plant's scale)
         far = c.post(f"/v1/plants/{plant_id}/register", json={"observation": b64(observation + [2.0, 0.0, 0.0])})
-        assert (far.status_code == 422 and far.json()["code"] == "registration_failed") or \
-            (far.status_code == 201 and far.json()["low_confidence"]), far.text
+        assert far.status_code == 422 and far.json()["code"] == "registration_failed", far.text
+        assert "do not overlap" in far.json()["message"]
+        # registration settings are nested by stage: a flat (old) key is refused by its path
+        r = c.post(f"/v1/plants/{plant_id}/register", json={"observation": b64(observation),
+                                                           "config": {"registration": {"w_arap": 2.0}}})
+        assert r.status_code == 422 and r.json()["code"] == "invalid_input", r.text
+        assert "config.registration.w_arap is not a known setting" in r.json()["message"]
+        # the nested path reaches the solver: two outer iterations, no stopping test that could end earlier
+        short = {"optimiser": {"iterations": 2, "coarse_iterations": 0, "relative_tolerance": 0, "loss_tolerance": 0}}
+        r = c.post(f"/v1/plants/{plant_id}/register", json={"observation": b64(observation),
+                                                           "config": {"registration": short}})
+        assert r.status_code == 201, r.text
+        assert r.json()["iterations"] == 2 and not r.json()["converged"]
         r = c.post("/v1/plants/nobody-here/register", content=encode_cloud(observation, "npy"), headers=NPY)
         assert r.status_code == 404 and r.json()["code"] == "plant_not_found"
 

@@ -194,13 +194,24 @@ def test_delete_plant(server, plant_id):
         assert c.delete(f"/v1/plants/{plant_id}").status_code == 404
 
 
-@pytest.mark.parametrize("bad_id", ["-leading-dash", "has space", "x" * 65, "semi;colon", "dot..%2F"])
-def test_plant_id_charset(server, bad_id):
+@pytest.mark.parametrize("bad_id, detail", [
+    ("-leading-dash", "should match pattern"),
+    ("has space", "should match pattern"),
+    ("x" * 65, "at most 64 characters"),
+    ("semi;colon", "should match pattern"),
+])
+def test_plant_id_charset(server, bad_id, detail):
     with server.client() as c:
         r = c.put(f"/v1/plants/{bad_id}/prior", content=npy(cloud(10)), headers=NPY)
-    assert r.status_code in (404, 422)
-    if r.status_code == 422:
-        assert r.json()["code"] == "validation_error"
+    assert r.status_code == 422 and r.json()["code"] == "validation_error"
+    assert r.json()["message"].startswith("path.plant_id: ") and detail in r.json()["message"]
+
+
+def test_plant_id_with_an_encoded_slash_is_another_path(server):
+    # the server decodes %2F, so "dot..%2F" splits the path: no route matches (not a bad id)
+    with server.client() as c:
+        r = c.put("/v1/plants/dot..%2F/prior", content=npy(cloud(10)), headers=NPY)
+    assert r.status_code == 404 and r.json()["code"] == "not_found"
 
 
 def test_nan_and_inf_rejected(server, plant_id):
