@@ -52,7 +52,7 @@ from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
 
 METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
-DEFAULT_METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
+DEFAULT_METHODS = METHODS
 #: A method "ends worse than no registration" when its Chamfer exceeds ``none``'s by more than
 #: this, mm (the spread of one method over the rotations of the same case is of this order).
 WORSE_THAN_NONE_MM = 0.05

@@ -141,7 +141,8 @@ def run_lbfgs(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Soluti
     return stop(best_x, optimiser.iterations, False, "iteration budget used")
 
 
-def coarse_start(points: np.ndarray, graph: DeformationGraph, problem: EDLoss) -> tuple[torch.Tensor, torch.Tensor, int]:
+def coarse_start(points: np.ndarray, graph: DeformationGraph,
+                 problem: EDLoss) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Initial fine-graph transforms from a registration on a coarser graph.
 
     The coarse graph's nodes are the fine nodes voxel-down-sampled at ``coarse_factor x
