@@ -18,7 +18,7 @@ from fastapi.routing import APIRoute
 import tpvp
 
 from . import errors
-from .api.routes import health, pages, path, plans, plants, registrations
+from .api.routes import health, pages, path, plans, plants, registrations, rows
 from .compute import ComputePool
 from .core.config import Settings, get_settings
 from .metrics import Metrics
@@ -84,6 +84,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    for module in (plants, registrations, plans, pages, path, health):
+    for module in (plants, registrations, plans, rows, pages, path, health):
         app.include_router(module.router)
     return app

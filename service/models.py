@@ -538,3 +538,114 @@ class ReadyPublic(BaseModel):
     schema_version: int | None = None
     blob_store: bool = Field(default=False, description="The blob store of the clouds answers.")
     reason: str | None = Field(default=None, description="Why the service is not ready.")
+
+
+# --------------------------------------------------------------------------------------------
+# Crop rows
+
+#: Most plants of one row plan whatever the deployment's settings (``TPVP_MAX_ROW_PLANTS``
+#: lowers it).
+MAX_ROW_PLANTS = 64
+
+
+class RowPlantCreate(_Strict):
+    """One plant of a row: a stored plant of the caller (its latest prior is planned from)."""
+
+    id: PlantId
+    position: Vec3 | None = Field(default=None, description="Where the plant stands (its stem's base), metres; "
+                                  "default: its latest prior's centroid in x and y and its lowest point in z.")
+
+    @field_validator("position")
+    @classmethod
+    def _finite_position(cls, v: list[float] | None) -> list[float] | None:
+        return v if v is None else _finite(v, "position")
+
+
+class RowViewSpaceCreate(_Strict):
+    """Candidate views around the row segment (``tpvp.rows.row_view_space``): Poisson-disk
+    positions in a box along the plants' positions, each looking across the row at the nearest
+    point of the row's centre line."""
+
+    width: float = Field(gt=0.0, le=10.0, description="The box's edge across the row, metres.")
+    height: list[float] = Field(min_length=2, max_length=2, description="World heights z_min, z_max of the box "
+                                "(z_min < z_max: checked with the request, 422 `invalid_input`).")
+    margin: float = Field(default=0.0, ge=0.0, le=10.0, description="Extra length beyond each end plant, metres "
+                          "(> 0 for a row of one plant).")
+    side: Literal["both", "left", "right"] = Field(default="both", description="Both sides of the row, or one.")
+    aim_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Heights of the "
+                                      "centre line the views look at (default `height`).")
+    n: json_int(1, MAX_VIEWS) = Field(default=1000, description="Number of views sampled.")
+    bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each "
+                                          "sampled on its own.")
+    clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from every "
+                             "prior point of the row, metres.")
+    seed: json_int(0, MAX_INT) = Field(default=0, description="Seed of the sample.")
+
+    @model_validator(mode="after")
+    def _check_row_space(self) -> "RowViewSpaceCreate":
+        _finite(self.height, "height")
+        if self.aim_z is not None:
+            _finite(self.aim_z, "aim_z")
+        if len({b.label for b in self.bands}) != len(self.bands):
+            raise ValueError("band labels must be unique")
+        return self
+
+
+class RowPlanCreate(_Strict):
+    """``POST /v1/rows/plan``: one cycle of a crop-row segment, every plant planned at once."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["view_space"], ["row_view_space"]))
+
+    plants: list[RowPlantCreate] = Field(min_length=1, max_length=MAX_ROW_PLANTS, description="The row's plants, "
+                                         "ids unique (422 `invalid_plants`), at most `TPVP_MAX_ROW_PLANTS` (422 `too_many_plants`).")
+    observation: CloudCreate = Field(description="This cycle's fused scans of the whole row segment, metres.")
+    view_space: ViewSpaceCreate = Field(default=None, description="Candidate views: a preset, explicit views or a builder.")
+    row_view_space: RowViewSpaceCreate = Field(default=None, description="Candidate views around the row (built "
+                                               "from the plants' positions and priors).")
+    visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
+    current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
+    forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids.")
+    config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config (validated, bounded).")
+    split_distance: float | None = Field(default=None, gt=0.0, le=1.0, description="Observed points farther than this "
+                                         "from every prior belong to no plant, metres at plant scale 1 (library default 0.03).")
+    overlap_distance: float | None = Field(default=None, ge=0.0, le=1.0, description="Priors closer than this overlap "
+                                           "and are refused, metres at plant scale 1 (library default 0.004).")
+    monotone: bool = Field(default=False, description="Order the views along the row axis (a rail robot moving one way) "
+                           "instead of the shortest Euclidean path.")
+    camera: CameraSpec = None
+
+    @model_validator(mode="after")
+    def _one_space(self) -> "RowPlanCreate":
+        if (self.view_space is None) == (self.row_view_space is None):
+            raise ValueError("give exactly one of `view_space` or `row_view_space`")
+        return self
+
+
+class RowPlantPublic(BaseModel):
+    plant_id: str
+    prior_version: int = Field(description="The prior version planned from (the plant's latest).")
+    position: list[float] = Field(description="Where the plant stands, metres (given, or from its prior).")
+    coverage: float = Field(description="Predicted fraction of this plant's view-space-visible surface voxels the "
+                            "visited and planned views see, in [0, 1].")
+    voxels: int = Field(description="The plant's surface voxels in the row's joint visibility.")
+    plant_scale: float = Field(description="The plant's scale s (its lengths are the paper's x s).")
+
+
+class RowPlanPublic(BaseModel):
+    id: str
+    created_at: datetime
+    plants: list[RowPlantPublic] = Field(description="Per plant, in the request's order.")
+    views: list[ViewPublic] = Field(description="The views to capture, in path order (visited views not included).")
+    predicted_coverage: float = Field(description="Fraction of the whole row's surface voxels seen, in [0, 1].")
+    solver_status: str = Field(description="Set-cover status: `optimal`, `feasible`, `greedy` or `trivial`.")
+    path_cost: float = Field(description="Euclidean length of the path from the current view through `views`, metres.")
+    monotone: bool = Field(description="Whether the views are ordered along the row axis.")
+    ignored_points: int = Field(description="Observed points near no plant (ignored).")
+    stage_seconds: dict[str, float] = Field(description="Seconds per stage: split, registration, inflation, "
+                                            "visibility, setcover, path, total.")
+    flags: list[str] = Field(default_factory=list, description="Warnings, e.g. `registration_low_confidence:<id>`, `solver_timeout`.")
+
+
+class RowPlansPublic(BaseModel):
+    data: list[RowPlanPublic]
+    count: int

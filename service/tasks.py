@@ -315,3 +315,31 @@ def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visi
         choice = nbv.information_gain(observation, view_space, visited, camera=camera, plant_scale=plant_scale)
     return {"view": _view(view_space.get(choice.view_id)), "gain": float(choice.gain),
             "gains": {str(k): float(v) for k, v in choice.gains.items()}, "method": method}
+
+
+# ------------------------------------------------------------------------------------------
+# Crop rows
+
+
+@_portable
+def row_plan_task(plants: list[tuple[str, np.ndarray, np.ndarray]], observation: np.ndarray, view_space, *,
+                  visited: list[str], current_view: str | None, forbidden: list[str],
+                  view_costs: dict[str, float] | None, overrides: dict[str, Any] | None, row: dict[str, Any],
+                  camera=None) -> dict[str, Any]:
+    """One row cycle (:func:`tpvp.rows.plan_row`) of ``plants`` ``(id, prior (N, 3), position (3,))``
+    as plain data; ``row`` holds the :class:`~tpvp.rows.RowConfig` fields besides the planner's."""
+    from tpvp.rows import RowConfig, RowPlant, plan_row
+
+    config = RowConfig(planner=planner_config(overrides), **row)
+    plan = plan_row([RowPlant(i, prior, position) for i, prior, position in plants], observation, view_space,
+                    visited=visited, current_view=current_view, forbidden=forbidden, view_costs=view_costs,
+                    config=config, camera=camera)
+    return {
+        "views": [_view(v) for v in plan.views], "predicted_coverage": float(plan.predicted_coverage),
+        "solver_status": str(plan.solver_status), "path_cost": float(plan.path_cost),
+        "monotone": bool(config.monotone), "ignored_points": int(plan.ignored_points),
+        "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
+        "plants": [{"plant_id": i, "position": [float(x) for x in position],
+                    "coverage": float(plan.plant_coverage[i]), "voxels": int(plan.plant_voxels[i]),
+                    "plant_scale": float(plan.plant_scale[i])} for i, _, position in plants],
+    }

@@ -44,6 +44,8 @@ class Settings(BaseSettings):
     keep_registrations: int = Field(default=20, ge=1, description="Registrations kept per plant (newest first).")
     registration_max_age_days: float = Field(default=0.0, ge=0, description="Registrations older than this are pruned (0 = no age limit).")
     keep_plans: int = Field(default=20, ge=1, description="Plans kept per plant (newest first).")
+    max_row_plants: int = Field(default=16, ge=1, le=64, description="Most plants of one row plan (`POST /v1/rows/plan`); at most 64.")
+    keep_row_plans: int = Field(default=200, ge=1, description="Row plans kept per tenant (newest first).")
 
     def resolved_database_url(self) -> str:
         """The SQLAlchemy URL of the store (SQLite file under ``data_dir`` by default)."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, MetaData,
                         String, Table, Text, ForeignKeyConstraint, Index)
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 metadata = MetaData()
 
@@ -89,6 +89,17 @@ plans = Table(
     Index("ix_plans_plant", "tenant", "plant_id", "created_at"),
 )
 
+# Plans of a crop-row segment (several plants at once): a tenant's record of a pass, kept when a
+# plant it names is deleted (the plants are listed in the result).
+row_plans = Table(
+    "row_plans", metadata,
+    Column("id", String(40), primary_key=True),
+    Column("tenant", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("result", Text, nullable=False),  # JSON of RowPlanPublic
+    Index("ix_row_plans_tenant", "tenant", "created_at"),
+)
+
 # A tenant's own retention (NULL: keep all of that kind / no age limit); tenants without a row
 # get the service's default (the TPVP_KEEP_* settings).
 tenant_retention = Table(
@@ -114,7 +125,8 @@ idempotency = Table(
 )
 
 # version -> (statements before the data step, statements after it) that migrate a store from
-# version - 1. Version 2 moves the clouds to the blob store (``Store._move_clouds_to_blobs``).
+# version - 1. Version 2 moves the clouds to the blob store (``Store._move_clouds_to_blobs``);
+# version 3 adds the row plans.
 MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     2: (("ALTER TABLE prior_versions ADD COLUMN blob_key VARCHAR(140)",
          "ALTER TABLE prior_versions ADD COLUMN stored_bytes BIGINT",
@@ -125,6 +137,9 @@ MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
          "ALTER TABLE registrations DROP COLUMN observation",
          "ALTER TABLE registrations DROP COLUMN warped",
          "ALTER TABLE registrations DROP COLUMN approximation")),
+    # Version 3 adds the table ``row_plans``; ``metadata.create_all`` creates it before the steps
+    # run, so the step itself has no statement.
+    3: ((), ()),
 }
 
 #: The version-1 columns that held the clouds in the database (read once by the migration).

@@ -34,6 +34,8 @@ log = logging.getLogger("tpvp.service")
 
 #: Registrations and plans kept per plant by default (older ones are pruned on insert).
 KEEP_LATEST = 20
+#: Row plans kept per tenant by default (older ones are pruned on insert).
+KEEP_ROW_PLANS = 200
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,13 @@ class RegistrationRecord:
 class PlanRecord:
     id: str
     plant_id: str
+    created_at: datetime
+    result: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class RowPlanRecord:
+    id: str
     created_at: datetime
     result: dict[str, Any]
 
@@ -576,6 +585,39 @@ class Store:
             rows = conn.execute(select(s.plans).where(c.tenant == tenant, c.plant_id == plant_id)
                                 .order_by(c.created_at.desc(), c.id))
             return [PlanRecord(x.id, x.plant_id, _aware(x.created_at), json.loads(x.result)) for x in rows]
+
+    # -- row plans ---------------------------------------------------------------------------
+
+    def add_row_plan(self, tenant: str, result: dict[str, Any], *, keep: int | None = KEEP_ROW_PLANS) -> RowPlanRecord:
+        """Store a row plan of ``tenant``; only its newest ``keep`` row plans stay (None: all)."""
+        plan_id = "rowplan_" + secrets.token_hex(8)
+        now = utcnow()
+        result = dict(result, id=plan_id, created_at=now.isoformat())
+        c = s.row_plans.c
+        with self._write() as conn, conn.begin():
+            conn.execute(insert(s.row_plans).values(id=plan_id, tenant=tenant, created_at=now, result=json.dumps(result)))
+            if keep is not None:
+                kept = select(c.id).where(c.tenant == tenant).order_by(c.created_at.desc(), c.id).limit(keep)
+                conn.execute(delete(s.row_plans).where(c.tenant == tenant,
+                                                       c.id.not_in([r[0] for r in conn.execute(kept)])))
+        return RowPlanRecord(plan_id, now, result)
+
+    def get_row_plan(self, tenant: str, plan_id: str) -> RowPlanRecord:
+        c = s.row_plans.c
+        with self.engine.connect() as conn:
+            row = conn.execute(select(s.row_plans).where(c.tenant == tenant, c.id == plan_id)).first()
+        if row is None:
+            raise NotFound("row_plan", plan_id)
+        return RowPlanRecord(row.id, _aware(row.created_at), json.loads(row.result))
+
+    def list_row_plans(self, tenant: str, *, limit: int, offset: int) -> tuple[list[RowPlanRecord], int]:
+        """The tenant's row plans, newest first, and their total count."""
+        c = s.row_plans.c
+        with self.engine.connect() as conn:
+            count = conn.execute(select(func.count()).select_from(s.row_plans).where(c.tenant == tenant)).scalar()
+            rows = conn.execute(select(s.row_plans).where(c.tenant == tenant)
+                                .order_by(c.created_at.desc(), c.id).limit(limit).offset(offset))
+            return [RowPlanRecord(x.id, _aware(x.created_at), json.loads(x.result)) for x in rows], int(count or 0)
 
     def _touch(self, conn: Connection, tenant: str, plant_id: str, **values: Any) -> None:
         res = conn.execute(update(s.plants).where(s.plants.c.tenant == tenant, s.plants.c.plant_id == plant_id)

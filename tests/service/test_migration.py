@@ -1,6 +1,6 @@
 """Schema version 1 (clouds inside the database) migrates to version 2 (clouds in the blob store)
 without loss, every cloud verified by its SHA-256; a damaged version-1 cloud stops the migration
-with nothing changed."""
+with nothing changed. Version 2 migrates to version 3 (the row plans' table), its data kept."""
 
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def test_version_1_clouds_move_to_the_blob_store_without_loss(v1_url, request, t
     clouds = make_v1_store(url)
     store = Store(url, blobs=_blobs(backend, request, tmp_path))
     try:
-        assert store.migrate() == s.SCHEMA_VERSION == 2
+        assert store.migrate() == s.SCHEMA_VERSION == 3
         assert store.migrated["prior_versions"] == 2 and store.migrated["registrations"] == 1
         for version, pts in clouds["priors"].items():
             record, back = store.load_prior("t", "p", version)
@@ -97,7 +97,8 @@ def test_version_1_clouds_move_to_the_blob_store_without_loss(v1_url, request, t
         columns = {c["name"] for c in inspect(store.engine).get_columns("prior_versions")}
         assert "cloud" not in columns and "blob_key" in columns
         assert len(list(store.blobs.list())) == 3
-        assert store.migrate() == 2  # a second run has nothing to do
+        assert store.migrate() == 3  # a second run has nothing to do
+        assert "row_plans" in inspect(store.engine).get_table_names()
         # new writes work on the migrated tables
         store.put_prior("t", "p", cloud(10, seed=9), if_match=store.get_plant("t", "p").prior.etag)
     finally:
@@ -114,5 +115,26 @@ def test_a_damaged_version_1_cloud_stops_the_migration_with_nothing_changed(v1_u
         assert store.schema_version() == 1
         with store.engine.connect() as conn:
             assert len(conn.execute(select(v1.tables["prior_versions"].c.cloud)).all()) == 2  # still in the database
+    finally:
+        store.close()
+
+
+def test_a_version_2_store_gains_the_row_plans_table_and_keeps_its_data(v1_url, request, tmp_path):
+    url, backend = v1_url
+    store = Store(url, blobs=_blobs(backend, request, tmp_path))
+    try:
+        store.migrate()
+        points = cloud(50, seed=3)
+        store.put_prior("t", "p", points)
+        with store.engine.begin() as conn:  # back to what a version-2 service left
+            s.row_plans.drop(conn)
+            conn.execute(s.schema_version.delete().where(s.schema_version.c.version == 3))
+        assert store.schema_version() == 2
+        assert "row_plans" not in inspect(store.engine).get_table_names()
+        assert store.migrate() == 3
+        assert store.schema_version() == 3
+        assert np.array_equal(store.load_prior("t", "p")[1], points)
+        plan = store.add_row_plan("t", {"plants": []})
+        assert store.get_row_plan("t", plan.id).result["id"] == plan.id
     finally:
         store.close()
