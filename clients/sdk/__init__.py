@@ -39,6 +39,8 @@ from clients.sdk.models import (
     PriorVersion,
     Ready,
     Registration,
+    RowPlan,
+    RowPlanPlant,
     ViewPose,
     ViewSpaceSpec,
 )
@@ -58,7 +60,7 @@ __all__ = [
     "PreconditionFailedError", "PayloadTooLargeError", "UnprocessableError", "RateLimitedError",
     "InternalServerError", "ComputeTimeoutError", "UnavailableError",
     "Page", "BoundingBox", "PriorVersion", "Plant", "ViewPose", "Registration", "PathLeg",
-    "PathPlan", "Plan", "NBV", "Health", "Ready", "ViewSpaceSpec",
+    "PathPlan", "Plan", "NBV", "Health", "Ready", "ViewSpaceSpec", "RowPlan", "RowPlanPlant",
     "read_cloud", "write_cloud",
     "pose_to_matrix", "matrix_to_pose", "quaternion_to_matrix", "matrix_to_quaternion",
     "view_pose", "look_at_pose",

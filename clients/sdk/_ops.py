@@ -26,6 +26,7 @@ from clients.sdk.models import (
     PriorVersion,
     Ready,
     Registration,
+    RowPlan,
     ViewPose,
     ViewSpaceSpec,
 )
@@ -206,6 +207,14 @@ def camera_body(camera: Any) -> str | dict[str, Any] | None:
     raise ValueError(f"camera must be a preset name, a mapping of camera fields or a Camera, got {type(camera).__name__}")
 
 
+def _plant_space(view_space: Any) -> dict[str, Any]:
+    """The ``view_space`` body of a one-plant call (a row's view space is for ``plan_row`` only)."""
+    body = ViewSpaceSpec.coerce(view_space).body
+    if "row" in body:
+        raise ValueError("ViewSpaceSpec.row(...) is the view space of plan_row; give a preset, builder or views")
+    return body
+
+
 def plan_body(
     view_space: Any,
     *,
@@ -225,7 +234,7 @@ def plan_body(
     if path_metric not in (None, "euclidean", "sphere"):
         raise ValueError(f"path_metric must be 'euclidean', 'sphere' or None, got {path_metric!r}")
     body: dict[str, Any] = {
-        "view_space": ViewSpaceSpec.coerce(view_space).body,
+        "view_space": _plant_space(view_space),
         "visited": [str(v) for v in visited],
         "include_path": bool(include_path),
     }
@@ -276,7 +285,7 @@ def nbv(
     if method not in ("prior_guided", "information_gain"):
         raise ValueError(f"method must be 'prior_guided' or 'information_gain', got {method!r}")
     body: dict[str, Any] = {
-        "view_space": ViewSpaceSpec.coerce(view_space).body,
+        "view_space": _plant_space(view_space),
         "visited": [str(v) for v in visited],
         "observation": cloud_body(observation, "observation"),
         "method": method,
@@ -317,3 +326,87 @@ def path_body(
 def path(views: Sequence[Any], **kwargs: Any) -> Op[PathPlan]:
     spec = RequestSpec("POST", "/v1/path", json=path_body(views, **kwargs), idempotent=True)
     return Op(spec, _model(PathPlan))
+
+
+# -- crop rows --------------------------------------------------------------------------------
+
+
+def row_plants(plants: Sequence[Any]) -> list[dict[str, Any]]:
+    """The ``plants`` of a row body: plant ids, ``(id, position)`` pairs or ``{"id", "position"}``."""
+    out = []
+    for plant in plants:
+        if isinstance(plant, str):
+            item: dict[str, Any] = {"id": plant}
+        elif isinstance(plant, Mapping):
+            item = {"id": plant.get("id")}
+            if plant.get("position") is not None:
+                item["position"] = plant["position"]
+        elif isinstance(plant, (tuple, list)) and len(plant) == 2:
+            item = {"id": plant[0], "position": plant[1]}
+        else:
+            raise ValueError(f"each plant must be an id, an (id, position) pair or a mapping, got {plant!r}")
+        check_plant_id(item["id"])
+        if "position" in item:
+            position = np.asarray(item["position"], dtype=np.float64).reshape(-1)
+            if position.shape != (3,) or not np.all(np.isfinite(position)):
+                raise ValueError(f"position of plant {item['id']!r} must be 3 finite numbers (x, y, z metres)")
+            item["position"] = [float(v) for v in position]
+        out.append(item)
+    if not out:
+        raise ValueError("plants must hold at least one plant")
+    return out
+
+
+def row_plan_body(
+    plants: Sequence[Any],
+    observation: Any,
+    view_space: Any,
+    *,
+    visited: Sequence[str] = (),
+    current_view: str | None = None,
+    forbidden: Sequence[str] = (),
+    config: Mapping[str, Any] | None = None,
+    split_distance: float | None = None,
+    overlap_distance: float | None = None,
+    monotone: bool = False,
+    camera: Any = None,
+) -> dict[str, Any]:
+    space = ViewSpaceSpec.coerce(view_space).body
+    body: dict[str, Any] = {
+        "plants": row_plants(plants),
+        "observation": cloud_body(observation, "observation"),
+        "visited": [str(v) for v in visited],
+        "monotone": bool(monotone),
+    }
+    if "row" in space:
+        body["row_view_space"] = space["row"]
+    else:
+        body["view_space"] = space
+    if forbidden:
+        body["forbidden"] = [str(v) for v in forbidden]
+    if current_view is not None:
+        body["current_view"] = str(current_view)
+    if config is not None:
+        body["config"] = dict(config)
+    if split_distance is not None:
+        body["split_distance"] = float(split_distance)
+    if overlap_distance is not None:
+        body["overlap_distance"] = float(overlap_distance)
+    if camera is not None:
+        body["camera"] = camera_body(camera)
+    return body
+
+
+def plan_row(plants: Sequence[Any], observation: Any, view_space: Any, *, idempotency_key: str | None = None,
+             **kwargs: Any) -> Op[RowPlan]:
+    spec = RequestSpec("POST", "/v1/rows/plan", json=row_plan_body(plants, observation, view_space, **kwargs))
+    return Op(spec.with_idempotency(idempotency_key), _model(RowPlan))
+
+
+def get_row_plan(plan_id: str) -> Op[RowPlan]:
+    return Op(RequestSpec("GET", f"/v1/rows/plans/{_check_id(plan_id, 'plan_id')}", idempotent=True), _model(RowPlan))
+
+
+def list_row_plans(*, limit: int = 50, offset: int = 0) -> Op[Page[RowPlan]]:
+    spec = RequestSpec("GET", "/v1/rows/plans", params=_page(limit, offset), idempotent=True)
+    return Op(spec, _model(Page[RowPlan]))

@@ -28,7 +28,7 @@ import numpy as np
 
 from clients.sdk import _ops
 from clients.sdk._transport import AsyncTransport, SyncTransport
-from clients.sdk.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration
+from clients.sdk.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration, RowPlan
 
 __all__ = ["Client", "AsyncClient"]
 
@@ -240,6 +240,52 @@ class _Facade:
     ) -> PathPlan:
         """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``."""
         return self._run("path", list(views), start=start, metric=metric, center=tuple(center), radius=radius)
+
+
+    # -- crop rows ----------------------------------------------------------------------------
+
+    def plan_row(
+        self,
+        plants: Sequence[Any],
+        observation: np.ndarray,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        current_view: str | None = None,
+        forbidden: Sequence[str] = (),
+        config: Mapping[str, Any] | None = None,
+        split_distance: float | None = None,
+        overlap_distance: float | None = None,
+        monotone: bool = False,
+        camera: Any = None,
+        idempotency_key: str | None = None,
+    ) -> RowPlan:
+        """Plan one cycle of a crop-row segment: every plant at once, each from its latest prior.
+
+        Args:
+            plants: the row's stored plants: ids, ``(id, position)`` pairs or ``{"id",
+                "position"}`` mappings (position: where the plant stands, (3,) metres; default
+                its prior's centroid x, y and lowest z).
+            observation: (M, 3) this cycle's fused scans of the whole segment, metres.
+            view_space: :meth:`ViewSpaceSpec.row` (views around the row, built by the server),
+                or any view space :meth:`plan` takes.
+            visited, current_view, forbidden, config, camera, idempotency_key: as :meth:`plan`.
+            split_distance, overlap_distance: the row's split and overlap distances, metres at
+                plant scale 1 (library defaults 0.03 and 0.004 when None).
+            monotone: order the views along the row axis (a rail robot moving one way).
+        """
+        return self._run(
+            "plan_row", list(plants), observation, view_space, visited=tuple(visited), current_view=current_view,
+            forbidden=tuple(forbidden), config=config, split_distance=split_distance,
+            overlap_distance=overlap_distance, monotone=monotone, camera=camera, idempotency_key=idempotency_key,
+        )
+
+    def get_row_plan(self, plan_id: str) -> RowPlan:
+        return self._run("get_row_plan", plan_id)
+
+    def list_row_plans(self, *, limit: int = 50, offset: int = 0) -> Page[RowPlan]:
+        """The tenant's row plans, newest first."""
+        return self._run("list_row_plans", limit=limit, offset=offset)
 
 
 class Client(_Facade):

@@ -40,6 +40,8 @@ from clients.sdk.models import (
     PriorVersion,
     Ready,
     Registration,
+    RowPlan,
+    RowPlanPlant,
     ViewPose,
 )
 
@@ -49,6 +51,8 @@ __all__ = ["LocalBackend"]
 MAX_POINTS = 500_000
 MAX_VIEWS = 2000
 MAX_EXTENT_M = 5.0
+#: The service's default ``TPVP_MAX_ROW_PLANTS``.
+MAX_ROW_PLANTS = 16
 MIN_POINTS = 10
 
 
@@ -125,6 +129,7 @@ class LocalBackend:
         self._config = planner_config
         self._plants: dict[str, _Plant] = {}
         self._idempotent: dict[tuple[str, str], tuple[str, Any]] = {}
+        self._row_plans: dict[str, RowPlan] = {}
         self._lock = threading.RLock()
 
     # -- helpers ------------------------------------------------------------------------------
@@ -431,6 +436,84 @@ class LocalBackend:
         positions = np.array([v["position"] for v in body["views"]], dtype=np.float64)
         return self._library(_solve_path, positions, ids, None if start is None else ids.index(start),
                              metric, list(body["center"]), radius)
+
+    # -- crop rows ----------------------------------------------------------------------------
+
+    def plan_row(self, plants: Sequence[Any], observation: Any, view_space: Any, *, visited: Sequence[str] = (),
+                 current_view: str | None = None, forbidden: Sequence[str] = (),
+                 config: Mapping[str, Any] | None = None, split_distance: float | None = None,
+                 overlap_distance: float | None = None, monotone: bool = False, camera: Any = None,
+                 idempotency_key: str | None = None) -> RowPlan:
+        body = _ops.row_plan_body(
+            plants, observation, view_space, visited=visited, current_view=current_view, forbidden=forbidden,
+            config=config, split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone,
+            camera=camera)
+        obs = _cloud(observation, "observation")
+        key_body = {k: v for k, v in body.items() if k != "observation"}
+        key_body["observation_sha256"] = _sha256(obs)
+        return self._idempotent_call("row_plan", idempotency_key, repr(sorted(key_body.items())),
+                                     lambda: self._plan_row(body, obs))
+
+    def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
+        from tpvp.row_inputs import plant_position, row_space
+        from tpvp.rows import RowConfig, RowPlant, plan_row
+        from tpvp.sim.camera import camera_from
+        from tpvp.viewspace import repeated_ids
+
+        ids = [p["id"] for p in body["plants"]]
+        repeated = repeated_ids(ids)
+        if repeated:
+            raise _invalid(f"plants: repeated plant id(s) {', '.join(map(repr, repeated[:5]))}; "
+                           "each plant of a row appears once", "invalid_plants")
+        if len(ids) > MAX_ROW_PLANTS:
+            raise _invalid(f"{len(ids)} plants exceed the limit of {MAX_ROW_PLANTS} of one row plan "
+                           "(TPVP_MAX_ROW_PLANTS); plan the row in shorter segments", "too_many_plants")
+        space = forbidden = costs = None
+        if "view_space" in body:
+            space, forbidden, costs = _view_space(body["view_space"])
+        elif int(body["row_view_space"].get("n", 1000)) > MAX_VIEWS:
+            raise _error(422, "too_many_views", f"{body['row_view_space']['n']} views exceed the limit of {MAX_VIEWS}")
+        cfg = self._planner_config(body.get("config"))
+        camera = self._library(camera_from, body.get("camera"))
+        rows = []
+        for item in body["plants"]:
+            version = self._plant(item["id"]).versions[-1]
+            position = item.get("position")
+            rows.append((item["id"], version, plant_position(version.points) if position is None else position))
+        if space is None:
+            space = self._library(row_space, body["row_view_space"], [r[2] for r in rows], [r[1].points for r in rows])
+            forbidden, costs = [], {}
+        row = {k: body[k] for k in ("split_distance", "overlap_distance") if k in body}
+        config = self._library(RowConfig, planner=cfg, monotone=body["monotone"], **row)
+        plan = self._library(
+            plan_row, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space, visited=body["visited"],
+            current_view=body.get("current_view"), forbidden=[*forbidden, *body.get("forbidden", [])],
+            view_costs=costs or None, config=config, camera=camera)
+        plan_id = f"rowplan_{uuid.uuid4().hex[:16]}"
+        model = RowPlan(
+            id=plan_id, created_at=_now(),
+            plants=[RowPlanPlant(plant_id=i, prior_version=v.model.version, position=[float(x) for x in pos],
+                                 coverage=float(plan.plant_coverage[i]), voxels=int(plan.plant_voxels[i]),
+                                 plant_scale=float(plan.plant_scale[i])) for i, v, pos in rows],
+            views=[ViewPose.of(v) for v in plan.views], predicted_coverage=float(plan.predicted_coverage),
+            solver_status=str(plan.solver_status), path_cost=float(plan.path_cost), monotone=bool(config.monotone),
+            ignored_points=int(plan.ignored_points),
+            stage_seconds={k: float(v) for k, v in plan.stage_seconds.items()}, flags=list(plan.flags),
+        )
+        with self._lock:
+            self._row_plans[plan_id] = model
+        return model
+
+    def get_row_plan(self, plan_id: str) -> RowPlan:
+        plan = self._row_plans.get(plan_id)
+        if plan is None:
+            raise _error(404, "row_plan_not_found", f"row plan {plan_id!r} not found")
+        return plan
+
+    def list_row_plans(self, *, limit: int = 50, offset: int = 0) -> Page[RowPlan]:
+        _ops._page(limit, offset)
+        plans = list(reversed(self._row_plans.values()))
+        return Page[RowPlan](data=plans[offset: offset + limit], count=len(plans))
 
 
 # -- library glue (what the service's workers do) ---------------------------------------------

@@ -30,6 +30,8 @@ __all__ = [
     "Health",
     "Ready",
     "ViewSpaceSpec",
+    "RowPlanPlant",
+    "RowPlan",
 ]
 
 T = TypeVar("T")
@@ -194,6 +196,42 @@ class Ready(_Model):
     schema_version: int | None = None
 
 
+class RowPlanPlant(_Model):
+    """One plant of a row plan: the prior planned from and its predicted coverage."""
+
+    plant_id: str
+    prior_version: int
+    position: list[float] = Field(description="Where the plant stands, metres.")
+    coverage: float = Field(description="Predicted fraction of the plant's visible surface voxels seen, [0, 1].")
+    voxels: int
+    plant_scale: float
+
+
+class RowPlan(_Model):
+    """One cycle of a crop-row segment: the views to scan in path order, and per-plant coverage."""
+
+    id: str
+    created_at: datetime
+    plants: list[RowPlanPlant]
+    views: list[ViewPose]
+    predicted_coverage: float = Field(description="Fraction of the whole row's surface voxels seen, [0, 1].")
+    solver_status: str
+    path_cost: float = Field(description="Euclidean path length from the current view, metres.")
+    monotone: bool
+    ignored_points: int
+    stage_seconds: dict[str, float]
+    flags: list[str] = Field(default_factory=list)
+
+    @property
+    def view_ids(self) -> list[str]:
+        return [v.id for v in self.views]
+
+    @property
+    def plant_coverage(self) -> dict[str, float]:
+        """Plant id -> predicted coverage."""
+        return {p.plant_id: p.coverage for p in self.plants}
+
+
 class ViewSpaceSpec:
     """The view space a plan or NBV chooses from, as the service's ``view_space`` body.
 
@@ -254,6 +292,16 @@ class ViewSpaceSpec:
         return cls({"builder": body})
 
     @classmethod
+    def row(cls, *, width: float, height: Sequence[float], **options: Any) -> "ViewSpaceSpec":
+        """Views around a crop-row segment, for :meth:`Client.plan_row` only: the server samples
+        them in a box along the plants' positions (``tpvp.rows.row_view_space``), ``width``
+        across the row, ``height = (z_min, z_max)``; ``options``: ``margin``, ``side``,
+        ``aim_z``, ``n``, ``bands``, ``clearance`` (from every prior point), ``seed``."""
+        body = cls._builder("row", width=float(width), height=height, **options).body["builder"]
+        body.pop("kind")
+        return cls({"row": body})
+
+    @classmethod
     def from_views(
         cls,
         views: Iterable[Any],
@@ -294,6 +342,8 @@ class ViewSpaceSpec:
     def __repr__(self) -> str:
         if "preset" in self.body:
             return f"ViewSpaceSpec.preset({self.body['preset']!r}, ...)"
+        if "row" in self.body:
+            return f"ViewSpaceSpec.row(n={self.body['row'].get('n', 1000)}, ...)"
         if "builder" in self.body:
             return f"ViewSpaceSpec.{self.body['builder']['kind']}(n={self.body['builder'].get('n', 1000)}, ...)"
         return f"ViewSpaceSpec(<{len(self.body.get('views', []))} views>)"

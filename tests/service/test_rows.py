@@ -1,0 +1,133 @@
+"""Row plans over real HTTP, on SQLite and PostgreSQL: a row of real plants planned and stored,
+tenancy, and every refusal (422/404 naming what was wrong) storing nothing."""
+
+from __future__ import annotations
+
+import base64
+import uuid
+
+import numpy as np
+import pytest
+
+from tpvp.data.readers import encode_cloud
+
+from service_testlib import cloud
+
+NPY = {"Content-Type": "application/x-npy"}
+#: A row view space around synthetic plants (0.1 m cubes, 0.3 m apart along x).
+ROW_SPACE = {"width": 0.8, "height": [0.0, 0.5], "margin": 0.1, "n": 100}
+
+
+def inline(points: np.ndarray) -> dict:
+    return {"data": base64.b64encode(encode_cloud(points, "npy")).decode(), "format": "npy"}
+
+
+def put(c, plant_id: str, points: np.ndarray) -> None:
+    r = c.put(f"/v1/plants/{plant_id}/prior", content=encode_cloud(points, "npy"), headers=NPY)
+    assert r.status_code == 201, r.text
+
+
+def synthetic_row(c, n: int = 2) -> tuple[list[str], list[np.ndarray]]:
+    """``n`` stored plants: seeded 0.1 m cubes of points 0.3 m apart along x."""
+    token = uuid.uuid4().hex[:8]
+    ids, priors = [f"row-{token}-{k}" for k in range(n)], []
+    for k, plant_id in enumerate(ids):
+        priors.append(cloud(300, seed=k) + np.array([0.3 * k, 0.0, 0.0]))
+        put(c, plant_id, priors[-1])
+    return ids, priors
+
+
+def count(c) -> int:
+    r = c.get("/v1/rows/plans")
+    assert r.status_code == 200, r.text
+    return r.json()["count"]
+
+
+@pytest.mark.slow
+def test_a_row_of_real_plants_is_planned_stored_and_private(server):
+    from tpvp.bench.rows import ROW_CLEARANCE, ROW_HEIGHT, ROW_MARGIN, ROW_WIDTH, row_case
+    from tpvp.data.series import bundled_series, series_pairs
+
+    series = {s.name: s for s in bundled_series()}
+    pairs = [series_pairs(series[k], last=1, kind=k)[0] for k in ("tomato", "maize")]
+    plants, _, _, _, initial, observation = row_case(pairs, 2, n_views=200)
+    token = uuid.uuid4().hex[:8]
+    ids = [f"real-{token}-{k}" for k in range(2)]
+    every = np.vstack([p.prior for p in plants])
+    body = {"plants": [{"id": i, "position": p.position.tolist()} for i, p in zip(ids, plants)],
+            "observation": inline(observation), "visited": initial,
+            "row_view_space": {"width": ROW_WIDTH, "height": list(ROW_HEIGHT), "margin": ROW_MARGIN, "n": 200,
+                               "clearance": ROW_CLEARANCE,
+                               "aim_z": [float(every[:, 2].min()), float(every[:, 2].max())]},
+            "config": {"profile": "paper", "setcover": {"deterministic": True}}}
+    with server.client() as c:
+        for plant_id, plant in zip(ids, plants):
+            put(c, plant_id, plant.prior)
+        r = c.post("/v1/rows/plan", json=body)
+        assert r.status_code == 201, r.text
+        plan = r.json()
+        # the paper profile covers every plant fully (target 1) with an optimal cover
+        assert [p["plant_id"] for p in plan["plants"]] == ids
+        assert [p["prior_version"] for p in plan["plants"]] == [1, 1]
+        assert [p["coverage"] for p in plan["plants"]] == [1.0, 1.0]
+        assert plan["solver_status"] == "optimal" and plan["views"]
+        assert not {v["id"] for v in plan["views"]} & set(initial)
+        assert set(plan["stage_seconds"]) == {"split", "registration", "inflation", "visibility", "setcover",
+                                              "path", "total"}
+        assert c.get(f"/v1/rows/plans/{plan['id']}").json() == plan
+        assert plan["id"] in [p["id"] for p in c.get("/v1/rows/plans").json()["data"]]
+    with server.client("b") as other:
+        r = other.get(f"/v1/rows/plans/{plan['id']}")
+    assert r.status_code == 404 and r.json()["code"] == "row_plan_not_found"
+
+
+def _bodies(ids, priors, other_tenant_id):
+    union = np.vstack(priors)
+    base = {"plants": [{"id": i} for i in ids], "observation": inline(union), "row_view_space": ROW_SPACE}
+    return {
+        "repeated": ({**base, "plants": [{"id": ids[0]}, {"id": ids[0]}]}, 422, "invalid_plants", repr(ids[0])),
+        "unknown": ({**base, "plants": [{"id": ids[0]}, {"id": "no-such-plant"}]}, 404, "plant_not_found",
+                    "'no-such-plant'"),
+        "other tenant": ({**base, "plants": [{"id": ids[0]}, {"id": other_tenant_id}]}, 404, "plant_not_found",
+                         repr(other_tenant_id)),
+        "too many": ({**base, "plants": [{"id": f"p{k}"} for k in range(17)]}, 422, "too_many_plants", "limit of 16"),
+        "touches no plant": ({**base, "observation": inline(union + np.array([0.0, 0.0, 1.0]))}, 422,
+                             "invalid_input", "observation touches no plant"),
+        "wider than the views": ({**{k: v for k, v in base.items() if k != "row_view_space"}, "view_space": {
+            "builder": {"kind": "box", "center": [0.05, 0.05, 0.2], "size": [0.1, 0.8, 0.4], "n": 50}}},
+            422, "invalid_input", "the row is wider than the view space"),
+    }
+
+
+def test_refused_rows_name_the_problem_and_store_nothing(server):
+    with server.client() as c, server.client("b") as b:
+        ids, priors = synthetic_row(c)
+        other = f"theirs-{uuid.uuid4().hex[:8]}"
+        put(b, other, cloud(300, seed=5))
+        before = count(c)
+        for name, (body, status, code, needle) in _bodies(ids, priors, other).items():
+            r = c.post("/v1/rows/plan", json=body)
+            assert (r.status_code, r.json()["code"]) == (status, code), (name, r.text)
+            assert needle in r.json()["message"], (name, r.text)
+        assert count(c) == before
+
+
+def test_overlapping_priors_are_refused(server):
+    with server.client() as c:
+        ids, priors = synthetic_row(c)
+        twin = f"{ids[0]}-twin"
+        put(c, twin, priors[0] + np.array([0.001, 0.0, 0.0]))  # 1 mm beside the first plant
+        body = {"plants": [{"id": ids[0]}, {"id": twin}, {"id": ids[1]}], "observation": inline(np.vstack(priors)),
+                "row_view_space": ROW_SPACE}
+        before = count(c)
+        r = c.post("/v1/rows/plan", json=body)
+        assert r.status_code == 422 and r.json()["code"] == "invalid_input", r.text
+        assert f"the priors of plants {ids[0]!r} and {twin!r} overlap" in r.json()["message"]
+        assert count(c) == before
+
+
+def test_an_unknown_row_plan_is_404(server):
+    with server.client() as c:
+        r = c.get("/v1/rows/plans/rowplan_0000")
+    assert r.status_code == 404 and r.json() == {"code": "row_plan_not_found",
+                                                 "message": "row plan 'rowplan_0000' not found", "details": None}
