@@ -59,3 +59,16 @@ def tomato_case():
     observation = np.vstack([scanner.capture(space.get(v)).points for v in ("17", "4")])
     return {"prior": prior, "current": current, "observation": observation, "space": space,
             "visited": ["17", "4"]}
+
+
+@pytest.fixture(scope="session")
+def row_inputs():
+    """A row of two real plants (the bundled tomato and maize, 0.24 m apart) as ``tpvp bench rows
+    --quick`` builds it, over 200 candidates: plants, view space, initial views, observation."""
+    from tpvp.bench.rows import row_case
+    from tpvp.data.series import bundled_series, series_pairs
+
+    series = {s.name: s for s in bundled_series()}
+    pairs = [series_pairs(series[k], last=1, kind=k)[0] for k in ("tomato", "maize")]
+    plants, _, space, _, initial, observation = row_case(pairs, 2, n_views=200)
+    return {"plants": plants, "space": space, "initial": initial, "observation": observation}

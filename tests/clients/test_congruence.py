@@ -136,3 +136,36 @@ def test_cycle_agrees(both, plant_id, tomato_case):
 
 def _name(c, both):
     return next(k for k, v in both.items() if v is c)
+
+
+@pytest.mark.slow
+def test_row_plans_agree(both, plant_id, row_inputs):
+    """A row plan from the same inputs: the same views in the same order and the same per-plant
+    coverage over HTTP and in-process, with the server's row view space and with explicit views."""
+    from tpvp.bench.rows import ROW_CLEARANCE, ROW_HEIGHT, ROW_MARGIN, ROW_WIDTH
+
+    plants, obs, initial = row_inputs["plants"], row_inputs["observation"], row_inputs["initial"]
+    ids = [f"{plant_id}-{k}"[-64:] for k in range(len(plants))]
+    for i, plant in zip(ids, plants):
+        _both(both, lambda c: c.put_prior(i, plant.prior))
+    every = np.vstack([p.prior for p in plants])
+    row_space = tc.ViewSpaceSpec.row(width=ROW_WIDTH, height=ROW_HEIGHT, margin=ROW_MARGIN, n=200,
+                                     clearance=ROW_CLEARANCE, aim_z=(every[:, 2].min(), every[:, 2].max()))
+    config = {"profile": "paper", "setcover": {"deterministic": True}}
+    for space, members in ((row_space, [(i, p.position) for i, p in zip(ids, plants)]), (row_inputs["space"], ids)):
+        plans = _both(both, lambda c: c.plan_row(members, obs, space, visited=initial, config=config, monotone=True))
+        _close(_strip(plans["http"]), _strip(plans["local"]))
+        assert plans["http"].view_ids and plans["http"].monotone
+        stored = _both(both, lambda c: c.get_row_plan(plans[_name(c, both)].id))
+        _close(_strip(stored["http"]), _strip(plans["http"]))
+
+    # bad input fails the same way
+    for call in (
+        lambda c: c.plan_row([ids[0], ids[0]], obs, row_space, visited=initial),               # repeated
+        lambda c: c.plan_row([ids[0], "never-created"], obs, row_space, visited=initial),      # unknown
+        lambda c: c.plan_row([ids[0], ids[1]], obs + 1.0, row_space, visited=initial),         # touches none
+        lambda c: c.plan_row([f"p{k}" for k in range(17)], obs, row_space),                    # too many
+        lambda c: c.get_row_plan("rowplan_missing"),
+    ):
+        errs = _errors(both, call)
+        assert errs["http"] == errs["local"], errs
