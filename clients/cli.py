@@ -3,7 +3,8 @@
 Loaded by ``tpvp.cli`` through the entry point ``clients = "clients.cli:register"``.
 
 - ``tpvp simulate``: play the periodic cycles of plant series against a running service
-  (``--server``) or in-process (``--in-process``), print the per-cycle table, write JSON/markdown.
+  (``--server``) or in-process (``--in-process``), print the per-cycle table, write JSON/markdown;
+  ``--row N``: a crop row of N plants scanned together, planned by the row endpoint.
 - ``tpvp demo``: start a real service on a free loopback port with SQLite in a temporary
   directory, simulate the bundled tomato season over HTTP, print the table, stop the service.
 """
@@ -33,6 +34,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     target.add_argument("--in-process", action="store_true",
                         help="no server: run the library in this process behind the same SDK facade")
     sim.add_argument("--api-key", default=None, help="API key (default $TPVP_API_KEY)")
+    sim.add_argument("--row", type=int, default=None, metavar="N",
+                     help="a crop row of N plants side by side (the series in turn), scanned together: first cycle "
+                     "by next-best views over the row, later ones by initial views + one row plan; prints per-plant "
+                     "coverage per cycle (--view-space, --radius, --rotations, --initial-view, --path-metric, "
+                     "--markdown and --report do not apply)")
+    sim.add_argument("--spacing", type=float, default=None, metavar="METRES",
+                     help="with --row: distance between neighbouring plants (default 0.24, the normalised plants' width)")
+    sim.add_argument("--monotone", action="store_true",
+                     help="with --row: views in order along the row (a rail robot) instead of the shortest path")
+    sim.add_argument("--quick", action="store_true",
+                     help="with --row: a small run (2 cycles, 150 candidates, 2 first-cycle views per plant, "
+                     "profile paper unless --profile)")
     _add_scan_options(sim, default_series="all bundled series")
     sim.set_defaults(func=_simulate)
 
@@ -63,7 +76,7 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--camera", default="paper", metavar="PRESET",
                         help="camera of the simulated scanner and of the plans: paper (default), realsense_d435, "
                         "realsense_d405 or azure_kinect_nfov")
-    parser.add_argument("--profile", choices=("paper", "fine"), default="fine",
+    parser.add_argument("--profile", choices=("paper", "fine"), default=None,
                         help="planner profile of every registration and plan (default fine, as tpvp bench)")
     parser.add_argument("--noise", type=float, default=0.0, metavar="METRES", help="depth noise std of the camera")
     parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")
@@ -96,7 +109,7 @@ def _options(args: argparse.Namespace):
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
         max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
-        profile=args.profile,
+        profile=args.profile or "fine",
     )
 
 
@@ -155,9 +168,46 @@ def _simulate(args: argparse.Namespace) -> int:
     from clients.sdk.client import Client
 
     series = _series(args.dataset)
+    row_options = _row_options(args) if args.row is not None else None
     client = Client.in_process() if args.in_process else Client(args.server, args.api_key)
     with client:
+        if row_options is not None:
+            return _run_row(client, args, series, row_options)
         return _run(client, args, series)
+
+
+def _row_options(args: argparse.Namespace):
+    """The :class:`~clients.row_simulate.RowSimulationOptions` of ``tpvp simulate --row``."""
+    from clients.row_simulate import QUICK, RowSimulationOptions, SPACING
+
+    for flag, given in (("--markdown", args.markdown), ("--report", args.report)):
+        if given:
+            raise ValueError(f"{flag} does not apply to --row (use --json)")
+    quick = args.quick
+    first = args.first_cycle_views
+    if first is None and quick:
+        first = QUICK["first_cycle_views_per_plant"] * args.row
+    return RowSimulationOptions(
+        plants=args.row, spacing=SPACING if args.spacing is None else args.spacing,
+        n_views=args.views or (QUICK["n_views"] if quick else 1000),
+        max_cycles=args.cycles or (QUICK["max_cycles"] if quick else None), first_cycle_views=first,
+        gain_stop=args.gain_stop, camera=args.camera,
+        profile=args.profile or (QUICK["profile"] if quick else "fine"), monotone=args.monotone,
+        noise_std=args.noise, dropout=args.dropout, seed=args.seed,
+    )
+
+
+def _run_row(client, args: argparse.Namespace, series, options) -> int:
+    import json
+
+    from clients.row_simulate import format_row_table, simulate_row
+
+    report = simulate_row(client, series, options, progress=_progress(args))
+    print(format_row_table(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report.to_json(), indent=2) + "\n")
+    return 1 if any(r.status != "ok" for r in report.cycles) else 0
 
 
 def _demo(args: argparse.Namespace) -> int:
