@@ -84,6 +84,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    for module in (plants, registrations, plans, rows, pages, path, health):
+    for module in (plants, registrations, plans, pages, path, health, rows):
         app.include_router(module.router)
     return app
