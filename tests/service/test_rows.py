@@ -63,9 +63,13 @@ def test_a_row_of_real_plants_is_planned_stored_and_private(server):
     with server.client() as c:
         for plant_id, plant in zip(ids, plants):
             put(c, plant_id, plant.prior)
-        r = c.post("/v1/rows/plan", json=body)
+        key = {"Idempotency-Key": f"row-{token}"}
+        r = c.post("/v1/rows/plan", json=body, headers=key)
         assert r.status_code == 201, r.text
         plan = r.json()
+        again = c.post("/v1/rows/plan", json=body, headers=key)  # a retry replays, plans nothing
+        assert again.status_code == 201 and again.headers["idempotent-replayed"] == "true"
+        assert again.json() == plan
         # the paper profile covers every plant fully (target 1) with an optimal cover
         assert [p["plant_id"] for p in plan["plants"]] == ids
         assert [p["prior_version"] for p in plan["plants"]] == [1, 1]
