@@ -128,7 +128,7 @@ def test_a_version_2_store_gains_the_row_plans_table_and_keeps_its_data(v1_url, 
         store.put_prior("t", "p", points)
         with store.engine.begin() as conn:  # back to what a version-2 service left
             s.row_plans.drop(conn)
-            conn.execute(s.schema_version.delete().where(s.schema_version.c.version == 3))
+            conn.execute(s.schema_version.update().values(version=2))
         assert store.schema_version() == 2
         assert "row_plans" not in inspect(store.engine).get_table_names()
         assert store.migrate() == 3
