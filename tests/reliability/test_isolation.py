@@ -23,6 +23,7 @@ BODIES = {
     "plans-plan": {"json": {"view_space": VIEW_SPACE, "observation": OBS}},
     "plans-next_best_view": {"json": {"view_space": VIEW_SPACE, "observation": OBS}},
     "path-plan_path": {"json": {"views": [{"id": "a", "position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}]}},
+    "rows-plan_row": {"json": {"plants": [{"id": "isolated"}], "observation": OBS, "view_space": VIEW_SPACE}},
 }
 
 #: What another tenant gets on tenant a's plant: 404, as for a plant that does not exist, except
@@ -31,6 +32,7 @@ NOT_PLANT_BOUND = {
     "plants-put_prior": 201,  # creates tenant b's own plant of that id
     "path-plan_path": 200,  # no plant involved
     "plants-list_plants": 200,  # lists tenant b's plants only
+    "rows-list_row_plans": 200,  # lists tenant b's row plans only
 }
 
 
@@ -51,10 +53,13 @@ def owned(server):
         assert reg.status_code == 201, reg.text
         plan = a.post(f"/v1/plants/{plant}/plan", json={"view_space": VIEW_SPACE, "registration_id": reg.json()["id"]})
         assert plan.status_code == 201, plan.text
+        row = a.post("/v1/rows/plan", **BODIES["rows-plan_row"])
+        assert row.status_code == 201, row.text
         before = {p: a.get(p).json() for p in (f"/v1/plants/{plant}", f"/v1/plants/{plant}/prior/versions",
                                                f"/v1/plants/{plant}/registrations", f"/v1/plants/{plant}/plans")}
+        before["/v1/rows/plans"] = a.get("/v1/rows/plans").json()
     return {"plant_id": plant, "version": 1, "registration_id": reg.json()["id"], "plan_id": plan.json()["id"],
-            "before": before}
+            "row_plan_id": row.json()["id"], "before": before}
 
 
 def test_every_operation_has_a_body_here(server):
@@ -75,12 +80,13 @@ def test_another_tenant_never_reaches_a_plant(server, owned):
             assert r.status_code == expected, (method, template, r.status_code, r.text[:300])
             if expected == 404:
                 assert r.json()["code"] in ("plant_not_found", "prior_version_not_found",
-                                            "registration_not_found", "plan_not_found")
+                                            "registration_not_found", "plan_not_found", "row_plan_not_found")
         assert len(operations) >= 17  # every /v1 operation of the document
         # b sees only its own plant of that id: version 1, none of a's registrations or plans
         mine = b.get(f"/v1/plants/{owned['plant_id']}").json()
         assert mine["latest_version"] == 1 and mine["latest_registration_id"] is None
         assert b.get(f"/v1/plants/{owned['plant_id']}/registrations").json()["count"] == 0
+        assert b.get("/v1/rows/plans").json()["count"] == 0
         assert b.delete(f"/v1/plants/{owned['plant_id']}").status_code == 204
     with server.client("a") as a:  # tenant a's plant is exactly as it was
         for path, body in owned["before"].items():

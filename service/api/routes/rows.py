@@ -54,7 +54,7 @@ def load_row(store: Store, tenant: str, body: RowPlanCreate) -> list[tuple[str, 
 
 @router.post("/plan", status_code=201, response_model=RowPlanPublic, responses={
     201: {"description": "Planned", "links": {
-        "get_row_plan": {"operationId": "rows-get_row_plan", "parameters": {"plan_id": "$response.body#/id"}}}},
+        "get_row_plan": {"operationId": "rows-get_row_plan", "parameters": {"row_plan_id": "$response.body#/id"}}}},
     **responses(404, 413, 503, 504)})
 async def plan_row(body: RowPlanCreate, tenant: TenantDep, store: StoreDep, settings: SettingsDep, pool: PoolDep,
                    metrics: MetricsDep, idempotency_key: IdempotencyKey = None):
@@ -110,7 +110,7 @@ def list_row_plans(tenant: TenantDep, store: StoreDep, limit: Limit = 50, offset
     return RowPlansPublic(data=[RowPlanPublic.model_validate(p.result) for p in plans], count=count)
 
 
-@router.get("/plans/{plan_id}", responses=responses(404))
-def get_row_plan(plan_id: RowPlanIdPath, tenant: TenantDep, store: StoreDep) -> RowPlanPublic:
+@router.get("/plans/{row_plan_id}", responses=responses(404))
+def get_row_plan(row_plan_id: RowPlanIdPath, tenant: TenantDep, store: StoreDep) -> RowPlanPublic:
     """One row plan."""
-    return RowPlanPublic.model_validate(store.get_row_plan(tenant, plan_id).result)
+    return RowPlanPublic.model_validate(store.get_row_plan(tenant, row_plan_id).result)
