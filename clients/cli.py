@@ -167,6 +167,11 @@ def _run(client, args: argparse.Namespace, series) -> int:
 def _simulate(args: argparse.Namespace) -> int:
     from clients.sdk.client import Client
 
+    if args.row is None:
+        for flag, given in (("--spacing", args.spacing is not None), ("--monotone", args.monotone),
+                            ("--quick", args.quick)):
+            if given:
+                raise ValueError(f"{flag} applies to a row only: add --row N")
     series = _series(args.dataset)
     row_options = _row_options(args) if args.row is not None else None
     client = Client.in_process() if args.in_process else Client(args.server, args.api_key)

@@ -69,3 +69,8 @@ def test_the_cli_runs_a_quick_row_over_http(service, tmp_path, capsys):
 def test_outputs_a_row_cannot_write_are_refused(tmp_path, capsys):
     assert main(["simulate", "--row", "2", "--in-process", "--report", str(tmp_path)]) == 2
     assert "tpvp simulate: error: --report does not apply to --row (use --json)" in capsys.readouterr().err
+
+
+def test_row_flags_without_a_row_are_refused(capsys):
+    assert main(["simulate", "--in-process", "--spacing", "0.3"]) == 2
+    assert "tpvp simulate: error: --spacing applies to a row only: add --row N" in capsys.readouterr().err
