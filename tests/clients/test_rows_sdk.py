@@ -42,3 +42,46 @@ def test_a_row_view_space_is_refused_for_one_plant():
         _ops.plan("a", ROW, observation=OBS)
     with pytest.raises(ValueError, match=r"ViewSpaceSpec.row\(...\) is the view space of plan_row"):
         _ops.nbv("a", OBS, ROW)
+
+
+ROW_PLAN = {"id": "rowplan_1", "created_at": "2026-12-16T12:00:00Z",
+            "plants": [{"plant_id": "a", "prior_version": 2, "position": [0, 0, 0], "coverage": 0.99, "voxels": 10,
+                        "plant_scale": 1.0}],
+            "views": [{"id": "v7", "position": [0, -0.3, 0.2], "orientation": [0, 0, 0, 1]}],
+            "predicted_coverage": 0.99, "solver_status": "optimal", "path_cost": 0.5, "monotone": False,
+            "ignored_points": 0, "stage_seconds": {"total": 1.0}, "flags": []}
+
+
+def test_a_retried_row_plan_resends_one_idempotency_key_async():
+    import asyncio
+
+    import httpx
+
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        if len(seen) == 1:
+            return httpx.Response(503, json={"code": "queue_full", "message": "busy"}, headers={"Retry-After": "0"})
+        return httpx.Response(201, json=ROW_PLAN)
+
+    async def call():
+        http = httpx.AsyncClient(transport=httpx.MockTransport(handler))
+        async with tc.AsyncClient("http://tpvp.test", api_key="k1", http_client=http) as client:
+            return await client.plan_row(["a"], OBS, ROW)
+
+    plan = asyncio.run(call())
+    assert [r.url.path for r in seen] == ["/v1/rows/plan", "/v1/rows/plan"]
+    assert seen[0].headers["Idempotency-Key"] == seen[1].headers["Idempotency-Key"]
+    assert plan.view_ids == ["v7"] and plan.plant_coverage == {"a": 0.99} and plan.plants[0].prior_version == 2
+
+
+def test_the_in_process_backend_refuses_a_repeated_plant_like_the_service():
+    client = tc.Client.in_process()
+    client.put_prior("a", OBS)
+    with pytest.raises(tc.UnprocessableError) as info:
+        client.plan_row(["a", "a"], OBS, ROW)
+    assert info.value.code == "invalid_plants" and "repeated plant id(s) 'a'" in info.value.message
+    with pytest.raises(tc.NotFoundError) as info:
+        client.get_row_plan("rowplan_missing")
+    assert info.value.code == "row_plan_not_found"
