@@ -78,7 +78,7 @@ async def plan_row(body: RowPlanCreate, tenant: TenantDep, store: StoreDep, sett
         tasks.check_bounds(overrides, max_seconds=settings.request_timeout_s)
         observation = parse_inline(body.observation, settings, name="observation")
         plants = await run_in_threadpool(load_row, store, tenant, body)
-        for plant_id, _, prior, _ in plants:
+        for _, _, prior, _ in plants:  # the registration bound holds for each plant
             tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
         if space is None:
             space = await run_in_threadpool(row_space, body.row_view_space.model_dump(),
