@@ -205,3 +205,36 @@ def test_group_targets_of_one_give_the_plain_full_cover():
 def test_group_targets_bad_input(kwargs, message):
     with pytest.raises(ValueError, match=message):
         solve_set_cover(_random_instance(0), **kwargs)
+
+
+def _naive_greedy(patterns, weights, costs, need):
+    """Reference greedy: a Python loop over views and columns, first best view on ties."""
+    chosen, covered = [], set()
+    while sum(weights[u] for u in covered) < need:
+        best, best_score = None, 0.0
+        for v in range(len(patterns)):
+            if v in chosen:
+                continue
+            gain = sum(int(weights[u]) for u in range(patterns.shape[1]) if patterns[v, u] and u not in covered)
+            if gain > 0 and gain / costs[v] > best_score:
+                best, best_score = v, gain / costs[v]
+        if best is None:
+            break
+        chosen.append(best)
+        covered |= {u for u in range(patterns.shape[1]) if patterns[best, u]}
+    return chosen
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_greedy_steps_match_a_naive_loop_on_weighted_columns(seed):
+    rng = np.random.default_rng(seed)
+    patterns = rng.random((15, 50)) < 0.2
+    weights = rng.integers(1, 40, size=50)
+    costs = rng.uniform(0.5, 2.0, size=15)
+    need = int(0.8 * weights[patterns.any(axis=0)].sum())
+    # The fast greedy's forward picks are the naive loop's; its reverse pass may only drop some.
+    naive = _naive_greedy(patterns, weights, costs, need)
+    fast = greedy_cover(patterns, weights, costs, need=need)
+    assert set(np.flatnonzero(fast)) <= set(naive)
+    got = weights[patterns[fast].any(axis=0)].sum()
+    assert got >= need

@@ -291,6 +291,7 @@ def greedy_cover(
     uncovered = np.ones(patterns.shape[1], dtype=bool)
     got = 0
     budget = n_views if max_views is None else min(int(max_views), n_views)
+    dense = patterns.astype(np.float32)  # once: each step's gains are one matrix-vector product
     if group_needs is not None:
         group, group_need = group_needs
         group_need = np.minimum(group_need, np.bincount(group, weights, minlength=len(group_need)))
@@ -300,7 +301,7 @@ def greedy_cover(
 
         while chosen.sum() < budget and short(chosen).any():
             live = uncovered & short(chosen)[group]
-            gain = patterns[:, live].astype(np.int64) @ weights[live]
+            gain = _gains(dense, weights, live)
             gain[chosen] = 0
             if gain.max() <= 0:
                 break
@@ -313,7 +314,7 @@ def greedy_cover(
                 chosen[v] = True
         return chosen
     while chosen.sum() < budget and (max_views is not None or got < need):
-        gain = patterns[:, uncovered].astype(np.int64) @ weights[uncovered]
+        gain = _gains(dense, weights, uncovered)
         gain[chosen] = 0
         if gain.max() <= 0:
             break
@@ -562,6 +563,16 @@ def _group_covered(patterns, weights, group, chosen, n_groups: int) -> np.ndarra
     """(G,) covered weight per group of the columns the ``chosen`` views see."""
     seen = patterns[chosen].any(axis=0) if chosen.any() else np.zeros(patterns.shape[1], dtype=bool)
     return np.bincount(group[seen], weights[seen], minlength=n_groups)
+
+
+def _gains(dense: np.ndarray, weights: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """(V,) int64 weight of the ``live`` columns each view sees; ``dense`` is the (V, U) float32
+    patterns. Exact while the total weight stays below 2**24 (float32's integers); beyond that
+    the products are taken in float64."""
+    w = np.where(live, weights, 0)
+    if int(w.sum()) < 2 ** 24:
+        return np.rint(dense @ w.astype(np.float32)).astype(np.int64)
+    return np.rint(dense.astype(np.float64) @ w.astype(np.float64)).astype(np.int64)
 
 
 def _weight_covered(patterns: np.ndarray, weights: np.ndarray, chosen: np.ndarray) -> int:
