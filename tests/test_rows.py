@@ -147,3 +147,13 @@ def test_duplicate_plant_ids_are_refused(row):
     _, space, _, observation, plants, _ = row
     with pytest.raises(ValueError, match="duplicate plant id"):
         plan_row([plants[0], RowPlant("p0", plants[1].prior, plants[1].position)], observation, space)
+
+
+def test_the_set_cover_gets_what_the_row_budget_leaves_within_its_bounds():
+    from tpvp.rows import _setcover_limit
+
+    config = RowConfig(time_budget_s=10.0, min_setcover_s=1.0)  # set cover's own limit: 10 s
+    assert _setcover_limit(config, 3.0) == pytest.approx(0.95 * 10.0 - 3.0)
+    assert _setcover_limit(config, 9.0) == 1.0  # never below min_setcover_s
+    assert _setcover_limit(RowConfig(time_budget_s=100.0), 1.0) == 10.0  # never above the set cover's limit
+    assert _setcover_limit(RowConfig(time_budget_s=None), 9.0) == 10.0

@@ -14,7 +14,8 @@ at once from each plant's previous-cycle model:
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
 4. one set cover in which each plant's surface voxels must reach that plant's coverage target
-   (``config.planner.setcover.target_coverage`` for every plant);
+   (``config.planner.setcover.target_coverage`` for every plant), within what the row's time
+   budget (``time_budget_s``) leaves after the stages before it;
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
 
@@ -71,6 +72,16 @@ class RowConfig(BaseModel):
     overlap_distance: float = Field(
         0.004, ge=0, description="Two priors closer than this anywhere overlap and are refused, "
         "metres at plant scale 1 (the surface voxel edge)."
+    )
+    time_budget_s: float | None = Field(
+        10.0, gt=0, description="Wall-clock budget of the whole row plan, seconds: the set cover "
+        "gets what the earlier stages left of it less a reserve for the path (at most "
+        "planner.setcover.time_limit_s, at least min_setcover_s); None: the set cover gets "
+        "planner.setcover.time_limit_s whatever the earlier stages took."
+    )
+    min_setcover_s: float = Field(
+        1.0, gt=0, description="The least time the set cover gets under time_budget_s, seconds "
+        "(its greedy warm start and a short solver run)."
     )
     monotone: bool = Field(
         False, description="Order the views along the row axis (a rail robot moving one way) "
@@ -318,8 +329,8 @@ def plan_row(
     t = time.perf_counter()
     sc = planner.setcover
     cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
-                            time_limit_s=sc.time_limit_s, num_workers=sc.num_workers, reduce=sc.reduce,
-                            seed=sc.seed, deterministic=sc.deterministic, groups=owner,
+                            time_limit_s=_setcover_limit(config, t - t_start), num_workers=sc.num_workers,
+                            reduce=sc.reduce, seed=sc.seed, deterministic=sc.deterministic, groups=owner,
                             group_targets=[sc.target_coverage] * len(plants))
     if cover.timed_out:
         flags.append("solver_timeout")
@@ -350,6 +361,19 @@ def plan_row(
         plant_scale={p.id: s for p, s in zip(plants, scales)}, ignored_points=ignored,
         flags=tuple(flags), cover=cover, path=path,
     )
+
+
+#: Fraction of the row's time budget kept back for the path stage and the result.
+_PATH_RESERVE = 0.05
+
+
+def _setcover_limit(config: RowConfig, elapsed: float) -> float:
+    """The set cover's time limit, seconds, after ``elapsed`` seconds of the plan."""
+    limit = config.planner.setcover.time_limit_s
+    if config.time_budget_s is None:
+        return limit
+    left = (1.0 - _PATH_RESERVE) * config.time_budget_s - elapsed
+    return min(limit, max(config.min_setcover_s, left))
 
 
 def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone: bool, cfg: PathConfig):
