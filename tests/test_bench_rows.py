@@ -1,13 +1,15 @@
 """The row benchmark's summary (tpvp.bench.rows.summarise) on hand-made cases."""
 
+import numpy as np
 import pytest
 
-from tpvp.bench.rows import format_table, summarise
+from tpvp.bench.rows import format_table, row_spacing, summarise
 
 
 def _case(plants, coverage, views, movement, seconds):
-    return {"plants": plants, "methods": {"row": {"coverage": coverage, "views": views, "movement": movement,
-                                                  "plan_seconds": seconds, "stage_seconds": {"total": seconds}}}}
+    return {"plants": plants, "spacing": 0.2, "methods": {"row": {
+        "coverage": coverage, "views": views, "movement": movement, "plan_seconds": seconds,
+        "cpu_seconds": 2 * seconds, "stage_seconds": {"total": seconds}}}}
 
 
 def test_summary_is_per_row_size_and_method_in_the_issue_format():
@@ -19,8 +21,27 @@ def test_summary_is_per_row_size_and_method_in_the_issue_format():
     assert three["coverage_mean"] == pytest.approx((99.0 + 99.0 + 100.0) / 3)
     assert three["coverage_min"] == 97.0
     assert three["views"] == 12.0 and three["movement"] == 3.0 and three["plan_seconds_p50"] == 6.0
+    assert three["cpu_seconds_p50"] == 12.0
     assert summary["5"]["row"] == {"coverage_mean": 96.0, "coverage_min": 96.0, "views": 20.0,
-                                   "movement": 5.0, "plan_seconds_p50": 8.0}
+                                   "movement": 5.0, "plan_seconds_p50": 8.0, "cpu_seconds_p50": 16.0}
     text = format_table({"cases": cases[:1], "summary": summary,
-                         "meta": {"candidates": 1000, "profile": "fine", "wall_seconds": 1.0, "machine": "m"}})
-    assert "     3 row             99.33     97.00   12.0       3.00       6.00" in text
+                         "meta": {"candidates": 1000, "profile": "fine", "wall_seconds": 1.0, "cpu_seconds": 3.0,
+                                  "machine": "m"}})
+    assert "     3 row             99.33     97.00   12.0       3.00       6.00     12.00" in text
+    assert "1000 candidates, profile fine, spacing 0.200 m; wall 1 s, CPU 3 s on m" in text
+
+
+class _Pair:
+    def __init__(self, xs, label="p"):
+        self.prior = np.array([[x, 0.0, 0.0] for x in xs])
+        self.current = self.prior + [0.01, 0.0, 0.0]
+        self.label = label
+
+
+def test_default_spacing_puts_neighbours_edge_to_edge_with_the_gap():
+    # Plant a reaches x = 0.11 (its current), plant b starts at x = -0.05: a-b needs 0.16 + gap;
+    # b reaches 0.06, a starts at -0.1: b-a needs 0.16 too; a third plant is a again.
+    a, b = _Pair([-0.1, 0.1]), _Pair([-0.05, 0.05])
+    assert row_spacing([a, b], 3, gap=0.02) == pytest.approx(0.18)
+    assert row_spacing([a, b], 2, gap=0.0) == pytest.approx(0.16)
+    assert row_spacing([a], 1) == 0.0

@@ -157,3 +157,37 @@ def test_the_set_cover_gets_what_the_row_budget_leaves_within_its_bounds():
     assert _setcover_limit(config, 9.0) == 1.0  # never below min_setcover_s
     assert _setcover_limit(RowConfig(time_budget_s=100.0), 1.0) == 10.0  # never above the set cover's limit
     assert _setcover_limit(RowConfig(time_budget_s=None), 9.0) == 10.0
+
+
+def test_row_next_best_view_goes_to_the_plant_least_observed(row):
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    observation = np.vstack(truth[:2])  # plants p0 and p1 fully observed, p2 not at all
+    choice = row_next_best_view(plants, observation, space, visited=[])
+    best = space.get(choice.view_id)
+    assert best.position[0] > 0.3  # in front of p2 (x = 0.4), not of p0 (0.0) or p1 (0.2)
+    assert 0.0 < choice.gain < 1.0  # a fraction of p2's prior voxels; p0's and p1's weigh nothing
+    assert choice.gain == max(choice.gains.values())
+
+
+def test_row_next_best_view_weighs_every_plant_alike(row):
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    far = np.array([[5.0, 5.0, 5.0]])  # an observation touching no plant
+    choice = row_next_best_view(plants, far, space, visited=[space[0].id])
+    assert space[0].id not in choice.gains
+    # Each plant adds at most 1 (all of its voxels); a view sees one side of about one plant.
+    assert 0.2 < choice.gain < 1.5
+
+
+def test_row_next_best_view_refuses_unknown_visited_ids_and_a_fully_visited_space(row):
+    from tpvp.errors import PlanningError
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    with pytest.raises(ValueError, match="visited holds ids that are not in the view space"):
+        row_next_best_view(plants, truth[0], space, visited=["nope"])
+    with pytest.raises(PlanningError, match="every view of the view space has been visited"):
+        row_next_best_view(plants, truth[0], space, visited=space.ids)

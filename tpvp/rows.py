@@ -19,6 +19,9 @@ at once from each plant's previous-cycle model:
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
 
+The row's observation is its initial views plus one next-best view chosen for the whole row
+(:func:`row_next_best_view`, prior-guided over every plant's prior).
+
 :func:`row_view_space` builds the candidates: a Poisson-disk sample in an oriented box around
 the row segment (:func:`tpvp.viewspace.box`, both sides or one, height bands) with every view
 looking across the row, at the nearest point of the row's centre line.
@@ -34,10 +37,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
+from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
 from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
                           register_and_inflate)
+from tpvp.raycast import VoxelScene, voxelize
+from tpvp.scale import resolve_plant_scale
 from tpvp.setcover import CoverResult, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_ids
@@ -49,6 +55,7 @@ __all__ = [
     "RowPlant",
     "plan_row",
     "row_axis",
+    "row_next_best_view",
     "row_view_space",
     "split_observation",
 ]
@@ -244,6 +251,50 @@ def row_view_space(
         foot[2] = np.clip(v.position[2], a_lo, a_hi)
         views.append(View(v.id, v.position, look_at(v.position, foot), v.band))
     return ViewSpace(tuple(views), mid, space.radius, "row")
+
+
+def row_next_best_view(
+    plants: Sequence[RowPlant],
+    observation: np.ndarray,
+    view_space: ViewSpace,
+    visited: Sequence[str],
+    *,
+    camera: Camera | str | Mapping | None = None,
+    voxel_size: float = VOXEL_SIZE,
+) -> NBVChoice:
+    """The row's next-best view: the unvisited view that sees the most not-yet-observed prior
+    surface, every plant weighing alike.
+
+    :func:`tpvp.nbv.prior_guided` over the row: every plant's prior (unaligned, last cycle's
+    model) and the ``observation (M, 3)`` so far are voxelised at ``voxel_size`` x the finest
+    plant's scale into one ray-casting scene (all plants and the observed voxels occlude). A
+    prior voxel is *unobserved* when no observation point lies within one voxel edge of its
+    centre. A view's gain is the sum over plants of the fraction of that plant's prior voxels
+    that are unobserved and that the view sees, so a small plant counts as much as a large one
+    and the view goes where the row is least observed.
+
+    Raises:
+        ValueError: On no plants, duplicate ids, unknown visited ids, a bad ``voxel_size`` or a
+            camera that cannot see the row from any view.
+        PlanningError: When every view is visited.
+    """
+    plants = list(plants)
+    _check_plants(plants)
+    observation = validate_points(observation, "observation")
+    camera = camera_from(camera)
+    voxel = _check_voxel(voxel_size) * min(resolve_plant_scale("auto", p.prior) for p in plants)
+    views = _unvisited(view_space, visited)
+    check_reach(camera, np.array([v.position for v in views]), np.vstack([p.prior for p in plants]))
+    prior_vox = [voxelize(p.prior, voxel) for p in plants]
+    every = np.vstack(prior_vox)
+    plant_of = np.repeat(np.arange(len(plants)), [len(v) for v in prior_vox])
+    centers, inverse = np.unique(np.vstack([every, voxelize(observation, voxel)]), axis=0, return_inverse=True)
+    unobserved = Neighbours(observation).query(every, distance_upper_bound=voxel)[0] > voxel
+    weight = np.zeros(len(centers))
+    per_voxel = 1.0 / np.array([len(v) for v in prior_vox], dtype=np.float64)
+    np.add.at(weight, inverse.reshape(-1)[: len(every)][unobserved], per_voxel[plant_of[unobserved]])
+    seen = VoxelScene(centers, voxel).visibility_matrix(views, camera)
+    return _choose(views, np.asarray(seen @ weight, dtype=np.float64).ravel())
 
 
 def plan_row(

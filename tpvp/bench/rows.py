@@ -2,15 +2,19 @@
 
 Protocol. A row of ``N`` plants is built from real (prior, current) pairs, normalised as the
 planning benchmark's (current plant's largest distance from its centroid 0.12 m): plant ``k``
-stands at ``x = k * spacing`` (default 0.24 m, the normalised plants' width), its lowest current
-point at ``z = 0``; the pairs are taken in turn from the shared tomato and maize series (the
+stands at ``x = k * spacing``, its lowest current point at ``z = 0``; the default spacing
+(:func:`row_spacing`) puts neighbours edge to edge with a 0.02 m gap: the largest over
+neighbouring pairs of (one plant's largest x - the next one's smallest x, prior and current
+together) + 0.02 m, i.e. about a plant's width (0.234 m for the shared series' rows of 3 and 5); the pairs are taken in turn from the shared tomato and maize series (the
 bundled sample with ``--quick`` or when the shared data is absent). The candidates are
 :func:`tpvp.rows.row_view_space`: ``n`` Poisson-disk positions (default 1000) in a box 0.8 m
 across the row, from 0 to 0.5 m high, 0.12 m longer than the segment at each end, at least
 0.05 m from every prior, each looking across the row at the nearest point of the row's centre
 line between the priors' lowest and highest points. The noise-free simulated scanner sees the
 union of the current plants (the neighbours occlude). The row observation is one initial view
-per plant, the candidate nearest to (plant + (0, -0.3, 0.15) m), i.e. one side of the row.
+per plant, the candidate nearest to (plant + (0, -0.3, 0.15) m), i.e. one side of the row, and
+then one next-best view for the row (:func:`tpvp.rows.row_next_best_view` on the initial scans,
+prior-guided over every plant's prior); every method starts from these views.
 
 Methods, on the same cases:
 
@@ -18,13 +22,15 @@ Methods, on the same cases:
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant;
 - ``nbv``: next-best views by information gain over the row with no prior, from the same
-  initial views, as many views as the row plan captures;
+  views, as many more as the row plan captures;
 - ``oracle``: the set cover on the true row (every plant's ground-truth voxels each fully
   covered) from the scanner's own visibility.
 
 Coverage is measured per plant: the fraction of its ground-truth voxels that some candidate
 sees which the captured views (initial + planned) see. Movement is the Euclidean length of the
-visit sequence from the last initial view. ``plan_seconds`` is the planner's wall time.
+visit sequence from the last visited view (the row's next-best view). ``plan_seconds`` is the
+planner's wall time; ``cpu_seconds`` the CPU time of the method's call, every thread (CP-SAT's
+workers) included, the nbv method's simulated captures too.
 """
 
 from __future__ import annotations
@@ -42,12 +48,12 @@ import numpy as np
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig
 from tpvp.planner import _path_order, get_profile, order_views, plan_cycle
-from tpvp.rows import RowConfig, RowPlant, plan_row, row_view_space, split_observation
+from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
 METHODS = ("row", "per_plant", "nbv", "oracle")
-#: Spacing of the plants along the row, metres: the normalised plants' width (2 x 0.12 m).
-SPACING = 0.24
+#: Gap between neighbouring plants' extents along the row in the default spacing, metres.
+ROW_GAP = 0.02
 #: The candidate box: width across the row and height range, metres; its extra length per end.
 ROW_WIDTH, ROW_HEIGHT, ROW_MARGIN = 0.8, (0.0, 0.5), 0.12
 #: Views keep this distance from every prior point, metres.
@@ -56,11 +62,26 @@ ROW_CLEARANCE = 0.05
 INITIAL_OFFSET = np.array([0.0, -0.3, 0.15])
 
 
-def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float = SPACING, seed: int = 0):
-    """``(plants, truth clouds, view space, scanner, initial view ids, observation)`` of a row
-    of ``n_plants`` made of ``pairs`` taken in turn."""
+def row_spacing(pairs, n_plants: int, gap: float = ROW_GAP) -> float:
+    """The default spacing of a row of ``n_plants`` made of ``pairs`` in turn, metres: the
+    smallest at which every two neighbours' extents along x (prior and current) stay ``gap``
+    apart; 0 for one plant."""
+    clouds = [np.vstack([pairs[k % len(pairs)].prior, pairs[k % len(pairs)].current]) for k in range(n_plants)]
+    reach = [float(clouds[k][:, 0].max() - clouds[k + 1][:, 0].min()) for k in range(n_plants - 1)]
+    return max(reach) + gap if reach else 0.0
+
+
+def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None = None, seed: int = 0):
+    """``(plants, truth clouds, view space, scanner, visited view ids, observation)`` of a row
+    of ``n_plants`` made of ``pairs`` taken in turn: the visited views are the initial views
+    and the row's next-best view, the observation their scans. ``spacing`` default:
+    :func:`row_spacing`."""
     from tpvp.sim.scanner import GroundTruth, Scanner
 
+    if spacing is None:
+        spacing = row_spacing(pairs, n_plants)
+    if not (np.isfinite(spacing) and spacing >= 0):
+        raise ValueError(f"spacing must be >= 0 metres, got {spacing!r}")
     priors, truths, positions = [], [], []
     for k in range(n_plants):
         pair = pairs[k % len(pairs)]
@@ -77,29 +98,35 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float = SPAC
     scanner = Scanner(GroundTruth.from_points(np.vstack(truths)))
     observation = np.vstack([scanner.capture(space.get(i)).points for i in initial])
     plants = [RowPlant(f"{pairs[k % len(pairs)].label}#{k}", priors[k], positions[k]) for k in range(n_plants)]
-    return plants, truths, space, scanner, initial, observation
+    best = row_next_best_view(plants, observation, space, initial).view_id
+    observation = np.vstack([observation, scanner.capture(space.get(best)).points])
+    return plants, truths, space, scanner, initial + [best], observation
 
 
-def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=METHODS) -> dict:
+def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
+             spacing: float | None = None) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``."""
-    plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views)
+    spacing = row_spacing(pairs, n_plants) if spacing is None else spacing
+    plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views,
+                                                                    spacing=spacing)
     visibility = scanner.visibility(space)
     owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
     config = get_profile(profile)
     out = {}
     for method in methods:
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         budget = out["row"]["views"] if "row" in out else 10  # nbv: as many views as the row plan
         views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
                                                   visibility, owner, budget)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         coverage = _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))
         out[method] = {
             "coverage": [100.0 * c for c in coverage], "views": len(views),
             "movement": _movement(space, initial[-1:] + views), "plan_seconds": seconds,
-            "wall_seconds": wall, "stage_seconds": stages,
+            "wall_seconds": wall, "cpu_seconds": cpu, "stage_seconds": stages,
         }
-    return {"plants": n_plants, "candidates": len(space), "labels": [p.id for p in plants], "methods": out}
+    return {"plants": n_plants, "candidates": len(space), "spacing": spacing, "labels": [p.id for p in plants],
+            "visited": initial, "methods": out}
 
 
 def _row(plants, space, scanner, initial, observation, config, visibility, owner, budget):
@@ -162,19 +189,22 @@ def _movement(space, ids) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
-def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=METHODS) -> dict:
+def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
+                  spacing: float | None = None) -> dict:
     """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
-    t0 = time.perf_counter()
+    t0, cpu = time.perf_counter(), time.process_time()
     cases = []
     for n in sizes:
-        cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods))
+        cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods, spacing=spacing))
     return {"cases": cases, "summary": summarise(cases), "meta": {
-        "wall_seconds": time.perf_counter() - t0, "candidates": n_views, "profile": profile,
+        "wall_seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu,
+        "candidates": n_views, "profile": profile,
         "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
 
 
 def summarise(cases) -> dict:
-    """``{"<plants>": {method: {coverage_mean, coverage_min, views, movement, plan_seconds_p50}}}``."""
+    """``{"<plants>": {method: {coverage_mean, coverage_min, views, movement, plan_seconds_p50,
+    cpu_seconds_p50}}}``."""
     out: dict = {}
     for n in sorted({c["plants"] for c in cases}):
         mine = [c for c in cases if c["plants"] == n]
@@ -189,25 +219,28 @@ def summarise(cases) -> dict:
                 "views": float(np.mean([r["views"] for r in rows])),
                 "movement": float(np.mean([r["movement"] for r in rows])),
                 "plan_seconds_p50": float(statistics.median(r["plan_seconds"] for r in rows)),
+                "cpu_seconds_p50": float(statistics.median(r.get("cpu_seconds", 0.0) for r in rows)),
             }
     return out
 
 
 def format_table(result: dict) -> str:
     lines = [f"{'plants':>6} {'method':<10} {'cov mean %':>10} {'cov min %':>9} {'views':>6} "
-             f"{'movement m':>10} {'plan s p50':>10}"]
+             f"{'movement m':>10} {'plan s p50':>10} {'CPU s p50':>9}"]
     for n, methods in result["summary"].items():
         for method, s in methods.items():
             lines.append(f"{n:>6} {method:<10} {s['coverage_mean']:>10.2f} {s['coverage_min']:>9.2f} "
-                         f"{s['views']:>6.1f} {s['movement']:>10.2f} {s['plan_seconds_p50']:>10.2f}")
+                         f"{s['views']:>6.1f} {s['movement']:>10.2f} {s['plan_seconds_p50']:>10.2f} "
+                         f"{s['cpu_seconds_p50']:>9.2f}")
     for case in (c for c in result["cases"] if "row" in c["methods"]):
         stages = case["methods"]["row"]["stage_seconds"]
         lines.append(f"row of {case['plants']}: stages " + ", ".join(
             f"{k} {v:.2f} s" for k, v in stages.items()) + "; per-plant coverage % " + ", ".join(
             f"{c:.1f}" for c in case["methods"]["row"]["coverage"]))
     meta = result["meta"]
-    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}; wall {meta['wall_seconds']:.0f} s "
-                 f"on {meta['machine']}")
+    spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
+    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}, spacing {spacing or '?'} m; "
+                 f"wall {meta['wall_seconds']:.0f} s, CPU {meta.get('cpu_seconds', 0.0):.0f} s on {meta['machine']}")
     return "\n".join(lines)
 
 
@@ -218,6 +251,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--views", type=int, default=1000, help="candidate views (default 1000)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
                         help="methods to run (default all; 'row' runs first, nbv takes its view count)")
+    parser.add_argument("--spacing", type=float, default=None,
+                        help="plant spacing along the row, metres (default: neighbours edge to edge "
+                             "with a 0.02 m gap, from the plants' extents)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
@@ -232,7 +268,9 @@ def run(args: argparse.Namespace) -> int:
         pairs = [p for pair in zip(every[:3], every[3:]) for p in pair]  # tomato and maize in turn
     sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
     methods = [m for m in METHODS if m in args.methods]
-    result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods)
+    if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
+        raise ValueError(f"--spacing must be a positive number of metres, got {args.spacing!r}")
+    result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing)
     print(format_table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
