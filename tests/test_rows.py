@@ -122,6 +122,26 @@ def test_overlapping_priors_are_refused(row):
         plan_row([plants[0], twin], observation, space)
 
 
+@pytest.mark.parametrize("apart, refused", [(0.003, True), (0.005, False)])
+def test_priors_are_refused_exactly_when_their_closest_points_are_within_the_gap(apart, refused):
+    from tpvp.rows import _check_overlap
+
+    rng = np.random.default_rng(5)
+    a = rng.uniform(0.0, 0.1, size=(2000, 3))
+    far = rng.uniform(0.0, 0.1, size=(500, 3)) + [0.3, 0.0, 0.0]
+    closest = a[np.argmax(a[:, 0])]
+    b = np.vstack([far, closest + [apart, 0.0, 0.0]])  # one point `apart` beyond a's rightmost
+    plants = [RowPlant("a", a, [0.05, 0, 0]), RowPlant("far", far + [0.3, 0, 0], [0.65, 0, 0]),
+              RowPlant("b", b, [0.35, 0, 0])]
+    naive = min(np.linalg.norm(a - q, axis=1).min() for q in b)
+    assert bool(naive < 0.004) == refused
+    if refused:
+        with pytest.raises(ValueError, match=r"priors of plants 'a' and 'b' overlap \(0.0030 m apart"):
+            _check_overlap(plants, [0.004] * 3)
+    else:
+        _check_overlap(plants, [0.004] * 3)
+
+
 def test_observation_touching_no_plant_is_refused(row):
     _, space, _, _, plants, _ = row
     with pytest.raises(ValueError, match="observation touches no plant"):

@@ -456,12 +456,23 @@ def _check_plants(plants: list[RowPlant]) -> None:
 
 
 def _check_overlap(plants: list[RowPlant], gaps: list[float]) -> None:
-    """Refuse two priors with points closer than the smaller of their gaps."""
+    """Refuse two priors with points closer than the smaller of their gaps.
+
+    Only the points of one prior inside the other's bounding box grown by the gap can be that
+    close, and the tree search stops at the gap, so far-apart plants cost a box test."""
+    low = [p.prior.min(axis=0) for p in plants]
+    high = [p.prior.max(axis=0) for p in plants]
+    trees: dict[int, Neighbours] = {}
     for i in range(len(plants)):
-        tree = Neighbours(plants[i].prior)
         for j in range(i + 1, len(plants)):
-            nearest = float(tree.query(plants[j].prior)[0].min())
-            if nearest < min(gaps[i], gaps[j]):
+            gap = min(gaps[i], gaps[j])
+            points = plants[j].prior
+            near = points[np.all((points >= low[i] - gap) & (points <= high[i] + gap), axis=1)]
+            if not len(near):
+                continue
+            tree = trees.setdefault(i, Neighbours(plants[i].prior))
+            nearest = float(tree.query(near, distance_upper_bound=gap)[0].min())
+            if nearest < gap:
                 raise ValueError(f"the priors of plants {plants[i].id!r} and {plants[j].id!r} overlap "
                                  f"({nearest:.4f} m apart at the closest); a row's plants must be apart")
 
