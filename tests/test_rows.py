@@ -211,3 +211,15 @@ def test_row_next_best_view_refuses_unknown_visited_ids_and_a_fully_visited_spac
         row_next_best_view(plants, truth[0], space, visited=["nope"])
     with pytest.raises(PlanningError, match="every view of the view space has been visited"):
         row_next_best_view(plants, truth[0], space, visited=space.ids)
+
+
+def test_the_row_target_overrides_the_planners_for_every_plant(row):
+    truth, space, scanner, observation, plants, plan = row
+    visited = [space[i].id for i in INITIAL]
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=0.9)
+    lower = plan_row(plants, observation, space, visited=visited, config=config)
+    assert min(lower.plant_coverage.values()) >= 0.9
+    assert min(lower.plant_coverage.values()) < 1.0  # 0.9 is short of the full cover's 1.0
+    assert len(lower.views) < len(plan.views)
+    with pytest.raises(ValueError, match="target_coverage"):
+        RowConfig(target_coverage=0.0)

@@ -14,7 +14,8 @@ at once from each plant's previous-cycle model:
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
 4. one set cover in which each plant's surface voxels must reach that plant's coverage target
-   (``config.planner.setcover.target_coverage`` for every plant), within what the row's time
+   (``config.target_coverage``, default ``config.planner.setcover.target_coverage``, for every
+   plant), within what the row's time
    budget (``time_budget_s``) leaves after the stages before it;
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
@@ -71,6 +72,10 @@ class RowConfig(BaseModel):
     planner: PlannerConfig = Field(
         default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
         "setcover.target_coverage is each plant's own coverage target."
+    )
+    target_coverage: float | None = Field(
+        None, gt=0, le=1, description="Each plant's coverage target, a fraction of its coverable "
+        "surface voxels; None: planner.setcover.target_coverage."
     )
     split_distance: float = Field(
         0.03, gt=0, description="An observed point farther than this from every plant's prior "
@@ -379,10 +384,11 @@ def plan_row(
     # 4. One set cover, each plant to its own target.
     t = time.perf_counter()
     sc = planner.setcover
+    target = sc.target_coverage if config.target_coverage is None else config.target_coverage
     cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
                             time_limit_s=_setcover_limit(config, t - t_start), num_workers=sc.num_workers,
                             reduce=sc.reduce, seed=sc.seed, deterministic=sc.deterministic, groups=owner,
-                            group_targets=[sc.target_coverage] * len(plants))
+                            group_targets=[target] * len(plants))
     if cover.timed_out:
         flags.append("solver_timeout")
     seconds["setcover"] = time.perf_counter() - t

@@ -18,7 +18,8 @@ prior-guided over every plant's prior); every method starts from these views.
 
 Methods, on the same cases:
 
-- ``row``: :func:`tpvp.rows.plan_row` (profile ``fine``);
+- ``row``: :func:`tpvp.rows.plan_row` (profile ``fine``; ``--row-target`` sets its per-plant
+  target, default the profile's 0.995);
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant;
 - ``nbv``: next-best views by information gain over the row with no prior, from the same
@@ -104,8 +105,9 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None
 
 
 def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
-             spacing: float | None = None) -> dict:
-    """One row through every method: ``{"plants": N, "methods": {method: figures}}``."""
+             spacing: float | None = None, row_target: float | None = None) -> dict:
+    """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
+    ``row_target``: the row plan's per-plant target (default the profile's)."""
     spacing = row_spacing(pairs, n_plants) if spacing is None else spacing
     plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views,
                                                                     spacing=spacing)
@@ -117,7 +119,7 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
         t, cpu = time.perf_counter(), time.process_time()
         budget = out["row"]["views"] if "row" in out else 10  # nbv: as many views as the row plan
         views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
-                                                  visibility, owner, budget)
+                                                  visibility, owner, budget, row_target=row_target)
         wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         coverage = _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))
         out[method] = {
@@ -129,12 +131,13 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
             "visited": initial, "methods": out}
 
 
-def _row(plants, space, scanner, initial, observation, config, visibility, owner, budget):
-    plan = plan_row(plants, observation, space, visited=initial, config=RowConfig(planner=config))
+def _row(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
+    plan = plan_row(plants, observation, space, visited=initial,
+                    config=RowConfig(planner=config, target_coverage=row_target))
     return list(plan.view_ids), plan.stage_seconds["total"], plan.stage_seconds
 
 
-def _per_plant(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+def _per_plant(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
     shares, _ = split_observation(observation, [p.prior for p in plants], RowConfig().split_distance)
     views, seconds, stages = [], 0.0, {}
     current = initial[-1]
@@ -150,7 +153,7 @@ def _per_plant(plants, space, scanner, initial, observation, config, visibility,
     return views, seconds, stages
 
 
-def _nbv(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+def _nbv(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
     from tpvp import nbv
 
     visited, clouds, seconds = list(initial), [observation], 0.0
@@ -163,7 +166,7 @@ def _nbv(plants, space, scanner, initial, observation, config, visibility, owner
     return visited[len(initial):], seconds, {"nbv": seconds}
 
 
-def _oracle(plants, space, scanner, initial, observation, config, visibility, owner, budget):
+def _oracle(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
     cover = solve_set_cover(visibility, visited=space.indices(initial), groups=owner,
                             group_targets=[1.0] * len(plants), time_limit_s=config.setcover.time_limit_s,
                             num_workers=config.setcover.num_workers)
@@ -190,15 +193,16 @@ def _movement(space, ids) -> float:
 
 
 def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
-                  spacing: float | None = None) -> dict:
+                  spacing: float | None = None, row_target: float | None = None) -> dict:
     """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
     t0, cpu = time.perf_counter(), time.process_time()
     cases = []
     for n in sizes:
-        cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods, spacing=spacing))
+        cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods, spacing=spacing,
+                              row_target=row_target))
     return {"cases": cases, "summary": summarise(cases), "meta": {
         "wall_seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu,
-        "candidates": n_views, "profile": profile,
+        "candidates": n_views, "profile": profile, "row_target": row_target,
         "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
 
 
@@ -239,7 +243,8 @@ def format_table(result: dict) -> str:
             f"{c:.1f}" for c in case["methods"]["row"]["coverage"]))
     meta = result["meta"]
     spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
-    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}, spacing {spacing or '?'} m; "
+    target = f", row target {meta['row_target']}" if meta.get("row_target") else ""
+    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}{target}, spacing {spacing or '?'} m; "
                  f"wall {meta['wall_seconds']:.0f} s, CPU {meta.get('cpu_seconds', 0.0):.0f} s on {meta['machine']}")
     return "\n".join(lines)
 
@@ -254,6 +259,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--spacing", type=float, default=None,
                         help="plant spacing along the row, metres (default: neighbours edge to edge "
                              "with a 0.02 m gap, from the plants' extents)")
+    parser.add_argument("--row-target", type=float, default=None,
+                        help="the row plan's per-plant coverage target in (0, 1] (default the profile's, 0.995)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
@@ -270,7 +277,10 @@ def run(args: argparse.Namespace) -> int:
     methods = [m for m in METHODS if m in args.methods]
     if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
         raise ValueError(f"--spacing must be a positive number of metres, got {args.spacing!r}")
-    result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing)
+    if args.row_target is not None and not 0.0 < args.row_target <= 1.0:
+        raise ValueError(f"--row-target must lie in (0, 1], got {args.row_target!r}")
+    result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing,
+                           row_target=args.row_target)
     print(format_table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
