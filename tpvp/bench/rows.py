@@ -5,8 +5,9 @@ planning benchmark's (current plant's largest distance from its centroid 0.12 m)
 stands at ``x = k * spacing``, its lowest current point at ``z = 0``; the default spacing
 (:func:`row_spacing`) puts neighbours edge to edge with a 0.02 m gap: the largest over
 neighbouring pairs of (one plant's largest x - the next one's smallest x, prior and current
-together) + 0.02 m, i.e. about a plant's width (0.234 m for the shared series' rows of 3 and 5); the pairs are taken in turn from the shared tomato and maize series (the
-bundled sample with ``--quick`` or when the shared data is absent). The candidates are
+together) + 0.02 m, i.e. about a plant's width (0.234 m for the shared series' rows of 3 and
+5); the pairs are taken in turn from the shared tomato and maize series (the bundled sample
+with ``--quick`` or when the shared data is absent). The candidates are
 :func:`tpvp.rows.row_view_space`: ``n`` Poisson-disk positions (default 1000) in a box 0.8 m
 across the row, from 0 to 0.5 m high, 0.12 m longer than the segment at each end, at least
 0.05 m from every prior, each looking across the row at the nearest point of the row's centre
