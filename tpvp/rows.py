@@ -15,8 +15,8 @@ at once from each plant's previous-cycle model:
    nearest to it;
 4. one set cover in which each plant's surface voxels must reach that plant's coverage target
    (``config.target_coverage``, default ``config.planner.setcover.target_coverage``, for every
-   plant), within what the row's time
-   budget (``time_budget_s``) leaves after the stages before it;
+   plant), within what the row's time budget (``time_budget_s``) leaves after the stages
+   before it;
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
 
@@ -71,7 +71,8 @@ class RowConfig(BaseModel):
 
     planner: PlannerConfig = Field(
         default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
-        "setcover.target_coverage is each plant's own coverage target."
+        "setcover.target_coverage is each plant's own coverage target unless target_coverage "
+        "is set."
     )
     target_coverage: float | None = Field(
         None, gt=0, le=1, description="Each plant's coverage target, a fraction of its coverable "
