@@ -45,3 +45,21 @@ def test_default_spacing_puts_neighbours_edge_to_edge_with_the_gap():
     assert row_spacing([a, b], 3, gap=0.02) == pytest.approx(0.18)
     assert row_spacing([a, b], 2, gap=0.0) == pytest.approx(0.16)
     assert row_spacing([a], 1) == 0.0
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("spacing", -0.1, "--spacing must be a positive number of metres, got -0.1"),
+    ("spacing", float("nan"), "--spacing must be a positive number of metres"),
+    ("row_target", 1.5, r"--row-target must lie in \(0, 1\], got 1.5"),
+])
+def test_bad_spacing_or_row_target_is_refused_before_any_work(option, value, message):
+    import argparse
+
+    from tpvp.bench.rows import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--quick"])
+    setattr(args, option, value)
+    with pytest.raises(ValueError, match=message):
+        run(args)

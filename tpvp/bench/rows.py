@@ -268,6 +268,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tpvp.data.series import bundled_series, paper_pairs, series_pairs, shared_plants_dir
 
+    if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
+        raise ValueError(f"--spacing must be a positive number of metres, got {args.spacing!r}")
+    if args.row_target is not None and not 0.0 < args.row_target <= 1.0:
+        raise ValueError(f"--row-target must lie in (0, 1], got {args.row_target!r}")
     if args.quick or shared_plants_dir() is None:
         series = {s.name: s for s in bundled_series()}
         pairs = [series_pairs(series[k], last=1, kind=k)[0] for k in ("tomato", "maize")]
@@ -276,10 +280,6 @@ def run(args: argparse.Namespace) -> int:
         pairs = [p for pair in zip(every[:3], every[3:]) for p in pair]  # tomato and maize in turn
     sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
     methods = [m for m in METHODS if m in args.methods]
-    if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
-        raise ValueError(f"--spacing must be a positive number of metres, got {args.spacing!r}")
-    if args.row_target is not None and not 0.0 < args.row_target <= 1.0:
-        raise ValueError(f"--row-target must lie in (0, 1], got {args.row_target!r}")
     result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing,
                            row_target=args.row_target)
     print(format_table(result))
