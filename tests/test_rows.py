@@ -122,6 +122,26 @@ def test_overlapping_priors_are_refused(row):
         plan_row([plants[0], twin], observation, space)
 
 
+@pytest.mark.parametrize("apart, refused", [(0.003, True), (0.005, False)])
+def test_priors_are_refused_exactly_when_their_closest_points_are_within_the_gap(apart, refused):
+    from tpvp.rows import _check_overlap
+
+    rng = np.random.default_rng(5)
+    a = rng.uniform(0.0, 0.1, size=(2000, 3))
+    far = rng.uniform(0.0, 0.1, size=(500, 3)) + [0.3, 0.0, 0.0]
+    closest = a[np.argmax(a[:, 0])]
+    b = np.vstack([far, closest + [apart, 0.0, 0.0]])  # one point `apart` beyond a's rightmost
+    plants = [RowPlant("a", a, [0.05, 0, 0]), RowPlant("far", far + [0.3, 0, 0], [0.65, 0, 0]),
+              RowPlant("b", b, [0.35, 0, 0])]
+    naive = min(np.linalg.norm(a - q, axis=1).min() for q in b)
+    assert bool(naive < 0.004) == refused
+    if refused:
+        with pytest.raises(ValueError, match=r"priors of plants 'a' and 'b' overlap \(0.0030 m apart"):
+            _check_overlap(plants, [0.004] * 3)
+    else:
+        _check_overlap(plants, [0.004] * 3)
+
+
 def test_observation_touching_no_plant_is_refused(row):
     _, space, _, _, plants, _ = row
     with pytest.raises(ValueError, match="observation touches no plant"):
@@ -147,3 +167,59 @@ def test_duplicate_plant_ids_are_refused(row):
     _, space, _, observation, plants, _ = row
     with pytest.raises(ValueError, match="duplicate plant id"):
         plan_row([plants[0], RowPlant("p0", plants[1].prior, plants[1].position)], observation, space)
+
+
+def test_the_set_cover_gets_what_the_row_budget_leaves_within_its_bounds():
+    from tpvp.rows import _setcover_limit
+
+    config = RowConfig(time_budget_s=10.0, min_setcover_s=1.0)  # set cover's own limit: 10 s
+    assert _setcover_limit(config, 3.0) == pytest.approx(0.95 * 10.0 - 3.0)
+    assert _setcover_limit(config, 9.0) == 1.0  # never below min_setcover_s
+    assert _setcover_limit(RowConfig(time_budget_s=100.0), 1.0) == 10.0  # never above the set cover's limit
+    assert _setcover_limit(RowConfig(time_budget_s=None), 9.0) == 10.0
+
+
+def test_row_next_best_view_goes_to_the_plant_least_observed(row):
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    observation = np.vstack(truth[:2])  # plants p0 and p1 fully observed, p2 not at all
+    choice = row_next_best_view(plants, observation, space, visited=[])
+    best = space.get(choice.view_id)
+    assert best.position[0] > 0.3  # in front of p2 (x = 0.4), not of p0 (0.0) or p1 (0.2)
+    assert 0.0 < choice.gain < 1.0  # a fraction of p2's prior voxels; p0's and p1's weigh nothing
+    assert choice.gain == max(choice.gains.values())
+
+
+def test_row_next_best_view_weighs_every_plant_alike(row):
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    far = np.array([[5.0, 5.0, 5.0]])  # an observation touching no plant
+    choice = row_next_best_view(plants, far, space, visited=[space[0].id])
+    assert space[0].id not in choice.gains
+    # Each plant adds at most 1 (all of its voxels); a view sees one side of about one plant.
+    assert 0.2 < choice.gain < 1.5
+
+
+def test_row_next_best_view_refuses_unknown_visited_ids_and_a_fully_visited_space(row):
+    from tpvp.errors import PlanningError
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    with pytest.raises(ValueError, match="visited holds ids that are not in the view space"):
+        row_next_best_view(plants, truth[0], space, visited=["nope"])
+    with pytest.raises(PlanningError, match="every view of the view space has been visited"):
+        row_next_best_view(plants, truth[0], space, visited=space.ids)
+
+
+def test_the_row_target_overrides_the_planners_for_every_plant(row):
+    truth, space, scanner, observation, plants, plan = row
+    visited = [space[i].id for i in INITIAL]
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=0.9)
+    lower = plan_row(plants, observation, space, visited=visited, config=config)
+    assert min(lower.plant_coverage.values()) >= 0.9
+    assert min(lower.plant_coverage.values()) < 1.0  # 0.9 is short of the full cover's 1.0
+    assert len(lower.views) < len(plan.views)
+    with pytest.raises(ValueError, match="target_coverage"):
+        RowConfig(target_coverage=0.0)

@@ -14,9 +14,14 @@ at once from each plant's previous-cycle model:
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
 4. one set cover in which each plant's surface voxels must reach that plant's coverage target
-   (``config.planner.setcover.target_coverage`` for every plant);
+   (``config.target_coverage``, default ``config.planner.setcover.target_coverage``, for every
+   plant), within what the row's time budget (``time_budget_s``) leaves after the stages
+   before it;
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
+
+The row's observation is its initial views plus one next-best view chosen for the whole row
+(:func:`row_next_best_view`, prior-guided over every plant's prior).
 
 :func:`row_view_space` builds the candidates: a Poisson-disk sample in an oriented box around
 the row segment (:func:`tpvp.viewspace.box`, both sides or one, height bands) with every view
@@ -33,10 +38,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
+from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
 from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
                           register_and_inflate)
+from tpvp.raycast import VoxelScene, voxelize
+from tpvp.scale import resolve_plant_scale
 from tpvp.setcover import CoverResult, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_ids
@@ -48,6 +56,7 @@ __all__ = [
     "RowPlant",
     "plan_row",
     "row_axis",
+    "row_next_best_view",
     "row_view_space",
     "split_observation",
 ]
@@ -62,7 +71,12 @@ class RowConfig(BaseModel):
 
     planner: PlannerConfig = Field(
         default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
-        "setcover.target_coverage is each plant's own coverage target."
+        "setcover.target_coverage is each plant's own coverage target unless target_coverage "
+        "is set."
+    )
+    target_coverage: float | None = Field(
+        None, gt=0, le=1, description="Each plant's coverage target, a fraction of its coverable "
+        "surface voxels; None: planner.setcover.target_coverage."
     )
     split_distance: float = Field(
         0.03, gt=0, description="An observed point farther than this from every plant's prior "
@@ -71,6 +85,16 @@ class RowConfig(BaseModel):
     overlap_distance: float = Field(
         0.004, ge=0, description="Two priors closer than this anywhere overlap and are refused, "
         "metres at plant scale 1 (the surface voxel edge)."
+    )
+    time_budget_s: float | None = Field(
+        10.0, gt=0, description="Wall-clock budget of the whole row plan, seconds: the set cover "
+        "gets what the earlier stages left of it less a reserve for the path (at most "
+        "planner.setcover.time_limit_s, at least min_setcover_s); None: the set cover gets "
+        "planner.setcover.time_limit_s whatever the earlier stages took."
+    )
+    min_setcover_s: float = Field(
+        1.0, gt=0, description="The least time the set cover gets under time_budget_s, seconds "
+        "(its greedy warm start and a short solver run)."
     )
     monotone: bool = Field(
         False, description="Order the views along the row axis (a rail robot moving one way) "
@@ -235,6 +259,50 @@ def row_view_space(
     return ViewSpace(tuple(views), mid, space.radius, "row")
 
 
+def row_next_best_view(
+    plants: Sequence[RowPlant],
+    observation: np.ndarray,
+    view_space: ViewSpace,
+    visited: Sequence[str],
+    *,
+    camera: Camera | str | Mapping | None = None,
+    voxel_size: float = VOXEL_SIZE,
+) -> NBVChoice:
+    """The row's next-best view: the unvisited view that sees the most not-yet-observed prior
+    surface, every plant weighing alike.
+
+    :func:`tpvp.nbv.prior_guided` over the row: every plant's prior (unaligned, last cycle's
+    model) and the ``observation (M, 3)`` so far are voxelised at ``voxel_size`` x the finest
+    plant's scale into one ray-casting scene (all plants and the observed voxels occlude). A
+    prior voxel is *unobserved* when no observation point lies within one voxel edge of its
+    centre. A view's gain is the sum over plants of the fraction of that plant's prior voxels
+    that are unobserved and that the view sees, so a small plant counts as much as a large one
+    and the view goes where the row is least observed.
+
+    Raises:
+        ValueError: On no plants, duplicate ids, unknown visited ids, a bad ``voxel_size`` or a
+            camera that cannot see the row from any view.
+        PlanningError: When every view is visited.
+    """
+    plants = list(plants)
+    _check_plants(plants)
+    observation = validate_points(observation, "observation")
+    camera = camera_from(camera)
+    voxel = _check_voxel(voxel_size) * min(resolve_plant_scale("auto", p.prior) for p in plants)
+    views = _unvisited(view_space, visited)
+    check_reach(camera, np.array([v.position for v in views]), np.vstack([p.prior for p in plants]))
+    prior_vox = [voxelize(p.prior, voxel) for p in plants]
+    every = np.vstack(prior_vox)
+    plant_of = np.repeat(np.arange(len(plants)), [len(v) for v in prior_vox])
+    centers, inverse = np.unique(np.vstack([every, voxelize(observation, voxel)]), axis=0, return_inverse=True)
+    unobserved = Neighbours(observation).query(every, distance_upper_bound=voxel)[0] > voxel
+    weight = np.zeros(len(centers))
+    per_voxel = 1.0 / np.array([len(v) for v in prior_vox], dtype=np.float64)
+    np.add.at(weight, inverse.reshape(-1)[: len(every)][unobserved], per_voxel[plant_of[unobserved]])
+    seen = VoxelScene(centers, voxel).visibility_matrix(views, camera)
+    return _choose(views, np.asarray(seen @ weight, dtype=np.float64).ravel())
+
+
 def plan_row(
     plants: Sequence[RowPlant],
     observation: np.ndarray,
@@ -317,10 +385,11 @@ def plan_row(
     # 4. One set cover, each plant to its own target.
     t = time.perf_counter()
     sc = planner.setcover
+    target = sc.target_coverage if config.target_coverage is None else config.target_coverage
     cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
-                            time_limit_s=sc.time_limit_s, num_workers=sc.num_workers, reduce=sc.reduce,
-                            seed=sc.seed, deterministic=sc.deterministic, groups=owner,
-                            group_targets=[sc.target_coverage] * len(plants))
+                            time_limit_s=_setcover_limit(config, t - t_start), num_workers=sc.num_workers,
+                            reduce=sc.reduce, seed=sc.seed, deterministic=sc.deterministic, groups=owner,
+                            group_targets=[target] * len(plants))
     if cover.timed_out:
         flags.append("solver_timeout")
     seconds["setcover"] = time.perf_counter() - t
@@ -352,6 +421,19 @@ def plan_row(
     )
 
 
+#: Fraction of the row's time budget kept back for the path stage and the result.
+_PATH_RESERVE = 0.05
+
+
+def _setcover_limit(config: RowConfig, elapsed: float) -> float:
+    """The set cover's time limit, seconds, after ``elapsed`` seconds of the plan."""
+    limit = config.planner.setcover.time_limit_s
+    if config.time_budget_s is None:
+        return limit
+    left = (1.0 - _PATH_RESERVE) * config.time_budget_s - elapsed
+    return min(limit, max(config.min_setcover_s, left))
+
+
 def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone: bool, cfg: PathConfig):
     """(path result or None, views in path order, Euclidean length from ``start``)."""
     if not chosen:
@@ -381,12 +463,23 @@ def _check_plants(plants: list[RowPlant]) -> None:
 
 
 def _check_overlap(plants: list[RowPlant], gaps: list[float]) -> None:
-    """Refuse two priors with points closer than the smaller of their gaps."""
+    """Refuse two priors with points closer than the smaller of their gaps.
+
+    Only the points of one prior inside the other's bounding box grown by the gap can be that
+    close, and the tree search stops at the gap, so far-apart plants cost a box test."""
+    low = [p.prior.min(axis=0) for p in plants]
+    high = [p.prior.max(axis=0) for p in plants]
+    trees: dict[int, Neighbours] = {}
     for i in range(len(plants)):
-        tree = Neighbours(plants[i].prior)
         for j in range(i + 1, len(plants)):
-            nearest = float(tree.query(plants[j].prior)[0].min())
-            if nearest < min(gaps[i], gaps[j]):
+            gap = min(gaps[i], gaps[j])
+            points = plants[j].prior
+            near = points[np.all((points >= low[i] - gap) & (points <= high[i] + gap), axis=1)]
+            if not len(near):
+                continue
+            tree = trees.setdefault(i, Neighbours(plants[i].prior))
+            nearest = float(tree.query(near, distance_upper_bound=gap)[0].min())
+            if nearest < gap:
                 raise ValueError(f"the priors of plants {plants[i].id!r} and {plants[j].id!r} overlap "
                                  f"({nearest:.4f} m apart at the closest); a row's plants must be apart")
 
