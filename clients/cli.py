@@ -40,7 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      "coverage per cycle (--view-space, --radius, --rotations, --initial-view, --path-metric, "
                      "--markdown and --report do not apply)")
     sim.add_argument("--spacing", type=float, default=None, metavar="METRES",
-                     help="with --row: distance between neighbouring plants (default 0.24, the normalised plants' width)")
+                     help="with --row: distance between neighbouring plants (default: twice the widest "
+                          "plant's half-width along the row over the season plus 0.02 m)")
     sim.add_argument("--monotone", action="store_true",
                      help="with --row: views in order along the row (a rail robot) instead of the shortest path")
     sim.add_argument("--quick", action="store_true",
@@ -183,7 +184,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _row_options(args: argparse.Namespace):
     """The :class:`~clients.row_simulate.RowSimulationOptions` of ``tpvp simulate --row``."""
-    from clients.row_simulate import QUICK, RowSimulationOptions, SPACING
+    from clients.row_simulate import QUICK, RowSimulationOptions
 
     for flag, given in (("--markdown", args.markdown), ("--report", args.report)):
         if given:
@@ -193,7 +194,7 @@ def _row_options(args: argparse.Namespace):
     if first is None and quick:
         first = QUICK["first_cycle_views_per_plant"] * args.row
     return RowSimulationOptions(
-        plants=args.row, spacing=SPACING if args.spacing is None else args.spacing,
+        plants=args.row, spacing=args.spacing,
         n_views=args.views or (QUICK["n_views"] if quick else 1000),
         max_cycles=args.cycles or (QUICK["max_cycles"] if quick else None), first_cycle_views=first,
         gain_stop=args.gain_stop, camera=args.camera,

@@ -3,9 +3,9 @@
 **The row.** Plant k is series ``k mod S`` of the series ``tpvp simulate`` plays (the bundled ones
 or ``--dataset``), mapped by its series' one similarity (:func:`clients.simulate.series_frame`:
 the last frame's centroid to the origin, its farthest point at 0.12 m), lifted so that its last
-frame's lowest point is at z = 0, and moved to x = k * spacing (default 0.24 m, the normalised
-plants' width, as ``tpvp bench rows``). Cycle c shows frame c of every series; the season has as
-many cycles as the shortest series.
+frame's lowest point is at z = 0, and moved to x = k * spacing (default: twice the widest plant's
+half-width along the row over the season plus 0.02 m). Cycle c shows frame c of every
+series; the season has as many cycles as the shortest series.
 
 **The robot.** The candidates are :func:`tpvp.rows.row_view_space` with the row benchmark's box
 (0.8 m across the row, 0 to 0.5 m high, 0.12 m beyond each end plant, at least 0.05 m from every
@@ -43,7 +43,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from tpvp.bench.rows import INITIAL_OFFSET, ROW_CLEARANCE, ROW_HEIGHT, ROW_MARGIN, ROW_WIDTH, SPACING, _plant_coverage
+from tpvp.bench.rows import (INITIAL_OFFSET, ROW_CLEARANCE, ROW_HEIGHT, ROW_GAP, ROW_MARGIN, ROW_WIDTH,
+                             _plant_coverage)
 from tpvp.data.series import PlantSeries
 from tpvp.neighbours import Neighbours
 from tpvp.rows import row_axis, row_view_space
@@ -67,8 +68,10 @@ class RowSimulationOptions:
 
     plants: int = 3
     """Plants in the row."""
-    spacing: float = SPACING
-    """Distance between neighbouring plants along the row, metres."""
+    spacing: float | None = None
+    """Distance between neighbouring plants along the row, metres (None: twice the widest plant's
+    half-width along the row over the whole season plus 0.02 m, so that every plant stays inside its
+    half-interval: the simulator splits its scans among the plants at the midpoints)."""
     n_views: int = 1000
     """Candidate views around the row."""
     max_cycles: int | None = None
@@ -94,7 +97,7 @@ class RowSimulationOptions:
     def __post_init__(self) -> None:
         if self.plants < 1:
             raise ValueError(f"plants must be >= 1, got {self.plants}")
-        if not (math.isfinite(self.spacing) and self.spacing > 0):
+        if self.spacing is not None and not (math.isfinite(self.spacing) and self.spacing > 0):
             raise ValueError(f"spacing must be a positive number of metres, got {self.spacing}")
         if self.n_views < 2:
             raise ValueError(f"n_views must be >= 2, got {self.n_views}")
@@ -145,6 +148,8 @@ class RowSimulationReport:
     plant_ids: tuple[str, ...]
     series: tuple[str, ...]
     candidates: int
+    spacing: float
+    """The spacing the row was laid out at, metres."""
     cycles: tuple[RowCycleResult, ...]
     seconds: float
     server: str
@@ -161,7 +166,7 @@ class RowSimulationReport:
 
         return clean({"server": self.server, "seconds": self.seconds, "options": asdict(self.options),
                       "plant_ids": list(self.plant_ids), "series": list(self.series),
-                      "candidates": self.candidates, "cycles": [asdict(c) for c in self.cycles]})
+                      "candidates": self.candidates, "spacing": self.spacing, "cycles": [asdict(c) for c in self.cycles]})
 
 
 @dataclass
@@ -290,13 +295,16 @@ def simulate_row(client: Client, series: Sequence[PlantSeries], options: RowSimu
     token = token or secrets.token_hex(3)
     t_start = time.perf_counter()
     chosen = [series[k % len(series)] for k in range(options.plants)]
-    positions = np.array([[k * options.spacing, 0.0, 0.0] for k in range(options.plants)])
     frames = []
-    for k, s in enumerate(chosen):
+    for s in chosen:
         similarity = series_frame(s)
         clouds = [similarity.apply(f.load()) for f in s.frames]
-        lift = np.array([k * options.spacing, 0.0, -float(clouds[-1][:, 2].min())])
-        frames.append([c + lift for c in clouds])
+        frames.append([c - np.array([0.0, 0.0, float(clouds[-1][:, 2].min())]) for c in clouds])
+    # default: every plant inside its half-interval (the fused scans are split at the midpoints)
+    spacing = options.spacing if options.spacing is not None else (
+        2.0 * max(float(np.abs(np.vstack(f)[:, 0]).max()) for f in frames) + ROW_GAP)
+    positions = np.array([[k * spacing, 0.0, 0.0] for k in range(options.plants)])
+    frames = [[c + positions[k] for c in f] for k, f in enumerate(frames)]
     grown = np.vstack([f[-1] for f in frames])
     space = row_view_space(positions, width=ROW_WIDTH, height=ROW_HEIGHT, margin=ROW_MARGIN,
                            aim_z=(float(grown[:, 2].min()), float(grown[:, 2].max())), n=options.n_views,
@@ -312,7 +320,7 @@ def simulate_row(client: Client, series: Sequence[PlantSeries], options: RowSimu
         n_cycles = min(n_cycles, options.max_cycles)
     cycles = row.run(n_cycles)
     server = "in-process" if client.is_local else str(client.base_url)
-    return RowSimulationReport(options, tuple(ids), tuple(s.name for s in chosen), len(space), tuple(cycles),
+    return RowSimulationReport(options, tuple(ids), tuple(s.name for s in chosen), len(space), float(spacing), tuple(cycles),
                                time.perf_counter() - t_start, server)
 
 
@@ -340,7 +348,7 @@ def format_row_table(report: RowSimulationReport) -> str:
     widths = [max(len(row[i]) for row in cells) for i in range(len(_COLUMNS))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    head = [f"row of {len(report.plant_ids)} plants, {report.options.spacing:g} m apart, "
+    head = [f"row of {len(report.plant_ids)} plants, {report.spacing:.3g} m apart, "
             f"{report.candidates} candidates: " + ", ".join(
                 f"{i} ({s})" for i, s in zip(report.plant_ids, report.series))]
     failed = sum(r.status != "ok" for r in report.cycles)
