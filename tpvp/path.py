@@ -18,14 +18,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.errors import SolverError
 
-__all__ = ["PathConfig", "PathResult", "cost_matrix", "held_karp", "shortest_path"]
+__all__ = ["Leg", "PathConfig", "PathResult", "Route", "cost_matrix", "held_karp", "route", "shortest_path"]
 
 Metric = Literal["euclidean", "sphere"]
 
@@ -85,6 +85,82 @@ class PathResult:
     method: str
     optimal: bool
     seconds: float
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One move of a path: from view ``source`` to view ``target`` at ``cost`` (metres for the
+    movement metrics)."""
+
+    source: str
+    target: str
+    cost: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """A path over named positions (:func:`route`).
+
+    Attributes:
+        nodes: Indices into the positions in visiting order (the start again at the end of a
+            closed tour).
+        order: The ids of ``nodes``.
+        legs: The moves between consecutive nodes, ``len(order) - 1`` of them.
+        cost: Sum of the legs' costs.
+        metric: The movement metric of the costs.
+        method: ``"trivial"`` (at most one node), ``"held_karp"`` or ``"routing"``.
+        optimal: True when the order is proven shortest.
+        seconds: Wall-clock time of the solve.
+    """
+
+    nodes: tuple[int, ...]
+    order: tuple[str, ...]
+    legs: tuple[Leg, ...]
+    cost: float
+    metric: str
+    method: str
+    optimal: bool
+    seconds: float
+
+
+def route(
+    positions: np.ndarray,
+    ids: Sequence[str],
+    *,
+    start: int | None = None,
+    config: PathConfig | None = None,
+    center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+    plant_scale: float = 1.0,
+) -> Route:
+    """Shortest path through every one of ``positions (V, 3)`` metres, named by ``ids``.
+
+    With ``start`` (an index into ``positions``) the path begins there and, with
+    ``config.return_to_start``, returns to it; without, the start is free: a virtual node at zero
+    cost to every position goes in front (and counts towards ``exact_max_nodes``), so the path
+    begins wherever it is shortest. The 'sphere' metric detours around a sphere at ``center`` of
+    radius ``config.sphere_radius`` x ``plant_scale``. A single position (or none) has no legs.
+    """
+    config = config or PathConfig()
+    pts = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    ids = [str(i) for i in ids]
+    if len(ids) != len(pts):
+        raise ValueError(f"ids must name every position: {len(ids)} ids for {len(pts)} positions")
+    if start is not None and not 0 <= int(start) < len(pts):
+        raise ValueError(f"start must index a position in [0, {len(pts)}), got {start!r}")
+    if len(pts) <= 1:
+        return Route(tuple(range(len(pts))), tuple(ids), (), 0.0, config.metric, "trivial", True, 0.0)
+    costs = cost_matrix(pts, metric=config.metric, center=center, radius=config.sphere_radius * plant_scale)
+    options = {"exact_max_nodes": config.exact_max_nodes, "time_limit_s": config.time_limit_s,
+               "deterministic": config.deterministic}
+    if start is None:
+        result = shortest_path(np.pad(costs, ((1, 0), (1, 0))), start=0, **options)
+        nodes = tuple(i - 1 for i in result.order[1:])
+    else:
+        result = shortest_path(costs, start=int(start), return_to_start=config.return_to_start, **options)
+        nodes = tuple(result.order)
+    legs = tuple(Leg(ids[a], ids[b], float(costs[a, b])) for a, b in zip(nodes, nodes[1:]))
+    return Route(nodes, tuple(ids[i] for i in nodes), legs, float(sum(leg.cost for leg in legs)), config.metric,
+                 result.method, bool(result.optimal), result.seconds)
 
 
 def cost_matrix(

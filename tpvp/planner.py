@@ -13,7 +13,8 @@ One cycle of temporal-prior-guided view planning (paper Sec. III):
 5. global path: the shortest open path from the current view through the chosen views
    (:mod:`tpvp.path`).
 
-:func:`plan_cycle` runs one cycle and returns a :class:`Plan`. The first cycle of a plant has no
+:func:`plan_cycle` runs one cycle and returns a :class:`Plan`: :func:`approximate` (steps 1-2,
+an :class:`Approximation`) then :func:`plan_on_approximation` (steps 3-5). The first cycle of a plant has no
 prior: :func:`first_cycle` captures next-best views by information gain (no prior) until the
 gain falls below a threshold or a view budget is spent; the fused scans become the first prior.
 """
@@ -30,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
-from tpvp.path import PathConfig, PathResult, cost_matrix, shortest_path
+from tpvp.path import Leg, PathConfig, PathResult, Route, cost_matrix, route, shortest_path
 from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment
 from tpvp.registration import get_profile as registration_profile
 from tpvp.scale import PlantScale, resolve_plant_scale
@@ -40,17 +41,20 @@ from tpvp.viewspace import View, ViewSpace
 from tpvp.visibility import SurfaceVisibility, VisibilityConfig, compute_visibility
 
 __all__ = [
+    "Approximation",
     "FirstCycleConfig",
     "FirstCycleResult",
     "Plan",
     "PlannerConfig",
     "PROFILES",
+    "approximate",
     "first_cycle",
     "config_with_overrides",
     "get_profile",
     "merge_settings",
     "order_views",
     "plan_cycle",
+    "plan_on_approximation",
     "plant_scale_of",
     "register_and_inflate",
     "register_prior",
@@ -256,6 +260,64 @@ def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | No
 
 
 @dataclass(frozen=True, eq=False)
+class Approximation:
+    """Steps 1-2 of a cycle (:func:`approximate`): the aligned, inflated prior P~+.
+
+    Attributes:
+        registration: The registration used (None without a prior). In ``registration_mode``
+            'none' it is the prior as it is, its Chamfer distance measured.
+        points: (K, 3) float64 the approximation P~+ a plan is made on, metres (the observation
+            alone without a prior; the aligned prior P~ alone when ``inflate`` is off).
+        plant_scale: The plant scale s every length of this cycle is multiplied by.
+        seconds: Wall-clock seconds of ``registration``, ``inflation`` and their ``total``.
+        flags: "no_prior" or "registration_low_confidence" where they apply.
+    """
+
+    registration: RegistrationResult | None
+    points: np.ndarray
+    plant_scale: float
+    seconds: dict[str, float]
+    flags: tuple[str, ...] = ()
+
+
+def approximate(prior: np.ndarray | None, observation: np.ndarray, config: PlannerConfig | None = None, *,
+                registration: RegistrationResult | None = None) -> Approximation:
+    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` (metres) and inflate: steps 1-2.
+
+    ``prior`` None is a plant's first planned cycle: the observation alone is planned on
+    (flagged "no_prior"). ``registration``, one already computed for this prior and observation,
+    skips the registration. ``config`` defaults to :func:`default_config`.
+    """
+    config = config or default_config()
+    observation = validate_points(observation, "observation")
+    prior = None if prior is None else validate_points(prior, "prior")
+    scale = plant_scale_of(config, prior, observation, registration)
+    t0 = time.perf_counter()
+    # 1. Registration of the prior onto the observation -> P~.
+    if registration is None and prior is not None:
+        registration = register_prior(prior, observation, config, scale=scale)
+    t1 = time.perf_counter()
+    # 2. Inflation -> P~+ = P~ u Q u I (the ablation keeps P~ alone).
+    if registration is None:
+        points = observation
+    elif config.inflate:
+        points = inflate(registration.warped, observation, config=scaled(config, scale).inflation).approximation
+    else:
+        points = registration.warped
+    t2 = time.perf_counter()
+    flags = ("no_prior",) if registration is None else (
+        ("registration_low_confidence",) if registration.low_confidence else ())
+    return Approximation(registration, np.asarray(points, dtype=np.float64), scale,
+                         {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0}, flags)
+
+
+def register_and_inflate(prior: np.ndarray, observation: np.ndarray,
+                         config: PlannerConfig | None = None) -> Approximation:
+    """:func:`approximate` of a plant with a prior (the name the earlier releases used)."""
+    return approximate(validate_points(prior, "prior"), observation, config)
+
+
+@dataclass(frozen=True, eq=False)
 class Plan:
     """The outcome of one planning cycle.
 
@@ -268,7 +330,8 @@ class Plan:
         solver_status: Set cover status ("optimal", "feasible", "greedy", "trivial").
         objective: Set cover objective (the number of new views under unit costs).
         bound: The solver's bound on the objective.
-        path_cost: Movement cost of the path from the current view through ``views``, metres.
+        path_cost: Movement cost of the path from the current view through ``views`` (and back
+            to it with ``path.return_to_start``), metres: the sum of ``path.legs``.
         path_metric: "euclidean" or "sphere".
         stage_seconds: Wall-clock seconds per stage: registration, inflation, visibility,
             setcover, path and total.
@@ -276,7 +339,8 @@ class Plan:
         approximation: (K, 3) the approximation P~+ planned on, metres.
         flags: Warnings, e.g. "solver_timeout", "registration_low_confidence", "no_prior".
         cover: The full set cover result.
-        path: The path result over [current view] + views (None when no view is planned).
+        path: The path by view id over the current view (when there is one), then ``views``;
+            its legs (source id, target id, cost) include the return leg of a closed tour.
         plant_scale: The plant scale s every length of this cycle was multiplied by.
     """
 
@@ -293,12 +357,17 @@ class Plan:
     approximation: np.ndarray
     flags: tuple[str, ...]
     cover: CoverResult | None = None
-    path: PathResult | None = None
+    path: Route | None = None
     plant_scale: float = 1.0
 
     @property
     def view_ids(self) -> tuple[str, ...]:
         return tuple(v.id for v in self.views)
+
+    @property
+    def legs(self) -> tuple[Leg, ...]:
+        """The path's moves (source id, target id, cost), the return leg included."""
+        return () if self.path is None else self.path.legs
 
 
 def plan_cycle(
@@ -314,7 +383,8 @@ def plan_cycle(
     registration: RegistrationResult | None = None,
     camera: Camera | None = None,
 ) -> Plan:
-    """Plan the views of one cycle (paper Fig. 3).
+    """Plan the views of one cycle (paper Fig. 3): :func:`approximate`, then
+    :func:`plan_on_approximation`.
 
     Args:
         prior: (N, 3) the previous cycle's model of the plant, same world frame, metres; None on
@@ -345,44 +415,47 @@ def plan_cycle(
     """
     config = config or default_config()
     camera = camera_from(camera)
+    _Request.of(view_space, visited, current_view, forbidden, view_costs)  # bad ids fail before registering
+    # 1-2. Register the prior onto the observation and inflate -> P~+.
+    approximation = approximate(prior, observation, config, registration=registration)
+    # 3-5. Visibility, set cover, path.
+    return plan_on_approximation(approximation, view_space, visited=visited, current_view=current_view,
+                                 forbidden=forbidden, view_costs=view_costs, config=config, camera=camera)
+
+
+def plan_on_approximation(
+    approximation: Approximation,
+    view_space: ViewSpace,
+    *,
+    visited: Sequence[str] = (),
+    current_view: str | None = None,
+    forbidden: Sequence[str] = (),
+    view_costs: Mapping[str, float] | None = None,
+    config: PlannerConfig | None = None,
+    camera: Camera | None = None,
+) -> Plan:
+    """Steps 3-5 of a cycle on an :func:`approximate` result: visibility, set cover, path.
+
+    The arguments after ``view_space`` are those of :func:`plan_cycle`; every length is taken at
+    ``approximation.plant_scale``. Raises as :func:`plan_cycle` does (but for the registration).
+    """
+    config = config or default_config()
+    camera = camera_from(camera)
+    request = _Request.of(view_space, visited, current_view, forbidden, view_costs)
+    scale, points = approximation.plant_scale, approximation.points
+    seconds = {**dict.fromkeys(STAGES, 0.0), **approximation.seconds}
+    flags = list(approximation.flags)
     t_start = time.perf_counter()
-    seconds = dict.fromkeys(STAGES, 0.0)
-    flags: list[str] = []
-    observation = validate_points(observation, "observation")
-    prior = None if prior is None else validate_points(prior, "prior")
-    visited_idx = _ids_to_indices(view_space, visited, "visited")
-    forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
-    costs = _view_costs(view_space, view_costs)
-    if current_view is None and visited:
-        current_view = visited[-1]
-    start_idx = None if current_view is None else _ids_to_indices(view_space, [current_view], "current_view")[0]
-    # 0. One plant scale for every length of this cycle.
-    scale = plant_scale_of(config, prior, observation, registration)
-
-    # 1. Non-rigid registration of the prior onto the observation -> P~.
-    t = time.perf_counter()
-    warped, registration = _align(prior, observation, config, registration, flags, scale)
-    seconds["registration"] = time.perf_counter() - t
-
-    # 2. Inflation -> P~+ = P~ u Q u I (the ablation keeps P~ alone).
-    t = time.perf_counter()
-    if warped is None:
-        approximation = observation
-    elif config.inflate:
-        approximation = inflate(warped, observation, config=scaled(config, scale).inflation).approximation
-    else:
-        approximation = warped
-    seconds["inflation"] = time.perf_counter() - t
 
     # 3. Visibility of the surface voxels from every candidate view.
     t = time.perf_counter()
-    check_reach(camera, view_space.positions, approximation)
-    vis = _visibility(approximation, view_space, config.visibility, camera, scale)
+    check_reach(camera, view_space.positions, points)
+    vis = _visibility(points, view_space, config.visibility, camera, scale)
     seconds["visibility"] = time.perf_counter() - t
 
     # 4. Set cover: the fewest views seeing what the visited views have not.
     t = time.perf_counter()
-    cover = _cover(vis, visited_idx, forbidden_idx, costs, config.setcover)
+    cover = _cover(vis, request.visited, request.forbidden, request.costs, config.setcover)
     if cover.timed_out:
         flags.append("solver_timeout")
     seconds["setcover"] = time.perf_counter() - t
@@ -390,14 +463,15 @@ def plan_cycle(
     # 5. Global path from the current view through the chosen views.
     t = time.perf_counter()
     chosen = [view_space[i] for i in cover.views]
-    path = order_views(chosen, start=None if start_idx is None else view_space[start_idx],
-                       config=config.path, center=view_space.center, plant_scale=scale)
+    start = [] if request.start is None else [view_space[request.start]]
+    path = route(np.array([v.position for v in start + chosen]).reshape(-1, 3), [v.id for v in start + chosen],
+                 start=0 if start else None, config=config.path, center=view_space.center, plant_scale=scale)
+    ordered = [chosen[i - len(start)] for i in path.nodes if i >= len(start)]
     seconds["path"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - t_start
+    seconds["total"] = approximation.seconds.get("total", 0.0) + time.perf_counter() - t_start
 
     if cover.status == "trivial":
         flags.append("nothing_to_plan")
-    ordered = chosen if path is None else [chosen[i] for i in _path_order(path, start_idx is not None)]
     return Plan(
         views=tuple(ordered),
         predicted_coverage=cover.covered_fraction,
@@ -405,11 +479,11 @@ def plan_cycle(
         solver_status=cover.status,
         objective=cover.objective,
         bound=cover.bound,
-        path_cost=0.0 if path is None else path.cost,
+        path_cost=path.cost,
         path_metric=config.path.metric,
         stage_seconds=seconds,
-        registration=registration,
-        approximation=approximation,
+        registration=approximation.registration,
+        approximation=points,
         flags=tuple(flags),
         cover=cover,
         path=path,
@@ -447,37 +521,6 @@ def order_views(
         exact_max_nodes=config.exact_max_nodes, time_limit_s=config.time_limit_s,
         deterministic=config.deterministic,
     )
-
-
-@dataclass(frozen=True, eq=False)
-class Approximation:
-    """Steps 1-2 of a cycle on their own: the registration, P~+, the plant scale and timings
-    (seconds: ``registration``, ``inflation``, ``total``)."""
-
-    registration: RegistrationResult
-    points: np.ndarray
-    plant_scale: float
-    seconds: dict[str, float]
-
-
-def register_and_inflate(prior: np.ndarray, observation: np.ndarray,
-                         config: PlannerConfig | None = None) -> Approximation:
-    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate (``config.inflate``):
-    the approximation a later :func:`plan_cycle` plans on, at the cycle's plant scale."""
-    config = config or default_config()
-    prior = validate_points(prior, "prior")
-    observation = validate_points(observation, "observation")
-    scale = plant_scale_of(config, prior, observation)
-    t0 = time.perf_counter()
-    result = register_prior(prior, observation, config, scale=scale)
-    t1 = time.perf_counter()
-    if config.inflate:
-        points = inflate(result.warped, observation, config=scaled(config, scale).inflation).approximation
-    else:
-        points = np.asarray(result.warped, dtype=np.float64)
-    t2 = time.perf_counter()
-    return Approximation(result, np.asarray(points, dtype=np.float64), scale,
-                         {"registration": t1 - t0, "inflation": t2 - t1, "total": t2 - t0})
 
 
 # --------------------------------------------------------------------------------------------
@@ -557,22 +600,6 @@ def first_cycle(
 # Stages
 
 
-def _align(prior, observation, config: PlannerConfig, registration, flags, scale: float):
-    if registration is not None:
-        if registration.low_confidence:
-            flags.append("registration_low_confidence")
-        return np.asarray(registration.warped, dtype=np.float64), registration
-    if prior is None:
-        flags.append("no_prior")
-        return None, None
-    if config.registration_mode == "none":
-        return prior, None
-    result = register_prior(prior, observation, config, scale=scale)
-    if result.low_confidence:
-        flags.append("registration_low_confidence")
-    return result.warped, result
-
-
 def _visibility(points, view_space, cfg: VisibilityConfig, camera, scale: float) -> SurfaceVisibility:
     return compute_visibility(
         points, view_space, voxel_size=cfg.voxel_size * scale, camera=camera, table=cfg.table,
@@ -593,6 +620,27 @@ def _cover(vis: SurfaceVisibility, visited, forbidden, costs, cfg: SetCoverConfi
 def _path_order(path: PathResult, has_start: bool) -> list[int]:
     """Indices into the chosen views from a path over [start] + chosen (start dropped)."""
     return [i - 1 for i in path.order[1:] if i != 0]
+
+
+@dataclass(frozen=True)
+class _Request:
+    """A cycle's view ids as indices into its view space (checked: every id must be in it)."""
+
+    visited: list[int]
+    forbidden: list[int]
+    start: int | None
+    costs: np.ndarray | None
+
+    @classmethod
+    def of(cls, view_space: ViewSpace, visited: Sequence[str], current_view: str | None,
+           forbidden: Sequence[str], view_costs: Mapping[str, float] | None) -> "_Request":
+        visited_idx = _ids_to_indices(view_space, visited, "visited")
+        forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
+        costs = _view_costs(view_space, view_costs)
+        if current_view is None and visited:
+            current_view = visited[-1]
+        start = None if current_view is None else _ids_to_indices(view_space, [current_view], "current_view")[0]
+        return cls(visited_idx, forbidden_idx, start, costs)
 
 
 def _ids_to_indices(view_space: ViewSpace, ids: Sequence[str], name: str) -> list[int]:
