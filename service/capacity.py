@@ -114,7 +114,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
             current = pair.current.astype(dtype).astype(np.float64)
             observation = np.vstack([scanner.capture(space.get(v)).points for v in ("17", "8")]).astype(dtype).astype(np.float64)
             out = tasks.register_task(prior, observation, None)
-            warped, approx = out["warped"], out["approximation"]
+            warped, approx = out.registration.warped, out.points
             before = {"prior": _v1_blob(current), "registration": _v1_blob(observation) + _v1_blob(warped) + _v1_blob(approx)}
             cloud, _ = registration_cloud(observation, warped, approx)
             if storage_dtype(observation) == "<f4":  # as Store.add_registration keeps it

@@ -18,7 +18,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from sqlalchemy.exc import DisconnectionError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 
-from tpvp.errors import CloudFormatError, PlanningError, RegistrationError, SolverError, TPVPError
+from tpvp.errors import TPVPError, error_code
 
 from .models import ErrorPublic
 from .storage import (BlobCorrupt, BlobMissing, BlobUnavailable, NotFound, PreconditionFailed,
@@ -51,9 +51,10 @@ def not_found(what: str, ident: str) -> APIError:
 DATABASE_UNAVAILABLE: tuple[type[BaseException], ...] = (OperationalError, InterfaceError, DisconnectionError,
                                                          PoolTimeout)
 
-# (exception type, status, code), most specific first: the one mapping of library and store
-# failures to HTTP.
-_LIBRARY_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
+# (exception type, status, code), most specific first: the one mapping of store failures to HTTP.
+# The library's failures come after: each carries its code (tpvp.errors.error_code) and is a 422
+# (the request's input, or a problem with no usable answer) unless a retry may cure it (503).
+_STORE_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
     *((kind, 503, "database_unavailable") for kind in DATABASE_UNAVAILABLE),
     (PreconditionFailed, 412, "precondition_failed"),
     (PreconditionRequired, 428, "precondition_required"),
@@ -61,27 +62,35 @@ _LIBRARY_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
     (BlobCorrupt, 500, "blob_corrupt"),
     (BlobMissing, 500, "blob_missing"),
     (StoreError, 500, "store_error"),
-    (CloudFormatError, 422, "invalid_cloud"),
-    (RegistrationError, 422, "registration_failed"),
-    (SolverError, 503, "solver_failed"),
-    (PlanningError, 422, "planning_failed"),
-    (TPVPError, 422, "tpvp_error"),
-    (ValueError, 422, "invalid_input"),
 )
+
+
+def library_status(retryable: bool) -> int:
+    """The HTTP status of a library failure (:func:`tpvp.errors.error_code`'s ``retryable``)."""
+    return 503 if retryable else 422
 
 
 def from_library(exc: BaseException) -> APIError | None:
     """The :class:`APIError` of a library exception, or None when it is not one of ours."""
     if isinstance(exc, NotFound):
         return APIError(404, f"{exc.what}_not_found", str(exc))
-    for kind, status, code in _LIBRARY_ERRORS:
+    for kind, status, code in _STORE_ERRORS:
         if isinstance(exc, kind):
-            headers = {"Retry-After": "5"} if status == 503 else None
             # the driver's own text names hosts and statements: not for clients
             message = ("the database is unavailable; retry later" if code == "database_unavailable"
                        else str(exc) or kind.__name__)
-            return APIError(status, code, message, headers=headers)
-    return None
+            return APIError(status, code, message, headers=_retry_after(status))
+    library = error_code(exc)
+    if library is None:
+        return None
+    code, retryable = library
+    status = library_status(retryable)
+    return APIError(status, code, str(exc) or type(exc).__name__, details=getattr(exc, "details", None),
+                    headers=_retry_after(status))
+
+
+def _retry_after(status: int) -> dict[str, str] | None:
+    return {"Retry-After": "5"} if status == 503 else None
 
 
 _HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
 
+from tpvp.limits import MAX_VIEWS_CEILING
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
 from tpvp.sim.camera import camera_from
 
@@ -24,7 +25,7 @@ PLANT_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
 VIEW_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,63}$"
 
 #: Upper bounds that hold whatever the deployment's settings (settings may lower them).
-MAX_VIEWS = 5000
+MAX_VIEWS = MAX_VIEWS_CEILING
 #: Largest version number, offset or count a request may carry (a 32-bit signed integer, as
 #: stored); larger ones are 422, never an overflow in the database driver.
 MAX_INT = 2**31 - 1

@@ -1,8 +1,10 @@
 """The work done in the compute pool's processes (top-level functions, picklable arguments).
 
-Each task takes plain arrays, library objects and dicts, and returns plain data. Exceptions are
-re-raised as simple instances of the same library class, so they survive pickling back to the
-server, where :mod:`service.errors` maps them to HTTP.
+Each task takes plain arrays, library objects and dicts, and returns the library's own result
+(a :class:`~tpvp.path.Route`, an :class:`~tpvp.planner.Approximation`, a
+:class:`~tpvp.planner.Plan`, an :class:`~tpvp.nbv.NBVChoice`). Exceptions are re-raised as simple
+instances of the same library class, so they survive pickling back to the server, where
+:mod:`service.errors` maps them to HTTP.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tpvp.errors import TPVPError
+from tpvp.errors import InputError, TPVPError
 
 
 #: Planning processes run at a lower CPU priority than the server, so that liveness probes and
@@ -86,6 +88,8 @@ def _portable(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def _same_kind(exc: Exception) -> Exception:
+    if isinstance(exc, InputError):
+        return type(exc)(str(exc), exc.code, exc.details)
     try:
         clone = type(exc)(str(exc))
         return clone if type(clone) is type(exc) else ValueError(str(exc))
@@ -98,25 +102,13 @@ def _same_kind(exc: Exception) -> Exception:
 
 
 @_portable
-def path_task(positions: np.ndarray, ids: list[str], start: int | None, metric: str,
-              center: list[float], radius: float | None) -> dict[str, Any]:
-    """Shortest open path over ``positions (V, 3)`` metres; with ``start`` None the start is free."""
-    from tpvp.path import PathConfig, cost_matrix, shortest_path
+def path_task(ids: list[str], positions: np.ndarray, start: str | None, metric: str,
+              center: list[float], radius: float | None, max_views: int):
+    """Shortest open path over ``positions (V, 3)`` metres (:func:`tpvp.path.route_views`)."""
+    from tpvp.path import route_views
 
-    cfg = PathConfig()
-    radius = cfg.sphere_radius if radius is None else radius
-    costs = cost_matrix(positions, metric=metric, center=center, radius=radius)
-    if start is None:  # a free start: a zero-cost dummy node in front, dropped afterwards
-        padded = np.zeros((len(ids) + 1, len(ids) + 1))
-        padded[1:, 1:] = costs
-        result = shortest_path(padded, start=0, exact_max_nodes=cfg.exact_max_nodes, time_limit_s=cfg.time_limit_s)
-        order = [i - 1 for i in result.order[1:]]
-    else:
-        result = shortest_path(costs, start=start, exact_max_nodes=cfg.exact_max_nodes, time_limit_s=cfg.time_limit_s)
-        order = list(result.order)
-    legs = [{"source": ids[a], "target": ids[b], "cost": float(costs[a, b])} for a, b in zip(order, order[1:])]
-    return {"order": [ids[i] for i in order], "legs": legs, "total_cost": float(sum(l["cost"] for l in legs)),
-            "metric": metric, "method": result.method, "optimal": bool(result.optimal), "seconds": result.seconds}
+    return route_views(ids, positions, start=start, metric=metric, center=center, radius=radius,
+                       max_views=max_views)
 
 
 # ------------------------------------------------------------------------------------------
@@ -198,105 +190,37 @@ def check_work(overrides: dict[str, Any] | None, *, prior_points: int, observati
 
 
 # ------------------------------------------------------------------------------------------
-# Registration
-
-
-def _registration_fields(result) -> dict[str, Any]:
-    return {"chamfer_before": float(result.chamfer_before), "chamfer_after": float(result.chamfer_after),
-            "iterations": int(result.iterations), "converged": bool(result.converged),
-            "low_confidence": bool(result.low_confidence), "message": str(result.message or "") or None,
-            "profile": getattr(result, "profile", None), "alignment": getattr(result, "alignment", None)}
-
-
-def registration_result(stored: dict[str, Any], warped: np.ndarray):
-    """Rebuild the library's RegistrationResult from a stored registration (skips re-registering)."""
-    import dataclasses
-    from tpvp.registration import RegistrationResult
-
-    values = {"warped": warped, "seconds": float(stored.get("seconds", {}).get("registration", 0.0)),
-              "message": stored.get("message") or "", **{k: v for k, v in stored.items()
-                                                        if k in ("chamfer_before", "chamfer_after", "iterations",
-                                                                 "converged", "low_confidence", "profile",
-                                                                 "alignment") and v is not None}}
-    names = {f.name for f in dataclasses.fields(RegistrationResult)}
-    values.setdefault("profile", "stored")
-    return RegistrationResult(**{k: v for k, v in values.items() if k in names})
+# Registration and plan
 
 
 @_portable
-def register_task(prior: np.ndarray, observation: np.ndarray, overrides: dict[str, Any] | None) -> dict[str, Any]:
-    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate: the approximation P~+."""
-    from tpvp.planner import register_and_inflate
+def register_task(prior: np.ndarray, observation: np.ndarray, overrides: dict[str, Any] | None):
+    """Register ``prior (N, 3)`` onto ``observation (M, 3)`` and inflate: the approximation P~+
+    (:func:`tpvp.planner.approximate`)."""
+    from tpvp.planner import approximate
 
-    out = register_and_inflate(prior, observation, planner_config(overrides))
-    fields = _registration_fields(out.registration)
-    fields["seconds"] = dict(out.seconds)
-    fields["plant_scale"] = float(out.plant_scale)
-    return {"result": fields, "warped": np.asarray(out.registration.warped, dtype=np.float64),
-            "approximation": out.points}
-
-
-# ------------------------------------------------------------------------------------------
-# Plan
-
-
-def _view(v) -> dict[str, Any]:
-    return {"id": v.id, "position": [float(x) for x in v.position], "orientation": [float(x) for x in v.orientation]}
+    return approximate(prior, observation, planner_config(overrides))
 
 
 @_portable
 def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, visited: list[str],
               current_view: str | None, forbidden: list[str], view_costs: dict[str, float] | None,
-              overrides: dict[str, Any] | None, registration: dict[str, Any] | None,
-              warped: np.ndarray | None, include_path: bool, camera=None) -> dict[str, Any]:
-    """One planning cycle (:func:`tpvp.planner.plan_cycle`) as plain data."""
-    from tpvp.path import cost_matrix
-    from tpvp.planner import plan_cycle
-    from tpvp.viewer import plan_scene
+              overrides: dict[str, Any] | None, registration=None, registration_scale: float | None = None,
+              camera=None):
+    """One planning cycle: ``(approximation, plan)``, :func:`tpvp.planner.approximate` (skipping
+    the registration when ``registration`` is given) then :func:`~tpvp.planner.plan_on_approximation`.
+
+    A stored ``registration`` comes without its prior: an 'auto' plant scale is then the one it
+    was made at (``registration_scale``), not one measured anew on the warped prior."""
+    from tpvp.planner import approximate, plan_on_approximation
 
     cfg = planner_config(overrides)
-    reg = registration_result(registration, warped) if registration is not None else None
-    if reg is not None and cfg.plant_scale == "auto" and registration.get("plant_scale"):
-        cfg = cfg.model_copy(update={"plant_scale": float(registration["plant_scale"])})  # the registration's
-    plan = plan_cycle(prior, observation, view_space, visited=visited, current_view=current_view,
-                      forbidden=forbidden, view_costs=view_costs, config=cfg, registration=reg, camera=camera)
-    out: dict[str, Any] = {
-        "views": [_view(v) for v in plan.views], "predicted_coverage": float(plan.predicted_coverage),
-        "uncovered_voxels": int(plan.uncovered_voxels), "solver_status": str(plan.solver_status),
-        "objective": _num(plan.objective), "bound": _num(plan.bound),
-        "stage_seconds": {k: float(v) for k, v in plan.stage_seconds.items()}, "flags": list(plan.flags),
-        "path": None, "plant_scale": float(plan.plant_scale),
-        # what the plan's 3D page draws besides the plan (not part of PlanPublic)
-        "scene": plan_scene(view_space, visited=visited, current_view=current_view, path_metric=cfg.path.metric,
-                            sphere_radius=cfg.path.sphere_radius),
-    }
-    if include_path:
-        start = current_view or (visited[-1] if visited else None)
-        nodes = ([view_space.get(start)] if start else []) + list(plan.views)
-        costs = cost_matrix(np.array([v.position for v in nodes]).reshape(-1, 3), metric=cfg.path.metric,
-                            center=view_space.center, radius=cfg.path.sphere_radius * plan.plant_scale) if nodes else np.zeros((0, 0))
-        legs = [{"source": nodes[i].id, "target": nodes[i + 1].id, "cost": float(costs[i, i + 1])}
-                for i in range(len(nodes) - 1)]
-        out["path"] = {"order": [v.id for v in nodes], "legs": legs, "total_cost": float(sum(l["cost"] for l in legs)),
-                       "metric": cfg.path.metric, "method": plan.path.method if plan.path else "trivial",
-                       "optimal": bool(plan.path.optimal) if plan.path else True}
-    if registration is None and plan.registration is not None:
-        fields = _registration_fields(plan.registration)
-        fields["seconds"] = {"registration": float(plan.stage_seconds.get("registration", 0.0)),
-                             "inflation": float(plan.stage_seconds.get("inflation", 0.0)),
-                             "total": float(plan.stage_seconds.get("registration", 0.0) + plan.stage_seconds.get("inflation", 0.0))}
-        fields["plant_scale"] = float(plan.plant_scale)
-        out["new_registration"] = {"result": fields, "warped": np.asarray(plan.registration.warped, dtype=np.float64),
-                                   "approximation": np.asarray(plan.approximation, dtype=np.float64)}
-    return out
-
-
-def _num(value: Any) -> float | None:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        return None
-    return value if np.isfinite(value) else None
+    if registration is not None and registration_scale and cfg.plant_scale == "auto":
+        cfg = cfg.model_copy(update={"plant_scale": float(registration_scale)})
+    approximation = approximate(prior, observation, cfg, registration=registration)
+    plan = plan_on_approximation(approximation, view_space, visited=visited, current_view=current_view,
+                                 forbidden=forbidden, view_costs=view_costs, config=cfg, camera=camera)
+    return approximation, plan
 
 
 # ------------------------------------------------------------------------------------------
@@ -305,13 +229,8 @@ def _num(value: Any) -> float | None:
 
 @_portable
 def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visited: list[str], method: str,
-             camera=None, plant_scale: float | str = "auto") -> dict[str, Any]:
-    """One next-best view (:mod:`tpvp.nbv`): prior-guided or by information gain."""
-    from tpvp import nbv
+             camera=None, plant_scale: float | str = "auto"):
+    """One next-best view (:func:`tpvp.nbv.next_best_view`): prior-guided or by information gain."""
+    from tpvp.nbv import next_best_view
 
-    if method == "prior_guided":
-        choice = nbv.prior_guided(prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)
-    else:
-        choice = nbv.information_gain(observation, view_space, visited, camera=camera, plant_scale=plant_scale)
-    return {"view": _view(view_space.get(choice.view_id)), "gain": float(choice.gain),
-            "gains": {str(k): float(v) for k, v in choice.gains.items()}, "method": method}
+    return next_best_view(method, prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)

@@ -25,7 +25,7 @@ from tpvp.scale import resolve_plant_scale
 from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import View, ViewSpace
 
-__all__ = ["NBVChoice", "prior_guided", "information_gain", "occupancy_map", "OccupancyMap"]
+__all__ = ["NBVChoice", "prior_guided", "information_gain", "next_best_view", "occupancy_map", "OccupancyMap"]
 
 
 @dataclass(frozen=True)
@@ -209,3 +209,20 @@ def information_gain(
         dtype=np.float64,
     )
     return _choose(views, gains)
+
+
+#: The NBV strategies :func:`next_best_view` dispatches to.
+METHODS = ("prior_guided", "information_gain")
+
+
+def next_best_view(method: str, prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace,
+                   visited: Iterable[str], *, camera: Camera | str | None = None,
+                   plant_scale: float | str = "auto") -> NBVChoice:
+    """:func:`prior_guided` (needs ``prior``) or :func:`information_gain` (ignores it) by name."""
+    if method == "prior_guided":
+        if prior is None:
+            raise ValueError("method 'prior_guided' needs a prior")
+        return prior_guided(prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)
+    if method == "information_gain":
+        return information_gain(observation, view_space, visited, camera=camera, plant_scale=plant_scale)
+    raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")

@@ -25,7 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.errors import SolverError
 
-__all__ = ["Leg", "PathConfig", "PathResult", "Route", "cost_matrix", "held_karp", "route", "shortest_path"]
+__all__ = ["Leg", "PathConfig", "PathResult", "Route", "check_route_request", "cost_matrix", "held_karp", "route",
+           "route_views", "shortest_path"]
 
 Metric = Literal["euclidean", "sphere"]
 
@@ -122,6 +123,12 @@ class Route:
     optimal: bool
     seconds: float
 
+    def summary(self) -> dict:
+        """Plain, JSON-ready data: ``order``, ``legs`` (``source``, ``target``, ``cost``),
+        ``total_cost``, ``metric``, ``method``, ``optimal``."""
+        return {"order": list(self.order), "legs": [vars(leg).copy() for leg in self.legs],
+                "total_cost": self.cost, "metric": self.metric, "method": self.method, "optimal": self.optimal}
+
 
 def route(
     positions: np.ndarray,
@@ -161,6 +168,34 @@ def route(
     legs = tuple(Leg(ids[a], ids[b], float(costs[a, b])) for a, b in zip(nodes, nodes[1:]))
     return Route(nodes, tuple(ids[i] for i in nodes), legs, float(sum(leg.cost for leg in legs)), config.metric,
                  result.method, bool(result.optimal), result.seconds)
+
+
+def check_route_request(ids: Sequence[str], start: str | None = None, max_views: int | None = None) -> None:
+    """The checks of :func:`route_views` on their own (a server runs them before queueing the work).
+
+    Raises:
+        InputError: ``too_many_views`` beyond ``max_views`` (default :data:`tpvp.limits.MAX_VIEWS`),
+            or ``invalid_views`` for repeated ids or a ``start`` that is not one of them.
+    """
+    from tpvp.limits import MAX_VIEWS, check_view_count
+    from tpvp.viewspace import check_view_ids
+
+    check_view_count(len(ids), MAX_VIEWS if max_views is None else max_views)
+    check_view_ids(list(ids), start)
+
+
+def route_views(ids: Sequence[str], positions: np.ndarray, *, start: str | None = None,
+                metric: Metric = "euclidean", center: Sequence[float] = (0.0, 0.0, 0.0),
+                radius: float | None = None, max_views: int | None = None) -> Route:
+    """:func:`route` as a request names it: views by ``ids`` at ``positions (V, 3)`` metres, the
+    start by id (free when None), the sphere ``radius`` (default :class:`PathConfig`'s) around
+    ``center``. Raises as :func:`check_route_request` does.
+    """
+    ids = [str(i) for i in ids]
+    check_route_request(ids, start, max_views)
+    update = {"metric": metric} if radius is None else {"metric": metric, "sphere_radius": float(radius)}
+    return route(positions, ids, start=None if start is None else ids.index(start),
+                 config=PathConfig(**update), center=center)
 
 
 def cost_matrix(

@@ -57,6 +57,7 @@ __all__ = [
     "plan_on_approximation",
     "plant_scale_of",
     "register_and_inflate",
+    "restored_registration",
     "register_prior",
     "scaled",
 ]
@@ -279,6 +280,29 @@ class Approximation:
     seconds: dict[str, float]
     flags: tuple[str, ...] = ()
 
+    def summary(self) -> dict:
+        """The registration's figures as plain, JSON-ready data (what a stored registration
+        keeps besides its clouds; :func:`restored_registration` reads it back)."""
+        reg = self.registration
+        if reg is None:
+            raise ValueError("an approximation without a prior has no registration to summarise")
+        return {"chamfer_before": float(reg.chamfer_before), "chamfer_after": float(reg.chamfer_after),
+                "iterations": int(reg.iterations), "converged": bool(reg.converged),
+                "low_confidence": bool(reg.low_confidence), "message": str(reg.message or "") or None,
+                "profile": reg.profile, "alignment": reg.alignment,
+                "seconds": {k: float(v) for k, v in self.seconds.items()}, "plant_scale": float(self.plant_scale)}
+
+
+def restored_registration(summary: Mapping, warped: np.ndarray) -> RegistrationResult:
+    """The registration of an :meth:`Approximation.summary` and its warped prior ``(N, 3)``
+    metres, so that a later cycle plans on it without registering again."""
+    return RegistrationResult(
+        warped=np.asarray(warped, dtype=np.float64), chamfer_before=float(summary["chamfer_before"]),
+        chamfer_after=float(summary["chamfer_after"]), iterations=int(summary["iterations"]),
+        seconds=float(summary.get("seconds", {}).get("registration", 0.0)), converged=bool(summary["converged"]),
+        low_confidence=bool(summary["low_confidence"]), message=summary.get("message") or "",
+        profile=summary.get("profile") or "stored", alignment=summary.get("alignment") or "warp")
+
 
 def approximate(prior: np.ndarray | None, observation: np.ndarray, config: PlannerConfig | None = None, *,
                 registration: RegistrationResult | None = None) -> Approximation:
@@ -368,6 +392,28 @@ class Plan:
     def legs(self) -> tuple[Leg, ...]:
         """The path's moves (source id, target id, cost), the return leg included."""
         return () if self.path is None else self.path.legs
+
+    def summary(self, *, path: bool = True) -> dict:
+        """Plain, JSON-ready data: the views (``id``, ``position``, ``orientation``), coverage,
+        solver figures (a non-finite objective or bound as None), timings, flags, plant scale and
+        (with ``path``, else None) the path's :meth:`~tpvp.path.Route.summary`."""
+        return {
+            "views": [{"id": v.id, "position": [float(x) for x in v.position],
+                       "orientation": [float(x) for x in v.orientation]} for v in self.views],
+            "predicted_coverage": float(self.predicted_coverage), "uncovered_voxels": int(self.uncovered_voxels),
+            "solver_status": str(self.solver_status), "objective": _finite(self.objective),
+            "bound": _finite(self.bound), "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()},
+            "flags": list(self.flags), "plant_scale": float(self.plant_scale),
+            "path": self.path.summary() if path and self.path is not None else None,
+        }
+
+
+def _finite(value) -> float | None:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
 
 
 def plan_cycle(

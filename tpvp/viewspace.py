@@ -19,6 +19,7 @@ sphere file's first 32 lines. View ids are the 0-based line index as strings ("0
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Literal, Sequence
@@ -118,6 +119,18 @@ def repeated_ids(ids) -> list[str]:
     """The ids that occur more than once in ``ids``, sorted (empty when all are unique)."""
     seen: set[str] = set()
     return sorted({i for i in ids if i in seen or seen.add(i)})
+
+
+def check_view_ids(ids: Sequence[str], start: str | None = None) -> None:
+    """:class:`~tpvp.errors.InputError` ``invalid_views`` unless the ids are unique and ``start``
+    (if given) is one of them."""
+    from tpvp.errors import InputError
+
+    repeated = repeated_ids(ids)
+    if repeated:
+        raise InputError(f"view ids must be unique; repeated: {', '.join(repeated[:5])}", "invalid_views")
+    if start is not None and start not in ids:
+        raise InputError(f"start {start!r} is not the id of one of the views", "invalid_views")
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -603,3 +616,67 @@ def build(kind: str, /, **params) -> ViewSpace:
         raise ValueError(f"kind must be one of {sorted(BUILDERS)}, got {kind!r}")
     bands = [b if isinstance(b, HeightBand) else HeightBand(**b) for b in params.pop("bands", None) or ()]
     return BUILDERS[kind](**params, bands=bands)
+
+
+# --------------------------------------------------------------------------------------------
+# A view space as a request describes it
+
+
+@functools.lru_cache(maxsize=64)
+def _preset(name: str, n: int | None, radius: float, center: tuple[float, ...]) -> ViewSpace:
+    """A preset view space, built once per process (15 ms each for the paper's hemisphere)."""
+    return by_name(name, n=n, radius=radius, center=center)
+
+
+def requested_view_space(
+    *,
+    preset: str | None = None,
+    n: int | None = None,
+    radius: float | None = None,
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    poses: Sequence[tuple[str, Sequence[float], Sequence[float]]] | None = None,
+    builder: str | None = None,
+    builder_params: dict | None = None,
+    max_views: int | None = None,
+) -> ViewSpace:
+    """The view space of a request: exactly one of a ``preset`` (:func:`by_name` with ``n``,
+    ``radius`` (default :data:`PAPER_VIEW_RADIUS`) and ``center``), explicit ``poses`` (``(id,
+    position (3,) metres, orientation (4,) x y z w)``, the quaternion normalised; ``radius``
+    default their mean distance from ``center``) or a ``builder`` (:func:`build` with
+    ``builder_params``).
+
+    Raises:
+        InputError: ``too_many_views`` beyond ``max_views`` (default :data:`tpvp.limits.MAX_VIEWS`),
+            ``invalid_views`` on repeated ids.
+        ValueError: On a bad preset, pose or builder parameter.
+    """
+    from tpvp.limits import MAX_VIEWS, check_view_count
+
+    max_views = MAX_VIEWS if max_views is None else max_views
+    if sum(x is not None for x in (preset, poses, builder)) != 1:
+        raise ValueError("give exactly one of preset, poses or builder")
+    params = dict(builder_params or {})
+    wanted = params.get("n") if builder is not None else n if preset is not None else len(poses)
+    if wanted is not None:  # before the work of building it
+        check_view_count(int(wanted), max_views)
+    if builder is not None:
+        space = build(builder, **params)
+    elif preset is not None:
+        space = _preset(preset, n, float(PAPER_VIEW_RADIUS if radius is None else radius),
+                        tuple(float(c) for c in center))
+    else:
+        space = _from_poses(poses, np.asarray(center, dtype=np.float64), radius)
+    check_view_count(len(space), max_views)
+    return space
+
+
+def _from_poses(poses, center: np.ndarray, radius: float | None) -> ViewSpace:
+    check_view_ids([str(p[0]) for p in poses])
+    views = []
+    for view_id, position, orientation in poses:
+        q = _as_vector(orientation, f"view {view_id!r} orientation", 4)
+        views.append(View(str(view_id), _as_vector(position, f"view {view_id!r} position", 3), q / np.linalg.norm(q)))
+    if radius is None:
+        positions = np.array([v.position for v in views])
+        radius = float(np.linalg.norm(positions - center, axis=1).mean()) or PAPER_VIEW_RADIUS
+    return ViewSpace(tuple(views), center, radius, "custom")

@@ -9,7 +9,8 @@ import numpy as np
 from fastapi import Response
 from fastapi.responses import JSONResponse
 
-from tpvp.data.readers import encode_cloud, parse_cloud, validate_points
+from tpvp.data.readers import encode_cloud, parse_cloud
+from tpvp.limits import check_cloud
 
 from ..core.config import Settings
 from ..errors import APIError
@@ -60,16 +61,7 @@ def parse_inline(cloud: CloudCreate, settings: Settings, *, name: str) -> np.nda
 
 def check_points(points: np.ndarray, settings: Settings, *, name: str) -> np.ndarray:
     """Finite (N, 3) float64 within the point limit and a plausible metric extent."""
-    points = validate_points(points, name)
-    if len(points) > settings.max_points:
-        raise APIError(422, "too_many_points", f"{name}: {len(points)} points exceed the limit of {settings.max_points}")
-    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-    if extent > settings.max_extent_m:
-        hint = (" - it looks like millimetres sent as metres: divide the coordinates by 1000"
-                if extent / 1000.0 <= settings.max_extent_m else "")
-        raise APIError(422, "implausible_extent", f"{name}: bounding-box diagonal {extent:.3g} m exceeds "
-                       f"{settings.max_extent_m:g} m{hint}", details={"extent_m": extent})
-    return points
+    return check_cloud(points, name, max_points=settings.max_points, max_extent_m=settings.max_extent_m)
 
 
 def cloud_response(points: np.ndarray, fmt: str, *, binary: bool = True, headers: dict[str, str] | None = None) -> Response:

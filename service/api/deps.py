@@ -13,6 +13,7 @@ from ..core.config import Settings
 from ..errors import APIError
 from ..metrics import Metrics
 from ..models import MAX_INT, PLANT_ID_PATTERN
+from ..planning import Context
 from ..storage import Store
 
 #: Tenant of every request when authentication is off (``tpvp serve --no-auth``).
@@ -67,3 +68,12 @@ VersionPath = Annotated[int, Path(ge=1, le=MAX_INT, description="Prior version n
 PriorVersionQuery = Annotated[int | None, Query(ge=1, le=MAX_INT, description="With a binary body: prior version (latest when omitted).")]
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_length=128, pattern=r"^[A-Za-z0-9._:-]{1,128}$",
                                               description="Retries with the same key replay the stored result.")]
+
+
+def get_planning(tenant: TenantDep, store: StoreDep, settings: SettingsDep, pool: PoolDep,
+                 metrics: MetricsDep) -> Context:
+    """The :class:`~service.planning.Context` of a planning request."""
+    return Context(tenant, store, settings, pool, metrics)
+
+
+PlanningDep = Annotated[Context, Depends(get_planning)]

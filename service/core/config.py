@@ -13,6 +13,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from tpvp import limits
+
 
 class Settings(BaseSettings):
     """Service settings; each field is the environment variable ``TPVP_<NAME>``."""
@@ -31,10 +33,10 @@ class Settings(BaseSettings):
     queue_timeout_s: float = Field(default=60.0, gt=0, le=3600, description="Longest wait of an admitted request for a free planning process (503 `queue_full` after it); not counted in the time limit.")
     retry_after_s: int = Field(default=5, ge=1, le=3600, description="`Retry-After` seconds sent with 503 when the queue is full.")
     max_body_bytes: int = Field(default=64 * 1024 * 1024, ge=1024, description="Request body limit (413 above it).")
-    max_points: int = Field(default=500_000, ge=10, description="Maximum points of one uploaded cloud.")
-    max_json_points: int = Field(default=100_000, ge=10, description="Maximum points of a cloud sent as JSON.")
-    max_views: int = Field(default=2000, ge=1, le=5000, description="Maximum views of a view space (preset, explicit or built) or path request; at most 5000.")
-    max_extent_m: float = Field(default=5.0, gt=0, description="Largest accepted bounding-box diagonal in metres (bigger looks like millimetres).")
+    max_points: int = Field(default=limits.MAX_POINTS, ge=10, description="Maximum points of one uploaded cloud.")
+    max_json_points: int = Field(default=limits.MAX_JSON_POINTS, ge=10, description="Maximum points of a cloud sent as JSON.")
+    max_views: int = Field(default=limits.MAX_VIEWS, ge=1, le=limits.MAX_VIEWS_CEILING, description="Maximum views of a view space (preset, explicit or built) or path request; at most 5000.")
+    max_extent_m: float = Field(default=limits.MAX_EXTENT_M, gt=0, description="Largest accepted bounding-box diagonal in metres (bigger looks like millimetres).")
     warm_workers: bool = Field(default=True, description="Import the library in every planning process at start-up.")
     idempotency_ttl_s: int = Field(default=24 * 3600, ge=60, description="How long a stored Idempotency-Key result is replayed.")
     blob_url: str | None = Field(default=None, description="Blob store of the clouds: unset = `<data_dir>/blobs`; `file://PATH`; `http(s)://HOST:PORT` an S3-compatible endpoint; `s3://BUCKET[/PREFIX]` AWS S3. S3 credentials: AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY.")

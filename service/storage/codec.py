@@ -23,6 +23,8 @@ import zlib
 
 import numpy as np
 
+from tpvp.fingerprint import points_sha256  # noqa: F401 - the store names blobs by it
+
 #: zlib levels: a prior is written once per cycle and read by every plan, so it gets level 6
 #: (about 20 % smaller than level 1 on voxel models); a registration is written on the plan's
 #: path, so it gets level 1 (3-5x faster).
@@ -34,11 +36,6 @@ _SAMPLE = 32 * 1024
 _NPY_MAGIC = b"\x93NUMPY"
 
 Layout = dict[str, tuple[int, int]]
-
-
-def points_sha256(points: np.ndarray) -> str:
-    """SHA-256 of ``points`` as little-endian float64 (N, 3) in C order."""
-    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
 
 
 def storage_dtype(points: np.ndarray) -> str:

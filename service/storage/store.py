@@ -24,6 +24,8 @@ from sqlalchemy import Connection, create_engine, delete, event, func, insert, s
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 
+from tpvp.fingerprint import tag_matches, version_tag
+
 from . import schema as s
 from .blobs import BlobStore, BlobUnavailable, FileBlobStore, blob_key
 from .codec import (PRIOR_LEVEL, decode_points, encode_points, namespace, points_sha256, registration_cloud,
@@ -78,10 +80,6 @@ def hash_key(secret: str) -> str:
     return hashlib.sha256(secret.encode("utf-8")).hexdigest()
 
 
-def etag_of(version: int, sha256: str) -> str:
-    return f'"v{version}-{sha256[:16]}"'
-
-
 # ------------------------------------------------------------------------------------------
 # Records
 
@@ -110,7 +108,7 @@ class PriorVersionRecord:
 
     @property
     def etag(self) -> str:
-        return etag_of(self.version, self.sha256)
+        return version_tag(self.version, self.sha256)
 
 
 @dataclass(frozen=True)
@@ -377,7 +375,7 @@ class Store:
             raise PreconditionFailed(f"plant {plant_id!r} already exists (If-None-Match: *)")
         if if_match is None:
             raise PreconditionRequired(f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
-        if not _etag_matches(if_match, current.etag):
+        if not tag_matches(if_match, current.etag):
             raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
 
     def _version_row(self, conn: Connection, tenant: str, plant_id: str, version: int) -> PriorVersionRecord:
@@ -453,7 +451,7 @@ class Store:
                 raise NotFound("plant", plant_id)
             if if_match is not None:
                 current = self._version_row(conn, tenant, plant_id, row.latest_version)
-                if not _etag_matches(if_match, current.etag):
+                if not tag_matches(if_match, current.etag):
                     raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
             for table in (s.prior_versions, s.registrations):
                 freed.keys.update(conn.execute(select(table.c.blob_key).where(
@@ -702,14 +700,6 @@ class Store:
 
 def _retention_of(row: Any) -> Retention:
     return Retention(**{f.name: getattr(row, f.name) for f in dataclasses.fields(Retention)})
-
-
-def _etag_matches(header: str, etag: str) -> bool:
-    """RFC 9110 strong comparison of an If-Match list against ``etag`` (``*`` matches any)."""
-    for tag in (t.strip() for t in header.split(",")):
-        if tag == "*" or tag == etag:
-            return True
-    return False
 
 
 def _sqlite_events(engine: Engine) -> None:

@@ -6,14 +6,14 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.encoders import jsonable_encoder
-from starlette.concurrency import run_in_threadpool
 
-from ... import tasks
+from ... import planning
 from ...errors import responses
 from ...models import RegistrationCreate, RegistrationPublic, RegistrationsPublic
-from ...storage import RegistrationRecord, Store
+from ...storage import RegistrationRecord
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_type, parse_binary, parse_inline
-from ..deps import API_PREFIX, IdempotencyKey, RecordIdPath, MetricsDep, PlantIdPath, PoolDep, PriorVersionQuery, SettingsDep, StoreDep, TenantDep
+from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
+                    TenantDep)
 from ..idempotency import body_hash, idempotent
 from ..public import json_schema_of, parse_json
 
@@ -23,15 +23,6 @@ router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["registrations"])
 def registration_public(r: RegistrationRecord) -> RegistrationPublic:
     return RegistrationPublic.model_validate({
         **r.result, "approximation_url": f"/v1/plants/{r.plant_id}/registrations/{r.id}/approximation"})
-
-
-async def store_registration(store: Store, tenant: str, plant_id: str, prior_version: int, out: dict[str, Any],
-                             observation) -> RegistrationRecord:
-    """Persist a worker's registration output (``result``, ``warped``, ``approximation``)."""
-    result = {**out["result"], "observation_points": int(len(observation)),
-              "approximation_points": int(len(out["approximation"]))}
-    return await run_in_threadpool(store.add_registration, tenant, plant_id, prior_version, result,
-                                   observation=observation, warped=out["warped"], approximation=out["approximation"])
 
 
 @router.post(
@@ -44,8 +35,7 @@ async def store_registration(store: Store, tenant: str, plant_id: str, prior_ver
         **responses(404, 413, 415, 503, 504)},
     openapi_extra={"requestBody": {"required": True, "content": {
         "application/json": {"schema": json_schema_of(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
-async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, store: StoreDep,
-                   settings: SettingsDep, pool: PoolDep, metrics: MetricsDep, idempotency_key: IdempotencyKey = None,
+async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, idempotency_key: IdempotencyKey = None,
                    prior_version: PriorVersionQuery = None):
     """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud).
 
@@ -54,26 +44,20 @@ async def register(plant_id: PlantIdPath, request: Request, tenant: TenantDep, s
     """
     raw = await request.body()
     ctype = media_type(request.headers.get("content-type"))
-    digest = body_hash(ctype, raw, str(prior_version))
 
     async def compute() -> tuple[int, dict[str, Any]]:
-        nonlocal prior_version
-        config = None
+        version, config = prior_version, None
         if ctype == "application/json":
             body = parse_json(RegistrationCreate, raw)
-            observation = parse_inline(body.observation, settings, name="observation")
-            prior_version, config = body.prior_version or prior_version, body.config
+            observation = parse_inline(body.observation, ctx.settings, name="observation")
+            version, config = body.prior_version or prior_version, body.config
         else:
-            observation = parse_binary(raw, ctype, settings, name="observation")
-        tasks.check_bounds(config or {}, max_seconds=settings.request_timeout_s)
-        record, prior = await run_in_threadpool(store.load_prior, tenant, plant_id, prior_version)
-        tasks.check_work(config, prior_points=len(prior), observation_points=len(observation))
-        out = await pool.run(tasks.register_task, prior, observation, config, timeout_s=settings.request_timeout_s)
-        metrics.observe_stages({k: v for k, v in out["result"]["seconds"].items() if k != "total"})
-        reg = await store_registration(store, tenant, plant_id, record.version, out, observation)
-        return 201, jsonable_encoder(registration_public(reg))
+            observation = parse_binary(raw, ctype, ctx.settings, name="observation")
+        record = await planning.register(ctx, plant_id, observation, prior_version=version, config=config)
+        return 201, jsonable_encoder(registration_public(record))
 
-    return await idempotent(store, settings, tenant, f"register:{plant_id}", idempotency_key, digest, compute)
+    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"register:{plant_id}", idempotency_key,
+                            body_hash(ctype, raw, str(prior_version)), compute)
 
 
 @router.get("/{plant_id}/registrations", responses=responses(404))

@@ -1,0 +1,137 @@
+"""The service's planning steps: a parsed request -> the library's work in a planning process ->
+the stored record. The routes parse, call one of these and return the public model.
+
+Everything heavy runs in the compute pool (:mod:`service.tasks`); what is checked here (view
+spaces, config bounds, the registration's work) is refused before it takes a planning slot.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from starlette.concurrency import run_in_threadpool
+
+from tpvp.path import Route, check_route_request
+from tpvp.planner import Approximation, restored_registration
+from tpvp.viewer import plan_scene
+
+from . import tasks
+from .api.clouds import parse_inline
+from .api.viewspaces import build_view_space
+from .compute import ComputePool
+from .core.config import Settings
+from .errors import APIError
+from .metrics import Metrics
+from .models import NBVCreate, NBVPublic, PathCreate, PlanCreate, ViewPublic, library_camera
+from .storage import NotFound, PlanRecord, RegistrationRecord, Store
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every planning step works with: the request's tenant and the app's services."""
+
+    tenant: str
+    store: Store
+    settings: Settings
+    pool: ComputePool
+    metrics: Metrics
+
+    async def compute(self, fn, *args, **kwargs):
+        """``fn`` in a planning process, within the request time limit."""
+        return await self.pool.run(functools.partial(fn, *args, **kwargs), timeout_s=self.settings.request_timeout_s)
+
+
+async def register(ctx: Context, plant_id: str, observation: np.ndarray, *, prior_version: int | None,
+                   config: dict | None) -> RegistrationRecord:
+    """Register the plant's prior (``prior_version``, default the latest) onto ``observation``."""
+    tasks.check_bounds(config or {}, max_seconds=ctx.settings.request_timeout_s)
+    record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, prior_version)
+    tasks.check_work(config, prior_points=len(prior), observation_points=len(observation))
+    approximation = await ctx.compute(tasks.register_task, prior, observation, config)
+    ctx.metrics.observe_stages(_stages(approximation.seconds))
+    return await store_registration(ctx, plant_id, record.version, approximation, observation)
+
+
+async def store_registration(ctx: Context, plant_id: str, prior_version: int, approximation: Approximation,
+                             observation: np.ndarray) -> RegistrationRecord:
+    """Persist an approximation: its registration's figures and the three clouds."""
+    result = {**approximation.summary(), "observation_points": int(len(observation)),
+              "approximation_points": int(len(approximation.points))}
+    return await run_in_threadpool(
+        ctx.store.add_registration, ctx.tenant, plant_id, prior_version, result, observation=observation,
+        warped=np.asarray(approximation.registration.warped, dtype=np.float64), approximation=approximation.points)
+
+
+async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
+    """One planning cycle from a stored registration or an inline observation (registered first,
+    and that registration stored too)."""
+    space, forbidden, costs = build_view_space(body.view_space, ctx.settings)
+    camera = library_camera(body.camera)
+    overrides = dict(body.config or {})
+    if body.path_metric is not None:
+        overrides["path"] = {**overrides.get("path", {}), "metric": body.path_metric}
+    tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
+    registration = scale = None
+    if body.registration_id is not None:
+        reg, arrays = await run_in_threadpool(ctx.store.load_registration, ctx.tenant, plant_id, body.registration_id)
+        observation, prior_version, prior = arrays["observation"], reg.prior_version, None  # the warp replaces the prior
+        registration, scale = restored_registration(reg.result, arrays["warped"]), reg.result.get("plant_scale")
+    else:
+        observation = parse_inline(body.observation, ctx.settings, name="observation")
+        record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, body.prior_version)
+        tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
+        prior_version = record.version
+    approximation, result = await ctx.compute(
+        tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
+        forbidden=[*forbidden, *body.forbidden], view_costs=costs, overrides=overrides or None,
+        registration=registration, registration_scale=scale, camera=camera)
+    ctx.metrics.observe_stages(_stages(result.stage_seconds))
+    ctx.metrics.solver_status.labels(status=result.solver_status).inc()
+    registration_id = body.registration_id
+    if registration is None and approximation.registration is not None:
+        registration_id = (await store_registration(ctx, plant_id, prior_version, approximation, observation)).id
+    cfg = tasks.planner_config(overrides or None)
+    stored = {
+        **result.summary(path=body.include_path), "prior_version": prior_version, "registration_id": registration_id,
+        # what the plan's 3D page draws besides the plan (not part of PlanPublic)
+        "scene": plan_scene(space, visited=body.visited, current_view=body.current_view,
+                            path_metric=cfg.path.metric, sphere_radius=cfg.path.sphere_radius),
+    }
+    return await run_in_threadpool(ctx.store.add_plan, ctx.tenant, plant_id, stored)
+
+
+async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPublic:
+    """The next best view; ``prior_guided`` needs the plant's prior (404 without the plant)."""
+    space, _, _ = build_view_space(body.view_space, ctx.settings)
+    observation = parse_inline(body.observation, ctx.settings, name="observation")
+    prior = None
+    if body.method == "prior_guided":
+        try:
+            _, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, None)
+        except NotFound:
+            raise APIError(404, "plant_not_found", f"plant {plant_id!r} not found (prior_guided needs its prior; "
+                           "use method information_gain on a first cycle)") from None
+    choice = await ctx.compute(tasks.nbv_task, prior, observation, space, body.visited, body.method,
+                               library_camera(body.camera), body.plant_scale)
+    view = space.get(choice.view_id)
+    return NBVPublic(plant_id=plant_id, view=ViewPublic(id=view.id, position=[float(x) for x in view.position],
+                                                        orientation=[float(x) for x in view.orientation]),
+                     gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()},
+                     method=body.method)
+
+
+async def path(ctx: Context, body: PathCreate) -> Route:
+    """The shortest open path through the request's views."""
+    ids = [v.id for v in body.views]
+    check_route_request(ids, body.start, ctx.settings.max_views)
+    positions = np.array([v.position for v in body.views], dtype=np.float64)
+    route = await ctx.compute(tasks.path_task, ids, positions, body.start, body.metric, body.center, body.radius,
+                              ctx.settings.max_views)
+    ctx.metrics.observe_stages({"path": route.seconds})
+    return route
+
+
+def _stages(seconds: dict[str, float]) -> dict[str, float]:
+    return {k: v for k, v in seconds.items() if k != "total"}

@@ -1,0 +1,46 @@
+"""Bounds on one request's input, and whether a cloud's extent looks like metres.
+
+The service's default limits (``TPVP_MAX_POINTS``, ``TPVP_MAX_JSON_POINTS``, ``TPVP_MAX_VIEWS``,
+``TPVP_MAX_EXTENT_M``) and the SDK's in-process backend both come from here, as do the checks,
+which raise :class:`~tpvp.errors.InputError` with the code a caller reports.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tpvp.data.readers import validate_points
+from tpvp.errors import InputError
+
+#: Most points of one cloud.
+MAX_POINTS = 500_000
+#: Most points of a cloud sent as a JSON list of numbers.
+MAX_JSON_POINTS = 100_000
+#: Most views of one view space or path.
+MAX_VIEWS = 2000
+#: The largest view limit a service may be configured with (and the wire schema's bound).
+MAX_VIEWS_CEILING = 5000
+#: Largest plausible bounding-box diagonal of a plant's cloud, metres (bigger looks like millimetres).
+MAX_EXTENT_M = 5.0
+
+
+def check_cloud(points, name: str, *, max_points: int = MAX_POINTS, max_extent_m: float = MAX_EXTENT_M) -> np.ndarray:
+    """``points`` as finite (N, 3) float64 metres, within ``max_points`` (``too_many_points``) and
+    a bounding-box diagonal of ``max_extent_m`` (``implausible_extent``, with a hint when the
+    cloud looks like millimetres)."""
+    points = validate_points(points, name)
+    if len(points) > max_points:
+        raise InputError(f"{name}: {len(points)} points exceed the limit of {max_points}", "too_many_points")
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    if extent > max_extent_m:
+        hint = (" - it looks like millimetres sent as metres: divide the coordinates by 1000"
+                if extent / 1000.0 <= max_extent_m else "")
+        raise InputError(f"{name}: bounding-box diagonal {extent:.3g} m exceeds {max_extent_m:g} m{hint}",
+                         "implausible_extent", {"extent_m": extent})
+    return points
+
+
+def check_view_count(count: int, max_views: int = MAX_VIEWS) -> None:
+    """``too_many_views`` when ``count`` exceeds ``max_views``."""
+    if count > max_views:
+        raise InputError(f"{count} views exceed the limit of {max_views}", "too_many_views")
