@@ -14,7 +14,7 @@ import numpy as np
 from starlette.concurrency import run_in_threadpool
 
 from tpvp.path import Route, check_route_request
-from tpvp.planner import Approximation, restored_registration
+from tpvp.planner import Approximation, check_plan_request, restored_registration
 from tpvp.viewer import plan_scene
 
 from . import tasks
@@ -73,6 +73,9 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
     if body.path_metric is not None:
         overrides["path"] = {**overrides.get("path", {}), "metric": body.path_metric}
     tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
+    forbidden = [*forbidden, *body.forbidden]
+    check_plan_request(space, visited=body.visited, current_view=body.current_view, forbidden=forbidden,
+                       view_costs=costs)
     registration = scale = None
     if body.registration_id is not None:
         reg, arrays = await run_in_threadpool(ctx.store.load_registration, ctx.tenant, plant_id, body.registration_id)
@@ -85,7 +88,7 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
         prior_version = record.version
     approximation, result = await ctx.compute(
         tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
-        forbidden=[*forbidden, *body.forbidden], view_costs=costs, overrides=overrides or None,
+        forbidden=forbidden, view_costs=costs, overrides=overrides or None,
         registration=registration, registration_scale=scale, camera=camera)
     ctx.metrics.observe_stages(_stages(result.stage_seconds))
     ctx.metrics.solver_status.labels(status=result.solver_status).inc()

@@ -48,6 +48,7 @@ __all__ = [
     "PlannerConfig",
     "PROFILES",
     "approximate",
+    "check_plan_request",
     "first_cycle",
     "config_with_overrides",
     "get_profile",
@@ -461,12 +462,20 @@ def plan_cycle(
     """
     config = config or default_config()
     camera = camera_from(camera)
-    _Request.of(view_space, visited, current_view, forbidden, view_costs)  # bad ids fail before registering
+    check_plan_request(view_space, visited=visited, current_view=current_view, forbidden=forbidden,
+                       view_costs=view_costs)  # bad ids fail before the registration's work
     # 1-2. Register the prior onto the observation and inflate -> P~+.
     approximation = approximate(prior, observation, config, registration=registration)
     # 3-5. Visibility, set cover, path.
     return plan_on_approximation(approximation, view_space, visited=visited, current_view=current_view,
                                  forbidden=forbidden, view_costs=view_costs, config=config, camera=camera)
+
+
+def check_plan_request(view_space: ViewSpace, *, visited: Sequence[str] = (), current_view: str | None = None,
+                       forbidden: Sequence[str] = (), view_costs: Mapping[str, float] | None = None) -> None:
+    """The checks :func:`plan_on_approximation` makes of its ids and costs, on their own (so a
+    caller can refuse a bad request before registering). Raises ValueError as it does."""
+    _Request.of(view_space, visited, current_view, forbidden, view_costs)
 
 
 def plan_on_approximation(

@@ -16,7 +16,6 @@ The heavy library modules are imported on first use only.
 from __future__ import annotations
 
 import hashlib
-import math
 import threading
 import uuid
 from dataclasses import dataclass, field
@@ -33,7 +32,6 @@ from clients.sdk.models import (
     BoundingBox,
     Health,
     Page,
-    PathLeg,
     PathPlan,
     Plan,
     Plant,
@@ -44,13 +42,6 @@ from clients.sdk.models import (
 )
 
 __all__ = ["LocalBackend"]
-
-#: The service's default limits (``TPVP_MAX_POINTS``, ``TPVP_MAX_VIEWS``, ``TPVP_MAX_EXTENT_M``).
-MAX_POINTS = 500_000
-MAX_VIEWS = 2000
-MAX_EXTENT_M = 5.0
-MIN_POINTS = 10
-
 
 def _now() -> datetime:
     return datetime.now(timezone.utc)
@@ -64,33 +55,43 @@ def _invalid(message: str, code: str = "invalid_input") -> APIStatusError:
     return _error(422, code, message)
 
 
-def _sha256(points: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).hexdigest()
+def _library(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a library call; its failures become the status errors the service would answer (each
+    library error's code, 422 unless a retry may cure it: then 503)."""
+    from tpvp.errors import error_code
 
-
-def _etag(version: int, sha: str) -> str:
-    return f'"v{version}-{sha[:16]}"'
-
-
-def _etag_matches(header: str, etag: str) -> bool:
-    tags = [t.strip() for t in header.split(",")]
-    return any(t == "*" or t == etag for t in tags)
+    try:
+        return fn(*args, **kwargs)
+    except Exception as exc:
+        library = error_code(exc)
+        if library is None:
+            raise
+        code, retryable = library
+        raise _error(503 if retryable else 422, code, str(exc)) from None
 
 
 def _cloud(points: Any, name: str) -> np.ndarray:
-    """The service's checks of an uploaded cloud, raising the same 422 errors."""
+    """The service's checks of an uploaded cloud (:func:`tpvp.limits.check_cloud`), raising the
+    same 422 errors."""
+    from tpvp.limits import check_cloud
+
     try:
         pts = as_points(points, name)
     except ValueError as exc:
         raise _invalid(str(exc), "invalid_cloud") from None
-    if len(pts) > MAX_POINTS:
-        raise _error(422, "too_many_points", f"{name}: {len(pts)} points exceed the limit of {MAX_POINTS}")
-    extent = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
-    if extent > MAX_EXTENT_M:
-        hint = " - it looks like millimetres sent as metres: divide the coordinates by 1000" if extent / 1000.0 <= MAX_EXTENT_M else ""
-        raise _invalid(f"{name}: bounding-box diagonal {extent:.3g} m exceeds {MAX_EXTENT_M:g} m{hint}",
-                       "implausible_extent")
-    return pts
+    return _library(check_cloud, pts, name)
+
+
+def _sha256(points: np.ndarray) -> str:
+    from tpvp.fingerprint import points_sha256
+
+    return points_sha256(points)
+
+
+def _tag_matches(header: str, etag: str) -> bool:
+    from tpvp.fingerprint import tag_matches
+
+    return tag_matches(header, etag)
 
 
 @dataclass
@@ -170,26 +171,6 @@ class LocalBackend:
             self._idempotent[(scope, key)] = (digest, result)
             return result
 
-    @staticmethod
-    def _library(fn: Any, *args: Any, **kwargs: Any) -> Any:
-        """Run a library call, mapping its errors as the service does (one place)."""
-        from tpvp.errors import CloudFormatError, PlanningError, RegistrationError, SolverError, TPVPError
-
-        try:
-            return fn(*args, **kwargs)
-        except CloudFormatError as exc:
-            raise _invalid(str(exc), "invalid_cloud") from None
-        except RegistrationError as exc:
-            raise _invalid(str(exc), "registration_failed") from None
-        except SolverError as exc:
-            raise _error(503, "solver_failed", str(exc)) from None
-        except PlanningError as exc:
-            raise _invalid(str(exc), "planning_failed") from None
-        except TPVPError as exc:
-            raise _invalid(str(exc), "tpvp_error") from None
-        except ValueError as exc:
-            raise _invalid(str(exc)) from None
-
     # -- health -------------------------------------------------------------------------------
 
     def health(self) -> Health:
@@ -220,13 +201,15 @@ class LocalBackend:
                 if if_match is None:
                     raise _error(428, "precondition_required",
                                  f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
-                if not _etag_matches(if_match, current.etag):
+                if not _tag_matches(if_match, current.etag):
                     raise _error(412, "precondition_failed",
                                  f"If-Match does not match the current version {current.version} of {plant_id!r}")
+            from tpvp.fingerprint import version_tag
+
             number = len(plant.versions) + 1
             sha = _sha256(pts)
             model = PriorVersion(
-                plant_id=plant_id, version=number, etag=_etag(number, sha), point_count=len(pts),
+                plant_id=plant_id, version=number, etag=version_tag(number, sha), point_count=len(pts),
                 bbox=BoundingBox(min=pts.min(axis=0).tolist(), max=pts.max(axis=0).tolist()),
                 sha256=sha, label=label, created_at=now,
                 cloud_url=f"/v1/plants/{plant_id}/prior/versions/{number}/cloud",
@@ -257,7 +240,7 @@ class LocalBackend:
         with self._lock:
             plant = self._plant(plant_id)
             current = plant.versions[-1].model
-            if if_match is not None and not _etag_matches(if_match, current.etag):
+            if if_match is not None and not _tag_matches(if_match, current.etag):
                 raise _error(412, "precondition_failed",
                              f"If-Match does not match the current version {current.version} of {plant_id!r}")
             del self._plants[plant_id]
@@ -287,25 +270,24 @@ class LocalBackend:
 
     def _register(self, plant: _Plant, obs: np.ndarray, prior_version: int | None,
                   overrides: Mapping[str, Any] | None) -> Registration:
-        cfg = self._planner_config(overrides)
-        version = self._version(plant, prior_version)
-        from tpvp.planner import register_and_inflate
+        from tpvp.planner import approximate
 
-        out = self._library(register_and_inflate, version.points, obs, cfg)
-        result, approximation, seconds = out.registration, out.points, dict(out.seconds)
+        version = self._version(plant, prior_version)
+        approximation = _library(approximate, version.points, obs, self._planner_config(overrides))
+        return self._store_registration(plant, version, approximation, obs).model
+
+    def _store_registration(self, plant: _Plant, version: _Version, approximation: Any,
+                            obs: np.ndarray) -> _Registration:
         reg_id = f"reg_{uuid.uuid4().hex[:20]}"
         model = Registration(
-            id=reg_id, plant_id=plant.plant_id, prior_version=version.model.version, created_at=_now(),
-            chamfer_before=float(result.chamfer_before), chamfer_after=float(result.chamfer_after),
-            iterations=int(result.iterations), converged=bool(result.converged),
-            low_confidence=bool(result.low_confidence), message=result.message or None,
-            profile=getattr(result, "profile", None), alignment=result.alignment, observation_points=len(obs), approximation_points=len(approximation),
+            **approximation.summary(), id=reg_id, plant_id=plant.plant_id, prior_version=version.model.version,
+            created_at=_now(), observation_points=len(obs), approximation_points=len(approximation.points),
             approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation",
-            seconds=seconds, plant_scale=float(out.plant_scale),
         )
+        reg = _Registration(model, approximation.registration, obs, approximation.points)
         with self._lock:
-            plant.registrations[reg_id] = _Registration(model, result, obs, approximation)
-        return model
+            plant.registrations[reg_id] = reg
+        return reg
 
     def _registration(self, plant: _Plant, registration_id: str) -> _Registration:
         reg = plant.registrations.get(registration_id)
@@ -348,40 +330,32 @@ class LocalBackend:
         )
 
     def _plan(self, plant: _Plant, body: dict[str, Any], observation: Any) -> Plan:
+        from tpvp.planner import approximate, check_plan_request, plan_on_approximation
+        from tpvp.sim.camera import camera_from
+
         space, forbidden, costs = _view_space(body["view_space"])
         overrides = dict(body.get("config") or {})
         if body.get("path_metric") is not None:
             overrides["path"] = {**overrides.get("path", {}), "metric": body["path_metric"]}
         cfg = self._planner_config(overrides)
+        camera = _library(camera_from, body.get("camera"))
+        request = {"visited": body["visited"], "current_view": body.get("current_view"),
+                   "forbidden": [*forbidden, *body.get("forbidden", [])], "view_costs": costs or None}
+        _library(check_plan_request, space, **request)  # before the registration's work
         if body.get("registration_id") is not None:
             reg = self._registration(plant, body["registration_id"])
+            version = self._version(plant, reg.model.prior_version)
+            approximation = _library(approximate, version.points, reg.observation, cfg, registration=reg.result)
         else:
-            reg_model = self._register(plant, _cloud(observation, "observation"), body.get("prior_version"), body.get("config"))
-            reg = plant.registrations[reg_model.id]
-        version = self._version(plant, reg.model.prior_version)
-        from tpvp.planner import plan_cycle
-        from tpvp.sim.camera import camera_from
-
-        camera = self._library(camera_from, body.get("camera"))
-        result = self._library(
-            plan_cycle, version.points, reg.observation, space, visited=body["visited"],
-            current_view=body.get("current_view"), forbidden=[*forbidden, *body.get("forbidden", [])],
-            view_costs=costs or None,
-            config=cfg, registration=reg.result, camera=camera,
-        )
-        path = None
-        if body["include_path"]:
-            path = _path_of(result, space, body.get("current_view") or (body["visited"] or [None])[-1], cfg)
+            obs = _cloud(observation, "observation")
+            version = self._version(plant, body.get("prior_version"))
+            approximation = _library(approximate, version.points, obs, cfg)
+            reg = self._store_registration(plant, version, approximation, obs)
+        result = _library(plan_on_approximation, approximation, space, **request, config=cfg, camera=camera)
         plan_id = f"plan_{uuid.uuid4().hex[:20]}"
-        model = Plan(
-            id=plan_id, plant_id=plant.plant_id, prior_version=reg.model.prior_version,
-            registration_id=reg.model.id, created_at=_now(),
-            views=[ViewPose.of(v) for v in result.views], predicted_coverage=float(result.predicted_coverage),
-            uncovered_voxels=int(result.uncovered_voxels), solver_status=str(result.solver_status),
-            objective=_finite_or_none(result.objective), bound=_finite_or_none(result.bound), path=path,
-            stage_seconds={k: float(v) for k, v in result.stage_seconds.items()}, flags=list(result.flags),
-            plant_scale=float(result.plant_scale),
-        )
+        model = Plan.model_validate({
+            **result.summary(path=body["include_path"]), "id": plan_id, "plant_id": plant.plant_id,
+            "prior_version": reg.model.prior_version, "registration_id": reg.model.id, "created_at": _now()})
         with self._lock:
             plant.plans[plan_id] = model
         return model
@@ -403,16 +377,13 @@ class LocalBackend:
                         plant_scale=plant_scale).spec.json
         space, _, _ = _view_space(body["view_space"])
         obs = _cloud(observation, "observation")
-        from tpvp import nbv as nbv_lib
+        from tpvp.nbv import next_best_view
         from tpvp.sim.camera import camera_from
 
-        cam = self._library(camera_from, body.get("camera"))
-        options = {"camera": cam, "plant_scale": plant_scale}
-        if method == "prior_guided":
-            prior = self._plant(plant_id).versions[-1].points
-            choice = self._library(nbv_lib.prior_guided, prior, obs, space, list(visited), **options)
-        else:
-            choice = self._library(nbv_lib.information_gain, obs, space, list(visited), **options)
+        cam = _library(camera_from, body.get("camera"))
+        prior = self._plant(plant_id).versions[-1].points if method == "prior_guided" else None
+        choice = _library(next_best_view, method, prior, obs, space, list(visited), camera=cam,
+                          plant_scale=plant_scale)
         return NBV(
             plant_id=plant_id, view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
             gains={k: float(v) for k, v in choice.gains.items()}, method=method,
@@ -421,91 +392,29 @@ class LocalBackend:
     def path(self, views: Sequence[Any], *, start: str | None = None, metric: str = "euclidean",
              center: Sequence[float] = (0.0, 0.0, 0.0), radius: float | None = None) -> PathPlan:
         body = _ops.path_body(views, start=start, metric=metric, center=center, radius=radius)
-        ids = [v["id"] for v in body["views"]]
-        if len(set(ids)) != len(ids):
-            raise _error(422, "validation_error", "view ids must be unique")
-        if start is not None and start not in ids:
-            raise _error(422, "validation_error", "`start` must be the id of one of `views`")
-        if len(ids) > MAX_VIEWS:
-            raise _error(422, "too_many_views", f"{len(ids)} views exceed the limit of {MAX_VIEWS}")
-        positions = np.array([v["position"] for v in body["views"]], dtype=np.float64)
-        return self._library(_solve_path, positions, ids, None if start is None else ids.index(start),
-                             metric, list(body["center"]), radius)
+        from tpvp.path import route_views
+
+        positions = np.array([v["position"] for v in body["views"]], dtype=np.float64).reshape(-1, 3)
+        route = _library(route_views, [v["id"] for v in body["views"]], positions, start=start, metric=metric,
+                         center=list(body["center"]), radius=radius)
+        return PathPlan.model_validate(route.summary())
 
 
-# -- library glue (what the service's workers do) ---------------------------------------------
-
-
-def _finite_or_none(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
+# -- library glue -----------------------------------------------------------------------------
 
 
 def _view_space(body: Mapping[str, Any]):
     """The library view space of a ``view_space`` body, its forbidden ids and per-view costs."""
-    from tpvp.viewspace import PAPER_VIEW_RADIUS, View, ViewSpace, build, by_name
+    from tpvp.viewspace import requested_view_space
 
-    if body.get("builder") is not None:
-        params = {k: v for k, v in body["builder"].items() if k != "kind"}
-        if int(params.get("n", 1000)) > MAX_VIEWS:
-            raise _error(422, "too_many_views", f"{params['n']} views exceed the limit of {MAX_VIEWS}")
-        return build(body["builder"]["kind"], **params), [], {}
-    center = body.get("center", [0.0, 0.0, 0.0])
-    if body.get("preset") is not None:
-        radius = body.get("radius") or PAPER_VIEW_RADIUS
-        space = by_name(body["preset"], n=body.get("n"), radius=radius, center=center)
-        return space, [], {}
-    views, forbidden, costs = [], [], {}
-    for item in body["views"]:
-        q = np.asarray(item["orientation"], dtype=np.float64)
-        views.append(View(item["id"], np.asarray(item["position"], dtype=np.float64), q / np.linalg.norm(q)))
-        if item.get("reachable") is False:
-            forbidden.append(item["id"])
-        if item.get("cost") is not None:
-            costs[item["id"]] = float(item["cost"])
-    if len(views) > MAX_VIEWS:
-        raise _error(422, "too_many_views", f"{len(views)} views exceed the limit of {MAX_VIEWS}")
-    center = np.asarray(center, dtype=np.float64)
-    radius = body.get("radius")
-    if radius is None:
-        positions = np.array([v.position for v in views])
-        radius = float(np.linalg.norm(positions - center, axis=1).mean()) or PAPER_VIEW_RADIUS
-    return ViewSpace(tuple(views), center, radius, "custom"), forbidden, costs
-
-
-def _path_of(result: Any, space: Any, start: str | None, cfg: Any) -> PathPlan | None:
-    from tpvp.path import cost_matrix
-
-    ids = ([start] if start is not None else []) + [v.id for v in result.views]
-    if not ids:
-        return None
-    positions = np.array([space.get(i).position for i in ids])
-    metric = cfg.path.metric
-    costs = cost_matrix(positions, metric=metric, center=space.center,
-                        radius=cfg.path.sphere_radius * result.plant_scale)
-    legs = [PathLeg(source=ids[i], target=ids[i + 1], cost=float(costs[i, i + 1])) for i in range(len(ids) - 1)]
-    method = result.path.method if result.path is not None else "trivial"
-    optimal = bool(result.path.optimal) if result.path is not None else True
-    return PathPlan(order=ids, legs=legs, total_cost=float(sum(l.cost for l in legs)), metric=metric,
-                    method=method, optimal=optimal)
-
-
-def _solve_path(positions: np.ndarray, ids: list[str], start: int | None, metric: str,
-                center: list[float], radius: float | None) -> PathPlan:
-    from tpvp.path import PathConfig, cost_matrix, shortest_path
-
-    cfg = PathConfig()
-    radius = cfg.sphere_radius if radius is None else radius
-    costs = cost_matrix(positions, metric=metric, center=center, radius=radius)
-    if start is None:  # a free start: a zero-cost virtual node in front, dropped afterwards
-        padded = np.pad(costs, ((1, 0), (1, 0)))
-        result = shortest_path(padded, start=0, exact_max_nodes=cfg.exact_max_nodes, time_limit_s=cfg.time_limit_s)
-        order = [i - 1 for i in result.order[1:]]
-    else:
-        result = shortest_path(costs, start=start, exact_max_nodes=cfg.exact_max_nodes, time_limit_s=cfg.time_limit_s)
-        order = list(result.order)
-    legs = [PathLeg(source=ids[a], target=ids[b], cost=float(costs[a, b])) for a, b in zip(order, order[1:])]
-    return PathPlan(order=[ids[i] for i in order], legs=legs, total_cost=float(sum(l.cost for l in legs)),
-                    metric=metric, method=result.method, optimal=bool(result.optimal))
+    builder = body.get("builder")
+    views = body.get("views")
+    space = _library(
+        requested_view_space, preset=body.get("preset"), n=body.get("n"), radius=body.get("radius"),
+        center=body.get("center", (0.0, 0.0, 0.0)),
+        poses=None if views is None else [(v["id"], v["position"], v["orientation"]) for v in views],
+        builder=None if builder is None else builder["kind"],
+        builder_params=None if builder is None else {k: v for k, v in builder.items() if k != "kind"})
+    forbidden = [v["id"] for v in views or () if v.get("reachable") is False]
+    costs = {v["id"]: float(v["cost"]) for v in views or () if v.get("cost") is not None}
+    return space, forbidden, costs
