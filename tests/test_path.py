@@ -138,3 +138,45 @@ def test_routing_without_a_first_solution_in_time_falls_back_to_the_nearest_neig
     result = shortest_path(c, start=7, time_limit_s=0.001)
     assert list(result.order) == _nearest_neighbour(c, 7)
     assert result.method == "routing" and not result.optimal
+
+
+def test_route_with_a_free_start_is_the_best_open_path_over_named_positions():
+    from tpvp.path import PathConfig, route
+
+    rng = np.random.default_rng(3)
+    pts = _sphere_points(rng, 6)
+    ids = [f"v{i}" for i in range(6)]
+    result = route(pts, ids, config=PathConfig(metric="euclidean"))
+    c = cost_matrix(pts)
+    best = min(_cost(c, list(p)) for p in itertools.permutations(range(6)))
+    assert result.cost == pytest.approx(best, abs=1e-12)
+    assert sorted(result.nodes) == list(range(6)) and result.order == tuple(ids[i] for i in result.nodes)
+    assert [(leg.source, leg.target) for leg in result.legs] == list(zip(result.order, result.order[1:]))
+    assert result.cost == pytest.approx(sum(leg.cost for leg in result.legs), abs=1e-15)
+
+
+def test_route_from_a_start_returns_to_it_with_the_return_leg():
+    from tpvp.path import PathConfig, route
+
+    rng = np.random.default_rng(4)
+    pts = _sphere_points(rng, 6)
+    ids = [f"v{i}" for i in range(6)]
+    closed = route(pts, ids, start=2, config=PathConfig(metric="euclidean", return_to_start=True))
+    c = cost_matrix(pts)
+    assert closed.order[0] == closed.order[-1] == "v2" and len(closed.legs) == 6
+    assert closed.legs[-1].target == "v2" and closed.legs[-1].cost == pytest.approx(c[closed.nodes[-2], 2], abs=0)
+    assert closed.cost == pytest.approx(_brute(c, 2, True), abs=1e-12)
+    assert route(pts[:1], ids[:1], start=0, config=PathConfig(return_to_start=True)).legs == ()
+
+
+def test_route_views_refuses_repeated_ids_an_unknown_start_and_too_many_views():
+    from tpvp.errors import InputError
+    from tpvp.path import route_views
+
+    pts = _sphere_points(np.random.default_rng(5), 3)
+    for kwargs, code in (({"ids": ["a", "a", "b"]}, "invalid_views"), ({"start": "z"}, "invalid_views"),
+                         ({"max_views": 2}, "too_many_views")):
+        args = {"ids": ["a", "b", "c"], **kwargs}
+        with pytest.raises(InputError) as info:
+            route_views(args.pop("ids"), pts, **args)
+        assert info.value.code == code

@@ -173,3 +173,24 @@ def test_first_cycle_stops_by_gain_or_budget():
     assert len(set(v.id for v in result.views)) == len(result.views)
     assert result.stop_reason in ("gain_threshold", "max_views", "all_visited")
     assert result.observation.shape[1] == 3
+
+
+def test_plan_cycle_is_approximate_then_plan_on_approximation():
+    box = _box()
+    space = sphere(26)
+    config = _no_registration_config()
+    whole = plan_cycle(box[::2], box, space, visited=[space.ids[0]], config=config)
+    approximation = planner.approximate(box[::2], box, config)
+    steps = planner.plan_on_approximation(approximation, space, visited=[space.ids[0]], config=config)
+    assert whole.view_ids == steps.view_ids and whole.path_cost == steps.path_cost
+    assert [dataclasses.astuple(leg) for leg in whole.legs] == [dataclasses.astuple(leg) for leg in steps.legs]
+    assert whole.legs[0].source == space.ids[0] and len(whole.legs) == len(whole.views)
+    assert whole.registration is not None and whole.registration.profile == "none"
+
+
+def test_bad_ids_fail_before_the_registration(monkeypatch):
+    calls = []
+    monkeypatch.setattr(planner, "register_prior", lambda *a, **k: calls.append(a))
+    with pytest.raises(ValueError, match="no-such-view"):
+        plan_cycle(_box(), _box(), sphere(26), visited=["no-such-view"], config=PlannerConfig(plant_scale=1.0))
+    assert calls == []

@@ -136,3 +136,28 @@ def test_cycle_agrees(both, plant_id, tomato_case):
 
 def _name(c, both):
     return next(k for k, v in both.items() if v is c)
+
+
+@pytest.mark.slow
+def test_return_to_start_keeps_the_return_leg_everywhere(both, plant_id, tomato_case):
+    """With ``path.return_to_start`` the library's plan, the in-process SDK and HTTP give the same
+    legs, the last one back to the start view, and a total cost that includes it."""
+    from tpvp.planner import config_with_overrides, plan_cycle
+
+    obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]
+    config = {"registration_mode": "none", "setcover": {"deterministic": True},
+              "path": {"return_to_start": True, "deterministic": True}}
+    library = plan_cycle(tomato_case["prior"], obs, space, visited=visited, config=config_with_overrides(config))
+    _both(both, lambda c: c.put_prior(plant_id, tomato_case["prior"]))
+    plans = _both(both, lambda c: c.plan(plant_id, space, observation=obs, visited=visited, config=config,
+                                         include_path=True))
+    expected = [(leg.source, leg.target) for leg in library.legs]
+    assert expected[0][0] == expected[-1][1] == visited[-1] and len(expected) == len(library.views) + 1
+    for name, plan in plans.items():
+        assert [(leg.source, leg.target) for leg in plan.path.legs] == expected, name
+        assert plan.path.order == [visited[-1], *library.view_ids, visited[-1]], name
+        for leg, lib_leg in zip(plan.path.legs, library.legs):
+            assert leg.cost == pytest.approx(lib_leg.cost, rel=1e-9), name
+        assert plan.path.total_cost == pytest.approx(library.path_cost, rel=1e-9), name
+    assert library.path_cost == pytest.approx(sum(leg.cost for leg in library.legs), rel=1e-12)
+    assert library.legs[-1].cost > 0  # the return leg is a real move, not a zero-cost stub
