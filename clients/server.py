@@ -5,8 +5,9 @@ starts ``tpvp serve`` on ``127.0.0.1`` with the embedded SQLite store in that di
 for ``/readyz``, and on :meth:`stop` sends SIGINT (uvicorn's graceful shutdown), falling back to
 SIGTERM and SIGKILL, then kills whatever is left of its process group (the server runs in a
 session of its own, so its planning processes never outlive it). :meth:`start` on a running
-service does nothing, so ``start()`` followed by ``with service:`` starts one server, not two. It talks to the service only through its command line and HTTP, never by
-importing the server's code.
+service does nothing, so ``start()`` followed by ``with service:`` starts one server, not two. It
+talks to the service through its command line and HTTP; starting, waiting for and stopping the
+process are :mod:`service.process`'s (the helpers the benchmarks and the tests use too).
 """
 
 from __future__ import annotations
@@ -14,23 +15,14 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Mapping
 
-import httpx
+from service.process import free_port, serve_command, spawn, stop, wait_until_up
 
 __all__ = ["ServiceProcess", "free_port"]
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port nobody listens on right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
 
 
 def _tpvp_command() -> list[str]:
@@ -88,30 +80,18 @@ class ServiceProcess:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.api_key = self.create_key()
         self._log = open(self.log_path, "ab")
-        # its own process group, so that stop() reaches the planning processes too
-        self._proc = subprocess.Popen(
-            [*_tpvp_command(), "serve", "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
-            env=self._env, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True,
-        )
+        self._proc = spawn(serve_command(self.port, module="tpvp.cli"), env=self._env, inherit=False,
+                           stdout=self._log, stderr=subprocess.STDOUT)
         self.wait_ready()
         return self
 
     def wait_ready(self) -> None:
-        deadline = time.monotonic() + self.ready_timeout
-        last = "no answer"
-        while time.monotonic() < deadline:
-            if self._proc is not None and self._proc.poll() is not None:
-                raise RuntimeError(f"the service exited with {self._proc.returncode}; see {self.log_path}:\n{self.log_tail()}")
-            try:
-                r = httpx.get(f"{self.base_url}/readyz", timeout=2.0)
-                if r.status_code == 200:
-                    return
-                last = f"{r.status_code} {r.text[:200]}"
-            except httpx.HTTPError as exc:
-                last = str(exc)
-            time.sleep(0.25)
-        self.stop()
-        raise RuntimeError(f"the service was not ready within {self.ready_timeout:.0f} s ({last}); see {self.log_path}")
+        try:
+            wait_until_up(self._proc, self.base_url, timeout_s=self.ready_timeout, interval_s=0.25,
+                          describe=lambda: f"see {self.log_path}:\n{self.log_tail()}")
+        except RuntimeError:
+            self.stop()
+            raise
 
     def log_tail(self, lines: int = 30) -> str:
         try:
@@ -126,21 +106,7 @@ class ServiceProcess:
     def stop(self, timeout: float = 20.0) -> int | None:
         """Stop the service gracefully (then its whole process group); returns its exit code."""
         proc, self._proc = self._proc, None
-        code = None
-        if proc is not None:
-            for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-                if proc.poll() is not None:
-                    break
-                proc.send_signal(sig)
-                try:
-                    proc.wait(wait)
-                except subprocess.TimeoutExpired:
-                    continue
-            code = proc.returncode
-            try:  # planning processes left behind by a server that did not shut down cleanly
-                os.killpg(proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
+        code = None if proc is None else stop(proc, grace_s=timeout, first=signal.SIGINT)
         if self._log is not None:
             self._log.close()
             self._log = None

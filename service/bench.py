@@ -21,11 +21,8 @@ import argparse
 import base64
 import json
 import os
-import signal
-import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -34,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .process import free_port, serve_command, spawn, stop, wait_until_up
 
 VISITED = ["17", "8"]
 
@@ -60,59 +59,15 @@ def _case(view_space: str):
     return pair, space, observation
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: float = 180) -> tuple[subprocess.Popen, str]:
     """``tpvp serve --no-auth`` on a free loopback port with ``env`` over this process's
-    environment; returns once ``wait_for`` answers 200."""
-    import httpx
-
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
-                             "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    environment (in a process group of its own: :func:`service.process.stop` ends it); returns
+    once ``wait_for`` answers 200."""
+    port = free_port()
+    proc = spawn(serve_command(port, args=("--no-auth",)), env=env, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
-        try:
-            if httpx.get(url + wait_for, timeout=2).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    stop_server(proc, grace_s=0)
-    raise RuntimeError(f"the server did not answer {wait_for} within {timeout_s:g} s")
-
-
-def stop_server(proc: subprocess.Popen, *, grace_s: float = 20) -> None:
-    """Stop a server: SIGTERM, SIGKILL after ``grace_s``; when it leads its own process group
-    (started with ``start_new_session``), whatever of that group is left (its planning
-    processes, should the server have been killed) is killed too."""
-    own_group = _leads_group(proc.pid)
-    proc.terminate()
-    try:
-        proc.wait(grace_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-    if own_group:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-
-def _leads_group(pid: int) -> bool:
-    try:
-        return os.getpgid(pid) == pid
-    except ProcessLookupError:
-        return False
+    wait_until_up(proc, url, path=wait_for, timeout_s=timeout_s)
+    return proc, url
 
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
@@ -234,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
                                      "latency_p50_s": _pct(latencies, 50), "latency_max_s": max(latencies),
                                      "rejected_503": rejected}
         finally:
-            stop_server(proc)
+            stop(proc)
 
     same_views = [v["id"] for v in http_plan["views"]] == lib_views
     out: dict[str, Any] = {

@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .bench import _case, _free_port, _pct
+from .bench import _case, _pct
+from .process import free_port, serve_command, spawn, stop, wait_until_up
 
 SUITE = Path(__file__).resolve().parents[1] / "tests" / "reliability"
 
@@ -100,31 +101,17 @@ def process_tree(root: int) -> dict[int, dict[str, Any]]:
 
 def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: float) -> tuple[subprocess.Popen, str]:
     """``tpvp serve`` (own process group) on ``url``; returns once ``/readyz`` answers 200."""
-    import httpx
-
-    port = _free_port()
-    env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": url, "TPVP_COMPUTE_WORKERS": str(workers),
+    port = free_port()
+    env = {"TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": url, "TPVP_COMPUTE_WORKERS": str(workers),
            "TPVP_QUEUE_SIZE": str(queue), "TPVP_REQUEST_TIMEOUT_S": str(timeout_s)}
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--port", str(port), "--log-level", "warning"],
-                            env=env, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = spawn(serve_command(port), env=env, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while True:
-        try:
-            if httpx.get(base + "/readyz", timeout=2).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline or proc.poll() is not None:
-            _stop(proc)
-            raise RuntimeError("the server did not become ready")
-        time.sleep(0.2)
+    wait_until_up(proc, base, timeout_s=180)
+    return proc, base
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    from service.bench import stop_server
-
-    stop_server(proc, grace_s=30)
+    stop(proc, grace_s=30)
 
 
 def _key(url: str) -> str:

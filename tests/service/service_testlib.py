@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
-import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -18,7 +16,8 @@ import httpx
 import numpy as np
 import pytest
 
-from service.bench import stop_server  # noqa: F401 - re-exported for the tests
+from service.process import free_port, serve_command, spawn, wait_until_up
+from service.process import stop as stop_server  # noqa: F401 - the tests' name for it
 
 if TYPE_CHECKING:  # the planning processes import this module for crash/echo: keep it light
     from service.storage import Store
@@ -79,21 +78,13 @@ class Server:
         return httpx.Client(base_url=self.url, headers=headers, timeout=kw.pop("timeout", 120), **kw)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
                  new_session: bool = True) -> tuple[subprocess.Popen, str]:
     """Start ``python -m service serve`` without waiting for it (``new_session``: in a process group
-    of its own, which ``os.killpg`` ends together with its planning processes)."""
+    of its own, which ``stop_server`` ends together with its planning processes)."""
     port = port or free_port()
-    env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
-           **env_extra}
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
-                             "--log-level", "warning", *args], env=env, cwd=ROOT, start_new_session=new_session)
+    env = {"TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120", **env_extra}
+    proc = spawn(serve_command(port, args=args), env=env, new_session=new_session, cwd=ROOT)
     return proc, f"http://127.0.0.1:{port}"
 
 
@@ -105,19 +96,8 @@ def start_server(env_extra: dict[str, str], *, port: int | None = None, args: tu
 
 
 def wait_live(proc: subprocess.Popen, url: str) -> None:
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"tpvp serve exited with {proc.returncode}")
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("tpvp serve did not start in 60 s")
-
+    """Until the server answers ``/healthz`` (its planning processes may still be starting)."""
+    wait_until_up(proc, url, path="/healthz", timeout_s=60, interval_s=0.1)
 
 
 @contextlib.contextmanager
@@ -140,7 +120,7 @@ def running_server(backend: str, data_dir: Path, *, env: dict[str, str] | None =
 
 
 def ready(server: Server, timeout: float = 120) -> None:
-    """Wait until the server's planning processes are up."""
+    """Wait until the server's planning processes are up (``server``: anything with a ``url``)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if httpx.get(server.url + "/readyz", timeout=5).status_code == 200:
