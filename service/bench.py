@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from .process import free_port, serve_command, spawn, stop, wait_until_up
+from .process import free_port, serve_command, spawn, wait_until_up
+from .process import stop as stop_server
 
 VISITED = ["17", "8"]
 
@@ -189,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
                                      "latency_p50_s": _pct(latencies, 50), "latency_max_s": max(latencies),
                                      "rejected_503": rejected}
         finally:
-            stop(proc)
+            stop_server(proc)
 
     same_views = [v["id"] for v in http_plan["views"]] == lib_views
     out: dict[str, Any] = {

@@ -32,7 +32,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .process import stop
+from .process import stop as stop_server
 
 PARTS = ("bytes", "latency", "replicas")
 STACKS = ("sqlite+files", "postgres+s3")
@@ -252,7 +252,7 @@ def latency(stack: str, args: argparse.Namespace) -> dict[str, Any]:
                     c.get(f"/v1/plants/{plant_id}/plans/{plan_id}").raise_for_status()
                     timings["get_plan"].append(time.perf_counter() - t)
         finally:
-            stop(proc)
+            stop_server(proc)
     return {"plants": args.plants, "versions": args.versions, "points": args.points, "fill_s": fill_s,
             **{op: {"p50_ms": _pct(v, 50), "p99_ms": _pct(v, 99), "samples": len(v)} for op, v in timings.items()}}
 
@@ -325,7 +325,7 @@ def replicas(args: argparse.Namespace) -> dict[str, Any]:
                         mixed += 1
         finally:
             for proc, _ in servers:
-                stop(proc)
+                stop_server(proc)
     return {"clients": args.clients, "writes": len(written), "wall_s": wall, "lost": lost, "mixed": mixed,
             "rejected": rejected}
 

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from .bench import _case, _pct
-from .process import free_port, serve_command, spawn, stop, wait_until_up
+from .process import free_port, serve_command, spawn, wait_until_up
+from .process import stop as stop_server
 
 SUITE = Path(__file__).resolve().parents[1] / "tests" / "reliability"
 
@@ -111,7 +112,7 @@ def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: floa
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    stop(proc, grace_s=30)
+    stop_server(proc, grace_s=30)
 
 
 def _key(url: str) -> str:
