@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from starlette.concurrency import run_in_threadpool
 
 from tpvp.path import Route, check_route_request
-from tpvp.planner import Approximation, check_plan_request, restored_registration
 from tpvp.viewer import plan_scene
+from tpvp.viewspace import check_plan_request
 
 from . import tasks
 from .api.clouds import parse_inline
@@ -26,6 +27,9 @@ from .errors import APIError
 from .metrics import Metrics
 from .models import NBVCreate, NBVPublic, PathCreate, PlanCreate, ViewPublic, library_camera
 from .storage import NotFound, PlanRecord, RegistrationRecord, Store
+
+if TYPE_CHECKING:  # the server process never imports the planner (torch): planning processes do
+    from tpvp.planner import Approximation
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,8 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
                        view_costs=costs)
     registration = scale = None
     if body.registration_id is not None:
+        from tpvp.planner import restored_registration
+
         reg, arrays = await run_in_threadpool(ctx.store.load_registration, ctx.tenant, plant_id, body.registration_id)
         observation, prior_version, prior = arrays["observation"], reg.prior_version, None  # the warp replaces the prior
         registration, scale = restored_registration(reg.result, arrays["warped"]), reg.result.get("plant_scale")

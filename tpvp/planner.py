@@ -37,7 +37,9 @@ from tpvp.registration import get_profile as registration_profile
 from tpvp.scale import PlantScale, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
-from tpvp.viewspace import View, ViewSpace
+from tpvp.viewspace import View, ViewSpace, check_plan_request
+from tpvp.viewspace import view_cost_array as _view_costs  # noqa: F401 - the earlier private names (tpvp.rows)
+from tpvp.viewspace import view_indices as _ids_to_indices  # noqa: F401
 from tpvp.visibility import SurfaceVisibility, VisibilityConfig, compute_visibility
 
 __all__ = [
@@ -471,13 +473,6 @@ def plan_cycle(
                                  forbidden=forbidden, view_costs=view_costs, config=config, camera=camera)
 
 
-def check_plan_request(view_space: ViewSpace, *, visited: Sequence[str] = (), current_view: str | None = None,
-                       forbidden: Sequence[str] = (), view_costs: Mapping[str, float] | None = None) -> None:
-    """The checks :func:`plan_on_approximation` makes of its ids and costs, on their own (so a
-    caller can refuse a bad request before registering). Raises ValueError as it does."""
-    _Request.of(view_space, visited, current_view, forbidden, view_costs)
-
-
 def plan_on_approximation(
     approximation: Approximation,
     view_space: ViewSpace,
@@ -496,7 +491,8 @@ def plan_on_approximation(
     """
     config = config or default_config()
     camera = camera_from(camera)
-    request = _Request.of(view_space, visited, current_view, forbidden, view_costs)
+    request = check_plan_request(view_space, visited=visited, current_view=current_view, forbidden=forbidden,
+                                 view_costs=view_costs)
     scale, points = approximation.plant_scale, approximation.points
     seconds = {**dict.fromkeys(STAGES, 0.0), **approximation.seconds}
     flags = list(approximation.flags)
@@ -675,50 +671,3 @@ def _cover(vis: SurfaceVisibility, visited, forbidden, costs, cfg: SetCoverConfi
 def _path_order(path: PathResult, has_start: bool) -> list[int]:
     """Indices into the chosen views from a path over [start] + chosen (start dropped)."""
     return [i - 1 for i in path.order[1:] if i != 0]
-
-
-@dataclass(frozen=True)
-class _Request:
-    """A cycle's view ids as indices into its view space (checked: every id must be in it)."""
-
-    visited: list[int]
-    forbidden: list[int]
-    start: int | None
-    costs: np.ndarray | None
-
-    @classmethod
-    def of(cls, view_space: ViewSpace, visited: Sequence[str], current_view: str | None,
-           forbidden: Sequence[str], view_costs: Mapping[str, float] | None) -> "_Request":
-        visited_idx = _ids_to_indices(view_space, visited, "visited")
-        forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
-        costs = _view_costs(view_space, view_costs)
-        if current_view is None and visited:
-            current_view = visited[-1]
-        start = None if current_view is None else _ids_to_indices(view_space, [current_view], "current_view")[0]
-        return cls(visited_idx, forbidden_idx, start, costs)
-
-
-def _ids_to_indices(view_space: ViewSpace, ids: Sequence[str], name: str) -> list[int]:
-    if isinstance(ids, str):
-        raise ValueError(f"{name} must be a sequence of view ids, not a single string")
-    out = []
-    for view_id in ids:
-        try:
-            out.append(view_space.index(str(view_id)))
-        except ValueError:
-            raise ValueError(f"{name}: view id {view_id!r} is not in view space "
-                             f"{view_space.name!r}") from None
-    return out
-
-
-def _view_costs(view_space: ViewSpace, view_costs: Mapping[str, float] | None) -> np.ndarray | None:
-    if view_costs is None:
-        return None
-    costs = np.ones(len(view_space))
-    for view_id, value in view_costs.items():
-        idx = _ids_to_indices(view_space, [view_id], "view_costs")[0]
-        value = float(value)
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"view_costs[{view_id!r}] must be finite and > 0, got {value!r}")
-        costs[idx] = value
-    return costs

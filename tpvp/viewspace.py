@@ -22,7 +22,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Literal, Sequence
+from typing import Iterable, Iterator, Literal, Mapping, Sequence
 
 import numpy as np
 
@@ -616,6 +616,63 @@ def build(kind: str, /, **params) -> ViewSpace:
         raise ValueError(f"kind must be one of {sorted(BUILDERS)}, got {kind!r}")
     bands = [b if isinstance(b, HeightBand) else HeightBand(**b) for b in params.pop("bands", None) or ()]
     return BUILDERS[kind](**params, bands=bands)
+
+
+# --------------------------------------------------------------------------------------------
+# A planning request's view ids
+
+
+def view_indices(view_space: ViewSpace, ids: Sequence[str], name: str) -> list[int]:
+    """Indices of ``ids`` in ``view_space``; ValueError naming ``name`` for an id not in it."""
+    if isinstance(ids, str):
+        raise ValueError(f"{name} must be a sequence of view ids, not a single string")
+    out = []
+    for view_id in ids:
+        try:
+            out.append(view_space.index(str(view_id)))
+        except ValueError:
+            raise ValueError(f"{name}: view id {view_id!r} is not in view space "
+                             f"{view_space.name!r}") from None
+    return out
+
+
+def view_cost_array(view_space: ViewSpace, view_costs: Mapping[str, float] | None) -> np.ndarray | None:
+    """Per-view costs (id -> finite cost > 0; missing ids cost 1) as a ``(V,)`` array, or None."""
+    if view_costs is None:
+        return None
+    costs = np.ones(len(view_space))
+    for view_id, value in view_costs.items():
+        idx = view_indices(view_space, [view_id], "view_costs")[0]
+        value = float(value)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"view_costs[{view_id!r}] must be finite and > 0, got {value!r}")
+        costs[idx] = value
+    return costs
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A planning cycle's view ids as indices into its view space: the visited and forbidden
+    views, the path's start (``current_view``, default the last visited; None: a free start)
+    and the per-view costs (None: all 1)."""
+
+    visited: list[int]
+    forbidden: list[int]
+    start: int | None
+    costs: np.ndarray | None
+
+
+def check_plan_request(view_space: ViewSpace, *, visited: Sequence[str] = (), current_view: str | None = None,
+                       forbidden: Sequence[str] = (), view_costs: Mapping[str, float] | None = None) -> PlanRequest:
+    """The ids and costs of a planning cycle checked against ``view_space`` (ValueError naming
+    what is wrong), so a caller can refuse a bad request before any registration's work."""
+    visited_idx = view_indices(view_space, visited, "visited")
+    forbidden_idx = view_indices(view_space, forbidden, "forbidden")
+    costs = view_cost_array(view_space, view_costs)
+    if current_view is None and visited:
+        current_view = visited[-1]
+    start = None if current_view is None else view_indices(view_space, [current_view], "current_view")[0]
+    return PlanRequest(visited_idx, forbidden_idx, start, costs)
 
 
 # --------------------------------------------------------------------------------------------
