@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable, Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.errors import SolverError
 
-__all__ = ["PathConfig", "PathResult", "cost_matrix", "held_karp", "shortest_path"]
+__all__ = ["Leg", "PathConfig", "PathResult", "Route", "check_route_request", "cost_matrix", "held_karp", "route",
+           "route_views", "shortest_path"]
 
 Metric = Literal["euclidean", "sphere"]
 
@@ -85,6 +86,116 @@ class PathResult:
     method: str
     optimal: bool
     seconds: float
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One move of a path: from view ``source`` to view ``target`` at ``cost`` (metres for the
+    movement metrics)."""
+
+    source: str
+    target: str
+    cost: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """A path over named positions (:func:`route`).
+
+    Attributes:
+        nodes: Indices into the positions in visiting order (the start again at the end of a
+            closed tour).
+        order: The ids of ``nodes``.
+        legs: The moves between consecutive nodes, ``len(order) - 1`` of them.
+        cost: Sum of the legs' costs.
+        metric: The movement metric of the costs.
+        method: ``"trivial"`` (at most one node), ``"held_karp"`` or ``"routing"``.
+        optimal: True when the order is proven shortest.
+        seconds: Wall-clock time of the solve.
+    """
+
+    nodes: tuple[int, ...]
+    order: tuple[str, ...]
+    legs: tuple[Leg, ...]
+    cost: float
+    metric: str
+    method: str
+    optimal: bool
+    seconds: float
+
+    def summary(self) -> dict:
+        """Plain, JSON-ready data: ``order``, ``legs`` (``source``, ``target``, ``cost``),
+        ``total_cost``, ``metric``, ``method``, ``optimal``."""
+        return {"order": list(self.order), "legs": [vars(leg).copy() for leg in self.legs],
+                "total_cost": self.cost, "metric": self.metric, "method": self.method, "optimal": self.optimal}
+
+
+def route(
+    positions: np.ndarray,
+    ids: Sequence[str],
+    *,
+    start: int | None = None,
+    config: PathConfig | None = None,
+    center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+    plant_scale: float = 1.0,
+) -> Route:
+    """Shortest path through every one of ``positions (V, 3)`` metres, named by ``ids``.
+
+    With ``start`` (an index into ``positions``) the path begins there and, with
+    ``config.return_to_start``, returns to it; without, the start is free: a virtual node at zero
+    cost to every position goes in front (and counts towards ``exact_max_nodes``), so the path
+    begins wherever it is shortest. The 'sphere' metric detours around a sphere at ``center`` of
+    radius ``config.sphere_radius`` x ``plant_scale``. A single position (or none) has no legs.
+    """
+    config = config or PathConfig()
+    pts = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    ids = [str(i) for i in ids]
+    if len(ids) != len(pts):
+        raise ValueError(f"ids must name every position: {len(ids)} ids for {len(pts)} positions")
+    if start is not None and not 0 <= int(start) < len(pts):
+        raise ValueError(f"start must index a position in [0, {len(pts)}), got {start!r}")
+    if len(pts) <= 1:
+        return Route(tuple(range(len(pts))), tuple(ids), (), 0.0, config.metric, "trivial", True, 0.0)
+    costs = cost_matrix(pts, metric=config.metric, center=center, radius=config.sphere_radius * plant_scale)
+    options = {"exact_max_nodes": config.exact_max_nodes, "time_limit_s": config.time_limit_s,
+               "deterministic": config.deterministic}
+    if start is None:
+        result = shortest_path(np.pad(costs, ((1, 0), (1, 0))), start=0, **options)
+        nodes = tuple(i - 1 for i in result.order[1:])
+    else:
+        result = shortest_path(costs, start=int(start), return_to_start=config.return_to_start, **options)
+        nodes = tuple(result.order)
+    legs = tuple(Leg(ids[a], ids[b], float(costs[a, b])) for a, b in zip(nodes, nodes[1:]))
+    return Route(nodes, tuple(ids[i] for i in nodes), legs, float(sum(leg.cost for leg in legs)), config.metric,
+                 result.method, bool(result.optimal), result.seconds)
+
+
+def check_route_request(ids: Sequence[str], start: str | None = None, max_views: int | None = None) -> None:
+    """The checks of :func:`route_views` on their own (a server runs them before queueing the work).
+
+    Raises:
+        InputError: ``too_many_views`` beyond ``max_views`` (default :data:`tpvp.limits.MAX_VIEWS`),
+            or ``invalid_views`` for repeated ids or a ``start`` that is not one of them.
+    """
+    from tpvp.limits import MAX_VIEWS, check_view_count
+    from tpvp.viewspace import check_view_ids
+
+    check_view_count(len(ids), MAX_VIEWS if max_views is None else max_views)
+    check_view_ids(list(ids), start)
+
+
+def route_views(ids: Sequence[str], positions: np.ndarray, *, start: str | None = None,
+                metric: Metric = "euclidean", center: Sequence[float] = (0.0, 0.0, 0.0),
+                radius: float | None = None, max_views: int | None = None) -> Route:
+    """:func:`route` as a request names it: views by ``ids`` at ``positions (V, 3)`` metres, the
+    start by id (free when None), the sphere ``radius`` (default :class:`PathConfig`'s) around
+    ``center``. Raises as :func:`check_route_request` does.
+    """
+    ids = [str(i) for i in ids]
+    check_route_request(ids, start, max_views)
+    update = {"metric": metric} if radius is None else {"metric": metric, "sphere_radius": float(radius)}
+    return route(positions, ids, start=None if start is None else ids.index(start),
+                 config=PathConfig(**update), center=center)
 
 
 def cost_matrix(

@@ -163,6 +163,21 @@ class RowPlan:
     def view_ids(self) -> tuple[str, ...]:
         return tuple(v.id for v in self.views)
 
+    def summary(self, positions: Mapping[str, Sequence[float]]) -> dict:
+        """Plain, JSON-ready data: the views (``id``, ``position``, ``orientation``), row and
+        per-plant coverage (each plant with its ``positions[id]``, metres), solver status, path
+        cost, ignored points, timings and flags."""
+        return {
+            "views": [{"id": v.id, "position": [float(x) for x in v.position],
+                       "orientation": [float(x) for x in v.orientation]} for v in self.views],
+            "predicted_coverage": float(self.predicted_coverage), "solver_status": str(self.solver_status),
+            "path_cost": float(self.path_cost), "ignored_points": int(self.ignored_points),
+            "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()}, "flags": list(self.flags),
+            "plants": [{"plant_id": i, "position": [float(x) for x in positions[i]],
+                        "coverage": float(self.plant_coverage[i]), "voxels": int(self.plant_voxels[i]),
+                        "plant_scale": float(self.plant_scale[i])} for i in positions],
+        }
+
 
 def row_axis(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The row's centre point (3,) and horizontal unit axis (3,) through plant ``positions`` (P, 3).
