@@ -1,6 +1,6 @@
 """Sub-commands of ``tpvp`` from the clients layer: ``simulate`` and ``demo``.
 
-Loaded by ``tpvp.cli`` through the entry point ``clients = "clients.cli:register"``.
+Loaded by ``tpvp.cli`` through the entry point ``clients = "tpvp_scanner.cli:register"``.
 
 - ``tpvp simulate``: play the periodic cycles of plant series against a running service
   (``--server``) or in-process (``--in-process``), print the per-cycle table, write JSON/markdown.
@@ -85,7 +85,7 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
 
 
 def _options(args: argparse.Namespace):
-    from clients.simulate import SimulationOptions
+    from tpvp_scanner.simulate import SimulationOptions
 
     try:
         rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
@@ -129,7 +129,7 @@ def _progress(args: argparse.Namespace):
 
 
 def _run(client, args: argparse.Namespace, series) -> int:
-    from clients.simulate import format_table, simulate, summarise, write_outputs, write_report
+    from tpvp_scanner.simulate import format_table, simulate, summarise, write_outputs, write_report
 
     if args.report:
         args.report.mkdir(parents=True, exist_ok=True)
@@ -152,7 +152,7 @@ def _run(client, args: argparse.Namespace, series) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from clients.sdk.client import Client
+    from tpvp_client.client import Client
 
     series = _series(args.dataset)
     client = Client.in_process() if args.in_process else Client(args.server, args.api_key)
@@ -161,8 +161,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from clients.sdk.client import Client
-    from clients.server import ServiceProcess
+    from tpvp_client.client import Client
+    from tpvp_scanner.server import ServiceProcess
 
     series = _series(args.dataset, default="tomato")
     if not series:

@@ -57,8 +57,8 @@ from tpvp.sim.camera import camera_from
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scan, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name
 
-from clients.sdk.client import Client
-from clients.sdk.models import ViewSpaceSpec
+from tpvp_client.client import Client
+from tpvp_client.models import ViewSpaceSpec
 
 __all__ = [
     "SimulationOptions",

@@ -27,7 +27,7 @@ COPY tpvp ./tpvp
 COPY service ./service
 COPY clients ./clients
 COPY tpvp_client ./tpvp_client
-RUN pip install . && python -c "import tpvp, service.main, open3d"
+RUN pip install . && python -c "import tpvp, tpvp_service.main, open3d"
 
 RUN useradd --create-home --uid 10001 tpvp && mkdir -p /data && chown tpvp /data
 USER tpvp

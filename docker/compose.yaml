@@ -22,7 +22,7 @@ x-tpvp: &tpvp
   environment:
     AWS_ACCESS_KEY_ID: tpvp
     AWS_SECRET_ACCESS_KEY: tpvp-object-store-secret
-    # Every variable is a field of service.core.config.Settings (docs/service.md lists them).
+    # Every variable is a field of tpvp_service.core.config.Settings (docs/service.md lists them).
     TPVP_HOST: 0.0.0.0
     TPVP_PORT: "8000"
     TPVP_WORKERS: "1"

@@ -70,8 +70,8 @@ def _service_pages() -> None:
     import httpx
 
     import tpvp_client as tc
-    from clients.server import ServiceProcess
-    from service.bench import _case
+    from tpvp_scanner.server import ServiceProcess
+    from tpvp_service.bench import _case
 
     pair, _, observation = _case("hemisphere")
     with tempfile.TemporaryDirectory(prefix="tpvp-pictures-service-") as tmp:

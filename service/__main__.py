@@ -1,4 +1,4 @@
-"""``python -m service serve|keys|openapi|service-bench``: the service's commands without the
+"""``python -m tpvp_service serve|keys|openapi|service-bench``: the service's commands without the
 library's (the same functions ``tpvp`` loads through its entry point)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from .cli import register
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m service", description="TPVP planning service commands")
+    parser = argparse.ArgumentParser(prog="python -m tpvp_service", description="TPVP planning service commands")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     register(sub)

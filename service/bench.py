@@ -72,7 +72,7 @@ def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: f
     import httpx
 
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--no-auth", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "tpvp_service", "serve", "--no-auth", "--port", str(port),
                              "--log-level", "warning"], env={**os.environ, **env}, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     url = f"http://127.0.0.1:{port}"

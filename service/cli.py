@@ -1,7 +1,7 @@
 """Sub-commands of ``tpvp`` from the service layer: serve, keys, migrate, retention, gc, openapi,
 service-bench, capacity-bench.
 
-Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "service.cli:register"``.
+Loaded by ``tpvp.cli`` through the ``tpvp.commands`` entry point ``service = "tpvp_service.cli:register"``.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     if not settings.auth:
         print("tpvp serve: WARNING: authentication is off (--no-auth); loopback only", file=sys.stderr)
-    uvicorn.run("service.main:create_app", factory=True, host=settings.host, port=settings.port,
+    uvicorn.run("tpvp_service.main:create_app", factory=True, host=settings.host, port=settings.port,
                 workers=settings.workers, log_level=args.log_level)
     return 0
 

@@ -35,7 +35,7 @@ _REAP_S = 1.0
 
 
 class _Worker:
-    """One spawn process running :func:`service.tasks.worker_main`, and our end of its pipe."""
+    """One spawn process running :func:`tpvp_service.tasks.worker_main`, and our end of its pipe."""
 
     def __init__(self, warm: bool, processes: int) -> None:
         ctx = multiprocessing.get_context("spawn")

@@ -1,6 +1,6 @@
 """Errors of the service: one exception type, and the ONE place library errors map to HTTP.
 
-Every error body is :class:`service.models.ErrorPublic` (``code``, ``message``, ``details``).
+Every error body is :class:`tpvp_service.models.ErrorPublic` (``code``, ``message``, ``details``).
 """
 
 from __future__ import annotations

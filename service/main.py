@@ -1,7 +1,7 @@
 """Builds the FastAPI app of the planning service.
 
 ``create_app(settings)`` wires the store, the compute pool and the metrics into one app; uvicorn
-runs it as a factory (``service.main:create_app``), so every worker reads its ``Settings`` from
+runs it as a factory (``tpvp_service.main:create_app``), so every worker reads its ``Settings`` from
 the ``TPVP_*`` environment.
 """
 

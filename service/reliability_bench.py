@@ -105,7 +105,7 @@ def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: floa
     port = _free_port()
     env = {**os.environ, "TPVP_DATA_DIR": data_dir, "TPVP_DATABASE_URL": url, "TPVP_COMPUTE_WORKERS": str(workers),
            "TPVP_QUEUE_SIZE": str(queue), "TPVP_REQUEST_TIMEOUT_S": str(timeout_s)}
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--port", str(port), "--log-level", "warning"],
+    proc = subprocess.Popen([sys.executable, "-m", "tpvp_service", "serve", "--port", str(port), "--log-level", "warning"],
                             env=env, stderr=subprocess.DEVNULL, start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 180
@@ -122,7 +122,7 @@ def _serve(data_dir: str, url: str, workers: int, queue: int, *, timeout_s: floa
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    from service.bench import stop_server
+    from tpvp_service.bench import stop_server
 
     stop_server(proc, grace_s=30)
 

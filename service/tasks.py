@@ -2,7 +2,7 @@
 
 Each task takes plain arrays, library objects and dicts, and returns plain data. Exceptions are
 re-raised as simple instances of the same library class, so they survive pickling back to the
-server, where :mod:`service.errors` maps them to HTTP.
+server, where :mod:`tpvp_service.errors` maps them to HTTP.
 """
 
 from __future__ import annotations

@@ -53,7 +53,7 @@ def bench_charts(result: Mapping[str, Any], directory: str | Path) -> list[Path]
 def season_charts(report: Mapping[str, Any], directory: str | Path) -> list[Path]:
     """Write the season chart into ``directory``; returns the files written.
 
-    ``report`` is a season's JSON (:meth:`clients.simulate.SimulationReport.to_json`): its
+    ``report`` is a season's JSON (:meth:`tpvp_scanner.simulate.SimulationReport.to_json`): its
     ``cycles`` rows with ``plant_id``, ``cycle``, ``kind``, ``status``, ``coverage`` (fraction),
     ``views`` and ``movement`` (metres); failed cycles are left out.
     """

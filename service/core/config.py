@@ -52,7 +52,7 @@ class Settings(BaseSettings):
         return f"sqlite:///{(Path(self.data_dir) / 'tpvp.sqlite3').resolve()}"
 
     def retention(self):
-        """The :class:`~service.storage.Retention` every tenant's plants get."""
+        """The :class:`~tpvp_service.storage.Retention` every tenant's plants get."""
         from ..storage import Retention
 
         day = 86400.0
@@ -63,7 +63,7 @@ class Settings(BaseSettings):
                          plans=self.keep_plans)
 
     def open_store(self):
-        """The :class:`~service.storage.Store` these settings name (database, blob store, retention)."""
+        """The :class:`~tpvp_service.storage.Store` these settings name (database, blob store, retention)."""
         from ..storage import Store, open_blob_store
 
         blobs = open_blob_store(self.blob_url, self.data_dir, bucket=self.blob_bucket)

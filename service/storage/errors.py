@@ -1,4 +1,4 @@
-"""The store's failures (the service maps each to one HTTP status in ``service.errors``)."""
+"""The store's failures (the service maps each to one HTTP status in ``tpvp_service.errors``)."""
 
 from __future__ import annotations
 

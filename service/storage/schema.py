@@ -7,7 +7,7 @@ the blob store) is Python code in the store, run between the statements that add
 and the ones that drop the old.
 
 The clouds themselves are not in SQL: a row holds the blob key (``<namespace>/<sha256>``, see
-``service.storage.blobs``), the stored size and the metadata.
+``tpvp_service.storage.blobs``), the stored size and the metadata.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clients.server import ServiceProcess
+from tpvp_scanner.server import ServiceProcess
 
 
 @pytest.fixture(scope="session")
@@ -45,7 +45,7 @@ def small_cloud():
 def tomato_case():
     """A real cycle's inputs: the bundled tomato's 03-05 scan as prior, and the observation of
     03-06 from two hemisphere views (initial view 17 and view 4), in the series' one frame."""
-    from clients.simulate import series_frame
+    from tpvp_scanner.simulate import series_frame
     from tpvp.data.series import bundled_series
     from tpvp.sim.scanner import GroundTruth, Scanner
     from tpvp.viewspace import hemisphere

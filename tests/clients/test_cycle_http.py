@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from clients.sdk import _constants
+from tpvp_client import _constants
 
 
 @pytest.fixture(autouse=True)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from clients.sdk.files import decode_points, encode_points
+from tpvp_client.files import decode_points, encode_points
 
 
 @pytest.mark.parametrize("name,binary", [("c.ply", True), ("c.ply", False), ("c.pcd", True), ("c.pcd", False),

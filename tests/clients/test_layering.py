@@ -10,7 +10,7 @@ import tpvp_client
 client = tpvp_client.Client.in_process()
 client.put_prior("p", np.random.default_rng(0).uniform(-0.05, 0.05, (100, 3)))
 client.path([tpvp_client.ViewPose(id=str(i), position=[i, 0, 1], orientation=[0, 0, 0, 1]) for i in range(3)])
-import clients.simulate, clients.cli
+import tpvp_scanner.simulate, tpvp_scanner.cli
 bad = sorted(m for m in sys.modules if m.split(".")[0] in ("fastapi", "starlette", "service", "uvicorn", "sqlalchemy"))
 print(",".join(bad))
 """

@@ -2,9 +2,9 @@
 
 import pytest
 
-from clients.sdk.errors import UnprocessableError
-from clients.sdk.local import LocalBackend
-from service.tasks import planner_config
+from tpvp_client.errors import UnprocessableError
+from tpvp_client.local import LocalBackend
+from tpvp_service.tasks import planner_config
 from tpvp.planner import get_profile
 
 
@@ -26,8 +26,8 @@ def test_profile_overrides_a_configured_base_and_errors_stay_422():
 def test_camera_reaches_the_library_and_bad_cameras_stay_422():
     import numpy as np
 
-    from clients.sdk import _ops
-    from clients.sdk.client import Client
+    from tpvp_client import _ops
+    from tpvp_client.client import Client
     from tpvp.sim.camera import Camera
     from tpvp.viewspace import hemisphere
 

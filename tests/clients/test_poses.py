@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from clients.sdk import poses
+from tpvp_client import poses
 from tpvp.viewspace import hemisphere, look_at
 
 RNG_SEED = 1234

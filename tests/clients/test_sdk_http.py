@@ -119,7 +119,7 @@ def test_path_matches_brute_force(client):
 
 
 def test_connection_refused_is_a_connection_error():
-    from clients.server import free_port
+    from tpvp_scanner.server import free_port
 
     with tc.Client(f"http://127.0.0.1:{free_port()}", max_retries=1) as c:
         with pytest.raises(tc.APIConnectionError) as info:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from clients.simulate import (SimulationOptions, format_table, simulate, series_frame, summarise,
+from tpvp_scanner.simulate import (SimulationOptions, format_table, simulate, series_frame, summarise,
                               to_markdown, write_outputs)
 from tpvp.data.series import bundled_series, normalising_similarity
 
@@ -119,7 +119,7 @@ def test_bad_options_raise():
 def test_season_report_pages_and_chart(tomato, tmp_path):
     from browser_testlib import chromium_or_skip, open_page
 
-    from clients.simulate import cycle_page_name, write_report
+    from tpvp_scanner.simulate import cycle_page_name, write_report
     from tpvp.viewer import PLOTLY_JS_NAME
 
     out = tmp_path / "report"

@@ -4,9 +4,9 @@ backend building the library's space from it."""
 import numpy as np
 import pytest
 
-from clients.sdk.local import _view_space
-from clients.sdk.models import ViewSpaceSpec
-from service.models import ViewSpaceCreate
+from tpvp_client.local import _view_space
+from tpvp_client.models import ViewSpaceSpec
+from tpvp_service.models import ViewSpaceCreate
 from tpvp import viewspace
 
 
@@ -30,7 +30,7 @@ def test_shell_spec_round_trips_and_the_local_limit_holds():
     spec = ViewSpaceSpec.shell([0, 0, 0], 0.3, 0.5, n=50, min_elevation_deg=0)
     ViewSpaceCreate.model_validate(spec.body)
     assert _view_space(spec.body)[0].views == viewspace.shell([0, 0, 0], 0.3, 0.5, n=50, min_elevation_deg=0).views
-    from clients.sdk.errors import APIStatusError
+    from tpvp_client.errors import APIStatusError
 
     with pytest.raises(APIStatusError, match="exceed the limit of 2000"):
         _view_space(ViewSpaceSpec.shell([0, 0, 0], 0.3, 0.5, n=2001).body)

@@ -149,7 +149,7 @@ def crash_during_uploads(url: str, data_dir: Path, *, uploads: int = 100, thread
     import signal
     from concurrent.futures import ThreadPoolExecutor
 
-    from service.storage import Store
+    from tpvp_service.storage import Store
     from service_testlib import spawn_server, stop_server, wait_live
     from tpvp.data.readers import encode_cloud
     from service_testlib import cloud

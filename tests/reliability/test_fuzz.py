@@ -14,7 +14,7 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 
 from fuzz import ADDITIONAL, EXCLUDED, auth, load
-from service.cli import openapi_document
+from tpvp_service.cli import openapi_document
 
 pytestmark = pytest.mark.slow
 

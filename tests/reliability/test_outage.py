@@ -8,7 +8,7 @@ import time
 import httpx
 import pytest
 
-from service.storage import Store
+from tpvp_service.storage import Store
 from tpvp.data.readers import encode_cloud
 
 from reliability_testlib import Load, private_cluster

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from service import reliability_bench
+from tpvp_service import reliability_bench
 from tpvp.bench import cli as bench_cli
 
 

@@ -11,7 +11,7 @@ import uuid
 
 import pytest
 
-from service.storage.seaweed import LocalS3
+from tpvp_service.storage.seaweed import LocalS3
 from service_testlib import Server, running_server, s3_server
 
 

@@ -18,10 +18,10 @@ import httpx
 import numpy as np
 import pytest
 
-from service.bench import stop_server  # noqa: F401 - re-exported for the tests
+from tpvp_service.bench import stop_server  # noqa: F401 - re-exported for the tests
 
 if TYPE_CHECKING:  # the planning processes import this module for crash/echo: keep it light
-    from service.storage import Store
+    from tpvp_service.storage import Store
 
 PG_ADMIN_DSN = "host=127.0.0.1 port=5432 user=postgres dbname=test"
 
@@ -87,12 +87,12 @@ def free_port() -> int:
 
 def spawn_server(env_extra: dict[str, str], *, port: int | None = None, args: tuple[str, ...] = (),
                  new_session: bool = True) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m service serve`` without waiting for it (``new_session``: in a process group
+    """Start ``python -m tpvp_service serve`` without waiting for it (``new_session``: in a process group
     of its own, which ``os.killpg`` ends together with its planning processes)."""
     port = port or free_port()
     env = {**os.environ, "TPVP_COMPUTE_WORKERS": "1", "TPVP_QUEUE_SIZE": "2", "TPVP_REQUEST_TIMEOUT_S": "120",
            **env_extra}
-    proc = subprocess.Popen([sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "tpvp_service", "serve", "--host", "127.0.0.1", "--port", str(port),
                              "--log-level", "warning", *args], env=env, cwd=ROOT, start_new_session=new_session)
     return proc, f"http://127.0.0.1:{port}"
 
@@ -125,7 +125,7 @@ def running_server(backend: str, data_dir: Path, *, env: dict[str, str] | None =
     """``tpvp serve`` on a fresh ``backend`` database (``sqlite`` or ``postgres``) with keys of the
     tenants ``greenhouse-a`` and ``greenhouse-b``; stopped and dropped on exit."""
     with fresh_database(backend, data_dir, "tpvp_test") as url:
-        from service.storage import Store
+        from tpvp_service.storage import Store
 
         store = Store(url)
         store.migrate()
@@ -166,8 +166,8 @@ def echo(value):
 
 
 def s3_server(directory: Path):
-    """A SeaweedFS S3 server on loopback for the tests (:func:`service.storage.seaweed.local_s3`)."""
-    from service.storage.seaweed import local_s3
+    """A SeaweedFS S3 server on loopback for the tests (:func:`tpvp_service.storage.seaweed.local_s3`)."""
+    from tpvp_service.storage.seaweed import local_s3
 
     return local_s3(directory)
 

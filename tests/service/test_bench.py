@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 def test_service_bench_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    r = subprocess.run([sys.executable, "-m", "service", "service-bench", "--repeats", "1", "--plans", "1",
+    r = subprocess.run([sys.executable, "-m", "tpvp_service", "service-bench", "--repeats", "1", "--plans", "1",
                         "--clients", "1", "--compute-workers", "1", "--json", str(out)],
                        capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -6,8 +6,8 @@ import os
 
 import pytest
 
-from service.storage import BlobCorrupt, BlobMissing, BlobUnavailable, FileBlobStore, S3BlobStore, open_blob_store
-from service.storage.blobs import blob_key
+from tpvp_service.storage import BlobCorrupt, BlobMissing, BlobUnavailable, FileBlobStore, S3BlobStore, open_blob_store
+from tpvp_service.storage.blobs import blob_key
 
 from service_testlib import free_port
 

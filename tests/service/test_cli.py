@@ -14,7 +14,7 @@ from service_testlib import ROOT, start_server, stop_server
 
 
 def tpvp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service", *args], env={**os.environ, **env}, cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "tpvp_service", *args], env={**os.environ, **env}, cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
 
 
@@ -61,7 +61,7 @@ def test_openapi_command_writes_file(tmp_path):
 def test_register_adds_the_service_commands():
     import argparse
 
-    from service.cli import register
+    from tpvp_service.cli import register
 
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")

@@ -6,9 +6,9 @@ import asyncio
 
 import pytest
 
-from service import tasks
-from service.compute import ComputePool
-from service.errors import APIError, from_library
+from tpvp_service import tasks
+from tpvp_service.compute import ComputePool
+from tpvp_service.errors import APIError, from_library
 from tpvp.errors import PlanningError
 from tpvp.planner import merge_settings
 

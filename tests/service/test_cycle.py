@@ -21,7 +21,7 @@ VISITED = ["17", "8"]
 
 @pytest.fixture(scope="module")
 def case():
-    from service.bench import _case
+    from tpvp_service.bench import _case
 
     pair, space, observation = _case("hemisphere")
     return pair.prior, space, observation

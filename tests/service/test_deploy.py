@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from service.core.config import Settings
+from tpvp_service.core.config import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 VARIABLES = {f"TPVP_{name.upper()}" for name in Settings.model_fields}
@@ -44,7 +44,7 @@ def test_server_process_does_not_import_the_heavy_library():
     import subprocess
     import sys
 
-    code = ("import sys, service.main, service.cli; service.main.create_app(); "
+    code = ("import sys, tpvp_service.main, tpvp_service.cli; tpvp_service.main.create_app(); "
             "print(sorted(m for m in ('torch', 'open3d', 'ortools') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -10,7 +10,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.storage import Store
+from tpvp_service.storage import Store
 from tpvp.data.readers import encode_cloud
 
 from service_testlib import start_server, stop_server

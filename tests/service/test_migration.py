@@ -13,9 +13,9 @@ import pytest
 from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, LargeBinary, MetaData, String, Table, Text,
                         create_engine, insert, inspect, select)
 
-from service.storage import Store, StoreError
-from service.storage import schema as s
-from service.storage.store import points_sha256, utcnow
+from tpvp_service.storage import Store, StoreError
+from tpvp_service.storage import schema as s
+from tpvp_service.storage.store import points_sha256, utcnow
 
 from service_testlib import cloud, fresh_database
 
@@ -77,7 +77,7 @@ def v1_url(request, tmp_path):
 def _blobs(backend, request, tmp_path):
     if backend == "postgres":
         return request.getfixturevalue("s3").blob_store()
-    from service.storage import FileBlobStore
+    from tpvp_service.storage import FileBlobStore
     return FileBlobStore(tmp_path / "blobs")
 
 

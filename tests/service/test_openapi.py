@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from service.cli import render_openapi
+from tpvp_service.cli import render_openapi
 
 DOC = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
 

@@ -8,7 +8,7 @@ import re
 import pytest
 from sqlalchemy import delete
 
-from service.storage import schema
+from tpvp_service.storage import schema
 from tpvp.data.readers import encode_cloud
 
 from browser_testlib import chromium_or_skip, distinct_colours, open_page
@@ -23,7 +23,7 @@ VISITED = ["17", "8"]
 @pytest.fixture(scope="module")
 def planned(server):
     """A plant with a prior, a registration and a plan (with its path) of the bundled tomato."""
-    from service.bench import _case
+    from tpvp_service.bench import _case
 
     pair, space, observation = _case("hemisphere")
     plant_id = "plant-pages"

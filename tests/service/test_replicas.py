@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from sqlalchemy import text
 
-from service.storage import Store
-from service.storage.schema import SCHEMA_VERSION
+from tpvp_service.storage import Store
+from tpvp_service.storage.schema import SCHEMA_VERSION
 from tpvp.data.readers import encode_cloud
 
 from service_testlib import cloud, fresh_database, spawn_server, stop_server, wait_live

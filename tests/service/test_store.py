@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from sqlalchemy import insert, text
 
-from service.storage import BlobCorrupt, NotFound, PreconditionFailed, Retention, Store, StoreError
-from service.storage import schema as s
-from service.storage import store as store_module
+from tpvp_service.storage import BlobCorrupt, NotFound, PreconditionFailed, Retention, Store, StoreError
+from tpvp_service.storage import schema as s
+from tpvp_service.storage import store as store_module
 
 from service_testlib import cloud, fresh_database
 

@@ -1,1 +1,1 @@
-"""One router per resource; ``service.main`` mounts them under ``/v1``."""
+"""One router per resource; ``tpvp_service.main`` mounts them under ``/v1``."""

@@ -130,7 +130,7 @@ def matrix_to_pose(matrix: np.ndarray) -> Pose7:
 
 def view_pose(view: Any) -> Pose7:
     """``(x, y, z, qx, qy, qz, qw)`` of anything with ``position`` (3,) and ``orientation`` (4,)
-    attributes: a :class:`tpvp.viewspace.View` or the SDK's :class:`~clients.sdk.models.ViewPose`."""
+    attributes: a :class:`tpvp.viewspace.View` or the SDK's :class:`~tpvp_client.models.ViewPose`."""
     position = np.asarray(view.position, dtype=np.float64).reshape(3)
     orientation = np.asarray(view.orientation, dtype=np.float64).reshape(4)
     return (*(float(v) for v in position), *(float(v) for v in orientation))  # type: ignore[return-value]

@@ -25,10 +25,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from clients.sdk import _ops
-from clients.sdk.errors import APIStatusError, status_error
-from clients.sdk.files import as_points
-from clients.sdk.models import (
+from tpvp_client import _ops
+from tpvp_client.errors import APIStatusError, status_error
+from tpvp_client.files import as_points
+from tpvp_client.models import (
     NBV,
     BoundingBox,
     Health,

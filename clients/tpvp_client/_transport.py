@@ -25,8 +25,8 @@ from typing import Any, Mapping
 
 import httpx
 
-from clients.sdk import _constants as C
-from clients.sdk.errors import APIConnectionError, APIStatusError, APITimeoutError, status_error
+from tpvp_client import _constants as C
+from tpvp_client.errors import APIConnectionError, APIStatusError, APITimeoutError, status_error
 
 __all__ = ["RequestSpec", "SyncTransport", "AsyncTransport", "resolve_base_url", "resolve_api_key"]
 

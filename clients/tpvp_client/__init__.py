@@ -6,9 +6,9 @@ and point-cloud file helpers, and an in-process backend (:meth:`Client.in_proces
 the ``tpvp`` library behind the same methods. The SDK never imports the server's code.
 """
 
-from clients.sdk._constants import DEFAULT_BASE_URL, DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT
-from clients.sdk.client import AsyncClient, Client
-from clients.sdk.errors import (
+from tpvp_client._constants import DEFAULT_BASE_URL, DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT
+from tpvp_client.client import AsyncClient, Client
+from tpvp_client.errors import (
     APIConnectionError,
     APIError,
     APIStatusError,
@@ -26,8 +26,8 @@ from clients.sdk.errors import (
     UnavailableError,
     UnprocessableError,
 )
-from clients.sdk.files import read_cloud, write_cloud
-from clients.sdk.models import (
+from tpvp_client.files import read_cloud, write_cloud
+from tpvp_client.models import (
     NBV,
     BoundingBox,
     Health,
@@ -42,7 +42,7 @@ from clients.sdk.models import (
     ViewPose,
     ViewSpaceSpec,
 )
-from clients.sdk.poses import (
+from tpvp_client.poses import (
     look_at_pose,
     matrix_to_pose,
     matrix_to_quaternion,

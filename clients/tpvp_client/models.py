@@ -14,7 +14,7 @@ from typing import Any, Generic, Iterable, Literal, Mapping, Sequence, TypeVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from clients.sdk.poses import Pose7, pose_to_matrix, view_pose
+from tpvp_client.poses import Pose7, pose_to_matrix, view_pose
 
 __all__ = [
     "Page",

@@ -26,9 +26,9 @@ from typing import Any, Awaitable, Callable, Mapping, Self, Sequence
 import httpx
 import numpy as np
 
-from clients.sdk import _ops
-from clients.sdk._transport import AsyncTransport, SyncTransport
-from clients.sdk.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration
+from tpvp_client import _ops
+from tpvp_client._transport import AsyncTransport, SyncTransport
+from tpvp_client.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration
 
 __all__ = ["Client", "AsyncClient"]
 
@@ -52,7 +52,7 @@ class _Facade:
 
         ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
         """
-        from clients.sdk.local import LocalBackend
+        from tpvp_client.local import LocalBackend
 
         return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
 

@@ -14,9 +14,9 @@ from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
 import httpx
 import numpy as np
 
-from clients.sdk._transport import RequestSpec
-from clients.sdk.files import NPY_MEDIA_TYPE, decode_points, encode_points
-from clients.sdk.models import (
+from tpvp_client._transport import RequestSpec
+from tpvp_client.files import NPY_MEDIA_TYPE, decode_points, encode_points
+from tpvp_client.models import (
     NBV,
     Health,
     Page,
