@@ -21,40 +21,48 @@ Example::
 from __future__ import annotations
 
 import asyncio
-from typing import Any, Awaitable, Callable, Mapping, Self, Sequence
+import importlib.util
+from typing import Any, Callable, Concatenate, Mapping, ParamSpec, Self, Sequence, TypeVar
 
 import httpx
 import numpy as np
 
 from tpvp_client import _ops
 from tpvp_client._transport import AsyncTransport, SyncTransport
+from tpvp_client.local import LocalBackend
 from tpvp_client.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration
 
 __all__ = ["Client", "AsyncClient"]
 
+P = ParamSpec("P")
+T = TypeVar("T")
 
-class _Facade:
-    """The methods shared by :class:`Client` and :class:`AsyncClient`.
 
-    Each method validates its arguments and hands the operation's name to ``_run``: the blocking
-    client returns the result, the async client returns an awaitable of it.
-    """
 
-    _local: Any = None
+
+def _local_backend(planner_config: Any, tenant: str) -> LocalBackend:
+    if importlib.util.find_spec("tpvp") is None:
+        raise ImportError(
+            "the in-process backend runs the tpvp library, which is not installed: "
+            'pip install "tpvp-client[local]" (or use the HTTP client, Client(base_url))'
+        )
+    return LocalBackend(planner_config=planner_config, tenant=tenant)
+
+
+class _Base:
+    """What :class:`Client` and :class:`AsyncClient` share besides their operations."""
+
+    _local: LocalBackend | None = None
     _transport: Any = None
-
-    def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError
 
     @classmethod
     def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> Self:
         """A client whose backend runs ``tpvp`` in this process (no server, state in memory).
 
         ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
+        Needs the ``local`` extra (the ``tpvp`` library); ``ImportError`` says so without it.
         """
-        from tpvp_client.local import LocalBackend
-
-        return cls(_local=LocalBackend(planner_config=planner_config, tenant=tenant))
+        return cls(_local=_local_backend(planner_config, tenant))
 
     @property
     def base_url(self) -> str | None:
@@ -69,15 +77,73 @@ class _Facade:
         """True for the in-process backend."""
         return self._local is not None
 
+
+class Client(_Base):
+    """Blocking TPVP client.
+
+    Args:
+        base_url: the service, e.g. ``http://127.0.0.1:8000``; else ``$TPVP_BASE_URL``, else
+            ``http://127.0.0.1:8000``.
+        api_key: the tenant's key; else ``$TPVP_API_KEY``.
+        timeout: per attempt (seconds or an ``httpx.Timeout``; default 5 s connect, 120 s read).
+        max_retries: retries of idempotent calls after the first attempt (default 2).
+        http_client: an ``httpx.Client`` to use (tests inject a ``MockTransport``); the SDK
+            closes only a client it created.
+        default_headers: sent with every request.
+    """
+
+    def __init__(
+        self,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        *,
+        timeout: httpx.Timeout | float | None = None,
+        max_retries: int | None = None,
+        http_client: httpx.Client | None = None,
+        default_headers: Mapping[str, str] | None = None,
+        _local: LocalBackend | None = None,
+    ) -> None:
+        self._local = _local
+        self._transport = None
+        if _local is None:
+            self._transport = SyncTransport(
+                base_url, api_key, timeout=timeout, max_retries=max_retries,
+                http_client=http_client, default_headers=default_headers,
+            )
+
+    def _call(
+        self,
+        http: Callable[P, _ops.Op[T]],
+        local: Callable[Concatenate[LocalBackend, P], T],
+        /,
+        *args: P.args,
+        **kwargs: P.kwargs,
+    ) -> T:
+        """Run one operation on this client's backend: in process, or its request over HTTP."""
+        if self._local is not None:
+            return local(self._local, *args, **kwargs)
+        op = http(*args, **kwargs)
+        return op.parse(self._transport.request(op.spec))
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
     # -- health -------------------------------------------------------------------------------
 
     def health(self) -> Health:
         """Liveness (``GET /healthz``)."""
-        return self._run("health")
+        return self._call(_ops.health, LocalBackend.health)
 
     def ready(self) -> Ready:
         """Readiness (``GET /readyz``); a service that is not ready raises ``UnavailableError``."""
-        return self._run("ready")
+        return self._call(_ops.ready, LocalBackend.ready)
 
     # -- plants and priors --------------------------------------------------------------------
 
@@ -102,31 +168,32 @@ class _Facade:
             create_only: only create (``If-None-Match: *``); an existing plant raises
                 ``ConflictError`` / ``PreconditionFailedError``.
         """
-        return self._run("put_prior", plant_id, points, label=label, if_match=if_match, create_only=create_only)
+        return self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, label=label,
+                          if_match=if_match, create_only=create_only)
 
     def get_plant(self, plant_id: str) -> Plant:
         """A plant's metadata and latest prior version."""
-        return self._run("get_plant", plant_id)
+        return self._call(_ops.get_plant, LocalBackend.get_plant, plant_id)
 
     def list_plants(self, *, limit: int = 50, offset: int = 0) -> Page[Plant]:
         """The tenant's plants, one page (``count`` is the total)."""
-        return self._run("list_plants", limit=limit, offset=offset)
+        return self._call(_ops.list_plants, LocalBackend.list_plants, limit=limit, offset=offset)
 
     def delete_plant(self, plant_id: str, *, if_match: str | None = None) -> None:
         """Delete a plant and its history (``if_match``: only if the latest version is this one)."""
-        return self._run("delete_plant", plant_id, if_match=if_match)
+        return self._call(_ops.delete_plant, LocalBackend.delete_plant, plant_id, if_match=if_match)
 
     def get_prior(self, plant_id: str, version: int | None = None) -> PriorVersion:
         """Metadata of one prior version (the latest when ``version`` is None)."""
-        return self._run("get_prior", plant_id, version)
+        return self._call(_ops.get_prior, LocalBackend.get_prior, plant_id, version)
 
     def list_versions(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[PriorVersion]:
         """The plant's prior versions, oldest first."""
-        return self._run("list_versions", plant_id, limit=limit, offset=offset)
+        return self._call(_ops.list_versions, LocalBackend.list_versions, plant_id, limit=limit, offset=offset)
 
     def download_prior(self, plant_id: str, version: int) -> np.ndarray:
         """One version's cloud as (N, 3) float64 metres (fetch the latest number with ``get_prior``)."""
-        return self._run("download_prior", plant_id, version)
+        return self._call(_ops.download_prior, LocalBackend.download_prior, plant_id, version)
 
     # -- registration -------------------------------------------------------------------------
 
@@ -148,20 +215,20 @@ class _Facade:
             idempotency_key: reuse to make a repeated call replay the first result; one is
                 generated per call otherwise (and re-sent on retries).
         """
-        return self._run(
-            "register", plant_id, observation, prior_version=prior_version, config=config,
-            idempotency_key=idempotency_key,
-        )
+        return self._call(_ops.register, LocalBackend.register, plant_id, observation,
+                          prior_version=prior_version, config=config, idempotency_key=idempotency_key)
 
     def get_registration(self, plant_id: str, registration_id: str) -> Registration:
-        return self._run("get_registration", plant_id, registration_id)
+        return self._call(_ops.get_registration, LocalBackend.get_registration, plant_id, registration_id)
 
     def list_registrations(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Registration]:
-        return self._run("list_registrations", plant_id, limit=limit, offset=offset)
+        return self._call(_ops.list_registrations, LocalBackend.list_registrations, plant_id,
+                          limit=limit, offset=offset)
 
     def download_approximation(self, plant_id: str, registration_id: str) -> np.ndarray:
         """The registration's approximation P~+ (warped prior, observation, inflation), (K, 3)."""
-        return self._run("download_approximation", plant_id, registration_id)
+        return self._call(_ops.download_approximation, LocalBackend.download_approximation, plant_id,
+                          registration_id)
 
     # -- plan, NBV, path ----------------------------------------------------------------------
 
@@ -199,18 +266,18 @@ class _Facade:
                 mapping of its fields or a ``tpvp`` ``Camera`` (None: the service's ``paper``).
             idempotency_key: as in :meth:`register`; a retried plan is never planned twice.
         """
-        return self._run(
-            "plan", plant_id, view_space, visited=tuple(visited), current_view=current_view,
-            forbidden=tuple(forbidden), registration_id=registration_id, observation=observation, prior_version=prior_version,
-            config=config, include_path=include_path, path_metric=path_metric, camera=camera,
-            idempotency_key=idempotency_key,
+        return self._call(
+            _ops.plan, LocalBackend.plan, plant_id, view_space, visited=tuple(visited),
+            current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
+            observation=observation, prior_version=prior_version, config=config, include_path=include_path,
+            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key,
         )
 
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
-        return self._run("get_plan", plant_id, plan_id)
+        return self._call(_ops.get_plan, LocalBackend.get_plan, plant_id, plan_id)
 
     def list_plans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Plan]:
-        return self._run("list_plans", plant_id, limit=limit, offset=offset)
+        return self._call(_ops.list_plans, LocalBackend.list_plans, plant_id, limit=limit, offset=offset)
 
     def nbv(
         self,
@@ -226,8 +293,8 @@ class _Facade:
         """The next best view for an observation: ``prior_guided`` (needs the plant's prior) or
         ``information_gain`` (occupancy-map gain, for a plant with no prior yet). ``camera`` as in
         :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale)."""
-        return self._run("nbv", plant_id, observation, view_space, visited=tuple(visited), method=method,
-                         camera=camera, plant_scale=plant_scale)
+        return self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space, visited=tuple(visited),
+                          method=method, camera=camera, plant_scale=plant_scale)
 
     def path(
         self,
@@ -239,61 +306,12 @@ class _Facade:
         radius: float | None = None,
     ) -> PathPlan:
         """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``."""
-        return self._run("path", list(views), start=start, metric=metric, center=tuple(center), radius=radius)
+        return self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
+                          center=tuple(center), radius=radius)
 
 
-class Client(_Facade):
-    """Blocking TPVP client.
-
-    Args:
-        base_url: the service, e.g. ``http://127.0.0.1:8000``; else ``$TPVP_BASE_URL``, else
-            ``http://127.0.0.1:8000``.
-        api_key: the tenant's key; else ``$TPVP_API_KEY``.
-        timeout: per attempt (seconds or an ``httpx.Timeout``; default 5 s connect, 120 s read).
-        max_retries: retries of idempotent calls after the first attempt (default 2).
-        http_client: an ``httpx.Client`` to use (tests inject a ``MockTransport``); the SDK
-            closes only a client it created.
-        default_headers: sent with every request.
-    """
-
-    def __init__(
-        self,
-        base_url: str | None = None,
-        api_key: str | None = None,
-        *,
-        timeout: httpx.Timeout | float | None = None,
-        max_retries: int | None = None,
-        http_client: httpx.Client | None = None,
-        default_headers: Mapping[str, str] | None = None,
-        _local: Any = None,
-    ) -> None:
-        self._local = _local
-        self._transport = None
-        if _local is None:
-            self._transport = SyncTransport(
-                base_url, api_key, timeout=timeout, max_retries=max_retries,
-                http_client=http_client, default_headers=default_headers,
-            )
-
-    def _run(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        if self._local is not None:
-            return getattr(self._local, name)(*args, **kwargs)
-        op = getattr(_ops, name)(*args, **kwargs)
-        return op.parse(self._transport.request(op.spec))
-
-    def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-
-    def __enter__(self) -> "Client":
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
-
-
-class AsyncClient(_Facade):
-    """Asyncio TPVP client: the methods of :class:`Client`, each returning an awaitable.
+class AsyncClient(_Base):
+    """Asyncio TPVP client: the methods of :class:`Client` as coroutines, with the same results.
 
     Same arguments as :class:`Client`; ``http_client`` is an ``httpx.AsyncClient``. The
     in-process backend runs each call in a worker thread (``asyncio.to_thread``).
@@ -308,7 +326,7 @@ class AsyncClient(_Facade):
         max_retries: int | None = None,
         http_client: httpx.AsyncClient | None = None,
         default_headers: Mapping[str, str] | None = None,
-        _local: Any = None,
+        _local: LocalBackend | None = None,
     ) -> None:
         self._local = _local
         self._transport = None
@@ -318,16 +336,19 @@ class AsyncClient(_Facade):
                 http_client=http_client, default_headers=default_headers,
             )
 
-    def _run(self, name: str, *args: Any, **kwargs: Any) -> Awaitable[Any]:
+    async def _call(
+        self,
+        http: Callable[P, _ops.Op[T]],
+        local: Callable[Concatenate[LocalBackend, P], T],
+        /,
+        *args: P.args,
+        **kwargs: P.kwargs,
+    ) -> T:
+        """As :meth:`Client._call`; the in-process call runs in a worker thread."""
         if self._local is not None:
-            fn: Callable[..., Any] = getattr(self._local, name)
-            return asyncio.to_thread(fn, *args, **kwargs)
-        op = getattr(_ops, name)(*args, **kwargs)  # bad arguments raise here, before awaiting
-
-        async def send() -> Any:
-            return op.parse(await self._transport.request(op.spec))
-
-        return send()
+            return await asyncio.to_thread(local, self._local, *args, **kwargs)
+        op = http(*args, **kwargs)
+        return op.parse(await self._transport.request(op.spec))
 
     async def close(self) -> None:
         if self._transport is not None:
@@ -338,3 +359,145 @@ class AsyncClient(_Facade):
 
     async def __aexit__(self, *exc: Any) -> None:
         await self.close()
+
+    # -- health -------------------------------------------------------------------------------
+
+    async def health(self) -> Health:
+        """As :meth:`Client.health`."""
+        return await self._call(_ops.health, LocalBackend.health)
+
+    async def ready(self) -> Ready:
+        """As :meth:`Client.ready`."""
+        return await self._call(_ops.ready, LocalBackend.ready)
+
+    # -- plants and priors --------------------------------------------------------------------
+
+    async def put_prior(
+        self,
+        plant_id: str,
+        points: np.ndarray,
+        *,
+        label: str | None = None,
+        if_match: str | None = None,
+        create_only: bool = False,
+    ) -> PriorVersion:
+        """As :meth:`Client.put_prior`."""
+        return await self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, label=label,
+                                if_match=if_match, create_only=create_only)
+
+    async def get_plant(self, plant_id: str) -> Plant:
+        """As :meth:`Client.get_plant`."""
+        return await self._call(_ops.get_plant, LocalBackend.get_plant, plant_id)
+
+    async def list_plants(self, *, limit: int = 50, offset: int = 0) -> Page[Plant]:
+        """As :meth:`Client.list_plants`."""
+        return await self._call(_ops.list_plants, LocalBackend.list_plants, limit=limit, offset=offset)
+
+    async def delete_plant(self, plant_id: str, *, if_match: str | None = None) -> None:
+        """As :meth:`Client.delete_plant`."""
+        return await self._call(_ops.delete_plant, LocalBackend.delete_plant, plant_id, if_match=if_match)
+
+    async def get_prior(self, plant_id: str, version: int | None = None) -> PriorVersion:
+        """As :meth:`Client.get_prior`."""
+        return await self._call(_ops.get_prior, LocalBackend.get_prior, plant_id, version)
+
+    async def list_versions(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[PriorVersion]:
+        """As :meth:`Client.list_versions`."""
+        return await self._call(_ops.list_versions, LocalBackend.list_versions, plant_id, limit=limit,
+                                offset=offset)
+
+    async def download_prior(self, plant_id: str, version: int) -> np.ndarray:
+        """As :meth:`Client.download_prior`."""
+        return await self._call(_ops.download_prior, LocalBackend.download_prior, plant_id, version)
+
+    # -- registration -------------------------------------------------------------------------
+
+    async def register(
+        self,
+        plant_id: str,
+        observation: np.ndarray,
+        *,
+        prior_version: int | None = None,
+        config: Mapping[str, Any] | None = None,
+        idempotency_key: str | None = None,
+    ) -> Registration:
+        """As :meth:`Client.register`."""
+        return await self._call(_ops.register, LocalBackend.register, plant_id, observation,
+                                prior_version=prior_version, config=config, idempotency_key=idempotency_key)
+
+    async def get_registration(self, plant_id: str, registration_id: str) -> Registration:
+        """As :meth:`Client.get_registration`."""
+        return await self._call(_ops.get_registration, LocalBackend.get_registration, plant_id, registration_id)
+
+    async def list_registrations(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Registration]:
+        """As :meth:`Client.list_registrations`."""
+        return await self._call(_ops.list_registrations, LocalBackend.list_registrations, plant_id,
+                                limit=limit, offset=offset)
+
+    async def download_approximation(self, plant_id: str, registration_id: str) -> np.ndarray:
+        """As :meth:`Client.download_approximation`."""
+        return await self._call(_ops.download_approximation, LocalBackend.download_approximation, plant_id,
+                                registration_id)
+
+    # -- plan, NBV, path ----------------------------------------------------------------------
+
+    async def plan(
+        self,
+        plant_id: str,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        current_view: str | None = None,
+        forbidden: Sequence[str] = (),
+        registration_id: str | None = None,
+        observation: np.ndarray | None = None,
+        prior_version: int | None = None,
+        config: Mapping[str, Any] | None = None,
+        include_path: bool = False,
+        path_metric: str | None = None,
+        camera: Any = None,
+        idempotency_key: str | None = None,
+    ) -> Plan:
+        """As :meth:`Client.plan`."""
+        return await self._call(
+            _ops.plan, LocalBackend.plan, plant_id, view_space, visited=tuple(visited),
+            current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
+            observation=observation, prior_version=prior_version, config=config, include_path=include_path,
+            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key,
+        )
+
+    async def get_plan(self, plant_id: str, plan_id: str) -> Plan:
+        """As :meth:`Client.get_plan`."""
+        return await self._call(_ops.get_plan, LocalBackend.get_plan, plant_id, plan_id)
+
+    async def list_plans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Plan]:
+        """As :meth:`Client.list_plans`."""
+        return await self._call(_ops.list_plans, LocalBackend.list_plans, plant_id, limit=limit, offset=offset)
+
+    async def nbv(
+        self,
+        plant_id: str,
+        observation: np.ndarray,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        method: str = "prior_guided",
+        camera: Any = None,
+        plant_scale: float | str = "auto",
+    ) -> NBV:
+        """As :meth:`Client.nbv`."""
+        return await self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space,
+                                visited=tuple(visited), method=method, camera=camera, plant_scale=plant_scale)
+
+    async def path(
+        self,
+        views: Sequence[Any],
+        *,
+        start: str | None = None,
+        metric: str = "euclidean",
+        center: Sequence[float] = (0.0, 0.0, 0.0),
+        radius: float | None = None,
+    ) -> PathPlan:
+        """As :meth:`Client.path`."""
+        return await self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
+                                center=tuple(center), radius=radius)
