@@ -1,7 +1,12 @@
-"""The three layers import one way: tpvp knows nothing of HTTP."""
+"""The three layers import one way: tpvp knows nothing of HTTP; no installed top-level package
+has a generic name."""
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_importing_the_library_loads_no_http_stack():
@@ -15,11 +20,46 @@ def test_importing_the_library_loads_no_http_stack():
         "    except ModuleNotFoundError as e:\n"
         "        if e.name != m: raise\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
-        "('fastapi', 'httpx', 'starlette', 'uvicorn', 'service', 'clients', 'sqlalchemy'))\n"
+        "('fastapi', 'httpx', 'starlette', 'uvicorn', 'service', 'clients', 'sqlalchemy', "
+        "'tpvp_service', 'tpvp_scanner', 'tpvp_client'))\n"
         "print(','.join(bad))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def _absolute_imports(path: Path) -> list[str]:
+    names = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.append(node.module)
+    return names
+
+
+def test_no_module_imports_the_folder_names():
+    """``service/`` and ``clients/`` install as tpvp_service and tpvp_scanner (the SDK as
+    tpvp_client): an import of the folder name would only work from the checkout's root."""
+    files = [p for folder in ("tpvp", "service", "clients", "tests", "scripts") for p in (ROOT / folder).rglob("*.py")]
+    assert len(files) > 100
+    bad = sorted(f"{p.relative_to(ROOT)}: {name}" for p in files for name in _absolute_imports(p)
+                 if name.split(".")[0] in ("service", "clients"))
+    assert bad == []
+
+
+def test_installed_import_names():
+    from importlib import metadata
+
+    import tpvp_client
+    import tpvp_scanner
+    import tpvp_service
+
+    assert Path(tpvp_service.__file__).parent == ROOT / "service"
+    assert Path(tpvp_scanner.__file__).parent == ROOT / "clients"
+    assert Path(tpvp_client.__file__).parent == ROOT / "clients" / "tpvp_client"
+    top = {name for name in (metadata.distribution("tpvp").read_text("top_level.txt") or "").split()}
+    assert top == {"tpvp", "tpvp_service", "tpvp_scanner"}
 
 
 def test_scan_command_prints_what_it_saw():
