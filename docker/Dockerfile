@@ -22,12 +22,12 @@ RUN apt-get update \
 RUN pip install --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY tpvp ./tpvp
 COPY service ./service
 COPY clients ./clients
-COPY tpvp_client ./tpvp_client
-RUN pip install . && python -c "import tpvp, tpvp_service.main, open3d"
+# the SDK (clients/, its own distribution) and the project in one command: pip takes the local SDK
+RUN pip install ./clients . && python -c "import tpvp, tpvp_service.main, tpvp_client, open3d"
 
 RUN useradd --create-home --uid 10001 tpvp && mkdir -p /data && chown tpvp /data
 USER tpvp

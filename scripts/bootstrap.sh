@@ -45,7 +45,8 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 
 stamp="$VENV/.tpvp-installed"
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stamp" ] \
+        || [ clients/pyproject.toml -nt "$stamp" ]; then
     "$VENV/bin/python" -m pip install -q --upgrade pip
     # The CPU build of torch first: the project's range (torch>=2.2,<3) is then satisfied and pip
     # never downloads a multi-GB CUDA build. A user with a GPU installs their own torch first.
@@ -53,6 +54,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
         # TORCH_INDEX_URL (e.g. PyTorch's CPU wheel index) where no local CPU wheel exists.
         "$VENV/bin/python" -m pip install -q ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} "torch==2.13.0"
     fi
-    "$VENV/bin/python" -m pip install -q -e ".[dev]"
+    # The SDK (clients/, distribution tpvp-client) and the project (tpvp: the library, the service
+    # as tpvp_service, the scanner client as tpvp_scanner) in one command, so pip takes the local SDK.
+    "$VENV/bin/python" -m pip install -q -e ./clients -e ".[dev]"
     touch "$stamp"
 fi
