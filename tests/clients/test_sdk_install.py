@@ -5,6 +5,7 @@ against a running service, with the same result as the SDK of the project's envi
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import venv
 from pathlib import Path
@@ -42,7 +43,8 @@ with tc.Client(base_url, api_key=api_key, timeout=300) as client:
     client.put_prior(plant, tc.read_cloud(prior_path), label="03-05")
     reg = client.register(plant, tc.read_cloud(obs_path))
     plan = client.plan(plant, tc.ViewSpaceSpec.preset("hemisphere", n=32), registration_id=reg.id,
-                       visited=["17", "4"], current_view="4", include_path=True)
+                       visited=["17", "4"], current_view="4", include_path=True,
+                       config={"setcover": {"deterministic": True}})
     again = client.get_plan(plant, plan.id)
 print(json.dumps({"views": plan.view_ids, "coverage": plan.predicted_coverage,
                   "order": plan.path.order, "cost": plan.path.total_cost,
@@ -56,8 +58,10 @@ def sdk_python(tmp_path_factory) -> Path:
     env_dir = tmp_path_factory.mktemp("sdk-venv")
     venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
-    subprocess.run([str(python), "-m", "pip", "install", "--quiet", str(ROOT / "clients")],
-                   check=True, timeout=600, cwd=env_dir)
+    # a copy of clients/: pip builds in the source folder and would leave build/ in the checkout
+    source = tmp_path_factory.mktemp("sdk-source") / "clients"
+    shutil.copytree(ROOT / "clients", source, ignore=shutil.ignore_patterns("__pycache__", "build", "*.egg-info"))
+    subprocess.run([str(python), "-m", "pip", "install", "--quiet", str(source)], check=True, timeout=600, cwd=env_dir)
     return python
 
 
@@ -83,11 +87,13 @@ def test_sdk_alone_runs_a_cycle_like_the_project_sdk(sdk_python, tmp_path, servi
     alone = _run(sdk_python, CYCLE, service.base_url, service.api_key, "sdk-alone",
                  str(tmp_path / "prior.npy"), str(tmp_path / "observation.npy"), cwd=tmp_path)
 
-    # the same calls from this environment's SDK, on a second plant of the same service
+    # the same calls from this environment's SDK, on a second plant of the same service (the set
+    # cover has several optimal answers here: CP-SAT's workers interleaved pick the same one)
     client.put_prior("sdk-here", tomato_case["prior"], label="03-05")
     reg = client.register("sdk-here", tomato_case["observation"])
     plan = client.plan("sdk-here", tc.ViewSpaceSpec.preset("hemisphere", n=32), registration_id=reg.id,
-                       visited=["17", "4"], current_view="4", include_path=True)
+                       visited=["17", "4"], current_view="4", include_path=True,
+                       config={"setcover": {"deterministic": True}})
 
     assert alone["same_on_read"] is True
     assert alone["views"] == plan.view_ids and plan.view_ids
