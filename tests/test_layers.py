@@ -40,11 +40,12 @@ def _absolute_imports(path: Path) -> list[str]:
 
 def test_no_module_imports_the_folder_names():
     """``service/`` and ``clients/`` install as tpvp_service and tpvp_scanner (the SDK as
-    tpvp_client): an import of the folder name would only work from the checkout's root."""
+    tpvp_client): an import of the folder name would only work from the checkout's root, and
+    ``tpvp_scanner.tpvp_client`` only in an editable install (the SDK has one name)."""
     files = [p for folder in ("tpvp", "service", "clients", "tests", "scripts") for p in (ROOT / folder).rglob("*.py")]
     assert len(files) > 100
     bad = sorted(f"{p.relative_to(ROOT)}: {name}" for p in files for name in _absolute_imports(p)
-                 if name.split(".")[0] in ("service", "clients"))
+                 if name.split(".")[0] in ("service", "clients") or name.startswith("tpvp_scanner.tpvp_client"))
     assert bad == []
 
 
