@@ -1,6 +1,6 @@
 """Sub-commands of ``tpvp`` from the clients layer: ``simulate`` and ``demo``.
 
-Loaded by ``tpvp.cli`` through the entry point ``clients = "clients.cli:register"``.
+Loaded by ``tpvp.cli`` through the entry point ``clients = "tpvp_scanner.cli:register"``.
 
 - ``tpvp simulate``: play the periodic cycles of plant series against a running service
   (``--server``) or in-process (``--in-process``), print the per-cycle table, write JSON/markdown;
@@ -99,7 +99,7 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
 
 
 def _options(args: argparse.Namespace):
-    from clients.simulate import SimulationOptions
+    from tpvp_scanner.simulate import SimulationOptions
 
     try:
         rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
@@ -143,7 +143,7 @@ def _progress(args: argparse.Namespace):
 
 
 def _run(client, args: argparse.Namespace, series) -> int:
-    from clients.simulate import format_table, simulate, summarise, write_outputs, write_report
+    from tpvp_scanner.simulate import format_table, simulate, summarise, write_outputs, write_report
 
     if args.report:
         args.report.mkdir(parents=True, exist_ok=True)
@@ -166,7 +166,7 @@ def _run(client, args: argparse.Namespace, series) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from clients.sdk.client import Client
+    from tpvp_client.client import Client
 
     if args.row is None:
         for flag, given in (("--spacing", args.spacing is not None), ("--monotone", args.monotone),
@@ -183,8 +183,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _row_options(args: argparse.Namespace):
-    """The :class:`~clients.row_simulate.RowSimulationOptions` of ``tpvp simulate --row``."""
-    from clients.row_simulate import QUICK, RowSimulationOptions
+    """The :class:`~tpvp_scanner.row_simulate.RowSimulationOptions` of ``tpvp simulate --row``."""
+    from tpvp_scanner.row_simulate import QUICK, RowSimulationOptions
 
     for flag, given in (("--markdown", args.markdown), ("--report", args.report)):
         if given:
@@ -206,7 +206,7 @@ def _row_options(args: argparse.Namespace):
 def _run_row(client, args: argparse.Namespace, series, options) -> int:
     import json
 
-    from clients.row_simulate import format_row_table, simulate_row
+    from tpvp_scanner.row_simulate import format_row_table, simulate_row
 
     report = simulate_row(client, series, options, progress=_progress(args))
     print(format_row_table(report))
@@ -217,8 +217,8 @@ def _run_row(client, args: argparse.Namespace, series, options) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from clients.sdk.client import Client
-    from clients.server import ServiceProcess
+    from tpvp_client.client import Client
+    from tpvp_scanner.server import ServiceProcess
 
     series = _series(args.dataset, default="tomato")
     if not series:

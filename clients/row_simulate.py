@@ -1,7 +1,7 @@
 """``tpvp simulate --row N``: a crop row of N real plant series scanned cycle after cycle.
 
 **The row.** Plant k is series ``k mod S`` of the series ``tpvp simulate`` plays (the bundled ones
-or ``--dataset``), mapped by its series' one similarity (:func:`clients.simulate.series_frame`:
+or ``--dataset``), mapped by its series' one similarity (:func:`tpvp_scanner.simulate.series_frame`:
 the last frame's centroid to the origin, its farthest point at 0.12 m), lifted so that its last
 frame's lowest point is at z = 0, and moved to x = k * spacing (default: twice the widest plant's
 half-width along the row over the season plus 0.02 m). Cycle c shows frame c of every
@@ -52,9 +52,9 @@ from tpvp.sim.camera import camera_from
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scanner
 from tpvp.viewspace import ViewSpace
 
-from clients.sdk.client import Client
-from clients.sdk.models import ViewSpaceSpec
-from clients.simulate import _fuse, series_frame
+from tpvp_client.client import Client
+from tpvp_client.models import ViewSpaceSpec
+from tpvp_scanner.simulate import _fuse, series_frame
 
 __all__ = ["RowSimulationOptions", "RowCycleResult", "RowSimulationReport", "simulate_row", "format_row_table",
            "QUICK"]

@@ -7,7 +7,7 @@ SIGTERM and SIGKILL, then kills whatever is left of its process group (the serve
 session of its own, so its planning processes never outlive it). :meth:`start` on a running
 service does nothing, so ``start()`` followed by ``with service:`` starts one server, not two. It
 talks to the service through its command line and HTTP; starting, waiting for and stopping the
-process are :mod:`service.process`'s (the helpers the benchmarks and the tests use too).
+process are :mod:`tpvp_service.process`'s (the helpers the benchmarks and the tests use too).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Mapping
 
-from service.process import free_port, serve_command, spawn, stop, wait_until_up
+from tpvp_service.process import free_port, serve_command, spawn, stop, wait_until_up
 
 __all__ = ["ServiceProcess", "free_port"]
 

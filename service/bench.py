@@ -62,7 +62,7 @@ def _case(view_space: str):
 
 def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: float = 180) -> tuple[subprocess.Popen, str]:
     """``tpvp serve --no-auth`` on a free loopback port with ``env`` over this process's
-    environment (in a process group of its own: :func:`service.process.stop` ends it); returns
+    environment (in a process group of its own: :func:`tpvp_service.process.stop` ends it); returns
     once ``wait_for`` answers 200."""
     port = free_port()
     proc = spawn(serve_command(port, args=("--no-auth",)), env=env, stderr=subprocess.DEVNULL)

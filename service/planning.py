@@ -1,7 +1,7 @@
 """The service's planning steps: a parsed request -> the library's work in a planning process ->
 the stored record. The routes parse, call one of these and return the public model.
 
-Everything heavy runs in the compute pool (:mod:`service.tasks`); what is checked here (view
+Everything heavy runs in the compute pool (:mod:`tpvp_service.tasks`); what is checked here (view
 spaces, config bounds, the registration's work) is refused before it takes a planning slot.
 """
 

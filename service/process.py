@@ -1,6 +1,6 @@
 """``tpvp serve`` in a child process: start it, wait until it answers, stop it and its children.
 
-The one set of helpers the benchmarks, the demo (:mod:`clients.server`) and the tests start
+The one set of helpers the benchmarks, the demo (:mod:`tpvp_scanner.server`) and the tests start
 servers with. A server started here runs in a session (process group) of its own unless asked
 otherwise, so :func:`stop` reaches its planning processes too and none outlives it.
 """

@@ -4,7 +4,7 @@ Each task takes plain arrays, library objects and dicts, and returns the library
 (a :class:`~tpvp.path.Route`, an :class:`~tpvp.planner.Approximation`, a
 :class:`~tpvp.planner.Plan`, an :class:`~tpvp.nbv.NBVChoice`). Exceptions are re-raised as simple
 instances of the same library class, so they survive pickling back to the server, where
-:mod:`service.errors` maps them to HTTP.
+:mod:`tpvp_service.errors` maps them to HTTP.
 """
 
 from __future__ import annotations

@@ -72,7 +72,7 @@ IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", max_lengt
 
 def get_planning(tenant: TenantDep, store: StoreDep, settings: SettingsDep, pool: PoolDep,
                  metrics: MetricsDep) -> Context:
-    """The :class:`~service.planning.Context` of a planning request."""
+    """The :class:`~tpvp_service.planning.Context` of a planning request."""
     return Context(tenant, store, settings, pool, metrics)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from clients.sdk import _ops
+from tpvp_client import _ops
 
 OBS = np.random.default_rng(0).random((20, 3)) * 0.1
 ROW = tc.ViewSpaceSpec.row(width=0.8, height=(0.0, 0.5), margin=0.12, n=300, clearance=0.05)

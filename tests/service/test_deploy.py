@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from service.core.config import Settings
+from tpvp_service.core.config import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 VARIABLES = {f"TPVP_{name.upper()}" for name in Settings.model_fields}
@@ -26,7 +26,7 @@ def test_docs_list_every_variable():
 
 def test_dockerfile_installs_torch_first_and_open3d_libs():
     text = (ROOT / "docker" / "Dockerfile").read_text()
-    assert text.index("torch==${TORCH_VERSION}") < text.index("pip install .")
+    assert text.index("torch==${TORCH_VERSION}") < text.index("pip install ./clients .")
     for lib in ("libgl1", "libegl1", "libgomp1", "libusb-1.0-0"):
         assert lib in text
 
@@ -44,7 +44,7 @@ def test_server_process_does_not_import_the_heavy_library():
     import subprocess
     import sys
 
-    code = ("import sys, service.main, service.cli; service.main.create_app(); "
+    code = ("import sys, tpvp_service.main, tpvp_service.cli; tpvp_service.main.create_app(); "
             "print(sorted(m for m in ('torch', 'open3d', 'ortools') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert out.returncode == 0, out.stderr
