@@ -37,7 +37,8 @@ x-tpvp: &tpvp
     TPVP_MAX_BODY_BYTES: "67108864"
     TPVP_MAX_POINTS: "500000"
     TPVP_MAX_JSON_POINTS: "100000"
-    TPVP_MAX_VIEWS: "512"
+    TPVP_MAX_VIEWS: "2000"
+    TPVP_MAX_ROW_PLANTS: "16"
     TPVP_MAX_EXTENT_M: "5.0"
     TPVP_WARM_WORKERS: "true"
     TPVP_IDEMPOTENCY_TTL_S: "86400"
@@ -48,6 +49,7 @@ x-tpvp: &tpvp
     TPVP_KEEP_REGISTRATIONS: "20"
     TPVP_REGISTRATION_MAX_AGE_DAYS: "0"
     TPVP_KEEP_PLANS: "20"
+    TPVP_KEEP_ROW_PLANS: "200"
   healthcheck:
     test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8000/readyz"]
     interval: 10s
