@@ -26,7 +26,7 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def serve_command(port: int, *, host: str = "127.0.0.1", args: Sequence[str] = (),
-                  module: str = "service") -> list[str]:
+                  module: str = "tpvp_service") -> list[str]:
     """The command line of ``python -m <module> serve`` on ``host:port`` at log level warning."""
     return [sys.executable, "-m", module, "serve", "--host", host, "--port", str(port), "--log-level", "warning",
             *args]
