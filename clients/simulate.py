@@ -9,7 +9,10 @@ created on the service and every frame of the series becomes one *cycle*:
 - **every later cycle** (the paper's Fig. 3): scan the initial view; ask for the NBV
   (``prior_guided``, the stored prior's unseen surface) and scan it; register the prior onto the
   union of both scans (``/register``); plan with ``include_path`` (``/plan``); scan the planned
-  views in path order;
+  views in path order; then, up to ``replans`` times, send the fused scans of the cycle as the
+  observation again with every scanned view as ``visited`` (a fresh ``/register`` and ``/plan``)
+  and scan what the new plan adds: surface the planned views found (a new leaf only partly seen
+  by the first two scans) then gets covered;
 - after each cycle the fused scans (voxelised at the scanner's resolution) are uploaded as the
   plant's next prior (``PUT /prior`` with ``If-Match``): the prior of cycle k+1 is what the robot
   saw in cycle k, never the ground truth.
@@ -111,6 +114,10 @@ class SimulationOptions:
     profile: str | None = "fine"
     """Planner profile sent with every registration and plan (None: the service's default,
     ``paper``); ``fine``, as ``tpvp bench``, is what the season targets were measured with."""
+    replans: int = 1
+    """Closed-loop re-plans of a planned cycle: after the planned views are scanned, register the
+    prior onto all the cycle's fused scans, plan again with every scanned view visited and scan
+    the views it adds; at most this many times, fewer when a plan adds none (0: one plan only)."""
     plant_prefix: str = "sim"
     """Plant ids are ``<prefix>-<run token>-<series>-r<rotation>``."""
 
@@ -127,6 +134,8 @@ class SimulationOptions:
             raise ValueError(f"path_metric must be 'sphere' or 'euclidean', got {self.path_metric!r}")
         if self.fuse_voxel is not None and not self.fuse_voxel > 0:
             raise ValueError(f"fuse_voxel must be positive, got {self.fuse_voxel}")
+        if isinstance(self.replans, bool) or not isinstance(self.replans, int) or self.replans < 0:
+            raise ValueError(f"replans must be an integer >= 0, got {self.replans!r}")
         camera_from(self.camera)  # ValueError for an unknown preset
 
     def build_view_space(self) -> ViewSpace:
@@ -169,7 +178,11 @@ class CycleResult:
     registration_chamfer_mm: float = math.nan  # warped prior to observation, after (server)
     registration_chamfer_before_mm: float = math.nan
     approximation_chamfer_gt_mm: float = math.nan  # approximation to the ground truth
-    predicted_coverage: float = math.nan
+    predicted_coverage: float = math.nan  # of the cycle's last plan
+    replans: int = 0  # re-plans sent after the first plan (planned cycles)
+    replan_views: int = 0  # views the re-plans added
+    coverage_before_replan: float = math.nan  # measured after the first plan's views
+    first_predicted_coverage: float = math.nan  # of the first plan
     solver_status: str | None = None
     plant_scale: float = math.nan  # the plan's (planned) or the first cycle's NBV scale
     prior_points: int = 0  # points of the prior uploaded after this cycle
@@ -344,10 +357,19 @@ class _Plant:
             scans.append(world.scanner.capture(self.view_space.get(view_id)))
         approximation = self.client.download_approximation(self.plant_id, reg.id)
         page = None if self.report is None else self.planned_page(observation, plan, approximation, [first, nbv_id])
+        visited = [first, nbv_id, *planned]
+        first_predicted, coverage_before = plan.predicted_coverage, world.coverage(scans)
+        loop = self.replan(world, scans, visited, config)
+        planner_seconds += loop["seconds"]
+        plan = loop["plan"] or plan
         return {
             "page": page,
             "scans": scans,
-            "visited": [first, nbv_id, *planned],
+            "visited": visited,
+            "replans": loop["replans"],
+            "replan_views": loop["views"],
+            "coverage_before_replan": coverage_before,
+            "first_predicted_coverage": first_predicted,
             "nbv_seconds": nbv_seconds,
             "planner_seconds": planner_seconds,
             "server_seconds": float(reg.seconds.get("total", math.nan)) + float(plan.stage_seconds.get("total", math.nan)),
@@ -358,6 +380,32 @@ class _Plant:
             "solver_status": plan.solver_status,
             "plant_scale": plan.plant_scale if plan.plant_scale is not None else math.nan,
         }
+
+    def replan(self, world: _World, scans: list[Scan], visited: list[str], config: Any) -> dict[str, Any]:
+        """The closed loop: register the prior onto all of the cycle's fused scans, plan with every
+        scanned view visited, scan the views the plan adds (in path order, from the last view);
+        up to ``options.replans`` times, stopping when a plan adds nothing. ``scans`` and
+        ``visited`` grow in place."""
+        o = self.options
+        done, added, seconds, plan = 0, 0, 0.0, None
+        while done < o.replans:
+            t0 = time.perf_counter()
+            reg = self.client.register(self.plant_id, _fuse(scans, world.fuse_voxel), config=config)
+            plan = self.client.plan(
+                self.plant_id, self.spec, registration_id=reg.id, visited=visited, config=config,
+                current_view=visited[-1], include_path=True, path_metric=o.path_metric, camera=o.camera,
+            )
+            seconds += time.perf_counter() - t0
+            done += 1
+            new = [v for v in _path_order(plan) if v not in set(visited)]
+            self.progress(f"    re-plan {done}: {len(new)} more views (predicted {plan.predicted_coverage:.1%})")
+            for view_id in new:
+                scans.append(world.scanner.capture(self.view_space.get(view_id)))
+            visited += new
+            added += len(new)
+            if not new:
+                break
+        return {"replans": done, "views": added, "seconds": seconds, "plan": plan}
 
     def planned_page(self, observation: np.ndarray, plan: Any, approximation: np.ndarray, visited: list[str]) -> str:
         """The 3D page of a planned cycle: the plan as the service returned it, the clouds this
@@ -511,6 +559,10 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             "movement": float(np.mean([r.movement for r in ok])),
             "planner_seconds_p50": float(np.median([r.planner_seconds for r in ok])),
         }
+        if kind == "planned":
+            out[kind]["replan_views"] = float(np.mean([r.replan_views for r in ok]))
+            out[kind]["coverage_before_replan"] = float(np.mean([r.coverage_before_replan for r in ok]))
+            out[kind]["coverage_before_replan_min"] = float(np.min([r.coverage_before_replan for r in ok]))
         gaps = [r.coverage - r.predicted_coverage for r in ok if math.isfinite(r.predicted_coverage)]
         if gaps:  # measured - predicted
             out[kind]["gap_mean"] = float(np.mean(gaps))
@@ -519,9 +571,10 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
     return out
 
 
-_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "coverage %", "predicted %", "gap pp",
+_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "re-plan +views", "coverage %", "before re-plan %",
+            "predicted %", "gap pp",
             "movement m", "planner s", "reg. Chamfer mm", "status")
-_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12)
+_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14)
 
 
 def _cells(r: CycleResult) -> list[str]:
@@ -530,7 +583,9 @@ def _cells(r: CycleResult) -> list[str]:
 
     status = "ok" if r.status == "ok" else f"FAILED: {r.error}"
     return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, f(r.plant_scale, ".3f"),
-            str(r.views) if r.status == "ok" else "-", f(r.coverage * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
+            str(r.views) if r.status == "ok" else "-",
+            str(r.replan_views) if r.status == "ok" and r.kind == "planned" else "-", f(r.coverage * 100, ".2f"),
+            f(r.coverage_before_replan * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
             f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
             f(r.registration_chamfer_mm, ".2f"), status]
 
