@@ -111,6 +111,9 @@ def test_bad_options_raise():
         SimulationOptions(view_space="cube")
     with pytest.raises(ValueError, match="first_cycle_views"):
         SimulationOptions(first_cycle_views=1)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="replans must be an integer >= 0"):
+            SimulationOptions(replans=bad)
     with pytest.raises(ValueError, match="not in view space"):
         SimulationOptions(initial_view="99").initial_view_id(SimulationOptions().build_view_space())
 
@@ -151,8 +154,64 @@ def test_season_report_pages_and_chart(tomato, tmp_path):
                     assert "planned views (path order): labels" not in traces
                 else:  # initial view + NBV, then the plan in path order
                     assert visited == ["init", "NBV"]
-                    numbers = traces["planned views (path order): labels"]["text"]
-                    assert numbers == [str(k) for k in range(1, row.views - 1)]
+                    numbers = traces["planned views (path order): labels"]["text"]  # the first plan
+                    assert numbers == [str(k) for k in range(1, row.views - row.replan_views - 1)]
                     assert {"prior P (previous cycle)", "warped prior P~", "observation Q"} <= set(traces)
     finally:
         browser.close()
+
+
+class Recording(tc.Client):
+    """An in-process client that keeps every registration's observation size and every plan's
+    ``visited`` and answer."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.registered: list[int] = []
+        self.plans: list[tuple[list[str], object]] = []
+
+    def register(self, plant_id, observation, **kwargs):
+        self.registered.append(len(observation))
+        return super().register(plant_id, observation, **kwargs)
+
+    def plan(self, plant_id, view_space, **kwargs):
+        answer = super().plan(plant_id, view_space, **kwargs)
+        self.plans.append((list(kwargs["visited"]), answer))
+        return answer
+
+
+def _planned_cycle(replans):
+    tomato = next(s for s in bundled_series() if s.name == "tomato")
+    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans)
+    with Recording.in_process() as c:
+        first, planned = simulate(c, [tomato], options).cycles
+        assert (first.status, planned.status) == ("ok", "ok"), planned.error
+        return planned, c
+
+
+@pytest.mark.slow
+def test_replans_zero_is_one_plan_per_cycle_and_a_replan_scans_what_it_adds():
+    """With ``replans=0`` a planned cycle registers and plans once (the flow before the loop); with
+    ``replans=2`` the cycle starts the same (same seeds), then re-registers all its scans, plans
+    with every scanned view visited and scans exactly the views that plan adds, in path order."""
+    once, c0 = _planned_cycle(0)
+    assert (len(c0.registered), len(c0.plans)) == (1, 1)
+    assert (once.replans, once.replan_views, once.coverage) == (0, 0, once.coverage_before_replan)
+    assert once.predicted_coverage == once.first_predicted_coverage == c0.plans[0][1].predicted_coverage
+
+    looped, c2 = _planned_cycle(2)
+    # the first plan is today's (its set: the path's order comes from a time-limited routing search)
+    assert looped.view_ids[:2] == once.view_ids[:2] and set(looped.view_ids[: once.views]) == set(once.view_ids)
+    assert looped.coverage_before_replan == once.coverage
+    assert 1 <= looped.replans <= 2 and len(c2.plans) == 1 + looped.replans
+    # in this seeded case the first re-plan adds views: surface the planned views found
+    visited, replan = c2.plans[1]
+    added = [v for v in replan.path.order if v in set(replan.view_ids) - set(visited)]
+    assert visited == list(looped.view_ids[: once.views]) and len(added) > 0
+    assert looped.view_ids[once.views: once.views + len(added)] == tuple(added)
+    assert looped.replan_views == looped.views - once.views > 0 and len(set(looped.view_ids)) == looped.views
+    assert c2.registered[1] > c2.registered[0]  # the re-plan's observation: all the cycle's scans
+    assert looped.coverage > looped.coverage_before_replan
+    assert looped.predicted_coverage == c2.plans[-1][1].predicted_coverage
+    if looped.replans == 2:  # a second re-plan starts from every view scanned so far
+        assert c2.plans[2][0] == list(looped.view_ids[: once.views + len(added)])
