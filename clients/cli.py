@@ -88,9 +88,9 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--gain-stop", type=float, default=None,
                         help="stop the first cycle below this fraction of the first NBV gain "
                         "(default: the planner's first_cycle.gain_threshold)")
-    parser.add_argument("--replans", type=int, default=1, metavar="K",
+    parser.add_argument("--replans", type=int, default=2, metavar="K",
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
-                        "and scan the views added, at most K times (default 1; 0: one plan per cycle; not --row)")
+                        "and scan the views added, at most K times, fewer when one adds none (default 2; 0: one plan per cycle; not --row)")
     parser.add_argument("--path-metric", choices=("sphere", "euclidean"), default="sphere",
                         help="metric the service orders planned views by (default sphere, the paper's)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")

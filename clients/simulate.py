@@ -114,7 +114,7 @@ class SimulationOptions:
     profile: str | None = "fine"
     """Planner profile sent with every registration and plan (None: the service's default,
     ``paper``); ``fine``, as ``tpvp bench``, is what the season targets were measured with."""
-    replans: int = 1
+    replans: int = 2
     """Closed-loop re-plans of a planned cycle: after the planned views are scanned, register the
     prior onto all the cycle's fused scans, plan again with every scanned view visited and scan
     the views it adds; at most this many times, fewer when a plan adds none (0: one plan only)."""
