@@ -88,7 +88,7 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--gain-stop", type=float, default=None,
                         help="stop the first cycle below this fraction of the first NBV gain "
                         "(default: the planner's first_cycle.gain_threshold)")
-    parser.add_argument("--replans", type=int, default=2, metavar="K",
+    parser.add_argument("--replans", type=int, default=None, metavar="K",
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
                         "and scan the views added, at most K times, fewer when one adds none (default 2; 0: one plan per cycle; not --row)")
     parser.add_argument("--path-metric", choices=("sphere", "euclidean"), default="sphere",
@@ -113,7 +113,7 @@ def _options(args: argparse.Namespace):
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
         max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
-        profile=args.profile or "fine", replans=args.replans,
+        profile=args.profile or "fine", **({} if args.replans is None else {"replans": args.replans}),
     )
 
 
@@ -176,6 +176,8 @@ def _simulate(args: argparse.Namespace) -> int:
                             ("--quick", args.quick)):
             if given:
                 raise ValueError(f"{flag} applies to a row only: add --row N")
+    elif args.replans is not None:
+        raise ValueError("--replans applies to a one-plant season, not to --row")
     series = _series(args.dataset)
     row_options = _row_options(args) if args.row is not None else None
     client = Client.in_process() if args.in_process else Client(args.server, args.api_key)

@@ -215,3 +215,14 @@ def test_replans_zero_is_one_plan_per_cycle_and_a_replan_scans_what_it_adds():
     assert looped.predicted_coverage == c2.plans[-1][1].predicted_coverage
     if looped.replans == 2:  # a second re-plan starts from every view scanned so far
         assert c2.plans[2][0] == list(looped.view_ids[: once.views + len(added)])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--replans", "-1"], "replans must be an integer >= 0, got -1"),
+    (["--replans", "1", "--row", "2"], "--replans applies to a one-plant season, not to --row"),
+])
+def test_replans_flag_is_validated(argv, message, capsys):
+    from tpvp.cli import main
+
+    assert main(["simulate", "--in-process", "--cycles", "1", *argv]) == 2
+    assert capsys.readouterr().err.strip().endswith(message)
