@@ -54,7 +54,7 @@ from tpvp.viewspace import ViewSpace
 
 from tpvp_client.client import Client
 from tpvp_client.models import ViewSpaceSpec
-from tpvp_scanner.simulate import _fuse, series_frame
+from tpvp_scanner.simulate import _fuse, json_ready, series_frame
 
 __all__ = ["RowSimulationOptions", "RowCycleResult", "RowSimulationReport", "simulate_row", "format_row_table",
            "QUICK"]
@@ -155,16 +155,7 @@ class RowSimulationReport:
     server: str
 
     def to_json(self) -> dict[str, Any]:
-        def clean(value: Any) -> Any:
-            if isinstance(value, float) and not math.isfinite(value):
-                return None
-            if isinstance(value, (list, tuple)):
-                return [clean(v) for v in value]
-            if isinstance(value, dict):
-                return {k: clean(v) for k, v in value.items()}
-            return value
-
-        return clean({"server": self.server, "seconds": self.seconds, "options": asdict(self.options),
+        return json_ready({"server": self.server, "seconds": self.seconds, "options": asdict(self.options),
                       "plant_ids": list(self.plant_ids), "series": list(self.series),
                       "candidates": self.candidates, "spacing": self.spacing, "cycles": [asdict(c) for c in self.cycles]})
 

@@ -189,6 +189,17 @@ class CycleResult:
     wall_seconds: float = math.nan
 
 
+def json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None, tuples as lists (strict JSON)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    return value
+
+
 @dataclass(frozen=True)
 class SimulationReport:
     options: SimulationOptions
@@ -197,16 +208,7 @@ class SimulationReport:
     server: str
 
     def to_json(self) -> dict[str, Any]:
-        def clean(value: Any) -> Any:
-            if isinstance(value, float) and not math.isfinite(value):
-                return None
-            if isinstance(value, (list, tuple)):
-                return [clean(v) for v in value]
-            if isinstance(value, dict):
-                return {k: clean(v) for k, v in value.items()}
-            return value
-
-        return clean({
+        return json_ready({
             "server": self.server,
             "seconds": self.seconds,
             "options": asdict(self.options),
