@@ -72,7 +72,7 @@ async def store_registration(ctx: Context, plant_id: str, prior_version: int, ap
 async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
     """One planning cycle from a stored registration or an inline observation (registered first,
     and that registration stored too)."""
-    space, forbidden, costs = build_view_space(body.view_space, ctx.settings)
+    space, forbidden, costs = await _view_space(ctx, body.view_space)
     camera = library_camera(body.camera)
     overrides = dict(body.config or {})
     if body.path_metric is not None:
@@ -114,7 +114,7 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
 
 async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPublic:
     """The next best view; ``prior_guided`` needs the plant's prior (404 without the plant)."""
-    space, _, _ = build_view_space(body.view_space, ctx.settings)
+    space, _, _ = await _view_space(ctx, body.view_space)
     observation = parse_inline(body.observation, ctx.settings, name="observation")
     prior = None
     if body.method == "prior_guided":
@@ -143,6 +143,12 @@ async def path(ctx: Context, body: PathCreate) -> Route:
     return route
 
 
+async def _view_space(ctx: Context, spec):
+    """The request's view space, built off the event loop (a Poisson-disk builder of 5000 views
+    takes a while; the server keeps answering meanwhile)."""
+    return await run_in_threadpool(build_view_space, spec, ctx.settings)
+
+
 def _stages(seconds: dict[str, float]) -> dict[str, float]:
     return {k: v for k, v in seconds.items() if k != "total"}
 
@@ -156,7 +162,7 @@ async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
     _check_row(body, ctx.settings)
     space = forbidden = costs = None
     if body.view_space is not None:
-        space, forbidden, costs = build_view_space(body.view_space, ctx.settings)
+        space, forbidden, costs = await _view_space(ctx, body.view_space)
     elif body.row_view_space.n > ctx.settings.max_views:
         raise APIError(422, "too_many_views", f"{body.row_view_space.n} views exceed the limit of {ctx.settings.max_views}")
     camera = library_camera(body.camera)

@@ -118,6 +118,16 @@ def test_poisson_disk_is_dart_throwing_at_the_largest_spacing(seed):
     assert len(_naive_darts(pool, r * 1.002, 50)) < 50
 
 
+def test_poisson_disk_refuses_a_region_its_coordinates_cannot_resolve():
+    # a shell centred 2.6e16 m from the origin on every axis: neighbouring floats are 4 m apart
+    # there, the candidate positions collapse onto a few lattice points and no spacing > 0
+    # separates 1000 of them; the builder used to bisect forever, it now says why
+    with pytest.raises(ValueError, match="coincide at the precision of their coordinates"):
+        vs.shell([2.6e16, 2.6e16, 2.6e16], 2.0, 4.0, n=1000)
+    # the same shell near the origin is fine
+    assert len(vs.shell([0.0, 0.0, 0.0], 2.0, 4.0, n=1000)) == 1000
+
+
 def _local(space_positions, center, yaw_deg):
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])

@@ -390,7 +390,8 @@ def poisson_disk(candidates: np.ndarray, n: int, *, volume: float) -> tuple[np.n
         ``(indices (n,) int64 into candidates in throwing order, r in metres)``.
 
     Raises:
-        ValueError: When the pool holds fewer than ``n`` candidates.
+        ValueError: When the pool holds fewer than ``n`` candidates, or its positions cannot be
+            told apart at the precision of their coordinates (a region far from the origin).
     """
     from scipy.spatial import cKDTree
 
@@ -405,14 +406,30 @@ def poisson_disk(candidates: np.ndarray, n: int, *, volume: float) -> tuple[np.n
     tree = cKDTree(pool)
     pairs = tree.query_pairs(r_hi, output_type="ndarray")
     graph = _neighbour_graph(pool, pairs)
-    while len(_throw(graph, r_hi, n)) >= n:  # the guess was too small: widen it
+    for _ in range(_MAX_HALVINGS):  # the guess was too small: widen it (bounded: the pool is finite)
+        if len(_throw(graph, r_hi, n)) < n:
+            break
         r_hi *= 2.0
         graph = _neighbour_graph(pool, tree.query_pairs(r_hi, output_type="ndarray"))
+    else:
+        raise ValueError(f"no spacing was found at which the region holds fewer than n = {n} views")
     r_lo = 0.0
-    while r_hi - r_lo > 1e-3 * r_hi:
+    # bisection to relative precision 1e-3 (about 10 steps); the bound stops it where the floats
+    # of a far-away region cannot resolve r any further
+    for _ in range(_MAX_HALVINGS):
+        if r_hi - r_lo <= 1e-3 * r_hi:
+            break
         r = 0.5 * (r_lo + r_hi)
         r_lo, r_hi = (r, r_hi) if len(_throw(graph, r, n)) >= n else (r_lo, r)
+    if not r_lo > 0:
+        raise ValueError(f"the region's candidate positions coincide at the precision of their coordinates "
+                         f"(largest |coordinate| {float(np.abs(pool).max()):.3g} m): no {n} distinct views fit; "
+                         "give the region in a frame near the origin")
     return np.asarray(_throw(graph, r_lo, n), dtype=np.int64), float(r_lo)
+
+
+#: Most doublings / halvings of the spacing in :func:`poisson_disk` (2^64 spans any float range of use).
+_MAX_HALVINGS = 64
 
 
 def _neighbour_graph(pool: np.ndarray, pairs: np.ndarray):
