@@ -17,7 +17,8 @@ from starlette.concurrency import run_in_threadpool
 from tpvp.path import Route, check_route_request
 from tpvp.viewer import plan_scene
 from tpvp.row_inputs import plant_position, row_space
-from tpvp.viewspace import check_plan_request, repeated_ids
+from tpvp.limits import check_row_plants, check_view_count
+from tpvp.viewspace import check_plan_request
 
 from . import tasks
 from .api.clouds import parse_inline
@@ -159,12 +160,12 @@ def _stages(seconds: dict[str, float]) -> dict[str, float]:
 
 async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
     """One cycle of a row segment (:func:`tpvp.rows.plan_row`), every plant from its latest prior."""
-    _check_row(body, ctx.settings)
+    check_row_plants([p.id for p in body.plants], ctx.settings.max_row_plants)
     space = forbidden = costs = None
     if body.view_space is not None:
         space, forbidden, costs = await _view_space(ctx, body.view_space)
-    elif body.row_view_space.n > ctx.settings.max_views:
-        raise APIError(422, "too_many_views", f"{body.row_view_space.n} views exceed the limit of {ctx.settings.max_views}")
+    else:
+        check_view_count(body.row_view_space.n, ctx.settings.max_views)
     camera = library_camera(body.camera)
     overrides = dict(body.config or {})
     tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
@@ -189,18 +190,6 @@ async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
     versions = {i: version for i, version, _, _ in plants}
     stored["plants"] = [{**p, "prior_version": versions[p["plant_id"]]} for p in stored["plants"]]
     return await run_in_threadpool(ctx.store.add_row_plan, ctx.tenant, stored, keep=ctx.settings.keep_row_plans)
-
-
-def _check_row(body: RowPlanCreate, settings: Settings) -> None:
-    """422 ``invalid_plants`` for a repeated plant id, ``too_many_plants`` above the limit."""
-    ids = [p.id for p in body.plants]
-    repeated = repeated_ids(ids)
-    if repeated:
-        raise APIError(422, "invalid_plants", f"plants: repeated plant id(s) {', '.join(map(repr, repeated[:5]))}; "
-                       "each plant of a row appears once")
-    if len(ids) > settings.max_row_plants:
-        raise APIError(422, "too_many_plants", f"{len(ids)} plants exceed the limit of {settings.max_row_plants} "
-                       "of one row plan (TPVP_MAX_ROW_PLANTS); plan the row in shorter segments")
 
 
 def _load_row(store: Store, tenant: str, body: RowPlanCreate) -> list[tuple[str, int, Any, Any]]:

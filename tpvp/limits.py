@@ -48,3 +48,16 @@ def check_view_count(count: int, max_views: int = MAX_VIEWS) -> None:
     """``too_many_views`` when ``count`` exceeds ``max_views``."""
     if count > max_views:
         raise InputError(f"{count} views exceed the limit of {max_views}", "too_many_views")
+
+
+def check_row_plants(ids, max_plants: int = MAX_ROW_PLANTS) -> None:
+    """``invalid_plants`` when a plant id of a row repeats, ``too_many_plants`` above ``max_plants``."""
+    from tpvp.viewspace import repeated_ids
+
+    repeated = repeated_ids(ids)
+    if repeated:
+        raise InputError(f"plants: repeated plant id(s) {', '.join(map(repr, repeated[:5]))}; "
+                         "each plant of a row appears once", "invalid_plants")
+    if len(ids) > max_plants:
+        raise InputError(f"{len(ids)} plants exceed the limit of {max_plants} of one row plan "
+                         "(TPVP_MAX_ROW_PLANTS); plan the row in shorter segments", "too_many_plants")

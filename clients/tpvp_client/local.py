@@ -420,25 +420,17 @@ class LocalBackend:
                                      lambda: self._plan_row(body, obs))
 
     def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
-        from tpvp.limits import MAX_ROW_PLANTS, MAX_VIEWS
+        from tpvp.limits import check_row_plants, check_view_count
         from tpvp.row_inputs import plant_position, row_space
         from tpvp.rows import RowConfig, RowPlant, plan_row
         from tpvp.sim.camera import camera_from
-        from tpvp.viewspace import repeated_ids
 
-        ids = [p["id"] for p in body["plants"]]
-        repeated = repeated_ids(ids)
-        if repeated:
-            raise _invalid(f"plants: repeated plant id(s) {', '.join(map(repr, repeated[:5]))}; "
-                           "each plant of a row appears once", "invalid_plants")
-        if len(ids) > MAX_ROW_PLANTS:
-            raise _invalid(f"{len(ids)} plants exceed the limit of {MAX_ROW_PLANTS} of one row plan "
-                           "(TPVP_MAX_ROW_PLANTS); plan the row in shorter segments", "too_many_plants")
+        _library(check_row_plants, [p["id"] for p in body["plants"]])
         space = forbidden = costs = None
         if "view_space" in body:
             space, forbidden, costs = _view_space(body["view_space"])
-        elif int(body["row_view_space"].get("n", 1000)) > MAX_VIEWS:
-            raise _error(422, "too_many_views", f"{body['row_view_space']['n']} views exceed the limit of {MAX_VIEWS}")
+        else:
+            _library(check_view_count, int(body["row_view_space"].get("n", 1000)))
         cfg = self._planner_config(body.get("config"))
         camera = _library(camera_from, body.get("camera"))
         rows = []
