@@ -233,28 +233,34 @@ def plan_body(
         raise ValueError("give exactly one of registration_id or observation")
     if path_metric not in (None, "euclidean", "sphere"):
         raise ValueError(f"path_metric must be 'euclidean', 'sphere' or None, got {path_metric!r}")
-    body: dict[str, Any] = {
-        "view_space": _plant_space(view_space),
-        "visited": [str(v) for v in visited],
-        "include_path": bool(include_path),
-    }
-    if forbidden:
-        body["forbidden"] = [str(v) for v in forbidden]
+    body: dict[str, Any] = {"view_space": _plant_space(view_space), "include_path": bool(include_path)}
     if path_metric is not None:
         body["path_metric"] = path_metric
-    if current_view is not None:
-        body["current_view"] = str(current_view)
     if registration_id is not None:
         body["registration_id"] = _check_id(registration_id, "registration_id")
     if observation is not None:
         body["observation"] = cloud_body(observation, "observation")
     if prior_version is not None:
         body["prior_version"] = int(prior_version)
-    if config is not None:
-        body["config"] = dict(config)
-    if camera is not None:
-        body["camera"] = camera_body(camera)
+    body.update(_cycle_fields(visited=visited, current_view=current_view, forbidden=forbidden, config=config,
+                              camera=camera))
     return body
+
+
+def _cycle_fields(*, visited: Sequence[str], current_view: str | None, forbidden: Sequence[str],
+                  config: Mapping[str, Any] | None, camera: Any) -> dict[str, Any]:
+    """The fields a plan and a row plan share: the visited, current and forbidden views, the
+    config overrides and the camera (the optional ones only when given)."""
+    out: dict[str, Any] = {"visited": [str(v) for v in visited]}
+    if forbidden:
+        out["forbidden"] = [str(v) for v in forbidden]
+    if current_view is not None:
+        out["current_view"] = str(current_view)
+    if config is not None:
+        out["config"] = dict(config)
+    if camera is not None:
+        out["camera"] = camera_body(camera)
+    return out
 
 
 def plan(plant_id: str, view_space: Any, *, idempotency_key: str | None = None, **kwargs: Any) -> Op[Plan]:
@@ -372,28 +378,18 @@ def row_plan_body(
     camera: Any = None,
 ) -> dict[str, Any]:
     space = ViewSpaceSpec.coerce(view_space).body
-    body: dict[str, Any] = {
-        "plants": row_plants(plants),
-        "observation": cloud_body(observation, "observation"),
-        "visited": [str(v) for v in visited],
-        "monotone": bool(monotone),
-    }
+    body: dict[str, Any] = {"plants": row_plants(plants), "observation": cloud_body(observation, "observation"),
+                            "monotone": bool(monotone)}
     if "row" in space:
         body["row_view_space"] = space["row"]
     else:
         body["view_space"] = space
-    if forbidden:
-        body["forbidden"] = [str(v) for v in forbidden]
-    if current_view is not None:
-        body["current_view"] = str(current_view)
-    if config is not None:
-        body["config"] = dict(config)
     if split_distance is not None:
         body["split_distance"] = float(split_distance)
     if overlap_distance is not None:
         body["overlap_distance"] = float(overlap_distance)
-    if camera is not None:
-        body["camera"] = camera_body(camera)
+    body.update(_cycle_fields(visited=visited, current_view=current_view, forbidden=forbidden, config=config,
+                              camera=camera))
     return body
 
 
