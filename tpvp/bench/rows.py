@@ -65,16 +65,11 @@ INITIAL_OFFSET = np.array([0.0, -0.3, 0.15])
 
 
 def row_spacing(pairs, n_plants: int, gap: float = ROW_GAP) -> float:
-    """The default spacing of a row of ``n_plants`` made of ``pairs`` in turn, metres
-    (:func:`spacing_of` over each pair's prior and current cloud)."""
-    return spacing_of([np.vstack([pairs[k % len(pairs)].prior, pairs[k % len(pairs)].current])
-                       for k in range(n_plants)], gap)
-
-
-def spacing_of(clouds, gap: float = ROW_GAP) -> float:
-    """The smallest spacing along x at which every two neighbours of ``clouds`` (each (N, 3),
-    metres, the plant at x = 0, in row order) stay ``gap`` apart; 0 for one plant."""
-    reach = [float(clouds[k][:, 0].max() - clouds[k + 1][:, 0].min()) for k in range(len(clouds) - 1)]
+    """The default spacing of a row of ``n_plants`` made of ``pairs`` in turn, metres: the
+    smallest at which every two neighbours' extents along x (prior and current) stay ``gap``
+    apart; 0 for one plant."""
+    clouds = [np.vstack([pairs[k % len(pairs)].prior, pairs[k % len(pairs)].current]) for k in range(n_plants)]
+    reach = [float(clouds[k][:, 0].max() - clouds[k + 1][:, 0].min()) for k in range(n_plants - 1)]
     return max(reach) + gap if reach else 0.0
 
 
