@@ -344,11 +344,7 @@ class _Plant:
 
         t0 = time.perf_counter()
         config = None if o.profile is None else {"profile": o.profile}
-        reg = self.client.register(self.plant_id, observation, config=config)
-        plan = self.client.plan(
-            self.plant_id, self.spec, registration_id=reg.id, visited=[first, nbv_id], config=config,
-            current_view=nbv_id, include_path=True, path_metric=o.path_metric, camera=o.camera,
-        )
+        reg, plan = self.register_and_plan(observation, [first, nbv_id], config)
         planner_seconds = time.perf_counter() - t0
         planned = [v for v in _path_order(plan) if v not in (first, nbv_id)]
         self.progress(
@@ -383,6 +379,17 @@ class _Plant:
             "plant_scale": plan.plant_scale if plan.plant_scale is not None else math.nan,
         }
 
+    def register_and_plan(self, observation: np.ndarray, visited: list[str], config: Any) -> tuple[Any, Any]:
+        """Register the stored prior onto ``observation`` and plan from it with ``visited`` scanned,
+        starting at the last of them: ``(registration, plan with path)``."""
+        o = self.options
+        reg = self.client.register(self.plant_id, observation, config=config)
+        plan = self.client.plan(
+            self.plant_id, self.spec, registration_id=reg.id, visited=visited, config=config,
+            current_view=visited[-1], include_path=True, path_metric=o.path_metric, camera=o.camera,
+        )
+        return reg, plan
+
     def replan(self, world: _World, scans: list[Scan], visited: list[str], config: Any) -> dict[str, Any]:
         """The closed loop: register the prior onto all of the cycle's fused scans, plan with every
         scanned view visited, scan the views the plan adds (in path order, from the last view);
@@ -392,14 +399,11 @@ class _Plant:
         done, added, seconds, plan = 0, 0, 0.0, None
         while done < o.replans:
             t0 = time.perf_counter()
-            reg = self.client.register(self.plant_id, _fuse(scans, world.fuse_voxel), config=config)
-            plan = self.client.plan(
-                self.plant_id, self.spec, registration_id=reg.id, visited=visited, config=config,
-                current_view=visited[-1], include_path=True, path_metric=o.path_metric, camera=o.camera,
-            )
+            _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
             seconds += time.perf_counter() - t0
             done += 1
-            new = [v for v in _path_order(plan) if v not in set(visited)]
+            seen = set(visited)
+            new = [v for v in _path_order(plan) if v not in seen]
             self.progress(f"    re-plan {done}: {len(new)} more views (predicted {plan.predicted_coverage:.1%})")
             for view_id in new:
                 scans.append(world.scanner.capture(self.view_space.get(view_id)))
