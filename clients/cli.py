@@ -17,6 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from tpvp.planner import PROFILES
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS
 
 
@@ -77,7 +78,7 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--camera", default="paper", metavar="PRESET",
                         help="camera of the simulated scanner and of the plans: paper (default), realsense_d435, "
                         "realsense_d405 or azure_kinect_nfov")
-    parser.add_argument("--profile", choices=("paper", "fine"), default=None,
+    parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
                         help="planner profile of every registration and plan (default fine, as tpvp bench)")
     parser.add_argument("--noise", type=float, default=0.0, metavar="METRES", help="depth noise std of the camera")
     parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")

@@ -76,6 +76,9 @@ __all__ = [
 
 Progress = Callable[[str], None]
 
+#: Bound on the plans made within one planned cycle's closed loop (each captures at least one view).
+MAX_MIDWAY_PLANS = 32
+
 
 @dataclass(frozen=True)
 class SimulationOptions:
@@ -181,6 +184,7 @@ class CycleResult:
     predicted_coverage: float = math.nan  # of the cycle's last plan
     replans: int = 0  # re-plans sent after the first plan (planned cycles)
     replan_views: int = 0  # views the re-plans added
+    midway_plans: int = 0  # plans made within the first plan (its replan_after; profile closed_loop)
     coverage_before_replan: float = math.nan  # measured after the first plan's views
     first_predicted_coverage: float = math.nan  # of the first plan
     solver_status: str | None = None
@@ -351,12 +355,31 @@ class _Plant:
             f"    nbv {nbv_id}; registered {reg.chamfer_before * 1e3:.2f} -> {reg.chamfer_after * 1e3:.2f} mm; "
             f"plan {len(planned)} views ({plan.solver_status}, predicted {plan.predicted_coverage:.1%})"
         )
+        first_reg, first_plan, visited = reg, plan, [first, nbv_id]
+        midway = 0
+        # The closed loop within the plan (profile closed_loop): capture the plan's first
+        # `replan_after` views, then plan again from every scan, until a plan is captured whole.
+        while plan.replan_after is not None and midway < MAX_MIDWAY_PLANS:
+            take = planned[:plan.replan_after]
+            for view_id in take:
+                scans.append(world.scanner.capture(self.view_space.get(view_id)))
+            visited += take
+            t0 = time.perf_counter()
+            _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
+            planner_seconds += time.perf_counter() - t0
+            midway += 1
+            seen = set(visited)
+            planned = [v for v in _path_order(plan) if v not in seen]
+            self.progress(f"    captured {len(take)}, plan again: {len(planned)} views "
+                          f"(predicted {plan.predicted_coverage:.1%})")
         for view_id in planned:
             scans.append(world.scanner.capture(self.view_space.get(view_id)))
-        approximation = self.client.download_approximation(self.plant_id, reg.id)
-        page = None if self.report is None else self.planned_page(observation, plan, approximation, [first, nbv_id])
-        visited = [first, nbv_id, *planned]
-        first_predicted, coverage_before = plan.predicted_coverage, world.coverage(scans)
+        visited += planned
+        approximation = self.client.download_approximation(self.plant_id, first_reg.id)
+        page = None if self.report is None else self.planned_page(observation, first_plan, approximation,
+                                                                  [first, nbv_id])
+        reg = first_reg
+        first_predicted, coverage_before = first_plan.predicted_coverage, world.coverage(scans)
         loop = self.replan(world, scans, visited, config)
         planner_seconds += loop["seconds"]
         plan = loop["plan"] or plan
@@ -366,6 +389,7 @@ class _Plant:
             "visited": visited,
             "replans": loop["replans"],
             "replan_views": loop["views"],
+            "midway_plans": midway,
             "coverage_before_replan": coverage_before,
             "first_predicted_coverage": first_predicted,
             "nbv_seconds": nbv_seconds,

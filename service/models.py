@@ -492,6 +492,8 @@ class PlanPublic(BaseModel):
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
     plant_scale: float | None = Field(default=None, description="Plant scale s the plan's lengths were multiplied by (paper's lengths x s).")
+    replan_after: int | None = Field(default=None, description="With `config.replan_fraction` (profile `closed_loop`): capture this many of "
+                                     "`views` (the first, in path order), then plan again with every scan; null: capture them all.")
 
 
 class PlansPublic(BaseModel):

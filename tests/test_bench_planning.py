@@ -73,6 +73,15 @@ def test_quick_benchmark_cases_are_consistent(quick):
             if rec["solver_status"] == "optimal":
                 assert rec["views"] <= tp["views"]
                 assert rec["views_lower_bound"] == rec["views"]
+    # the closed loop starts like tpvp (initial view, the same next-best view), makes at least two
+    # plans when its first plan has more than two views, and carries its own equal-coverage oracle
+    for rec in cases:
+        if rec["method"] == "tpvp_closed_loop":
+            tp = next(r for r in cases if r["method"] == "tpvp" and all(
+                r[k] == rec[k] for k in ("view_space", "pair", "rotation_deg", "initial_view")))
+            assert rec["view_ids"][:2] == tp["view_ids"][:2]
+            assert rec["plans"] >= 1 and rec["cycle_plan_seconds"] >= rec["plan_seconds"] > 0
+            assert 1 <= rec["oracle_equal_views"] <= rec["views"]
     # the oracle is a lower bound on the views of any full-coverage method
     for rec in cases:
         if rec["method"] == "all_views":
@@ -125,24 +134,33 @@ def test_summary_and_targets_on_hand_made_records():
 
 
 def test_ratio_to_oracle_equal_is_the_mean_of_per_case_ratios():
-    def rec(method, views, rotation):
+    def rec(method, views, rotation, oracle=None):
+        extra = {} if oracle is None else {"oracle_equal_views": oracle}
         return dict(view_space="sphere", pair="p", kind="k", rotation_deg=rotation, initial_view="8",
                     method=method, views=views, view_ids=[str(i) for i in range(views)], coverage=99.0,
-                    movement=1.0, movement_sphere=1.0, movement_euclidean=0.9)
+                    movement=1.0, movement_sphere=1.0, movement_euclidean=0.9, **extra)
 
-    records = [rec("tpvp", 10, 0.0), rec("tpvp", 12, 45.0), rec("oracle_equal", 8, 0.0),
-               rec("oracle_equal", 12, 45.0)]
+    loop = [dict(rec("tpvp_closed_loop", 9, 0.0, oracle=9), plans=3, cycle_plan_seconds=3.0, plan_seconds=1.0),
+            dict(rec("tpvp_closed_loop", 11, 45.0, oracle=10), plans=2, cycle_plan_seconds=1.0, plan_seconds=0.5)]
+    records = [rec("tpvp", 10, 0.0, oracle=8), rec("tpvp", 12, 45.0, oracle=12), rec("oracle_equal", 8, 0.0),
+               rec("oracle_equal", 12, 45.0), *loop]
     summary = planning.summarise(records)
     tp = summary["sphere"]["tpvp"]
     # (10 / 8 + 12 / 12) / 2, not 22 / 20
     assert tp["views_ratio_to_oracle_equal"] == pytest.approx(1.125, abs=1e-12)
     assert tp["views_ratio_to_oracle_equal_max"] == pytest.approx(1.25, abs=1e-12)
+    # the closed loop against its own oracle: (9 / 9 + 11 / 10) / 2
+    cl = summary["sphere"]["tpvp_closed_loop"]
+    assert cl["views_ratio_to_oracle_equal"] == pytest.approx(1.05, abs=1e-12)
+    assert cl["plans_per_cycle"] == 2.5 and cl["cycle_plan_seconds_p50"] == 2.0
     targets = {t["name"]: t for t in planning.check_targets({"summary": summary})}
     assert not targets["views / oracle_equal views <= 1.10"]["met"]
     text = planning.markdown_report({"summary": summary, "meta": {"n_cases": 2, "wall_seconds": 1.0,
                                                                   "machine": "m"}, "targets": []})
     assert "| oracle_equal | 10.00 ± 2.00 |" in text
     assert "tpvp views / oracle_equal views (same coverage per case): mean 1.125, max 1.250" in text
+    assert "tpvp_closed_loop views / oracle_equal views (same coverage per case): mean 1.050, max 1.100" in text
+    assert "tpvp_closed_loop: 2.50 plans per cycle, plan s p50 per plan 0.75, per cycle 2.00" in text
 
 
 def test_oracle_equal_reaches_the_given_coverage_with_the_fewest_views():

@@ -254,3 +254,57 @@ def test_bad_ids_fail_before_the_registration(monkeypatch):
     with pytest.raises(ValueError, match="no-such-view"):
         plan_cycle(_box(), _box(), sphere(26), visited=["no-such-view"], config=PlannerConfig(plant_scale=1.0))
     assert calls == []
+
+
+@pytest.mark.parametrize("n, fraction, expected", [
+    (1, 0.5, None), (2, 0.5, None), (3, 0.5, 2), (4, 0.5, 2), (5, 0.5, 3), (10, 0.25, 3), (9, None, None)])
+def test_replan_after_is_the_rounded_up_fraction_beyond_two_views(n, fraction, expected):
+    assert planner.replan_after(n, fraction) == expected
+
+
+@pytest.mark.parametrize("fraction", [0.0, 1.0, -0.5])
+def test_replan_fraction_outside_the_open_unit_interval_is_refused(fraction):
+    with pytest.raises(ValueError, match="replan_fraction"):
+        PlannerConfig(replan_fraction=fraction)
+
+
+def test_closed_loop_cycle_captures_part_of_each_plan_then_plans_again():
+    # The box as its own prior (registration 'none', no inflation): the first plan's first
+    # ceil(n/2) views are captured, the second plan (on every scan, those views visited) is
+    # captured whole; together they see every voxel, with the fewest views at each plan.
+    box = _box()
+    space = sphere(10)
+    matrix = compute_visibility(box, space).matrix.toarray().astype(bool)
+    centers = compute_visibility(box, space).centers
+
+    def capture(view):
+        return centers[matrix[space.index(view.id)]]
+
+    config = _no_registration_config(replan_fraction=0.5)
+    loop = planner.closed_loop_cycle(box, capture(space[0]), space, capture, visited=[space.ids[0]], config=config)
+    first, second = loop.plans
+    every = list(range(1, 10))
+    assert len(first.views) == _fewest_views(matrix, [0], every)[0] == 5
+    assert first.replan_after == 3 and first.summary()["replan_after"] == 3
+    taken = [space.index(v.id) for v in first.views[:3]]
+    rest = [i for i in every if i not in taken]
+    assert len(second.views) == _fewest_views(matrix, [0, *taken], rest)[0]
+    assert second.replan_after is None and second.summary()["replan_after"] is None
+    assert list(loop.captured) == [v.id for v in first.views[:3]] + [v.id for v in second.views]
+    seen = matrix[[0] + [space.index(i) for i in loop.captured]].any(0)
+    assert seen.all()
+    assert len(loop.observation) == len(capture(space[0])) + sum(len(capture(space.get(i))) for i in loop.captured)
+
+
+def test_closed_loop_profile_and_single_plan_without_a_fraction():
+    cfg = planner.get_profile("closed_loop")
+    assert cfg.replan_fraction == 0.5 and cfg.setcover.target_coverage == 0.99
+    assert cfg.visibility.voxel_size == planner.get_profile("fine").visibility.voxel_size
+    assert planner.default_config().replan_fraction is None
+    box = _box()
+    space = sphere(10)
+    vis = compute_visibility(box, space)
+    loop = planner.closed_loop_cycle(box, box, space, lambda v: vis.centers[:1], visited=[space.ids[0]],
+                                     config=_no_registration_config())
+    assert len(loop.plans) == 1 and loop.plans[0].replan_after is None
+    assert list(loop.captured) == list(loop.plans[0].view_ids)

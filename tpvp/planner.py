@@ -51,6 +51,8 @@ __all__ = [
     "PROFILES",
     "approximate",
     "check_plan_request",
+    "ClosedLoopCycle",
+    "closed_loop_cycle",
     "first_cycle",
     "config_with_overrides",
     "get_profile",
@@ -58,6 +60,7 @@ __all__ = [
     "order_views",
     "plan_cycle",
     "plan_on_approximation",
+    "replan_after",
     "plant_scale_of",
     "register_and_inflate",
     "restored_registration",
@@ -140,6 +143,12 @@ class PlannerConfig(BaseModel):
     first_cycle: FirstCycleConfig = Field(
         default_factory=FirstCycleConfig, description="Strategy for a plant with no prior."
     )
+    replan_fraction: float | None = Field(
+        None, gt=0, lt=1, description="Closed loop within a cycle: capture this fraction of the "
+        "plan's views (rounded up, in path order; the plan's `replan_after`), then plan again from "
+        "every scan so far; a plan of at most REPLAN_WHOLE views is captured whole. None: capture "
+        "the whole plan (the paper's single plan per cycle)."
+    )
 
     @model_validator(mode="after")
     def _one_scale(self) -> "PlannerConfig":
@@ -205,12 +214,29 @@ def _fine_profile() -> PlannerConfig:
     )
 
 
+def _closed_loop_profile() -> PlannerConfig:
+    return PlannerConfig(
+        visibility=VisibilityConfig(voxel_size=0.002),
+        setcover=SetCoverConfig(target_coverage=CLOSED_LOOP_TARGET),
+        replan_fraction=CLOSED_LOOP_FRACTION,
+    )
+
+
+#: Profile ``closed_loop``: half of each plan is captured before planning again, each plan
+#: covering this fraction of its approximation (measured, docs/planning.md).
+CLOSED_LOOP_FRACTION = 0.5
+CLOSED_LOOP_TARGET = 0.99
+
+
 #: Named planner settings. ``paper``: the paper's values (0.004 m surface voxels, every voxel
 #: covered). ``fine``: surface voxels at the simulator's ground-truth resolution (0.002 m) and
 #: 99.5 % of the approximation's visible surface covered; measured to reach more ground-truth
 #: coverage (over 99 % on both benchmark view spaces) at a moderate cost in views
-#: (docs/planning.md).
-PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {"paper": PlannerConfig, "fine": _fine_profile}
+#: (docs/planning.md). ``closed_loop``: ``fine``'s voxels, 99 % per plan and half of each plan
+#: captured before planning again from every scan (``replan_fraction``): fewer views for the
+#: same coverage on the benchmark, at more planning calls per cycle.
+PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {
+    "paper": PlannerConfig, "fine": _fine_profile, "closed_loop": _closed_loop_profile}
 
 #: The profile the library, the service and its clients plan with when no config is given: the
 #: best measured one (docs/planning.md). ``PlannerConfig()`` itself keeps the paper's values.
@@ -223,7 +249,7 @@ def default_config() -> PlannerConfig:
 
 
 def get_profile(name: str) -> PlannerConfig:
-    """The named planner profile ("paper" or "fine")."""
+    """The named planner profile (a key of :data:`PROFILES`)."""
     try:
         return PROFILES[name]()
     except KeyError:
@@ -246,7 +272,7 @@ def merge_settings(base: dict, overrides: Mapping, path: str = "config") -> dict
 def config_with_overrides(overrides: Mapping | None, *, base: PlannerConfig | None = None) -> PlannerConfig:
     """A :class:`PlannerConfig` from a partial, nested dict of overrides (validated).
 
-    A top-level ``"profile"`` key (``"paper"`` or ``"fine"``) picks the :func:`get_profile`
+    A top-level ``"profile"`` key (a key of :data:`PROFILES`) picks the :func:`get_profile`
     profile the other overrides are merged onto; without it they go onto ``base`` (default
     :func:`default_config`, profile ``fine``). Unknown keys raise :class:`ValueError`; invalid
     values raise pydantic's ``ValidationError`` (a ``ValueError`` too).
@@ -369,6 +395,8 @@ class Plan:
         path: The path by view id over the current view (when there is one), then ``views``;
             its legs (source id, target id, cost) include the return leg of a closed tour.
         plant_scale: The plant scale s every length of this cycle was multiplied by.
+        replan_after: With ``config.replan_fraction``: how many of ``views`` (the first, in path
+            order) to capture before planning again from every scan; None: capture them all.
     """
 
     views: tuple[View, ...]
@@ -386,6 +414,7 @@ class Plan:
     cover: CoverResult | None = None
     path: Route | None = None
     plant_scale: float = 1.0
+    replan_after: int | None = None
 
     @property
     def view_ids(self) -> tuple[str, ...]:
@@ -408,6 +437,7 @@ class Plan:
             "bound": _finite(self.bound), "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()},
             "flags": list(self.flags), "plant_scale": float(self.plant_scale),
             "path": self.path.summary() if path and self.path is not None else None,
+            "replan_after": self.replan_after,
         }
 
 
@@ -539,7 +569,64 @@ def plan_on_approximation(
         cover=cover,
         path=path,
         plant_scale=scale,
+        replan_after=replan_after(len(ordered), config.replan_fraction),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopCycle:
+    """One cycle planned in a closed loop (:func:`closed_loop_cycle`).
+
+    Attributes:
+        plans: Every plan made, in order; the last one was captured whole.
+        captured: Ids of the views captured after the visited ones, in capture order.
+        observation: (M, 3) the visited views' observation with every captured scan appended.
+    """
+
+    plans: tuple[Plan, ...]
+    captured: tuple[str, ...]
+    observation: np.ndarray
+
+
+def closed_loop_cycle(prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace,
+                      capture: Callable[[View], np.ndarray], *, visited: Sequence[str],
+                      config: PlannerConfig | None = None, camera: Camera | None = None,
+                      max_plans: int = 32) -> ClosedLoopCycle:
+    """Plan a cycle with :func:`plan_cycle`, capture the first ``replan_after`` views of the plan
+    (``capture(view)`` returns the scan's points, metres), plan again from every scan with every
+    captured view visited, until a plan is captured whole (no ``replan_after``; every plan of a
+    config without ``replan_fraction``). Each plan registers the prior onto the whole observation
+    so far and starts its path at the last captured view. ``max_plans`` bounds the loop (the last
+    plan allowed is captured whole)."""
+    config = config or default_config()
+    observation = validate_points(observation, "observation")
+    visited = list(visited)
+    plans, captured = [], []
+    while True:
+        plan = plan_cycle(prior, observation, view_space, visited=visited,
+                          current_view=visited[-1] if visited else None, config=config, camera=camera)
+        plans.append(plan)
+        last = plan.replan_after is None or len(plans) >= max_plans
+        take = plan.views if last else plan.views[:plan.replan_after]
+        scans = [np.asarray(capture(v), dtype=np.float64).reshape(-1, 3) for v in take]
+        observation = np.vstack([observation, *scans])
+        visited += [v.id for v in take]
+        captured += [v.id for v in take]
+        if last or not take:
+            return ClosedLoopCycle(tuple(plans), tuple(captured), observation)
+
+
+#: A plan of at most this many views is captured whole, even with ``replan_fraction``.
+REPLAN_WHOLE = 2
+
+
+def replan_after(n_views: int, fraction: float | None) -> int | None:
+    """How many of a plan's ``n_views`` to capture before planning again: ``ceil(fraction x
+    n_views)``; None (capture all) without a fraction or for a plan of at most
+    :data:`REPLAN_WHOLE` views."""
+    if fraction is None or n_views <= REPLAN_WHOLE:
+        return None
+    return min(n_views, max(1, math.ceil(fraction * n_views - 1e-9)))
 
 
 def order_views(

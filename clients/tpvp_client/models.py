@@ -169,6 +169,8 @@ class Plan(_Model):
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
     plant_scale: float | None = Field(default=None, description="Plant scale s of the plan's lengths.")
+    replan_after: int | None = Field(default=None, description="Capture this many of the views (the first, in "
+                                     "path order), then plan again with every scan; None: capture them all.")
 
     @property
     def view_ids(self) -> list[str]:

@@ -197,3 +197,27 @@ def test_return_to_start_keeps_the_return_leg_everywhere(both, plant_id, tomato_
         assert plan.path.total_cost == pytest.approx(library.path_cost, rel=1e-9), name
     assert library.path_cost == pytest.approx(sum(leg.cost for leg in library.legs), rel=1e-12)
     assert library.legs[-1].cost > 0  # the return leg is a real move, not a zero-cost stub
+
+
+@pytest.mark.slow
+def test_closed_loop_profile_reports_replan_after_everywhere(both, plant_id, tomato_case):
+    """Profile ``closed_loop``: the library's plan, the in-process SDK and HTTP return the same
+    views and the same ``replan_after`` (half of them, rounded up); ``fine`` returns None."""
+    import math as _math
+
+    from tpvp.planner import config_with_overrides, plan_cycle
+
+    obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]
+    config = {"profile": "closed_loop", "registration_mode": "none", "setcover": {"deterministic": True},
+              "path": {"deterministic": True}}
+    library = plan_cycle(tomato_case["prior"], obs, space, visited=visited, config=config_with_overrides(config))
+    assert len(library.views) > 2 and library.replan_after == _math.ceil(len(library.views) / 2)
+    _both(both, lambda c: c.put_prior(plant_id, tomato_case["prior"]))
+    plans = _both(both, lambda c: c.plan(plant_id, space, observation=obs, visited=visited, config=config,
+                                         include_path=True))
+    for name, plan in plans.items():
+        assert plan.view_ids == list(library.view_ids), name
+        assert plan.replan_after == library.replan_after, name
+    fine = _both(both, lambda c: c.plan(plant_id, space, observation=obs, visited=visited,
+                                        config={"registration_mode": "none"}))
+    assert fine["http"].replan_after is None and fine["local"].replan_after is None

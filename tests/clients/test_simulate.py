@@ -180,9 +180,9 @@ class Recording(tc.Client):
         return answer
 
 
-def _planned_cycle(replans):
+def _planned_cycle(replans, profile="fine"):
     tomato = next(s for s in bundled_series() if s.name == "tomato")
-    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans)
+    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans, profile=profile)
     with Recording.in_process() as c:
         first, planned = simulate(c, [tomato], options).cycles
         assert (first.status, planned.status) == ("ok", "ok"), planned.error
@@ -215,6 +215,25 @@ def test_replans_zero_is_one_plan_per_cycle_and_a_replan_scans_what_it_adds():
     assert looped.predicted_coverage == c2.plans[-1][1].predicted_coverage
     if looped.replans == 2:  # a second re-plan starts from every view scanned so far
         assert c2.plans[2][0] == list(looped.view_ids[: once.views + len(added)])
+
+
+@pytest.mark.slow
+def test_closed_loop_profile_captures_replan_after_views_then_plans_again():
+    """Profile ``closed_loop``: the cycle captures the first ``replan_after`` views of each plan,
+    then registers every scan and plans again with them visited, until a plan is captured whole."""
+    cycle, c = _planned_cycle(0, profile="closed_loop")
+    assert cycle.midway_plans == len(c.plans) - 1 >= 1 and len(c.registered) == len(c.plans)
+    scanned = list(c.plans[0][0])
+    for (visited, plan), (next_visited, _) in zip(c.plans, c.plans[1:]):
+        assert visited == scanned and plan.replan_after is not None
+        new = [v for v in plan.path.order if v not in set(visited)]
+        scanned += new[:plan.replan_after]
+        assert next_visited == scanned
+    visited, last = c.plans[-1]
+    assert last.replan_after is None
+    scanned += [v for v in last.path.order if v not in set(visited)]
+    assert list(cycle.view_ids) == scanned and len(set(scanned)) == cycle.views
+    assert c.registered == sorted(c.registered) and c.registered[-1] > c.registered[0]
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -21,6 +21,11 @@ Methods, all on the same cases in one run:
 ``tpvp``                the method: initial view, one prior-guided next-best view, non-rigid
                         registration, inflation, set cover, path (planner profile ``--profile``,
                         default ``fine``; the ablations below use the same profile);
+``tpvp_closed_loop``    the closed loop within the cycle (profile ``closed_loop``): after the same
+                        next-best view, plan, capture the first half of the plan's views (its
+                        ``replan_after``), register the prior onto every scan so far and plan
+                        again, until a plan is captured whole; ``plan_seconds`` is the mean per
+                        plan, ``cycle_plan_seconds`` their sum, ``plans`` their number;
 ``tpvp_paper``          the same registration planned with the paper's settings (profile
                         ``paper``: 0.004 m surface voxels, every voxel covered);
 ``tpvp_no_inflation``   the same registration, set cover on the aligned prior alone (Table II);
@@ -34,7 +39,8 @@ Methods, all on the same cases in one run:
                         reached in that case: the fewest views that see as much of the true plant
                         as tpvp saw (the fair lower bound; needs ``tpvp`` in the same run). The
                         summary's ``tpvp`` entry carries ``views_ratio_to_oracle_equal``, the mean
-                        over cases of tpvp views / oracle_equal views;
+                        over cases of tpvp views / oracle_equal views; ``tpvp_closed_loop`` gets
+                        its own oracle at its own coverage (``oracle_equal_views`` per case);
 ``all_views``           every view of the space, ordered by the path planner.
 """
 
@@ -56,12 +62,12 @@ import numpy as np
 from tpvp import viewspace
 from tpvp.data.series import UNITS
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
-from tpvp.planner import PROFILES, PlannerConfig, get_profile, order_views, plan_cycle
+from tpvp.planner import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
 
 METHODS = (
-    "tpvp", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
+    "tpvp", "tpvp_closed_loop", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
     "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "oracle_equal", "all_views",
 )
 #: The methods the issue names (``tpvp_paper`` is an extra: the paper's planner settings).
@@ -352,7 +358,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
                flags=list(plan.flags), plant_scale=plan.plant_scale,
                chamfer_after_mm=None if plan.registration is None else 1000 * plan.registration.chamfer_after)
 
-    need_nbv = methods & {"tpvp", "tpvp_paper", "tpvp_no_inflation", "rigid_prior"}
+    need_nbv = methods & {"tpvp", "tpvp_closed_loop", "tpvp_paper", "tpvp_no_inflation", "rigid_prior"}
     if need_nbv:
         t = time.perf_counter()
         choice = nbv.prior_guided(prior, obs0, space, [init_id], camera=camera)
@@ -376,6 +382,17 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
                                   config=config.model_copy(update={"inflate": False}), camera=camera)
             planned("tpvp_no_inflation", ablation, [init, second], nbv_s,
                     reg_seconds=tpvp_plan.registration.seconds)
+        if "tpvp_closed_loop" in methods:
+            loop = closed_loop_cycle(prior, obs, space, lambda v: scanner.capture(v).points, visited=visited,
+                                     config=_with_table(get_profile("closed_loop"), table), camera=camera)
+            totals = [p.stage_seconds["total"] for p in loop.plans]
+            first = loop.plans[0]
+            record("tpvp_closed_loop", [init, second, *[space.get(v) for v in loop.captured]],
+                   plan_seconds=float(np.mean(totals)), cycle_plan_seconds=float(np.sum(totals)),
+                   plans=len(loop.plans), stage_seconds=dict(first.stage_seconds), nbv_seconds=nbv_s,
+                   predicted_coverage=100.0 * loop.plans[-1].predicted_coverage,
+                   solver_status=first.solver_status, flags=sorted({f for p in loop.plans for f in p.flags}),
+                   plant_scale=first.plant_scale)
         if "rigid_prior" in methods:
             rigid = plan_cycle(prior, obs, space, visited=visited, camera=camera,
                                config=config.model_copy(update={"registration_mode": "rigid"}))
@@ -396,11 +413,15 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         views, extra = _oracle_views(visibility, space, init, base, size)
         record("oracle", views, **extra)
     if "oracle_equal" in methods:
-        tp = next(r for r in out if r["method"] == "tpvp")
-        seen = np.unique(np.concatenate([scanner.seen_voxels(space.get(v)) for v in tp["view_ids"]]))
-        target = surface_coverage(seen, visibility)
-        views, extra = _oracle_views(visibility, space, init, base, size, target_coverage=target)
-        record("oracle_equal", views, target_coverage=100.0 * target, **extra)
+        # The equal-coverage oracle of every planned method that ran: its views go on that
+        # method's record (`oracle_equal_views`); tpvp's is also a row of its own.
+        for rec in [r for r in out if r["method"] in EQUAL_COVERAGE_METHODS]:
+            seen = np.unique(np.concatenate([scanner.seen_voxels(space.get(v)) for v in rec["view_ids"]]))
+            target = surface_coverage(seen, visibility)
+            views, extra = _oracle_views(visibility, space, init, base, size, target_coverage=target)
+            rec["oracle_equal_views"] = len(views)
+            if rec["method"] == "tpvp":
+                record("oracle_equal", views, target_coverage=100.0 * target, **extra)
     if "all_views" in methods:
         key = (space_name, init_id, size)
         if key not in path_cache:
@@ -495,10 +516,17 @@ def summarise(records: Iterable[dict]) -> dict:
             if flags:
                 entry["flags"] = {f: flags.count(f) for f in sorted(set(flags))}
             summary[space][method] = entry
-        ratios = _ratios_to_oracle_equal(by_method.get("tpvp", []), by_method.get("oracle_equal", []))
-        if ratios:
-            summary[space]["tpvp"]["views_ratio_to_oracle_equal"] = float(np.mean(ratios))
-            summary[space]["tpvp"]["views_ratio_to_oracle_equal_max"] = float(np.max(ratios))
+        for method in EQUAL_COVERAGE_METHODS:
+            ratios = [r["views"] / r["oracle_equal_views"] for r in by_method.get(method, [])
+                      if r.get("oracle_equal_views")]
+            if ratios:
+                summary[space][method]["views_ratio_to_oracle_equal"] = float(np.mean(ratios))
+                summary[space][method]["views_ratio_to_oracle_equal_max"] = float(np.max(ratios))
+        loops = by_method.get("tpvp_closed_loop", [])
+        if loops:
+            summary[space]["tpvp_closed_loop"]["plans_per_cycle"] = float(np.mean([r["plans"] for r in loops]))
+            summary[space]["tpvp_closed_loop"]["cycle_plan_seconds_p50"] = float(
+                np.percentile([r["cycle_plan_seconds"] for r in loops], 50))
         curves = [r["coverage_curve"] for r in by_method.get("nbv_20", by_method.get("nbv_15", []))
                   if r.get("coverage_curve")]
         if curves:
@@ -507,13 +535,9 @@ def summarise(records: Iterable[dict]) -> dict:
     return summary
 
 
-def _ratios_to_oracle_equal(tpvp_rows: list[dict], oracle_rows: list[dict]) -> list[float]:
-    """Per case (pair, rotation, initial view, size): tpvp views / oracle_equal views."""
-    def key(r):
-        return r["pair"], r["rotation_deg"], r["initial_view"], r.get("size", 1.0)
-
-    bound = {key(r): r["views"] for r in oracle_rows}
-    return [r["views"] / bound[key(r)] for r in tpvp_rows if key(r) in bound]
+#: Planned methods whose record gets the equal-coverage oracle's views (``oracle_equal_views``)
+#: and whose summary the mean per-case ratio to them.
+EQUAL_COVERAGE_METHODS = ("tpvp", "tpvp_closed_loop")
 
 
 #: The issue's bound on tpvp views over the equal-coverage oracle's (mean of per-case ratios).
@@ -591,21 +615,27 @@ def markdown_report(result: dict) -> str:
                 f"{m['movement_euclidean']:.2f} ± {m['movement_euclidean_std']:.2f} | "
                 f"{'-' if p50 is None else f'{p50:.2f}'} |")
         tp = methods.get("tpvp", {})
-        if "views_ratio_to_oracle_equal" in tp:
-            lines += ["", f"tpvp views / oracle_equal views (same coverage per case): mean "
-                      f"{tp['views_ratio_to_oracle_equal']:.3f}, max {tp['views_ratio_to_oracle_equal_max']:.3f}"]
+        for method in EQUAL_COVERAGE_METHODS:
+            m = methods.get(method, {})
+            if "views_ratio_to_oracle_equal" in m:
+                lines += ["", f"{method} views / oracle_equal views (same coverage per case): mean "
+                          f"{m['views_ratio_to_oracle_equal']:.3f}, max {m['views_ratio_to_oracle_equal_max']:.3f}"]
+        cl = methods.get("tpvp_closed_loop", {})
+        if "plans_per_cycle" in cl:
+            lines += ["", f"tpvp_closed_loop: {cl['plans_per_cycle']:.2f} plans per cycle, plan s p50 per plan "
+                      f"{cl.get('plan_seconds_p50', 0):.2f}, per cycle {cl['cycle_plan_seconds_p50']:.2f}"]
         if "stage_seconds_p50" in tp:
             st = tp["stage_seconds_p50"]
             lines += ["", "tpvp stage seconds (p50): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
                       + f"; NBV choice p50 {tp.get('nbv_seconds_p50', 0):.3f} s"]
     by_kind = result.get("by_kind", {})
     if by_kind:
-        lines += ["", "### by plant type (tpvp / tpvp_no_inflation / oracle_equal)", "",
+        lines += ["", "### by plant type (tpvp / tpvp_closed_loop / tpvp_no_inflation / oracle_equal)", "",
                   "| view space | plant | method | views | coverage % | views / oracle_equal |",
                   "|---|---|---|---|---|---|"]
         for space, kinds in by_kind.items():
             for kind, methods in kinds.items():
-                for method in ("tpvp", "tpvp_no_inflation", "oracle_equal"):
+                for method in ("tpvp", "tpvp_closed_loop", "tpvp_no_inflation", "oracle_equal"):
                     m = methods.get(method)
                     if m:
                         ratio = m.get("views_ratio_to_oracle_equal")
