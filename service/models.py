@@ -647,6 +647,8 @@ class RowPlanPublic(BaseModel):
     stage_seconds: dict[str, float] = Field(description="Seconds per stage: split, registration, inflation, "
                                             "visibility, setcover, path, total.")
     flags: list[str] = Field(default_factory=list, description="Warnings, e.g. `registration_low_confidence:<id>`, `solver_timeout`.")
+    replan_after: int | None = Field(default=None, description="With `config.replan_fraction` (profile `closed_loop`): capture this many of "
+                                     "`views` (the first), then plan the row again with every scan; null: capture them all.")
 
 
 class RowPlansPublic(BaseModel):

@@ -223,3 +223,14 @@ def test_the_row_target_overrides_the_planners_for_every_plant(row):
     assert len(lower.views) < len(plan.views)
     with pytest.raises(ValueError, match="target_coverage"):
         RowConfig(target_coverage=0.0)
+
+
+def test_a_row_plan_says_how_many_views_to_capture_before_planning_again(row):
+    truth, space, _, observation, plants, plan = row
+    assert plan.replan_after is None and plan.summary({p.id: p.position for p in plants})["replan_after"] is None
+    config = RowConfig(planner=PlannerConfig(registration_mode="none", replan_fraction=0.5))
+    looped = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
+    assert looped.solver_status == plan.solver_status == "optimal"
+    assert len(looped.views) == len(plan.views)  # the same cover problem, solved to optimality
+    assert len(looped.views) > 2 and looped.replan_after == -(-len(looped.views) // 2)
+    assert looped.summary({p.id: p.position for p in plants})["replan_after"] == looped.replan_after

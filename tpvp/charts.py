@@ -22,8 +22,8 @@ from typing import Any, Mapping, Sequence
 __all__ = ["bench_charts", "season_charts"]
 
 #: Methods drawn in the ``methods`` chart, in this order (those present in the run).
-CHART_METHODS = ("tpvp", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
-                 "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "all_views")
+CHART_METHODS = ("tpvp", "tpvp_closed_loop", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only",
+                 "rigid_prior", "nbv_5", "nbv_10", "nbv_15", "nbv_20", "oracle", "all_views")
 #: Planner stages of the ``stage_seconds`` chart (``total`` is their sum and is not stacked).
 STAGES = ("registration", "inflation", "visibility", "setcover", "path")
 _STAGE_COLOURS = ("#1565c0", "#ef6c00", "#2e7d32", "#c62828", "#6a1b9a")

@@ -42,7 +42,7 @@ from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
 from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
-                          register_and_inflate)
+                          register_and_inflate, replan_after)
 from tpvp.raycast import VoxelScene, voxelize
 from tpvp.scale import resolve_plant_scale
 from tpvp.setcover import CoverResult, solve_set_cover
@@ -143,6 +143,8 @@ class RowPlan:
         flags: Warnings, e.g. "registration_low_confidence:<id>", "solver_timeout".
         cover: The set cover result.
         path: The path over [current view] + views (None for no view or a monotone path).
+        replan_after: With the planner's ``replan_fraction``: how many of ``views`` (the first)
+            to capture before planning the row again from every scan; None: capture them all.
     """
 
     views: tuple[View, ...]
@@ -158,6 +160,7 @@ class RowPlan:
     flags: tuple[str, ...]
     cover: CoverResult | None = None
     path: PathResult | None = None
+    replan_after: int | None = None
 
     @property
     def view_ids(self) -> tuple[str, ...]:
@@ -173,6 +176,7 @@ class RowPlan:
             "predicted_coverage": float(self.predicted_coverage), "solver_status": str(self.solver_status),
             "path_cost": float(self.path_cost), "ignored_points": int(self.ignored_points),
             "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()}, "flags": list(self.flags),
+            "replan_after": self.replan_after,
             "plants": [{"plant_id": i, "position": [float(x) for x in positions[i]],
                         "coverage": float(self.plant_coverage[i]), "voxels": int(self.plant_voxels[i]),
                         "plant_scale": float(self.plant_scale[i])} for i in positions],
@@ -433,6 +437,7 @@ def plan_row(
         stage_seconds=seconds, approximations=approximations,
         plant_scale={p.id: s for p, s in zip(plants, scales)}, ignored_points=ignored,
         flags=tuple(flags), cover=cover, path=path,
+        replan_after=replan_after(len(ordered), config.planner.replan_fraction),
     )
 
 

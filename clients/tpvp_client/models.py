@@ -223,6 +223,8 @@ class RowPlan(_Model):
     ignored_points: int
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
+    replan_after: int | None = Field(default=None, description="Capture this many of the views (the first), "
+                                     "then plan the row again with every scan; None: capture them all.")
 
     @property
     def view_ids(self) -> list[str]:

@@ -21,6 +21,9 @@ Methods, on the same cases:
 
 - ``row``: :func:`tpvp.rows.plan_row` (profile ``fine``; ``--row-target`` sets its per-plant
   target, default the profile's 0.995);
+- ``row_closed_loop``: the row in a closed loop (profile ``closed_loop``): capture the first
+  ``replan_after`` (half) of the row plan's views, plan the row again from every scan, until a
+  plan is captured whole; its plan seconds are summed over the plans;
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant;
 - ``nbv``: next-best views by information gain over the row with no prior, from the same
@@ -53,7 +56,7 @@ from tpvp.planner import _path_order, get_profile, order_views, plan_cycle
 from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
-METHODS = ("row", "per_plant", "nbv", "oracle")
+METHODS = ("row", "row_closed_loop", "per_plant", "nbv", "oracle")
 #: Gap between neighbouring plants' extents along the row in the default spacing, metres.
 ROW_GAP = 0.02
 #: The candidate box: width across the row and height range, metres; its extra length per end.
@@ -138,6 +141,31 @@ def _row(plants, space, scanner, initial, observation, config, visibility, owner
     return list(plan.view_ids), plan.stage_seconds["total"], plan.stage_seconds
 
 
+def _row_closed_loop(plants, space, scanner, initial, observation, config, visibility, owner, budget,
+                     row_target=None):
+    """The row planned in a closed loop (profile ``closed_loop``, whatever ``config``): capture the
+    plan's first ``replan_after`` views, plan the row again from every scan, until a plan is
+    captured whole; the plan seconds and stages are summed over the plans."""
+    loop_config = RowConfig(planner=get_profile("closed_loop"), target_coverage=row_target)
+    visited, views, seconds, stages = list(initial), [], 0.0, {}
+    for _ in range(MAX_ROW_PLANS):
+        plan = plan_row(plants, observation, space, visited=visited, current_view=visited[-1], config=loop_config)
+        seconds += plan.stage_seconds["total"]
+        for stage, value in plan.stage_seconds.items():
+            stages[stage] = stages.get(stage, 0.0) + value
+        take = list(plan.view_ids if plan.replan_after is None else plan.view_ids[:plan.replan_after])
+        observation = np.vstack([observation, *[scanner.capture(space.get(v)).points for v in take]])
+        visited += take
+        views += take
+        if plan.replan_after is None or not take:
+            break
+    return views, seconds, stages
+
+
+#: Bound on the plans of one closed-loop row cycle (each captures at least one view).
+MAX_ROW_PLANS = 16
+
+
 def _per_plant(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
     shares, _ = split_observation(observation, [p.prior for p in plants], RowConfig().split_distance)
     views, seconds, stages = [], 0.0, {}
@@ -178,7 +206,8 @@ def _oracle(plants, space, scanner, initial, observation, config, visibility, ow
     return ordered, cover.seconds, {"setcover": cover.seconds}
 
 
-_METHODS = {"row": _row, "per_plant": _per_plant, "nbv": _nbv, "oracle": _oracle}
+_METHODS = {"row": _row, "row_closed_loop": _row_closed_loop, "per_plant": _per_plant, "nbv": _nbv,
+            "oracle": _oracle}
 
 
 def _plant_coverage(visibility, owner, rows, n_plants: int) -> list[float]:
