@@ -57,6 +57,8 @@ from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_vie
 from tpvp.setcover import solve_set_cover
 
 METHODS = ("row", "row_closed_loop", "per_plant", "nbv", "oracle")
+#: What runs without ``--methods``: the closed loop (3-4 row plans of up to 10 s each) is opt-in.
+DEFAULT_METHODS = tuple(m for m in METHODS if m != "row_closed_loop")
 #: Gap between neighbouring plants' extents along the row in the default spacing, metres.
 ROW_GAP = 0.02
 #: The candidate box: width across the row and height range, metres; its extra length per end.
@@ -108,7 +110,7 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None
     return plants, truths, space, scanner, initial + [best], observation
 
 
-def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
+def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
              spacing: float | None = None, row_target: float | None = None) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
     ``row_target``: the row plan's per-plant target (default the profile's)."""
@@ -222,7 +224,7 @@ def _movement(space, ids) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
-def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=METHODS,
+def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
                   spacing: float | None = None, row_target: float | None = None) -> dict:
     """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
     t0, cpu = time.perf_counter(), time.process_time()
@@ -284,8 +286,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one row of 2 plants over 300 candidates on the bundled sample")
     parser.add_argument("--plants", type=int, nargs="+", default=[3, 5], help="row sizes (default 3 5)")
     parser.add_argument("--views", type=int, default=1000, help="candidate views (default 1000)")
-    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
-                        help="methods to run (default all; 'row' runs first, nbv takes its view count)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(DEFAULT_METHODS),
+                        help="methods to run (default all but row_closed_loop; 'row' runs first, nbv takes its view count)")
     parser.add_argument("--spacing", type=float, default=None,
                         help="plant spacing along the row, metres (default: neighbours edge to edge "
                              "with a 0.02 m gap, from the plants' extents)")
