@@ -146,7 +146,7 @@ class PlannerConfig(BaseModel):
     replan_fraction: float | None = Field(
         None, gt=0, lt=1, description="Closed loop within a cycle: capture this fraction of the "
         "plan's views (rounded up, in path order; the plan's `replan_after`), then plan again from "
-        "every scan so far; a plan of at most REPLAN_WHOLE views is captured whole. None: capture "
+        "every scan so far; a plan of at most 2 views is captured whole. None: capture "
         "the whole plan (the paper's single plan per cycle)."
     )
 
