@@ -355,30 +355,22 @@ class _Plant:
             f"    nbv {nbv_id}; registered {reg.chamfer_before * 1e3:.2f} -> {reg.chamfer_after * 1e3:.2f} mm; "
             f"plan {len(planned)} views ({plan.solver_status}, predicted {plan.predicted_coverage:.1%})"
         )
-        first_reg, first_plan, visited = reg, plan, [first, nbv_id]
+        first_plan, visited = plan, [first, nbv_id]
         midway = 0
         # The closed loop within the plan (profile closed_loop): capture the plan's first
         # `replan_after` views, then plan again from every scan, until a plan is captured whole.
         while plan.replan_after is not None and midway < MAX_MIDWAY_PLANS:
             take = planned[:plan.replan_after]
-            for view_id in take:
-                scans.append(world.scanner.capture(self.view_space.get(view_id)))
-            visited += take
-            t0 = time.perf_counter()
-            _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
-            planner_seconds += time.perf_counter() - t0
+            self.scan_views(world, scans, visited, take)
+            plan, planned, seconds = self.plan_from_scans(world, scans, visited, config)
+            planner_seconds += seconds
             midway += 1
-            seen = set(visited)
-            planned = [v for v in _path_order(plan) if v not in seen]
             self.progress(f"    captured {len(take)}, plan again: {len(planned)} views "
                           f"(predicted {plan.predicted_coverage:.1%})")
-        for view_id in planned:
-            scans.append(world.scanner.capture(self.view_space.get(view_id)))
-        visited += planned
-        approximation = self.client.download_approximation(self.plant_id, first_reg.id)
+        self.scan_views(world, scans, visited, planned)
+        approximation = self.client.download_approximation(self.plant_id, reg.id)
         page = None if self.report is None else self.planned_page(observation, first_plan, approximation,
                                                                   [first, nbv_id])
-        reg = first_reg
         first_predicted, coverage_before = first_plan.predicted_coverage, world.coverage(scans)
         loop = self.replan(world, scans, visited, config)
         planner_seconds += loop["seconds"]
@@ -422,20 +414,30 @@ class _Plant:
         o = self.options
         done, added, seconds, plan = 0, 0, 0.0, None
         while done < o.replans:
-            t0 = time.perf_counter()
-            _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
-            seconds += time.perf_counter() - t0
+            plan, new, took = self.plan_from_scans(world, scans, visited, config)
+            seconds += took
             done += 1
-            seen = set(visited)
-            new = [v for v in _path_order(plan) if v not in seen]
             self.progress(f"    re-plan {done}: {len(new)} more views (predicted {plan.predicted_coverage:.1%})")
-            for view_id in new:
-                scans.append(world.scanner.capture(self.view_space.get(view_id)))
-            visited += new
+            self.scan_views(world, scans, visited, new)
             added += len(new)
             if not new:
                 break
         return {"replans": done, "views": added, "seconds": seconds, "plan": plan}
+
+    def plan_from_scans(self, world: _World, scans: list[Scan], visited: list[str],
+                        config: Any) -> tuple[Any, list[str], float]:
+        """Register the prior onto every scan of the cycle so far (fused) and plan with ``visited``
+        scanned: ``(plan, the views it adds in path order, seconds of both calls)``."""
+        t0 = time.perf_counter()
+        _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
+        seen = set(visited)
+        return plan, [v for v in _path_order(plan) if v not in seen], time.perf_counter() - t0
+
+    def scan_views(self, world: _World, scans: list[Scan], visited: list[str], view_ids: Sequence[str]) -> None:
+        """Capture ``view_ids`` in order; ``scans`` and ``visited`` grow in place."""
+        for view_id in view_ids:
+            scans.append(world.scanner.capture(self.view_space.get(view_id)))
+        visited += view_ids
 
     def planned_page(self, observation: np.ndarray, plan: Any, approximation: np.ndarray, visited: list[str]) -> str:
         """The 3D page of a planned cycle: the plan as the service returned it, the clouds this
