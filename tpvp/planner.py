@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Literal, Mapping, Sequence
+from typing import Any, Callable, Literal, Mapping, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -52,6 +52,7 @@ __all__ = [
     "approximate",
     "check_plan_request",
     "ClosedLoopCycle",
+    "closed_loop",
     "closed_loop_cycle",
     "first_cycle",
     "config_with_overrides",
@@ -578,7 +579,8 @@ class ClosedLoopCycle:
     """One cycle planned in a closed loop (:func:`closed_loop_cycle`).
 
     Attributes:
-        plans: Every plan made, in order; the last one was captured whole.
+        plans: Every plan made, in order (:class:`Plan`; :func:`closed_loop` with a row
+            planner: row plans); the last one was captured whole.
         captured: Ids of the views captured after the visited ones, in capture order.
         observation: (M, 3) the visited views' observation with every captured scan appended.
     """
@@ -599,15 +601,30 @@ def closed_loop_cycle(prior: np.ndarray | None, observation: np.ndarray, view_sp
     so far and starts its path at the last captured view. ``max_plans`` bounds the loop (the last
     plan allowed is captured whole)."""
     config = config or default_config()
+
+    def plan(observation: np.ndarray, visited: list[str]) -> Plan:
+        return plan_cycle(prior, observation, view_space, visited=visited,
+                          current_view=visited[-1] if visited else None, config=config, camera=camera)
+
+    return closed_loop(plan, observation, capture, visited=visited, max_plans=max_plans)
+
+
+def closed_loop(plan: Callable[[np.ndarray, list[str]], Any], observation: np.ndarray,
+                capture: Callable[[View], np.ndarray], *, visited: Sequence[str],
+                max_plans: int = 32) -> ClosedLoopCycle:
+    """The loop of :func:`closed_loop_cycle` for any planner: ``plan(observation, visited)``
+    returns a plan with ``views`` (in path order) and ``replan_after`` (a :class:`Plan`, or a
+    crop row's :class:`~tpvp.rows.RowPlan`); its first ``replan_after`` views are captured, their
+    scans appended to the observation and their ids to ``visited``, and ``plan`` is called again
+    until a plan is captured whole (the ``max_plans``-th always is)."""
     observation = validate_points(observation, "observation")
     visited = list(visited)
     plans, captured = [], []
     while True:
-        plan = plan_cycle(prior, observation, view_space, visited=visited,
-                          current_view=visited[-1] if visited else None, config=config, camera=camera)
-        plans.append(plan)
-        last = plan.replan_after is None or len(plans) >= max_plans
-        take = plan.views if last else plan.views[:plan.replan_after]
+        made = plan(observation, list(visited))
+        plans.append(made)
+        last = made.replan_after is None or len(plans) >= max_plans
+        take = made.views if last else made.views[:made.replan_after]
         scans = [np.asarray(capture(v), dtype=np.float64).reshape(-1, 3) for v in take]
         observation = np.vstack([observation, *scans])
         visited += [v.id for v in take]

@@ -52,7 +52,7 @@ import numpy as np
 
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig
-from tpvp.planner import _path_order, get_profile, order_views, plan_cycle
+from tpvp.planner import _path_order, closed_loop, get_profile, order_views, plan_cycle
 from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
@@ -147,24 +147,21 @@ def _row_closed_loop(plants, space, scanner, initial, observation, config, visib
                      row_target=None):
     """The row planned in a closed loop (profile ``closed_loop``, whatever ``config``): capture the
     plan's first ``replan_after`` views, plan the row again from every scan, until a plan is
-    captured whole; the plan seconds and stages are summed over the plans."""
+    captured whole (:func:`tpvp.planner.closed_loop`); the plan seconds and stages are summed over
+    the plans."""
     loop_config = RowConfig(planner=get_profile("closed_loop"), target_coverage=row_target)
-    visited, views, seconds, stages = list(initial), [], 0.0, {}
-    for _ in range(MAX_ROW_PLANS):
-        plan = plan_row(plants, observation, space, visited=visited, current_view=visited[-1], config=loop_config)
-        seconds += plan.stage_seconds["total"]
+    loop = closed_loop(
+        lambda obs, visited: plan_row(plants, obs, space, visited=visited, current_view=visited[-1],
+                                      config=loop_config),
+        observation, lambda view: scanner.capture(view).points, visited=initial, max_plans=MAX_ROW_PLANS)
+    stages: dict = {}
+    for plan in loop.plans:
         for stage, value in plan.stage_seconds.items():
             stages[stage] = stages.get(stage, 0.0) + value
-        take = list(plan.view_ids if plan.replan_after is None else plan.view_ids[:plan.replan_after])
-        observation = np.vstack([observation, *[scanner.capture(space.get(v)).points for v in take]])
-        visited += take
-        views += take
-        if plan.replan_after is None or not take:
-            break
-    return views, seconds, stages
+    return list(loop.captured), stages.get("total", 0.0), stages
 
 
-#: Bound on the plans of one closed-loop row cycle (each captures at least one view).
+#: Bound on the plans of one closed-loop row cycle (the last one is captured whole).
 MAX_ROW_PLANS = 16
 
 
