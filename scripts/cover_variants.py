@@ -37,10 +37,11 @@ from tpvp.data.series import paper_pairs
 from tpvp.inflation import inflate
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost
 from tpvp.neighbours import Neighbours
-from tpvp.planner import approximate, closed_loop_cycle, get_profile, order_views, plan_on_approximation, scaled
+from tpvp.planner import (_visibility, approximate, closed_loop_cycle, get_profile, order_views,
+                          plan_on_approximation, scaled)
 from tpvp.setcover import solve_set_cover
+from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
-from tpvp.visibility import compute_visibility
 
 
 def _config(space_name: str, profile: str = "fine"):
@@ -71,9 +72,7 @@ def build_cases(cache: Path, limit: int | None) -> list[dict]:
             approx = approximate(prior, obs, config)
             growth = inflate(approx.registration.warped, obs, config=scaled(config, approx.plant_scale).inflation).points
             plan = plan_on_approximation(approx, space, visited=[init, second], config=config)
-            vis = compute_visibility(approx.points, space, voxel_size=config.visibility.voxel_size * approx.plant_scale,
-                                     table=table, table_size=config.visibility.table_size * approx.plant_scale,
-                                     min_view_clearance=config.visibility.min_view_clearance * approx.plant_scale)
+            vis = _visibility(approx.points, space, config.visibility, Camera(), approx.plant_scale)
             case = dict(space=space_name, pair=pair.label, kind=pair.label.split("/")[0], rotation=rot, init=init,
                         visited=[space.index(init), space.index(second)], prior=prior, observation=obs,
                         warped=approx.registration.warped, growth=growth, scale=approx.plant_scale,
@@ -197,11 +196,8 @@ def _scan_distance(c: dict) -> np.ndarray:
 def _revisibility(points: Callable[[dict], np.ndarray], scale: Callable[[dict], float]) -> Callable[[dict], list[int]]:
     """The set cover of profile fine on another approximation or another voxel scale."""
     def choose(c):
-        space, table = bp._view_space(c["space"])
-        cfg = _config(c["space"]).visibility
-        s = scale(c)
-        vis = compute_visibility(points(c), space, voxel_size=cfg.voxel_size * s, table=table,
-                                 table_size=cfg.table_size * s, min_view_clearance=cfg.min_view_clearance * s)
+        space, _ = bp._view_space(c["space"])
+        vis = _visibility(points(c), space, _config(c["space"]).visibility, Camera(), scale(c))
         return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=0.995,
                                     time_limit_s=10.0, num_workers=8).views)
     return choose
