@@ -54,6 +54,7 @@ import numpy as np
 
 from tpvp.data.series import PlantSeries, Similarity, normalising_similarity
 from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, movement_cost, surface_coverage
+from tpvp.planner import MAX_CLOSED_LOOP_PLANS
 from tpvp.raycast import voxelize
 from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius, resolve_plant_scale
 from tpvp.sim.camera import camera_from
@@ -75,9 +76,6 @@ __all__ = [
 ]
 
 Progress = Callable[[str], None]
-
-#: Bound on the plans made within one planned cycle's closed loop (each captures at least one view).
-MAX_MIDWAY_PLANS = 32
 
 
 @dataclass(frozen=True)
@@ -359,7 +357,7 @@ class _Plant:
         midway = 0
         # The closed loop within the plan (profile closed_loop): capture the plan's first
         # `replan_after` views, then plan again from every scan, until a plan is captured whole.
-        while plan.replan_after is not None and midway < MAX_MIDWAY_PLANS:
+        while plan.replan_after is not None and midway + 1 < MAX_CLOSED_LOOP_PLANS:
             take = planned[:plan.replan_after]
             self.scan_views(world, scans, visited, take)
             plan, planned, seconds = self.plan_from_scans(world, scans, visited, config)

@@ -574,6 +574,10 @@ def plan_on_approximation(
     )
 
 
+#: Default bound on the plans of one closed-loop cycle; the last one allowed is captured whole.
+MAX_CLOSED_LOOP_PLANS = 32
+
+
 @dataclass(frozen=True, eq=False)
 class ClosedLoopCycle:
     """One cycle planned in a closed loop (:func:`closed_loop_cycle`).
@@ -593,7 +597,7 @@ class ClosedLoopCycle:
 def closed_loop_cycle(prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace,
                       capture: Callable[[View], np.ndarray], *, visited: Sequence[str],
                       config: PlannerConfig | None = None, camera: Camera | None = None,
-                      max_plans: int = 32) -> ClosedLoopCycle:
+                      max_plans: int = MAX_CLOSED_LOOP_PLANS) -> ClosedLoopCycle:
     """Plan a cycle with :func:`plan_cycle`, capture the first ``replan_after`` views of the plan
     (``capture(view)`` returns the scan's points, metres), plan again from every scan with every
     captured view visited, until a plan is captured whole (no ``replan_after``; every plan of a
@@ -611,7 +615,7 @@ def closed_loop_cycle(prior: np.ndarray | None, observation: np.ndarray, view_sp
 
 def closed_loop(plan: Callable[[np.ndarray, list[str]], Any], observation: np.ndarray,
                 capture: Callable[[View], np.ndarray], *, visited: Sequence[str],
-                max_plans: int = 32) -> ClosedLoopCycle:
+                max_plans: int = MAX_CLOSED_LOOP_PLANS) -> ClosedLoopCycle:
     """The loop of :func:`closed_loop_cycle` for any planner: ``plan(observation, visited)``
     returns a plan with ``views`` (in path order) and ``replan_after`` (a :class:`Plan`, or a
     crop row's :class:`~tpvp.rows.RowPlan`); its first ``replan_after`` views are captured, their
