@@ -238,3 +238,194 @@ def test_greedy_steps_match_a_naive_loop_on_weighted_columns(seed):
     assert set(np.flatnonzero(fast)) <= set(naive)
     got = weights[patterns[fast].any(axis=0)].sum()
     assert got >= need
+
+
+def _brute_redundant_min_cost(matrix, costs, target, allowed, visited, r, group=None, targets=None):
+    """Cheapest subset of the allowed views after which ``target`` of the coverable voxels are
+    each seen by min(r, views that can see them) visited or chosen views (per group with
+    ``group``/``targets``)."""
+    n_visited = matrix[visited].sum(axis=0) if visited else np.zeros(matrix.shape[1], int)
+    demand = np.minimum(r, n_visited + matrix[allowed].sum(axis=0))
+    coverable = demand > 0
+    if group is None:
+        group, targets = np.zeros(matrix.shape[1], int), [target]
+    need = [int(np.ceil(t * (coverable & (group == g)).sum() - 1e-9)) for g, t in enumerate(targets)]
+    best = np.inf
+    for k in range(len(allowed) + 1):
+        for subset in itertools.combinations(allowed, k):
+            seen = n_visited + (matrix[list(subset)].sum(axis=0) if subset else 0)
+            ok = coverable & (seen >= demand)
+            if all((ok & (group == g)).sum() >= n for g, n in enumerate(need)):
+                best = min(best, sum(costs[v] for v in subset))
+    return best
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("redundancy", [2, 3])
+def test_redundant_full_cover_matches_brute_force(seed, redundancy):
+    matrix = _random_instance(500 + seed, n_views=9, density=0.3)
+    visited = [0]
+    result = solve_set_cover(matrix, visited=visited, forbidden=[4], redundancy=redundancy, num_workers=2)
+    allowed = [v for v in range(9) if v not in (0, 4)]
+    best = _brute_redundant_min_cost(matrix, np.ones(9), 1.0, allowed, visited, redundancy)
+    assert result.status == "optimal"
+    assert result.objective == best == len(result.views)
+    # every voxel is seen by as many of the chosen and visited views as it can be
+    seen = matrix[list(result.views) + visited].sum(axis=0)
+    able = matrix[allowed + visited].sum(axis=0)
+    assert np.all(seen >= np.minimum(redundancy, able))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("target", [0.6, 0.9])
+def test_redundant_partial_cover_matches_brute_force(seed, target):
+    rng = np.random.default_rng(600 + seed)
+    matrix = _random_instance(600 + seed, n_views=9, density=0.3)
+    costs = rng.uniform(0.5, 2.0, size=9)
+    result = solve_set_cover(matrix, visited=[2], costs=costs, target_coverage=target, redundancy=2,
+                             num_workers=2)
+    best = _brute_redundant_min_cost(matrix, costs, target, [v for v in range(9) if v != 2], [2], 2)
+    assert result.status in ("optimal", "trivial")
+    assert result.objective == pytest.approx(best, abs=9 * costs.max() / 1000)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_redundant_group_targets_match_brute_force(seed):
+    matrix = _random_instance(700 + seed, n_views=9, n_voxels=45, density=0.35)
+    group = np.random.default_rng(seed).integers(0, 3, size=45)
+    targets = [0.7, 0.9, 0.8]
+    result = solve_set_cover(matrix, groups=group, group_targets=targets, redundancy=2, num_workers=2)
+    best = _brute_redundant_min_cost(matrix, np.ones(9), None, list(range(9)), [], 2, group, targets)
+    assert result.status == "optimal"
+    assert result.objective == best
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_redundant_max_coverage_matches_brute_force(seed):
+    matrix = _random_instance(900 + seed, n_views=8, density=0.3)
+    demand = np.minimum(2, matrix.sum(axis=0))
+    result = solve_set_cover(matrix, max_views=3, redundancy=2, num_workers=2)
+    best = max(int(((matrix[list(s)].sum(axis=0) >= demand) & (demand > 0)).sum())
+               for s in itertools.combinations(range(8), 3))
+    assert result.status == "optimal" and len(result.views) <= 3
+    assert result.objective == best
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_reductions_do_not_change_the_redundant_optimum(seed):
+    matrix = _random_instance(800 + seed, n_views=10, n_voxels=60, density=0.3)
+    matrix = np.concatenate([matrix, matrix[:, :20]], axis=1)  # identical voxel columns
+    matrix = np.concatenate([matrix, matrix[:2] & matrix[2:4]], axis=0)  # dominated views
+    for visited in ([], [5]):
+        fast = solve_set_cover(matrix, visited=visited, redundancy=2, num_workers=2)
+        plain = solve_set_cover(matrix, visited=visited, redundancy=2, num_workers=2, reduce=False)
+        assert fast.status == plain.status == "optimal"
+        assert fast.objective == plain.objective
+        assert fast.n_constraints < plain.n_constraints
+
+
+def test_a_dominated_view_can_be_the_second_view_a_voxel_needs():
+    # View 1 sees a subset of view 0's voxels: a plain cover drops it, a redundant one needs it.
+    matrix = np.array([[1, 1, 1, 1], [1, 1, 0, 0], [0, 0, 1, 1]], dtype=bool)
+    assert solve_set_cover(matrix).views == (0,)
+    assert solve_set_cover(matrix, redundancy=2).views == (0, 1, 2)
+    # a voxel only one view sees asks for that one view only
+    lone = np.array([[1, 1, 0], [0, 1, 0], [0, 0, 1]], dtype=bool)
+    assert solve_set_cover(lone, redundancy=2).views == (0, 1, 2)
+    assert solve_set_cover(lone, redundancy=3).objective == 3
+
+
+def test_redundancy_counts_the_visited_views():
+    matrix = np.array([[1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1]], dtype=bool)
+    # View 3 visited: every voxel needs one more of views 0-2; views 0 and 1 suffice.
+    result = solve_set_cover(matrix, visited=[3], redundancy=2, deterministic=True)
+    assert result.objective == 2 and result.covered_fraction == 1.0
+    seen = matrix[list(result.views) + [3]].sum(axis=0)
+    assert np.all(seen >= 2)
+    assert solve_set_cover(matrix, visited=[3]).status == "trivial"
+
+
+def test_redundancy_one_is_the_plain_cover():
+    matrix = _random_instance(9, n_views=10, n_voxels=60)
+    plain = solve_set_cover(matrix, target_coverage=0.9, deterministic=True)
+    one = solve_set_cover(matrix, target_coverage=0.9, deterministic=True, redundancy=1)
+    assert one.views == plain.views and one.n_constraints == plain.n_constraints
+
+
+def test_greedy_with_demands_meets_them():
+    matrix = _random_instance(11, n_views=12, n_voxels=80, density=0.35)
+    cols = matrix.sum(axis=0) >= 2
+    demand = np.full(int(cols.sum()), 2)
+    chosen = greedy_cover(matrix[:, cols], np.ones(cols.sum(), int), np.ones(12), need=int(cols.sum()),
+                          demand=demand)
+    assert np.all(matrix[chosen][:, cols].sum(axis=0) >= 2)
+    # the reverse pass leaves no view whose removal keeps every demand met
+    for v in np.flatnonzero(chosen):
+        rest = chosen.copy()
+        rest[v] = False
+        assert not np.all(matrix[rest][:, cols].sum(axis=0) >= 2)
+
+
+@pytest.mark.parametrize("redundancy", [0, 4, -1])
+def test_redundancy_out_of_range_raises(redundancy):
+    with pytest.raises(ValueError, match=r"redundancy must be in \[1, 3\]"):
+        solve_set_cover(_random_instance(0), redundancy=redundancy)
+
+
+def _brute_full_cover_size(matrix):
+    for k in range(1, matrix.shape[0] + 1):
+        if any(matrix[list(s)].any(axis=0).all() for s in itertools.combinations(range(matrix.shape[0]), k)):
+            return k
+
+
+@pytest.mark.parametrize("seed", [10, 15, 52, 116])
+def test_local_search_improves_the_greedy_cover_to_the_optimum(seed):
+    # Seeded instances on which the greedy cover is not the smallest; the search (seeded, and
+    # stopped by its stall rule, not by the clock) finds the brute-force optimum.
+    from tpvp.setcover import _local_search
+
+    rng = np.random.default_rng(seed)
+    matrix = rng.random((12, 50)) < 0.25
+    matrix = matrix[:, matrix.any(axis=0)]
+    n = matrix.shape[1]
+    weights, costs = np.ones(n, dtype=np.int64), np.ones(12)
+    greedy = greedy_cover(matrix, weights, costs, need=n)
+    best = _brute_full_cover_size(matrix)
+    assert greedy.sum() > best
+    found = _local_search(matrix, weights, costs, greedy, np.ones(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
+                          np.array([n]), deadline=float("inf"), seed=0)
+    assert found.sum() == best and matrix[found].any(axis=0).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_local_search_keeps_every_group_target_and_demand(seed):
+    from tpvp.setcover import _local_search
+
+    rng = np.random.default_rng(40 + seed)
+    matrix = rng.random((14, 80)) < 0.3
+    matrix = matrix[:, matrix.sum(axis=0) >= 2]
+    n = matrix.shape[1]
+    weights = rng.integers(1, 5, size=n)
+    demand = rng.integers(1, 3, size=n)
+    group = rng.integers(0, 3, size=n)
+    target = np.array([int(0.9 * weights[group == g].sum()) for g in range(3)])
+    costs = rng.uniform(0.5, 2.0, size=14)
+    start = greedy_cover(matrix, weights, costs, need=0, group_needs=(group, target), demand=demand)
+    found = _local_search(matrix, weights, costs, start, demand, group, target, deadline=float("inf"), seed=seed)
+    ok = matrix[found].sum(axis=0) >= demand
+    assert all(weights[ok & (group == g)].sum() >= target[g] for g in range(3))
+    assert costs[found].sum() <= costs[start].sum() + 1e-9
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_covers_with_the_local_search_still_match_brute_force(seed, monkeypatch):
+    import tpvp.setcover as setcover
+
+    monkeypatch.setattr(setcover, "_SEARCH_MIN_CELLS", 0)  # every instance gets the search
+    matrix = _random_instance(1000 + seed, n_views=9, density=0.3)
+    group = np.random.default_rng(seed).integers(0, 2, size=40)
+    result = solve_set_cover(matrix, groups=group, group_targets=[0.8, 0.9], redundancy=2, num_workers=2)
+    best = _brute_redundant_min_cost(matrix, np.ones(9), None, list(range(9)), [], 2, group, [0.8, 0.9])
+    assert result.status == "optimal" and result.objective == best
+    plain = solve_set_cover(matrix, num_workers=2)
+    assert plain.status == "optimal" and plain.objective == _brute_full_cover_size(matrix[:, matrix.any(axis=0)])

@@ -18,12 +18,25 @@ solver runs, the problem is reduced without changing its optimum:
   superset) is dropped too.
 
 Options a robot team needs: forbidden (unreachable) views, per-view costs, a target coverage
-below 100 % (minimum cost to reach a fraction of the coverable voxels) and a maximum number of
-views (maximum coverage: the most voxels within a view budget, ties broken by cost).
+below 100 % (minimum cost to reach a fraction of the coverable voxels), a maximum number of
+views (maximum coverage: the most voxels within a view budget, ties broken by cost) and a
+redundancy ``r`` (a multi-cover: a voxel counts as covered once ``min(r, n)`` of the ``n`` views
+that can see it are visited or chosen, so a scanner that loses part of a view's points still
+returns it from another view; ``r = 1`` is the paper's cover). With ``r > 1`` a voxel's
+constraint is ``sum_v I(p, v) x_v >= d_p`` (its remaining demand ``d_p``, after the visited
+views), identical columns merge only with equal demand, a column is implied by another only
+when its view set is a superset *and* its demand no larger, and dominated views are dropped
+only while every demand is 1 (a dominated view may be the second view a voxel needs).
 
 CP-SAT is given ``num_workers`` explicitly (with 1-2 workers it may not prove optimality in a
 minute on 100 x 10k instances), a time limit, and a greedy solution as a hint; the result says
 whether the solution is proven ``optimal`` or only ``feasible`` and carries the solver's bound.
+When CP-SAT stops without proving an optimum (a crop row of 1000 candidates: it often returns
+the greedy hint), the hint matters: before CP-SAT runs on a large reduced problem, a local
+search improves the greedy cover within a share of the time (take a few overlapping views out, put views back greedily,
+drop those no longer needed, keep the result when it costs no more; it stops early once moves
+stop paying) and CP-SAT starts from its result (minimum-cost covers only, not the view-budget
+variant).
 """
 
 from __future__ import annotations
@@ -40,6 +53,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from tpvp.errors import PlanningError, SolverError
 
 __all__ = [
+    "MAX_REDUNDANCY",
     "CoverResult",
     "SetCoverConfig",
     "greedy_cover",
@@ -52,6 +66,25 @@ _STOP_RESERVE = 0.05
 
 #: Integer resolution of per-view costs handed to CP-SAT (costs are scaled so the largest is this).
 _COST_SCALE = 1000
+
+#: Most of the time left after the reductions the local search may spend on CP-SAT's hint (on a
+#: 5-plant crop row of 1000 candidates CP-SAT returns the greedy cover after 3-5 s, while the
+#: search finds covers 3-4 views smaller within a second).
+_SEARCH_SHARE = 0.5
+
+#: Reduced problems of at least this many view x column cells get the local search; below it
+#: CP-SAT proves the optimum of the planning benchmark's single-plant covers (32-63 views, at
+#: most 180k cells) within a fraction of a second, and the search would only add its time.
+_SEARCH_MIN_CELLS = 1_000_000
+
+#: The local search stops after this many moves in a row that found no cheaper cover.
+_SEARCH_STALL = 200
+
+#: Views the local search takes out of the cover at a time (the range it draws from).
+_SEARCH_MOVE = (2, 5)
+
+#: Largest accepted ``redundancy`` (views per voxel).
+MAX_REDUNDANCY = 3
 
 
 class SetCoverConfig(BaseModel):
@@ -81,6 +114,12 @@ class SetCoverConfig(BaseModel):
         ge=1,
         description="View budget; when set the stage maximises coverage within it instead.",
     )
+    redundancy: int = Field(
+        1, ge=1, le=MAX_REDUNDANCY,
+        description="Views each surface voxel must be seen by (fewer where fewer views can see it) "
+        "for it to count toward target_coverage: 2 makes the plan robust to a scanner that loses "
+        "points of a view (dropout), at the price of more views; 1 is the paper's cover.",
+    )
     reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
     seed: int = Field(0, description="CP-SAT random seed.")
     deterministic: bool = Field(
@@ -95,9 +134,10 @@ class CoverResult:
     """The views chosen by :func:`solve_set_cover`.
 
     Attributes:
-        status: ``"optimal"`` (proven), ``"feasible"`` (CP-SAT solution, optimality not proven
-            within the time limit), ``"greedy"`` (the solver found nothing better than the greedy
-            hint in time; the greedy solution is returned) or ``"trivial"`` (nothing left to
+        status: ``"optimal"`` (proven), ``"feasible"`` (a cover better than the greedy one,
+            from CP-SAT or the local search after it, optimality not proven within the time
+            limit), ``"greedy"`` (neither found anything better than the greedy hint in time;
+            the greedy solution is returned) or ``"trivial"`` (nothing left to
             cover, no view chosen).
         objective: Total cost of the chosen views (their number under unit costs); in the
             maximum-coverage variant, the number of newly covered voxels.
@@ -105,7 +145,8 @@ class CoverResult:
             upper bound when maximising coverage); equals ``objective`` when optimal.
         views: Chosen view indices (rows of the visibility matrix), ascending; visited views are
             not included.
-        covered_fraction: Fraction of the coverable voxels seen by the visited and chosen views.
+        covered_fraction: Fraction of the coverable voxels seen by the visited and chosen views
+            (at least once, whatever the redundancy).
         uncoverable: Number of voxels that no visited or allowed view sees (reported, not
             covered).
         n_voxels: Number of voxels (columns) of the input matrix.
@@ -143,6 +184,7 @@ def solve_set_cover(
     deterministic: bool = False,
     groups: Sequence[int] | np.ndarray | None = None,
     group_targets: Sequence[float] | None = None,
+    redundancy: int = 1,
 ) -> CoverResult:
     """Choose the cheapest set of views that covers the surface voxels.
 
@@ -170,6 +212,10 @@ def solve_set_cover(
             coverage target instead of ``target_coverage`` over all voxels.
         group_targets: (G,) fractions in (0, 1], one per group, of the group's coverable
             voxels that must end up covered. Not combinable with ``max_views``.
+        redundancy: Views in ``[1, MAX_REDUNDANCY]`` a voxel must be seen by (visited views
+            included) to count as covered toward the targets; a voxel that only ``n < r``
+            allowed or visited views see asks for all ``n``. ``covered_fraction`` in the
+            result still counts the voxels seen at least once.
 
     Returns:
         A :class:`CoverResult`.
@@ -194,26 +240,34 @@ def solve_set_cover(
     if num_workers < 1:
         raise ValueError(f"num_workers must be >= 1, got {num_workers!r}")
 
+    if not 1 <= int(redundancy) <= MAX_REDUNDANCY:
+        raise ValueError(f"redundancy must be in [1, {MAX_REDUNDANCY}], got {redundancy!r}")
+    redundancy = int(redundancy)
+
     group_of = _groups(groups, group_targets, n_voxels, max_views)
 
     allowed = np.ones(n_views, dtype=bool)
     allowed[forbidden_idx] = False
     allowed[visited_idx] = False
 
-    seen_visited = _union(matrix, visited_idx, n_voxels)
-    seen_allowed = _union(matrix, np.flatnonzero(allowed), n_voxels)
-    coverable = seen_visited | seen_allowed
+    # Per voxel: how many visited / allowed views see it, and how many it asks for.
+    n_visited = _count(matrix, visited_idx, n_voxels)
+    n_allowed = _count(matrix, np.flatnonzero(allowed), n_voxels)
+    demand = np.minimum(redundancy, n_visited + n_allowed)
+    coverable = demand > 0
     n_coverable = int(coverable.sum())
     uncoverable = n_voxels - n_coverable
-    open_voxels = seen_allowed & ~seen_visited  # what the new views may add
+    seen_visited = n_visited > 0
+    done = coverable & (n_visited >= demand)  # what counts toward the target already
+    open_voxels = coverable & ~done  # what the new views may add (some allowed view sees it)
 
-    # Voxels still to cover for the target (counting what the visited views already see).
-    need = math.ceil(float(target_coverage) * n_coverable - 1e-9) - int(seen_visited.sum())
+    # Voxels still to cover for the target (counting what the visited views already cover).
+    need = math.ceil(float(target_coverage) * n_coverable - 1e-9) - int(done.sum())
     if group_of is not None:
         # Per-group needs; the total need is their sum, so "nothing needed" reads as before.
         group_need = np.array([
             max(0, math.ceil(float(t) * int(coverable[group_of == g].sum()) - 1e-9)
-                - int(seen_visited[group_of == g].sum()))
+                - int(done[group_of == g].sum()))
             for g, t in enumerate(group_targets)], dtype=np.int64)
         need = int(group_need.sum())
     if not allowed.any() and len(forbidden_idx) and not seen_visited.all():
@@ -222,37 +276,54 @@ def solve_set_cover(
         return _result("trivial", 0.0, 0.0, (), seen_visited, n_coverable, uncoverable,
                        n_voxels, 0, 0, start, False)
 
-    # Reduced problem: rows = candidate views, columns = merged voxel patterns with weights.
+    # Reduced problem: rows = candidate views, columns = merged voxel patterns with weights and
+    # their remaining demands (and groups, when the cover has per-group targets).
     view_ids = np.flatnonzero(allowed)
     open_idx = np.flatnonzero(open_voxels)
     sub = matrix[view_ids][:, open_idx].tocsc()
     full_cover = max_views is None and need >= int(open_voxels.sum())
-    column_group = None
-    if group_of is not None and not full_cover:
-        # Columns merge only within a group; the group rides along as one extra key row.
-        sub = sp.vstack([sub, sp.csc_matrix(group_of[open_idx][None, :] + 1)]).tocsc()
-        patterns, weights = _merge_identical_columns(sub, enabled=reduce, keyed_last_row=True)
-        column_group, patterns = patterns[-1].astype(np.int64) - 1, patterns[:-1].astype(bool)
-    else:
-        patterns, weights = _merge_identical_columns(sub, enabled=reduce)
-    keep_views = _undominated_views(patterns, cost[view_ids], enabled=reduce)
+    keys = [(demand - n_visited)[open_idx]]
+    grouped = group_of is not None and not full_cover
+    if grouped:
+        keys.append(group_of[open_idx])  # columns merge only within a group
+    patterns, weights, merged = _merge_identical_columns(sub, np.vstack(keys), enabled=reduce)
+    col_demand = merged[0]
+    column_group = merged[1] if grouped else None
+    single = bool(np.all(col_demand == 1))
+    keep_views = _undominated_views(patterns, cost[view_ids], enabled=reduce and single)
     view_ids, patterns = view_ids[keep_views], patterns[keep_views]
     full_cover = max_views is None and need >= int(weights.sum())
     if full_cover and reduce:
-        keep_cols = _unimplied_columns(patterns)
-        patterns, weights = patterns[:, keep_cols], weights[keep_cols]
+        keep_cols = _unimplied_columns(patterns, col_demand)
+        patterns, weights, col_demand = patterns[:, keep_cols], weights[keep_cols], col_demand[keep_cols]
     group_needs = None if full_cover or column_group is None else (column_group, group_need)
 
     hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views,
-                        group_needs=group_needs)
+                        group_needs=group_needs, demand=col_demand)
+    greedy_cost = float(cost[view_ids][hint].sum())
+    if max_views is None and patterns.size >= _SEARCH_MIN_CELLS:
+        # The local search improves the hint within its share of the time (it stops sooner when
+        # moves stop paying).
+        if group_needs is not None:
+            group, group_target = group_needs
+        else:  # one target over every column (a full cover: all of them)
+            group = np.zeros(patterns.shape[1], dtype=np.int64)
+            group_target = np.array([int(weights.sum()) if full_cover else need])
+        left = (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)
+        hint = _local_search(patterns, weights, cost[view_ids], hint, col_demand, group, group_target,
+                             deadline=time.perf_counter() + _SEARCH_SHARE * max(0.0, left), seed=seed)
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views, group_needs=group_needs,
-        # The limit bounds the whole call: the solver gets what the reductions left of it, less
-        # a reserve for its shutdown and the epilogue (both slow on a loaded machine).
+        demand=col_demand,
+        # The limit bounds the whole call: the solver gets what the reductions and the search
+        # left of it, less a reserve for its shutdown and the epilogue (both slow on a loaded
+        # machine).
         time_limit_s=max(0.05, (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)),
         num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
+    if status == "greedy" and objective < greedy_cost - 1e-9:
+        status = "feasible"  # CP-SAT found nothing in time, but the search improved its hint
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
     return _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
@@ -267,6 +338,7 @@ def greedy_cover(
     need: int,
     max_views: int | None = None,
     group_needs: tuple[np.ndarray, np.ndarray] | None = None,
+    demand: np.ndarray | None = None,
 ) -> np.ndarray:
     """Greedy set cover: repeatedly take the view with the most new weight per cost.
 
@@ -279,6 +351,9 @@ def greedy_cover(
         group_needs: Optional ``(group (U,) int, need (G,) int)``: each group's columns must
             reach its own weight instead of ``need`` over all; a view's gain then counts only
             the groups still short.
+        demand: Optional (U,) views each column needs (default 1): a column counts once that
+            many chosen views see it, and a view's gain on it is its weight over the views it
+            still needs.
 
     Returns:
         (V,) boolean selection. Redundant views (whose removal keeps the target) are dropped
@@ -286,10 +361,9 @@ def greedy_cover(
     """
     patterns = np.asarray(patterns, dtype=bool)
     weights = np.asarray(weights, dtype=np.int64)
-    n_views = patterns.shape[0]
+    n_views, n_cols = patterns.shape
+    demand = np.ones(n_cols, dtype=np.int64) if demand is None else np.asarray(demand, dtype=np.int64)
     chosen = np.zeros(n_views, dtype=bool)
-    uncovered = np.ones(patterns.shape[1], dtype=bool)
-    got = 0
     budget = n_views if max_views is None else min(int(max_views), n_views)
     dense = patterns.astype(np.float32)  # once: each step's gains are one matrix-vector product
     if group_needs is not None:
@@ -297,37 +371,30 @@ def greedy_cover(
         group_need = np.minimum(group_need, np.bincount(group, weights, minlength=len(group_need)))
 
         def short(mask: np.ndarray) -> np.ndarray:
-            return _group_covered(patterns, weights, group, mask, len(group_need)) < group_need
+            return _group_covered(patterns, weights, group, mask, len(group_need), demand) < group_need
+    else:
+        target = min(int(need), int(weights.sum()))
 
-        while chosen.sum() < budget and short(chosen).any():
-            live = uncovered & short(chosen)[group]
-            gain = _gains(dense, weights, live)
-            gain[chosen] = 0
-            if gain.max() <= 0:
-                break
-            best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
-            chosen[best] = True
-            uncovered &= ~patterns[best]
-        for v in np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]:
-            chosen[v] = False
-            if short(chosen).any():
-                chosen[v] = True
-        return chosen
-    while chosen.sum() < budget and (max_views is not None or got < need):
-        gain = _gains(dense, weights, uncovered)
+        def short(mask: np.ndarray) -> np.ndarray:
+            return np.array([max_views is not None
+                             or _weight_covered(patterns, weights, mask, demand) < target])
+        group = np.zeros(n_cols, dtype=np.int64)
+
+    seen = np.zeros(n_cols, dtype=np.int64)  # chosen views seeing each column
+    while chosen.sum() < budget and short(chosen).any():
+        live = (seen < demand) & short(chosen)[group]
+        gain = _gains(dense, weights, live, demand - seen)
         gain[chosen] = 0
         if gain.max() <= 0:
             break
-        score = np.where(gain > 0, gain / costs, -np.inf)
-        best = int(np.argmax(score))
+        best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
         chosen[best] = True
-        got += int(gain[best])
-        uncovered &= ~patterns[best]
+        seen += patterns[best]
     if max_views is None:
-        # Reverse pass: drop the most expensive views that the target does not need.
+        # Reverse pass: drop the most expensive views that the targets do not need.
         for v in np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]:
             chosen[v] = False
-            if _weight_covered(patterns, weights, chosen) < min(need, int(weights.sum())):
+            if short(chosen).any():
                 chosen[v] = True
     return chosen
 
@@ -337,11 +404,12 @@ def greedy_cover(
 
 
 def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
-                  seed, deterministic, group_needs=None):
+                  seed, deterministic, demand, group_needs=None):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
     ``need=None`` means every column must be covered (the paper's ILP); ``group_needs``
-    ``(group (U,), need (G,))`` replaces the one ``need`` by one constraint per group.
+    ``(group (U,), need (G,))`` replaces the one ``need`` by one constraint per group;
+    column ``u`` is covered by ``demand[u]`` of its views.
     """
     from ortools.sat.python import cp_model
 
@@ -355,12 +423,18 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
     csc = sp.csc_matrix(patterns)
     col_views = [csc.indices[csc.indptr[u]:csc.indptr[u + 1]] for u in range(n_cols)]
     if need is None and max_views is None:
-        for views in col_views:
-            model.AddBoolOr([x[v] for v in views])
+        for u, views in enumerate(col_views):
+            if demand[u] == 1:
+                model.AddBoolOr([x[v] for v in views])
+            else:
+                model.Add(sum(x[v] for v in views) >= int(demand[u]))
     else:
         y = [model.NewBoolVar(f"y{u}") for u in range(n_cols)]
         for u, views in enumerate(col_views):
-            model.AddBoolOr([x[v] for v in views] + [y[u].Not()])  # y_u -> some view sees u
+            if demand[u] == 1:
+                model.AddBoolOr([x[v] for v in views] + [y[u].Not()])  # y_u -> some view sees u
+            else:  # y_u -> demand[u] of its views are chosen
+                model.Add(sum(x[v] for v in views) >= int(demand[u])).OnlyEnforceIf(y[u])
         covered = cp_model.LinearExpr.WeightedSum(y, [int(w) for w in weights])
         if max_views is None and group_needs is not None:
             group, group_need = group_needs
@@ -412,7 +486,7 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
         if status == "optimal":
             bound = objective
     else:
-        objective = float(_weight_covered(patterns, weights, chosen))
+        objective = float(_weight_covered(patterns, weights, chosen, demand))
         if raw_bound is None:
             bound = float(weights.sum())
         else:
@@ -423,32 +497,96 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
 
 
 # --------------------------------------------------------------------------------------------
+# Local search
+
+
+def _local_search(patterns, weights, costs, chosen, demand, group, group_target, *, deadline: float,
+                  seed: int) -> np.ndarray:
+    """A cheaper cover than ``chosen`` if one is found before ``deadline`` (perf_counter s).
+
+    Each move takes a few views out of the cover (a random one and those sharing the most
+    columns with it), puts views back greedily (most still-needed weight per cost) until every
+    group reaches its target again, then drops views the targets no longer need, in random order; the move is kept when
+    the cover costs no more than before. ``group_target`` (G,) is
+    the weight each group's satisfied columns (seen by ``demand`` chosen views) must reach.
+    """
+    patterns = np.asarray(patterns, dtype=bool)
+    dense = patterns.astype(np.float32)
+    n_groups = len(group_target)
+    target = np.minimum(np.asarray(group_target, dtype=np.int64),
+                        np.bincount(group, weights, minlength=n_groups))
+    rng = np.random.default_rng(seed)
+
+    def satisfied(count: np.ndarray) -> np.ndarray:
+        ok = count >= demand
+        return np.bincount(group[ok], weights[ok], minlength=n_groups)
+
+    def refill(mask: np.ndarray, count: np.ndarray) -> bool:
+        while True:
+            short = satisfied(count) < target
+            if not short.any():
+                return True
+            gain = _gains(dense, weights, (count < demand) & short[group], demand - count)
+            gain[mask] = 0
+            if gain.max() <= 0:
+                return False
+            best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
+            mask[best] = True
+            count += patterns[best]
+
+    def prune(mask: np.ndarray, count: np.ndarray) -> None:
+        got = satisfied(count)
+        for v in rng.permutation(np.flatnonzero(mask)):
+            lost = patterns[v] & (count == demand)  # columns that would fall short without v
+            loss = np.bincount(group[lost], weights[lost], minlength=n_groups)
+            if np.all(got - loss >= target):
+                mask[v] = False
+                count -= patterns[v]
+                got = got - loss
+
+    best = np.asarray(chosen, dtype=bool).copy()
+    best_count = patterns[best].sum(axis=0).astype(np.int64)
+    if np.any(satisfied(best_count) < target):
+        return best  # not a cover of the targets: nothing to improve
+    best_cost = float(costs[best].sum())
+    stall = 0
+    while time.perf_counter() < deadline and best.sum() > 1 and stall < _SEARCH_STALL:
+        stall += 1
+        mask, count = best.copy(), best_count.copy()
+        members = np.flatnonzero(mask)
+        pivot = rng.choice(members)
+        overlap = dense[members] @ dense[pivot]
+        out = members[np.argsort(-overlap, kind="stable")[:rng.integers(*_SEARCH_MOVE, endpoint=True)]]
+        mask[out] = False
+        count -= patterns[out].sum(axis=0)
+        if not refill(mask, count):
+            continue
+        prune(mask, count)
+        if float(costs[mask].sum()) <= best_cost + 1e-9:
+            if float(costs[mask].sum()) < best_cost - 1e-9:
+                stall = 0
+            best, best_count, best_cost = mask, count, float(costs[mask].sum())
+    return best
+
+
+# --------------------------------------------------------------------------------------------
 # Reductions
 
 
-def _merge_identical_columns(sub: sp.csc_matrix, *, enabled: bool,
-                             keyed_last_row: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Dense (V, U) patterns of the distinct voxel columns and (U,) their multiplicities.
-
-    ``keyed_last_row``: the last row holds an integer key (a group) that is part of a column's
-    identity; it is returned as the last row, as it came."""
-    if keyed_last_row:
-        dense = sub.toarray()
-        key = dense[-1].astype(np.int64)
-        dense = dense[:-1].astype(bool)
-    else:
-        dense = sub.toarray().astype(bool)
+def _merge_identical_columns(sub: sp.csc_matrix, keys: np.ndarray, *,
+                             enabled: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense (V, U) patterns of the distinct voxel columns, (U,) their multiplicities and their
+    (K, U) keys: ``keys`` (K, S) integers (a demand, a group) are part of a column's identity."""
+    dense = sub.toarray().astype(bool)
+    keys = np.asarray(keys, dtype=np.int64).reshape(-1, dense.shape[1])
     if not enabled:
-        ones = np.ones(dense.shape[1], dtype=np.int64)
-        return (np.vstack([dense, key]) if keyed_last_row else dense), ones
+        return dense, np.ones(dense.shape[1], dtype=np.int64), keys
     packed = np.packbits(dense, axis=0)  # (ceil(V/8), S) bytes: one key per column
-    if keyed_last_row:
-        packed = np.vstack([packed, key.astype(">i8").view(np.uint8).reshape(-1, 8).T])
+    packed = np.vstack([packed] + [k.astype(">i8").view(np.uint8).reshape(-1, 8).T for k in keys])
     _, first, counts = np.unique(packed.T, axis=0, return_index=True, return_counts=True)
     order = np.argsort(first)
     picked = first[order]
-    merged = np.vstack([dense[:, picked], key[picked]]) if keyed_last_row else dense[:, picked]
-    return merged, counts[order].astype(np.int64)
+    return dense[:, picked], counts[order].astype(np.int64), keys[:, picked]
 
 
 def _undominated_views(patterns: np.ndarray, costs: np.ndarray, *, enabled: bool) -> np.ndarray:
@@ -469,22 +607,25 @@ def _undominated_views(patterns: np.ndarray, costs: np.ndarray, *, enabled: bool
     return np.flatnonzero(~(dominated.any(axis=1) | empty))
 
 
-def _unimplied_columns(patterns: np.ndarray, chunk: int = 2048) -> np.ndarray:
+def _unimplied_columns(patterns: np.ndarray, demand: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """Columns of a full cover whose constraint is not implied by another column's.
 
-    Covering column ``u`` (at least one of its views) covers ``w`` whenever the views of ``u``
-    are a subset of those of ``w``; then ``w``'s constraint is redundant. Columns are distinct
-    here, so a subset is strict.
+    Covering column ``u`` (``demand[u]`` of its views) covers ``w`` whenever the views of ``u``
+    are a subset of those of ``w`` and ``demand[u] >= demand[w]``; then ``w``'s constraint is
+    redundant. Columns with the same views and demand are merged here, so either the subset is
+    strict or ``u`` asks for more.
     """
     p = patterns.astype(np.float32)  # (V, U)
     size = p.sum(axis=0)
+    demand = np.asarray(demand, dtype=np.int64)
     n_cols = p.shape[1]
     implied = np.zeros(n_cols, dtype=bool)
     for lo in range(0, n_cols, chunk):
         block = p[:, lo:lo + chunk]
+        d_u, size_u = demand[lo:lo + chunk, None], size[lo:lo + chunk, None]
         inter = block.T @ p  # (chunk, U): |views(u) & views(w)|
-        # u in block is a strict subset of w: inter == |u| and |w| > |u|
-        sub = (inter >= size[lo:lo + chunk, None] - 0.5) & (size[None, :] > size[lo:lo + chunk, None] + 0.5)
+        subset = inter >= size_u - 0.5  # views(u) within views(w)
+        sub = subset & (d_u >= demand[None, :]) & ((size[None, :] > size_u + 0.5) | (d_u > demand[None, :]))
         implied |= sub.any(axis=0)
     return np.flatnonzero(~implied)
 
@@ -533,6 +674,13 @@ def _integer_costs(costs: np.ndarray) -> np.ndarray:
     return np.maximum(1, np.rint(costs / costs.max() * _COST_SCALE)).astype(np.int64)
 
 
+def _count(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray:
+    """(S,) int64 number of the ``rows`` views that see each voxel."""
+    if not len(rows):
+        return np.zeros(n_voxels, dtype=np.int64)
+    return np.bincount(matrix[np.asarray(rows, dtype=np.int64)].indices, minlength=n_voxels).astype(np.int64)
+
+
 def _union(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray:
     mask = np.zeros(n_voxels, dtype=bool)
     if len(rows):
@@ -559,26 +707,33 @@ def _groups(groups, group_targets, n_voxels: int, max_views) -> np.ndarray | Non
     return group_of.astype(np.int64)
 
 
-def _group_covered(patterns, weights, group, chosen, n_groups: int) -> np.ndarray:
-    """(G,) covered weight per group of the columns the ``chosen`` views see."""
-    seen = patterns[chosen].any(axis=0) if chosen.any() else np.zeros(patterns.shape[1], dtype=bool)
+def _group_covered(patterns, weights, group, chosen, n_groups: int, demand) -> np.ndarray:
+    """(G,) covered weight per group of the columns ``demand`` of the ``chosen`` views see."""
+    seen = _satisfied(patterns, chosen, demand)
     return np.bincount(group[seen], weights[seen], minlength=n_groups)
 
 
-def _gains(dense: np.ndarray, weights: np.ndarray, live: np.ndarray) -> np.ndarray:
-    """(V,) int64 weight of the ``live`` columns each view sees; ``dense`` is the (V, U) float32
-    patterns. Exact while the total weight stays below 2**24 (float32's integers); beyond that
-    the products are taken in float64."""
-    w = np.where(live, weights, 0)
-    if int(w.sum()) < 2 ** 24:
-        return np.rint(dense @ w.astype(np.float32)).astype(np.int64)
-    return np.rint(dense.astype(np.float64) @ w.astype(np.float64)).astype(np.int64)
-
-
-def _weight_covered(patterns: np.ndarray, weights: np.ndarray, chosen: np.ndarray) -> int:
+def _satisfied(patterns: np.ndarray, chosen: np.ndarray, demand: np.ndarray) -> np.ndarray:
+    """(U,) columns seen by at least ``demand`` of the ``chosen`` views."""
     if not chosen.any():
-        return 0
-    return int(weights[patterns[chosen].any(axis=0)].sum())
+        return np.zeros(patterns.shape[1], dtype=bool)
+    return patterns[chosen].sum(axis=0) >= demand
+
+
+def _gains(dense: np.ndarray, weights: np.ndarray, live: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """(V,) weight of the ``live`` columns each view sees, each column's weight shared among
+    the ``missing`` views it still needs; ``dense`` is the (V, U) float32 patterns. Where every
+    column misses one view the gains are exact integers while the total weight stays below
+    2**24 (float32's integers); beyond that the products are taken in float64."""
+    w = np.where(live, weights / np.maximum(missing, 1), 0.0)
+    if float(w.sum()) < 2 ** 24:
+        return np.rint(dense @ w.astype(np.float32) * 64) / 64
+    return np.rint(dense.astype(np.float64) @ w * 64) / 64
+
+
+def _weight_covered(patterns: np.ndarray, weights: np.ndarray, chosen: np.ndarray,
+                    demand: np.ndarray) -> int:
+    return int(weights[_satisfied(patterns, chosen, demand)].sum())
 
 
 def _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
