@@ -89,6 +89,9 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--gain-stop", type=float, default=None,
                         help="stop the first cycle below this fraction of the first NBV gain "
                         "(default: the planner's first_cycle.gain_threshold)")
+    parser.add_argument("--redundancy", type=int, default=None, metavar="R",
+                        help="views each surface voxel must be seen by (planner setcover.redundancy; "
+                        "default the profile's, 1; 2 against scanner dropout)")
     parser.add_argument("--replans", type=int, default=None, metavar="K",
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
                         "and scan the views added, at most K times, fewer when one adds none (default 2; 0: one plan per cycle; not --row)")
@@ -114,7 +117,8 @@ def _options(args: argparse.Namespace):
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
         max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
-        profile=args.profile or "fine", **({} if args.replans is None else {"replans": args.replans}),
+        profile=args.profile or "fine", redundancy=args.redundancy,
+        **({} if args.replans is None else {"replans": args.replans}),
     )
 
 
@@ -161,6 +165,9 @@ def _run(client, args: argparse.Namespace, series) -> int:
             print(f"{kind:>8} cycles: {s['cycles']}, mean views {s['views']:.2f}, mean coverage "
                   f"{s['coverage'] * 100:.2f} % (min {s['coverage_min'] * 100:.2f} %){gap}, mean movement "
                   f"{s['movement']:.2f} m, planner p50 {s['planner_seconds_p50']:.2f} s")
+            if report.options.dropout > 0:
+                print(f"{'':>8} under dropout {report.options.dropout:g}: expected {s['expected_coverage'] * 100:.2f} % "
+                      f"of these views, ceiling {s['coverage_ceiling'] * 100:.2f} % (every view captured once)")
     print(f"server {report.server}; wall time {report.seconds:.0f} s; failed cycles {summary['failed']}")
     write_outputs(report, json_path=args.json, markdown_path=args.markdown)
     if args.report:
@@ -205,7 +212,7 @@ def _row_options(args: argparse.Namespace):
         max_cycles=args.cycles or (QUICK["max_cycles"] if quick else None), first_cycle_views=first,
         gain_stop=args.gain_stop, camera=args.camera,
         profile=args.profile or (QUICK["profile"] if quick else "fine"), monotone=args.monotone,
-        noise_std=args.noise, dropout=args.dropout, seed=args.seed,
+        noise_std=args.noise, dropout=args.dropout, seed=args.seed, redundancy=args.redundancy,
     )
 
 

@@ -54,7 +54,7 @@ from tpvp.viewspace import ViewSpace
 
 from tpvp_client.client import Client
 from tpvp_client.models import ViewSpaceSpec
-from tpvp_scanner.simulate import _fuse, json_ready, series_frame
+from tpvp_scanner.simulate import _fuse, json_ready, planner_config, series_frame
 
 __all__ = ["RowSimulationOptions", "RowCycleResult", "RowSimulationReport", "simulate_row", "format_row_table",
            "QUICK"]
@@ -86,6 +86,9 @@ class RowSimulationOptions:
     """Camera preset of the simulated scanner, sent with every NBV and plan."""
     profile: str | None = "fine"
     """Planner profile of every row plan (None: the service's default)."""
+    redundancy: int | None = None
+    """Views each surface voxel must be seen by (the planner's ``setcover.redundancy``; None: the
+    profile's, 1)."""
     monotone: bool = False
     """Ask for the views in order along the row (a rail robot) instead of the shortest path."""
     noise_std: float = 0.0
@@ -107,6 +110,7 @@ class RowSimulationOptions:
             raise ValueError(f"first_cycle_views must be >= the {self.plants} initial views, got {self.first_cycle_views}")
         if self.gain_stop is not None and not 0.0 <= self.gain_stop < 1.0:
             raise ValueError(f"gain_stop must be in [0, 1), got {self.gain_stop}")
+        planner_config(self.profile, self.redundancy)  # ValueError for a bad redundancy
         camera_from(self.camera)  # ValueError for an unknown preset
 
     def first_cycle_rule(self) -> tuple[int, float]:
@@ -218,7 +222,7 @@ class _Row:
         t0 = time.perf_counter()
         plan = self.client.plan_row(
             list(zip(self.plant_ids, self.positions.tolist())), _fuse(scans, GROUND_TRUTH_VOXEL), self.spec,
-            visited=self.initial, config=None if o.profile is None else {"profile": o.profile},
+            visited=self.initial, config=planner_config(o.profile, o.redundancy),
             monotone=o.monotone, camera=o.camera)
         seconds = time.perf_counter() - t0
         self.progress(f"    row plan {len(plan.views)} views ({plan.solver_status}), predicted "

@@ -53,7 +53,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from tpvp.data.series import PlantSeries, Similarity, normalising_similarity
-from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, movement_cost, surface_coverage
+from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, expected_coverage, movement_cost, surface_coverage
 from tpvp.planner import MAX_CLOSED_LOOP_PLANS
 from tpvp.raycast import voxelize
 from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius, resolve_plant_scale
@@ -68,6 +68,7 @@ __all__ = [
     "SimulationOptions",
     "CycleResult",
     "SimulationReport",
+    "planner_config",
     "series_frame",
     "simulate",
     "simulate_series",
@@ -115,6 +116,10 @@ class SimulationOptions:
     profile: str | None = "fine"
     """Planner profile sent with every registration and plan (None: the service's default,
     ``paper``); ``fine``, as ``tpvp bench``, is what the season targets were measured with."""
+    redundancy: int | None = None
+    """Views each surface voxel must be seen by for the plan to count it covered, sent as the
+    planner's ``setcover.redundancy`` (None: the profile's, 1). 2 makes a plan robust to a
+    scanner that loses points of a view (``dropout``), at the price of more views."""
     replans: int = 2
     """Closed-loop re-plans of a planned cycle: after the planned views are scanned, register the
     prior onto all the cycle's fused scans, plan again with every scanned view visited and scan
@@ -137,7 +142,12 @@ class SimulationOptions:
             raise ValueError(f"fuse_voxel must be positive, got {self.fuse_voxel}")
         if isinstance(self.replans, bool) or not isinstance(self.replans, int) or self.replans < 0:
             raise ValueError(f"replans must be an integer >= 0, got {self.replans!r}")
+        planner_config(self.profile, self.redundancy)  # ValueError for a bad redundancy
         camera_from(self.camera)  # ValueError for an unknown preset
+
+    def planner_config(self) -> dict[str, Any] | None:
+        """The planner config sent with every registration and plan (None: the service's default)."""
+        return planner_config(self.profile, self.redundancy)
 
     def build_view_space(self) -> ViewSpace:
         return by_name(self.view_space, n=self.n_views, radius=self.radius)
@@ -156,6 +166,20 @@ class SimulationOptions:
         return view_id
 
 
+def planner_config(profile: str | None, redundancy: int | None) -> dict[str, Any] | None:
+    """The planner config a simulated scanner sends: the profile and, when given, the set
+    cover's redundancy (None when both are None: the service's default)."""
+    from tpvp.setcover import MAX_REDUNDANCY
+
+    if redundancy is not None and (isinstance(redundancy, bool) or not isinstance(redundancy, int)
+                                   or not 1 <= redundancy <= MAX_REDUNDANCY):
+        raise ValueError(f"redundancy must be an integer in [1, {MAX_REDUNDANCY}], got {redundancy!r}")
+    config: dict[str, Any] = {} if profile is None else {"profile": profile}
+    if redundancy is not None:
+        config["setcover"] = {"redundancy": redundancy}
+    return config or None
+
+
 @dataclass(frozen=True)
 class CycleResult:
     """One row of the season table. Lengths in metres unless the name says mm; times seconds."""
@@ -171,6 +195,10 @@ class CycleResult:
     views: int = 0  # views scanned, initial and NBV included
     view_ids: tuple[str, ...] = ()
     coverage: float = math.nan  # fraction of the space-visible ground truth observed, [0, 1]
+    # expected coverage under the scanner's dropout: of the cycle's views, and of every view of the
+    # space captured once (the most any plan can expect); both 1 - dropout ** k averaged over voxels
+    expected_coverage: float = math.nan
+    coverage_ceiling: float = math.nan
     movement: float = math.nan  # sphere-detour path length over the scanned views in order
     movement_euclidean: float = math.nan
     planner_seconds: float = math.nan  # register + plan calls (planned) / NBV calls (first)
@@ -260,6 +288,11 @@ class _World:
         ids = np.concatenate([s.voxel_ids for s in scans]) if scans else np.zeros(0, np.int64)
         return surface_coverage(ids, self.visibility)
 
+    def expected(self, view_space: ViewSpace, view_ids: Sequence[str] | None = None) -> float:
+        """Expected coverage of capturing ``view_ids`` (default every view) once each."""
+        rows = None if view_ids is None else [view_space.index(v) for v in view_ids]
+        return expected_coverage(self.visibility, self.scanner.dropout, rows)
+
 
 def _fuse(scans: Sequence[Scan], voxel: float) -> np.ndarray:
     points = np.vstack([s.points for s in scans if len(s.points)])
@@ -345,7 +378,7 @@ class _Plant:
         observation = _fuse(scans, world.fuse_voxel)
 
         t0 = time.perf_counter()
-        config = None if o.profile is None else {"profile": o.profile}
+        config = o.planner_config()
         reg, plan = self.register_and_plan(observation, [first, nbv_id], config)
         planner_seconds = time.perf_counter() - t0
         planned = [v for v in _path_order(plan) if v not in (first, nbv_id)]
@@ -480,7 +513,8 @@ class _Plant:
                 self.upload(fused, label=f"cycle {cycle} {frame.name}")
                 row = CycleResult(
                     **base, status="ok", views=len(visited), view_ids=tuple(visited),
-                    coverage=world.coverage(scans),
+                    coverage=world.coverage(scans), expected_coverage=world.expected(self.view_space, visited),
+                    coverage_ceiling=world.expected(self.view_space),
                     movement=_movement(self.view_space, visited, "sphere"),
                     movement_euclidean=_movement(self.view_space, visited, "euclidean"),
                     prior_points=len(fused), wall_seconds=time.perf_counter() - t0, **out,
@@ -586,6 +620,8 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             "views": float(np.mean([r.views for r in ok])),
             "coverage": float(np.mean([r.coverage for r in ok])),
             "coverage_min": float(np.min([r.coverage for r in ok])),
+            "expected_coverage": float(np.mean([r.expected_coverage for r in ok])),
+            "coverage_ceiling": float(np.mean([r.coverage_ceiling for r in ok])),
             "movement": float(np.mean([r.movement for r in ok])),
             "planner_seconds_p50": float(np.median([r.planner_seconds for r in ok])),
         }
@@ -602,9 +638,9 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
 
 
 _COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "re-plan +views", "coverage %", "before re-plan %",
-            "predicted %", "gap pp",
+            "predicted %", "gap pp", "ceiling %",
             "movement m", "planner s", "reg. Chamfer mm", "status")
-_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14)
+_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
 
 
 def _cells(r: CycleResult) -> list[str]:
@@ -616,7 +652,7 @@ def _cells(r: CycleResult) -> list[str]:
             str(r.views) if r.status == "ok" else "-",
             str(r.replan_views) if r.status == "ok" and r.kind == "planned" else "-", f(r.coverage * 100, ".2f"),
             f(r.coverage_before_replan * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
-            f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
+            f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.coverage_ceiling * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
             f(r.registration_chamfer_mm, ".2f"), status]
 
 
@@ -636,13 +672,13 @@ def to_markdown(report: SimulationReport) -> str:
     lines += ["| " + " | ".join(_cells(r)) + " |" for r in report.cycles]
     summary = summarise(report.cycles)
     lines += ["", "| cycles | n | mean views | mean coverage % | min coverage % | mean gap pp | worst gap pp | "
-                  "mean movement m | planner s p50 |", "|---|---|---|---|---|---|---|---|---|"]
+                  "mean ceiling % | mean movement m | planner s p50 |", "|---|---|---|---|---|---|---|---|---|---|"]
     for kind in ("first", "planned"):
         if kind in summary:
             s = summary[kind]
             gap = (f"{s['gap_mean'] * 100:+.2f} | {s['gap_min'] * 100:+.2f}" if "gap_mean" in s else "- | -")
             lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {s['coverage'] * 100:.2f} | "
-                         f"{s['coverage_min'] * 100:.2f} | {gap} | {s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
+                         f"{s['coverage_min'] * 100:.2f} | {gap} | {s['coverage_ceiling'] * 100:.2f} | {s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
     lines.append("")
     lines.append(f"View space: {report.options.view_space}; server: {report.server}; "
                  f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}.")

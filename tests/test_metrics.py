@@ -8,7 +8,8 @@ import scipy.sparse as sp
 
 from tpvp import viewspace as vs
 from tpvp.data.series import paper_pairs
-from tpvp.metrics import chamfer_distance, movement_cost, segment_cost, surface_coverage, views_coverage
+from tpvp.metrics import (chamfer_distance, expected_coverage, movement_cost, segment_cost, surface_coverage,
+                          views_coverage)
 from tpvp.sim.scanner import GroundTruth, Scanner
 
 
@@ -71,3 +72,14 @@ def test_chamfer():
     assert chamfer_distance(b, b) == 0.0
     with pytest.raises(ValueError, match="empty"):
         chamfer_distance(a, np.zeros((0, 3)))
+
+
+def test_expected_coverage_under_dropout():
+    # voxel 0: views 0 and 1; voxel 1: view 0; voxel 2: view 2; voxel 3: no view (not counted)
+    vis = sp.csr_matrix(np.array([[1, 1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0]], dtype=bool))
+    assert expected_coverage(vis, 0.1) == pytest.approx((0.99 + 0.9 + 0.9) / 3)
+    assert expected_coverage(vis, 0.1, [0]) == pytest.approx((0.9 + 0.9 + 0.0) / 3)
+    assert expected_coverage(vis, 0.0, [0, 1]) == pytest.approx(views_coverage([0, 1], vis))
+    assert expected_coverage(vis, 0.5, []) == 0.0
+    with pytest.raises(ValueError, match="dropout must be in"):
+        expected_coverage(vis, 1.0)

@@ -52,6 +52,27 @@ def views_coverage(view_indices, visibility: sp.spmatrix) -> float:
     return surface_coverage(seen, matrix)
 
 
+def expected_coverage(visibility: sp.spmatrix, dropout: float, view_indices=None) -> float:
+    """Expected coverage of capturing the given rows (default: every view of the space) once
+    each, when a scanner loses every voxel a view sees independently with probability
+    ``dropout``: the mean over the space-visible voxels of ``1 - dropout ** k``, ``k`` the
+    captured views that see the voxel. With every view it is the ceiling no plan of distinct
+    views captured once can exceed in expectation; with ``dropout == 0`` it is
+    :func:`views_coverage`.
+    """
+    if not 0.0 <= float(dropout) < 1.0:
+        raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
+    matrix = sp.csr_matrix(visibility, dtype=bool)
+    visible = np.asarray(matrix.sum(axis=0)).ravel() > 0
+    if not visible.any():
+        raise ValueError("no ground-truth voxel is visible from the view space; coverage is undefined")
+    if view_indices is not None:
+        rows = np.asarray(list(view_indices), dtype=np.int64)
+        matrix = matrix[rows] if rows.size else sp.csr_matrix(matrix.shape, dtype=bool)
+    seen = np.bincount(matrix.indices, minlength=matrix.shape[1])[visible]
+    return float(np.mean(1.0 - float(dropout) ** seen))
+
+
 def segment_cost(a, b, *, metric: str = "sphere", center=(0.0, 0.0, 0.0),
                  radius: float = PAPER_DETOUR_RADIUS) -> float:
     """Length of the move from ``a`` to ``b`` (3,) metres under ``metric``."""

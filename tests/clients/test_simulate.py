@@ -169,6 +169,7 @@ class Recording(tc.Client):
         super().__init__(*args, **kwargs)
         self.registered: list[int] = []
         self.plans: list[tuple[list[str], object]] = []
+        self.configs: list[object] = []
 
     def register(self, plant_id, observation, **kwargs):
         self.registered.append(len(observation))
@@ -177,12 +178,13 @@ class Recording(tc.Client):
     def plan(self, plant_id, view_space, **kwargs):
         answer = super().plan(plant_id, view_space, **kwargs)
         self.plans.append((list(kwargs["visited"]), answer))
+        self.configs.append(kwargs.get("config"))
         return answer
 
 
-def _planned_cycle(replans, profile="fine"):
+def _planned_cycle(replans, profile="fine", **more):
     tomato = next(s for s in bundled_series() if s.name == "tomato")
-    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans, profile=profile)
+    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans, profile=profile, **more)
     with Recording.in_process() as c:
         first, planned = simulate(c, [tomato], options).cycles
         assert (first.status, planned.status) == ("ok", "ok"), planned.error
@@ -236,7 +238,21 @@ def test_closed_loop_profile_captures_replan_after_views_then_plans_again():
     assert c.registered == sorted(c.registered) and c.registered[-1] > c.registered[0]
 
 
+@pytest.mark.slow
+def test_redundancy_reaches_the_planner_and_the_ceiling_bounds_the_expected_coverage():
+    """``redundancy`` is sent as the planner's ``setcover.redundancy`` on every plan; each cycle
+    reports the expected coverage of its views and of every view under the scanner's dropout."""
+    plain, _ = _planned_cycle(0)
+    assert plain.coverage_ceiling == 1.0 and plain.expected_coverage == pytest.approx(plain.coverage)
+    cycle, c = _planned_cycle(1, redundancy=2, dropout=0.2)
+    assert c.configs and all(cfg == {"profile": "fine", "setcover": {"redundancy": 2}} for cfg in c.configs)
+    assert cycle.expected_coverage <= cycle.coverage_ceiling < 1.0
+    # the redundant plan asks for at least as many views as the plain one on the same approximation
+    assert len(c.plans[0][1].view_ids) >= len(_planned_cycle(0, dropout=0.2)[1].plans[0][1].view_ids)
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["--redundancy", "4"], "redundancy must be an integer in [1, 3], got 4"),
     (["--replans", "-1"], "replans must be an integer >= 0, got -1"),
     (["--replans", "1", "--row", "2"], "--replans applies to a one-plant season, not to --row"),
 ])
