@@ -63,3 +63,44 @@ def test_bad_spacing_or_row_target_is_refused_before_any_work(option, value, mes
     setattr(args, option, value)
     with pytest.raises(ValueError, match=message):
         run(args)
+
+
+class _Space:
+    ids = ("init", "a", "b", "c")
+
+    def indices(self, ids):
+        return [self.ids.index(i) for i in ids]
+
+
+def test_row_equal_takes_the_lowest_target_that_reaches_per_plant_coverage(monkeypatch):
+    import scipy.sparse as sp
+
+    import tpvp.bench.rows as rows
+
+    # plant 0: voxels 0-3, plant 1: voxels 4-7; "init" sees voxel 0
+    vis = np.zeros((4, 8), dtype=bool)
+    vis[0, 0] = True
+    vis[1, 0:2] = True
+    vis[2, 2:6] = True
+    vis[3, 6:8] = True
+    owner = np.array([0] * 4 + [1] * 4)
+    asked = []
+
+    def fake_row(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
+        asked.append(row_target)
+        views = ["a"] if row_target < 0.99 else ["a", "b"] if row_target < 0.995 else ["a", "b", "c"]
+        return views, 1.0, {"total": 1.0}
+
+    monkeypatch.setattr(rows, "_row", fake_row)
+    # per_plant reached 100 and 75 %: ["a", "b"] gives 100 / 50 (mean 75 < 87.5), ["a", "b", "c"] 100 / 100
+    views, seconds, stages, extra = rows._row_equal([None, None], _Space(), ["init"], None, None, sp.csr_matrix(vis),
+                                                    owner, [100.0, 75.0])
+    assert views == ["a", "b", "c"] and extra == {"target": 0.995, "plans": rows.EQUAL_TARGETS.index(0.995) + 1}
+    assert asked == list(rows.EQUAL_TARGETS[:rows.EQUAL_TARGETS.index(0.995) + 1])
+
+
+def test_row_equal_needs_per_plant_first():
+    from tpvp.bench.rows import run_case
+
+    with pytest.raises(ValueError, match="row_equal compares with per_plant: run per_plant before it"):
+        run_case([_Pair([-0.1, 0.1])], 2, methods=["row", "row_equal"])

@@ -26,6 +26,11 @@ Methods, on the same cases:
   plan is captured whole; its plan seconds are summed over the plans;
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant;
+- ``row_equal`` (opt-in, needs ``per_plant``): the row plan at the coverage the plants planned
+  alone reached, a benchmark-only comparison like the planning benchmark's equal-coverage
+  oracle: the row planned at each per-plant target of :data:`EQUAL_TARGETS` in turn, lowest
+  first, until its measured coverage (mean and lowest plant) is at least ``per_plant``'s on the
+  case; its figures are that plan's, ``target`` the target it took and ``plans`` how many it tried;
 - ``nbv``: next-best views by information gain over the row with no prior, from the same
   views, as many more as the row plan captures;
 - ``oracle``: the set cover on the true row (every plant's ground-truth voxels each fully
@@ -56,9 +61,12 @@ from tpvp.planner import _path_order, closed_loop, get_profile, order_views, pla
 from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
-METHODS = ("row", "row_closed_loop", "per_plant", "nbv", "oracle")
-#: What runs without ``--methods``: the closed loop (3-4 row plans of up to 10 s each) is opt-in.
-DEFAULT_METHODS = tuple(m for m in METHODS if m != "row_closed_loop")
+METHODS = ("row", "row_closed_loop", "per_plant", "row_equal", "nbv", "oracle")
+#: What runs without ``--methods``: the closed loop (3-4 row plans of up to 10 s each) and the
+#: equal-coverage search (up to one row plan per target) are opt-in.
+DEFAULT_METHODS = tuple(m for m in METHODS if m not in ("row_closed_loop", "row_equal"))
+#: Per-plant targets ``row_equal`` tries, lowest first.
+EQUAL_TARGETS = (0.985, 0.988, 0.99, 0.991, 0.992, 0.993, 0.994, 0.995, 0.996, 0.997, 0.998, 0.999, 1.0)
 #: Gap between neighbouring plants' extents along the row in the default spacing, metres.
 ROW_GAP = 0.02
 #: The candidate box: width across the row and height range, metres; its extra length per end.
@@ -114,6 +122,9 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
              spacing: float | None = None, row_target: float | None = None) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
     ``row_target``: the row plan's per-plant target (default the profile's)."""
+    methods = list(methods)
+    if "row_equal" in methods and ("per_plant" not in methods or methods.index("row_equal") < methods.index("per_plant")):
+        raise ValueError("row_equal compares with per_plant: run per_plant before it")
     spacing = row_spacing(pairs, n_plants) if spacing is None else spacing
     plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views,
                                                                     spacing=spacing)
@@ -124,14 +135,19 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
     for method in methods:
         t, cpu = time.perf_counter(), time.process_time()
         budget = out["row"]["views"] if "row" in out else 10  # nbv: as many views as the row plan
-        views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
-                                                  visibility, owner, budget, row_target=row_target)
+        extra: dict = {}
+        if method == "row_equal":
+            views, seconds, stages, extra = _row_equal(plants, space, initial, observation, config, visibility,
+                                                       owner, out["per_plant"]["coverage"])
+        else:
+            views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
+                                                      visibility, owner, budget, row_target=row_target)
         wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         coverage = _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))
         out[method] = {
             "coverage": [100.0 * c for c in coverage], "views": len(views),
             "movement": _movement(space, initial[-1:] + views), "plan_seconds": seconds,
-            "wall_seconds": wall, "cpu_seconds": cpu, "stage_seconds": stages,
+            "wall_seconds": wall, "cpu_seconds": cpu, "stage_seconds": stages, **extra,
         }
     return {"plants": n_plants, "candidates": len(space), "spacing": spacing, "labels": [p.id for p in plants],
             "visited": initial, "methods": out}
@@ -141,6 +157,20 @@ def _row(plants, space, scanner, initial, observation, config, visibility, owner
     plan = plan_row(plants, observation, space, visited=initial,
                     config=RowConfig(planner=config, target_coverage=row_target))
     return list(plan.view_ids), plan.stage_seconds["total"], plan.stage_seconds
+
+
+def _row_equal(plants, space, initial, observation, config, visibility, owner, reference):
+    """The row plan at the lowest target of :data:`EQUAL_TARGETS` whose measured per-plant
+    coverage reaches ``reference`` (``per_plant``'s, %) in mean and lowest plant; the last
+    target's plan when none does. Returns ``(views, seconds, stages, {"target", "plans"})``."""
+    mean, low = float(np.mean(reference)), float(min(reference))
+    for tried, target in enumerate(EQUAL_TARGETS, start=1):
+        views, seconds, stages = _row(plants, space, None, initial, observation, config, visibility, owner,
+                                      0, row_target=target)
+        got = [100.0 * c for c in _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))]
+        if float(np.mean(got)) >= mean and min(got) >= low:
+            break
+    return views, seconds, stages, {"target": target, "plans": tried}
 
 
 def _row_closed_loop(plants, space, scanner, initial, observation, config, visibility, owner, budget,
@@ -254,6 +284,8 @@ def summarise(cases) -> dict:
                 "plan_seconds_p50": float(statistics.median(r["plan_seconds"] for r in rows)),
                 "cpu_seconds_p50": float(statistics.median(r.get("cpu_seconds", 0.0) for r in rows)),
             }
+            if method == "row_equal":
+                out[str(n)][method]["targets"] = [r["target"] for r in rows]
     return out
 
 
@@ -270,6 +302,10 @@ def format_table(result: dict) -> str:
         lines.append(f"row of {case['plants']}: stages " + ", ".join(
             f"{k} {v:.2f} s" for k, v in stages.items()) + "; per-plant coverage % " + ", ".join(
             f"{c:.1f}" for c in case["methods"]["row"]["coverage"]))
+    for case in (c for c in result["cases"] if "row_equal" in c["methods"]):
+        equal = case["methods"]["row_equal"]
+        lines.append(f"row of {case['plants']}: row_equal took per-plant target {equal['target']:g} "
+                     f"({equal['plans']} row plans tried) to reach per_plant's coverage")
     meta = result["meta"]
     spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
     target = f", row target {meta['row_target']}" if meta.get("row_target") else ""
