@@ -104,3 +104,34 @@ def test_row_equal_needs_per_plant_first():
 
     with pytest.raises(ValueError, match="row_equal compares with per_plant: run per_plant before it"):
         run_case([_Pair([-0.1, 0.1])], 2, methods=["row", "row_equal"])
+
+
+def test_row_replan_plans_again_from_every_scan_without_inflation(monkeypatch):
+    import tpvp.bench.rows as rows
+    from tpvp.planner import get_profile
+
+    calls = []
+
+    class _Plan:
+        def __init__(self, ids, total):
+            self.view_ids, self.stage_seconds = ids, {"total": total, "setcover": total / 2}
+
+    def fake_plan_row(plants, observation, space, *, visited, config, current_view=None):
+        calls.append((len(observation), list(visited), current_view, config.planner.inflate))
+        return _Plan(["a", "b"], 2.0) if len(calls) == 1 else _Plan(["c", "a"], 1.0)
+
+    class _Scanner:
+        def capture(self, view):
+            class _Scan:
+                points = np.zeros((10, 3))
+            return _Scan()
+
+    class _Views:
+        def get(self, view_id):
+            return view_id
+
+    monkeypatch.setattr(rows, "plan_row", fake_plan_row)
+    views, seconds, stages = rows._row_replan(None, _Views(), _Scanner(), ["i1", "i2"], np.zeros((5, 3)),
+                                              get_profile("fine"), None, None, 0)
+    assert calls == [(5, ["i1", "i2"], None, True), (25, ["i1", "i2", "a", "b"], "b", False)]
+    assert views == ["a", "b", "c"] and seconds == 3.0 and stages == {"total": 3.0, "setcover": 1.5}

@@ -8,8 +8,8 @@ at once from each plant's previous-cycle model:
    plant whose prior has the nearest point, and a point farther than ``split_distance`` (x the
    plant's scale) from every prior belongs to no plant and is ignored (a stake, the floor, a
    plant outside the segment);
-2. register and inflate each plant's prior onto its own share, at its own plant scale
-   (:func:`tpvp.planner.register_and_inflate`);
+2. register and inflate each plant's prior onto its own share, at its own plant scale, the
+   plants in parallel threads (:func:`tpvp.planner.register_and_inflate`);
 3. one visibility over the union of the approximations, at the finest plant's voxel size: every
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
@@ -30,7 +30,9 @@ looking across the row, at the nearest point of the row's centre line.
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal, Mapping, Sequence
 
@@ -380,15 +382,23 @@ def plan_row(
                          f"capture the row's initial views so that every plant is seen")
     seconds["split"] = time.perf_counter() - t
 
-    # 2. Registration and inflation per plant, each at its own scale.
+    # 2. Registration and inflation per plant, each at its own scale, the plants in parallel
+    # threads (torch and the k-d trees release the GIL; each registration keeps its own torch
+    # thread setting). The stages' wall time is split between the two in proportion to the
+    # plants' own registration and inflation seconds.
+    t = time.perf_counter()
+    workers = max(1, min(len(plants), os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        results = list(pool.map(lambda ps: register_and_inflate(ps[0].prior, ps[1], planner), zip(plants, shares)))
+    wall = time.perf_counter() - t
     approximations: dict[str, np.ndarray] = {}
-    for plant, share in zip(plants, shares):
-        approx = register_and_inflate(plant.prior, share, planner)
+    for plant, approx in zip(plants, results):
         if approx.registration.low_confidence:
             flags.append(f"registration_low_confidence:{plant.id}")
         approximations[plant.id] = approx.points
-        seconds["registration"] += approx.seconds["registration"]
-        seconds["inflation"] += approx.seconds["inflation"]
+    own = {stage: sum(a.seconds[stage] for a in results) for stage in ("registration", "inflation")}
+    for stage, value in own.items():
+        seconds[stage] = wall * value / max(sum(own.values()), 1e-12)
 
     # 3. One visibility over the union: every plant occludes the others.
     t = time.perf_counter()

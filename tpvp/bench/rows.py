@@ -24,6 +24,10 @@ Methods, on the same cases:
 - ``row_closed_loop``: the row in a closed loop (profile ``closed_loop``): capture the first
   ``replan_after`` (half) of the row plan's views, plan the row again from every scan, until a
   plan is captured whole; its plan seconds are summed over the plans;
+- ``row_replan`` (opt-in): the row plan captured whole, then the row planned once more from
+  every scan with every captured view visited and inflation off (the scans now show what grew,
+  and growth candidates around so much observed surface would ask for views behind it), and
+  its new views captured; plan seconds and stages summed over the two plans;
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant;
 - ``row_equal`` (opt-in, needs ``per_plant``): the row plan at the coverage the plants planned
@@ -61,10 +65,11 @@ from tpvp.planner import _path_order, closed_loop, get_profile, order_views, pla
 from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
 from tpvp.setcover import solve_set_cover
 
-METHODS = ("row", "row_closed_loop", "per_plant", "row_equal", "nbv", "oracle")
-#: What runs without ``--methods``: the closed loop (3-4 row plans of up to 10 s each) and the
-#: equal-coverage search (up to one row plan per target) are opt-in.
-DEFAULT_METHODS = tuple(m for m in METHODS if m not in ("row_closed_loop", "row_equal"))
+METHODS = ("row", "row_closed_loop", "row_replan", "per_plant", "row_equal", "nbv", "oracle")
+#: What runs without ``--methods``: the closed loop (3-4 row plans of up to 10 s each), the
+#: re-plan (two row plans) and the equal-coverage search (up to one row plan per target) are
+#: opt-in.
+DEFAULT_METHODS = tuple(m for m in METHODS if m not in ("row_closed_loop", "row_replan", "row_equal"))
 #: Per-plant targets ``row_equal`` tries, lowest first.
 EQUAL_TARGETS = (0.985, 0.988, 0.99, 0.991, 0.992, 0.993, 0.994, 0.995, 0.996, 0.997, 0.998, 0.999, 1.0)
 #: Gap between neighbouring plants' extents along the row in the default spacing, metres.
@@ -191,6 +196,25 @@ def _row_closed_loop(plants, space, scanner, initial, observation, config, visib
     return list(loop.captured), stages.get("total", 0.0), stages
 
 
+def _row_replan(plants, space, scanner, initial, observation, config, visibility, owner, budget,
+                row_target=None):
+    """The row plan captured whole, then one re-plan from every scan (every captured view
+    visited, inflation off) whose new views are captured too."""
+    first = plan_row(plants, observation, space, visited=initial,
+                     config=RowConfig(planner=config, target_coverage=row_target))
+    views = list(first.view_ids)
+    scans = [observation] + [scanner.capture(space.get(v)).points for v in views]
+    again = plan_row(plants, np.vstack(scans), space, visited=initial + views,
+                     current_view=(views or initial)[-1],
+                     config=RowConfig(planner=config.model_copy(update={"inflate": False}),
+                                      target_coverage=row_target))
+    seen = set(initial + views)
+    views += [v for v in again.view_ids if v not in seen]
+    stages = {k: first.stage_seconds.get(k, 0.0) + again.stage_seconds.get(k, 0.0)
+              for k in set(first.stage_seconds) | set(again.stage_seconds)}
+    return views, stages["total"], stages
+
+
 #: Bound on the plans of one closed-loop row cycle (the last one is captured whole).
 MAX_ROW_PLANS = 16
 
@@ -235,7 +259,7 @@ def _oracle(plants, space, scanner, initial, observation, config, visibility, ow
     return ordered, cover.seconds, {"setcover": cover.seconds}
 
 
-_METHODS = {"row": _row, "row_closed_loop": _row_closed_loop, "per_plant": _per_plant, "nbv": _nbv,
+_METHODS = {"row": _row, "row_closed_loop": _row_closed_loop, "row_replan": _row_replan, "per_plant": _per_plant, "nbv": _nbv,
             "oracle": _oracle}
 
 
