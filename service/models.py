@@ -243,7 +243,7 @@ class _SampledBuilder(_Strict):
     aim: Literal["centroid", "axis"] = Field(default="centroid", description="Look at the centroid, or at the nearest point of the plant's vertical axis.")
     axis_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Bottom and top z of the plant's vertical axis, metres.")
     clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from the axis segment (or the target), metres.")
-    bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each sampled on its own with a share of `n` by volume.")
+    bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each sampled on its own with a share of `n` by volume; labels unique (422 `invalid_input` otherwise).")
     seed: json_int(0, MAX_INT) = Field(default=0, description="Seed of the sample: the same body gives the same views and ids.")
 
     @model_validator(mode="after")
@@ -252,8 +252,8 @@ class _SampledBuilder(_Strict):
             value = getattr(self, name)
             if value is not None:
                 _finite(value, name)
-        if len({b.label for b in self.bands}) != len(self.bands):
-            raise ValueError("band labels must be unique")
+        # unique band labels are checked by the library (422 `invalid_input`): the schema
+        # cannot state uniqueness by one field of the items
         return self
 
     def params(self) -> dict[str, Any]:
@@ -579,7 +579,7 @@ class RowViewSpaceCreate(_Strict):
                                       "centre line the views look at (default `height`).")
     n: json_int(1, MAX_VIEWS) = Field(default=1000, description="Number of views sampled.")
     bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each "
-                                          "sampled on its own.")
+                                          "sampled on its own; labels unique (422 `invalid_input` otherwise).")
     clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from every "
                              "prior point of the row, metres.")
     seed: json_int(0, MAX_INT) = Field(default=0, description="Seed of the sample.")
@@ -589,8 +589,6 @@ class RowViewSpaceCreate(_Strict):
         _finite(self.height, "height")
         if self.aim_z is not None:
             _finite(self.aim_z, "aim_z")
-        if len({b.label for b in self.bands}) != len(self.bands):
-            raise ValueError("band labels must be unique")
         return self
 
 

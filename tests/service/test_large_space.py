@@ -88,3 +88,10 @@ def test_more_views_than_the_limit_is_422_naming_it(server, plant_id, case):
             "observation": {"points": [[0.0, 0.0, 0.0]] * 10}})
         assert r.status_code == 422, r.text
         assert r.json()["code"] == "invalid_input" and "no candidate position" in r.json()["message"]
+        # repeated band labels: a semantic refusal (the schema cannot say "unique by label")
+        band = {"label": "low", "z_min": 0.0, "z_max": 0.1}
+        r = c.post(f"/v1/plants/{plant_id}/plan", json={
+            "view_space": {"builder": {**_box_body(pair), "bands": [band, band]}}, "visited": [],
+            "observation": {"points": [[0.0, 0.0, 0.0]] * 10}})
+        assert r.status_code == 422, r.text
+        assert r.json() == {**r.json(), "code": "invalid_input", "message": "height band labels must be unique"}
