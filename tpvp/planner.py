@@ -771,8 +771,7 @@ def _cover(vis: SurfaceVisibility, visited, forbidden, costs, cfg: SetCoverConfi
     return solve_set_cover(
         vis.matrix, visited=visited, forbidden=forbidden, costs=costs,
         target_coverage=cfg.target_coverage, max_views=cfg.max_views,
-        time_limit_s=cfg.time_limit_s, num_workers=cfg.num_workers, reduce=cfg.reduce,
-        seed=cfg.seed, deterministic=cfg.deterministic, redundancy=cfg.redundancy,
+        time_limit_s=cfg.time_limit_s, **cfg.solver_options(),
     )
 
 

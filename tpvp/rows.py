@@ -416,9 +416,8 @@ def plan_row(
     sc = planner.setcover
     target = sc.target_coverage if config.target_coverage is None else config.target_coverage
     cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
-                            time_limit_s=_setcover_limit(config, t - t_start), num_workers=sc.num_workers,
-                            reduce=sc.reduce, seed=sc.seed, deterministic=sc.deterministic, groups=owner,
-                            group_targets=[target] * len(plants), redundancy=sc.redundancy)
+                            time_limit_s=_setcover_limit(config, t - t_start), groups=owner,
+                            group_targets=[target] * len(plants), **sc.solver_options())
     if cover.timed_out:
         flags.append("solver_timeout")
     seconds["setcover"] = time.perf_counter() - t

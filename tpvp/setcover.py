@@ -128,6 +128,12 @@ class SetCoverConfig(BaseModel):
         "several optimal covers any may come back. Slower on hard partial covers."
     )
 
+    def solver_options(self) -> dict:
+        """The keyword arguments of :func:`solve_set_cover` every caller takes from this config
+        as they are (the limit, target and budget each caller sets itself)."""
+        return {"num_workers": self.num_workers, "reduce": self.reduce, "seed": self.seed,
+                "deterministic": self.deterministic, "redundancy": self.redundancy}
+
 
 @dataclass(frozen=True)
 class CoverResult:
@@ -304,11 +310,8 @@ def solve_set_cover(
     if max_views is None and patterns.size >= _SEARCH_MIN_CELLS:
         # The local search improves the hint within its share of the time (it stops sooner when
         # moves stop paying).
-        if group_needs is not None:
-            group, group_target = group_needs
-        else:  # one target over every column (a full cover: all of them)
-            group = np.zeros(patterns.shape[1], dtype=np.int64)
-            group_target = np.array([int(weights.sum()) if full_cover else need])
+        # one target over every column unless per group (a full cover: all of them)
+        group, group_target = _targets(weights, int(weights.sum()) if full_cover else need, group_needs)
         left = (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)
         hint = _local_search(patterns, weights, cost[view_ids], hint, col_demand, group, group_target,
                              deadline=time.perf_counter() + _SEARCH_SHARE * max(0.0, left), seed=seed)
@@ -325,7 +328,7 @@ def solve_set_cover(
     if status == "greedy" and objective < greedy_cost - 1e-9:
         status = "feasible"  # CP-SAT found nothing in time, but the search improved its hint
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
-    covered = seen_visited | _union(matrix, np.asarray(views, dtype=np.int64), n_voxels)
+    covered = seen_visited | (_count(matrix, np.asarray(views, dtype=np.int64), n_voxels) > 0)
     return _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
                    patterns.shape[1], patterns.shape[0], start, timed_out)
 
@@ -363,40 +366,67 @@ def greedy_cover(
     weights = np.asarray(weights, dtype=np.int64)
     n_views, n_cols = patterns.shape
     demand = np.ones(n_cols, dtype=np.int64) if demand is None else np.asarray(demand, dtype=np.int64)
+    # With a view budget the greedy fills it: every column is then the target.
+    group, target = _targets(weights, int(weights.sum()) if max_views is not None else need, group_needs)
     chosen = np.zeros(n_views, dtype=bool)
+    seen = np.zeros(n_cols, dtype=np.int64)  # chosen views seeing each column
     budget = n_views if max_views is None else min(int(max_views), n_views)
     dense = patterns.astype(np.float32)  # once: each step's gains are one matrix-vector product
-    if group_needs is not None:
-        group, group_need = group_needs
-        group_need = np.minimum(group_need, np.bincount(group, weights, minlength=len(group_need)))
+    _fill(patterns, dense, weights, costs, demand, group, target, chosen, seen, budget=budget)
+    if max_views is None:
+        # Reverse pass: drop the most expensive views that the targets do not need.
+        order = np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]
+        _prune(patterns, weights, demand, group, target, chosen, seen, order)
+    return chosen
 
-        def short(mask: np.ndarray) -> np.ndarray:
-            return _group_covered(patterns, weights, group, mask, len(group_need), demand) < group_need
+
+def _targets(weights: np.ndarray, need: int, group_needs) -> tuple[np.ndarray, np.ndarray]:
+    """``(group (U,), target (G,))``: the weight each group's satisfied columns must reach, capped
+    at what the group holds; without ``group_needs`` one group of every column and ``need``."""
+    if group_needs is None:
+        group, need_per_group = np.zeros(len(weights), dtype=np.int64), np.array([int(need)])
     else:
-        target = min(int(need), int(weights.sum()))
+        group, need_per_group = group_needs
+    held = np.bincount(group, weights, minlength=len(need_per_group))
+    return group, np.minimum(np.asarray(need_per_group, dtype=np.int64), held.astype(np.int64))
 
-        def short(mask: np.ndarray) -> np.ndarray:
-            return np.array([max_views is not None
-                             or _weight_covered(patterns, weights, mask, demand) < target])
-        group = np.zeros(n_cols, dtype=np.int64)
 
-    seen = np.zeros(n_cols, dtype=np.int64)  # chosen views seeing each column
-    while chosen.sum() < budget and short(chosen).any():
-        live = (seen < demand) & short(chosen)[group]
-        gain = _gains(dense, weights, live, demand - seen)
+def _satisfied_weight(seen, demand, weights, group, n_groups: int) -> np.ndarray:
+    """(G,) weight per group of the columns seen by at least their ``demand`` views."""
+    ok = seen >= demand
+    return np.bincount(group[ok], weights[ok], minlength=n_groups)
+
+
+def _fill(patterns, dense, weights, costs, demand, group, target, chosen, seen, *, budget: int) -> bool:
+    """The greedy forward pass from ``chosen`` (``seen``: its views per column; both grow in
+    place): take the view with the most still-needed weight per cost until every group reaches
+    its ``target``; False when the budget or the views run out first."""
+    while True:
+        short = _satisfied_weight(seen, demand, weights, group, len(target)) < target
+        if not short.any():
+            return True
+        if chosen.sum() >= budget:
+            return False
+        gain = _gains(dense, weights, (seen < demand) & short[group], demand - seen)
         gain[chosen] = 0
         if gain.max() <= 0:
-            break
+            return False
         best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
         chosen[best] = True
         seen += patterns[best]
-    if max_views is None:
-        # Reverse pass: drop the most expensive views that the targets do not need.
-        for v in np.flatnonzero(chosen)[np.argsort(-costs[chosen], kind="stable")]:
+
+
+def _prune(patterns, weights, demand, group, target, chosen, seen, order) -> None:
+    """Drop, in ``order``, each chosen view the targets do not need (``chosen`` and ``seen``
+    shrink in place)."""
+    got = _satisfied_weight(seen, demand, weights, group, len(target))
+    for v in order:
+        lost = patterns[v] & (seen == demand)  # columns that would fall short without v
+        loss = np.bincount(group[lost], weights[lost], minlength=len(target))
+        if np.all(got - loss >= target):
             chosen[v] = False
-            if short(chosen).any():
-                chosen[v] = True
-    return chosen
+            seen -= patterns[v]
+            got = got - loss
 
 
 # --------------------------------------------------------------------------------------------
@@ -505,48 +535,19 @@ def _local_search(patterns, weights, costs, chosen, demand, group, group_target,
     """A cheaper cover than ``chosen`` if one is found before ``deadline`` (perf_counter s).
 
     Each move takes a few views out of the cover (a random one and those sharing the most
-    columns with it), puts views back greedily (most still-needed weight per cost) until every
-    group reaches its target again, then drops views the targets no longer need, in random order; the move is kept when
-    the cover costs no more than before. ``group_target`` (G,) is
-    the weight each group's satisfied columns (seen by ``demand`` chosen views) must reach.
+    columns with it), puts views back greedily (:func:`_fill`, most still-needed weight per
+    cost) until every group reaches its target again, then drops the views the targets no
+    longer need in random order (:func:`_prune`); the move is kept when the cover costs no more
+    than before. ``group_target`` (G,) is the weight each group's satisfied columns (seen by
+    ``demand`` chosen views) must reach.
     """
     patterns = np.asarray(patterns, dtype=bool)
     dense = patterns.astype(np.float32)
-    n_groups = len(group_target)
-    target = np.minimum(np.asarray(group_target, dtype=np.int64),
-                        np.bincount(group, weights, minlength=n_groups))
+    group, target = _targets(weights, 0, (group, group_target))
     rng = np.random.default_rng(seed)
-
-    def satisfied(count: np.ndarray) -> np.ndarray:
-        ok = count >= demand
-        return np.bincount(group[ok], weights[ok], minlength=n_groups)
-
-    def refill(mask: np.ndarray, count: np.ndarray) -> bool:
-        while True:
-            short = satisfied(count) < target
-            if not short.any():
-                return True
-            gain = _gains(dense, weights, (count < demand) & short[group], demand - count)
-            gain[mask] = 0
-            if gain.max() <= 0:
-                return False
-            best = int(np.argmax(np.where(gain > 0, gain / costs, -np.inf)))
-            mask[best] = True
-            count += patterns[best]
-
-    def prune(mask: np.ndarray, count: np.ndarray) -> None:
-        got = satisfied(count)
-        for v in rng.permutation(np.flatnonzero(mask)):
-            lost = patterns[v] & (count == demand)  # columns that would fall short without v
-            loss = np.bincount(group[lost], weights[lost], minlength=n_groups)
-            if np.all(got - loss >= target):
-                mask[v] = False
-                count -= patterns[v]
-                got = got - loss
-
     best = np.asarray(chosen, dtype=bool).copy()
     best_count = patterns[best].sum(axis=0).astype(np.int64)
-    if np.any(satisfied(best_count) < target):
+    if np.any(_satisfied_weight(best_count, demand, weights, group, len(target)) < target):
         return best  # not a cover of the targets: nothing to improve
     best_cost = float(costs[best].sum())
     stall = 0
@@ -559,9 +560,9 @@ def _local_search(patterns, weights, costs, chosen, demand, group, group_target,
         out = members[np.argsort(-overlap, kind="stable")[:rng.integers(*_SEARCH_MOVE, endpoint=True)]]
         mask[out] = False
         count -= patterns[out].sum(axis=0)
-        if not refill(mask, count):
+        if not _fill(patterns, dense, weights, costs, demand, group, target, mask, count, budget=len(mask)):
             continue
-        prune(mask, count)
+        _prune(patterns, weights, demand, group, target, mask, count, rng.permutation(np.flatnonzero(mask)))
         if float(costs[mask].sum()) <= best_cost + 1e-9:
             if float(costs[mask].sum()) < best_cost - 1e-9:
                 stall = 0
@@ -681,13 +682,6 @@ def _count(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray
     return np.bincount(matrix[np.asarray(rows, dtype=np.int64)].indices, minlength=n_voxels).astype(np.int64)
 
 
-def _union(matrix: sp.csr_matrix, rows: np.ndarray, n_voxels: int) -> np.ndarray:
-    mask = np.zeros(n_voxels, dtype=bool)
-    if len(rows):
-        mask[matrix[np.asarray(rows, dtype=np.int64)].indices] = True
-    return mask
-
-
 def _groups(groups, group_targets, n_voxels: int, max_views) -> np.ndarray | None:
     """(S,) int64 voxel groups checked against ``group_targets``; None without groups."""
     if groups is None and group_targets is None:
@@ -705,12 +699,6 @@ def _groups(groups, group_targets, n_voxels: int, max_views) -> np.ndarray | Non
     if not np.all((targets > 0) & (targets <= 1)):
         raise ValueError(f"group_targets must lie in (0, 1], got {targets.tolist()}")
     return group_of.astype(np.int64)
-
-
-def _group_covered(patterns, weights, group, chosen, n_groups: int, demand) -> np.ndarray:
-    """(G,) covered weight per group of the columns ``demand`` of the ``chosen`` views see."""
-    seen = _satisfied(patterns, chosen, demand)
-    return np.bincount(group[seen], weights[seen], minlength=n_groups)
 
 
 def _satisfied(patterns: np.ndarray, chosen: np.ndarray, demand: np.ndarray) -> np.ndarray:

@@ -29,9 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from tpvp import viewspace
-from tpvp.planner import PROFILES, get_profile, plan_cycle
-from tpvp.setcover import solve_set_cover
-from tpvp.visibility import compute_visibility
+from tpvp.planner import PROFILES, _cover, _visibility, get_profile, plan_cycle
 
 #: The box around the plant, edges in metres (its floor at the plant's lowest point).
 BOX_SIZE = (0.8, 0.8, 0.5)
@@ -131,16 +129,10 @@ def _stage_cpu_seconds(approximation: np.ndarray, space, visited: list[int], con
     """CPU seconds (all threads of this process) of the visibility and set cover stages on the
     plan's inputs (its lengths at the plan's plant ``scale``): unlike wall time, not inflated by
     other work on a shared machine."""
-    vis, cover = config.visibility, config.setcover
     start = time.process_time()
-    visibility = compute_visibility(approximation, space, voxel_size=vis.voxel_size * scale, table=vis.table,
-                                    table_size=vis.table_size * scale, table_z=vis.table_z,
-                                    min_view_clearance=vis.min_view_clearance * scale)
+    visibility = _visibility(approximation, space, config.visibility, None, scale)
     middle = time.process_time()
-    solve_set_cover(visibility.matrix, visited=visited, target_coverage=cover.target_coverage,
-                    max_views=cover.max_views, time_limit_s=cover.time_limit_s,
-                    num_workers=cover.num_workers, reduce=cover.reduce, seed=cover.seed,
-                    deterministic=cover.deterministic)
+    _cover(visibility, visited, (), None, config.setcover)
     return middle - start, time.process_time() - middle
 
 
