@@ -34,10 +34,8 @@ def surface_coverage(observed_voxel_ids, visibility: sp.spmatrix) -> float:
     ``visibility`` is the ``(V, M)`` boolean matrix of the whole view space (rows: views,
     columns: ground-truth voxels); ``observed_voxel_ids`` are column indices (duplicates ok).
     """
-    visible = np.asarray((sp.csr_matrix(visibility).sum(axis=0) > 0)).ravel()
+    visible = _space_visible(sp.csr_matrix(visibility))
     total = int(visible.sum())
-    if total == 0:
-        raise ValueError("no ground-truth voxel is visible from the view space; coverage is undefined")
     ids = np.unique(np.asarray(observed_voxel_ids, dtype=np.int64).ravel())
     if ids.size and (ids.min() < 0 or ids.max() >= visible.size):
         raise ValueError(f"observed voxel ids must lie in [0, {visible.size}), got {ids.min()}..{ids.max()}")
@@ -63,14 +61,20 @@ def expected_coverage(visibility: sp.spmatrix, dropout: float, view_indices=None
     if not 0.0 <= float(dropout) < 1.0:
         raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
     matrix = sp.csr_matrix(visibility, dtype=bool)
-    visible = np.asarray(matrix.sum(axis=0)).ravel() > 0
-    if not visible.any():
-        raise ValueError("no ground-truth voxel is visible from the view space; coverage is undefined")
+    visible = _space_visible(matrix)
     if view_indices is not None:
         rows = np.asarray(list(view_indices), dtype=np.int64)
         matrix = matrix[rows] if rows.size else sp.csr_matrix(matrix.shape, dtype=bool)
     seen = np.bincount(matrix.indices, minlength=matrix.shape[1])[visible]
     return float(np.mean(1.0 - float(dropout) ** seen))
+
+
+def _space_visible(matrix: sp.csr_matrix) -> np.ndarray:
+    """(M,) the ground-truth voxels some view of the space sees; ValueError when none is."""
+    visible = np.asarray(matrix.sum(axis=0)).ravel() > 0
+    if not visible.any():
+        raise ValueError("no ground-truth voxel is visible from the view space; coverage is undefined")
+    return visible
 
 
 def segment_cost(a, b, *, metric: str = "sphere", center=(0.0, 0.0, 0.0),

@@ -189,10 +189,7 @@ def _row_closed_loop(plants, space, scanner, initial, observation, config, visib
         lambda obs, visited: plan_row(plants, obs, space, visited=visited, current_view=visited[-1],
                                       config=loop_config),
         observation, lambda view: scanner.capture(view).points, visited=initial, max_plans=MAX_ROW_PLANS)
-    stages: dict = {}
-    for plan in loop.plans:
-        for stage, value in plan.stage_seconds.items():
-            stages[stage] = stages.get(stage, 0.0) + value
+    stages = _summed_stages(plan.stage_seconds for plan in loop.plans)
     return list(loop.captured), stages.get("total", 0.0), stages
 
 
@@ -200,9 +197,8 @@ def _row_replan(plants, space, scanner, initial, observation, config, visibility
                 row_target=None):
     """The row plan captured whole, then one re-plan from every scan (every captured view
     visited, inflation off) whose new views are captured too."""
-    first = plan_row(plants, observation, space, visited=initial,
-                     config=RowConfig(planner=config, target_coverage=row_target))
-    views = list(first.view_ids)
+    views, _, first = _row(plants, space, scanner, initial, observation, config, visibility, owner, budget,
+                           row_target=row_target)
     scans = [observation] + [scanner.capture(space.get(v)).points for v in views]
     again = plan_row(plants, np.vstack(scans), space, visited=initial + views,
                      current_view=(views or initial)[-1],
@@ -210,9 +206,17 @@ def _row_replan(plants, space, scanner, initial, observation, config, visibility
                                       target_coverage=row_target))
     seen = set(initial + views)
     views += [v for v in again.view_ids if v not in seen]
-    stages = {k: first.stage_seconds.get(k, 0.0) + again.stage_seconds.get(k, 0.0)
-              for k in set(first.stage_seconds) | set(again.stage_seconds)}
+    stages = _summed_stages([first, again.stage_seconds])
     return views, stages["total"], stages
+
+
+def _summed_stages(stage_seconds) -> dict:
+    """Every stage's seconds summed over several plans' ``stage_seconds``."""
+    out: dict = {}
+    for stages in stage_seconds:
+        for stage, value in stages.items():
+            out[stage] = out.get(stage, 0.0) + value
+    return out
 
 
 #: Bound on the plans of one closed-loop row cycle (the last one is captured whole).
@@ -344,7 +348,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plants", type=int, nargs="+", default=[3, 5], help="row sizes (default 3 5)")
     parser.add_argument("--views", type=int, default=1000, help="candidate views (default 1000)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(DEFAULT_METHODS),
-                        help="methods to run (default all but row_closed_loop; 'row' runs first, nbv takes its view count)")
+                        help="methods to run (default all but the opt-in row_closed_loop, row_replan and row_equal; "
+                        "'row' runs first, nbv takes its view count, row_equal needs per_plant)")
     parser.add_argument("--spacing", type=float, default=None,
                         help="plant spacing along the row, metres (default: neighbours edge to edge "
                              "with a 0.02 m gap, from the plants' extents)")
