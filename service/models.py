@@ -607,6 +607,9 @@ class RowPlanCreate(_Strict):
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids.")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config (validated, bounded).")
+    target_coverage: float | None = Field(default=None, gt=0.0, le=1.0, description="Each plant's coverage target, a "
+                                          "fraction of its coverable surface voxels (library default 0.998; without it "
+                                          "`config.setcover.target_coverage`, when given, is every plant's).")
     split_distance: float | None = Field(default=None, gt=0.0, le=1.0, description="Observed points farther than this "
                                          "from every prior belong to no plant, metres at plant scale 1 (library default 0.03).")
     overlap_distance: float | None = Field(default=None, ge=0.0, le=1.0, description="Priors closer than this overlap "

@@ -16,7 +16,7 @@ from starlette.concurrency import run_in_threadpool
 
 from tpvp.path import Route, check_route_request
 from tpvp.viewer import plan_scene
-from tpvp.row_inputs import plant_position, row_space
+from tpvp.row_inputs import ROW_FIELDS, plant_position, row_settings, row_space
 from tpvp.limits import check_row_plants, check_view_count
 from tpvp.viewspace import check_plan_request
 
@@ -177,9 +177,8 @@ async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
         space = await run_in_threadpool(row_space, body.row_view_space.model_dump(),
                                         [p[3] for p in plants], [p[2] for p in plants])
         forbidden, costs = [], None
-    row = {"monotone": body.monotone}
-    row.update({name: getattr(body, name) for name in ("split_distance", "overlap_distance")
-                if getattr(body, name) is not None})
+    row = {"monotone": body.monotone,
+           **row_settings({name: getattr(body, name) for name in ROW_FIELDS}, overrides)}
     result = await ctx.compute(
         tasks.row_plan_task, [(i, prior, position) for i, _, prior, position in plants], observation, space,
         visited=body.visited, current_view=body.current_view, forbidden=[*forbidden, *body.forbidden],

@@ -33,7 +33,7 @@ def row():
     scanner = Scanner(GroundTruth.from_points(np.vstack(truth), voxel_size=0.004))  # the planner's grid
     observation, _ = scanner.capture_many([space[i] for i in INITIAL])
     plants = [RowPlant(f"p{i}", t, p) for i, (t, p) in enumerate(zip(truth, POSITIONS))]
-    config = RowConfig(planner=PlannerConfig(registration_mode="none"))
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None)  # full cover
     plan = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     return truth, space, scanner, observation, plants, plan
 
@@ -96,7 +96,7 @@ def test_joint_visibility_lets_neighbours_occlude(row):
 
 def test_fewer_views_than_planning_each_plant_alone(row):
     truth, space, _, observation, plants, plan = row
-    single = RowConfig(planner=PlannerConfig(registration_mode="none"))
+    single = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None)
     alone = 0
     for plant in plants:
         one = plan_row([plant], observation, space, visited=[space[i].id for i in INITIAL], config=single)
@@ -106,7 +106,7 @@ def test_fewer_views_than_planning_each_plant_alone(row):
 
 def test_monotone_path_runs_along_the_row(row):
     truth, space, _, observation, plants, plan = row
-    config = RowConfig(planner=PlannerConfig(registration_mode="none"), monotone=True)
+    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None, monotone=True)
     mono = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     along = [v.position[0] for v in mono.views]
     assert along == sorted(along) or along == sorted(along, reverse=True)
@@ -225,10 +225,37 @@ def test_the_row_target_overrides_the_planners_for_every_plant(row):
         RowConfig(target_coverage=0.0)
 
 
+def test_each_plant_gets_the_rows_own_target_unless_it_defers_to_the_planners(row):
+    from tpvp.rows import ROW_TARGET_COVERAGE
+    from tpvp.setcover import SetCoverConfig
+
+    truth, space, scanner, observation, plants, plan = row
+    visited = [space[i].id for i in INITIAL]
+    planner = PlannerConfig(registration_mode="none", setcover=SetCoverConfig(target_coverage=0.8))
+    default = plan_row(plants, observation, space, visited=visited, config=RowConfig(planner=planner))
+    deferred = plan_row(plants, observation, space, visited=visited,
+                        config=RowConfig(planner=planner, target_coverage=None))
+    assert RowConfig().target_coverage == ROW_TARGET_COVERAGE == 0.998
+    assert min(default.plant_coverage.values()) >= ROW_TARGET_COVERAGE
+    assert min(deferred.plant_coverage.values()) >= 0.8 and min(deferred.plant_coverage.values()) < ROW_TARGET_COVERAGE
+    assert len(deferred.views) < len(default.views)
+
+
+def test_row_settings_say_whose_target_a_request_asked_for():
+    from tpvp.row_inputs import row_settings
+
+    assert row_settings({"split_distance": 0.02, "overlap_distance": None, "monotone": True}, None) == {
+        "split_distance": 0.02}  # only the row's named fields, and only those given
+    assert row_settings({"target_coverage": 0.97}, {"setcover": {"target_coverage": 0.9}}) == {
+        "target_coverage": 0.97}  # the request's own target wins
+    assert row_settings({}, {"setcover": {"target_coverage": 0.9}}) == {"target_coverage": None}  # the planner's
+    assert row_settings({}, {"setcover": {"time_limit_s": 2.0}, "profile": "paper"}) == {}  # the row's default
+
+
 def test_a_row_plan_says_how_many_views_to_capture_before_planning_again(row):
     truth, space, _, observation, plants, plan = row
     assert plan.replan_after is None and plan.summary({p.id: p.position for p in plants})["replan_after"] is None
-    config = RowConfig(planner=PlannerConfig(registration_mode="none", replan_fraction=0.5))
+    config = RowConfig(planner=PlannerConfig(registration_mode="none", replan_fraction=0.5), target_coverage=None)
     looped = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     assert looped.solver_status == plan.solver_status == "optimal"
     assert len(looped.views) == len(plan.views)  # the same cover problem, solved to optimality

@@ -14,9 +14,9 @@ at once from each plant's previous-cycle model:
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
 4. one set cover in which each plant's surface voxels must reach that plant's coverage target
-   (``config.target_coverage``, default ``config.planner.setcover.target_coverage``, for every
-   plant), within what the row's time budget (``time_budget_s``) leaves after the stages
-   before it;
+   (``config.target_coverage``, default :data:`ROW_TARGET_COVERAGE`, for every plant; None:
+   ``config.planner.setcover.target_coverage``), within what the row's time budget
+   (``time_budget_s``) leaves after the stages before it;
 5. one path through the chosen views: the shortest Euclidean open path, or with
    ``monotone=True`` the views in order along the row axis (a rail robot moving one way).
 
@@ -53,6 +53,7 @@ from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_i
 from tpvp.visibility import compute_visibility
 
 __all__ = [
+    "ROW_TARGET_COVERAGE",
     "RowConfig",
     "RowPlan",
     "RowPlant",
@@ -65,6 +66,14 @@ __all__ = [
 
 STAGES = ("split", "registration", "inflation", "visibility", "setcover", "path", "total")
 
+#: Each plant's default coverage target in a row, a fraction of its coverable surface voxels:
+#: higher than one plant's (0.995) because a row's approximations are less sure. The row is seen
+#: from one side before planning and its neighbours occlude, so more of each plant is seen by
+#: few views, and the voxels the cover leaves for last are those; on the row benchmark (3 and 5
+#: real plants, 1000 candidates) 0.995 left the 3-plant row at 98.80 % mean, 0.998 reached
+#: 99.01 % (docs/planning.md, "Crop rows", the target sweep).
+ROW_TARGET_COVERAGE = 0.998
+
 
 class RowConfig(BaseModel):
     """Settings of a row cycle: the single-plant planner's, plus the row's own."""
@@ -73,12 +82,13 @@ class RowConfig(BaseModel):
 
     planner: PlannerConfig = Field(
         default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
-        "setcover.target_coverage is each plant's own coverage target unless target_coverage "
-        "is set."
+        "setcover.target_coverage is each plant's own coverage target when target_coverage is "
+        "None."
     )
     target_coverage: float | None = Field(
-        None, gt=0, le=1, description="Each plant's coverage target, a fraction of its coverable "
-        "surface voxels; None: planner.setcover.target_coverage."
+        ROW_TARGET_COVERAGE, gt=0, le=1, description="Each plant's coverage target, a fraction of "
+        "its coverable surface voxels (default 0.998, above one plant's: a row's approximations "
+        "are less sure); None: planner.setcover.target_coverage."
     )
     split_distance: float = Field(
         0.03, gt=0, description="An observed point farther than this from every plant's prior "

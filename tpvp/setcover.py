@@ -319,10 +319,10 @@ def solve_set_cover(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views, group_needs=group_needs,
         demand=col_demand,
-        # The limit bounds the whole call: the solver gets what the reductions and the search
-        # left of it, less a reserve for its shutdown and the epilogue (both slow on a loaded
-        # machine).
-        time_limit_s=max(0.05, (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)),
+        # The limit bounds the whole call: the solver gets what the reductions, the search and
+        # the model's construction left of it, less a reserve for its shutdown and the epilogue
+        # (both slow on a loaded machine).
+        deadline=start + (1.0 - _STOP_RESERVE) * time_limit_s,
         num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
     if status == "greedy" and objective < greedy_cost - 1e-9:
@@ -433,9 +433,12 @@ def _prune(patterns, weights, demand, group, target, chosen, seen, order) -> Non
 # CP-SAT model
 
 
-def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit_s, num_workers,
+def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, num_workers,
                   seed, deterministic, demand, group_needs=None):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
+
+    CP-SAT runs until ``deadline`` (perf_counter seconds; at least 0.05 s), counted after the
+    model is built: building it in Python takes about a second for 10^4 constraints.
 
     ``need=None`` means every column must be covered (the paper's ILP); ``group_needs``
     ``(group (U,), need (G,))`` replaces the one ``need`` by one constraint per group;
@@ -488,7 +491,7 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, time_limit
         model.AddHint(x[v], bool(hint[v]))
 
     solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = float(time_limit_s)
+    solver.parameters.max_time_in_seconds = max(0.05, float(deadline) - time.perf_counter())
     solver.parameters.num_workers = int(num_workers)
     solver.parameters.random_seed = int(seed)
     solver.parameters.interleave_search = bool(deterministic)

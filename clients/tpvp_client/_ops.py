@@ -372,6 +372,7 @@ def row_plan_body(
     current_view: str | None = None,
     forbidden: Sequence[str] = (),
     config: Mapping[str, Any] | None = None,
+    target_coverage: float | None = None,
     split_distance: float | None = None,
     overlap_distance: float | None = None,
     monotone: bool = False,
@@ -384,6 +385,8 @@ def row_plan_body(
         body["row_view_space"] = space["row"]
     else:
         body["view_space"] = space
+    if target_coverage is not None:
+        body["target_coverage"] = float(target_coverage)
     if split_distance is not None:
         body["split_distance"] = float(split_distance)
     if overlap_distance is not None:

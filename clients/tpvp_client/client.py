@@ -321,6 +321,7 @@ class Client(_Base):
         current_view: str | None = None,
         forbidden: Sequence[str] = (),
         config: Mapping[str, Any] | None = None,
+        target_coverage: float | None = None,
         split_distance: float | None = None,
         overlap_distance: float | None = None,
         monotone: bool = False,
@@ -337,14 +338,17 @@ class Client(_Base):
             view_space: :meth:`ViewSpaceSpec.row` (views around the row, built by the server),
                 or any view space :meth:`plan` takes.
             visited, current_view, forbidden, config, camera, idempotency_key: as :meth:`plan`.
+            target_coverage: each plant's coverage target (None: the library's 0.998 per plant,
+                or ``config``'s ``setcover.target_coverage`` when it gives one).
             split_distance, overlap_distance: the row's split and overlap distances, metres at
                 plant scale 1 (library defaults 0.03 and 0.004 when None).
             monotone: order the views along the row axis (a rail robot moving one way).
         """
         return self._call(
             _ops.plan_row, LocalBackend.plan_row, list(plants), observation, view_space, visited=tuple(visited),
-            current_view=current_view, forbidden=tuple(forbidden), config=config, split_distance=split_distance,
-            overlap_distance=overlap_distance, monotone=monotone, camera=camera, idempotency_key=idempotency_key)
+            current_view=current_view, forbidden=tuple(forbidden), config=config, target_coverage=target_coverage,
+            split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone, camera=camera,
+            idempotency_key=idempotency_key)
 
     def get_row_plan(self, plan_id: str) -> RowPlan:
         """One stored row plan."""
@@ -559,6 +563,7 @@ class AsyncClient(_Base):
         current_view: str | None = None,
         forbidden: Sequence[str] = (),
         config: Mapping[str, Any] | None = None,
+        target_coverage: float | None = None,
         split_distance: float | None = None,
         overlap_distance: float | None = None,
         monotone: bool = False,
@@ -568,8 +573,9 @@ class AsyncClient(_Base):
         """As :meth:`Client.plan_row`."""
         return await self._call(
             _ops.plan_row, LocalBackend.plan_row, list(plants), observation, view_space, visited=tuple(visited),
-            current_view=current_view, forbidden=tuple(forbidden), config=config, split_distance=split_distance,
-            overlap_distance=overlap_distance, monotone=monotone, camera=camera, idempotency_key=idempotency_key)
+            current_view=current_view, forbidden=tuple(forbidden), config=config, target_coverage=target_coverage,
+            split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone, camera=camera,
+            idempotency_key=idempotency_key)
 
     async def get_row_plan(self, plan_id: str) -> RowPlan:
         """As :meth:`Client.get_row_plan`."""

@@ -406,13 +406,13 @@ class LocalBackend:
 
     def plan_row(self, plants: Sequence[Any], observation: Any, view_space: Any, *, visited: Sequence[str] = (),
                  current_view: str | None = None, forbidden: Sequence[str] = (),
-                 config: Mapping[str, Any] | None = None, split_distance: float | None = None,
-                 overlap_distance: float | None = None, monotone: bool = False, camera: Any = None,
-                 idempotency_key: str | None = None) -> RowPlan:
+                 config: Mapping[str, Any] | None = None, target_coverage: float | None = None,
+                 split_distance: float | None = None, overlap_distance: float | None = None,
+                 monotone: bool = False, camera: Any = None, idempotency_key: str | None = None) -> RowPlan:
         body = _ops.row_plan_body(
             plants, observation, view_space, visited=visited, current_view=current_view, forbidden=forbidden,
-            config=config, split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone,
-            camera=camera)
+            config=config, target_coverage=target_coverage, split_distance=split_distance,
+            overlap_distance=overlap_distance, monotone=monotone, camera=camera)
         obs = _cloud(observation, "observation")
         key_body = {k: v for k, v in body.items() if k != "observation"}
         key_body["observation_sha256"] = _sha256(obs)
@@ -421,7 +421,7 @@ class LocalBackend:
 
     def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
         from tpvp.limits import check_row_plants, check_view_count
-        from tpvp.row_inputs import plant_position, row_space
+        from tpvp.row_inputs import plant_position, row_settings, row_space
         from tpvp.rows import RowConfig, RowPlant, plan_row
         from tpvp.sim.camera import camera_from
 
@@ -441,7 +441,7 @@ class LocalBackend:
         if space is None:
             space = _library(row_space, body["row_view_space"], [r[2] for r in rows], [r[1].points for r in rows])
             forbidden, costs = [], {}
-        row = {k: body[k] for k in ("split_distance", "overlap_distance") if k in body}
+        row = row_settings(body, body.get("config"))
         config = _library(RowConfig, planner=cfg, monotone=body["monotone"], **row)
         plan = _library(
             plan_row, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space, visited=body["visited"],

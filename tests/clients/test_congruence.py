@@ -155,10 +155,13 @@ def test_row_plans_agree(both, plant_id, row_inputs):
     row_space = tc.ViewSpaceSpec.row(width=ROW_WIDTH, height=ROW_HEIGHT, margin=ROW_MARGIN, n=200,
                                      clearance=ROW_CLEARANCE, aim_z=(every[:, 2].min(), every[:, 2].max()))
     config = {"profile": "paper", "setcover": {"deterministic": True}}
-    for space, members in ((row_space, [(i, p.position) for i, p in zip(ids, plants)]), (row_inputs["space"], ids)):
-        plans = _both(both, lambda c: c.plan_row(members, obs, space, visited=initial, config=config, monotone=True))
+    for space, members, target in ((row_space, [(i, p.position) for i, p in zip(ids, plants)], None),
+                                   (row_inputs["space"], ids, 0.95)):
+        plans = _both(both, lambda c: c.plan_row(members, obs, space, visited=initial, config=config, monotone=True,
+                                                 target_coverage=target))
         _close(_strip(plans["http"]), _strip(plans["local"]))
         assert plans["http"].view_ids and plans["http"].monotone
+        assert min(plans["http"].plant_coverage.values()) >= (target or 0.998)
         stored = _both(both, lambda c: c.get_row_plan(plans[_name(c, both)].id))
         _close(_strip(stored["http"]), _strip(plans["http"]))
 

@@ -14,12 +14,13 @@ ROW = tc.ViewSpaceSpec.row(width=0.8, height=(0.0, 0.5), margin=0.12, n=300, cle
 
 def test_a_row_view_space_goes_as_row_view_space_and_a_preset_as_view_space():
     body = _ops.plan_row(["a", ("b", (0.24, 0.0, 0.0)), {"id": "c", "position": [0.48, 0, 0]}], OBS, ROW,
-                         visited=["v1"], monotone=True).spec.json
+                         visited=["v1"], monotone=True, target_coverage=0.99).spec.json
     assert body["plants"] == [{"id": "a"}, {"id": "b", "position": [0.24, 0.0, 0.0]},
                               {"id": "c", "position": [0.48, 0.0, 0.0]}]
     assert body["row_view_space"] == {"width": 0.8, "height": [0.0, 0.5], "margin": 0.12, "n": 300,
                                       "clearance": 0.05}
     assert "view_space" not in body and body["visited"] == ["v1"] and body["monotone"] is True
+    assert body["target_coverage"] == 0.99 and "split_distance" not in body
     preset = _ops.plan_row(["a"], OBS, tc.ViewSpaceSpec.preset("hemisphere")).spec.json
     assert preset["view_space"] == {"preset": "hemisphere", "center": [0.0, 0.0, 0.0]}
     assert "row_view_space" not in preset

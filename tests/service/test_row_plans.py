@@ -59,7 +59,7 @@ def test_a_row_of_real_plants_is_planned_stored_and_private(server):
             "row_view_space": {"width": ROW_WIDTH, "height": list(ROW_HEIGHT), "margin": ROW_MARGIN, "n": 200,
                                "clearance": ROW_CLEARANCE,
                                "aim_z": [float(every[:, 2].min()), float(every[:, 2].max())]},
-            "config": {"profile": "paper", "setcover": {"deterministic": True}}}
+            "config": {"profile": "paper", "setcover": {"deterministic": True}}, "target_coverage": 1.0}
     with server.client() as c:
         for plant_id, plant in zip(ids, plants):
             put(c, plant_id, plant.prior)
@@ -70,7 +70,7 @@ def test_a_row_of_real_plants_is_planned_stored_and_private(server):
         again = c.post("/v1/rows/plan", json=body, headers=key)  # a retry replays, plans nothing
         assert again.status_code == 201 and again.headers["idempotent-replayed"] == "true"
         assert again.json() == plan
-        # the paper profile covers every plant fully (target 1) with an optimal cover
+        # target 1 covers every plant fully, with an optimal cover
         assert [p["plant_id"] for p in plan["plants"]] == ids
         assert [p["prior_version"] for p in plan["plants"]] == [1, 1]
         assert [p["coverage"] for p in plan["plants"]] == [1.0, 1.0]
@@ -114,6 +114,25 @@ def test_refused_rows_name_the_problem_and_store_nothing(server):
             assert (r.status_code, r.json()["code"]) == (status, code), (name, r.text)
             assert needle in r.json()["message"], (name, r.text)
         assert count(c) == before
+
+
+def test_a_rows_target_is_the_requests_else_the_planner_overrides(server):
+    with server.client() as c:
+        ids, priors = synthetic_row(c)
+        base = {"plants": [{"id": i} for i in ids], "observation": inline(np.vstack(priors)),
+                "row_view_space": {**ROW_SPACE, "clearance": 0.05}}
+        low = {"setcover": {"target_coverage": 0.3}}
+        plans = {}
+        for name, extra in {"override": {"config": low}, "request": {"config": low, "target_coverage": 1.0},
+                            "field": {"target_coverage": 0.3}}.items():
+            r = c.post("/v1/rows/plan", json={**base, **extra})
+            assert r.status_code == 201, (name, r.text)
+            plans[name] = [p["coverage"] for p in r.json()["plants"]]
+        assert all(0.3 <= x < 1.0 for x in plans["override"]), plans
+        assert plans["request"] == [1.0, 1.0], plans
+        assert plans["field"] == plans["override"], plans
+        r = c.post("/v1/rows/plan", json={**base, "target_coverage": 1.5})
+        assert r.status_code == 422 and "target_coverage" in r.text
 
 
 def test_overlapping_priors_are_refused(server):

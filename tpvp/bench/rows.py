@@ -20,8 +20,9 @@ prior-guided over every plant's prior); every method starts from these views.
 Methods, on the same cases:
 
 - ``row``: :func:`tpvp.rows.plan_row` (profile ``fine``; ``--row-target`` sets its per-plant
-  target, default the profile's 0.995);
-- ``row_closed_loop``: the row in a closed loop (profile ``closed_loop``): capture the first
+  target, default the row's :data:`tpvp.rows.ROW_TARGET_COVERAGE`, 0.998);
+- ``row_closed_loop``: the row in a closed loop (profile ``closed_loop``, its 0.99 per plant
+  unless ``--row-target``): capture the first
   ``replan_after`` (half) of the row plan's views, plan the row again from every scan, until a
   plan is captured whole; its plan seconds are summed over the plans;
 - ``row_replan`` (opt-in): the row plan captured whole, then the row planned once more from
@@ -126,7 +127,7 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None
 def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
              spacing: float | None = None, row_target: float | None = None) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
-    ``row_target``: the row plan's per-plant target (default the profile's)."""
+    ``row_target``: the row plan's per-plant target (default the row's)."""
     methods = list(methods)
     if "row_equal" in methods and ("per_plant" not in methods or methods.index("row_equal") < methods.index("per_plant")):
         raise ValueError("row_equal compares with per_plant: run per_plant before it")
@@ -159,9 +160,13 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
 
 
 def _row(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
-    plan = plan_row(plants, observation, space, visited=initial,
-                    config=RowConfig(planner=config, target_coverage=row_target))
+    plan = plan_row(plants, observation, space, visited=initial, config=_row_config(config, row_target))
     return list(plan.view_ids), plan.stage_seconds["total"], plan.stage_seconds
+
+
+def _row_config(planner, row_target: float | None) -> RowConfig:
+    """The row plan's settings: ``planner``'s, each plant to ``row_target`` (None: the row's default)."""
+    return RowConfig(planner=planner, **({} if row_target is None else {"target_coverage": row_target}))
 
 
 def _row_equal(plants, space, initial, observation, config, visibility, owner, reference):
@@ -202,8 +207,7 @@ def _row_replan(plants, space, scanner, initial, observation, config, visibility
     scans = [observation] + [scanner.capture(space.get(v)).points for v in views]
     again = plan_row(plants, np.vstack(scans), space, visited=initial + views,
                      current_view=(views or initial)[-1],
-                     config=RowConfig(planner=config.model_copy(update={"inflate": False}),
-                                      target_coverage=row_target))
+                     config=_row_config(config.model_copy(update={"inflate": False}), row_target))
     seen = set(initial + views)
     views += [v for v in again.view_ids if v not in seen]
     stages = _summed_stages([first, again.stage_seconds])
@@ -354,7 +358,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plant spacing along the row, metres (default: neighbours edge to edge "
                              "with a 0.02 m gap, from the plants' extents)")
     parser.add_argument("--row-target", type=float, default=None,
-                        help="the row plan's per-plant coverage target in (0, 1] (default the profile's, 0.995)")
+                        help="the row plan's per-plant coverage target in (0, 1] (default the row's, 0.998)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
