@@ -51,6 +51,7 @@ def test_default_spacing_puts_neighbours_edge_to_edge_with_the_gap():
     ("spacing", -0.1, "--spacing must be a positive number of metres, got -0.1"),
     ("spacing", float("nan"), "--spacing must be a positive number of metres"),
     ("row_target", 1.5, r"--row-target must lie in \(0, 1\], got 1.5"),
+    ("plant_target", 0.0, r"--plant-target must lie in \(0, 1\], got 0.0"),
 ])
 def test_bad_spacing_or_row_target_is_refused_before_any_work(option, value, message):
     import argparse
@@ -117,7 +118,7 @@ def test_row_replan_plans_again_from_every_scan_without_inflation(monkeypatch):
             self.view_ids, self.stage_seconds = ids, {"total": total, "setcover": total / 2}
 
     def fake_plan_row(plants, observation, space, *, visited, config, current_view=None):
-        calls.append((len(observation), list(visited), current_view, config.planner.inflate))
+        calls.append((len(observation), list(visited), current_view, config.planner.inflate, config.target_coverage))
         return _Plan(["a", "b"], 2.0) if len(calls) == 1 else _Plan(["c", "a"], 1.0)
 
     class _Scanner:
@@ -133,5 +134,39 @@ def test_row_replan_plans_again_from_every_scan_without_inflation(monkeypatch):
     monkeypatch.setattr(rows, "plan_row", fake_plan_row)
     views, seconds, stages = rows._row_replan(None, _Views(), _Scanner(), ["i1", "i2"], np.zeros((5, 3)),
                                               get_profile("fine"), None, None, 0)
-    assert calls == [(5, ["i1", "i2"], None, True), (25, ["i1", "i2", "a", "b"], "b", False)]
+    # both plans at the row's own target (0.998 per plant)
+    assert calls == [(5, ["i1", "i2"], None, True, 0.998), (25, ["i1", "i2", "a", "b"], "b", False, 0.998)]
     assert views == ["a", "b", "c"] and seconds == 3.0 and stages == {"total": 3.0, "setcover": 1.5}
+
+
+def test_the_plant_target_goes_to_per_plant_only(monkeypatch):
+    from types import SimpleNamespace
+
+    import scipy.sparse as sp
+
+    import tpvp.bench.rows as rows
+
+    class _Views(_Space):
+        def __len__(self):
+            return len(self.ids)
+
+        def get(self, view_id):
+            return SimpleNamespace(position=np.zeros(3))
+
+    scanner = SimpleNamespace(ground_truth=SimpleNamespace(centers=np.zeros((2, 3))),
+                              visibility=lambda space: sp.csr_matrix(np.eye(4, 2, dtype=bool)))
+    case = ([SimpleNamespace(id="p")], [np.zeros((1, 3))], _Views(), scanner, ["init"], np.zeros((1, 3)))
+    monkeypatch.setattr(rows, "row_case", lambda *a, **k: case)
+    seen = {}
+
+    def fake(name):
+        def method(plants, space, scanner, initial, observation, config, *rest, row_target=None):
+            seen[name] = (config.setcover.target_coverage, row_target)
+            return ["a"], 1.0, {"total": 1.0}
+        return method
+
+    monkeypatch.setattr(rows, "_METHODS", {"row": fake("row"), "per_plant": fake("per_plant")})
+    rows.run_case([None], 1, methods=["row", "per_plant"], spacing=0.1, row_target=0.97, plant_target=0.9)
+    assert seen == {"row": (0.995, 0.97), "per_plant": (0.9, 0.97)}
+    rows.run_case([None], 1, methods=["row", "per_plant"], spacing=0.1)
+    assert seen == {"row": (0.995, None), "per_plant": (0.995, None)}

@@ -180,6 +180,23 @@ def test_culled_batched_casts_equal_one_ray_per_candidate_on_paper_spaces(space,
                 np.testing.assert_array_equal(f, s)
 
 
+@pytest.mark.parametrize("workers", [2, 3, 4])
+def test_views_split_over_threads_give_the_rows_of_one_thread(workers):
+    from tpvp.data.series import bundled_series, series_pairs
+    from tpvp.viewspace import by_name
+    from tpvp.visibility import surface_voxels
+
+    plant = series_pairs(bundled_series()[0], last=1)[0].current
+    centers, surface = surface_voxels(plant, 0.002)
+    scene = VoxelScene(centers, 0.002)
+    views = list(by_name("sphere")) * 2  # 64 views: up to 4 parts of at least 16
+    one = scene.visible_rows(views, among=np.flatnonzero(surface), workers=1)
+    split = scene.visible_rows(views, among=np.flatnonzero(surface), workers=workers, max_rays=5000)
+    assert len(split) == len(views) and sum(len(r) for r in one) > 1000
+    for a, b in zip(one, split, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_entry_face_cull_applies_only_on_the_grid():
     centers = voxelize(np.random.default_rng(4).normal(scale=0.01, size=(300, 3)), 0.002)
     assert VoxelScene(centers, 0.002)._blocked is not None

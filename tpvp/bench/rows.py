@@ -30,7 +30,8 @@ Methods, on the same cases:
   and growth candidates around so much observed surface would ask for views behind it), and
   its new views captured; plan seconds and stages summed over the two plans;
 - ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
-  observation, the same candidates, neighbours unknown to it), executed plant after plant;
+  observation, the same candidates, neighbours unknown to it), executed plant after plant
+  (``--plant-target`` sets its target, default the profile's 0.995);
 - ``row_equal`` (opt-in, needs ``per_plant``): the row plan at the coverage the plants planned
   alone reached, a benchmark-only comparison like the planning benchmark's equal-coverage
   oracle: the row planned at each per-plant target of :data:`EQUAL_TARGETS` in turn, lowest
@@ -125,9 +126,11 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None
 
 
 def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
-             spacing: float | None = None, row_target: float | None = None) -> dict:
+             spacing: float | None = None, row_target: float | None = None,
+             plant_target: float | None = None) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
-    ``row_target``: the row plan's per-plant target (default the row's)."""
+    ``row_target``: the row plan's per-plant target (default the row's); ``plant_target``: the
+    ``per_plant`` method's target (default the profile's)."""
     methods = list(methods)
     if "row_equal" in methods and ("per_plant" not in methods or methods.index("row_equal") < methods.index("per_plant")):
         raise ValueError("row_equal compares with per_plant: run per_plant before it")
@@ -137,6 +140,8 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
     visibility = scanner.visibility(space)
     owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
     config = get_profile(profile)
+    alone = config if plant_target is None else config.model_copy(
+        update={"setcover": config.setcover.model_copy(update={"target_coverage": plant_target})})
     out = {}
     for method in methods:
         t, cpu = time.perf_counter(), time.process_time()
@@ -146,7 +151,8 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
             views, seconds, stages, extra = _row_equal(plants, space, initial, observation, config, visibility,
                                                        owner, out["per_plant"]["coverage"])
         else:
-            views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation, config,
+            views, seconds, stages = _METHODS[method](plants, space, scanner, initial, observation,
+                                                      alone if method == "per_plant" else config,
                                                       visibility, owner, budget, row_target=row_target)
         wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         coverage = _plant_coverage(visibility, owner, space.indices(initial + views), len(plants))
@@ -284,16 +290,17 @@ def _movement(space, ids) -> float:
 
 
 def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
-                  spacing: float | None = None, row_target: float | None = None) -> dict:
+                  spacing: float | None = None, row_target: float | None = None,
+                  plant_target: float | None = None) -> dict:
     """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
     t0, cpu = time.perf_counter(), time.process_time()
     cases = []
     for n in sizes:
         cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods, spacing=spacing,
-                              row_target=row_target))
+                              row_target=row_target, plant_target=plant_target))
     return {"cases": cases, "summary": summarise(cases), "meta": {
         "wall_seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu,
-        "candidates": n_views, "profile": profile, "row_target": row_target,
+        "candidates": n_views, "profile": profile, "row_target": row_target, "plant_target": plant_target,
         "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
 
 
@@ -341,6 +348,7 @@ def format_table(result: dict) -> str:
     meta = result["meta"]
     spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
     target = f", row target {meta['row_target']}" if meta.get("row_target") else ""
+    target += f", per-plant target {meta['plant_target']}" if meta.get("plant_target") else ""
     lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}{target}, spacing {spacing or '?'} m; "
                  f"wall {meta['wall_seconds']:.0f} s, CPU {meta.get('cpu_seconds', 0.0):.0f} s on {meta['machine']}")
     return "\n".join(lines)
@@ -359,6 +367,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "with a 0.02 m gap, from the plants' extents)")
     parser.add_argument("--row-target", type=float, default=None,
                         help="the row plan's per-plant coverage target in (0, 1] (default the row's, 0.998)")
+    parser.add_argument("--plant-target", type=float, default=None,
+                        help="the per_plant method's coverage target in (0, 1] (default the profile's, 0.995)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
@@ -367,8 +377,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
         raise ValueError(f"--spacing must be a positive number of metres, got {args.spacing!r}")
-    if args.row_target is not None and not 0.0 < args.row_target <= 1.0:
-        raise ValueError(f"--row-target must lie in (0, 1], got {args.row_target!r}")
+    for flag, value in (("--row-target", args.row_target), ("--plant-target", args.plant_target)):
+        if value is not None and not 0.0 < value <= 1.0:
+            raise ValueError(f"{flag} must lie in (0, 1], got {value!r}")
     if args.quick or shared_plants_dir() is None:
         series = {s.name: s for s in bundled_series()}
         pairs = [series_pairs(series[k], last=1, kind=k)[0] for k in ("tomato", "maize")]
@@ -378,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
     sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
     methods = [m for m in METHODS if m in args.methods]
     result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing,
-                           row_target=args.row_target)
+                           row_target=args.row_target, plant_target=args.plant_target)
     print(format_table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
