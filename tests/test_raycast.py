@@ -189,7 +189,7 @@ def test_views_split_over_threads_give_the_rows_of_one_thread(workers):
     plant = series_pairs(bundled_series()[0], last=1)[0].current
     centers, surface = surface_voxels(plant, 0.002)
     scene = VoxelScene(centers, 0.002)
-    views = list(by_name("sphere")) * 2  # 64 views: up to 4 parts of at least 16
+    views = list(by_name("sphere")) * 9  # 567 views: up to 4 parts of at least 128
     one = scene.visible_rows(views, among=np.flatnonzero(surface), workers=1)
     split = scene.visible_rows(views, among=np.flatnonzero(surface), workers=workers, max_rays=5000)
     assert len(split) == len(views) and sum(len(r) for r in one) > 1000

@@ -36,9 +36,10 @@ _ENTRY_MARGIN = 1.01
 _MAX_RAYS = 1 << 21
 
 #: :meth:`VoxelScene.visible_rows` splits its views over threads only with at least this many
-#: views per thread (below it the culls are too short to pay for a thread), and over at most
-#: :data:`_MAX_WORKERS` threads.
-_MIN_VIEWS_PER_WORKER = 16
+#: views per thread, and over at most :data:`_MAX_WORKERS` threads. Below it the threads do not
+#: pay: the paper's 63-view sphere took 0.080 s per plant in 3 threads against 0.065 s in one,
+#: its 32-view hemisphere 0.060 s either way (2 cores).
+_MIN_VIEWS_PER_WORKER = 128
 _MAX_WORKERS = 4
 
 # Unit cube corners and its 12 triangles (outward winding; Embree does not cull, so order is
@@ -166,9 +167,10 @@ class VoxelScene:
         """:meth:`visible` of every view, its rays cast together in calls of up to ``max_rays``.
 
         The views are split into up to ``workers`` contiguous parts (default: the CPU count, at
-        most 4, and at least 16 views a part) handled in parallel threads: the culls' numpy
+        most 4, and at least 128 views a part) handled in parallel threads: the culls' numpy
         arithmetic and open3d's ray casting release the GIL (1000 views of a 5-plant row on 2
-        cores: 1.9 s against 3.1 s in one thread). The rows are the same in any split.
+        cores, alternating runs: 1.93-2.17 s against 2.46-2.89 s in one thread). The rows are
+        the same in any split.
 
         Two culls run before any ray is cast, both exact:
 
