@@ -139,7 +139,7 @@ def test_row_replan_plans_again_from_every_scan_without_inflation(monkeypatch):
     assert views == ["a", "b", "c"] and seconds == 3.0 and stages == {"total": 3.0, "setcover": 1.5}
 
 
-def test_the_plant_target_goes_to_per_plant_only(monkeypatch):
+def test_the_plant_target_goes_to_per_plant_only_and_the_seed_to_the_case(monkeypatch):
     from types import SimpleNamespace
 
     import scipy.sparse as sp
@@ -156,7 +156,8 @@ def test_the_plant_target_goes_to_per_plant_only(monkeypatch):
     scanner = SimpleNamespace(ground_truth=SimpleNamespace(centers=np.zeros((2, 3))),
                               visibility=lambda space: sp.csr_matrix(np.eye(4, 2, dtype=bool)))
     case = ([SimpleNamespace(id="p")], [np.zeros((1, 3))], _Views(), scanner, ["init"], np.zeros((1, 3)))
-    monkeypatch.setattr(rows, "row_case", lambda *a, **k: case)
+    seeds = []
+    monkeypatch.setattr(rows, "row_case", lambda *a, **k: (seeds.append(k["seed"]), case)[1])
     seen = {}
 
     def fake(name):
@@ -166,7 +167,8 @@ def test_the_plant_target_goes_to_per_plant_only(monkeypatch):
         return method
 
     monkeypatch.setattr(rows, "_METHODS", {"row": fake("row"), "per_plant": fake("per_plant")})
-    rows.run_case([None], 1, methods=["row", "per_plant"], spacing=0.1, row_target=0.97, plant_target=0.9)
+    rows.run_case([None], 1, methods=["row", "per_plant"], spacing=0.1, row_target=0.97, plant_target=0.9, seed=3)
     assert seen == {"row": (0.995, 0.97), "per_plant": (0.9, 0.97)}
     rows.run_case([None], 1, methods=["row", "per_plant"], spacing=0.1)
     assert seen == {"row": (0.995, None), "per_plant": (0.995, None)}
+    assert seeds == [3, 0]  # the candidates' sample seed reaches the case

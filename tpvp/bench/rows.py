@@ -127,8 +127,9 @@ def row_case(pairs, n_plants: int, *, n_views: int = 1000, spacing: float | None
 
 def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
              spacing: float | None = None, row_target: float | None = None,
-             plant_target: float | None = None) -> dict:
+             plant_target: float | None = None, seed: int = 0) -> dict:
     """One row through every method: ``{"plants": N, "methods": {method: figures}}``;
+    ``seed``: the candidates' Poisson-disk sample;
     ``row_target``: the row plan's per-plant target (default the row's); ``plant_target``: the
     ``per_plant`` method's target (default the profile's)."""
     methods = list(methods)
@@ -136,7 +137,7 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
         raise ValueError("row_equal compares with per_plant: run per_plant before it")
     spacing = row_spacing(pairs, n_plants) if spacing is None else spacing
     plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views,
-                                                                    spacing=spacing)
+                                                                    spacing=spacing, seed=seed)
     visibility = scanner.visibility(space)
     owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
     config = get_profile(profile)
@@ -291,16 +292,17 @@ def _movement(space, ids) -> float:
 
 def run_benchmark(pairs, sizes, *, n_views: int = 1000, profile: str = "fine", methods=DEFAULT_METHODS,
                   spacing: float | None = None, row_target: float | None = None,
-                  plant_target: float | None = None) -> dict:
+                  plant_target: float | None = None, seed: int = 0) -> dict:
     """Every row size through ``methods``; ``{"cases", "summary", "meta"}``."""
     t0, cpu = time.perf_counter(), time.process_time()
     cases = []
     for n in sizes:
         cases.append(run_case(pairs, n, n_views=n_views, profile=profile, methods=methods, spacing=spacing,
-                              row_target=row_target, plant_target=plant_target))
+                              row_target=row_target, plant_target=plant_target, seed=seed))
     return {"cases": cases, "summary": summarise(cases), "meta": {
         "wall_seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - cpu,
         "candidates": n_views, "profile": profile, "row_target": row_target, "plant_target": plant_target,
+        "seed": seed,
         "machine": f"{platform.system()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores"}}
 
 
@@ -349,6 +351,7 @@ def format_table(result: dict) -> str:
     spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
     target = f", row target {meta['row_target']}" if meta.get("row_target") else ""
     target += f", per-plant target {meta['plant_target']}" if meta.get("plant_target") else ""
+    target += f", candidates seed {meta['seed']}" if meta.get("seed") else ""
     lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}{target}, spacing {spacing or '?'} m; "
                  f"wall {meta['wall_seconds']:.0f} s, CPU {meta.get('cpu_seconds', 0.0):.0f} s on {meta['machine']}")
     return "\n".join(lines)
@@ -369,6 +372,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the row plan's per-plant coverage target in (0, 1] (default the row's, 0.998)")
     parser.add_argument("--plant-target", type=float, default=None,
                         help="the per_plant method's coverage target in (0, 1] (default the profile's, 0.995)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the candidates' Poisson-disk sample (default 0)")
     parser.add_argument("--json", type=Path, help="write the cases and summary to this file")
 
 
@@ -389,7 +394,7 @@ def run(args: argparse.Namespace) -> int:
     sizes, n_views = ([2], 300) if args.quick else (args.plants, args.views)
     methods = [m for m in METHODS if m in args.methods]
     result = run_benchmark(pairs, sizes, n_views=n_views, methods=methods, spacing=args.spacing,
-                           row_target=args.row_target, plant_target=args.plant_target)
+                           row_target=args.row_target, plant_target=args.plant_target, seed=args.seed)
     print(format_table(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
