@@ -70,8 +70,8 @@ STAGES = ("split", "registration", "inflation", "visibility", "setcover", "path"
 #: higher than one plant's (0.995) because a row's approximations are less sure. The row is seen
 #: from one side before planning and its neighbours occlude, so more of each plant is seen by
 #: few views, and the voxels the cover leaves for last are those; on the row benchmark (3 and 5
-#: real plants, 1000 candidates) 0.995 left the 3-plant row at 98.80 % mean, 0.998 reached
-#: 99.01 % (docs/planning.md, "Crop rows", the target sweep).
+#: real plants, 1000 candidates) 0.998 lifts the mean by 0.2-0.5 points on 3 plants and 0.08-0.39
+#: on 5 over 0.995, on four candidate samples (docs/planning.md, "Crop rows", the target sweep).
 ROW_TARGET_COVERAGE = 0.998
 
 
