@@ -307,23 +307,22 @@ def solve_set_cover(
     hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views,
                         group_needs=group_needs, demand=col_demand)
     greedy_cost = float(cost[view_ids][hint].sum())
+    # The limit bounds the whole call: the search and the solver share what the reductions left
+    # of it, less a reserve for the solver's shutdown and the epilogue (both slow on a loaded
+    # machine); the solver's share is counted after its model is built.
+    deadline = start + (1.0 - _STOP_RESERVE) * time_limit_s
     if max_views is None and patterns.size >= _SEARCH_MIN_CELLS:
         # The local search improves the hint within its share of the time (it stops sooner when
         # moves stop paying).
         # one target over every column unless per group (a full cover: all of them)
         group, group_target = _targets(weights, int(weights.sum()) if full_cover else need, group_needs)
-        left = (1.0 - _STOP_RESERVE) * time_limit_s - (time.perf_counter() - start)
+        now = time.perf_counter()
         hint = _local_search(patterns, weights, cost[view_ids], hint, col_demand, group, group_target,
-                             deadline=time.perf_counter() + _SEARCH_SHARE * max(0.0, left), seed=seed)
+                             deadline=now + _SEARCH_SHARE * max(0.0, deadline - now), seed=seed)
     chosen, status, objective, bound, timed_out = _solve_cp_sat(
         patterns, weights, cost[view_ids], hint,
         need=None if full_cover else need, max_views=max_views, group_needs=group_needs,
-        demand=col_demand,
-        # The limit bounds the whole call: the solver gets what the reductions, the search and
-        # the model's construction left of it, less a reserve for its shutdown and the epilogue
-        # (both slow on a loaded machine).
-        deadline=start + (1.0 - _STOP_RESERVE) * time_limit_s,
-        num_workers=num_workers, seed=seed, deterministic=deterministic,
+        demand=col_demand, deadline=deadline, num_workers=num_workers, seed=seed, deterministic=deterministic,
     )
     if status == "greedy" and objective < greedy_cost - 1e-9:
         status = "feasible"  # CP-SAT found nothing in time, but the search improved its hint
