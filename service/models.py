@@ -592,8 +592,8 @@ class RowViewSpaceCreate(_Strict):
         return self
 
 
-class RowPlanCreate(_Strict):
-    """``POST /v1/rows/plan``: one cycle of a crop-row segment, every plant planned at once."""
+class _RowInputs(_Strict):
+    """What every row request holds: the plants, the row observation and the candidate views."""
 
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["view_space"], ["row_view_space"]))
 
@@ -604,6 +604,34 @@ class RowPlanCreate(_Strict):
     row_view_space: RowViewSpaceCreate = Field(default=None, description="Candidate views around the row (built "
                                                "from the plants' positions and priors).")
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
+
+    @model_validator(mode="after")
+    def _one_space(self):
+        if (self.view_space is None) == (self.row_view_space is None):
+            raise ValueError("give exactly one of `view_space` or `row_view_space`")
+        return self
+
+
+class RowNBVCreate(_RowInputs):
+    """``POST /v1/rows/nbv``: the row's next-best view, prior-guided over every plant's latest prior."""
+
+    forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids "
+                                    "(never chosen).")
+    camera: CameraSpec = None
+
+
+class RowNBVPublic(BaseModel):
+    plant_ids: list[str] = Field(description="The row's plants, in the request's order.")
+    prior_versions: dict[str, int] = Field(description="The prior version of every plant the gains were computed from.")
+    view: ViewPublic
+    gain: float = Field(description="The view's gain: the sum over plants of the fraction of that plant's prior "
+                        "voxels that are not yet observed and that the view sees.")
+    gains: dict[str, float] = Field(description="Gain of every candidate view neither visited nor forbidden.")
+
+
+class RowPlanCreate(_RowInputs):
+    """``POST /v1/rows/plan``: one cycle of a crop-row segment, every plant planned at once."""
+
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids.")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config (validated, bounded).")
@@ -617,12 +645,6 @@ class RowPlanCreate(_Strict):
     monotone: bool = Field(default=False, description="Order the views along the row axis (a rail robot moving one way) "
                            "instead of the shortest Euclidean path.")
     camera: CameraSpec = None
-
-    @model_validator(mode="after")
-    def _one_space(self) -> "RowPlanCreate":
-        if (self.view_space is None) == (self.row_view_space is None):
-            raise ValueError("give exactly one of `view_space` or `row_view_space`")
-        return self
 
 
 class RowPlantPublic(BaseModel):

@@ -27,7 +27,8 @@ from .compute import ComputePool
 from .core.config import Settings
 from .errors import APIError
 from .metrics import Metrics
-from .models import NBVCreate, NBVPublic, PathCreate, PlanCreate, RowPlanCreate, ViewPublic, library_camera
+from .models import (NBVCreate, NBVPublic, PathCreate, PlanCreate, RowNBVCreate, RowNBVPublic, RowPlanCreate,
+                     ViewPublic, library_camera)
 from .storage import NotFound, PlanRecord, RegistrationRecord, RowPlanRecord, Store
 
 if TYPE_CHECKING:  # the server process never imports the planner (torch): planning processes do
@@ -160,6 +161,56 @@ def _stages(seconds: dict[str, float]) -> dict[str, float]:
 
 async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
     """One cycle of a row segment (:func:`tpvp.rows.plan_row`), every plant from its latest prior."""
+    overrides = dict(body.config or {})
+    tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
+    inputs = await _row_inputs(ctx, body, overrides or None)
+    row = {"monotone": body.monotone,
+           **row_settings({name: getattr(body, name) for name in ROW_FIELDS}, overrides)}
+    result = await ctx.compute(
+        tasks.row_plan_task, inputs.plant_tuples(), inputs.observation, inputs.space,
+        visited=body.visited, current_view=body.current_view, forbidden=inputs.forbidden,
+        view_costs=inputs.costs, overrides=overrides or None, row=row, camera=inputs.camera)
+    ctx.metrics.observe_stages(_stages(result.stage_seconds))
+    ctx.metrics.solver_status.labels(status=result.solver_status).inc()
+    stored = {**result.summary({i: position for i, _, _, position in inputs.plants}), "monotone": body.monotone}
+    versions = {i: version for i, version, _, _ in inputs.plants}
+    stored["plants"] = [{**p, "prior_version": versions[p["plant_id"]]} for p in stored["plants"]]
+    return await run_in_threadpool(ctx.store.add_row_plan, ctx.tenant, stored, keep=ctx.settings.keep_row_plans)
+
+
+async def row_next_best_view(ctx: Context, body: RowNBVCreate) -> RowNBVPublic:
+    """The row's next-best view (:func:`tpvp.rows.row_next_best_view`) from every plant's latest prior."""
+    inputs = await _row_inputs(ctx, body, None)
+    choice = await ctx.compute(tasks.row_nbv_task, inputs.plant_tuples(), inputs.observation, inputs.space,
+                               visited=body.visited, forbidden=inputs.forbidden, camera=inputs.camera)
+    view = inputs.space.get(choice.view_id)
+    return RowNBVPublic(
+        plant_ids=[i for i, _, _, _ in inputs.plants], prior_versions={i: v for i, v, _, _ in inputs.plants},
+        view=ViewPublic(id=view.id, position=[float(x) for x in view.position],
+                        orientation=[float(x) for x in view.orientation]),
+        gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()})
+
+
+@dataclass(frozen=True)
+class _RowRequest:
+    """A row request's inputs, checked: ``plants`` ``(id, prior version, prior, position)``, the
+    candidates, their forbidden ids (the view space's and the request's) and per-view costs."""
+
+    plants: list[tuple[str, int, Any, Any]]
+    observation: np.ndarray
+    space: Any
+    forbidden: list[str]
+    costs: dict[str, float] | None
+    camera: Any
+
+    def plant_tuples(self) -> list[tuple[str, Any, Any]]:
+        return [(i, prior, position) for i, _, prior, position in self.plants]
+
+
+async def _row_inputs(ctx: Context, body: RowPlanCreate | RowNBVCreate, overrides: dict | None) -> _RowRequest:
+    """The plants, observation, candidates and camera of a row request, refused (4xx) before any
+    planning: too many plants, too many views, a bad cloud or camera, a plant that is unknown or
+    another tenant's (404), a prior or observation over the registration's bound of ``overrides``."""
     check_row_plants([p.id for p in body.plants], ctx.settings.max_row_plants)
     space = forbidden = costs = None
     if body.view_space is not None:
@@ -167,31 +218,18 @@ async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
     else:
         check_view_count(body.row_view_space.n, ctx.settings.max_views)
     camera = library_camera(body.camera)
-    overrides = dict(body.config or {})
-    tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
     observation = parse_inline(body.observation, ctx.settings, name="observation")
     plants = await run_in_threadpool(_load_row, ctx.store, ctx.tenant, body)
     for _, _, prior, _ in plants:  # the registration bound holds for each plant
-        tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
+        tasks.check_work(overrides, prior_points=len(prior), observation_points=len(observation))
     if space is None:
         space = await run_in_threadpool(row_space, body.row_view_space.model_dump(),
                                         [p[3] for p in plants], [p[2] for p in plants])
         forbidden, costs = [], None
-    row = {"monotone": body.monotone,
-           **row_settings({name: getattr(body, name) for name in ROW_FIELDS}, overrides)}
-    result = await ctx.compute(
-        tasks.row_plan_task, [(i, prior, position) for i, _, prior, position in plants], observation, space,
-        visited=body.visited, current_view=body.current_view, forbidden=[*forbidden, *body.forbidden],
-        view_costs=costs, overrides=overrides or None, row=row, camera=camera)
-    ctx.metrics.observe_stages(_stages(result.stage_seconds))
-    ctx.metrics.solver_status.labels(status=result.solver_status).inc()
-    stored = {**result.summary({i: position for i, _, _, position in plants}), "monotone": body.monotone}
-    versions = {i: version for i, version, _, _ in plants}
-    stored["plants"] = [{**p, "prior_version": versions[p["plant_id"]]} for p in stored["plants"]]
-    return await run_in_threadpool(ctx.store.add_row_plan, ctx.tenant, stored, keep=ctx.settings.keep_row_plans)
+    return _RowRequest(plants, observation, space, [*forbidden, *body.forbidden], costs, camera)
 
 
-def _load_row(store: Store, tenant: str, body: RowPlanCreate) -> list[tuple[str, int, Any, Any]]:
+def _load_row(store: Store, tenant: str, body: RowPlanCreate | RowNBVCreate) -> list[tuple[str, int, Any, Any]]:
     """``(id, prior version, prior (N, 3), position (3,))`` per plant: its latest prior (404
     ``plant_not_found`` naming a plant that is unknown or another tenant's)."""
     out = []

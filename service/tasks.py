@@ -254,3 +254,14 @@ def row_plan_task(plants: list[tuple[str, np.ndarray, np.ndarray]], observation:
                     visited=visited, current_view=current_view, forbidden=forbidden, view_costs=view_costs,
                     config=config, camera=camera)
     return plan
+
+
+@_portable
+def row_nbv_task(plants: list[tuple[str, np.ndarray, np.ndarray]], observation: np.ndarray, view_space, *,
+                 visited: list[str], forbidden: list[str], camera=None):
+    """The row's next-best view (:func:`tpvp.rows.row_next_best_view`) of ``plants``
+    ``(id, prior (N, 3), position (3,))``."""
+    from tpvp.rows import RowPlant, row_next_best_view
+
+    return row_next_best_view([RowPlant(i, prior, position) for i, prior, position in plants], observation,
+                              view_space, visited, forbidden=forbidden, camera=camera)

@@ -207,10 +207,28 @@ def test_row_next_best_view_refuses_unknown_visited_ids_and_a_fully_visited_spac
     from tpvp.rows import row_next_best_view
 
     truth, space, _, _, plants, _ = row
-    with pytest.raises(ValueError, match="visited holds ids that are not in the view space"):
+    with pytest.raises(ValueError, match="visited: view id 'nope' is not in view space 'row'"):
         row_next_best_view(plants, truth[0], space, visited=["nope"])
-    with pytest.raises(PlanningError, match="every view of the view space has been visited"):
+    with pytest.raises(PlanningError, match="every view of the view space is visited or forbidden"):
         row_next_best_view(plants, truth[0], space, visited=space.ids)
+    with pytest.raises(PlanningError, match="every view of the view space is visited or forbidden"):
+        row_next_best_view(plants, truth[0], space, visited=space.ids[:5], forbidden=space.ids[5:])
+    with pytest.raises(ValueError, match="forbidden: view id 'nope' is not in view space 'row'"):
+        row_next_best_view(plants, truth[0], space, visited=[], forbidden=["nope"])
+
+
+def test_row_next_best_view_never_chooses_a_forbidden_view(row):
+    from tpvp.rows import row_next_best_view
+
+    truth, space, _, _, plants, _ = row
+    observation = np.vstack(truth[:2])
+    first = row_next_best_view(plants, observation, space, visited=[])
+    second = row_next_best_view(plants, observation, space, visited=[], forbidden=[first.view_id])
+    assert first.view_id not in second.gains
+    # the forbidden view's gain gone, the others unchanged: the best of the rest
+    rest = {k: v for k, v in first.gains.items() if k != first.view_id}
+    assert second.gains == pytest.approx(rest)
+    assert second.view_id == max(rest, key=rest.get)
 
 
 def test_the_row_target_overrides_the_planners_for_every_plant(row):

@@ -40,7 +40,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
-from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
+from tpvp.errors import PlanningError
+from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
 from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
@@ -296,6 +297,7 @@ def row_next_best_view(
     view_space: ViewSpace,
     visited: Sequence[str],
     *,
+    forbidden: Sequence[str] = (),
     camera: Camera | str | Mapping | None = None,
     voxel_size: float = VOXEL_SIZE,
 ) -> NBVChoice:
@@ -308,19 +310,26 @@ def row_next_best_view(
     prior voxel is *unobserved* when no observation point lies within one voxel edge of its
     centre. A view's gain is the sum over plants of the fraction of that plant's prior voxels
     that are unobserved and that the view sees, so a small plant counts as much as a large one
-    and the view goes where the row is least observed.
+    and the view goes where the row is least observed. ``forbidden`` views (unreachable poses)
+    are never chosen and get no gain.
 
     Raises:
-        ValueError: On no plants, duplicate ids, unknown visited ids, a bad ``voxel_size`` or a
-            camera that cannot see the row from any view.
-        PlanningError: When every view is visited.
+        ValueError: On no plants, duplicate ids, a row wider than the view space, unknown
+            visited or forbidden ids, a bad ``voxel_size`` or a camera that cannot see the row
+            from any view.
+        PlanningError: When every view is visited or forbidden.
     """
     plants = list(plants)
     _check_plants(plants)
+    _check_extent(plants, view_space)
     observation = validate_points(observation, "observation")
     camera = camera_from(camera)
     voxel = _check_voxel(voxel_size) * min(resolve_plant_scale("auto", p.prior) for p in plants)
-    views = _unvisited(view_space, visited)
+    blocked = {view_space[i].id for i in _ids_to_indices(view_space, [*visited], "visited")}
+    blocked |= {view_space[i].id for i in _ids_to_indices(view_space, forbidden, "forbidden")}
+    views = [v for v in view_space if v.id not in blocked]
+    if not views:
+        raise PlanningError("every view of the view space is visited or forbidden; no next-best view")
     check_reach(camera, np.array([v.position for v in views]), np.vstack([p.prior for p in plants]))
     prior_vox = [voxelize(p.prior, voxel) for p in plants]
     every = np.vstack(prior_vox)

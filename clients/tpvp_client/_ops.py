@@ -26,6 +26,7 @@ from tpvp_client.models import (
     PriorVersion,
     Ready,
     Registration,
+    RowNBV,
     RowPlan,
     ViewPose,
     ViewSpaceSpec,
@@ -363,6 +364,32 @@ def row_plants(plants: Sequence[Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _row_inputs(plants: Sequence[Any], observation: Any, view_space: Any) -> dict[str, Any]:
+    """The fields every row body holds: the plants, the observation and the candidates
+    (``row_view_space`` for :meth:`ViewSpaceSpec.row`, else ``view_space``)."""
+    space = ViewSpaceSpec.coerce(view_space).body
+    body: dict[str, Any] = {"plants": row_plants(plants), "observation": cloud_body(observation, "observation")}
+    if "row" in space:
+        body["row_view_space"] = space["row"]
+    else:
+        body["view_space"] = space
+    return body
+
+
+def row_nbv_body(plants: Sequence[Any], observation: Any, view_space: Any, *, visited: Sequence[str] = (),
+                 forbidden: Sequence[str] = (), camera: Any = None) -> dict[str, Any]:
+    body = _row_inputs(plants, observation, view_space)
+    body.update(_cycle_fields(visited=visited, current_view=None, forbidden=forbidden, config=None, camera=camera))
+    return body
+
+
+def row_nbv(plants: Sequence[Any], observation: Any, view_space: Any, **kwargs: Any) -> Op[RowNBV]:
+    # A pure function of its body and the stored priors: safe to repeat.
+    spec = RequestSpec("POST", "/v1/rows/nbv", json=row_nbv_body(plants, observation, view_space, **kwargs),
+                       idempotent=True)
+    return Op(spec, _model(RowNBV))
+
+
 def row_plan_body(
     plants: Sequence[Any],
     observation: Any,
@@ -378,13 +405,7 @@ def row_plan_body(
     monotone: bool = False,
     camera: Any = None,
 ) -> dict[str, Any]:
-    space = ViewSpaceSpec.coerce(view_space).body
-    body: dict[str, Any] = {"plants": row_plants(plants), "observation": cloud_body(observation, "observation"),
-                            "monotone": bool(monotone)}
-    if "row" in space:
-        body["row_view_space"] = space["row"]
-    else:
-        body["view_space"] = space
+    body = {**_row_inputs(plants, observation, view_space), "monotone": bool(monotone)}
     if target_coverage is not None:
         body["target_coverage"] = float(target_coverage)
     if split_distance is not None:

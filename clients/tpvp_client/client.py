@@ -30,7 +30,8 @@ import numpy as np
 from tpvp_client import _ops
 from tpvp_client._transport import AsyncTransport, SyncTransport
 from tpvp_client.local import LocalBackend
-from tpvp_client.models import NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration, RowPlan
+from tpvp_client.models import (NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration, RowNBV,
+                                RowPlan)
 
 __all__ = ["Client", "AsyncClient"]
 
@@ -350,6 +351,28 @@ class Client(_Base):
             split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone, camera=camera,
             idempotency_key=idempotency_key)
 
+    def row_nbv(
+        self,
+        plants: Sequence[Any],
+        observation: np.ndarray,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        forbidden: Sequence[str] = (),
+        camera: Any = None,
+    ) -> RowNBV:
+        """The row's next-best view before its plan: the candidate that sees the most prior surface
+        not yet in ``observation``, every plant weighing alike (each plant's latest prior).
+
+        Args:
+            plants, observation, view_space: as :meth:`plan_row` (the same ``view_space`` gives
+                the same candidates and view ids).
+            visited: views already captured (never chosen); forbidden: unreachable views.
+            camera: the camera (preset name, :class:`tpvp.sim.camera.Camera` or mapping).
+        """
+        return self._call(_ops.row_nbv, LocalBackend.row_nbv, list(plants), observation, view_space,
+                          visited=tuple(visited), forbidden=tuple(forbidden), camera=camera)
+
     def get_row_plan(self, plan_id: str) -> RowPlan:
         """One stored row plan."""
         return self._call(_ops.get_row_plan, LocalBackend.get_row_plan, plan_id)
@@ -576,6 +599,20 @@ class AsyncClient(_Base):
             current_view=current_view, forbidden=tuple(forbidden), config=config, target_coverage=target_coverage,
             split_distance=split_distance, overlap_distance=overlap_distance, monotone=monotone, camera=camera,
             idempotency_key=idempotency_key)
+
+    async def row_nbv(
+        self,
+        plants: Sequence[Any],
+        observation: np.ndarray,
+        view_space: Any,
+        *,
+        visited: Sequence[str] = (),
+        forbidden: Sequence[str] = (),
+        camera: Any = None,
+    ) -> RowNBV:
+        """As :meth:`Client.row_nbv`."""
+        return await self._call(_ops.row_nbv, LocalBackend.row_nbv, list(plants), observation, view_space,
+                                visited=tuple(visited), forbidden=tuple(forbidden), camera=camera)
 
     async def get_row_plan(self, plan_id: str) -> RowPlan:
         """As :meth:`Client.get_row_plan`."""

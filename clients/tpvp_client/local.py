@@ -38,6 +38,7 @@ from tpvp_client.models import (
     PriorVersion,
     Ready,
     Registration,
+    RowNBV,
     RowPlan,
     RowPlanPlant,
     ViewPose,
@@ -419,10 +420,12 @@ class LocalBackend:
         return self._idempotent_call("row_plan", idempotency_key, repr(sorted(key_body.items())),
                                      lambda: self._plan_row(body, obs))
 
-    def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
+    def _row_inputs(self, body: dict[str, Any]):
+        """``(rows, space, forbidden, costs, camera)`` of a row body: ``rows`` ``(id, latest
+        version, position)`` per plant, the candidates, their forbidden ids (the view space's and
+        the body's) and per-view costs; the service's refusals."""
         from tpvp.limits import check_row_plants, check_view_count
-        from tpvp.row_inputs import plant_position, row_settings, row_space
-        from tpvp.rows import RowConfig, RowPlant, plan_row
+        from tpvp.row_inputs import plant_position, row_space
         from tpvp.sim.camera import camera_from
 
         _library(check_row_plants, [p["id"] for p in body["plants"]])
@@ -431,7 +434,6 @@ class LocalBackend:
             space, forbidden, costs = _view_space(body["view_space"])
         else:
             _library(check_view_count, int(body["row_view_space"].get("n", 1000)))
-        cfg = self._planner_config(body.get("config"))
         camera = _library(camera_from, body.get("camera"))
         rows = []
         for item in body["plants"]:
@@ -441,12 +443,33 @@ class LocalBackend:
         if space is None:
             space = _library(row_space, body["row_view_space"], [r[2] for r in rows], [r[1].points for r in rows])
             forbidden, costs = [], {}
+        return rows, space, [*forbidden, *body.get("forbidden", [])], costs or None, camera
+
+    def row_nbv(self, plants: Sequence[Any], observation: Any, view_space: Any, *, visited: Sequence[str] = (),
+                forbidden: Sequence[str] = (), camera: Any = None) -> RowNBV:
+        from tpvp.rows import RowPlant, row_next_best_view
+
+        body = _ops.row_nbv_body(plants, observation, view_space, visited=visited, forbidden=forbidden, camera=camera)
+        obs = _cloud(observation, "observation")
+        rows, space, forbidden, _, camera = self._row_inputs(body)
+        choice = _library(row_next_best_view, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space,
+                          body["visited"], forbidden=forbidden, camera=camera)
+        return RowNBV(plant_ids=[i for i, _, _ in rows], prior_versions={i: v.model.version for i, v, _ in rows},
+                      view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
+                      gains={k: float(v) for k, v in choice.gains.items()})
+
+    def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
+        from tpvp.row_inputs import row_settings
+        from tpvp.rows import RowConfig, RowPlant, plan_row
+
+        cfg = self._planner_config(body.get("config"))
+        rows, space, forbidden, costs, camera = self._row_inputs(body)
         row = row_settings(body, body.get("config"))
         config = _library(RowConfig, planner=cfg, monotone=body["monotone"], **row)
         plan = _library(
             plan_row, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space, visited=body["visited"],
-            current_view=body.get("current_view"), forbidden=[*forbidden, *body.get("forbidden", [])],
-            view_costs=costs or None, config=config, camera=camera)
+            current_view=body.get("current_view"), forbidden=forbidden,
+            view_costs=costs, config=config, camera=camera)
         plan_id = f"rowplan_{uuid.uuid4().hex[:16]}"
         summary = plan.summary({i: pos for i, _, pos in rows})
         versions = {i: v.model.version for i, v, _ in rows}

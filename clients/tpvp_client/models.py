@@ -236,6 +236,17 @@ class RowPlan(_Model):
         return {p.plant_id: p.coverage for p in self.plants}
 
 
+class RowNBV(_Model):
+    """The row's next-best view and the gain of every candidate neither visited nor forbidden."""
+
+    plant_ids: list[str]
+    prior_versions: dict[str, int] = Field(description="Plant id -> the prior version the gains came from.")
+    view: ViewPose
+    gain: float = Field(description="Sum over plants of the fraction of the plant's prior voxels not yet observed "
+                        "that the view sees.")
+    gains: dict[str, float]
+
+
 class ViewSpaceSpec:
     """The view space a plan or NBV chooses from, as the service's ``view_space`` body.
 

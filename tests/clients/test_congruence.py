@@ -178,6 +178,42 @@ def test_row_plans_agree(both, plant_id, row_inputs):
 
 
 @pytest.mark.slow
+def test_row_next_best_views_agree(both, plant_id, row_inputs):
+    """The row's next-best view from the same inputs: the library's view and gains over HTTP and
+    in-process; a forbidden view is never chosen; bad input fails the same way."""
+    from tpvp.rows import RowPlant, row_next_best_view
+
+    plants, obs, space = row_inputs["plants"], row_inputs["observation"], row_inputs["space"]
+    visited = row_inputs["initial"][:-1]  # the initial views; the NBV is what is asked for
+    ids = [f"{plant_id}-nbv-{k}"[-64:] for k in range(len(plants))]
+    for i, plant in zip(ids, plants):
+        _both(both, lambda c: c.put_prior(i, plant.prior))
+    members = [(i, p.position) for i, p in zip(ids, plants)]
+    library = row_next_best_view([RowPlant(i, p.prior, p.position) for i, p in zip(ids, plants)], obs, space,
+                                 visited)
+    got = _both(both, lambda c: c.row_nbv(members, obs, space, visited=visited))
+    _close(_strip(got["http"]), _strip(got["local"]))
+    assert got["http"].view.id == library.view_id and got["http"].gain == pytest.approx(library.gain)
+    assert got["http"].gains == pytest.approx(library.gains)
+    assert got["http"].plant_ids == ids and got["http"].prior_versions == dict.fromkeys(ids, 1)
+    assert not set(visited) & set(got["http"].gains)
+
+    barred = _both(both, lambda c: c.row_nbv(members, obs, space, visited=visited, forbidden=[library.view_id]))
+    _close(_strip(barred["http"]), _strip(barred["local"]))
+    rest = {k: v for k, v in library.gains.items() if k != library.view_id}
+    assert barred["http"].view.id == max(rest, key=rest.get) and library.view_id not in barred["http"].gains
+
+    for call in (
+        lambda c: c.row_nbv([ids[0], "never-created"], obs, space, visited=visited),   # unknown plant
+        lambda c: c.row_nbv(members, obs, space, forbidden=["no-such-view"]),           # unknown view
+        lambda c: c.row_nbv(members, obs, space, visited=space.ids),                    # nothing left
+        lambda c: c.row_nbv([ids[0], ids[0]], obs, space),                              # repeated
+    ):
+        errs = _errors(both, call)
+        assert errs["http"] == errs["local"], errs
+
+
+@pytest.mark.slow
 def test_return_to_start_keeps_the_return_leg_everywhere(both, plant_id, tomato_case):
     """With ``path.return_to_start`` the library's plan, the in-process SDK and HTTP give the same
     legs, the last one back to the start view, and a total cost that includes it."""

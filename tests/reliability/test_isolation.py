@@ -24,6 +24,7 @@ BODIES = {
     "plans-next_best_view": {"json": {"view_space": VIEW_SPACE, "observation": OBS}},
     "path-plan_path": {"json": {"views": [{"id": "a", "position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}]}},
     "rows-plan_row": {"json": {"plants": [{"id": "isolated"}], "observation": OBS, "view_space": VIEW_SPACE}},
+    "rows-row_next_best_view": {"json": {"plants": [{"id": "isolated"}], "observation": OBS, "view_space": VIEW_SPACE}},
 }
 
 #: What another tenant gets on tenant a's plant: 404, as for a plant that does not exist, except

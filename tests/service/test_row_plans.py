@@ -154,3 +154,47 @@ def test_an_unknown_row_plan_is_404(server):
         r = c.get("/v1/rows/plans/rowplan_0000")
     assert r.status_code == 404 and r.json() == {"code": "row_plan_not_found",
                                                  "message": "row plan 'rowplan_0000' not found", "details": None}
+
+
+def test_the_rows_next_best_view_looks_at_the_plant_least_observed(server):
+    with server.client() as c:
+        ids, priors = synthetic_row(c, 3)
+        observed = np.vstack(priors[:2])  # the first two plants seen whole, the third not at all
+        base = {"plants": [{"id": i} for i in ids], "observation": inline(observed), "row_view_space": ROW_SPACE}
+        before = count(c)
+        r = c.post("/v1/rows/nbv", json=base)
+        assert r.status_code == 200, r.text
+        nbv = r.json()
+        assert nbv["plant_ids"] == ids and nbv["prior_versions"] == dict.fromkeys(ids, 1)
+        assert nbv["view"]["position"][0] > 0.45  # in front of the third plant (x 0.6 to 0.7)
+        assert nbv["gain"] == max(nbv["gains"].values()) and len(nbv["gains"]) == ROW_SPACE["n"]
+        # visited and forbidden views are never chosen and get no gain
+        barred = c.post("/v1/rows/nbv", json={**base, "forbidden": [nbv["view"]["id"]], "visited": ["0"]})
+        assert barred.status_code == 200, barred.text
+        assert nbv["view"]["id"] not in barred.json()["gains"] and "0" not in barred.json()["gains"]
+        assert len(barred.json()["gains"]) == ROW_SPACE["n"] - 2
+        assert count(c) == before  # nothing stored
+
+
+@pytest.mark.parametrize("name", ["repeated", "unknown", "other tenant", "too many", "wider than the views"])
+def test_a_refused_rows_next_best_view_names_the_problem(server, name):
+    with server.client() as c, server.client("b") as b:
+        ids, priors = synthetic_row(c)
+        other = f"theirs-{uuid.uuid4().hex[:8]}"
+        put(b, other, cloud(300, seed=5))
+        body, status, code, needle = _bodies(ids, priors, other)[name]
+        r = c.post("/v1/rows/nbv", json=body)
+    assert (r.status_code, r.json()["code"]) == (status, code), r.text
+    assert needle in r.json()["message"], r.text
+
+
+def test_a_rows_next_best_view_with_every_view_used_or_an_unknown_view_is_refused(server):
+    with server.client() as c:
+        ids, priors = synthetic_row(c)
+        base = {"plants": [{"id": i} for i in ids], "observation": inline(np.vstack(priors)), "row_view_space": ROW_SPACE}
+        r = c.post("/v1/rows/nbv", json={**base, "forbidden": ["no-such-view"]})
+        assert r.status_code == 422 and "forbidden: view id 'no-such-view' is not in view space" in r.json()["message"]
+        views = [str(k) for k in range(ROW_SPACE["n"])]
+        r = c.post("/v1/rows/nbv", json={**base, "visited": views[:50], "forbidden": views[50:]})
+        assert r.status_code == 422, r.text
+        assert "every view of the view space is visited or forbidden" in r.json()["message"], r.text

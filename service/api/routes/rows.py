@@ -9,7 +9,7 @@ from fastapi.encoders import jsonable_encoder
 
 from ... import planning
 from ...errors import responses
-from ...models import MAX_INT, PLANT_ID_PATTERN, RowPlanCreate, RowPlanPublic, RowPlansPublic
+from ...models import MAX_INT, PLANT_ID_PATTERN, RowNBVCreate, RowNBVPublic, RowPlanCreate, RowPlanPublic, RowPlansPublic
 from ..deps import API_PREFIX, IdempotencyKey, PlanningDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 
@@ -37,6 +37,14 @@ async def plan_row(body: RowPlanCreate, ctx: PlanningDep, idempotency_key: Idemp
 
     return await idempotent(ctx.store, ctx.settings, ctx.tenant, "row_plan", idempotency_key,
                             body_hash(body.model_dump_json()), compute)
+
+
+@router.post("/nbv", responses=responses(404, 413, 503, 504))
+async def row_next_best_view(body: RowNBVCreate, ctx: PlanningDep) -> RowNBVPublic:
+    """The row's next-best view before its plan: the candidate that sees the most prior surface
+    not yet observed, every plant weighing alike (prior-guided over each plant's latest prior;
+    every plant and the observation occlude). Nothing is stored."""
+    return await planning.row_next_best_view(ctx, body)
 
 
 @router.get("/plans", responses=responses())
