@@ -94,7 +94,8 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         "default the profile's, 1; 2 against scanner dropout)")
     parser.add_argument("--replans", type=int, default=None, metavar="K",
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
-                        "and scan the views added, at most K times, fewer when one adds none (default 2; 0: one plan per cycle; not --row)")
+                        "and scan the views added, at most K times, fewer when one adds none (default 2, with --row 1, "
+                        "inflation off in a row's re-plans; 0: one plan per cycle)")
     parser.add_argument("--path-metric", choices=("sphere", "euclidean"), default="sphere",
                         help="metric the service orders planned views by (default sphere, the paper's)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
@@ -184,8 +185,6 @@ def _simulate(args: argparse.Namespace) -> int:
                             ("--quick", args.quick)):
             if given:
                 raise ValueError(f"{flag} applies to a row only: add --row N")
-    elif args.replans is not None:
-        raise ValueError("--replans applies to a one-plant season, not to --row")
     series = _series(args.dataset)
     row_options = _row_options(args) if args.row is not None else None
     client = Client.in_process() if args.in_process else Client(args.server, args.api_key)
@@ -213,6 +212,7 @@ def _row_options(args: argparse.Namespace):
         gain_stop=args.gain_stop, camera=args.camera,
         profile=args.profile or (QUICK["profile"] if quick else "fine"), monotone=args.monotone,
         noise_std=args.noise, dropout=args.dropout, seed=args.seed, redundancy=args.redundancy,
+        **({} if args.replans is None else {"replans": args.replans}),
     )
 
 

@@ -20,8 +20,13 @@ nearest to the plant's position + (0, -0.3, 0.15) m (one side of the row).
   information gain (``nbv``, ``information_gain``, plant scale 1), until an NBV's gain is at most
   ``gain_stop`` x the first one's or ``first_cycle_views`` views (initial ones included) are
   scanned;
-- every later cycle: the initial views, then one row plan (``plan_row``: every plant's stored
-  prior, the fused initial scans) and its views scanned in path order;
+- every later cycle: the initial views, then the row's next-best view (``row_nbv``: prior-guided
+  over every plant's stored prior, from the initial scans), then one row plan (``plan_row``:
+  every plant's stored prior, the fused scans so far) and its views scanned in path order; then,
+  up to ``replans`` times, the row planned again from every scan of the cycle with every scanned
+  view visited and inflation off (the scans now show what grew; growth candidates around so much
+  observed surface would only ask for views behind it), and the views it adds scanned, stopping
+  early when a re-plan adds none;
 - after each cycle the fused scans are split among the plants by position (a point belongs to
   the plant standing nearest along the row) and each share is uploaded as that plant's next
   prior: the prior of cycle c + 1 is what the robot saw in cycle c, never the ground truth.
@@ -47,7 +52,7 @@ from tpvp.bench.rows import (INITIAL_OFFSET, ROW_CLEARANCE, ROW_HEIGHT, ROW_GAP,
                              _plant_coverage)
 from tpvp.data.series import PlantSeries
 from tpvp.neighbours import Neighbours
-from tpvp.rows import row_axis, row_view_space
+from tpvp.rows import REPLAN_OVERRIDES, row_axis, row_view_space
 from tpvp.sim.camera import camera_from
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scanner
 from tpvp.viewspace import ViewSpace
@@ -91,6 +96,8 @@ class RowSimulationOptions:
     profile's, 1)."""
     monotone: bool = False
     """Ask for the views in order along the row (a rail robot) instead of the shortest path."""
+    replans: int = 1
+    """Re-plans of each planned cycle from all of its scans (0: one row plan per cycle)."""
     noise_std: float = 0.0
     dropout: float = 0.0
     seed: int = 0
@@ -110,6 +117,8 @@ class RowSimulationOptions:
             raise ValueError(f"first_cycle_views must be >= the {self.plants} initial views, got {self.first_cycle_views}")
         if self.gain_stop is not None and not 0.0 <= self.gain_stop < 1.0:
             raise ValueError(f"gain_stop must be in [0, 1), got {self.gain_stop}")
+        if isinstance(self.replans, bool) or not isinstance(self.replans, int) or self.replans < 0:
+            raise ValueError(f"replans must be an integer >= 0, got {self.replans!r}")
         planner_config(self.profile, self.redundancy)  # ValueError for a bad redundancy
         camera_from(self.camera)  # ValueError for an unknown preset
 
@@ -139,9 +148,13 @@ class RowCycleResult:
     views: int = 0  # views scanned, initial ones included
     view_ids: tuple[str, ...] = ()
     coverage: tuple[float, ...] = ()
-    predicted: tuple[float, ...] = ()  # the row plan's per-plant predicted coverage (planned cycles)
+    predicted: tuple[float, ...] = ()  # the last row plan's per-plant predicted coverage (planned cycles)
+    nbv_view: str | None = None  # the row's next-best view (planned cycles)
+    replans: int = 0  # re-plans sent after the first row plan
+    replan_views: int = 0  # views the re-plans added
+    coverage_before_replan: tuple[float, ...] = ()  # per plant, measured after the first plan's views
     movement: float = math.nan
-    planner_seconds: float = math.nan  # the NBV calls (first) or the row plan call (planned)
+    planner_seconds: float = math.nan  # the NBV calls (first) or the NBV and row plan calls (planned)
     solver_status: str | None = None
     wall_seconds: float = math.nan
 
@@ -219,18 +232,50 @@ class _Row:
 
     def planned_cycle(self, scanner: Scanner, scans: list) -> dict[str, Any]:
         o = self.options
+        plants = list(zip(self.plant_ids, self.positions.tolist()))
+        config = planner_config(o.profile, o.redundancy)
         t0 = time.perf_counter()
-        plan = self.client.plan_row(
-            list(zip(self.plant_ids, self.positions.tolist())), _fuse(scans, GROUND_TRUTH_VOXEL), self.spec,
-            visited=self.initial, config=planner_config(o.profile, o.redundancy),
-            monotone=o.monotone, camera=o.camera)
+        nbv = self.client.row_nbv(plants, _fuse(scans, GROUND_TRUTH_VOXEL), self.spec, visited=self.initial,
+                                  camera=o.camera)
         seconds = time.perf_counter() - t0
+        visited = [*self.initial, nbv.view.id]
+        scans.append(scanner.capture(self.space.get(nbv.view.id)))
+        self.progress(f"    row nbv: view {nbv.view.id} (gain {nbv.gain:.3f})")
+        plan, took = self.plan(plants, scans, visited, config)
+        seconds += took
         self.progress(f"    row plan {len(plan.views)} views ({plan.solver_status}), predicted "
                       + ", ".join(f"{c:.1%}" for c in plan.plant_coverage.values()))
-        for view_id in plan.view_ids:
+        self.scan(scanner, scans, visited, plan.view_ids)
+        before = list(visited)
+        again = {**(config or {}), **REPLAN_OVERRIDES}
+        replans = 0
+        while replans < o.replans:
+            plan, took = self.plan(plants, scans, visited, again)
+            seconds += took
+            replans += 1
+            new = [v for v in plan.view_ids if v not in set(visited)]
+            self.progress(f"    re-plan {replans}: {len(new)} more views")
+            self.scan(scanner, scans, visited, new)
+            if not new:
+                break
+        return {"visited": visited, "planner_seconds": seconds, "nbv_view": nbv.view.id,
+                "predicted": tuple(p.coverage for p in plan.plants), "solver_status": plan.solver_status,
+                "replans": replans, "replan_views": len(visited) - len(before), "visited_before_replan": before}
+
+    def plan(self, plants: list, scans: list, visited: list[str], config: dict | None):
+        """One row plan from every scan so far with ``visited`` scanned, from the last of them:
+        ``(plan, seconds)``."""
+        t0 = time.perf_counter()
+        plan = self.client.plan_row(plants, _fuse(scans, GROUND_TRUTH_VOXEL), self.spec, visited=visited,
+                                    current_view=visited[-1], config=config, monotone=self.options.monotone,
+                                    camera=self.options.camera)
+        return plan, time.perf_counter() - t0
+
+    def scan(self, scanner: Scanner, scans: list, visited: list[str], view_ids) -> None:
+        """Capture ``view_ids`` in order; ``scans`` and ``visited`` grow in place."""
+        for view_id in view_ids:
             scans.append(scanner.capture(self.space.get(view_id)))
-        return {"visited": [*self.initial, *plan.view_ids], "planner_seconds": seconds,
-                "predicted": tuple(p.coverage for p in plan.plants), "solver_status": plan.solver_status}
+            visited.append(view_id)
 
     def upload(self, fused: np.ndarray, label: str) -> None:
         for k, (plant_id, share) in enumerate(zip(self.plant_ids, self.split(fused))):
@@ -251,8 +296,12 @@ class _Row:
                 scans = [scanner.capture(self.space.get(v)) for v in self.initial]
                 out = (self.first_cycle if kind == "first" else self.planned_cycle)(scanner, scans)
                 visited = out.pop("visited")
+                before = out.pop("visited_before_replan", None)
                 self.upload(_fuse(scans, GROUND_TRUTH_VOXEL), label=f"cycle {cycle}")
                 coverage = _plant_coverage(visibility, owner, self.space.indices(visited), len(self.plant_ids))
+                if before is not None:
+                    out["coverage_before_replan"] = tuple(
+                        _plant_coverage(visibility, owner, self.space.indices(before), len(self.plant_ids)))
                 positions = np.array([self.space.get(v).position for v in visited])
                 row = RowCycleResult(
                     cycle=cycle, frames=frames, kind=kind, status="ok", views=len(visited), view_ids=tuple(visited),
@@ -319,8 +368,8 @@ def simulate_row(client: Client, series: Sequence[PlantSeries], options: RowSimu
                                time.perf_counter() - t_start, server)
 
 
-_COLUMNS = ("cycle", "kind", "views", "coverage % per plant", "mean %", "min %", "predicted % per plant",
-            "movement m", "planner s", "solver", "status")
+_COLUMNS = ("cycle", "kind", "views", "re-plan views", "coverage % per plant", "mean %", "min %",
+            "mean before re-plan %", "predicted % per plant", "movement m", "planner s", "solver", "status")
 
 
 def _cells(r: RowCycleResult) -> list[str]:
@@ -328,10 +377,12 @@ def _cells(r: RowCycleResult) -> list[str]:
         return "-" if not math.isfinite(v) else format(v, fmt)
 
     ok = r.status == "ok"
-    return [str(r.cycle), r.kind, str(r.views) if ok else "-",
+    planned = ok and r.kind == "planned"
+    return [str(r.cycle), r.kind, str(r.views) if ok else "-", str(r.replan_views) if planned else "-",
             " ".join(f"{c * 100:.2f}" for c in r.coverage) or "-",
             f(float(np.mean(r.coverage)) * 100, ".2f") if r.coverage else "-",
             f(float(np.min(r.coverage)) * 100, ".2f") if r.coverage else "-",
+            f(float(np.mean(r.coverage_before_replan)) * 100, ".2f") if r.coverage_before_replan else "-",
             " ".join(f"{c * 100:.2f}" for c in r.predicted) or "-",
             f(r.movement, ".2f"), f(r.planner_seconds, ".2f"), r.solver_status or "-",
             "ok" if ok else f"FAILED: {r.error}"]

@@ -54,6 +54,7 @@ from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_i
 from tpvp.visibility import compute_visibility
 
 __all__ = [
+    "REPLAN_OVERRIDES",
     "ROW_TARGET_COVERAGE",
     "RowConfig",
     "RowPlan",
@@ -64,6 +65,11 @@ __all__ = [
     "row_view_space",
     "split_observation",
 ]
+
+#: Planner overrides of a row planned again within its cycle, from every scan so far with every
+#: scanned view visited: no inflation, because the scans now show what grew, and growth
+#: candidates around so much observed surface would only ask for views behind it.
+REPLAN_OVERRIDES = {"inflate": False}
 
 STAGES = ("split", "registration", "inflation", "visibility", "setcover", "path", "total")
 

@@ -23,6 +23,9 @@ def test_options_refuse_what_cannot_run():
         RowSimulationOptions(spacing=0.0)
     with pytest.raises(ValueError, match="first_cycle_views must be >= the 3 initial views"):
         RowSimulationOptions(plants=3, first_cycle_views=2)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="replans must be an integer >= 0"):
+            RowSimulationOptions(replans=bad)
 
 
 @pytest.mark.slow
@@ -35,9 +38,14 @@ def test_a_quick_row_season_in_process():
     assert report.series == ("maize", "tomato") and report.candidates == QUICK["n_views"]
     # first cycle: one initial view per plant and next-best views within the budget, all distinct
     assert 2 <= first.views <= 4 and len(set(first.view_ids)) == first.views
-    # planned cycle: the same initial views, then the row plan's views (distinct, new)
-    assert planned.view_ids[:2] == first.view_ids[:2] and len(set(planned.view_ids)) == planned.views > 2
+    # planned cycle: the same initial views, the row's NBV, then the row plan's and the re-plan's
+    # views (distinct, new)
+    assert planned.view_ids[:2] == first.view_ids[:2] and planned.view_ids[2] == planned.nbv_view
+    assert len(set(planned.view_ids)) == planned.views > 3
     assert len(planned.predicted) == len(planned.coverage) == 2 and planned.solver_status
+    assert planned.replans == 1 and planned.views - planned.replan_views > 3
+    # a re-plan adds views and never loses coverage
+    assert all(a >= b for a, b in zip(planned.coverage, planned.coverage_before_replan))
     # the plan covers every plant of the row nearly fully (measured against the ground truth)
     assert min(planned.coverage) > 0.95, planned.coverage
     # each plant's share of the fused scans became its prior, one version per cycle
@@ -45,6 +53,20 @@ def test_a_quick_row_season_in_process():
         assert [v.label for v in client.list_versions(plant_id)] == ["cycle 1", "cycle 2"]
     table = format_row_table(report)
     assert "predicted % per plant" in table and "failed cycles 0" in table
+
+
+@pytest.mark.slow
+def test_no_replans_is_one_row_plan_after_the_rows_next_best_view():
+    client = tc.Client.in_process()
+    once = simulate_row(client, bundled_series(), RowSimulationOptions(
+        plants=2, n_views=QUICK["n_views"], max_cycles=2, first_cycle_views=4, profile="paper", replans=0), token="t1")
+    planned = once.cycles[1]
+    assert planned.status == "ok", planned.error
+    assert (planned.replans, planned.replan_views) == (0, 0)
+    assert planned.coverage == planned.coverage_before_replan
+    # the row's NBV follows the initial views, then the plan's views
+    assert planned.view_ids[2] == planned.nbv_view and planned.nbv_view not in planned.view_ids[:2]
+    assert len(client.list_row_plans().data) == 1
 
 
 @pytest.mark.slow

@@ -64,7 +64,8 @@ import numpy as np
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig
 from tpvp.planner import _path_order, closed_loop, get_profile, order_views, plan_cycle
-from tpvp.rows import RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space, split_observation
+from tpvp.rows import (REPLAN_OVERRIDES, RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space,
+                       split_observation)
 from tpvp.setcover import solve_set_cover
 
 METHODS = ("row", "row_closed_loop", "row_replan", "per_plant", "row_equal", "nbv", "oracle")
@@ -208,13 +209,13 @@ def _row_closed_loop(plants, space, scanner, initial, observation, config, visib
 def _row_replan(plants, space, scanner, initial, observation, config, visibility, owner, budget,
                 row_target=None):
     """The row plan captured whole, then one re-plan from every scan (every captured view
-    visited, inflation off) whose new views are captured too."""
+    visited, :data:`tpvp.rows.REPLAN_OVERRIDES`: inflation off) whose new views are captured too."""
     views, _, first = _row(plants, space, scanner, initial, observation, config, visibility, owner, budget,
                            row_target=row_target)
     scans = [observation] + [scanner.capture(space.get(v)).points for v in views]
     again = plan_row(plants, np.vstack(scans), space, visited=initial + views,
                      current_view=(views or initial)[-1],
-                     config=_row_config(config.model_copy(update={"inflate": False}), row_target))
+                     config=_row_config(config.model_copy(update=REPLAN_OVERRIDES), row_target))
     seen = set(initial + views)
     views += [v for v in again.view_ids if v not in seen]
     stages = _summed_stages([first, again.stage_seconds])
