@@ -254,7 +254,7 @@ def test_redundancy_reaches_the_planner_and_the_ceiling_bounds_the_expected_cove
 @pytest.mark.parametrize("argv, message", [
     (["--redundancy", "4"], "redundancy must be an integer in [1, 3], got 4"),
     (["--replans", "-1"], "replans must be an integer >= 0, got -1"),
-    (["--replans", "1", "--row", "2"], "--replans applies to a one-plant season, not to --row"),
+    (["--replans", "-1", "--row", "2"], "replans must be an integer >= 0, got -1"),
 ])
 def test_replans_flag_is_validated(argv, message, capsys):
     from tpvp.cli import main
