@@ -85,8 +85,10 @@ def open_page(browser: _Browser, url: str, *, headers: dict[str, str] | None = N
     opened = OpenedPage(page)
     page.on("request", lambda r: opened.requests.append(r.url))
     try:
-        page.goto(url)
-        page.wait_for_function(PLOT_READY, timeout=60_000)
+        # a page inlines plotly.js (about 4 MB) and draws in software WebGL: on a slow 2-core
+        # machine loading it alone took 27-29 s, close to Playwright's default 30 s
+        page.goto(url, timeout=120_000)
+        page.wait_for_function(PLOT_READY, timeout=120_000)
         page.wait_for_timeout(500)  # the WebGL canvas draws after the DOM is ready
         yield opened
     finally:

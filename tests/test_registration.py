@@ -277,17 +277,33 @@ def test_released_profile_recovers_a_known_bend():
     assert chamfer(result.warped, truth) < 0.0005
 
 
-@pytest.mark.parametrize("s", [0.25, 6.25])
+@pytest.mark.parametrize("s", [0.25, 4.0])
 def test_default_registration_is_scale_equivariant(s):
-    # a plant s times larger with scale = s: the same warp, s times larger, up to float32 rounding
-    # amplified by the iterations (measured: mean 1e-6 m, max 2.3e-5 m at s = 6.25 on this 3.4 mm
-    # bend; tolerance 1e-5 m mean, 1e-4 m max, a fortieth of the 4 mm node spacing)
+    # a plant s times larger with scale = s: exactly the same warp, s times larger (a power of two
+    # scales every float exactly, so every neighbour query and every step is the same)
     prior = strip()
     truth = bend(prior)
     small = register(prior, truth)
     large = register(s * prior, s * truth, config=get_profile("default").model_copy(update={"scale": s}))
-    error = np.linalg.norm(large.warped / s - small.warped, axis=1)
-    assert error.mean() < 1e-5 and error.max() < 1e-4
+    np.testing.assert_array_equal(large.warped / s, small.warped)
+    assert large.iterations == small.iterations
+
+
+def test_default_registration_fits_as_well_at_any_scale():
+    # s = 6.25 does not scale floats exactly: on the strip's regular grid and the deformation
+    # graph's lattice many neighbours are equidistant, and which of them a k-d tree returns depends
+    # on the last bits (on an Intel Xeon 1 to 11 % of the graph's 4- and 9-nearest queries broke
+    # such ties another way than at s = 1; on the AMD EPYC this test was first run on, the warps
+    # agreed to 1e-6 m mean), so the warp may differ
+    # by up to a few tenths of a millimetre at a point; it fits the truth as well
+    s = 6.25
+    prior = strip()
+    truth = bend(prior)
+    small = register(prior, truth)
+    large = register(s * prior, s * truth, config=get_profile("default").model_copy(update={"scale": s}))
+    assert chamfer(large.warped / s, truth) < 0.0005  # the bend test's tolerance
+    assert abs(chamfer(large.warped / s, truth) - chamfer(small.warped, truth)) < 5e-5
+    assert np.linalg.norm(large.warped / s - small.warped, axis=1).mean() < 1e-4  # 1/40 of the node spacing
     assert large.iterations == small.iterations
 
 
