@@ -510,6 +510,8 @@ class NBVCreate(_Strict):
 
     view_space: ViewSpaceCreate
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS)
+    forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids "
+                                    "(never chosen), besides the view space's own unreachable views.")
     observation: CloudCreate
     method: Literal["prior_guided", "information_gain"] = "prior_guided"
     camera: CameraSpec = None

@@ -116,7 +116,7 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
 
 async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPublic:
     """The next best view; ``prior_guided`` needs the plant's prior (404 without the plant)."""
-    space, _, _ = await _view_space(ctx, body.view_space)
+    space, forbidden, _ = await _view_space(ctx, body.view_space)
     observation = parse_inline(body.observation, ctx.settings, name="observation")
     prior = None
     if body.method == "prior_guided":
@@ -126,7 +126,7 @@ async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPub
             raise APIError(404, "plant_not_found", f"plant {plant_id!r} not found (prior_guided needs its prior; "
                            "use method information_gain on a first cycle)") from None
     choice = await ctx.compute(tasks.nbv_task, prior, observation, space, body.visited, body.method,
-                               library_camera(body.camera), body.plant_scale)
+                               library_camera(body.camera), body.plant_scale, [*forbidden, *body.forbidden])
     view = space.get(choice.view_id)
     return NBVPublic(plant_id=plant_id, view=ViewPublic(id=view.id, position=[float(x) for x in view.position],
                                                         orientation=[float(x) for x in view.orientation]),

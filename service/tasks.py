@@ -229,11 +229,13 @@ def plan_task(prior: np.ndarray | None, observation: np.ndarray, view_space, *, 
 
 @_portable
 def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visited: list[str], method: str,
-             camera=None, plant_scale: float | str = "auto"):
-    """One next-best view (:func:`tpvp.nbv.next_best_view`): prior-guided or by information gain."""
+             camera=None, plant_scale: float | str = "auto", forbidden: list[str] = ()):
+    """One next-best view (:func:`tpvp.nbv.next_best_view`): prior-guided or by information gain;
+    ``forbidden`` views are never chosen."""
     from tpvp.nbv import next_best_view
 
-    return next_best_view(method, prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)
+    return next_best_view(method, prior, observation, view_space, visited, forbidden=forbidden, camera=camera,
+                          plant_scale=plant_scale)
 
 
 # ------------------------------------------------------------------------------------------

@@ -84,6 +84,22 @@ def test_visited_views_are_never_proposed(method):
         nbv.prior_guided(scene, scene, space, visited)
 
 
+@pytest.mark.parametrize("method", ["prior_guided", "information_gain"])
+def test_forbidden_views_are_never_proposed(method):
+    space = views("top", "px", "py", "bottom", "ny")
+    scene = cup()
+    choose = (lambda **kw: nbv.next_best_view(method, scene, scene[:50], space, ["top"], **kw))
+    free = choose()
+    barred = choose(forbidden=[free.view_id])
+    rest = {k: v for k, v in free.gains.items() if k != free.view_id}
+    assert free.view_id not in barred.gains and barred.gains == pytest.approx(rest)
+    assert barred.view_id == max(rest, key=rest.get)
+    with pytest.raises(PlanningError, match="every view of the view space is visited or forbidden"):
+        choose(forbidden=["px", "py", "bottom", "ny"])
+    with pytest.raises(ValueError, match="forbidden: view id 'nope' is not in view space"):
+        choose(forbidden=["nope"])
+
+
 def test_unknown_visited_id_and_bad_clouds_are_value_errors():
     space = views("top", "px")
     with pytest.raises(ValueError, match="visited"):

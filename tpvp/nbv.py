@@ -23,7 +23,7 @@ from tpvp.neighbours import Neighbours
 from tpvp.raycast import VoxelScene, voxelize
 from tpvp.scale import resolve_plant_scale
 from tpvp.sim.camera import Camera, camera_from, check_reach
-from tpvp.viewspace import View, ViewSpace
+from tpvp.viewspace import View, ViewSpace, view_indices
 
 __all__ = ["NBVChoice", "prior_guided", "information_gain", "next_best_view", "occupancy_map", "OccupancyMap"]
 
@@ -37,15 +37,18 @@ class NBVChoice:
     gains: dict[str, float]
 
 
-def _unvisited(view_space: ViewSpace, visited: Iterable[str]) -> list[View]:
-    visited = [str(v) for v in visited]
-    unknown = [v for v in visited if v not in set(view_space.ids)]
-    if unknown:
-        raise ValueError(f"visited holds ids that are not in the view space: {unknown[:5]}")
-    seen = set(visited)
-    views = [v for v in view_space if v.id not in seen]
+def _unvisited(view_space: ViewSpace, visited: Iterable[str], forbidden: Iterable[str] = ()) -> list[View]:
+    """The views of ``view_space`` neither visited nor forbidden (unreachable), in its order.
+
+    Raises:
+        ValueError: On a visited or forbidden id that is not in the view space.
+        PlanningError: When no view is left.
+    """
+    blocked = {view_space[i].id for i in view_indices(view_space, [str(v) for v in visited], "visited")}
+    blocked |= {view_space[i].id for i in view_indices(view_space, [str(v) for v in forbidden], "forbidden")}
+    views = [v for v in view_space if v.id not in blocked]
     if not views:
-        raise PlanningError("every view of the view space has been visited; no next-best view")
+        raise PlanningError("every view of the view space is visited or forbidden; no next-best view")
     return views
 
 
@@ -72,6 +75,7 @@ def prior_guided(
     view_space: ViewSpace,
     visited: Iterable[str],
     *,
+    forbidden: Iterable[str] = (),
     camera: Camera | str | None = None,
     voxel_size: float = VOXEL_SIZE,
     plant_scale: float | str = "auto",
@@ -86,14 +90,15 @@ def prior_guided(
     voxels it sees (:meth:`tpvp.raycast.VoxelScene.visible`: in the frustum and first along its
     ray). ``voxel_size`` is metres at plant scale 1, multiplied by ``plant_scale`` (``"auto"``:
     the prior's radius / 0.12 m, :mod:`tpvp.scale`). ``camera``: a camera or preset name
-    (default ``paper``). Raises :class:`PlanningError` when every view is visited and
-    ValueError when the camera cannot see the prior from any view.
+    (default ``paper``). ``forbidden`` views (unreachable poses) are never chosen. Raises
+    :class:`PlanningError` when every view is visited or forbidden and ValueError when the camera
+    cannot see the prior from any view.
     """
     prior = validate_points(prior, "prior")
     observation = validate_points(observation, "observation")
     voxel_size = _check_voxel(voxel_size) * resolve_plant_scale(plant_scale, prior)
     camera = camera_from(camera)
-    views = _unvisited(view_space, visited)
+    views = _unvisited(view_space, visited, forbidden)
     check_reach(camera, np.array([v.position for v in views]), prior)
     prior_vox = voxelize(prior, voxel_size)
     obs_vox = voxelize(observation, voxel_size)
@@ -180,6 +185,7 @@ def information_gain(
     view_space: ViewSpace,
     visited: Iterable[str],
     *,
+    forbidden: Iterable[str] = (),
     camera: Camera | str | None = None,
     voxel_size: float = VOXEL_SIZE,
     margin: float = MARGIN,
@@ -191,13 +197,13 @@ def information_gain(
     the visited views, unknown = the rest of the observation's bounding box grown by
     ``margin``), then counts, for every unvisited view, the unknown voxels in its frustum whose
     ray from the camera reaches them before an occupied voxel. Unknown voxels do not block
-    (optimistic about unexplored space). Lengths as in :func:`occupancy_map`. Raises
-    :class:`PlanningError` when every view is visited and ValueError when the camera cannot see
-    the observation from any view.
+    (optimistic about unexplored space). Lengths as in :func:`occupancy_map`. ``forbidden``
+    views are never chosen. Raises :class:`PlanningError` when every view is visited or
+    forbidden and ValueError when the camera cannot see the observation from any view.
     """
     observation = validate_points(observation, "observation")
     visited = [str(v) for v in visited]
-    views = _unvisited(view_space, visited)
+    views = _unvisited(view_space, visited, forbidden)
     camera = camera_from(camera)
     check_reach(camera, np.array([v.position for v in views]), observation)
     scale = resolve_plant_scale(plant_scale, None, observation)
@@ -216,13 +222,15 @@ METHODS = ("prior_guided", "information_gain")
 
 
 def next_best_view(method: str, prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace,
-                   visited: Iterable[str], *, camera: Camera | str | None = None,
+                   visited: Iterable[str], *, forbidden: Iterable[str] = (), camera: Camera | str | None = None,
                    plant_scale: float | str = "auto") -> NBVChoice:
     """:func:`prior_guided` (needs ``prior``) or :func:`information_gain` (ignores it) by name."""
     if method == "prior_guided":
         if prior is None:
             raise ValueError("method 'prior_guided' needs a prior")
-        return prior_guided(prior, observation, view_space, visited, camera=camera, plant_scale=plant_scale)
+        return prior_guided(prior, observation, view_space, visited, forbidden=forbidden, camera=camera,
+                            plant_scale=plant_scale)
     if method == "information_gain":
-        return information_gain(observation, view_space, visited, camera=camera, plant_scale=plant_scale)
+        return information_gain(observation, view_space, visited, forbidden=forbidden, camera=camera,
+                                plant_scale=plant_scale)
     raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")

@@ -40,8 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
-from tpvp.errors import PlanningError
-from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose
+from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig, PathResult
 from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
@@ -331,11 +330,7 @@ def row_next_best_view(
     observation = validate_points(observation, "observation")
     camera = camera_from(camera)
     voxel = _check_voxel(voxel_size) * min(resolve_plant_scale("auto", p.prior) for p in plants)
-    blocked = {view_space[i].id for i in _ids_to_indices(view_space, [*visited], "visited")}
-    blocked |= {view_space[i].id for i in _ids_to_indices(view_space, forbidden, "forbidden")}
-    views = [v for v in view_space if v.id not in blocked]
-    if not views:
-        raise PlanningError("every view of the view space is visited or forbidden; no next-best view")
+    views = _unvisited(view_space, visited, forbidden)
     check_reach(camera, np.array([v.position for v in views]), np.vstack([p.prior for p in plants]))
     prior_vox = [voxelize(p.prior, voxel) for p in plants]
     every = np.vstack(prior_vox)

@@ -285,6 +285,7 @@ def nbv(
     view_space: Any,
     *,
     visited: Sequence[str] = (),
+    forbidden: Sequence[str] = (),
     method: str = "prior_guided",
     camera: Any = None,
     plant_scale: float | str = "auto",
@@ -297,6 +298,8 @@ def nbv(
         "observation": cloud_body(observation, "observation"),
         "method": method,
     }
+    if forbidden:
+        body["forbidden"] = [str(v) for v in forbidden]
     if camera is not None:
         body["camera"] = camera_body(camera)
     if plant_scale != "auto":

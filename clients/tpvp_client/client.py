@@ -287,15 +287,17 @@ class Client(_Base):
         view_space: Any,
         *,
         visited: Sequence[str] = (),
+        forbidden: Sequence[str] = (),
         method: str = "prior_guided",
         camera: Any = None,
         plant_scale: float | str = "auto",
     ) -> NBV:
         """The next best view for an observation: ``prior_guided`` (needs the plant's prior) or
-        ``information_gain`` (occupancy-map gain, for a plant with no prior yet). ``camera`` as in
-        :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale)."""
+        ``information_gain`` (occupancy-map gain, for a plant with no prior yet). ``forbidden``:
+        unreachable views, never chosen (besides the view space's own unreachable ones);
+        ``camera`` as in :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale)."""
         return self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space, visited=tuple(visited),
-                          method=method, camera=camera, plant_scale=plant_scale)
+                          forbidden=tuple(forbidden), method=method, camera=camera, plant_scale=plant_scale)
 
     def path(
         self,
@@ -553,13 +555,15 @@ class AsyncClient(_Base):
         view_space: Any,
         *,
         visited: Sequence[str] = (),
+        forbidden: Sequence[str] = (),
         method: str = "prior_guided",
         camera: Any = None,
         plant_scale: float | str = "auto",
     ) -> NBV:
         """As :meth:`Client.nbv`."""
         return await self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space,
-                                visited=tuple(visited), method=method, camera=camera, plant_scale=plant_scale)
+                                visited=tuple(visited), forbidden=tuple(forbidden), method=method, camera=camera,
+                                plant_scale=plant_scale)
 
     async def path(
         self,

@@ -376,18 +376,19 @@ class LocalBackend:
         return Page[Plan](data=plans[offset: offset + limit], count=len(plans))
 
     def nbv(self, plant_id: str, observation: Any, view_space: Any, *, visited: Sequence[str] = (),
-            method: str = "prior_guided", camera: Any = None, plant_scale: float | str = "auto") -> NBV:
-        body = _ops.nbv(plant_id, observation, view_space, visited=visited, method=method, camera=camera,
-                        plant_scale=plant_scale).spec.json
-        space, _, _ = _view_space(body["view_space"])
+            forbidden: Sequence[str] = (), method: str = "prior_guided", camera: Any = None,
+            plant_scale: float | str = "auto") -> NBV:
+        body = _ops.nbv(plant_id, observation, view_space, visited=visited, forbidden=forbidden, method=method,
+                        camera=camera, plant_scale=plant_scale).spec.json
+        space, unreachable, _ = _view_space(body["view_space"])
         obs = _cloud(observation, "observation")
         from tpvp.nbv import next_best_view
         from tpvp.sim.camera import camera_from
 
         cam = _library(camera_from, body.get("camera"))
         prior = self._plant(plant_id).versions[-1].points if method == "prior_guided" else None
-        choice = _library(next_best_view, method, prior, obs, space, list(visited), camera=cam,
-                          plant_scale=plant_scale)
+        choice = _library(next_best_view, method, prior, obs, space, list(visited),
+                          forbidden=[*unreachable, *body.get("forbidden", [])], camera=cam, plant_scale=plant_scale)
         return NBV(
             plant_id=plant_id, view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
             gains={k: float(v) for k, v in choice.gains.items()}, method=method,

@@ -112,6 +112,9 @@ def test_cycle_agrees(both, plant_id, tomato_case):
     _close(_strip(nbvs["http"]), _strip(nbvs["local"]))
     gains = _both(both, lambda c: c.nbv("first-cycle", obs, space, visited=visited, method="information_gain"))
     _close(_strip(gains["http"]), _strip(gains["local"]))
+    barred = _both(both, lambda c: c.nbv(plant_id, obs, space, visited=visited[:1], forbidden=[nbvs["http"].view.id]))
+    _close(_strip(barred["http"]), _strip(barred["local"]))
+    assert barred["http"].view.id != nbvs["http"].view.id and nbvs["http"].view.id not in barred["http"].gains
 
     regs = _both(both, lambda c: c.register(plant_id, obs))
     # the registration is seeded: the same warp in the server's worker and here

@@ -203,3 +203,22 @@ def test_nbv(server, plant_id, case, registered):
     assert gain.status_code == 200 and gain.json()["view"]["id"] not in VISITED
     assert missing.status_code == 404 and missing.json()["code"] == "plant_not_found"
     assert done.status_code == 422 and done.json()["code"] == "planning_failed"
+
+
+def test_nbv_never_chooses_a_forbidden_or_unreachable_view(server, plant_id, case, registered):
+    prior, space, observation = case
+    body = {"view_space": {"preset": "hemisphere"}, "visited": VISITED, "observation": b64(observation)}
+    views = [{"id": v.id, "position": v.position.tolist(), "orientation": v.orientation.tolist()} for v in space]
+    with server.client() as c:
+        free = c.post(f"/v1/plants/{plant_id}/nbv", json=body).json()
+        best = free["view"]["id"]
+        barred = c.post(f"/v1/plants/{plant_id}/nbv", json={**body, "forbidden": [best]})
+        # the same view marked unreachable in an explicit view space
+        marked = [{**v, "reachable": v["id"] != best} for v in views]
+        unreachable = c.post(f"/v1/plants/{plant_id}/nbv", json={**body, "view_space": {"views": marked}})
+        unknown = c.post(f"/v1/plants/{plant_id}/nbv", json={**body, "forbidden": ["no-such-view"]})
+    rest = {k: v for k, v in free["gains"].items() if k != best}
+    for r in (barred, unreachable):
+        assert r.status_code == 200, r.text
+        assert best not in r.json()["gains"] and r.json()["view"]["id"] == max(rest, key=rest.get)
+    assert unknown.status_code == 422 and "forbidden: view id 'no-such-view' is not in view space" in unknown.text
