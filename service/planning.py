@@ -128,8 +128,7 @@ async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPub
     choice = await ctx.compute(tasks.nbv_task, prior, observation, space, body.visited, body.method,
                                library_camera(body.camera), body.plant_scale, [*forbidden, *body.forbidden])
     view = space.get(choice.view_id)
-    return NBVPublic(plant_id=plant_id, view=ViewPublic(id=view.id, position=[float(x) for x in view.position],
-                                                        orientation=[float(x) for x in view.orientation]),
+    return NBVPublic(plant_id=plant_id, view=ViewPublic(**view.summary()),
                      gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()},
                      method=body.method)
 
@@ -186,8 +185,7 @@ async def row_next_best_view(ctx: Context, body: RowNBVCreate) -> RowNBVPublic:
     view = inputs.space.get(choice.view_id)
     return RowNBVPublic(
         plant_ids=[i for i, _, _, _ in inputs.plants], prior_versions={i: v for i, v, _, _ in inputs.plants},
-        view=ViewPublic(id=view.id, position=[float(x) for x in view.position],
-                        orientation=[float(x) for x in view.orientation]),
+        view=ViewPublic(**view.summary()),
         gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()})
 
 

@@ -431,8 +431,7 @@ class Plan:
         solver figures (a non-finite objective or bound as None), timings, flags, plant scale and
         (with ``path``, else None) the path's :meth:`~tpvp.path.Route.summary`."""
         return {
-            "views": [{"id": v.id, "position": [float(x) for x in v.position],
-                       "orientation": [float(x) for x in v.orientation]} for v in self.views],
+            "views": [v.summary() for v in self.views],
             "predicted_coverage": float(self.predicted_coverage), "uncovered_voxels": int(self.uncovered_voxels),
             "solver_status": str(self.solver_status), "objective": _finite(self.objective),
             "bound": _finite(self.bound), "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()},

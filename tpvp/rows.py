@@ -189,8 +189,7 @@ class RowPlan:
         per-plant coverage (each plant with its ``positions[id]``, metres), solver status, path
         cost, ignored points, timings and flags."""
         return {
-            "views": [{"id": v.id, "position": [float(x) for x in v.position],
-                       "orientation": [float(x) for x in v.orientation]} for v in self.views],
+            "views": [v.summary() for v in self.views],
             "predicted_coverage": float(self.predicted_coverage), "solver_status": str(self.solver_status),
             "path_cost": float(self.path_cost), "ignored_points": int(self.ignored_points),
             "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()}, "flags": list(self.flags),

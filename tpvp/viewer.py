@@ -225,8 +225,7 @@ def plan_scene(view_space: "ViewSpace", *, visited: Sequence[str], current_view:
     """What a plan's page draws besides the plan itself, as JSON-ready data: the candidate views
     (``id``, ``position``, ``orientation`` (x, y, z, w)), the visited ids, the route's start, its
     metric, the view space's centre and the detour radius (metres). Stored beside a plan."""
-    return {"candidates": [{"id": v.id, "position": [float(x) for x in v.position],
-                            "orientation": [float(x) for x in v.orientation]} for v in view_space],
+    return {"candidates": [v.summary() for v in view_space],
             "visited": list(visited), "current_view": current_view or (visited[-1] if visited else None),
             "path_metric": path_metric, "sphere_radius": float(sphere_radius),
             "center": [float(x) for x in view_space.center]}

@@ -83,6 +83,11 @@ class View:
         object.__setattr__(self, "position", position)
         object.__setattr__(self, "orientation", quat)
 
+    def summary(self) -> dict:
+        """Plain, JSON-ready data: ``id``, ``position`` (metres) and ``orientation`` (x, y, z, w)."""
+        return {"id": self.id, "position": [float(x) for x in self.position],
+                "orientation": [float(x) for x in self.orientation]}
+
     @property
     def rotation(self) -> np.ndarray:
         """3x3 rotation camera -> world; columns are the camera's x (right), y (down), z (forward)."""
