@@ -253,7 +253,8 @@ class _Row:
             plan, took = self.plan(plants, scans, visited, again)
             seconds += took
             replans += 1
-            new = [v for v in plan.view_ids if v not in set(visited)]
+            seen = set(visited)
+            new = [v for v in plan.view_ids if v not in seen]
             self.progress(f"    re-plan {replans}: {len(new)} more views")
             self.scan(scanner, scans, visited, new)
             if not new:

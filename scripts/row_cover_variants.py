@@ -98,7 +98,8 @@ def _replan(n_plants: int, seed: int, first: float, second: float) -> list[str]:
     scans = [observation] + [scanner.capture(space.get(v)).points for v in views]
     again = plan_row(plants, np.vstack(scans), space, visited=visited + views, current_view=(views or visited)[-1],
                      config=_row_config(config.model_copy(update=REPLAN_OVERRIDES), second))
-    return views + [v for v in again.view_ids if v not in set(visited + views)]
+    seen = set(visited + views)
+    return views + [v for v in again.view_ids if v not in seen]
 
 
 def run_variant(name: str, case: dict, time_limit: float) -> list[str]:
