@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tpvp.sim.camera import PRESETS, Camera, camera_from, check_reach
-from tpvp.viewspace import View, hemisphere
+from tpvp.viewspace import View, hemisphere, look_at
 
 
 def _plumb_bob(x, y, k1, k2, p1, p2, k3):
@@ -93,6 +93,49 @@ def test_a_view_space_out_of_range_everywhere_is_refused_with_the_distances():
         check_reach(Camera(min_range=1.0, max_range=3.0), space.positions, plant)
     one_close = np.vstack([space.positions, [[0.0, 0.0, 0.15]]])
     check_reach(Camera(max_range=0.2), one_close, plant)  # one view in range is enough
+
+
+def test_a_large_cloud_in_range_at_one_point_only_is_not_refused():
+    # check_reach tests a sample of a large cloud first: the one point in range is not in it
+    far = np.random.default_rng(1).uniform(-0.05, 0.05, (20000, 3)) + [5.0, 0.0, 0.0]
+    cloud = np.vstack([far[:1], [[0.0, 0.0, 0.05]], far[1:]])
+    views = np.array([[0.0, 0.0, 0.3]])
+    check_reach(Camera(max_range=0.3), views, cloud)
+    with pytest.raises(ValueError, match="cannot see the plant"):
+        check_reach(Camera(max_range=0.3), views, np.delete(cloud, 1, axis=0))
+
+
+@pytest.mark.parametrize("camera", [Camera(), Camera(max_range=0.3, min_range=0.1),
+                                    Camera(width=320, height=900, fx=300.0, fy=500.0, cx=-40.0, cy=600.0),
+                                    Camera(distortion=(-0.3, 0.1, 0.001, -0.002, 0.0))],
+                         ids=["paper", "range", "off-centre", "distorted"])
+def test_may_see_never_drops_a_ball_holding_a_point_in_view(camera):
+    rng = np.random.default_rng(4)
+    view = hemisphere(radius=0.4)[5]
+    n = 20000
+    centers = view.position + rng.uniform(-0.5, 0.5, (n, 3))
+    radii = rng.uniform(0.0, 0.08, n)
+    # a point of each ball, on its surface or inside it
+    direction = rng.normal(size=(n, 3))
+    points = centers + direction / np.linalg.norm(direction, axis=1, keepdims=True) * (radii * rng.uniform(0, 1, n))[:, None]
+    seen = camera.in_frustum(points, view)
+    kept = camera.may_see(centers, radii, view)
+    assert seen.sum() > 50
+    assert not np.any(seen & ~kept)
+    assert (~kept).sum() > n // 3  # the bound does drop balls
+
+
+def test_may_see_drops_balls_behind_beyond_range_and_off_the_image():
+    view = View("v", np.zeros(3), look_at([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
+    camera = Camera(max_range=1.0, min_range=0.1)
+    centers = np.array([[0.0, 0.0, 0.5],      # ahead: kept
+                        [0.0, 0.0, -0.5],     # behind the camera
+                        [0.0, 0.0, 1.2],      # beyond range
+                        [0.0, 0.0, 0.03],     # nearer than min_range
+                        [2.0, 0.0, 0.5],      # far off the image's side
+                        [0.0, 0.0, 1.05]])    # beyond range by less than its radius: kept
+    kept = camera.may_see(centers, np.full(6, 0.06), view)
+    np.testing.assert_array_equal(kept, [True, False, False, False, False, True])
 
 
 def test_scaled_camera_multiplies_the_range_only():

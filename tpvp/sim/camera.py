@@ -145,6 +145,28 @@ class Camera:
             mask &= self._radial_increasing(cam)
         return mask
 
+    def may_see(self, centers: np.ndarray, radii: np.ndarray, view: View) -> np.ndarray:
+        """Boolean mask ``(B,)``: the ball of ``radii`` (B,) around each of ``centers`` (B, 3)
+        may hold a point :meth:`in_frustum` finds in view; False only where none can be.
+
+        A conservative bound, for skipping whole groups of points: a ball is out when its
+        distances from the camera centre all fall outside the range, when it lies wholly behind
+        the image plane, or (without distortion: a distorted image edge is not a plane) when it
+        lies wholly outside one of the four planes through the camera centre and an image edge.
+        """
+        cam = self.to_camera(centers, view)
+        r = np.asarray(radii, dtype=np.float64)
+        dist = np.linalg.norm(cam, axis=1)
+        mask = (dist - r <= self.max_range) & (dist + r >= self.min_range) & (cam[:, 2] > -r)
+        if not self.distorted:
+            x, y, z = cam[:, 0], cam[:, 1], cam[:, 2]
+            # u >= 0 <=> fx x + cx z >= 0; u < width <=> (width - cx) z - fx x > 0 (z > 0); the
+            # same for v. A ball is wholly outside a plane n . p = 0 when n . c < -r |n|.
+            for nx, ny, nz in ((self.fx, 0.0, self.cx), (-self.fx, 0.0, self.width - self.cx),
+                               (0.0, self.fy, self.cy), (0.0, -self.fy, self.height - self.cy)):
+                mask &= nx * x + ny * y + nz * z >= -r * math.sqrt(nx * nx + ny * ny + nz * nz)
+        return mask
+
 
 def _nominal(width: int, height: int, hfov_deg: float, vfov_deg: float, min_range: float,
              max_range: float) -> Camera:
@@ -199,6 +221,10 @@ def camera_from(spec: "Camera | str | Mapping[str, Any] | None") -> Camera:
     raise ValueError(f"camera must be a preset name or a mapping of camera fields, got {type(spec).__name__}")
 
 
+#: Points of the sample :func:`check_reach` tests before the whole cloud.
+_REACH_SAMPLE = 4096
+
+
 def check_reach(camera: Camera, positions: np.ndarray, points: np.ndarray) -> None:
     """Refuse a view space from which the camera cannot see the plant at all.
 
@@ -210,13 +236,17 @@ def check_reach(camera: Camera, positions: np.ndarray, points: np.ndarray) -> No
     from tpvp.neighbours import Neighbours
 
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    nearest = Neighbours(np.asarray(points, dtype=np.float64)).query(positions)[0]
+    points = np.asarray(points, dtype=np.float64)
     low, high = np.min(points, axis=0), np.max(points, axis=0)
     corners = np.array([[a, b, c] for a in (low[0], high[0]) for b in (low[1], high[1]) for c in (low[2], high[2])])
     farthest = np.linalg.norm(positions[:, None, :] - corners[None, :, :], axis=2).max(axis=1)
-    reachable = (nearest <= camera.max_range) & (farthest >= camera.min_range)
-    if reachable.any():
-        return
+    # A sample of the points first: its nearest distances are no shorter than the whole
+    # cloud's, so a view in range of the sample is in range of the cloud (a large cloud's tree
+    # is built only when the sample finds no such view).
+    for sample in ((points[:: len(points) // _REACH_SAMPLE],) if len(points) > 2 * _REACH_SAMPLE else ()) + (points,):
+        nearest = Neighbours(sample).query(positions)[0]
+        if ((nearest <= camera.max_range) & (farthest >= camera.min_range)).any():
+            return
     raise ValueError(
         f"camera cannot see the plant from any view: the views are {nearest.min():.3f}-{farthest.max():.3f} m "
         f"from the plant (nearest point {nearest.min():.3f} m) but the camera's range is "
