@@ -51,8 +51,7 @@ import numpy as np
 from tpvp.bench.rows import (INITIAL_OFFSET, ROW_CLEARANCE, ROW_HEIGHT, ROW_GAP, ROW_MARGIN, ROW_WIDTH,
                              _plant_coverage)
 from tpvp.data.series import PlantSeries
-from tpvp.neighbours import Neighbours
-from tpvp.rows import REPLAN_OVERRIDES, row_axis, row_view_space
+from tpvp.rows import REPLAN_OVERRIDES, nearest_plant, row_axis, row_view_space
 from tpvp.sim.camera import camera_from
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scanner
 from tpvp.viewspace import ViewSpace
@@ -201,7 +200,7 @@ class _Row:
         gt = GroundTruth.from_points(np.vstack(truths), GROUND_TRUTH_VOXEL)
         scanner = Scanner(gt, camera=camera_from(o.camera), noise_std=o.noise_std, dropout=o.dropout,
                           seed=o.seed + 1000 * cycle)
-        owner = np.argmin(np.column_stack([Neighbours(t).query(gt.centers)[0] for t in truths]), axis=1)
+        owner, _ = nearest_plant(truths, gt.centers)
         return scanner, scanner.visibility(self.space), owner
 
     def split(self, points: np.ndarray) -> list[np.ndarray]:

@@ -38,9 +38,8 @@ import numpy as np
 
 from tpvp.bench.rows import _plant_coverage, _row_config, row_case
 from tpvp.data.series import paper_pairs
-from tpvp.neighbours import Neighbours
 from tpvp.planner import get_profile
-from tpvp.rows import REPLAN_OVERRIDES, plan_row
+from tpvp.rows import REPLAN_OVERRIDES, nearest_plant, plan_row
 from tpvp.setcover import solve_set_cover
 from tpvp.visibility import compute_visibility
 
@@ -57,7 +56,7 @@ def _row(n_plants: int, seed: int):
     """The benchmark's row case: ``(plants, space, scanner, visited, observation, true visibility, owner)``."""
     plants, truths, space, scanner, visited, observation = row_case(_pairs(), n_plants, seed=seed)
     truth = scanner.visibility(space)
-    owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
+    owner, _ = nearest_plant(truths, scanner.ground_truth.centers)
     return plants, space, scanner, visited, observation, truth, owner
 
 
@@ -74,8 +73,7 @@ def cached_case(n_plants: int, seed: int, cache: Path) -> dict:
     fine = min(plan.plant_scale.values())
     vis = compute_visibility(union, space, voxel_size=config.planner.visibility.voxel_size * fine,
                              min_view_clearance=config.planner.visibility.min_view_clearance * fine)
-    groups = np.argmin(np.column_stack([Neighbours(a).query(vis.centers)[0] for a in plan.approximations.values()]),
-                       axis=1)
+    groups, _ = nearest_plant(list(plan.approximations.values()), vis.centers, union)
     case = {"plants": n_plants, "seed": seed, "space": space, "visited": visited, "visibility": vis.matrix.tocsr(),
             "groups": groups, "truth": truth, "owner": owner}
     cache.mkdir(parents=True, exist_ok=True)

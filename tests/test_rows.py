@@ -5,7 +5,7 @@ import pytest
 
 from tpvp.neighbours import Neighbours
 from tpvp.planner import PlannerConfig
-from tpvp.rows import RowConfig, RowPlant, plan_row, row_axis, row_view_space, split_observation
+from tpvp.rows import RowConfig, RowPlant, nearest_plant, plan_row, row_axis, row_view_space, split_observation
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import HeightBand, View, ViewSpace, look_at
 from tpvp.visibility import compute_visibility
@@ -51,6 +51,16 @@ def test_split_goes_to_the_nearest_prior_and_ignores_points_near_none():
     np.testing.assert_array_equal(share_a, observation[[0, 1]])
     np.testing.assert_array_equal(share_b, observation[[2, 3]])
     assert ignored == 2  # (0.5, 0.5, 0) is 0.707 m from both, (3, 0, 0) 2 m from b
+
+
+def test_nearest_plant_is_the_cloud_of_the_nearest_point():
+    rng = np.random.default_rng(2)
+    clouds = [rng.normal(loc=[0.1 * k, 0.0, 0.0], scale=0.04, size=(300 + 50 * k, 3)) for k in range(4)]
+    points = rng.uniform(-0.1, 0.4, (2000, 3))
+    index, distance = nearest_plant(clouds, points)
+    each = np.column_stack([Neighbours(c).query(points)[0] for c in clouds])
+    np.testing.assert_array_equal(index, np.argmin(each, axis=1))
+    np.testing.assert_allclose(distance, each.min(axis=1), rtol=0, atol=0)
 
 
 def test_row_view_space_looks_across_the_row():

@@ -58,6 +58,7 @@ __all__ = [
     "RowConfig",
     "RowPlan",
     "RowPlant",
+    "nearest_plant",
     "plan_row",
     "row_axis",
     "row_next_best_view",
@@ -230,9 +231,8 @@ def split_observation(observation: np.ndarray, priors: Sequence[np.ndarray],
     """
     observation = validate_points(observation, "observation")
     limits = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (len(priors),))
-    distance = np.column_stack([Neighbours(p).query(observation)[0] for p in priors])
-    owner = np.argmin(distance, axis=1)
-    near = distance[np.arange(len(owner)), owner] <= limits[owner]
+    owner, distance = nearest_plant(priors, observation)
+    near = distance <= limits[owner]
     shares = [observation[near & (owner == i)] for i in range(len(priors))]
     return shares, int((~near).sum())
 
@@ -426,8 +426,7 @@ def plan_row(
     fine = min(scales)
     vis = compute_visibility(union, view_space, voxel_size=planner.visibility.voxel_size * fine, camera=camera,
                              min_view_clearance=planner.visibility.min_view_clearance * fine)
-    distance = np.column_stack([Neighbours(a).query(vis.centers)[0] for a in approximations.values()])
-    owner = np.argmin(distance, axis=1)
+    owner, _ = nearest_plant(list(approximations.values()), vis.centers, union)
     seconds["visibility"] = time.perf_counter() - t
 
     # 4. One set cover, each plant to its own target.
@@ -480,6 +479,17 @@ def _setcover_limit(config: RowConfig, elapsed: float) -> float:
         return limit
     left = (1.0 - _PATH_RESERVE) * config.time_budget_s - elapsed
     return min(limit, max(config.min_setcover_s, left))
+
+
+def nearest_plant(clouds: Sequence[np.ndarray], points: np.ndarray,
+                  union: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(index, distance)``, each (K,): the cloud with the nearest point to each of ``points
+    (K, 3)`` and that distance. One k-d tree over the clouds' union (``union``: their rows
+    stacked in order, when already built), each of its points labelled by its cloud."""
+    union = np.vstack(clouds) if union is None else union
+    label = np.repeat(np.arange(len(clouds)), [len(c) for c in clouds])
+    distance, index = Neighbours(union).query(points)
+    return label[index], distance
 
 
 def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone: bool, cfg: PathConfig):

@@ -61,11 +61,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tpvp.neighbours import Neighbours
 from tpvp.path import PathConfig
 from tpvp.planner import _path_order, closed_loop, get_profile, order_views, plan_cycle
-from tpvp.rows import (REPLAN_OVERRIDES, RowConfig, RowPlant, plan_row, row_next_best_view, row_view_space,
-                       split_observation)
+from tpvp.rows import (REPLAN_OVERRIDES, RowConfig, RowPlant, nearest_plant, plan_row, row_next_best_view,
+                       row_view_space, split_observation)
 from tpvp.setcover import solve_set_cover
 
 METHODS = ("row", "row_closed_loop", "row_replan", "per_plant", "row_equal", "nbv", "oracle")
@@ -140,7 +139,7 @@ def run_case(pairs, n_plants: int, *, n_views: int = 1000, profile: str = "fine"
     plants, truths, space, scanner, initial, observation = row_case(pairs, n_plants, n_views=n_views,
                                                                     spacing=spacing, seed=seed)
     visibility = scanner.visibility(space)
-    owner = np.argmin(np.column_stack([Neighbours(t).query(scanner.ground_truth.centers)[0] for t in truths]), axis=1)
+    owner, _ = nearest_plant(truths, scanner.ground_truth.centers)
     config = get_profile(profile)
     alone = config if plant_target is None else config.model_copy(
         update={"setcover": config.setcover.model_copy(update={"target_coverage": plant_target})})
