@@ -180,36 +180,6 @@ def test_culled_batched_casts_equal_one_ray_per_candidate_on_paper_spaces(space,
                 np.testing.assert_array_equal(f, s)
 
 
-@pytest.mark.parametrize("camera", [Camera(max_range=0.35), Camera(max_range=0.35, distortion=(-0.2, 0.05, 0.0, 0.0, 0.0))],
-                         ids=["short-range", "distorted"])
-def test_block_cull_of_a_row_gives_the_rows_of_one_ray_per_candidate(camera):
-    # three plants side by side seen from a box along the row: each view reaches a part of it,
-    # so whole blocks drop out before the per-voxel culls
-    from tpvp.data.series import bundled_series, series_pairs
-    from tpvp.raycast import _BLOCK_VOXELS, _blocks
-    from tpvp.rows import row_view_space
-    from tpvp.visibility import surface_voxels
-
-    plant = series_pairs(bundled_series()[0], last=1)[0].current
-    plant = plant - plant.mean(axis=0)
-    width = float(np.ptp(plant[:, 0])) + 0.02
-    row = np.vstack([plant + [k * width, 0.0, 0.0] for k in range(3)])
-    centers, surface = surface_voxels(row, 0.004)
-    among = np.flatnonzero(surface)
-    scene = VoxelScene(centers, 0.004)
-    positions = np.array([[k * width, 0.0, 0.0] for k in range(3)])
-    views = list(row_view_space(positions, width=0.5, height=(-0.1, 0.2), margin=0.05, n=40, clearance=0.03,
-                                points=row, seed=3))
-    _, block_centers, block_radii = _blocks(centers[among], _BLOCK_VOXELS * 0.004)
-    dropped = sum(int((~camera.may_see(block_centers, block_radii, v)).sum()) for v in views)
-    assert dropped > len(views)  # the block cull does drop blocks here
-    fast = scene.visible_rows(views, camera, among=among, max_rays=5000)
-    slow = _one_ray_per_candidate(scene, views, camera, among)
-    assert sum(len(r) for r in slow) > 1000
-    for f, s in zip(fast, slow, strict=True):
-        np.testing.assert_array_equal(f, s)
-
-
 @pytest.mark.parametrize("workers", [2, 3, 4])
 def test_views_split_over_threads_give_the_rows_of_one_thread(workers):
     from tpvp.data.series import bundled_series, series_pairs

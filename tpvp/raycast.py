@@ -40,11 +40,6 @@ _MAX_RAYS = 1 << 21
 #: pay: the paper's 63-view sphere took 0.080 s per plant in 3 threads against 0.065 s in one,
 #: its 32-view hemisphere 0.060 s either way (2 cores).
 _MIN_VIEWS_PER_WORKER = 128
-
-#: Edge of the blocks, in voxels, that :meth:`VoxelScene.visible_rows` tests against a view's
-#: range and image before the per-voxel culls: a view of a crop row sees a few of its plants,
-#: so whole blocks of the others drop out at once.
-_BLOCK_VOXELS = 16
 _MAX_WORKERS = 4
 
 # Unit cube corners and its 12 triangles (outward winding; Embree does not cull, so order is
@@ -177,12 +172,9 @@ class VoxelScene:
         cores, alternating runs: 1.93-2.17 s against 2.46-2.89 s in one thread). The rows are
         the same in any split.
 
-        Three culls run before any ray is cast, all exact:
+        Two culls run before any ray is cast, both exact:
 
-        * whole blocks (cells of :data:`_BLOCK_VOXELS` voxels) whose bounding ball lies out of
-          the camera's range or off its image (:meth:`Camera.may_see`) drop out first, so a
-          view of a crop row tests only the voxels of the plants it can reach;
-        * the entry face (then, the cheaper test per voxel): a ray aimed at a voxel's centre enters its
+        * the entry face (first, the cheaper test): a ray aimed at a voxel's centre enters its
           cube through the face across the axis of the largest centre offset. When the
           neighbour across that face is occupied, the ray runs through the neighbour first, so
           the voxel is not seen and its ray need not be cast. The cull applies only when the
@@ -218,17 +210,11 @@ class VoxelScene:
         pending = 0
         blocked = None if self._blocked is None else self._blocked[among]
         columns = np.ascontiguousarray(targets.T)
-        block_of, block_centers, block_radii = _blocks(targets, _BLOCK_VOXELS * self.voxel_size)
-        every = np.arange(len(targets))
         for view in views:
-            # Whole blocks out of range or off the image first (a few hundred balls), then the
-            # exact culls on the targets of the blocks left.
-            near = camera.may_see(block_centers, block_radii, view)
-            part = every if near.all() else np.flatnonzero(near[block_of])
             if blocked is None:
-                candidates = among[part[camera.in_frustum(targets[part], view)]]
+                candidates = among[camera.in_frustum(targets, view)]
             else:  # the entry-face cull is the cheaper one, so the frustum tests what it leaves
-                open_ = part[~self._entry_blocked(columns[:, part], blocked[part], view.position)]
+                open_ = np.flatnonzero(~self._entry_blocked(columns, blocked, view.position))
                 candidates = among[open_[camera.in_frustum(targets[open_], view)]]
             block.append((view, candidates))
             pending += candidates.size
@@ -271,21 +257,6 @@ class VoxelScene:
     def visibility_matrix(self, views: Iterable[View], camera: Camera | None = None) -> sp.csr_matrix:
         """Boolean ``(V, M)`` CSR matrix: entry (v, i) is set when view v sees voxel i."""
         return rows_to_matrix(self.visible_rows(views, camera), len(self.centers))
-
-
-def _blocks(points: np.ndarray, edge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points grouped by the ``edge`` grid cell they fall in: ``(block of each point (K,),
-    block centres (B, 3), block radii (B,))``, a block's ball (centre the members' mean, radius
-    the farthest member's distance) holding all its members."""
-    if not len(points):
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
-    _, block_of = np.unique(encode_keys(np.floor(points / edge).astype(np.int64)), return_inverse=True)
-    block_of = block_of.reshape(-1)
-    count = np.bincount(block_of).astype(np.float64)
-    centers = np.column_stack([np.bincount(block_of, weights=points[:, k]) / count for k in range(3)])
-    radii = np.zeros(len(count))
-    np.maximum.at(radii, block_of, np.linalg.norm(points - centers[block_of], axis=1))
-    return block_of, centers, radii * (1.0 + 1e-9) + 1e-12
 
 
 def rows_to_matrix(rows: list[np.ndarray], n_columns: int) -> sp.csr_matrix:
