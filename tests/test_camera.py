@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tpvp.sim.camera import PRESETS, Camera, camera_from, check_reach
-from tpvp.viewspace import View, hemisphere, look_at
+from tpvp.viewspace import View, hemisphere
 
 
 def _plumb_bob(x, y, k1, k2, p1, p2, k3):
@@ -103,39 +103,6 @@ def test_a_large_cloud_in_range_at_one_point_only_is_not_refused():
     check_reach(Camera(max_range=0.3), views, cloud)
     with pytest.raises(ValueError, match="cannot see the plant"):
         check_reach(Camera(max_range=0.3), views, np.delete(cloud, 1, axis=0))
-
-
-@pytest.mark.parametrize("camera", [Camera(), Camera(max_range=0.3, min_range=0.1),
-                                    Camera(width=320, height=900, fx=300.0, fy=500.0, cx=-40.0, cy=600.0),
-                                    Camera(distortion=(-0.3, 0.1, 0.001, -0.002, 0.0))],
-                         ids=["paper", "range", "off-centre", "distorted"])
-def test_may_see_never_drops_a_ball_holding_a_point_in_view(camera):
-    rng = np.random.default_rng(4)
-    view = hemisphere(radius=0.4)[5]
-    n = 20000
-    centers = view.position + rng.uniform(-0.5, 0.5, (n, 3))
-    radii = rng.uniform(0.0, 0.08, n)
-    # a point of each ball, on its surface or inside it
-    direction = rng.normal(size=(n, 3))
-    points = centers + direction / np.linalg.norm(direction, axis=1, keepdims=True) * (radii * rng.uniform(0, 1, n))[:, None]
-    seen = camera.in_frustum(points, view)
-    kept = camera.may_see(centers, radii, view)
-    assert seen.sum() > 50
-    assert not np.any(seen & ~kept)
-    assert (~kept).sum() > n // 3  # the bound does drop balls
-
-
-def test_may_see_drops_balls_behind_beyond_range_and_off_the_image():
-    view = View("v", np.zeros(3), look_at([0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
-    camera = Camera(max_range=1.0, min_range=0.1)
-    centers = np.array([[0.0, 0.0, 0.5],      # ahead: kept
-                        [0.0, 0.0, -0.5],     # behind the camera
-                        [0.0, 0.0, 1.2],      # beyond range
-                        [0.0, 0.0, 0.03],     # nearer than min_range
-                        [2.0, 0.0, 0.5],      # far off the image's side
-                        [0.0, 0.0, 1.05]])    # beyond range by less than its radius: kept
-    kept = camera.may_see(centers, np.full(6, 0.06), view)
-    np.testing.assert_array_equal(kept, [True, False, False, False, False, True])
 
 
 def test_scaled_camera_multiplies_the_range_only():

@@ -145,28 +145,6 @@ class Camera:
             mask &= self._radial_increasing(cam)
         return mask
 
-    def may_see(self, centers: np.ndarray, radii: np.ndarray, view: View) -> np.ndarray:
-        """Boolean mask ``(B,)``: the ball of ``radii`` (B,) around each of ``centers`` (B, 3)
-        may hold a point :meth:`in_frustum` finds in view; False only where none can be.
-
-        A conservative bound, for skipping whole groups of points: a ball is out when its
-        distances from the camera centre all fall outside the range, when it lies wholly behind
-        the image plane, or (without distortion: a distorted image edge is not a plane) when it
-        lies wholly outside one of the four planes through the camera centre and an image edge.
-        """
-        cam = self.to_camera(centers, view)
-        r = np.asarray(radii, dtype=np.float64)
-        dist = np.linalg.norm(cam, axis=1)
-        mask = (dist - r <= self.max_range) & (dist + r >= self.min_range) & (cam[:, 2] > -r)
-        if not self.distorted:
-            x, y, z = cam[:, 0], cam[:, 1], cam[:, 2]
-            # u >= 0 <=> fx x + cx z >= 0; u < width <=> (width - cx) z - fx x > 0 (z > 0); the
-            # same for v. A ball is wholly outside a plane n . p = 0 when n . c < -r |n|.
-            for nx, ny, nz in ((self.fx, 0.0, self.cx), (-self.fx, 0.0, self.width - self.cx),
-                               (0.0, self.fy, self.cy), (0.0, -self.fy, self.height - self.cy)):
-                mask &= nx * x + ny * y + nz * z >= -r * math.sqrt(nx * nx + ny * ny + nz * nz)
-        return mask
-
 
 def _nominal(width: int, height: int, hfov_deg: float, vfov_deg: float, min_range: float,
              max_range: float) -> Camera:
