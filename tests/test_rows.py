@@ -60,7 +60,7 @@ def test_nearest_plant_is_the_cloud_of_the_nearest_point():
     index, distance = nearest_plant(clouds, points)
     each = np.column_stack([Neighbours(c).query(points)[0] for c in clouds])
     np.testing.assert_array_equal(index, np.argmin(each, axis=1))
-    np.testing.assert_allclose(distance, each.min(axis=1), rtol=0, atol=0)
+    np.testing.assert_array_equal(distance, each.min(axis=1))
 
 
 def test_row_view_space_looks_across_the_row():

@@ -221,7 +221,10 @@ def check_reach(camera: Camera, positions: np.ndarray, points: np.ndarray) -> No
     # A sample of the points first: its nearest distances are no shorter than the whole
     # cloud's, so a view in range of the sample is in range of the cloud (a large cloud's tree
     # is built only when the sample finds no such view).
-    for sample in ((points[:: len(points) // _REACH_SAMPLE],) if len(points) > 2 * _REACH_SAMPLE else ()) + (points,):
+    samples = [points]
+    if len(points) > 2 * _REACH_SAMPLE:
+        samples.insert(0, points[:: len(points) // _REACH_SAMPLE])
+    for sample in samples:
         nearest = Neighbours(sample).query(positions)[0]
         if ((nearest <= camera.max_range) & (farthest >= camera.min_range)).any():
             return
