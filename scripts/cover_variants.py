@@ -203,6 +203,17 @@ def _revisibility(points: Callable[[dict], np.ndarray], scale: Callable[[dict], 
     return choose
 
 
+def _grid_shifts(shifts: int, target: float) -> Callable[[dict], list[int]]:
+    """The set cover over the surface voxels of ``shifts`` voxel grids (``grid_shifts``)."""
+    def choose(c):
+        space, _ = bp._view_space(c["space"])
+        cfg = _config(c["space"]).visibility.model_copy(update={"grid_shifts": shifts})
+        vis = _visibility(_approximation(c), space, cfg, Camera(), c["scale"])
+        return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=target,
+                                    time_limit_s=10.0, num_workers=8).views)
+    return choose
+
+
 def _closed_loop(fraction: float, target: float) -> Callable[[dict], list[int]]:
     def choose(c):
         space, _ = bp._view_space(c["space"])
@@ -248,6 +259,9 @@ VARIANTS: dict[str, tuple[str, Callable[[dict], list[int]]]] = {
                                _revisibility(_truth_as_approximation, lambda c: 1.0)),
     "truth_as_approximation_grid_0.97": ("bound: the true plant on a 1.94 mm grid",
                                          _revisibility(_truth_as_approximation, lambda c: 0.97)),
+    **{f"grid_shifts_{k}_{t}": (f"surface voxels of {k} grids shifted by half a voxel, target {100 * t:g} % "
+                                "of all of them", _grid_shifts(k, t))
+       for k in (2, 4) for t in (0.99, 0.993, 0.994, 0.995)},
     "closed_loop_0.5_0.99": ("closed loop: capture half of each plan, plan again; 99 % per plan (profile closed_loop)",
                              _closed_loop(0.5, 0.99)),
     "closed_loop_0.67_0.99": ("closed loop: capture two thirds of each plan; 99 % per plan", _closed_loop(0.67, 0.99)),

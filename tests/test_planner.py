@@ -308,3 +308,19 @@ def test_closed_loop_profile_and_single_plan_without_a_fraction():
                                      config=_no_registration_config())
     assert len(loop.plans) == 1 and loop.plans[0].replan_after is None
     assert list(loop.captured) == list(loop.plans[0].view_ids)
+
+
+def test_grid_shifts_cover_every_grid_up_to_the_view_limit():
+    box = _box()
+    space = sphere(24)
+    one = plan_cycle(None, box, space, config=_no_registration_config())
+    config = _no_registration_config(visibility={"grid_shifts": 4})
+    four = plan_cycle(None, box, space, config=config)
+    n_one, n_four = one.cover.n_voxels, four.cover.n_voxels
+    expected = compute_visibility(box, space, voxel_size=VOXEL, grid_shifts=4)
+    assert n_four == expected.matrix.shape[1] and n_four > 3 * n_one
+    assert four.predicted_coverage == 1.0
+    # above the view limit only the first grid is used
+    capped = plan_cycle(None, box, space, config=_no_registration_config(
+        visibility={"grid_shifts": 4, "grid_shifts_max_views": len(space) - 1}))
+    assert capped.cover.n_voxels == n_one and len(capped.views) == len(one.views)

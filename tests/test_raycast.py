@@ -201,3 +201,25 @@ def test_entry_face_cull_applies_only_on_the_grid():
     centers = voxelize(np.random.default_rng(4).normal(scale=0.01, size=(300, 3)), 0.002)
     assert VoxelScene(centers, 0.002)._blocked is not None
     assert VoxelScene(centers + 0.0003, 0.002)._blocked is None  # off-grid: no cull, still exact
+    shifted = centers + 0.001  # half a voxel: on the grid anchored at (0.001, 0.001, 0.001)
+    assert VoxelScene(shifted, 0.002)._blocked is None
+    assert VoxelScene(shifted, 0.002, origin=[0.001, 0.001, 0.001])._blocked is not None
+
+
+def test_culled_casts_on_a_shifted_grid_equal_one_ray_per_candidate():
+    from tpvp.data.series import bundled_series, series_pairs
+    from tpvp.viewspace import by_name
+    from tpvp.visibility import surface_voxels
+
+    plant = series_pairs(bundled_series()[0], last=1)[0].current
+    origin = np.array([0.001, 0.0, 0.001])
+    centers, surface = surface_voxels(plant, 0.002, origin=origin)
+    among = np.flatnonzero(surface)
+    scene = VoxelScene(centers, 0.002, origin=origin)
+    assert scene._blocked is not None  # the cull runs
+    views = list(by_name("sphere"))
+    fast = scene.visible_rows(views, Camera(), among=among)
+    slow = _one_ray_per_candidate(scene, views, Camera(), among)
+    assert sum(len(r) for r in slow) > 1000
+    for f, s in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(f, s)

@@ -7,7 +7,7 @@ import pytest
 
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View, look_at, sphere
-from tpvp.visibility import compute_visibility, surface_voxels
+from tpvp.visibility import GRID_SHIFTS, compute_visibility, surface_voxels
 
 VOXEL = 0.004
 
@@ -60,6 +60,57 @@ def test_surface_voxels_match_naive_neighbour_test(seed):
     keys = [tuple(k) for k in np.floor(centers / VOXEL).astype(int)]
     assert set(keys) == set(naive)
     assert [naive[k] for k in keys] == surface.tolist()
+
+
+def test_surface_voxels_on_a_shifted_grid_are_those_of_the_shifted_points():
+    points = _blob(3)
+    origin = np.array([0.5, 0.0, 0.5]) * VOXEL
+    centers, surface = surface_voxels(points, VOXEL, origin=origin)
+    naive = _naive_surface(points - origin, VOXEL)
+    keys = [tuple(k) for k in np.rint((centers - origin) / VOXEL - 0.5).astype(int)]
+    assert set(keys) == set(naive)
+    assert [naive[k] for k in keys] == surface.tolist()
+    np.testing.assert_allclose(centers, origin + (np.array(keys) + 0.5) * VOXEL)
+
+
+def test_grid_shifts_stack_the_surface_voxels_of_each_grid():
+    points = _blob(0)
+    views = list(sphere(16, radius=0.3))
+    one = compute_visibility(points, views, voxel_size=VOXEL, table=True)
+    four = compute_visibility(points, views, voxel_size=VOXEL, table=True, grid_shifts=4)
+    assert one.grid is None
+    counts = np.bincount(four.grid)
+    assert len(counts) == 4 and four.matrix.shape == (16, counts.sum()) and four.matrix.dtype == bool
+    # the first grid is the one-grid model, column for column
+    assert (four.matrix[:, :counts[0]] != one.matrix).nnz == 0
+    np.testing.assert_array_equal(four.centers[:counts[0]], one.centers)
+    # every other grid: its own surface voxels, seen as the ray casting of that grid alone decides
+    for k, shift in enumerate(GRID_SHIFTS[4]):
+        origin = np.asarray(shift) * VOXEL
+        centers, surface = surface_voxels(points, VOXEL, origin=origin)
+        np.testing.assert_allclose(four.centers[four.grid == k], centers[surface])
+    assert len({tuple(np.round(c, 9)) for c in four.centers[four.grid == 1]}
+               & {tuple(np.round(c, 9)) for c in one.centers}) == 0  # a different grid
+
+
+def test_grid_shift_columns_match_naive_ray_box_casting():
+    points = _blob(1, n=60)
+    views = list(sphere(8, radius=0.3))
+    camera = Camera()
+    vis = compute_visibility(points, views, voxel_size=VOXEL, camera=camera, grid_shifts=2)
+    origin = np.asarray(GRID_SHIFTS[2][1]) * VOXEL
+    centers, surface = surface_voxels(points, VOXEL, origin=origin)
+    block = vis.matrix[:, vis.grid == 1].tocsr()
+    for v, view in enumerate(views):
+        got = block[v].indices.tolist()
+        naive = _naive_seen(centers, centers[surface], view, camera)
+        assert len(set(got) ^ set(naive)) <= max(2, len(naive) // 20), (v, got, naive)
+
+
+@pytest.mark.parametrize("shifts", [0, 5])
+def test_grid_shifts_out_of_range_is_rejected(shifts):
+    with pytest.raises(ValueError, match="grid_shifts"):
+        compute_visibility(_blob(0), list(sphere(4, radius=0.3)), voxel_size=VOXEL, grid_shifts=shifts)
 
 
 def test_solid_cube_has_hollow_surface():

@@ -763,6 +763,7 @@ def _visibility(points, view_space, cfg: VisibilityConfig, camera, scale: float)
         points, view_space, voxel_size=cfg.voxel_size * scale, camera=camera, table=cfg.table,
         table_size=cfg.table_size * scale, table_z=cfg.table_z,
         min_view_clearance=cfg.min_view_clearance * scale,
+        grid_shifts=cfg.grid_shifts if len(view_space) <= cfg.grid_shifts_max_views else 1,
     )
 
 

@@ -86,10 +86,10 @@ def occupied_faces(keys: np.ndarray) -> np.ndarray:
     return (sorted_codes[pos] == neighbour_codes).reshape(-1, 6)
 
 
-def _grid_keys(centers: np.ndarray, voxel_size: float) -> np.ndarray | None:
-    """Keys of ``centers`` on the origin-anchored ``voxel_size`` grid, None when off it."""
-    keys = np.rint(centers / voxel_size - 0.5).astype(np.int64)
-    if not np.allclose((keys + 0.5) * voxel_size, centers, rtol=0.0, atol=1e-3 * voxel_size):
+def _grid_keys(centers: np.ndarray, voxel_size: float, origin: np.ndarray) -> np.ndarray | None:
+    """Keys of ``centers`` on the ``voxel_size`` grid anchored at ``origin``, None when off it."""
+    keys = np.rint((centers - origin) / voxel_size - 0.5).astype(np.int64)
+    if not np.allclose(origin + (keys + 0.5) * voxel_size, centers, rtol=0.0, atol=1e-3 * voxel_size):
         return None
     return keys if len(np.unique(encode_keys(keys))) == len(keys) else None
 
@@ -105,9 +105,13 @@ class VoxelScene:
         Edge length of the voxel cubes, metres.
     occluders:
         Optional ``(T, 3, 3)`` triangles (metres) that block rays but are never seen.
+    origin:
+        ``(3,)`` anchor of the grid the centres lie on (default the world origin, as
+        :func:`voxelize` anchors it); only the exact entry-face cull uses it.
     """
 
-    def __init__(self, centers: np.ndarray, voxel_size: float, *, occluders: np.ndarray | None = None):
+    def __init__(self, centers: np.ndarray, voxel_size: float, *, occluders: np.ndarray | None = None,
+                 origin=None):
         import open3d as o3d  # heavy import (about 0.7 s): only when a scene is built
 
         self.centers = validate_points(centers, "voxel centres")
@@ -122,7 +126,8 @@ class VoxelScene:
             base = len(vertices)
             vertices = np.vstack([vertices, occ.reshape(-1, 3).astype(np.float32)])
             triangles = np.vstack([triangles, (base + np.arange(3 * len(occ))).reshape(-1, 3).astype(np.uint32)])
-        keys = _grid_keys(self.centers, self.voxel_size) if len(self.centers) else None
+        base = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)
+        keys = _grid_keys(self.centers, self.voxel_size, base) if len(self.centers) else None
         # Occupied face neighbours of each voxel, for the exact entry-face cull of visible_rows.
         self._blocked = None if keys is None else occupied_faces(keys)
         self._scene = o3d.t.geometry.RaycastingScene()
@@ -180,8 +185,8 @@ class VoxelScene:
           the voxel is not seen and its ray need not be cast. The cull applies only when the
           entry axis leads the others by ``_ENTRY_MARGIN`` and the camera is outside the
           neighbour cell, so the ray's path through the neighbour is long against float32
-          precision; and only when the centres lie on an origin-anchored grid of
-          ``voxel_size`` (as :func:`voxelize` makes them);
+          precision; and only when the centres lie on the grid of ``voxel_size`` anchored at
+          the scene's ``origin`` (as :func:`voxelize` makes them);
         * the frustum: only voxels that project into the image within range are candidates.
 
         The remaining rays of many views are cast together in one open3d call per block of up
