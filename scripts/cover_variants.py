@@ -14,6 +14,9 @@ coverage from the same initial view) gives the per-case ratio the benchmark repo
     python scripts/cover_variants.py --limit 3             # the first 3 cases per view space
 
 The cases are cached under ``--cache`` (default bench-out/cover-cases, about 80 MB) and reused.
+The column "choice s p50" is the median wall time of a variant's choice per case: the set cover
+for a uniform target, the visibility and the set cover for a variant that re-casts its rays
+(``grid_shifts_*``, ``voxels_unscaled``), nothing for ``fine`` (cached).
 The variant ``fine`` reproduces the benchmark's ``tpvp`` row; ``closed_loop_*`` run the closed
 loop of ``tpvp.planner.closed_loop_cycle`` on the cached case with the simulated scanner.
 """
@@ -193,12 +196,13 @@ def _scan_distance(c: dict) -> np.ndarray:
     return Neighbours(c["observation"]).query(c["centers"])[0] / c["scale"]
 
 
-def _revisibility(points: Callable[[dict], np.ndarray], scale: Callable[[dict], float]) -> Callable[[dict], list[int]]:
-    """The set cover of profile fine on another approximation or another voxel scale."""
+def _revisibility(points: Callable[[dict], np.ndarray], scale: Callable[[dict], float],
+                  target: float = 0.995) -> Callable[[dict], list[int]]:
+    """The set cover of profile fine (or another target) on another approximation or voxel scale."""
     def choose(c):
         space, _ = bp._view_space(c["space"])
         vis = _visibility(points(c), space, _config(c["space"]).visibility, Camera(), scale(c))
-        return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=0.995,
+        return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=target,
                                     time_limit_s=10.0, num_workers=8).views)
     return choose
 
@@ -243,6 +247,8 @@ VARIANTS: dict[str, tuple[str, Callable[[dict], list[int]]]] = {
     "fine": ("profile fine as planned (99.5 % of the approximation's voxels)", lambda c: list(c["fine_views"])),
     "target_0.99": ("uniform target 99 %", _uniform(0.99)),
     "target_0.98": ("uniform target 98 %", _uniform(0.98)),
+    "target_0.993": ("uniform target 99.3 %", _uniform(0.993)),
+    "target_0.994": ("uniform target 99.4 %", _uniform(0.994)),
     "view_gain_0.002": ("a view must add 0.2 % of the surface (penalty objective, floor 98 %)",
                         lambda c: weighted_cover(c["approx"], c["visited"], np.ones(c["approx"].shape[1]), 0.0,
                                                  view_gain=0.002, floor=0.98)),
@@ -259,6 +265,8 @@ VARIANTS: dict[str, tuple[str, Callable[[dict], list[int]]]] = {
                                _revisibility(_truth_as_approximation, lambda c: 1.0)),
     "truth_as_approximation_grid_0.97": ("bound: the true plant on a 1.94 mm grid",
                                          _revisibility(_truth_as_approximation, lambda c: 0.97)),
+    "truth_as_approximation_grid_0.97_0.99": ("bound: the true plant on a 1.94 mm grid, target 99 %",
+                                              _revisibility(_truth_as_approximation, lambda c: 0.97, 0.99)),
     **{f"grid_shifts_{k}_{t}": (f"surface voxels of {k} grids shifted by half a voxel, target {100 * t:g} % "
                                 "of all of them", _grid_shifts(k, t))
        for k in (2, 4) for t in (0.99, 0.993, 0.994, 0.995)},
@@ -281,11 +289,13 @@ def _seen_extra(c: dict, extra: np.ndarray) -> list[int]:
 def run_variant(name: str, cases: list[dict]) -> list[str]:
     rows, t0 = [], time.perf_counter()
     for c in cases:
+        t = time.perf_counter()
         views = VARIANTS[name][1](c)
+        seconds = time.perf_counter() - t
         cov = true_coverage(c, views)
         n = len(c["visited"]) + len(views)
         rows.append((c["space"], c["kind"], n, cov, n / oracle_equal_views(c, cov),
-                     movement(c, views, ordered=name.startswith("closed_loop"))))
+                     movement(c, views, ordered=name.startswith("closed_loop")), seconds))
     lines = []
     for space in bp.VIEW_SPACES:
         mine = [r for r in rows if r[0] == space]
@@ -294,7 +304,7 @@ def run_variant(name: str, cases: list[dict]) -> list[str]:
         by_kind = " ".join(f"{k} {np.mean([r[4] for r in mine if r[1] == k]):.3f}" for k in sorted({r[1] for r in mine}))
         lines.append(f"| {name} | {space} | {np.mean([r[2] for r in mine]):.2f} | {np.mean([r[3] for r in mine]):.2f} | "
                      f"{min(r[3] for r in mine):.2f} | {np.mean([r[4] for r in mine]):.3f} | {by_kind} | "
-                     f"{np.mean([r[5] for r in mine]):.2f} |")
+                     f"{np.mean([r[5] for r in mine]):.2f} | {np.median([r[6] for r in mine]):.2f} |")
     print(f"{name}: {len(cases)} cases in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return lines
 
@@ -306,8 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=int, default=None, help="first N cases per view space")
     args = parser.parse_args(argv)
     cases = build_cases(args.cache, args.limit)
-    print("| variant | view space | views | coverage % | min coverage % | views / oracle_equal | by plant | movement m |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| variant | view space | views | coverage % | min coverage % | views / oracle_equal | by plant | movement m "
+          "| choice s p50 |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in args.variant or list(VARIANTS):
         for line in run_variant(name, cases):
             print(line, flush=True)

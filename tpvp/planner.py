@@ -223,6 +223,19 @@ def _closed_loop_profile() -> PlannerConfig:
     )
 
 
+def _few_views_profile() -> PlannerConfig:
+    return PlannerConfig(
+        visibility=VisibilityConfig(voxel_size=0.002, grid_shifts=FEW_VIEWS_GRIDS),
+        setcover=SetCoverConfig(target_coverage=FEW_VIEWS_TARGET),
+    )
+
+
+#: Profile ``few_views``: ``fine``'s voxels on this many grids shifted by half a voxel, this
+#: fraction of all their surface voxels covered (measured, docs/planning.md).
+FEW_VIEWS_GRIDS = 4
+FEW_VIEWS_TARGET = 0.99
+
+
 #: Profile ``closed_loop``: half of each plan is captured before planning again, each plan
 #: covering this fraction of its approximation (measured, docs/planning.md).
 CLOSED_LOOP_FRACTION = 0.5
@@ -235,9 +248,13 @@ CLOSED_LOOP_TARGET = 0.99
 #: coverage (over 99 % on both benchmark view spaces) at a moderate cost in views
 #: (docs/planning.md). ``closed_loop``: ``fine``'s voxels, 99 % per plan and half of each plan
 #: captured before planning again from every scan (``replan_fraction``): fewer views for the
-#: same coverage on the benchmark, at more planning calls per cycle.
+#: same coverage on the benchmark, at more planning calls per cycle. ``few_views``: ``fine``'s
+#: voxels on 4 grids shifted by half a voxel, 99 % of them covered: fewer views and a shorter
+#: path than ``fine`` for slightly less coverage, at about a second more planning on a
+#: 63-view sphere.
 PROFILES: dict[str, Callable[[], "PlannerConfig"]] = {
-    "paper": PlannerConfig, "fine": _fine_profile, "closed_loop": _closed_loop_profile}
+    "paper": PlannerConfig, "fine": _fine_profile, "closed_loop": _closed_loop_profile,
+    "few_views": _few_views_profile}
 
 #: The profile the library, the service and its clients plan with when no config is given: the
 #: best measured one (docs/planning.md). ``PlannerConfig()`` itself keeps the paper's values.
