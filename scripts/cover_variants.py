@@ -218,12 +218,13 @@ def _grid_shifts(shifts: int, target: float) -> Callable[[dict], list[int]]:
     return choose
 
 
-def _closed_loop(fraction: float, target: float) -> Callable[[dict], list[int]]:
+def _closed_loop(fraction: float, target: float, grid_shifts: int = 1) -> Callable[[dict], list[int]]:
     def choose(c):
         space, _ = bp._view_space(c["space"])
         config = _config(c["space"], "closed_loop")
         config = config.model_copy(update={"replan_fraction": fraction, "setcover": config.setcover.model_copy(
-            update={"target_coverage": target})})
+            update={"target_coverage": target}), "visibility": config.visibility.model_copy(
+            update={"grid_shifts": grid_shifts})})
         truth = c["truth"]
 
         def capture(view):
@@ -273,6 +274,8 @@ VARIANTS: dict[str, tuple[str, Callable[[dict], list[int]]]] = {
     "closed_loop_0.5_0.99": ("closed loop: capture half of each plan, plan again; 99 % per plan (profile closed_loop)",
                              _closed_loop(0.5, 0.99)),
     "closed_loop_0.67_0.99": ("closed loop: capture two thirds of each plan; 99 % per plan", _closed_loop(0.67, 0.99)),
+    "closed_loop_0.5_0.99_grid_shifts_4": ("closed loop: capture half of each plan; 99 % per plan of 4 shifted grids",
+                                           _closed_loop(0.5, 0.99, 4)),
     "closed_loop_0.5_0.995": ("closed loop: capture half of each plan; 99.5 % per plan", _closed_loop(0.5, 0.995)),
 }
 

@@ -395,9 +395,11 @@ class Plan:
     Attributes:
         views: The views to capture, in path order, not including the visited ones.
         predicted_coverage: Fraction of the approximation's view-space-visible surface voxels
-            that the visited and planned views see together (1.0 for a full cover).
+            that the visited and planned views see together (1.0 for a full cover); with
+            ``visibility.grid_shifts`` over the surface voxels of every grid.
         uncovered_voxels: Surface voxels of the approximation that no visited or allowed view
-            sees (occluded, or seen only by forbidden views); reported, not covered.
+            sees (occluded, or seen only by forbidden views); reported, not covered (with grid
+            shifts: of every grid, so about ``grid_shifts`` times the one-grid count).
         solver_status: Set cover status ("optimal", "feasible", "greedy", "trivial").
         objective: Set cover objective (the number of new views under unit costs).
         bound: The solver's bound on the objective.
