@@ -289,3 +289,25 @@ def test_a_row_plan_says_how_many_views_to_capture_before_planning_again(row):
     assert len(looped.views) == len(plan.views)  # the same cover problem, solved to optimality
     assert len(looped.views) > 2 and looped.replan_after == -(-len(looped.views) // 2)
     assert looped.summary({p.id: p.position for p in plants})["replan_after"] == looped.replan_after
+
+
+def test_overlap_check_builds_each_prior_tree_once(monkeypatch):
+    import tpvp.rows as rows
+
+    built = []
+
+    class Counting(Neighbours):
+        def __init__(self, points, *a, **kw):
+            built.append(len(points))
+            super().__init__(points, *a, **kw)
+
+    rng = np.random.default_rng(8)
+    flat = np.column_stack([rng.uniform(0, 0.1, (400, 2)), rng.uniform(0, 0.01, 400)])
+    a = np.vstack([flat, [[0.0, 0.0, 0.1]]])  # a's box reaches z = 0.1, its points do not
+    b = np.column_stack([rng.uniform(0, 0.1, (300, 2)), rng.uniform(0.05, 0.06, 300)])
+    c = np.column_stack([rng.uniform(0, 0.1, (300, 2)), rng.uniform(0.08, 0.085, 300)])
+    plants = [RowPlant("a", a, [0.05, 0.05, 0]), RowPlant("b", b, [0.05, 0.05, 0.05]),
+              RowPlant("c", c, [0.05, 0.05, 0.08])]
+    monkeypatch.setattr(rows, "Neighbours", Counting)
+    rows._check_overlap(plants, [0.004] * 3)  # b and c lie in a's box, apart from its points
+    assert built == [len(a)]  # a's tree serves both; b's box does not reach c

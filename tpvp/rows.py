@@ -535,7 +535,9 @@ def _check_overlap(plants: list[RowPlant], gaps: list[float]) -> None:
             near = points[np.all((points >= low[i] - gap) & (points <= high[i] + gap), axis=1)]
             if not len(near):
                 continue
-            tree = trees.setdefault(i, Neighbours(plants[i].prior))
+            if i not in trees:  # built once, for the first plant whose points come this close
+                trees[i] = Neighbours(plants[i].prior)
+            tree = trees[i]
             nearest = float(tree.query(near, distance_upper_bound=gap)[0].min())
             if nearest < gap:
                 raise ValueError(f"the priors of plants {plants[i].id!r} and {plants[j].id!r} overlap "
