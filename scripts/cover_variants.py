@@ -197,22 +197,13 @@ def _scan_distance(c: dict) -> np.ndarray:
 
 
 def _revisibility(points: Callable[[dict], np.ndarray], scale: Callable[[dict], float],
-                  target: float = 0.995) -> Callable[[dict], list[int]]:
-    """The set cover of profile fine (or another target) on another approximation or voxel scale."""
+                  target: float = 0.995, grid_shifts: int = 1) -> Callable[[dict], list[int]]:
+    """The set cover of profile fine (or another target) on another approximation, voxel scale
+    or number of shifted voxel grids (``grid_shifts``)."""
     def choose(c):
         space, _ = bp._view_space(c["space"])
-        vis = _visibility(points(c), space, _config(c["space"]).visibility, Camera(), scale(c))
-        return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=target,
-                                    time_limit_s=10.0, num_workers=8).views)
-    return choose
-
-
-def _grid_shifts(shifts: int, target: float) -> Callable[[dict], list[int]]:
-    """The set cover over the surface voxels of ``shifts`` voxel grids (``grid_shifts``)."""
-    def choose(c):
-        space, _ = bp._view_space(c["space"])
-        cfg = _config(c["space"]).visibility.model_copy(update={"grid_shifts": shifts})
-        vis = _visibility(_approximation(c), space, cfg, Camera(), c["scale"])
+        cfg = _config(c["space"]).visibility.model_copy(update={"grid_shifts": grid_shifts})
+        vis = _visibility(points(c), space, cfg, Camera(), scale(c))
         return list(solve_set_cover(vis.matrix, visited=c["visited"], target_coverage=target,
                                     time_limit_s=10.0, num_workers=8).views)
     return choose
@@ -269,7 +260,7 @@ VARIANTS: dict[str, tuple[str, Callable[[dict], list[int]]]] = {
     "truth_as_approximation_grid_0.97_0.99": ("bound: the true plant on a 1.94 mm grid, target 99 %",
                                               _revisibility(_truth_as_approximation, lambda c: 0.97, 0.99)),
     **{f"grid_shifts_{k}_{t}": (f"surface voxels of {k} grids shifted by half a voxel, target {100 * t:g} % "
-                                "of all of them", _grid_shifts(k, t))
+                                "of all of them", _revisibility(_approximation, lambda c: c["scale"], t, k))
        for k in (2, 4) for t in (0.99, 0.993, 0.994, 0.995)},
     "closed_loop_0.5_0.99": ("closed loop: capture half of each plan, plan again; 99 % per plan (profile closed_loop)",
                              _closed_loop(0.5, 0.99)),

@@ -126,8 +126,7 @@ class VoxelScene:
             base = len(vertices)
             vertices = np.vstack([vertices, occ.reshape(-1, 3).astype(np.float32)])
             triangles = np.vstack([triangles, (base + np.arange(3 * len(occ))).reshape(-1, 3).astype(np.uint32)])
-        base = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)
-        keys = _grid_keys(self.centers, self.voxel_size, base) if len(self.centers) else None
+        keys = _grid_keys(self.centers, self.voxel_size, grid_anchor(origin)) if len(self.centers) else None
         # Occupied face neighbours of each voxel, for the exact entry-face cull of visible_rows.
         self._blocked = None if keys is None else occupied_faces(keys)
         self._scene = o3d.t.geometry.RaycastingScene()
@@ -279,11 +278,21 @@ def table_plane(z: float, center_xy, size: float) -> np.ndarray:
     return np.array([[a, b, c], [a, c, d]], dtype=np.float64)
 
 
+def table_height(centers: np.ndarray, voxel_size: float) -> float:
+    """Height of a table just under the lowest of the voxels ``centers`` (K, 3)."""
+    return float(centers[:, 2].min()) - 0.5 * voxel_size - 1e-4
+
+
 def table_under(centers: np.ndarray, voxel_size: float, size: float, *, z: float | None = None) -> np.ndarray:
     """The hemisphere setting's table: a ``size`` square just under the voxels, centred below them."""
     if z is None:
-        z = float(centers[:, 2].min()) - 0.5 * voxel_size - 1e-4
+        z = table_height(centers, voxel_size)
     return table_plane(z, centers[:, :2].mean(axis=0), size)
+
+
+def grid_anchor(origin=None) -> np.ndarray:
+    """The (3,) float64 anchor of a voxel grid: ``origin``, or the world origin when None."""
+    return np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)
 
 
 def voxelize(points: np.ndarray, voxel_size: float, *, origin=None) -> np.ndarray:
@@ -294,8 +303,7 @@ def voxelize(points: np.ndarray, voxel_size: float, *, origin=None) -> np.ndarra
     """
     keys = voxel_keys(points, voxel_size, origin=origin)
     unique = np.unique(keys, axis=0)
-    base = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
-    return base + (unique + 0.5) * voxel_size
+    return grid_anchor(origin) + (unique + 0.5) * voxel_size
 
 
 def voxel_keys(points: np.ndarray, voxel_size: float, *, origin=None) -> np.ndarray:
@@ -303,5 +311,4 @@ def voxel_keys(points: np.ndarray, voxel_size: float, *, origin=None) -> np.ndar
     pts = validate_points(points)
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size}")
-    base = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
-    return np.floor((pts - base) / voxel_size).astype(np.int64)
+    return np.floor((pts - grid_anchor(origin)) / voxel_size).astype(np.int64)

@@ -34,7 +34,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from tpvp.data.readers import validate_points
 from tpvp.neighbours import Neighbours
-from tpvp.raycast import VoxelScene, decode_keys, encode_keys, occupied_faces, rows_to_matrix, table_plane, table_under
+from tpvp.raycast import (VoxelScene, decode_keys, encode_keys, grid_anchor, occupied_faces, rows_to_matrix,
+                          table_height, table_plane, table_under, voxel_keys)
 from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
 
@@ -47,7 +48,7 @@ __all__ = [
     "table_plane",
 ]
 
-#: Anchors of the voxel grids of ``grid_shifts``, in voxels: K grids use the first K rows.
+#: Anchors of the K voxel grids of ``grid_shifts = K``, in voxels (the first always the world origin).
 GRID_SHIFTS = {
     1: ((0.0, 0.0, 0.0),),
     2: ((0.0, 0.0, 0.0), (0.5, 0.5, 0.5)),
@@ -135,11 +136,10 @@ def surface_voxels(points: np.ndarray, voxel_size: float, *, origin=None) -> tup
     pts = validate_points(points, "points")
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size!r}")
-    base = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64).reshape(3)
-    codes = np.unique(encode_keys(np.floor((pts - base) / voxel_size).astype(np.int64)))  # ascending
+    codes = np.unique(encode_keys(voxel_keys(pts, voxel_size, origin=origin)))  # ascending
     keys = decode_keys(codes)  # lexicographic order, since the code preserves it
     surface = ~occupied_faces(keys).all(axis=1)
-    return base + (keys + 0.5) * voxel_size, surface
+    return grid_anchor(origin) + (keys + 0.5) * voxel_size, surface
 
 
 def compute_visibility(
@@ -185,7 +185,7 @@ def compute_visibility(
     grids = [surface_voxels(points, voxel_size, origin=o) for o in origins]
     _check_clearance(grids[0][0], views, min_view_clearance + 0.5 * np.sqrt(3) * voxel_size)
     if table and table_z is None:  # one table for every grid: under the lowest voxel of any
-        table_z = min(float(c[:, 2].min()) for c, _ in grids) - 0.5 * voxel_size - 1e-4
+        table_z = min(table_height(c, voxel_size) for c, _ in grids)
     centers, matrices = [], []
     for origin, (occupied, surface) in zip(origins, grids):
         occluders = None
