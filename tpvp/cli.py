@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterator, Sequence
 _LIBRARY_COMMANDS: dict[str, str] = {
     "scan": "tpvp.sim.demo:register",
     "bench": "tpvp.bench.cli:register",
+    "import-bag": "tpvp.data.bag_cli:register",
 }
 
 
