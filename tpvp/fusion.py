@@ -1,0 +1,630 @@
+"""One surface from a cycle's depth frames: pose refinement and TSDF fusion.
+
+A robot's frames disagree: each pose is off by a few millimetres and a fraction of a degree
+(arm accuracy, hand-eye calibration), stereo depth is noisy and throws flying pixels at edges. A
+union of their points keeps every error as thickness (a leaf seen by five displaced views
+becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in four steps:
+
+1. **clean** each frame: depths outside the camera's range go, and so does every pixel at a
+   depth discontinuity (a 4-neighbour more than ``edge_sigmas`` noise deviations, or
+   ``edge_footprints`` pixel footprints, nearer or farther): flying pixels live there;
+2. **refine the poses**: each frame's points are aligned to the model of the frames before it
+   (point-to-plane ICP, coarse to fine), then each again to all the others; a correction that
+   fits too few points or exceeds the plausible pose error is refused and the reported pose
+   kept; finally one rigid motion removes the corrections' mean, so the fused model sits where
+   the reported poses put it on average instead of where the first frame's error put it;
+3. **integrate** the frames at their refined poses into a truncated signed distance field
+   (open3d's ``VoxelBlockGrid``; voxel ``voxel_size``, truncation ``truncation`` voxels or
+   ``truncation_sigmas`` noise deviations at the frame's median depth, whichever is larger; a
+   small truncation keeps the two sides of a thin leaf from cancelling each other);
+4. **extract** the zero crossing as points, drop the isolated ones, and average them on a
+   ``output_voxel`` grid: one point per occupied cell on the surface, not on the cell's centre.
+
+Every length is for a plant of 0.12 m radius (plant scale 1) and is multiplied by the plant
+scale (:mod:`tpvp.scale`). The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
+edge test and the truncation; its default is the RealSense D435's stereo noise.
+
+The result (:class:`FusedModel`) carries the signals a robot can act on: each frame's pose
+correction (mm, degrees) and whether it was applied, and the fused surface's residual
+thickness (root mean square distance of the frames' points to the fused surface).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from threadpoolctl import threadpool_limits
+
+from tpvp.frames import DepthFrame, pixel_rays, valid_mask
+from tpvp.scale import PAPER_PLANT_RADIUS, PlantScale, check_plant_scale
+from tpvp.viewspace import View, matrix_to_quaternion
+
+__all__ = ["FusionConfig", "FrameFusion", "FusedModel", "fuse_frames", "frame_normals"]
+
+
+class FusionConfig(BaseModel):
+    """Settings of :func:`fuse_frames`; lengths in metres at plant scale 1 (times the plant scale)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    plant_scale: PlantScale = Field(
+        "auto", description="Plant scale s of the lengths below: a number, or 'auto' = the frames' points' "
+        "largest distance from their centroid / 0.12 m (tpvp.scale)."
+    )
+    voxel_size: float = Field(0.0005, gt=0, description="TSDF voxel edge, metres at s = 1.")
+    truncation: float = Field(2.0, gt=0, description="TSDF truncation, voxels (at least `truncation_sigmas` "
+                              "depth noise deviations at the frame's median depth).")
+    truncation_sigmas: float = Field(3.0, ge=0, description="Lower bound of the truncation, in depth noise deviations.")
+    output_voxel: float = Field(0.002, gt=0, description="The fused cloud has one point per occupied cell of "
+                                "this edge (the points' mean), metres at s = 1.")
+    edge_sigmas: float = Field(4.0, gt=0, description="A pixel whose 4-neighbour differs by more than this many "
+                               "depth noise deviations (and `edge_footprints`) is a discontinuity and dropped.")
+    edge_footprints: float = Field(2.5, gt=0, description="... and by more than this many pixel footprints "
+                                   "(depth / fx), so tilted surfaces are kept.")
+    refine_poses: bool = Field(True, description="Align each frame to the others before integrating it.")
+    icp_distances: tuple[float, ...] = Field(
+        (0.012, 0.005, 0.002), min_length=1, description="Correspondence distances of the "
+        "coarse-to-fine point-to-plane ICP stages, metres at s = 1.")
+    icp_iterations: int = Field(3, ge=1, le=200, description="ICP iterations per stage.")
+    icp_points: int = Field(1000, ge=100, description="Points of each frame used for its alignment (a pixel grid sample).")
+    min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
+                               "frame's points find a partner within the finest ICP distance.")
+    max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1.")
+    max_rotation_deg: float = Field(5.0, gt=0, description="A larger correction is refused, degrees.")
+    outlier_neighbours: int = Field(6, ge=1, description="An extracted point with fewer other points within "
+                                    "2 output voxels than this is dropped.")
+    depth_baseline: float = Field(0.05, gt=0, description="Stereo baseline of the depth noise model, metres "
+                                  "(RealSense D435: 0.05).")
+    depth_subpixel: float = Field(0.08, ge=0, description="Stereo subpixel accuracy of the noise model, pixels "
+                                  "(sigma_z = z^2 subpixel / (fx baseline); 0 = noise-free frames).")
+
+    def sigma(self, depth: np.ndarray | float, fx: float) -> np.ndarray:
+        """Depth noise deviation (metres) at ``depth`` for focal length ``fx``."""
+        z = np.asarray(depth, dtype=np.float64)
+        return z * z * self.depth_subpixel / (fx * self.depth_baseline)
+
+
+@dataclass(frozen=True)
+class FrameFusion:
+    """One frame's part in a fusion: its refined pose and the correction from the reported one.
+
+    ``translation_mm`` and ``rotation_deg`` are the correction applied (zero when refused or not
+    refined); ``fitness`` the fraction of its sample points within the finest ICP distance of the
+    other frames after alignment; ``rmse_mm`` their root mean square distance; ``refined``
+    whether the correction was applied; ``points`` the valid pixels integrated.
+    """
+
+    index: int
+    view_id: str | None
+    pose: View
+    translation_mm: float
+    rotation_deg: float
+    fitness: float
+    rmse_mm: float
+    refined: bool
+    points: int
+
+    def summary(self) -> dict:
+        return {"index": self.index, "view_id": self.view_id, "pose": self.pose.summary(),
+                "translation_mm": float(self.translation_mm), "rotation_deg": float(self.rotation_deg),
+                "fitness": float(self.fitness), "rmse_mm": float(self.rmse_mm), "refined": bool(self.refined),
+                "points": int(self.points)}
+
+
+@dataclass(frozen=True, eq=False)
+class FusedModel:
+    """The fused surface of a cycle's frames (:func:`fuse_frames`).
+
+    Attributes:
+        points: ``(K, 3)`` float64 metres, one point per occupied ``output_voxel`` cell on the
+            surface: the cycle's observation and, at its end, the plant's next prior.
+        vertices, triangles: the surface as a triangle mesh (``(V, 3)`` float64 metres,
+            ``(T, 3)`` int64), marching cubes of the distance field.
+        frames: per frame, its refined pose and correction.
+        thickness: residual thickness, metres: root mean square distance of the frames' sample
+            points (at their refined poses) to the fused surface.
+        plant_scale: the plant scale s the lengths were multiplied by.
+        seconds: wall-clock seconds of ``clean``, ``refine``, ``integrate``, ``extract`` and ``total``.
+        flags: ``"pose_refinement_refused"`` when a frame's correction was refused.
+    """
+
+    points: np.ndarray
+    vertices: np.ndarray
+    triangles: np.ndarray
+    frames: tuple[FrameFusion, ...]
+    thickness: float
+    plant_scale: float
+    seconds: dict[str, float]
+    flags: tuple[str, ...] = ()
+
+    @property
+    def poses(self) -> tuple[View, ...]:
+        return tuple(f.pose for f in self.frames)
+
+    def corrections(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(translation_mm (F,), rotation_deg (F,))`` of the frames."""
+        return (np.array([f.translation_mm for f in self.frames]), np.array([f.rotation_deg for f in self.frames]))
+
+    def summary(self) -> dict:
+        """Plain, JSON-ready data: the counts, the signals and each frame's correction."""
+        t, r = self.corrections()
+        return {"points": int(len(self.points)), "mesh_vertices": int(len(self.vertices)),
+                "mesh_triangles": int(len(self.triangles)), "thickness_mm": float(self.thickness * 1e3),
+                "plant_scale": float(self.plant_scale),
+                "pose_correction_mm": {"mean": _mean(t), "max": _max(t)},
+                "pose_correction_deg": {"mean": _mean(r), "max": _max(r)},
+                "frames": [f.summary() for f in self.frames], "seconds": {k: float(v) for k, v in self.seconds.items()},
+                "flags": list(self.flags)}
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(values.mean()) if len(values) else 0.0
+
+
+def _max(values: np.ndarray) -> float:
+    return float(values.max()) if len(values) else 0.0
+
+
+# -- 1. clean -----------------------------------------------------------------------------
+
+
+@dataclass
+class _Frame:
+    """A cleaned frame: its depth on the pinhole grid, the mask kept and a sample with normals."""
+
+    index: int
+    frame: DepthFrame
+    depth: np.ndarray  # (H, W) float32, 0 where dropped
+    sample: np.ndarray  # (S, 3) optical-frame points for the alignment
+    normals: np.ndarray  # (S, 3) optical-frame unit normals, facing the camera
+    pose: np.ndarray  # 4x4 current estimate optical -> world
+    reported: np.ndarray  # 4x4 reported pose
+    box: tuple[slice, slice]  # rows and columns holding every kept pixel
+    median: float  # median kept depth, metres (0 when none is kept)
+
+
+def _discontinuities(depth: np.ndarray, threshold: np.ndarray) -> np.ndarray:
+    """Pixels with a 4-neighbour whose depth differs by more than ``threshold`` or is missing."""
+    padded = np.pad(depth, 1, constant_values=0.0)
+    edge = np.zeros(depth.shape, dtype=bool)
+    for neighbour in (padded[1:-1, :-2], padded[1:-1, 2:], padded[:-2, 1:-1], padded[2:, 1:-1]):
+        edge |= (neighbour <= 0) | (np.abs(neighbour - depth) > threshold)
+    return edge & (depth > 0)
+
+
+def frame_normals(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals ``(H, W, 3)`` of an organised optical-frame point image ``(H, W, 3)`` from
+    central differences, facing the camera, and the mask where they exist (all four neighbours)."""
+    dx = np.zeros_like(points)
+    dy = np.zeros_like(points)
+    dx[:, 1:-1] = points[:, 2:] - points[:, :-2]
+    dy[1:-1] = points[2:] - points[:-2]
+    normals = np.cross(dx, dy)
+    length = np.linalg.norm(normals, axis=-1)
+    ok = length > 0
+    normals[ok] /= length[ok][:, None]
+    flip = np.einsum("...i,...i->...", normals, points) > 0
+    normals[flip] *= -1.0
+    return normals, ok
+
+
+def _bbox(mask: np.ndarray) -> tuple[slice, slice]:
+    """Row and column slices of the smallest box holding every True pixel of ``mask``."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return slice(0, 0), slice(0, 0)
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
+
+def _clean(index: int, frame: DepthFrame, config: FusionConfig, icp_points: int) -> _Frame:
+    camera = frame.camera
+    box = _bbox(frame.depth > 0)  # every step below works on the box of the valid pixels
+    raw = frame.depth[box]
+    rays = pixel_rays(camera)[box]
+    depth = np.where(valid_mask(raw, camera, rays), raw, 0.0).astype(np.float32)
+    threshold = np.maximum(config.edge_sigmas * config.sigma(depth, camera.fx),
+                           config.edge_footprints * depth / camera.fx)
+    depth[_discontinuities(depth, threshold)] = 0.0
+    valid = depth > 0
+    count = int(valid.sum())
+    stride = max(1, int(math.sqrt(count / icp_points))) if count else 1
+    pick = np.zeros_like(valid)
+    pick[1:-1:stride, 1:-1:stride] = True
+    # interior pixels only: a normal needs the four neighbours
+    pick[1:-1, 1:-1] &= valid[1:-1, 1:-1] & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    pick[[0, -1], :] = False
+    pick[:, [0, -1]] = False
+    rows, cols = np.nonzero(pick)
+    sample, normals = _sample_normals(rays, depth, rows, cols)
+    full = np.zeros_like(frame.depth)
+    full[box] = depth
+    median = float(np.median(depth[valid])) if count else 0.0
+    offset = (box[0].start, box[1].start)
+    kept = _bbox(valid)
+    box = (slice(kept[0].start + offset[0], kept[0].stop + offset[0]),
+           slice(kept[1].start + offset[1], kept[1].stop + offset[1]))
+    return _Frame(index, frame, full, sample, normals, frame.matrix, frame.matrix, box, median)
+
+
+def _sample_normals(rays: np.ndarray, depth: np.ndarray, rows: np.ndarray,
+                    cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Optical-frame points and camera-facing normals at pixels ``(rows, cols)`` (interior)."""
+    def point(r, c):
+        return rays[r, c].astype(np.float64) * depth[r, c][:, None]
+
+    p = point(rows, cols)
+    dx = point(rows, cols + 1) - point(rows, cols - 1)
+    dy = point(rows + 1, cols) - point(rows - 1, cols)
+    n = np.cross(dx, dy)
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 0
+    n = n[keep] / length[keep][:, None]
+    p = p[keep]
+    flip = np.einsum("ij,ij->i", n, p) > 0
+    n[flip] *= -1.0
+    return p, n
+
+
+# -- 2. refine ----------------------------------------------------------------------------
+
+
+def _transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if normals is not None:
+        cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def _world(f: _Frame) -> tuple[np.ndarray, np.ndarray]:
+    return _transform(f.pose, f.sample), f.normals @ f.pose[:3, :3].T
+
+
+def _difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Translation (metres, of the camera centre) and rotation (degrees) between two poses."""
+    t = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+    rel = a[:3, :3].T @ b[:3, :3]
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1.0) / 2.0))))
+    return t, angle
+
+
+def _skew_rows(a: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``a x n`` row-wise: the rotation part of the point-to-plane Jacobian."""
+    return np.cross(a, n)
+
+
+def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[int, tuple[float, float, bool]]:
+    """Joint multi-view alignment of every frame to all the others (point-to-plane), with each
+    frame's correction held near zero by the pose error's prior, coarse to fine.
+
+    Each iteration pairs every sample point with the nearest sample point of another frame
+    (within the stage's distance, normals within 60 degrees of parallel), linearises the
+    point-to-plane residuals in each frame's small world motion about the frames' centroid
+    (rotation w, translation t) and solves one 6F x 6F system; the prior term
+    ``|t_i|^2 / sigma_t^2 + |w_i|^2 / sigma_w^2`` on each frame's total correction fixes the
+    motion all frames could share, so the model stays where the reported poses put it on average.
+    Returns per frame index ``(fitness, rmse, refined)``; poses are updated in place.
+    """
+    from tpvp.neighbours import Neighbours
+
+    usable = [f for f in frames if len(f.sample) >= 10]
+    quality = {f.index: (math.nan, math.nan, False) for f in frames}
+    if len(usable) < 2:
+        return quality
+    count = len(usable)
+    labels = np.concatenate([np.full(len(f.sample), i) for i, f in enumerate(usable)])
+    centre = np.vstack([_transform(f.reported, f.sample) for f in usable]).mean(axis=0)
+    sigma_t, sigma_w = config.max_translation * scale / 4.0, math.radians(config.max_rotation_deg) / 4.0
+    prior = np.tile(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)], count)
+    total = np.zeros((count, 6))  # accumulated correction per frame (w, t), world, about centre
+    k = min(8, len(labels))
+    with threadpool_limits(1, user_api="blas"):  # threads cost more than they save on 6F x 6F
+        _iterate(usable, labels, centre, prior, total, k, config, scale)
+    points = np.vstack([_transform(f.pose, f.sample) for f in usable])
+    normals = np.vstack([f.normals @ f.pose[:3, :3].T for f in usable])
+    final = _pairs(Neighbours(points), points, normals, labels, k, config.icp_distances[-1] * scale)
+    for i, f in enumerate(usable):
+        own = labels == i
+        fitness, rmse = 0.0, math.nan
+        if final is not None:
+            a, b, _ = final
+            mine = own[a]
+            fitness = float(mine.sum()) / float(own.sum())
+            if mine.any():
+                r = np.einsum("ij,ij->i", normals[b[mine]], points[a[mine]] - points[b[mine]])
+                rmse = float(np.sqrt(np.mean(r ** 2)))
+        accepted = fitness >= config.min_fitness and _plausible_pose(f.reported, f.pose, config, scale)
+        if not accepted:
+            f.pose = f.reported.copy()
+        quality[f.index] = (fitness, rmse, accepted)
+    return quality
+
+
+def _iterate(usable: list[_Frame], labels: np.ndarray, centre: np.ndarray, prior: np.ndarray,
+             total: np.ndarray, k: int, config: FusionConfig, scale: float) -> None:
+    """The Gauss-Newton iterations of :func:`_refine`, coarse to fine; poses updated in place."""
+    from tpvp.neighbours import Neighbours
+
+    count = len(usable)
+    for distance in config.icp_distances:
+        limit = distance * scale
+        for _ in range(config.icp_iterations):
+            points = np.vstack([_transform(f.pose, f.sample) for f in usable])
+            normals = np.vstack([f.normals @ f.pose[:3, :3].T for f in usable])
+            pairs = _pairs(Neighbours(points), points, normals, labels, k, limit)
+            if pairs is None:
+                break
+            a, b, weight = pairs
+            weight = weight / (0.5 * config.icp_distances[-1] * scale) ** 2  # measurement precision
+            delta = _solve(points, normals, labels, a, b, weight, centre, count, prior, total)
+            for i, f in enumerate(usable):
+                f.pose = _motion(delta[i], centre) @ f.pose
+            total += delta
+            if np.abs(delta[:, :3]).max() < 1e-6 and np.abs(delta[:, 3:]).max() < 1e-6 * scale:
+                break
+
+
+def _pairs(tree, points: np.ndarray, normals: np.ndarray, labels: np.ndarray, k: int, limit: float):
+    """Each point's nearest point of another frame within ``limit`` with a near-parallel normal:
+    ``(indices a, partners b, weights)``, or None when there is none."""
+    dist, idx = tree.query(points, k=k)
+    other = labels[idx] != labels[:, None]
+    other &= dist <= limit
+    first = np.argmax(other, axis=1)
+    has = other[np.arange(len(points)), first]
+    a = np.flatnonzero(has)
+    b = idx[a, first[has]]
+    parallel = np.abs(np.einsum("ij,ij->i", normals[a], normals[b])) > 0.5
+    a, b = a[parallel], b[parallel]
+    if len(a) < 6:
+        return None
+    r = np.einsum("ij,ij->i", normals[b], points[a] - points[b])
+    scale = max(1.4826 * float(np.median(np.abs(r))), 1e-9)
+    weight = 1.0 / np.maximum(1.0, np.abs(r) / (2.0 * scale))  # Huber
+    return a, b, weight
+
+
+def _solve(points, normals, labels, a, b, weight, centre, count, prior, total) -> np.ndarray:
+    """The joint Gauss-Newton step ``(F, 6)`` (w, t per frame) of the point-to-plane residuals
+    ``n_b . (p_a - p_b)`` and the prior on each frame's total correction."""
+    import scipy.sparse as sp
+
+    n = normals[b]
+    r = np.einsum("ij,ij->i", n, points[a] - points[b])
+    ja = np.hstack([_skew_rows(points[a] - centre, n), n])  # d r / d (w_a, t_a)
+    jb = -np.hstack([_skew_rows(points[b] - centre, n), n])  # d r / d (w_b, t_b)
+    rows = np.repeat(np.arange(len(a)), 12)
+    cols = np.hstack([6 * labels[a][:, None] + np.arange(6), 6 * labels[b][:, None] + np.arange(6)]).reshape(-1)
+    jac = sp.csr_matrix((np.hstack([ja, jb]).reshape(-1), (rows, cols)), shape=(len(a), 6 * count))
+    weighted = sp.diags(weight) @ jac
+    h = (jac.T @ weighted).toarray()
+    g = weighted.T @ r
+    h[np.diag_indices(6 * count)] += prior
+    g += prior * total.reshape(-1)
+    return np.linalg.solve(h, -g).reshape(count, 6)
+
+
+def _motion(delta: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """4x4 world motion: rotation vector ``delta[:3]`` about ``centre``, then ``delta[3:]``."""
+    from tpvp.sim.sensor import rotation_vector_matrix
+
+    m = np.eye(4)
+    rot = rotation_vector_matrix(delta[:3])
+    m[:3, :3] = rot
+    m[:3, 3] = centre + delta[3:] - rot @ centre
+    return m
+
+
+def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig, scale: float) -> bool:
+    """The refined pose stays within the plausible error of the reported one."""
+    t, r = _difference(reported, pose)
+    return t <= config.max_translation * scale and r <= config.max_rotation_deg
+
+
+# -- 3-4. integrate and extract -----------------------------------------------------------
+
+
+def _integrate(frames: list[_Frame], config: FusionConfig, scale: float):
+    import open3d as o3d
+
+    core = o3d.core
+    voxel = config.voxel_size * scale
+    grid = o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight"), attr_dtypes=(core.float32, core.float32), attr_channels=((1), (1)),
+        voxel_size=voxel, block_resolution=8, block_count=_block_count(frames, voxel))
+    for f in frames:
+        camera = f.frame.camera
+        if f.median <= 0:
+            continue
+        depth, intrinsic = _pinhole(f, camera)
+        trunc = max(config.truncation, config.truncation_sigmas * float(config.sigma(f.median, camera.fx)) / voxel)
+        extrinsic = core.Tensor(np.linalg.inv(f.pose), core.float64)
+        image = o3d.t.geometry.Image(core.Tensor(depth))
+        depth_max = float(depth.max()) * 1.01
+        try:
+            blocks = grid.compute_unique_block_coordinates(image, intrinsic, extrinsic, 1.0, depth_max,
+                                                           trunc_voxel_multiplier=trunc)
+        except RuntimeError:  # no block touched: nothing of this frame to integrate
+            continue
+        grid.integrate(blocks, image, intrinsic, extrinsic, 1.0, depth_max, trunc_voxel_multiplier=trunc)
+    return grid
+
+
+def _block_count(frames: list[_Frame], voxel: float) -> int:
+    """Initial capacity of the voxel block hash map: the blocks the frames' samples fall in, with
+    room for the truncation band and the pixels between samples (it grows if needed)."""
+    from tpvp.raycast import encode_keys
+
+    samples = [_transform(f.pose, f.sample) for f in frames if len(f.sample)]
+    if not samples:
+        return 1000
+    blocks = len(np.unique(encode_keys(np.floor(np.vstack(samples) / (8 * voxel)).astype(np.int64))))
+    return int(max(1000, 4 * blocks))
+
+
+def _pinhole(f: _Frame, camera):
+    """The frame's depth on the undistorted pinhole grid of its camera (nearest pixel), cropped to
+    its kept pixels, and the intrinsic matrix of the crop as an open3d tensor."""
+    import open3d as o3d
+
+    if camera.distorted:
+        depth = _undistorted_depth(f.depth, camera)
+        rows, cols = _bbox(depth > 0)
+    else:
+        depth, (rows, cols) = f.depth, f.box
+    k = np.array([[camera.fx, 0.0, camera.cx - cols.start], [0.0, camera.fy, camera.cy - rows.start],
+                  [0.0, 0.0, 1.0]])
+    return np.ascontiguousarray(depth[rows, cols], dtype=np.float32), o3d.core.Tensor(k, o3d.core.float64)
+
+
+def _undistorted_depth(depth: np.ndarray, camera) -> np.ndarray:
+    """Resample a distorted depth image onto the pinhole grid (depth along z is unchanged by
+    the lens; nearest pixel, so no depth is blended across an edge)."""
+    height, width = depth.shape
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+    xd, yd = camera._distort(x, y)  # noqa: SLF001 - the camera's own distortion model
+    ud = np.rint(xd * camera.fx + camera.cx).astype(np.int64)
+    vd = np.rint(yd * camera.fy + camera.cy).astype(np.int64)
+    inside = (ud >= 0) & (ud < width) & (vd >= 0) & (vd < height)
+    out = np.zeros_like(depth)
+    out[inside] = depth[vd[inside], ud[inside]]
+    return out
+
+
+def _extract(grid, config: FusionConfig, scale: float):
+    """``(cell means, raw surface points, raw normals, mesh vertices, mesh triangles)``: the
+    zero crossing's points with isolated ones dropped, averaged per output cell, and the mesh."""
+    from tpvp.neighbours import Neighbours
+
+    cloud = grid.extract_point_cloud(weight_threshold=0.5)
+    raw = cloud.point.positions.numpy().astype(np.float64).reshape(-1, 3)
+    normals = (cloud.point.normals.numpy().astype(np.float64).reshape(-1, 3) if "normals" in cloud.point
+               else np.zeros_like(raw))
+    mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
+    vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
+    triangles = (mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3) if len(vertices)
+                 else np.zeros((0, 3), np.int64))
+    if len(raw) == 0:
+        return raw, raw, normals, vertices, triangles
+    cell = config.output_voxel * scale
+    k = min(config.outlier_neighbours + 1, len(raw))
+    if k > 1:
+        dist, _ = Neighbours(raw).query(raw, k=k)
+        keep = dist[:, -1] <= 2.0 * cell
+        raw, normals = raw[keep], normals[keep]
+    return _cell_means(raw, cell), raw, normals, vertices, triangles
+
+
+def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
+    """Mean of the points of each ``cell``-edge cell of the grid anchored at the world origin."""
+    from tpvp.raycast import encode_keys
+
+    if len(points) == 0:
+        return points.reshape(0, 3)
+    codes = encode_keys(np.floor(points / cell).astype(np.int64))
+    _, inverse, counts = np.unique(codes, return_inverse=True, return_counts=True)
+    sums = np.column_stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)])
+    return sums / counts[:, None]
+
+
+def _thickness(frames: list[_Frame], surface: np.ndarray, normals: np.ndarray) -> float:
+    """Root mean square point-to-plane distance of the frames' sample points (refined poses) to
+    the fused surface (its nearest extracted point and that point's normal)."""
+    from tpvp.neighbours import Neighbours
+
+    samples = [_transform(f.pose, f.sample) for f in frames if len(f.sample)]
+    if not samples or len(surface) == 0:
+        return math.nan
+    points = np.vstack(samples)
+    _, idx = Neighbours(surface).query(points)
+    idx = idx.reshape(-1)
+    offset = points - surface[idx]
+    length = np.linalg.norm(normals[idx], axis=1)
+    along = np.where(length > 0, np.einsum("ij,ij->i", offset, normals[idx]) / np.maximum(length, 1e-12),
+                     np.linalg.norm(offset, axis=1))
+    return float(np.sqrt(np.mean(along ** 2)))
+
+
+def _resolve_scale(config: FusionConfig, frames: Sequence[DepthFrame], plant_scale: float | None) -> float:
+    if plant_scale is not None:
+        value = check_plant_scale(plant_scale)
+        if value == "auto":
+            raise ValueError("plant_scale must be a number here; 'auto' goes in the config")
+        return float(value)
+    value = check_plant_scale(config.plant_scale)
+    if value != "auto":
+        return float(value)
+    from tpvp.scale import plant_radius
+
+    sample = np.vstack([f.points(_grid_sample(f.valid, 4000)) for f in frames])
+    return plant_radius(sample, "frames") / PAPER_PLANT_RADIUS
+
+
+def _grid_sample(mask: np.ndarray, count: int) -> np.ndarray:
+    stride = max(1, int(math.sqrt(max(1, int(mask.sum())) / count)))
+    out = np.zeros_like(mask)
+    out[::stride, ::stride] = mask[::stride, ::stride]
+    return out
+
+
+def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None, *,
+                plant_scale: float | None = None) -> FusedModel:
+    """Fuse a cycle's depth frames into one surface (the module docstring's four steps).
+
+    Args:
+        frames: The cycle's frames in capture order (at least one), each with its reported pose.
+        config: Settings (default :class:`FusionConfig`).
+        plant_scale: The plant scale s of every length; default ``config.plant_scale``
+            ('auto': measured on the frames).
+
+    Returns:
+        A :class:`FusedModel`.
+
+    Raises:
+        ValueError: No frames, a frame that is not a :class:`DepthFrame`, or frames whose
+            cleaned depths leave no surface.
+    """
+    config = config or FusionConfig()
+    frames = list(frames)
+    if not frames:
+        raise ValueError("fuse_frames needs at least one frame")
+    for i, f in enumerate(frames):
+        if not isinstance(f, DepthFrame):
+            raise ValueError(f"frames[{i}] is a {type(f).__name__}, not a DepthFrame")
+    t0 = time.perf_counter()
+    scale = _resolve_scale(config, frames, plant_scale)
+    cleaned = [_clean(i, f, config, config.icp_points) for i, f in enumerate(frames)]
+    t1 = time.perf_counter()
+    quality = _refine(cleaned, config, scale) if config.refine_poses else {
+        f.index: (math.nan, math.nan, False) for f in cleaned}
+    t2 = time.perf_counter()
+    grid = _integrate(cleaned, config, scale)
+    t3 = time.perf_counter()
+    points, surface, normals, vertices, triangles = _extract(grid, config, scale)
+    if len(points) == 0:
+        raise ValueError("the frames leave no surface after cleaning (every depth is out of range or at an edge)")
+    thickness = _thickness(cleaned, surface, normals)
+    t4 = time.perf_counter()
+    fused = []
+    for f in cleaned:
+        fitness, rmse, refined = quality[f.index]
+        t, r = _difference(f.reported, f.pose)
+        pose = View(f.frame.pose.id, f.pose[:3, 3], matrix_to_quaternion(f.pose[:3, :3]))
+        fused.append(FrameFusion(f.index, f.frame.view_id, pose, t * 1e3, r, fitness, rmse * 1e3, refined,
+                                 int((f.depth[f.box] > 0).sum())))
+    flags = ("pose_refinement_refused",) if config.refine_poses and any(
+        not q[2] for i, q in quality.items() if i > 0) else ()
+    seconds = {"clean": t1 - t0, "refine": t2 - t1, "integrate": t3 - t2, "extract": t4 - t3, "total": t4 - t0}
+    return FusedModel(points, vertices, triangles, tuple(fused), thickness, scale, seconds, flags)
