@@ -176,9 +176,9 @@ def decode_depth(data: bytes, encoding: str, *, name: str = "frame") -> np.ndarr
     if encoding == "npy":
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise ValueError(f"{name}: the depth bytes are not a .npy array ({_first_line(exc)}); send a "
-                             "numpy array saved with numpy.save") from None
+        except (ValueError, OSError, EOFError):
+            raise ValueError(f"{name}: the depth bytes are not a .npy array of numbers (truncated, another "
+                             "format, or Python objects); send a numpy array saved with numpy.save") from None
         if not isinstance(arr, np.ndarray):
             raise ValueError(f"{name}: the depth .npy holds no array")
         return arr
@@ -286,6 +286,9 @@ class DepthFrame:
             object.__setattr__(self, "camera", camera_from(self.camera))
         if not isinstance(self.pose, View):
             raise ValueError("frame pose must be a View (use frame_pose(position, orientation))")
+        if not np.issubdtype(np.asarray(self.depth).dtype, np.floating):
+            raise ValueError(f"frame {self.pose.id!r}: DepthFrame takes depth in metres as floats; build a frame "
+                             "from a 16-bit image with DepthFrame.from_image(image, camera, depth_scale=...)")
         depth = check_depth_image(self.depth, self.camera, name=f"frame {self.pose.id!r}")
         depth.setflags(write=False)
         object.__setattr__(self, "depth", depth)

@@ -69,10 +69,13 @@ class FusionConfig(BaseModel):
                                    "(depth / fx), so tilted surfaces are kept.")
     refine_poses: bool = Field(True, description="Align each frame to the others before integrating it.")
     icp_distances: tuple[float, ...] = Field(
-        (0.012, 0.005, 0.002), min_length=1, description="Correspondence distances of the "
+        (0.015, 0.008, 0.004, 0.0015), min_length=1, description="Correspondence distances of the "
         "coarse-to-fine point-to-plane ICP stages, metres at s = 1.")
-    icp_iterations: int = Field(3, ge=1, le=200, description="ICP iterations per stage.")
-    icp_points: int = Field(1000, ge=100, description="Points of each frame used for its alignment (a pixel grid sample).")
+    icp_iterations: int = Field(6, ge=1, le=200, description="Gauss-Newton iterations of each coarse ICP stage.")
+    icp_fine_iterations: int = Field(2, ge=1, le=200, description="Gauss-Newton iterations of the finest ICP stage.")
+    icp_points: int = Field(1000, ge=100, description="Points of each frame used by the coarse ICP stages (a pixel "
+                            "grid sample).")
+    icp_fine_points: int = Field(2000, ge=100, description="Points of each frame used by the finest ICP stage.")
     min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
                                "frame's points find a partner within the finest ICP distance.")
     max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1.")
@@ -314,26 +317,26 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
     (rotation w, translation t) and solves one 6F x 6F system; the prior term
     ``|t_i|^2 / sigma_t^2 + |w_i|^2 / sigma_w^2`` on each frame's total correction fixes the
     motion all frames could share, so the model stays where the reported poses put it on average.
+    The coarse stages use ``icp_points`` points per frame, the finest ``icp_fine_points``.
     Returns per frame index ``(fitness, rmse, refined)``; poses are updated in place.
     """
-    from tpvp.neighbours import Neighbours
-
     usable = [f for f in frames if len(f.sample) >= 10]
     quality = {f.index: (math.nan, math.nan, False) for f in frames}
     if len(usable) < 2:
         return quality
     count = len(usable)
-    labels = np.concatenate([np.full(len(f.sample), i) for i, f in enumerate(usable)])
     centre = np.vstack([_transform(f.reported, f.sample) for f in usable]).mean(axis=0)
     sigma_t, sigma_w = config.max_translation * scale / 4.0, math.radians(config.max_rotation_deg) / 4.0
     prior = np.tile(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)], count)
     total = np.zeros((count, 6))  # accumulated correction per frame (w, t), world, about centre
-    k = min(8, len(labels))
+    step = max(1, config.icp_fine_points // config.icp_points)
     with threadpool_limits(1, user_api="blas"):  # threads cost more than they save on 6F x 6F
-        _iterate(usable, labels, centre, prior, total, k, config, scale)
-    points = np.vstack([_transform(f.pose, f.sample) for f in usable])
-    normals = np.vstack([f.normals @ f.pose[:3, :3].T for f in usable])
-    final = _pairs(Neighbours(points), points, normals, labels, k, config.icp_distances[-1] * scale)
+        for stage, distance in enumerate(config.icp_distances):
+            fine = stage == len(config.icp_distances) - 1
+            _iterate(usable, 1 if fine else step, distance * scale, centre, prior, total, config, scale,
+                     config.icp_fine_iterations if fine else config.icp_iterations)
+    points, normals, labels = _level(usable, 1)
+    final = _pairs(points, normals, labels, config.icp_distances[-1] * scale)
     for i, f in enumerate(usable):
         own = labels == i
         fitness, rmse = 0.0, math.nan
@@ -351,34 +354,40 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
     return quality
 
 
-def _iterate(usable: list[_Frame], labels: np.ndarray, centre: np.ndarray, prior: np.ndarray,
-             total: np.ndarray, k: int, config: FusionConfig, scale: float) -> None:
-    """The Gauss-Newton iterations of :func:`_refine`, coarse to fine; poses updated in place."""
+def _level(frames: list[_Frame], step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every ``step``-th sample point of each frame at its current pose: world points, normals
+    and the frame's position in ``frames`` as label."""
+    points = np.vstack([_transform(f.pose, f.sample[::step]) for f in frames])
+    normals = np.vstack([f.normals[::step] @ f.pose[:3, :3].T for f in frames])
+    labels = np.concatenate([np.full(len(f.sample[::step]), i) for i, f in enumerate(frames)])
+    return points, normals, labels
+
+
+def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, prior: np.ndarray,
+             total: np.ndarray, config: FusionConfig, scale: float, iterations: int) -> None:
+    """One stage of :func:`_refine`'s Gauss-Newton iterations; poses and ``total`` updated in place."""
+    count = len(usable)
+    precision = 1.0 / (0.5 * config.icp_distances[-1] * scale) ** 2  # of a point-to-plane residual
+    for _ in range(iterations):
+        points, normals, labels = _level(usable, step)
+        pairs = _pairs(points, normals, labels, limit)
+        if pairs is None:
+            return
+        a, b, weight = pairs
+        delta = _solve(points, normals, labels, a, b, weight * precision, centre, count, prior, total)
+        for i, f in enumerate(usable):
+            f.pose = _motion(delta[i], centre) @ f.pose
+        total += delta
+        if np.abs(delta[:, :3]).max() < 1e-6 and np.abs(delta[:, 3:]).max() < 1e-6 * scale:
+            return
+
+
+def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: float):
+    """Each point's nearest point of another frame (among its 8 nearest) within ``limit`` with a
+    near-parallel normal: ``(indices a, partners b, Huber weights)``, or None when there is none."""
     from tpvp.neighbours import Neighbours
 
-    count = len(usable)
-    for distance in config.icp_distances:
-        limit = distance * scale
-        for _ in range(config.icp_iterations):
-            points = np.vstack([_transform(f.pose, f.sample) for f in usable])
-            normals = np.vstack([f.normals @ f.pose[:3, :3].T for f in usable])
-            pairs = _pairs(Neighbours(points), points, normals, labels, k, limit)
-            if pairs is None:
-                break
-            a, b, weight = pairs
-            weight = weight / (0.5 * config.icp_distances[-1] * scale) ** 2  # measurement precision
-            delta = _solve(points, normals, labels, a, b, weight, centre, count, prior, total)
-            for i, f in enumerate(usable):
-                f.pose = _motion(delta[i], centre) @ f.pose
-            total += delta
-            if np.abs(delta[:, :3]).max() < 1e-6 and np.abs(delta[:, 3:]).max() < 1e-6 * scale:
-                break
-
-
-def _pairs(tree, points: np.ndarray, normals: np.ndarray, labels: np.ndarray, k: int, limit: float):
-    """Each point's nearest point of another frame within ``limit`` with a near-parallel normal:
-    ``(indices a, partners b, weights)``, or None when there is none."""
-    dist, idx = tree.query(points, k=k)
+    dist, idx = Neighbours(points).query(points, k=min(8, len(points)))
     other = labels[idx] != labels[:, None]
     other &= dist <= limit
     first = np.argmax(other, axis=1)
@@ -503,28 +512,57 @@ def _undistorted_depth(depth: np.ndarray, camera) -> np.ndarray:
     return out
 
 
-def _extract(grid, config: FusionConfig, scale: float):
-    """``(cell means, raw surface points, raw normals, mesh vertices, mesh triangles)``: the
-    zero crossing's points with isolated ones dropped, averaged per output cell, and the mesh."""
+def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
+    """``(fused points, mesh vertices, mesh triangles)``.
+
+    The distance field's zero crossing (isolated points dropped) is the consensus of the frames:
+    it decides where surface is. The fused points are the means, per output cell, of the frames'
+    own points (at their refined poses) that lie on that surface (within the truncation): the
+    measurements the frames agree on, at their own precision rather than the field's (a
+    projective field is off by up to half a pixel's footprint at tilted surfaces).
+    """
     from tpvp.neighbours import Neighbours
 
-    cloud = grid.extract_point_cloud(weight_threshold=0.5)
-    raw = cloud.point.positions.numpy().astype(np.float64).reshape(-1, 3)
-    normals = (cloud.point.normals.numpy().astype(np.float64).reshape(-1, 3) if "normals" in cloud.point
-               else np.zeros_like(raw))
+    raw = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64).reshape(-1, 3)
     mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
     vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
     triangles = (mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3) if len(vertices)
                  else np.zeros((0, 3), np.int64))
     if len(raw) == 0:
-        return raw, raw, normals, vertices, triangles
+        return raw, vertices, triangles
     cell = config.output_voxel * scale
     k = min(config.outlier_neighbours + 1, len(raw))
     if k > 1:
         dist, _ = Neighbours(raw).query(raw, k=k)
-        keep = dist[:, -1] <= 2.0 * cell
-        raw, normals = raw[keep], normals[keep]
-    return _cell_means(raw, cell), raw, normals, vertices, triangles
+        raw = raw[dist[:, -1] <= 2.0 * cell]
+    if len(raw) == 0:
+        return raw, vertices, triangles
+    tree = Neighbours(raw)
+    agreed = []
+    for f in frames:
+        points, tolerance = _measurements(f, config, scale)
+        if len(points):
+            dist, _ = tree.query(points)
+            agreed.append(points[dist.reshape(-1) <= tolerance])
+    measured = np.vstack(agreed) if agreed else raw[:0]
+    return _cell_means(measured if len(measured) else raw, cell), vertices, triangles
+
+
+def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.ndarray, float]:
+    """A frame's kept points in the world (a pixel grid no finer than a fifth of an output cell's
+    width at the median depth) and how far from the fused surface they may lie: the truncation."""
+    if f.median <= 0:
+        return np.zeros((0, 3)), 0.0
+    camera = f.frame.camera
+    footprint = f.median / camera.fx
+    stride = max(1, int(config.output_voxel * scale / (5.0 * footprint)))
+    mask = np.zeros(f.depth.shape, dtype=bool)
+    mask[f.box[0].start:f.box[0].stop:stride, f.box[1].start:f.box[1].stop:stride] = True
+    mask &= f.depth > 0
+    points = pixel_rays(camera)[mask].astype(np.float64) * f.depth[mask][:, None].astype(np.float64)
+    voxel = config.voxel_size * scale
+    tolerance = max(config.truncation * voxel, config.truncation_sigmas * float(config.sigma(f.median, camera.fx)))
+    return _transform(f.pose, points), tolerance
 
 
 def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
@@ -539,21 +577,28 @@ def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
     return sums / counts[:, None]
 
 
-def _thickness(frames: list[_Frame], surface: np.ndarray, normals: np.ndarray) -> float:
-    """Root mean square point-to-plane distance of the frames' sample points (refined poses) to
-    the fused surface (its nearest extracted point and that point's normal)."""
+def _thickness(frames: list[_Frame], fused: np.ndarray, config: FusionConfig, scale: float) -> float:
+    """Residual thickness, metres: the root mean square distance of the frames' points (refined
+    poses) to the fused surface along its normal (of the fused points' 8 nearest), over the
+    points within two output cells of it (farther ones belong to no surface)."""
     from tpvp.neighbours import Neighbours
 
-    samples = [_transform(f.pose, f.sample) for f in frames if len(f.sample)]
-    if not samples or len(surface) == 0:
+    if len(fused) < 3:
         return math.nan
-    points = np.vstack(samples)
-    _, idx = Neighbours(surface).query(points)
-    idx = idx.reshape(-1)
-    offset = points - surface[idx]
-    length = np.linalg.norm(normals[idx], axis=1)
-    along = np.where(length > 0, np.einsum("ij,ij->i", offset, normals[idx]) / np.maximum(length, 1e-12),
-                     np.linalg.norm(offset, axis=1))
+    tree = Neighbours(fused)
+    _, idx = tree.query(fused, k=min(8, len(fused)))
+    near = fused[idx] - fused[idx].mean(axis=1, keepdims=True)
+    normal = np.linalg.eigh(np.einsum("nki,nkj->nij", near, near))[1][:, :, 0]
+    points = [p for p in (_measurements(f, config, scale)[0] for f in frames) if len(p)]
+    if not points:
+        return math.nan
+    points = np.vstack(points)
+    dist, nearest = tree.query(points)
+    dist, nearest = dist.reshape(-1), nearest.reshape(-1)
+    close = dist <= 2.0 * config.output_voxel * scale
+    if not close.any():
+        return math.nan
+    along = np.einsum("ij,ij->i", points[close] - fused[nearest[close]], normal[nearest[close]])
     return float(np.sqrt(np.mean(along ** 2)))
 
 
@@ -605,17 +650,17 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
             raise ValueError(f"frames[{i}] is a {type(f).__name__}, not a DepthFrame")
     t0 = time.perf_counter()
     scale = _resolve_scale(config, frames, plant_scale)
-    cleaned = [_clean(i, f, config, config.icp_points) for i, f in enumerate(frames)]
+    cleaned = [_clean(i, f, config, max(config.icp_points, config.icp_fine_points)) for i, f in enumerate(frames)]
     t1 = time.perf_counter()
     quality = _refine(cleaned, config, scale) if config.refine_poses else {
         f.index: (math.nan, math.nan, False) for f in cleaned}
     t2 = time.perf_counter()
     grid = _integrate(cleaned, config, scale)
     t3 = time.perf_counter()
-    points, surface, normals, vertices, triangles = _extract(grid, config, scale)
+    points, vertices, triangles = _extract(grid, cleaned, config, scale)
     if len(points) == 0:
         raise ValueError("the frames leave no surface after cleaning (every depth is out of range or at an edge)")
-    thickness = _thickness(cleaned, surface, normals)
+    thickness = _thickness(cleaned, points, config, scale)
     t4 = time.perf_counter()
     fused = []
     for f in cleaned:

@@ -213,6 +213,39 @@ class PoseErrorModel:
         return View(view.id, m[:3, 3], matrix_to_quaternion(m[:3, :3]))
 
 
+def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
+    """Mean of the points of each ``cell``-edge cell (grid anchored at the world origin)."""
+    from tpvp.raycast import encode_keys
+
+    codes = encode_keys(np.floor(points / cell).astype(np.int64))
+    _, inverse, counts = np.unique(codes, return_inverse=True, return_counts=True)
+    sums = np.column_stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)])
+    return sums / counts[:, None]
+
+
+def _mesh(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh's vertices as float32 and triangles as uint32, checked."""
+    from tpvp.data.readers import validate_points
+
+    try:
+        vertices, triangles = mesh
+    except (TypeError, ValueError):
+        raise ValueError("mesh must be a pair (vertices (V, 3), triangles (T, 3))") from None
+    vertices = validate_points(vertices, "mesh vertices")
+    triangles = np.asarray(triangles)
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) == 0:
+        raise ValueError(f"mesh triangles must have shape (T, 3), got {triangles.shape}")
+    if not np.issubdtype(triangles.dtype, np.integer) or triangles.min() < 0 or triangles.max() >= len(vertices):
+        raise ValueError("mesh triangles must be integer indices of the vertices")
+    return vertices.astype(np.float32), triangles.astype(np.uint32)
+
+
+def _box_corners(points: np.ndarray, margin: float) -> np.ndarray:
+    """The 8 corners ``(8, 3)`` of the points' bounding box grown by ``margin``."""
+    low, high = points.min(axis=0) - margin, points.max(axis=0) + margin
+    return np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])])
+
+
 def _splats(points: np.ndarray, cap: float) -> tuple[np.ndarray, np.ndarray]:
     """Vertices ``(4N, 3)`` float32 and triangles ``(2N, 3)`` uint32 of one square per point."""
     from tpvp.neighbours import Neighbours
@@ -234,10 +267,12 @@ def _splats(points: np.ndarray, cap: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class DepthSensor:
-    """A depth camera rendering ``points`` (the true plant, ``(N, 3)`` metres).
+    """A depth camera rendering ``points`` (the true plant, ``(N, 3)`` metres, drawn as splats)
+    or a triangle ``mesh`` ``(vertices (V, 3) metres, triangles (T, 3) indices)``.
 
     Parameters (keyword-only after ``points``)
     ------------------------------------------
+    mesh: the surface as triangles instead of ``points`` (exactly one of the two).
     camera: intrinsics, distortion and range of the images.
     splat_size: cap on a splat's half-side, metres (default a quarter of the simulator's 2 mm
         ground-truth voxel).
@@ -248,14 +283,16 @@ class DepthSensor:
     seed: seed of the noise, flying pixels and dropout.
     """
 
-    def __init__(self, points: np.ndarray, *, camera: Camera | None = None, splat_size: float = 0.0005,
+    def __init__(self, points: np.ndarray | None = None, *, mesh: tuple[np.ndarray, np.ndarray] | None = None,
+                 camera: Camera | None = None, splat_size: float = 0.0005,
                  occluders: np.ndarray | None = None, noise: DepthNoise | None = None,
                  flying: FlyingPixels | None = None, dropout: float = 0.0, seed: int = 0):
         import open3d as o3d  # heavy import: only when a sensor is built
 
         from tpvp.data.readers import validate_points
 
-        points = validate_points(points, "plant points")
+        if (points is None) == (mesh is None):
+            raise ValueError("give the surface as exactly one of points or mesh")
         if not (math.isfinite(splat_size) and splat_size > 0):
             raise ValueError(f"splat_size must be positive metres, got {splat_size!r}")
         if not 0 <= dropout < 1:
@@ -264,7 +301,13 @@ class DepthSensor:
         self.noise = noise or DepthNoise()
         self.flying = flying
         self.dropout = float(dropout)
-        vertices, triangles = _splats(points, splat_size)
+        if mesh is not None:
+            vertices, triangles = _mesh(mesh)
+            self._corners = _box_corners(vertices.astype(np.float64), 0.0)
+        else:
+            points = _cell_means(validate_points(points, "plant points"), splat_size / 2.0)
+            vertices, triangles = _splats(points, splat_size)  # no denser than the splats need
+            self._corners = _box_corners(points, splat_size)
         self._scene = o3d.t.geometry.RaycastingScene()
         self._plant = self._scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
         if occluders is not None:
@@ -276,18 +319,40 @@ class DepthSensor:
     def render(self, view: View) -> tuple[np.ndarray, np.ndarray]:
         """Noise-free ``(depth (H, W) float32 metres, plant (H, W) bool)`` from ``view``: the
         first surface along every pixel's ray, 0 outside the range; ``plant`` marks pixels whose
-        first hit is the plant (not an occluder)."""
-        rays = pixel_rays(self.camera).reshape(-1, 3).astype(np.float64)
+        first hit is the plant (not an occluder). Only the pixels within the image box of the
+        plant's bounding box are cast (the rest see no plant)."""
+        height, width = self.camera.height, self.camera.width
+        depth = np.zeros((height, width), dtype=np.float32)
+        plant = np.zeros((height, width), dtype=bool)
+        rows, cols = self._image_box(view)
+        if rows.stop <= rows.start or cols.stop <= cols.start:
+            return depth, plant
+        rays = pixel_rays(self.camera)[rows, cols].reshape(-1, 3).astype(np.float64)
         directions = rays @ view.rotation.T
         origins = np.broadcast_to(view.position, directions.shape)
         cast = self._scene.cast_rays(self._o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32)))
         t = cast["t_hit"].numpy().astype(np.float64)  # depth: the rays have z = 1 in the optical frame
         hit = np.isfinite(t)
-        plant = hit & (cast["geometry_ids"].numpy() == self._plant)
         length = t * np.linalg.norm(rays, axis=1)
         hit &= (length >= self.camera.min_range) & (length <= self.camera.max_range)
-        depth = np.where(hit, t, 0.0).astype(np.float32).reshape(self.camera.height, self.camera.width)
-        return depth, (plant & hit).reshape(depth.shape)
+        shape = (rows.stop - rows.start, cols.stop - cols.start)
+        depth[rows, cols] = np.where(hit, t, 0.0).astype(np.float32).reshape(shape)
+        plant[rows, cols] = (hit & (cast["geometry_ids"].numpy() == self._plant)).reshape(shape)
+        return depth, plant
+
+    def _image_box(self, view: View) -> tuple[slice, slice]:
+        """Pixel rows and columns that can see the plant: the image box of the projected corners
+        of its bounding box, two pixels wider (the whole image when a corner is behind the camera
+        or the lens distorts)."""
+        full = slice(0, self.camera.height), slice(0, self.camera.width)
+        cam = self.camera.to_camera(self._corners, view)
+        if self.camera.distorted or (cam[:, 2] <= 1e-9).any():
+            return full
+        uv = self.camera.project(cam)
+        low = np.floor(uv.min(axis=0)).astype(int) - 2
+        high = np.ceil(uv.max(axis=0)).astype(int) + 3
+        return (slice(max(0, low[1]), min(self.camera.height, high[1])),
+                slice(max(0, low[0]), min(self.camera.width, high[0])))
 
     def capture(self, view: View, *, reported: View | None = None) -> DepthFrame:
         """The frame a robot records from the true pose ``view``: the rendered depth with noise,

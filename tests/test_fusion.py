@@ -1,0 +1,227 @@
+"""One surface from depth frames (tpvp.fusion) against analytic scenes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tpvp.frames import DepthFrame
+from tpvp.fusion import FusionConfig, fuse_frames
+from tpvp.sim.camera import Camera
+from tpvp.sim.sensor import DepthNoise, DepthSensor, FlyingPixels, rotation_vector_matrix
+from tpvp.viewspace import View, look_at, matrix_to_quaternion
+
+CAMERA = Camera(width=320, height=240, fx=240.0, fy=241.0, cx=159.5, cy=119.5, max_range=2.0)
+DISTORTED = Camera(width=320, height=240, fx=240.0, fy=241.0, cx=161.0, cy=118.0, max_range=2.0,
+                   distortion=(-0.12, 0.02, 0.0004, -0.0006, 0.0))
+
+
+def sphere_mesh(centre, radius, n=64):
+    theta = np.linspace(0, math.pi, n)
+    phi = np.linspace(0, 2 * math.pi, 2 * n, endpoint=False)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    v = np.column_stack([np.sin(t).ravel() * np.cos(p).ravel(), np.sin(t).ravel() * np.sin(p).ravel(),
+                         np.cos(t).ravel()]) * radius + centre
+    rows, cols = n, 2 * n
+    faces = []
+    for i in range(rows - 1):
+        for j in range(cols):
+            a, b = i * cols + j, i * cols + (j + 1) % cols
+            c, d = (i + 1) * cols + j, (i + 1) * cols + (j + 1) % cols
+            faces += [[a, c, b], [b, c, d]]
+    return v, np.array(faces)
+
+
+def box_mesh(low, high, rotation=np.eye(3)):
+    v = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])])
+    centre = v.mean(axis=0)
+    v = (v - centre) @ rotation.T + centre
+    faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+             [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    return v, np.array(faces)
+
+
+def merge(*meshes):
+    vertices, triangles, base = [], [], 0
+    for v, t in meshes:
+        vertices.append(v)
+        triangles.append(t + base)
+        base += len(v)
+    return np.vstack(vertices), np.vstack(triangles)
+
+
+def ring_views(n, radius=0.4, height=0.2, target=(0.0, 0.0, 0.03)):
+    views = []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        p = np.array([radius * math.cos(a), radius * math.sin(a), height + 0.1 * (i % 2)])
+        views.append(View(str(i), p, look_at(p, target)))
+    return views
+
+
+def distance_to_sphere(points, centre, radius):
+    return np.abs(np.linalg.norm(points - centre, axis=1) - radius)
+
+
+def test_noise_free_frames_reproduce_the_surface_within_half_a_voxel():
+    centre, radius = np.array([0.0, 0.0, 0.05]), 0.05
+    sensor = DepthSensor(mesh=sphere_mesh(centre, radius), camera=CAMERA)
+    frames = [sensor.capture(v) for v in ring_views(8)]
+    config = FusionConfig(refine_poses=False, depth_subpixel=0.0)
+    fused = fuse_frames(frames, config, plant_scale=1.0)
+    voxel = config.voxel_size
+    assert distance_to_sphere(fused.points, centre, radius).max() <= voxel / 2
+    # the mesh is the projective field's zero crossing: off by up to about half a pixel's
+    # footprint on tilted surfaces (1.7 mm pixels at 0.4 m here), within a voxel on average
+    footprint = 0.45 / CAMERA.fx
+    mesh = distance_to_sphere(fused.vertices, centre, radius)
+    assert mesh.mean() <= voxel and mesh.max() <= 1.5 * footprint
+    # complete: every part of the sphere a view saw at less than 53 degrees' incidence (steeper
+    # pixels are dropped as discontinuities) has a fused point within two cells
+    from tpvp.neighbours import Neighbours
+
+    seen = []
+    for f in frames:
+        p = f.points()
+        ray = p - f.pose.position
+        cos = np.einsum("ij,ij->i", -ray / np.linalg.norm(ray, axis=1, keepdims=True),
+                        (p - centre) / np.linalg.norm(p - centre, axis=1, keepdims=True))
+        seen.append(p[cos > 0.6])
+    gap, _ = Neighbours(fused.points).query(np.vstack(seen))
+    assert gap.max() <= 2 * config.output_voxel
+    # one point per occupied output cell, on the surface, not a thick band
+    keys = np.floor(fused.points / config.output_voxel).astype(np.int64)
+    assert len(np.unique(keys, axis=0)) == len(fused.points)
+    assert fused.thickness < voxel / 4
+
+
+def test_a_distorted_camera_is_undistorted_before_integration():
+    centre, radius = np.array([0.0, 0.0, 0.05]), 0.05
+    sensor = DepthSensor(mesh=sphere_mesh(centre, radius), camera=DISTORTED)
+    frames = [sensor.capture(v) for v in ring_views(6)]
+    fused = fuse_frames(frames, FusionConfig(refine_poses=False, depth_subpixel=0.0), plant_scale=1.0)
+    # nearest-pixel resampling of a distorted image: within one voxel
+    assert distance_to_sphere(fused.points, centre, radius).max() <= FusionConfig().voxel_size
+
+
+def _scene():
+    rot = rotation_vector_matrix(np.array([0.2, -0.3, 0.5]))
+    return merge(box_mesh((-0.08, -0.06, 0.0), (0.02, 0.04, 0.06)),
+                 box_mesh((0.03, -0.02, 0.0), (0.09, 0.07, 0.12), rot),
+                 box_mesh((-0.05, 0.05, 0.02), (0.0, 0.09, 0.05), rot.T),
+                 sphere_mesh(np.array([0.0, -0.08, 0.04]), 0.03, n=24))
+
+
+def _perturbed(view: View, motion: np.ndarray) -> View:
+    m = motion @ view.matrix
+    return View(view.id, m[:3, 3], matrix_to_quaternion(m[:3, :3]))
+
+
+def _world_motion(rotvec, shift, centre):
+    m = np.eye(4)
+    m[:3, :3] = rotation_vector_matrix(np.asarray(rotvec))
+    m[:3, 3] = centre + np.asarray(shift) - m[:3, :3] @ centre
+    return m
+
+
+def _error(refined: View, truth: View, centre: np.ndarray) -> tuple[float, float]:
+    """What the refined pose does wrong to the scene: displacement of its centre (m) and angle (deg)."""
+    d = refined.matrix @ np.linalg.inv(truth.matrix)
+    shift = float(np.linalg.norm(d[:3, :3] @ centre + d[:3, 3] - centre))
+    angle = math.degrees(math.acos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1)))
+    return shift, angle
+
+
+def test_pose_refinement_recovers_a_known_perturbation():
+    centre = np.array([0.0, 0.0, 0.05])
+    sensor = DepthSensor(mesh=_scene(), camera=CAMERA)
+    views = ring_views(8, target=centre)
+    # two frames moved by opposite motions of 3 mm and 1 degree (their mean is no motion, so the
+    # truth is also where the reported poses put the model on average)
+    motion = _world_motion(np.radians(1.0) * np.array([0.6, -0.48, 0.64]), [0.002, -0.0015, 0.0015], centre)
+    reported = {2: motion, 5: np.linalg.inv(motion)}
+    frames = [sensor.capture(v, reported=_perturbed(v, reported[i]) if i in reported else None)
+              for i, v in enumerate(views)]
+    fused = fuse_frames(frames, FusionConfig(depth_subpixel=0.0), plant_scale=1.0)
+    for view, result in zip(views, fused.frames):
+        shift, angle = _error(result.pose, view, centre)
+        assert result.refined
+        assert shift < 0.0002 and angle < 0.05, (view.id, shift, angle)
+    corrected = {f.index: f.translation_mm for f in fused.frames}
+    assert corrected[2] > 2.0 and corrected[5] > 2.0  # the perturbed frames were the ones moved
+
+
+def test_without_refinement_the_perturbation_stays_as_thickness():
+    centre = np.array([0.0, 0.0, 0.05])
+    sensor = DepthSensor(mesh=_scene(), camera=CAMERA)
+    views = ring_views(8, target=centre)
+    motion = _world_motion(np.radians(1.0) * np.array([0.6, -0.48, 0.64]), [0.002, -0.0015, 0.0015], centre)
+    frames = [sensor.capture(v, reported=_perturbed(v, motion) if i % 2 else None) for i, v in enumerate(views)]
+    plain = fuse_frames(frames, FusionConfig(depth_subpixel=0.0, refine_poses=False), plant_scale=1.0)
+    refined = fuse_frames(frames, FusionConfig(depth_subpixel=0.0), plant_scale=1.0)
+    assert plain.thickness > 3 * refined.thickness
+    assert all(not f.refined and f.translation_mm == 0 for f in plain.frames)
+
+
+def test_an_implausible_correction_is_refused_and_flagged():
+    centre = np.array([0.0, 0.0, 0.05])
+    sensor = DepthSensor(mesh=_scene(), camera=CAMERA)
+    views = ring_views(6, target=centre)
+    far = _world_motion([0.0, 0.0, 0.0], [0.0, 0.0, 0.004], centre)
+    frames = [sensor.capture(v, reported=_perturbed(v, far) if i == 3 else None) for i, v in enumerate(views)]
+    config = FusionConfig(depth_subpixel=0.0, max_translation=0.0005)  # at most 0.5 mm of correction
+    fused = fuse_frames(frames, config, plant_scale=1.0)
+    refused = fused.frames[3]
+    assert not refused.refined and refused.translation_mm == 0.0
+    np.testing.assert_allclose(refused.pose.position, frames[3].pose.position)
+    assert "pose_refinement_refused" in fused.flags
+
+
+def test_flying_pixels_and_noise_leave_no_ghosts():
+    centre, radius = np.array([0.0, 0.0, 0.05]), 0.05
+    noise = DepthNoise("stereo", baseline=0.05, subpixel=0.08)
+    sensor = DepthSensor(mesh=sphere_mesh(centre, radius), camera=CAMERA, noise=noise,
+                         flying=FlyingPixels(fraction=0.02), seed=8)
+    frames = [sensor.capture(v) for v in ring_views(8)]
+    union = np.vstack([f.points() for f in frames])
+    fused = fuse_frames(frames, FusionConfig(), plant_scale=1.0)
+    sigma = 0.4 ** 2 * 0.08 / (CAMERA.fx * 0.05)  # about 1 mm at 0.4 m for this 240 px focal length
+    assert (distance_to_sphere(union, centre, radius) > 0.002).sum() > 100  # the flying pixels
+    d = distance_to_sphere(fused.points, centre, radius)
+    assert np.percentile(d, 99) < 2.5 * sigma and d.max() < 4 * sigma and d.mean() < 0.7 * sigma
+
+
+def test_summary_and_bad_input():
+    sensor = DepthSensor(mesh=sphere_mesh(np.array([0.0, 0.0, 0.05]), 0.05), camera=CAMERA)
+    frames = [sensor.capture(v) for v in ring_views(3)]
+    fused = fuse_frames(frames, plant_scale=1.0)
+    s = fused.summary()
+    assert s["points"] == len(fused.points) and len(s["frames"]) == 3
+    assert set(s["pose_correction_mm"]) == {"mean", "max"} and s["thickness_mm"] >= 0
+    with pytest.raises(ValueError, match="at least one frame"):
+        fuse_frames([])
+    with pytest.raises(ValueError, match=r"frames\[1\] is a ndarray, not a DepthFrame"):
+        fuse_frames([frames[0], np.zeros((240, 320))])
+    with pytest.raises(ValueError):
+        FusionConfig(voxel_size=-1)
+
+
+def test_auto_plant_scale_is_measured_on_the_frames():
+    sensor = DepthSensor(mesh=sphere_mesh(np.array([0.0, 0.0, 0.05]), 0.05), camera=CAMERA)
+    frames = [sensor.capture(v) for v in ring_views(8)]
+    fused = fuse_frames(frames, FusionConfig(refine_poses=False))
+    from tpvp.scale import plant_radius
+
+    seen = plant_radius(np.vstack([f.points() for f in frames])) / 0.12
+    assert fused.plant_scale == pytest.approx(seen, rel=0.02)  # measured on a sample of the pixels
+
+
+def test_a_single_frame_fuses_without_refinement():
+    sensor = DepthSensor(mesh=sphere_mesh(np.array([0.0, 0.0, 0.05]), 0.05), camera=CAMERA)
+    view = ring_views(1)[0]
+    fused = fuse_frames([sensor.capture(view)], plant_scale=1.0)
+    assert len(fused.points) > 50 and not fused.frames[0].refined
+    assert isinstance(fused.frames[0].pose, View) and fused.frames[0].view_id == "0"
+    assert isinstance(DepthFrame, type)
