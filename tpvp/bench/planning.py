@@ -64,6 +64,8 @@ from tpvp.data.series import UNITS
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
 from tpvp.planner import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
+from tpvp.sim.sensor import PoseError
+from tpvp.sim.world import SENSORS, Sensing
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
 
 METHODS = (
@@ -91,6 +93,10 @@ class BenchSettings:
     true_size: bool = False
     """Plants at their true size in metres (file units converted), the view space, the camera
     range and the simulated world scaled to the plant; False: the paper's normalised plants."""
+    sensing: Sensing = Sensing(sensor="points")
+    """The simulated robot's sensing (:class:`tpvp.sim.world.Sensing`); default the paper's
+    point capture. With depth images, each observation is the fusion of its frames
+    (:func:`tpvp.fusion.fuse_frames` at the prior's plant scale)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,7 +133,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "plants' true size in metres, and print both side by side")
     parser.add_argument("--units", choices=sorted(UNITS), default=None,
                         help="with --dataset: the files' unit (needed by --true-size)")
+    add_sensing_arguments(parser, default="points")
     parser.add_argument("--quiet", action="store_true", help="no per-case progress lines")
+
+
+def add_sensing_arguments(parser: argparse.ArgumentParser, *, default: str) -> None:
+    """``--sensor``, ``--pose-error`` and ``--hand-eye-error`` (shared with ``tpvp simulate`` and
+    ``tpvp demo``)."""
+    parser.add_argument("--sensor", choices=SENSORS, default=default,
+                        help="the simulated robot's sensor: points (the paper's simulator: the true plant's "
+                        "voxels a view sees), ideal (exact depth images at the camera's resolution, fused) or "
+                        f"realistic (the camera's stereo noise and flying pixels); default {default}")
+    parser.add_argument("--pose-error", type=_pose_error, default=PoseError(), metavar="MM,DEG",
+                        help="random error of every reported camera pose (root mean square translation in mm "
+                        "and rotation in degrees), e.g. 1,0.25")
+    parser.add_argument("--hand-eye-error", type=_pose_error, default=PoseError(), metavar="MM,DEG",
+                        help="a hand-eye calibration offset of the reported poses, fixed for a plant's season "
+                        "(exactly MM and DEG in a random direction)")
+
+
+def _pose_error(text: str) -> PoseError:
+    try:
+        return PoseError.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -144,14 +173,13 @@ def run(args: argparse.Namespace) -> int:
         profile=args.profile,
         voxel_size=args.voxel_size,
         target_coverage=args.target_coverage,
+        sensing=Sensing(sensor=args.sensor, pose_error=args.pose_error, hand_eye_error=args.hand_eye_error),
     )
     if args.quick:
+        from dataclasses import replace
+
         pairs = _one_pair_per_kind(pairs)
-        settings = BenchSettings(view_spaces=settings.view_spaces, rotations_deg=(0.0,),
-                                 initial_views=(PAPER_INITIAL_VIEWS["oblique"],),
-                                 methods=settings.methods, profile=settings.profile,
-                                 voxel_size=settings.voxel_size,
-                                 target_coverage=settings.target_coverage)
+        settings = replace(settings, rotations_deg=(0.0,), initial_views=(PAPER_INITIAL_VIEWS["oblique"],))
     if args.true_size:
         return _run_true_size(pairs, settings, args)
     if not pairs:
@@ -309,9 +337,13 @@ def run_benchmark(
 
 
 def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, settings, path_cache, on_plan=None):
+    import zlib
+
     from tpvp import nbv
+    from tpvp.scale import resolve_plant_scale
     from tpvp.sim.camera import Camera
-    from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
+    from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE
+    from tpvp.sim.world import World
 
     prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
     camera, size = None, 1.0
@@ -321,16 +353,29 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         space = viewspace.by_name(space.name, n=len(space), radius=space.radius * size,
                                   center=pair.true_size(space.center[None])[0])
         camera = Camera().scaled(size)
-    scanner = Scanner(GroundTruth.from_points(current, GROUND_TRUTH_VOXEL * size), camera=camera or Camera(),
-                      table=table, table_size=TABLE_SIZE * size)
+    seed = zlib.crc32(f"{pair.label} {rotation_deg:g} {init_id}".encode())
+    world = World(current, settings.sensing, camera=camera or Camera(), voxel_size=GROUND_TRUTH_VOXEL * size,
+                  table=table, table_size=TABLE_SIZE * size, poses=settings.sensing.pose_model(seed), seed=seed)
+    scanner = world.scanner
     visibility = scanner.visibility(space)
+    fusion_scale = resolve_plant_scale("auto", prior)
+
+    def observe(views: Sequence[View]) -> np.ndarray:
+        """The observation of capturing ``views``: their points, or their frames fused."""
+        captures = [world.capture(v) for v in views]
+        if not settings.sensing.images:
+            return np.vstack([c.points for c in captures])
+        from tpvp.fusion import fuse_frames
+
+        return fuse_frames([c.frame for c in captures], plant_scale=fusion_scale).points
+
     base = _planner_config(settings)
     config = _with_table(base, table)
     paper = _with_table(get_profile("paper"), table)
     info = dict(view_space=space_name, pair=pair.label, kind=pair.label.split("/")[0],
                 rotation_deg=float(rotation_deg), initial_view=init_id, size=size)
     init = space.get(init_id)
-    obs0 = scanner.capture(init).points
+    obs0 = observe([init])
     methods = set(settings.methods)
     out = []
 
@@ -364,7 +409,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         choice = nbv.prior_guided(prior, obs0, space, [init_id], camera=camera)
         nbv_s = time.perf_counter() - t
         second = space.get(choice.view_id)
-        obs = np.vstack([obs0, scanner.capture(second).points])
+        obs = observe([init, second])
         visited = [init_id, second.id]
         tpvp_plan = None
         if methods & {"tpvp", "tpvp_no_inflation", "tpvp_paper"}:
@@ -383,7 +428,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
             planned("tpvp_no_inflation", ablation, [init, second], nbv_s,
                     reg_seconds=tpvp_plan.registration.seconds)
         if "tpvp_closed_loop" in methods:
-            loop = closed_loop_cycle(prior, obs, space, lambda v: scanner.capture(v).points, visited=visited,
+            loop = closed_loop_cycle(prior, obs, space, lambda v: world.capture(v).points, visited=visited,
                                      config=_with_table(get_profile("closed_loop"), table), camera=camera)
             totals = [p.stage_seconds["total"] for p in loop.plans]
             first = loop.plans[0]
@@ -403,7 +448,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
     nbv_methods = [f"nbv_{k}" for k in NBV_BUDGETS if f"nbv_{k}" in methods]
     if nbv_methods:
         budget = max(int(m.split("_")[1]) for m in nbv_methods)
-        views, seconds = _nbv_sequence(scanner, space, init, budget, camera)
+        views, seconds = _nbv_sequence(world, space, init, budget, camera)
         curve = _coverage_curve(scanner, visibility, views)
         for m in nbv_methods:
             k = int(m.split("_")[1])
@@ -447,13 +492,13 @@ def _oracle_views(visibility, space: ViewSpace, init: View, config: PlannerConfi
                                   views_lower_bound=1.0 + cover.bound)
 
 
-def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int, camera=None) -> tuple[list[View], list[float]]:
+def _nbv_sequence(world, space: ViewSpace, init: View, budget: int, camera=None) -> tuple[list[View], list[float]]:
     """Next-best views by information gain with no prior, up to ``budget`` views in total (one
-    plant scale for the sequence, from the initial scan)."""
+    plant scale for the sequence, from the initial scan; each capture's reported points)."""
     from tpvp import nbv
     from tpvp.scale import resolve_plant_scale
 
-    views, seconds, clouds = [init], [0.0], [scanner.capture(init).points]
+    views, seconds, clouds = [init], [0.0], [world.capture(init).points]
     scale = resolve_plant_scale("auto", None, clouds[0])
     while len(views) < min(budget, len(space)):
         t = time.perf_counter()
@@ -462,7 +507,7 @@ def _nbv_sequence(scanner, space: ViewSpace, init: View, budget: int, camera=Non
         seconds.append(time.perf_counter() - t)
         view = space.get(choice.view_id)
         views.append(view)
-        clouds.append(scanner.capture(view).points)
+        clouds.append(world.capture(view).points)
     return views, seconds
 
 
@@ -769,6 +814,10 @@ def _meta(wall: float, settings: BenchSettings) -> dict:
         "initial_views": list(settings.initial_views),
         "methods": list(settings.methods),
         "profile": settings.profile,
+        "sensing": {"sensor": settings.sensing.sensor, "pose_error": [settings.sensing.pose_error.translation * 1e3,
+                                                                      settings.sensing.pose_error.rotation],
+                    "hand_eye_error": [settings.sensing.hand_eye_error.translation * 1e3,
+                                       settings.sensing.hand_eye_error.rotation]},
         "planner": _planner_config(settings).model_dump(mode="json"),
     }
 
