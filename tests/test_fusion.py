@@ -134,23 +134,50 @@ def _error(refined: View, truth: View, centre: np.ndarray) -> tuple[float, float
     return shift, angle
 
 
+def _camera_error(view: View, rotvec, shift) -> View:
+    """``view`` as a robot reports it when its camera is off by a small motion in its own frame."""
+    e = np.eye(4)
+    e[:3, :3] = rotation_vector_matrix(np.asarray(rotvec))
+    e[:3, 3] = shift
+    m = view.matrix @ e
+    return View(view.id, m[:3, 3], matrix_to_quaternion(m[:3, :3]))
+
+
+def _common_motion(refined: list[View], truth: list[View], centre: np.ndarray) -> np.ndarray:
+    """The one rigid motion G (world) that best maps the refined poses onto the true ones."""
+    rotations = [t.rotation @ r.rotation.T for r, t in zip(refined, truth)]
+    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
+    rot = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    g = np.eye(4)
+    g[:3, :3] = rot
+    g[:3, 3] = np.mean([t.position - rot @ r.position for r, t in zip(refined, truth)], axis=0)
+    return g
+
+
 def test_pose_refinement_recovers_a_known_perturbation():
+    """Two frames' cameras off by 3 mm and 1 degree: every refined pose relative to the others
+    within 0.2 mm and 0.05 degrees of the truth (the frames alone cannot tell one rigid motion
+    of them all, which the pose prior keeps small: a fraction of the perturbation)."""
     centre = np.array([0.0, 0.0, 0.05])
     sensor = DepthSensor(mesh=_scene(), camera=CAMERA)
     views = ring_views(8, target=centre)
-    # two frames moved by opposite motions of 3 mm and 1 degree (their mean is no motion, so the
-    # truth is also where the reported poses put the model on average)
-    motion = _world_motion(np.radians(1.0) * np.array([0.6, -0.48, 0.64]), [0.002, -0.0015, 0.0015], centre)
-    reported = {2: motion, 5: np.linalg.inv(motion)}
-    frames = [sensor.capture(v, reported=_perturbed(v, reported[i]) if i in reported else None)
-              for i, v in enumerate(views)]
+    rotvec = np.radians(1.0) * np.array([0.6, -0.48, 0.64])
+    shift = np.array([0.002, -0.0015, 0.0015])
+    reported = {2: _camera_error(views[2], rotvec, shift), 5: _camera_error(views[5], -rotvec, -shift)}
+    frames = [sensor.capture(v, reported=reported.get(i)) for i, v in enumerate(views)]
     fused = fuse_frames(frames, FusionConfig(depth_subpixel=0.0), plant_scale=1.0)
+    refined = [f.pose for f in fused.frames]
+    g = _common_motion(refined, views, centre)
+    common = _error(View("g", g[:3, 3], matrix_to_quaternion(g[:3, :3])), View("i", [0, 0, 0], [0, 0, 0, 1]), centre)
+    assert common[0] < 0.001 and common[1] < 0.25
     for view, result in zip(views, fused.frames):
-        shift, angle = _error(result.pose, view, centre)
+        m = g @ result.pose.matrix
+        shift_err, angle = _error(View(view.id, m[:3, 3], matrix_to_quaternion(m[:3, :3])), view, centre)
         assert result.refined
-        assert shift < 0.0002 and angle < 0.05, (view.id, shift, angle)
-    corrected = {f.index: f.translation_mm for f in fused.frames}
-    assert corrected[2] > 2.0 and corrected[5] > 2.0  # the perturbed frames were the ones moved
+        assert shift_err < 0.0002 and angle < 0.05, (view.id, shift_err, angle)
+    corrected = {f.index: f.rotation_deg for f in fused.frames}
+    assert corrected[2] > 0.7 and corrected[5] > 0.7  # the perturbed frames were the ones turned
+    assert max(v for k, v in corrected.items() if k not in (2, 5)) < 0.3
 
 
 def test_without_refinement_the_perturbation_stays_as_thickness():

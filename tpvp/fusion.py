@@ -69,19 +69,20 @@ class FusionConfig(BaseModel):
                                    "(depth / fx), so tilted surfaces are kept.")
     refine_poses: bool = Field(True, description="Align each frame to the others before integrating it.")
     icp_distances: tuple[float, ...] = Field(
-        (0.015, 0.008, 0.004, 0.0015), min_length=1, description="Correspondence distances of the "
+        (0.03, 0.015, 0.008, 0.004, 0.0015), min_length=1, description="Correspondence distances of the "
         "coarse-to-fine point-to-plane ICP stages, metres at s = 1.")
-    icp_iterations: int = Field(6, ge=1, le=200, description="Gauss-Newton iterations of each coarse ICP stage.")
+    icp_iterations: int = Field(8, ge=1, le=200, description="Most Gauss-Newton iterations of each coarse ICP stage (it stops once it settles).")
     icp_fine_iterations: int = Field(2, ge=1, le=200, description="Gauss-Newton iterations of the finest ICP stage.")
-    icp_points: int = Field(1000, ge=100, description="Points of each frame used by the coarse ICP stages (a pixel "
-                            "grid sample).")
+    icp_points: int = Field(250, ge=50, description="Fewest points of each frame an ICP stage uses (the coarsest; "
+                            "each finer stage twice as many, up to icp_fine_points; a pixel grid sample).")
     icp_fine_points: int = Field(2000, ge=100, description="Points of each frame used by the finest ICP stage.")
     min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
                                "frame's points find a partner within the finest ICP distance.")
     max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1.")
     max_rotation_deg: float = Field(5.0, gt=0, description="A larger correction is refused, degrees.")
-    outlier_neighbours: int = Field(6, ge=1, description="An extracted point with fewer other points within "
-                                    "2 output voxels than this is dropped.")
+    min_cell_points: int = Field(1, ge=1, description="An output cell is kept when at least this many of the "
+                                 "frames' points that agree with the fused surface fall in it (isolated flying "
+                                 "pixels do not make surface).")
     depth_baseline: float = Field(0.05, gt=0, description="Stereo baseline of the depth noise model, metres "
                                   "(RealSense D435: 0.05).")
     depth_subpixel: float = Field(0.08, ge=0, description="Stereo subpixel accuracy of the noise model, pixels "
@@ -183,13 +184,24 @@ class _Frame:
 
     index: int
     frame: DepthFrame
-    depth: np.ndarray  # (H, W) float32, 0 where dropped
+    depth: np.ndarray  # float32 depth of the pixels in `box`, 0 where dropped
     sample: np.ndarray  # (S, 3) optical-frame points for the alignment
     normals: np.ndarray  # (S, 3) optical-frame unit normals, facing the camera
     pose: np.ndarray  # 4x4 current estimate optical -> world
     reported: np.ndarray  # 4x4 reported pose
-    box: tuple[slice, slice]  # rows and columns holding every kept pixel
+    box: tuple[slice, slice]  # the image's rows and columns holding every kept pixel
     median: float  # median kept depth, metres (0 when none is kept)
+    measured: np.ndarray | None = None  # (K, 3) world points of the kept pixels (after refinement)
+
+    @property
+    def kept(self) -> int:
+        return int((self.depth > 0).sum())
+
+    def full_depth(self) -> np.ndarray:
+        """The kept depths as a whole image."""
+        out = np.zeros_like(self.frame.depth)
+        out[self.box] = self.depth
+        return out
 
 
 def _discontinuities(depth: np.ndarray, threshold: np.ndarray) -> np.ndarray:
@@ -238,37 +250,42 @@ def _clean(index: int, frame: DepthFrame, config: FusionConfig, icp_points: int)
     count = int(valid.sum())
     stride = max(1, int(math.sqrt(count / icp_points))) if count else 1
     pick = np.zeros_like(valid)
-    pick[1:-1:stride, 1:-1:stride] = True
-    # interior pixels only: a normal needs the four neighbours
-    pick[1:-1, 1:-1] &= valid[1:-1, 1:-1] & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
-    pick[[0, -1], :] = False
-    pick[:, [0, -1]] = False
-    rows, cols = np.nonzero(pick)
+    pick[::stride, ::stride] = True
+    rows, cols = np.nonzero(pick & valid)
     sample, normals = _sample_normals(rays, depth, rows, cols)
-    full = np.zeros_like(frame.depth)
-    full[box] = depth
     median = float(np.median(depth[valid])) if count else 0.0
-    offset = (box[0].start, box[1].start)
     kept = _bbox(valid)
-    box = (slice(kept[0].start + offset[0], kept[0].stop + offset[0]),
-           slice(kept[1].start + offset[1], kept[1].stop + offset[1]))
-    return _Frame(index, frame, full, sample, normals, frame.matrix, frame.matrix, box, median)
+    box = (slice(kept[0].start + box[0].start, kept[0].stop + box[0].start),
+           slice(kept[1].start + box[1].start, kept[1].stop + box[1].start))
+    return _Frame(index, frame, np.ascontiguousarray(depth[kept]), sample, normals, frame.matrix, frame.matrix,
+                  box, median)
+
+
+#: A sample point's normal is fitted to the valid pixels within this many pixels of it.
+NORMAL_RADIUS = 2
 
 
 def _sample_normals(rays: np.ndarray, depth: np.ndarray, rows: np.ndarray,
                     cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Optical-frame points and camera-facing normals at pixels ``(rows, cols)`` (interior)."""
-    def point(r, c):
-        return rays[r, c].astype(np.float64) * depth[r, c][:, None]
-
-    p = point(rows, cols)
-    dx = point(rows, cols + 1) - point(rows, cols - 1)
-    dy = point(rows + 1, cols) - point(rows - 1, cols)
-    n = np.cross(dx, dy)
-    length = np.linalg.norm(n, axis=1)
-    keep = length > 0
-    n = n[keep] / length[keep][:, None]
-    p = p[keep]
+    """Optical-frame points and camera-facing normals at pixels ``(rows, cols)``: each normal is
+    the least-squares plane of the valid pixels of its ``2 NORMAL_RADIUS + 1`` square (noisy
+    stereo depth makes a two-pixel difference's normal tens of degrees off); samples with fewer
+    than half the square valid are dropped."""
+    h = NORMAL_RADIUS
+    offsets = np.arange(-h, h + 1)
+    r = np.clip(rows[:, None, None] + offsets[None, :, None], 0, depth.shape[0] - 1)
+    c = np.clip(cols[:, None, None] + offsets[None, None, :], 0, depth.shape[1] - 1)
+    z = depth[r, c].astype(np.float64)  # (S, k, k)
+    patch = rays[r, c].astype(np.float64) * z[..., None]
+    valid = (z > 0).reshape(len(rows), -1)
+    patch = patch.reshape(len(rows), -1, 3)
+    counts = valid.sum(axis=1)
+    keep = (counts >= (2 * h + 1) ** 2 // 2) & (depth[rows, cols] > 0)
+    patch, valid, counts = patch[keep], valid[keep], counts[keep]
+    mean = (patch * valid[..., None]).sum(axis=1) / counts[:, None]
+    centred = (patch - mean[:, None, :]) * valid[..., None]
+    n = np.linalg.eigh(np.einsum("ski,skj->sij", centred, centred))[1][:, :, 0]
+    p = rays[rows[keep], cols[keep]].astype(np.float64) * depth[rows[keep], cols[keep]][:, None]
     flip = np.einsum("ij,ij->i", n, p) > 0
     n[flip] *= -1.0
     return p, n
@@ -317,7 +334,10 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
     (rotation w, translation t) and solves one 6F x 6F system; the prior term
     ``|t_i|^2 / sigma_t^2 + |w_i|^2 / sigma_w^2`` on each frame's total correction fixes the
     motion all frames could share, so the model stays where the reported poses put it on average.
-    The coarse stages use ``icp_points`` points per frame, the finest ``icp_fine_points``.
+    The prior holds each frame's *camera* still, as the errors come: its rotation and the
+    motion of its optical centre (a rotation of the camera about its own centre, the
+    commonest error, moves the plant by millimetres but the camera centre not at all). The
+    coarse stages use ``icp_points`` points per frame, the finest ``icp_fine_points``.
     Returns per frame index ``(fitness, rmse, refined)``; poses are updated in place.
     """
     usable = [f for f in frames if len(f.sample) >= 10]
@@ -326,15 +346,17 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
         return quality
     count = len(usable)
     centre = np.vstack([_transform(f.reported, f.sample) for f in usable]).mean(axis=0)
-    sigma_t, sigma_w = config.max_translation * scale / 4.0, math.radians(config.max_rotation_deg) / 4.0
-    prior = np.tile(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)], count)
+    prior = _pose_prior([f.reported[:3, 3] - centre for f in usable], config, scale)
     total = np.zeros((count, 6))  # accumulated correction per frame (w, t), world, about centre
-    step = max(1, config.icp_fine_points // config.icp_points)
+    stages = len(config.icp_distances)
     with threadpool_limits(1, user_api="blas"):  # threads cost more than they save on 6F x 6F
         for stage, distance in enumerate(config.icp_distances):
-            fine = stage == len(config.icp_distances) - 1
-            _iterate(usable, 1 if fine else step, distance * scale, centre, prior, total, config, scale,
-                     config.icp_fine_iterations if fine else config.icp_iterations)
+            fine = stage == stages - 1
+            # each coarser stage samples half as densely, down to icp_points per frame
+            points = max(config.icp_points, config.icp_fine_points >> (stages - 1 - stage))
+            step = max(1, config.icp_fine_points // points)
+            _iterate(usable, step, distance * scale, centre, prior, total, config, scale,
+                     config.icp_fine_iterations if fine else config.icp_iterations, 0.0 if fine else SETTLE)
     points, normals, labels = _level(usable, 1)
     final = _pairs(points, normals, labels, config.icp_distances[-1] * scale)
     for i, f in enumerate(usable):
@@ -354,6 +376,21 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
     return quality
 
 
+def _pose_prior(levers: list[np.ndarray], config: FusionConfig, scale: float) -> np.ndarray:
+    """Block-diagonal ``(6F, 6F)`` information of the prior on each frame's correction ``(w, t)``
+    (a world motion about the frames' centroid): ``|w|^2 / sigma_w^2 + |t + w x v|^2 / sigma_t^2``
+    with ``v`` the camera centre relative to the centroid, so ``t + w x v`` is how far the
+    camera centre moves; the sigmas are a quarter of the largest plausible correction."""
+    sigma_t, sigma_w = config.max_translation * scale / 4.0, math.radians(config.max_rotation_deg) / 4.0
+    weights = np.diag(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)])
+    out = np.zeros((6 * len(levers), 6 * len(levers)))
+    for i, v in enumerate(levers):
+        a = np.eye(6)
+        a[3:, :3] = -np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])  # w x v = -[v]x w
+        out[6 * i:6 * i + 6, 6 * i:6 * i + 6] = a.T @ weights @ a
+    return out
+
+
 def _level(frames: list[_Frame], step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every ``step``-th sample point of each frame at its current pose: world points, normals
     and the frame's position in ``frames`` as label."""
@@ -363,9 +400,27 @@ def _level(frames: list[_Frame], step: int) -> tuple[np.ndarray, np.ndarray, np.
     return points, normals, labels
 
 
+#: The weight of one frame's point-to-plane pairs in the joint alignment, in independent
+#: measurements of the finest ICP distance's half.
+EFFECTIVE_PAIRS = 200.0
+
+#: A coarse ICP stage ends once its last step moved no point by more than this fraction of the
+#: stage's correspondence distance.
+SETTLE = 0.02
+
+
+def _largest_motion(delta: np.ndarray, frames: list[_Frame], centre: np.ndarray) -> float:
+    """How far the step ``delta`` moved the farthest-moved sample point of any frame, metres (a
+    bound: each frame's rotation times its samples' reach from the centre, plus its shift)."""
+    reach = np.array([np.linalg.norm(_transform(f.pose, f.sample) - centre, axis=1).max() for f in frames])
+    return float(np.max(np.linalg.norm(delta[:, :3], axis=1) * reach + np.linalg.norm(delta[:, 3:], axis=1)))
+
+
 def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, prior: np.ndarray,
-             total: np.ndarray, config: FusionConfig, scale: float, iterations: int) -> None:
-    """One stage of :func:`_refine`'s Gauss-Newton iterations; poses and ``total`` updated in place."""
+             total: np.ndarray, config: FusionConfig, scale: float, iterations: int, settle: float = 0.0) -> None:
+    """One stage of :func:`_refine`'s Gauss-Newton iterations (at most ``iterations``; a coarse
+    stage stops once no point moves more than ``settle`` times its correspondence distance);
+    poses and ``total`` updated in place."""
     count = len(usable)
     precision = 1.0 / (0.5 * config.icp_distances[-1] * scale) ** 2  # of a point-to-plane residual
     for _ in range(iterations):
@@ -374,12 +429,17 @@ def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, 
         if pairs is None:
             return
         a, b, weight = pairs
-        delta = _solve(points, normals, labels, a, b, weight * precision, centre, count, prior, total)
+        # each frame's pairs count as EFFECTIVE_PAIRS independent measurements together: its
+        # points are neither independent nor equally many, and the prior must still hold the
+        # motions its surface leaves free (sliding along a leaf, turning a round fruit)
+        per_frame = np.bincount(labels[a], minlength=count).astype(np.float64)
+        weight = weight * precision * EFFECTIVE_PAIRS / per_frame[labels[a]]
+        delta = _solve(points, normals, labels, a, b, weight, centre, count, prior, total)
         for i, f in enumerate(usable):
             f.pose = _motion(delta[i], centre) @ f.pose
         total += delta
-        if np.abs(delta[:, :3]).max() < 1e-6 and np.abs(delta[:, 3:]).max() < 1e-6 * scale:
-            return
+        if _largest_motion(delta, usable, centre) < settle * limit:
+            return  # settled at this stage's resolution: the next, finer stage goes on
 
 
 def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: float):
@@ -419,8 +479,8 @@ def _solve(points, normals, labels, a, b, weight, centre, count, prior, total) -
     weighted = sp.diags(weight) @ jac
     h = (jac.T @ weighted).toarray()
     g = weighted.T @ r
-    h[np.diag_indices(6 * count)] += prior
-    g += prior * total.reshape(-1)
+    h += prior
+    g += prior @ total.reshape(-1)
     return np.linalg.solve(h, -g).reshape(count, 6)
 
 
@@ -488,13 +548,14 @@ def _pinhole(f: _Frame, camera):
     import open3d as o3d
 
     if camera.distorted:
-        depth = _undistorted_depth(f.depth, camera)
+        depth = _undistorted_depth(f.full_depth(), camera)
         rows, cols = _bbox(depth > 0)
+        depth = depth[rows, cols]
     else:
         depth, (rows, cols) = f.depth, f.box
     k = np.array([[camera.fx, 0.0, camera.cx - cols.start], [0.0, camera.fy, camera.cy - rows.start],
                   [0.0, 0.0, 1.0]])
-    return np.ascontiguousarray(depth[rows, cols], dtype=np.float32), o3d.core.Tensor(k, o3d.core.float64)
+    return np.ascontiguousarray(depth, dtype=np.float32), o3d.core.Tensor(k, o3d.core.float64)
 
 
 def _undistorted_depth(depth: np.ndarray, camera) -> np.ndarray:
@@ -515,37 +576,33 @@ def _undistorted_depth(depth: np.ndarray, camera) -> np.ndarray:
 def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
     """``(fused points, mesh vertices, mesh triangles)``.
 
-    The distance field's zero crossing (isolated points dropped) is the consensus of the frames:
-    it decides where surface is. The fused points are the means, per output cell, of the frames'
-    own points (at their refined poses) that lie on that surface (within the truncation): the
-    measurements the frames agree on, at their own precision rather than the field's (a
-    projective field is off by up to half a pixel's footprint at tilted surfaces).
+    The distance field's zero crossing is the consensus of the frames: it decides where surface
+    is. The fused points are the means, per output cell, of the frames' own points (at their
+    refined poses) that lie on that surface (within the truncation), in cells that at least
+    ``min_cell_points`` of them support: the measurements the frames agree on, at their own
+    precision rather than the field's (a projective field is off by up to half a pixel's
+    footprint at tilted surfaces). Each frame's points are kept in ``frame.measured``.
     """
     from tpvp.neighbours import Neighbours
 
-    raw = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64).reshape(-1, 3)
+    surface = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64)
     mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
     vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
     triangles = (mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3) if len(vertices)
                  else np.zeros((0, 3), np.int64))
-    if len(raw) == 0:
-        return raw, vertices, triangles
-    cell = config.output_voxel * scale
-    k = min(config.outlier_neighbours + 1, len(raw))
-    if k > 1:
-        dist, _ = Neighbours(raw).query(raw, k=k)
-        raw = raw[dist[:, -1] <= 2.0 * cell]
-    if len(raw) == 0:
-        return raw, vertices, triangles
-    tree = Neighbours(raw)
+    surface = surface.reshape(-1, 3)
+    if len(surface) == 0:
+        return surface, vertices, triangles
+    tree = Neighbours(surface)
     agreed = []
     for f in frames:
         points, tolerance = _measurements(f, config, scale)
+        f.measured = points
         if len(points):
             dist, _ = tree.query(points)
             agreed.append(points[dist.reshape(-1) <= tolerance])
-    measured = np.vstack(agreed) if agreed else raw[:0]
-    return _cell_means(measured if len(measured) else raw, cell), vertices, triangles
+    measured = np.vstack(agreed) if agreed else surface[:0]
+    return _cell_means(measured, config.output_voxel * scale, config.min_cell_points), vertices, triangles
 
 
 def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.ndarray, float]:
@@ -556,17 +613,18 @@ def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.nda
     camera = f.frame.camera
     footprint = f.median / camera.fx
     stride = max(1, int(config.output_voxel * scale / (5.0 * footprint)))
-    mask = np.zeros(f.depth.shape, dtype=bool)
-    mask[f.box[0].start:f.box[0].stop:stride, f.box[1].start:f.box[1].stop:stride] = True
-    mask &= f.depth > 0
-    points = pixel_rays(camera)[mask].astype(np.float64) * f.depth[mask][:, None].astype(np.float64)
+    depth = f.depth[::stride, ::stride]
+    mask = depth > 0
+    rays = pixel_rays(camera)[f.box][::stride, ::stride][mask].astype(np.float64)
+    points = rays * depth[mask][:, None].astype(np.float64)
     voxel = config.voxel_size * scale
     tolerance = max(config.truncation * voxel, config.truncation_sigmas * float(config.sigma(f.median, camera.fx)))
     return _transform(f.pose, points), tolerance
 
 
-def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
-    """Mean of the points of each ``cell``-edge cell of the grid anchored at the world origin."""
+def _cell_means(points: np.ndarray, cell: float, min_points: int = 1) -> np.ndarray:
+    """Mean of the points of each ``cell``-edge cell of the grid anchored at the world origin
+    that holds at least ``min_points`` of them."""
     from tpvp.raycast import encode_keys
 
     if len(points) == 0:
@@ -574,7 +632,8 @@ def _cell_means(points: np.ndarray, cell: float) -> np.ndarray:
     codes = encode_keys(np.floor(points / cell).astype(np.int64))
     _, inverse, counts = np.unique(codes, return_inverse=True, return_counts=True)
     sums = np.column_stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)])
-    return sums / counts[:, None]
+    keep = counts >= min_points
+    return sums[keep] / counts[keep, None]
 
 
 def _thickness(frames: list[_Frame], fused: np.ndarray, config: FusionConfig, scale: float) -> float:
@@ -589,7 +648,7 @@ def _thickness(frames: list[_Frame], fused: np.ndarray, config: FusionConfig, sc
     _, idx = tree.query(fused, k=min(8, len(fused)))
     near = fused[idx] - fused[idx].mean(axis=1, keepdims=True)
     normal = np.linalg.eigh(np.einsum("nki,nkj->nij", near, near))[1][:, :, 0]
-    points = [p for p in (_measurements(f, config, scale)[0] for f in frames) if len(p)]
+    points = [f.measured for f in frames if f.measured is not None and len(f.measured)]
     if not points:
         return math.nan
     points = np.vstack(points)
@@ -668,7 +727,7 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
         t, r = _difference(f.reported, f.pose)
         pose = View(f.frame.pose.id, f.pose[:3, 3], matrix_to_quaternion(f.pose[:3, :3]))
         fused.append(FrameFusion(f.index, f.frame.view_id, pose, t * 1e3, r, fitness, rmse * 1e3, refined,
-                                 int((f.depth[f.box] > 0).sum())))
+                                 f.kept))
     flags = ("pose_refinement_refused",) if config.refine_poses and any(
         not q[2] for i, q in quality.items() if i > 0) else ()
     seconds = {"clean": t1 - t0, "refine": t2 - t1, "integrate": t3 - t2, "extract": t4 - t3, "total": t4 - t0}
