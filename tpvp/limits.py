@@ -1,8 +1,9 @@
 """Bounds on one request's input, and whether a cloud's extent looks like metres.
 
 The service's default limits (``TPVP_MAX_POINTS``, ``TPVP_MAX_JSON_POINTS``, ``TPVP_MAX_VIEWS``,
-``TPVP_MAX_EXTENT_M``) and the SDK's in-process backend both come from here, as do the checks,
-which raise :class:`~tpvp.errors.InputError` with the code a caller reports.
+``TPVP_MAX_EXTENT_M``, ``TPVP_MAX_SCAN_FRAMES``, ``TPVP_MAX_FRAME_SIDE``) and the SDK's in-process
+backend both come from here, as do the checks, which raise :class:`~tpvp.errors.InputError` with
+the code a caller reports.
 """
 
 from __future__ import annotations
@@ -26,6 +27,12 @@ MAX_ROW_PLANTS = 16
 MAX_ROW_PLANTS_CEILING = 64
 #: Largest plausible bounding-box diagonal of a plant's cloud, metres (bigger looks like millimetres).
 MAX_EXTENT_M = 5.0
+#: Most depth frames of one scan (one cycle's captures of one plant).
+MAX_SCAN_FRAMES = 256
+#: Most frames of one batch upload.
+MAX_BATCH_FRAMES = 64
+#: Largest side of a depth image, pixels (a 4K depth camera is 3840 wide).
+MAX_FRAME_SIDE = 4096
 
 
 def check_cloud(points, name: str, *, max_points: int = MAX_POINTS, max_extent_m: float = MAX_EXTENT_M) -> np.ndarray:
@@ -61,3 +68,11 @@ def check_row_plants(ids, max_plants: int = MAX_ROW_PLANTS) -> None:
     if len(ids) > max_plants:
         raise InputError(f"{len(ids)} plants exceed the limit of {max_plants} of one row plan "
                          "(TPVP_MAX_ROW_PLANTS); plan the row in shorter segments", "too_many_plants")
+
+
+def check_frame_count(current: int, adding: int, max_frames: int = MAX_SCAN_FRAMES) -> None:
+    """``too_many_frames`` when a scan holding ``current`` frames would exceed ``max_frames`` with
+    ``adding`` more."""
+    if current + adding > max_frames:
+        raise InputError(f"the scan holds {current} frames; {adding} more exceed the limit of {max_frames} frames "
+                         "per scan (TPVP_MAX_SCAN_FRAMES): start a new scan", "too_many_frames")

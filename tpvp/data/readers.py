@@ -146,6 +146,31 @@ def encode_cloud(points, format: str, *, binary: bool = True) -> bytes:
     raise CloudFormatError(f"writing {fmt.upper()} is not supported; use ply, pcd, xyz or npy")
 
 
+def encode_mesh(vertices, triangles) -> bytes:
+    """A triangle mesh as binary little-endian PLY: ``element vertex`` (float x, y, z) and
+    ``element face`` (``list uchar int vertex_indices``), what open3d, MeshLab and Blender read.
+
+    ``vertices`` (V, 3) metres (written as float32), ``triangles`` (T, 3) indices into them.
+    """
+    verts = validate_points(np.asarray(vertices, dtype=np.float64).reshape(-1, 3), "mesh vertices", min_points=0)
+    tris = np.asarray(triangles)
+    if tris.size == 0:
+        tris = np.zeros((0, 3), dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3 or tris.dtype.kind not in "iu":
+        raise ValueError(f"mesh triangles must be an (T, 3) integer array, got shape {tris.shape} of {tris.dtype}")
+    if len(tris) and (tris.min() < 0 or tris.max() >= len(verts)):
+        raise ValueError(f"mesh triangles index vertices outside 0 .. {len(verts) - 1}")
+    faces = np.empty(len(tris), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    faces["n"] = 3
+    faces["i"] = tris
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(verts)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        f"element face {len(tris)}\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode()
+    return header + verts.astype("<f4").tobytes() + faces.tobytes()
+
+
 def _ascii_rows(points: np.ndarray) -> bytes:
     buffer = io.StringIO()
     np.savetxt(buffer, points, fmt="%.9g")
