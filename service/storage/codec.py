@@ -8,6 +8,10 @@ prior) have noisy mantissas that zlib shrinks by under 10 % at 40 ms per 30k poi
 whose first 32 KiB compress by less than :data:`MIN_SAVING` is stored as plain ``.npy``. Readers
 tell the two apart by the ``.npy`` magic and always get ``float64``.
 
+A depth frame of a scan is the ``.npy`` of its ``(H, W)`` float32 depth in metres, zlib level 1
+(written on the robot's path; the background's zeros shrink to nothing). A scan's fused mesh is
+its binary PLY as served.
+
 A registration is one blob: the approximation P~+ is the warped prior, then the observation,
 then the inflation points (``tpvp.inflation``), so the three clouds the service keeps of it are
 ranges of one array (``layout``), not three copies. It is kept in the observation's precision: a
@@ -93,3 +97,20 @@ def registration_cloud(observation: np.ndarray, warped: np.ndarray,
 def split_registration(cloud: np.ndarray, layout: Layout) -> dict[str, np.ndarray]:
     """The clouds ``warped``, ``observation``, ``approximation`` of a registration's array."""
     return {name: cloud[start:stop] for name, (start, stop) in layout.items()}
+
+
+#: zlib level of a scan's depth frames (written on the robot's capture path).
+FRAME_LEVEL = 1
+
+
+def encode_frame_depth(depth: np.ndarray) -> bytes:
+    """The blob of a frame's ``(H, W)`` depth: zlib of its float32 ``.npy`` (lossless: a frame's
+    depth is float32 metres)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(depth, dtype="<f4"), allow_pickle=False)
+    return zlib.compress(buf.getvalue(), FRAME_LEVEL)
+
+
+def decode_frame_depth(blob: bytes) -> np.ndarray:
+    """The ``(H, W)`` float32 depth of a frame's blob."""
+    return np.load(io.BytesIO(zlib.decompress(blob)), allow_pickle=False).astype(np.float32, copy=False)

@@ -19,3 +19,11 @@ class PreconditionFailed(StoreError):
 
 class PreconditionRequired(StoreError):
     """Replacing an existing prior needs If-Match."""
+
+
+class NotFused(StoreError):
+    """A scan's fused model was asked for before the scan was ever fused."""
+
+
+class FusionStale(StoreError):
+    """A scan's fused model was asked for after frames were added to it since its fusion."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, MetaData,
                         String, Table, Text, ForeignKeyConstraint, Index)
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 metadata = MetaData()
 
@@ -100,6 +100,47 @@ row_plans = Table(
     Index("ix_row_plans_tenant", "tenant", "created_at"),
 )
 
+# Scans: one cycle's depth frames of one plant and their fusion. A scan belongs to (tenant,
+# plant_id) without needing the plant's row (a first cycle has no prior yet); deleting the plant
+# deletes its scans. ``fusion`` is the JSON of the last fusion (the frames it covered are
+# ``fused_frames``, the first ones: frames are only ever appended), its points and mesh blobs.
+scans = Table(
+    "scans", metadata,
+    Column("id", String(40), primary_key=True),
+    Column("tenant", String(64), nullable=False),
+    Column("plant_id", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("label", String(128), nullable=True),
+    Column("camera", Text, nullable=False),  # JSON of the scan's camera (tpvp Camera.to_dict)
+    Column("depth_scale", Float, nullable=False),  # metres per unit of 16-bit images
+    Column("fusion_config", Text, nullable=False),  # JSON of the partial FusionConfig overrides
+    Column("frame_count", Integer, nullable=False),
+    Column("fused_frames", Integer, nullable=True),  # frames the stored fusion covers (NULL: never fused)
+    Column("fusion", Text, nullable=True),  # JSON of the fusion's summary
+    Column("points_key", String(140), nullable=True),  # the fused points (a cloud blob)
+    Column("mesh_key", String(140), nullable=True),  # the fused mesh (binary PLY)
+    Column("fused_bytes", BigInteger, nullable=True),
+    Index("ix_scans_plant", "tenant", "plant_id", "created_at"),
+)
+
+# One depth frame of a scan: its depth in metres (zlib float32 .npy blob) and what was sent with it.
+scan_frames = Table(
+    "scan_frames", metadata,
+    Column("scan_id", String(40), primary_key=True),
+    Column("frame_index", Integer, primary_key=True),  # 0, 1, ... in upload order
+    Column("tenant", String(64), nullable=False),
+    Column("plant_id", String(64), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("meta", Text, nullable=False),  # JSON: view_id, camera, position and orientation as sent, pose, sizes
+    Column("blob_key", String(140), nullable=False),
+    Column("stored_bytes", BigInteger, nullable=False),
+    ForeignKeyConstraint(["scan_id"], ["scans.id"], ondelete="CASCADE"),
+)
+
+#: Every column that holds a blob key: a blob one of them names is never collected.
+BLOB_REFERENCES = ((prior_versions, "blob_key"), (registrations, "blob_key"), (scan_frames, "blob_key"),
+                   (scans, "points_key"), (scans, "mesh_key"))
+
 # A tenant's own retention (NULL: keep all of that kind / no age limit); tenants without a row
 # get the service's default (the TPVP_KEEP_* settings).
 tenant_retention = Table(
@@ -126,7 +167,7 @@ idempotency = Table(
 
 # version -> (statements before the data step, statements after it) that migrate a store from
 # version - 1. Version 2 moves the clouds to the blob store (``Store._move_clouds_to_blobs``);
-# version 3 adds the row plans.
+# version 3 adds the row plans, version 4 the scans.
 MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     2: (("ALTER TABLE prior_versions ADD COLUMN blob_key VARCHAR(140)",
          "ALTER TABLE prior_versions ADD COLUMN stored_bytes BIGINT",
@@ -140,6 +181,8 @@ MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     # Version 3 adds the table ``row_plans``; ``metadata.create_all`` creates it before the steps
     # run, so the step itself has no statement.
     3: ((), ()),
+    # Version 4 adds the tables ``scans`` and ``scan_frames`` (created the same way).
+    4: ((), ()),
 }
 
 #: The version-1 columns that held the clouds in the database (read once by the migration).

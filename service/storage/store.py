@@ -28,9 +28,9 @@ from tpvp.fingerprint import tag_matches, version_tag
 
 from . import schema as s
 from .blobs import BlobStore, BlobUnavailable, FileBlobStore, blob_key
-from .codec import (PRIOR_LEVEL, decode_points, encode_points, namespace, points_sha256, registration_cloud,
-                    split_registration, storage_dtype)
-from .errors import NotFound, PreconditionFailed, PreconditionRequired, StoreError
+from .codec import (PRIOR_LEVEL, decode_frame_depth, decode_points, encode_frame_depth, encode_points, namespace,
+                    points_sha256, registration_cloud, split_registration, storage_dtype)
+from .errors import FusionStale, NotFound, NotFused, PreconditionFailed, PreconditionRequired, StoreError
 
 log = logging.getLogger("tpvp.service")
 
@@ -38,6 +38,8 @@ log = logging.getLogger("tpvp.service")
 KEEP_LATEST = 20
 #: Row plans kept per tenant by default (older ones are pruned on insert).
 KEEP_ROW_PLANS = 200
+#: Scans kept per plant by default (older ones are pruned when a scan is created).
+KEEP_SCANS = 20
 
 
 @dataclass(frozen=True)
@@ -146,6 +148,40 @@ class RowPlanRecord:
     id: str
     created_at: datetime
     result: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One stored depth frame of a scan; ``meta`` holds what was sent with it (view id, camera,
+    position and orientation) and what was measured (size, valid pixels, the normalised pose)."""
+
+    scan_id: str
+    index: int
+    created_at: datetime
+    meta: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ScanRecord:
+    """A scan: its camera (``tpvp`` ``Camera.to_dict``), depth scale and fusion overrides, its
+    frames, and its last fusion's summary (``fusion``) covering the first ``fused_frames``."""
+
+    id: str
+    plant_id: str
+    created_at: datetime
+    label: str | None
+    camera: dict[str, Any]
+    depth_scale: float
+    fusion_config: dict[str, Any]
+    frame_count: int
+    fused_frames: int | None
+    fusion: dict[str, Any] | None
+    frames: tuple[FrameRecord, ...] = ()
+
+    @property
+    def fusion_current(self) -> bool:
+        """Whether the stored fusion covers exactly the scan's frames."""
+        return self.fused_frames is not None and self.fused_frames == self.frame_count
 
 
 @dataclass(frozen=True)
@@ -369,6 +405,12 @@ class Store:
         return PriorVersionRecord(plant_id, version, now, label, len(points), tuple(map(float, lo)),
                                   tuple(map(float, hi)), sha, len(data)), created
 
+    def check_prior_write(self, tenant: str, plant_id: str, *, if_match: str | None = None,
+                          if_none_match: str | None = None) -> None:
+        """The preconditions of :meth:`put_prior` alone (before work whose result would be refused)."""
+        with self.engine.connect() as conn:
+            self._check_replace(conn, tenant, plant_id, if_match, if_none_match)
+
     def _check_replace(self, conn: Connection, tenant: str, plant_id: str, if_match: str | None,
                        if_none_match: str | None, *, row: Any = ...) -> None:
         """The preconditions of a prior write against the plant ``row`` (read here when not given)."""
@@ -451,21 +493,24 @@ class Store:
         return record, decode_points(self.blobs.get(key))
 
     def delete_plant(self, tenant: str, plant_id: str, *, if_match: str | None = None) -> None:
-        """Delete a plant with its history, registrations, plans and their blobs."""
+        """Delete a plant with its history, registrations, plans, scans and their blobs (a plant
+        that has scans but no prior yet, a first cycle, is deleted too)."""
         freed = _Freed()
         with self._write() as conn, conn.begin():
             row = conn.execute(select(s.plants).where(s.plants.c.tenant == tenant, s.plants.c.plant_id == plant_id)
                                .with_for_update()).first()
-            if row is None:
+            has_scans = conn.execute(select(s.scans.c.id).where(
+                s.scans.c.tenant == tenant, s.scans.c.plant_id == plant_id).limit(1)).first() is not None
+            if row is None and (not has_scans or if_match is not None):
                 raise NotFound("plant", plant_id)
             if if_match is not None:
                 current = self._version_row(conn, tenant, plant_id, row.latest_version)
                 if not tag_matches(if_match, current.etag):
                     raise PreconditionFailed(f"If-Match does not match the current version {current.version} of {plant_id!r}")
-            for table in (s.prior_versions, s.registrations):
-                freed.keys.update(conn.execute(select(table.c.blob_key).where(
+            for table, column in s.BLOB_REFERENCES:
+                freed.keys.update(conn.execute(select(table.c[column]).where(
                     table.c.tenant == tenant, table.c.plant_id == plant_id)).scalars())
-            for table in (s.plans, s.registrations, s.prior_versions, s.plants):
+            for table in (s.scan_frames, s.scans, s.plans, s.registrations, s.prior_versions, s.plants):
                 conn.execute(delete(table).where(table.c.tenant == tenant, table.c.plant_id == plant_id))
         self._drop_blobs(freed.keys)
 
@@ -494,8 +539,8 @@ class Store:
         if not keys:
             return
         with self.engine.connect() as conn:
-            for table in (s.prior_versions, s.registrations):
-                keys -= set(conn.execute(select(table.c.blob_key).where(table.c.blob_key.in_(keys))).scalars())
+            for table, column in s.BLOB_REFERENCES:
+                keys -= set(conn.execute(select(table.c[column]).where(table.c[column].in_(keys))).scalars())
         for key in keys:
             try:
                 self.blobs.delete(key)
@@ -617,6 +662,164 @@ class Store:
                                 .order_by(c.created_at.desc(), c.id).limit(limit).offset(offset))
             return [RowPlanRecord(x.id, _aware(x.created_at), json.loads(x.result)) for x in rows], int(count or 0)
 
+    # -- scans -------------------------------------------------------------------------------
+
+    def add_scan(self, tenant: str, plant_id: str, *, camera: dict[str, Any], depth_scale: float,
+                 fusion_config: dict[str, Any], label: str | None = None, keep: int | None = KEEP_SCANS) -> ScanRecord:
+        """A new, empty scan of ``plant_id`` (the plant need not exist yet); only the plant's
+        newest ``keep`` scans stay (None: all), the others go with their frames and blobs."""
+        scan_id = "scan_" + secrets.token_hex(8)
+        now = utcnow()
+        c = s.scans.c
+        freed = _Freed()
+        with self._write() as conn, conn.begin():
+            conn.execute(insert(s.scans).values(
+                id=scan_id, tenant=tenant, plant_id=plant_id, created_at=now, label=label, camera=json.dumps(camera),
+                depth_scale=float(depth_scale), fusion_config=json.dumps(fusion_config), frame_count=0))
+            if keep is not None:
+                kept = select(c.id).where(c.tenant == tenant, c.plant_id == plant_id).order_by(
+                    c.created_at.desc(), c.id.desc()).limit(keep)
+                doomed = [r[0] for r in conn.execute(select(c.id).where(
+                    c.tenant == tenant, c.plant_id == plant_id, c.id.not_in([r[0] for r in conn.execute(kept)])))]
+                self._delete_scans(conn, doomed, freed)
+        self._drop_blobs(freed.keys)
+        return ScanRecord(scan_id, plant_id, now, label, camera, float(depth_scale), fusion_config, 0, None, None)
+
+    def _delete_scans(self, conn: Connection, scan_ids: list[str], freed: _Freed) -> None:
+        if not scan_ids:
+            return
+        f, c = s.scan_frames.c, s.scans.c
+        freed.keys.update(conn.execute(select(f.blob_key).where(f.scan_id.in_(scan_ids))).scalars())
+        for row in conn.execute(select(c.points_key, c.mesh_key).where(c.id.in_(scan_ids))):
+            freed.keys.update(row)
+        conn.execute(delete(s.scan_frames).where(f.scan_id.in_(scan_ids)))
+        conn.execute(delete(s.scans).where(c.id.in_(scan_ids)))
+
+    def get_scan(self, tenant: str, plant_id: str, scan_id: str) -> ScanRecord:
+        """A scan with its frames (``NotFound("scan")`` for another plant's or tenant's)."""
+        with self.engine.connect() as conn:
+            row = self._scan_row(conn, tenant, plant_id, scan_id)
+            frames = self._frame_rows(conn, [scan_id])
+        return _scan(row, frames.get(scan_id, ()))
+
+    def list_scans(self, tenant: str, plant_id: str, *, limit: int, offset: int) -> tuple[list[ScanRecord], int]:
+        """The plant's scans, newest first, and their total count (no plant row needed)."""
+        c = s.scans.c
+        where = (c.tenant == tenant, c.plant_id == plant_id)
+        with self.engine.connect() as conn:
+            count = conn.execute(select(func.count()).select_from(s.scans).where(*where)).scalar_one()
+            rows = conn.execute(select(s.scans).where(*where).order_by(c.created_at.desc(), c.id.desc())
+                                .limit(limit).offset(offset)).all()
+            frames = self._frame_rows(conn, [r.id for r in rows])
+        return [_scan(r, frames.get(r.id, ())) for r in rows], int(count)
+
+    def _scan_row(self, conn: Connection, tenant: str, plant_id: str, scan_id: str, *, lock: bool = False) -> Any:
+        c = s.scans.c
+        query = select(s.scans).where(c.tenant == tenant, c.plant_id == plant_id, c.id == scan_id)
+        row = conn.execute(query.with_for_update() if lock else query).first()
+        if row is None:
+            raise NotFound("scan", scan_id)
+        return row
+
+    def _frame_rows(self, conn: Connection, scan_ids: list[str]) -> dict[str, tuple[FrameRecord, ...]]:
+        f = s.scan_frames.c
+        out: dict[str, list[FrameRecord]] = {}
+        if scan_ids:
+            for r in conn.execute(select(f.scan_id, f.frame_index, f.created_at, f.meta)
+                                  .where(f.scan_id.in_(scan_ids)).order_by(f.scan_id, f.frame_index)):
+                out.setdefault(r.scan_id, []).append(FrameRecord(r.scan_id, r.frame_index, _aware(r.created_at),
+                                                                 json.loads(r.meta)))
+        return {k: tuple(v) for k, v in out.items()}
+
+    def add_frames(self, tenant: str, plant_id: str, scan_id: str, frames: list[tuple[np.ndarray, dict[str, Any]]],
+                   *, max_frames: int) -> list[FrameRecord]:
+        """Append ``frames`` ``(depth (H, W) float32 metres, meta)`` to a scan, all or none.
+
+        The scan and the frame limit are checked before the blobs are written (a refused request
+        uploads nothing), then again in the transaction that numbers and inserts the frames.
+        """
+        from tpvp.limits import check_frame_count
+
+        with self.engine.connect() as conn:
+            check_frame_count(self._scan_row(conn, tenant, plant_id, scan_id).frame_count, len(frames), max_frames)
+        ns = namespace(tenant, plant_id)
+        blobs = []
+        for depth, _ in frames:
+            data = encode_frame_depth(depth)
+            key = blob_key(ns, data)
+            self.blobs.put(key, data)
+            blobs.append((key, len(data)))
+        now = utcnow()
+        with self._write() as conn, conn.begin():
+            row = self._scan_row(conn, tenant, plant_id, scan_id, lock=True)
+            check_frame_count(row.frame_count, len(frames), max_frames)
+            records = [FrameRecord(scan_id, row.frame_count + i, now, meta) for i, (_, meta) in enumerate(frames)]
+            conn.execute(insert(s.scan_frames), [
+                {"scan_id": scan_id, "frame_index": r.index, "tenant": tenant, "plant_id": plant_id, "created_at": now,
+                 "meta": json.dumps(r.meta), "blob_key": key, "stored_bytes": size}
+                for r, (key, size) in zip(records, blobs)])
+            res = conn.execute(update(s.scans).where(s.scans.c.id == scan_id, s.scans.c.frame_count == row.frame_count)
+                               .values(frame_count=row.frame_count + len(frames)))
+            if res.rowcount != 1:
+                raise StoreError(f"scan {scan_id!r} changed concurrently")
+        return records
+
+    def load_frames(self, tenant: str, plant_id: str, scan_id: str) -> tuple[ScanRecord, list[np.ndarray]]:
+        """A scan and the ``(H, W)`` float32 depth of each of its frames, in order."""
+        f = s.scan_frames.c
+        with self.engine.connect() as conn:
+            row = self._scan_row(conn, tenant, plant_id, scan_id)
+            frames = self._frame_rows(conn, [scan_id]).get(scan_id, ())
+            keys = conn.execute(select(f.blob_key).where(f.scan_id == scan_id).order_by(f.frame_index)).scalars().all()
+        return _scan(row, frames), [decode_frame_depth(self.blobs.get(k)) for k in keys[:len(frames)]]
+
+    def store_fusion(self, tenant: str, plant_id: str, scan_id: str, *, covered: int, summary: dict[str, Any],
+                     points: np.ndarray, mesh: bytes) -> ScanRecord:
+        """Keep a fusion of the scan's first ``covered`` frames: its points (a cloud blob), its mesh
+        (binary PLY) and its ``summary``. A fusion of fewer frames than the stored one (a slower
+        concurrent request) is not kept; the scan is returned as stored."""
+        ns = namespace(tenant, plant_id)
+        cloud = encode_points(points)
+        points_key, mesh_key = blob_key(ns, cloud), blob_key(ns, mesh)
+        self.blobs.put(points_key, cloud)
+        self.blobs.put(mesh_key, mesh)
+        c = s.scans.c
+        freed = _Freed()
+        with self._write() as conn, conn.begin():
+            row = self._scan_row(conn, tenant, plant_id, scan_id, lock=True)
+            if row.fused_frames is None or row.fused_frames <= covered:
+                freed.keys.update({row.points_key, row.mesh_key} - {points_key, mesh_key})
+                conn.execute(update(s.scans).where(c.id == scan_id).values(
+                    fused_frames=covered, fusion=json.dumps(summary), points_key=points_key, mesh_key=mesh_key,
+                    fused_bytes=len(cloud) + len(mesh)))
+            else:
+                freed.keys.update({points_key, mesh_key} - {row.points_key, row.mesh_key})
+        self._drop_blobs(freed.keys)
+        return self.get_scan(tenant, plant_id, scan_id)
+
+    def load_scan_points(self, tenant: str, plant_id: str, scan_id: str, *, current: bool = True) -> tuple[ScanRecord, np.ndarray]:
+        """A scan and its fused points (float64 (K, 3)); :class:`NotFused` before its first fusion,
+        :class:`FusionStale` (with ``current``) when frames were added since."""
+        record, key = self._fused(tenant, plant_id, scan_id, "points_key", current)
+        return record, decode_points(self.blobs.get(key))
+
+    def load_scan_mesh(self, tenant: str, plant_id: str, scan_id: str) -> tuple[ScanRecord, bytes]:
+        """A scan and its fused mesh (binary PLY); the errors of :meth:`load_scan_points`."""
+        record, key = self._fused(tenant, plant_id, scan_id, "mesh_key", True)
+        return record, self.blobs.get(key)
+
+    def _fused(self, tenant: str, plant_id: str, scan_id: str, column: str, current: bool) -> tuple[ScanRecord, str]:
+        with self.engine.connect() as conn:
+            row = self._scan_row(conn, tenant, plant_id, scan_id)
+        record = _scan(row, ())
+        route = f"POST /v1/plants/{plant_id}/scans/{scan_id}/fuse"
+        if record.fused_frames is None:
+            raise NotFused(f"scan {scan_id!r} has not been fused yet: {route}")
+        if current and not record.fusion_current:
+            raise FusionStale(f"scan {scan_id!r} has {record.frame_count} frames but its fusion covers "
+                              f"{record.fused_frames}: fuse it again ({route})")
+        return record, getattr(row, column)
+
     def _touch(self, conn: Connection, tenant: str, plant_id: str, **values: Any) -> None:
         res = conn.execute(update(s.plants).where(s.plants.c.tenant == tenant, s.plants.c.plant_id == plant_id)
                            .values(**values))
@@ -695,8 +898,8 @@ class Store:
         listed = list(self.blobs.list())
         with self.engine.connect() as conn:
             referenced = set()
-            for table in (s.prior_versions, s.registrations):
-                referenced.update(conn.execute(select(table.c.blob_key)).scalars())
+            for table, column in s.BLOB_REFERENCES:
+                referenced.update(k for k in conn.execute(select(table.c[column])).scalars() if k)
         cutoff = utcnow() - timedelta(seconds=grace_s)
         orphans = [b for b in listed if b.key not in referenced and _aware(b.modified) < cutoff]
         if not dry_run:
@@ -738,6 +941,12 @@ class Store:
                 return stored
             raise
         return IdempotentResult(body_hash, status, response)
+
+
+def _scan(row: Any, frames: tuple[FrameRecord, ...]) -> ScanRecord:
+    return ScanRecord(row.id, row.plant_id, _aware(row.created_at), row.label, json.loads(row.camera),
+                      float(row.depth_scale), json.loads(row.fusion_config), int(row.frame_count), row.fused_frames,
+                      json.loads(row.fusion) if row.fusion is not None else None, tuple(frames))
 
 
 def _retention_of(row: Any) -> Retention:

@@ -11,6 +11,7 @@ import sys
 import httpx
 
 from service_testlib import ROOT, start_server, stop_server
+from tpvp_service.storage.schema import SCHEMA_VERSION
 
 
 def tpvp(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
@@ -81,7 +82,7 @@ def test_migrate_and_gc_commands(tmp_path):
     r = tpvp("migrate", env=env)
     assert r.returncode == 0, r.stderr
     assert r.stdout.splitlines() == [
-        "schema version 1 -> 3",
+        f"schema version 1 -> {SCHEMA_VERSION}",
         f"moved to the blob store, each verified by SHA-256: 2 prior versions, 1 registrations "
         f"({sum(p.stat().st_size for p in (tmp_path / 'blobs').rglob('*') if p.is_file())} bytes)"]
     orphan = tmp_path / "blobs" / ("a" * 32) / ("b" * 64)

@@ -1,6 +1,7 @@
 """Schema version 1 (clouds inside the database) migrates to version 2 (clouds in the blob store)
 without loss, every cloud verified by its SHA-256; a damaged version-1 cloud stops the migration
-with nothing changed. Version 2 migrates to version 3 (the row plans' table), its data kept."""
+with nothing changed. Version 2 migrates to version 3 (the row plans' table) and version 3 to
+version 4 (the scans' tables), their data kept."""
 
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ def test_version_1_clouds_move_to_the_blob_store_without_loss(v1_url, request, t
     clouds = make_v1_store(url)
     store = Store(url, blobs=_blobs(backend, request, tmp_path))
     try:
-        assert store.migrate() == s.SCHEMA_VERSION == 3
+        assert store.migrate() == s.SCHEMA_VERSION == 4
         assert store.migrated["prior_versions"] == 2 and store.migrated["registrations"] == 1
         for version, pts in clouds["priors"].items():
             record, back = store.load_prior("t", "p", version)
@@ -97,8 +98,8 @@ def test_version_1_clouds_move_to_the_blob_store_without_loss(v1_url, request, t
         columns = {c["name"] for c in inspect(store.engine).get_columns("prior_versions")}
         assert "cloud" not in columns and "blob_key" in columns
         assert len(list(store.blobs.list())) == 3
-        assert store.migrate() == 3  # a second run has nothing to do
-        assert "row_plans" in inspect(store.engine).get_table_names()
+        assert store.migrate() == s.SCHEMA_VERSION  # a second run has nothing to do
+        assert {"row_plans", "scans", "scan_frames"} <= set(inspect(store.engine).get_table_names())
         # new writes work on the migrated tables
         store.put_prior("t", "p", cloud(10, seed=9), if_match=store.get_plant("t", "p").prior.etag)
     finally:
@@ -131,10 +132,36 @@ def test_a_version_2_store_gains_the_row_plans_table_and_keeps_its_data(v1_url, 
             conn.execute(s.schema_version.update().values(version=2))
         assert store.schema_version() == 2
         assert "row_plans" not in inspect(store.engine).get_table_names()
-        assert store.migrate() == 3
-        assert store.schema_version() == 3
+        assert store.migrate() == s.SCHEMA_VERSION
+        assert store.schema_version() == s.SCHEMA_VERSION
         assert np.array_equal(store.load_prior("t", "p")[1], points)
         plan = store.add_row_plan("t", {"plants": []})
         assert store.get_row_plan("t", plan.id).result["id"] == plan.id
+    finally:
+        store.close()
+
+
+def test_a_version_3_store_gains_the_scan_tables_and_keeps_its_data(v1_url, request, tmp_path):
+    url, backend = v1_url
+    store = Store(url, blobs=_blobs(backend, request, tmp_path))
+    try:
+        store.migrate()
+        points = cloud(50, seed=4)
+        store.put_prior("t", "p", points)
+        row_plan = store.add_row_plan("t", {"plants": []})
+        with store.engine.begin() as conn:  # back to what a version-3 service left
+            s.scan_frames.drop(conn)
+            s.scans.drop(conn)
+            conn.execute(s.schema_version.update().values(version=3))
+        assert store.schema_version() == 3
+        assert not {"scans", "scan_frames"} & set(inspect(store.engine).get_table_names())
+        assert store.migrate() == 4 and store.schema_version() == 4
+        assert np.array_equal(store.load_prior("t", "p")[1], points)
+        assert store.get_row_plan("t", row_plan.id).result["id"] == row_plan.id
+        scan = store.add_scan("t", "p", camera={"width": 4}, depth_scale=0.001, fusion_config={})
+        depth = np.ones((3, 4), dtype=np.float32)
+        store.add_frames("t", "p", scan.id, [(depth, {"view_id": None})], max_frames=10)
+        record, depths = store.load_frames("t", "p", scan.id)
+        assert record.frame_count == 1 and np.array_equal(depths[0], depth)
     finally:
         store.close()
