@@ -39,6 +39,8 @@ x-tpvp: &tpvp
     TPVP_MAX_JSON_POINTS: "100000"
     TPVP_MAX_VIEWS: "2000"
     TPVP_MAX_ROW_PLANTS: "16"
+    TPVP_MAX_SCAN_FRAMES: "256"
+    TPVP_MAX_FRAME_SIDE: "4096"
     TPVP_MAX_EXTENT_M: "5.0"
     TPVP_WARM_WORKERS: "true"
     TPVP_IDEMPOTENCY_TTL_S: "86400"
@@ -50,6 +52,7 @@ x-tpvp: &tpvp
     TPVP_REGISTRATION_MAX_AGE_DAYS: "0"
     TPVP_KEEP_PLANS: "20"
     TPVP_KEEP_ROW_PLANS: "200"
+    TPVP_KEEP_SCANS: "20"
   healthcheck:
     test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8000/readyz"]
     interval: 10s

@@ -21,7 +21,7 @@ from sqlalchemy.exc import TimeoutError as PoolTimeout
 from tpvp.errors import TPVPError, error_code
 
 from .models import ErrorPublic
-from .storage import (BlobCorrupt, BlobMissing, BlobUnavailable, NotFound, PreconditionFailed,
+from .storage import (BlobCorrupt, BlobMissing, BlobUnavailable, FusionStale, NotFound, NotFused, PreconditionFailed,
                       PreconditionRequired, StoreError)
 
 log = logging.getLogger("tpvp.service")
@@ -58,6 +58,8 @@ _STORE_ERRORS: tuple[tuple[type[BaseException], int, str], ...] = (
     *((kind, 503, "database_unavailable") for kind in DATABASE_UNAVAILABLE),
     (PreconditionFailed, 412, "precondition_failed"),
     (PreconditionRequired, 428, "precondition_required"),
+    (NotFused, 404, "not_fused"),
+    (FusionStale, 409, "fusion_stale"),
     (BlobUnavailable, 503, "blob_store_unavailable"),
     (BlobCorrupt, 500, "blob_corrupt"),
     (BlobMissing, 500, "blob_missing"),
@@ -98,7 +100,7 @@ _HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "
                415: "unsupported_media_type", 422: "invalid_input", 429: "too_many_requests"}
 
 _DESCRIPTIONS = {400: "Bad request", 401: "Missing or invalid API key", 404: "Not found (also another tenant's plant)",
-                 409: "Conflict", 412: "Precondition failed (stale If-Match, or exists with If-None-Match: *)",
+                 409: "Conflict (a scan's fusion is stale: frames were added after it)", 412: "Precondition failed (stale If-Match, or exists with If-None-Match: *)",
                  413: "Request body too large", 415: "Unsupported Content-Type",
                  422: "Invalid input (validation, bad cloud, units, idempotency key reuse, planning failure)",
                  428: "Precondition required (If-Match needed to replace)",

@@ -18,7 +18,8 @@ from fastapi.routing import APIRoute
 import tpvp
 
 from . import errors
-from .api.routes import health, pages, path, plans, plants, registrations, rows
+from .api.public import component_schemas
+from .api.routes import health, pages, path, plans, plants, registrations, rows, scans
 from .compute import ComputePool
 from .core.config import Settings, get_settings
 from .metrics import Metrics
@@ -30,11 +31,21 @@ def _operation_id(route: APIRoute) -> str:
 
 
 class ServiceApp(FastAPI):
-    """FastAPI with a JSON 413 for declared oversize bodies in front of Starlette's limit."""
+    """FastAPI with a JSON 413 for declared oversize bodies in front of Starlette's limit, and the
+    schemas of the request bodies routes parse by hand in ``components/schemas``."""
 
     def build_middleware_stack(self):  # noqa: ANN201 - ASGI app
         stack = super().build_middleware_stack()
         return errors.DeclaredBodyLimit(stack, self.max_body_size) if self.max_body_size else stack
+
+    def openapi(self) -> dict:
+        if self.openapi_schema is None:
+            document = super().openapi()
+            schemas = document.setdefault("components", {}).setdefault("schemas", {})
+            for name, schema in component_schemas().items():
+                schemas.setdefault(name, schema)
+            self.openapi_schema = document
+        return self.openapi_schema
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -84,6 +95,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    for module in (plants, registrations, plans, pages, path, health, rows):
+    for module in (plants, registrations, plans, scans, pages, path, health, rows):
         app.include_router(module.router)
     return app

@@ -14,9 +14,10 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError, WithJsonSchema,
+                      field_validator, model_validator)
 
-from tpvp.limits import MAX_ROW_PLANTS_CEILING, MAX_VIEWS_CEILING
+from tpvp.limits import MAX_BATCH_FRAMES, MAX_ROW_PLANTS_CEILING, MAX_VIEWS_CEILING
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
 from tpvp.sim.camera import camera_from
 
@@ -31,6 +32,8 @@ MAX_VIEWS = MAX_VIEWS_CEILING
 MAX_INT = 2**31 - 1
 
 PlantId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, description="Plant id: [A-Za-z0-9._-], 1-64 characters, starting alphanumeric.")]
+ScanId = Annotated[str, Field(pattern=PLANT_ID_PATTERN, max_length=64, description="A scan of this plant (`scan_...`): "
+                              "its fused frames are the observation (fused now when the scan has no current fusion).")]
 ViewId = Annotated[str, Field(pattern=VIEW_ID_PATTERN, description="View id: [A-Za-z0-9._:-], 1-64 characters.")]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z in metres.")]
 #: Components of a quaternion all within this of 0 make no rotation (refused).
@@ -135,17 +138,24 @@ class CloudCreate(_Strict):
 
 
 class PriorCreate(_Strict):
-    """JSON body of ``PUT /v1/plants/{plant_id}/prior`` (small clouds; binary bodies also work)."""
+    """JSON body of ``PUT /v1/plants/{plant_id}/prior`` (small clouds; binary bodies also work):
+    the prior's ``points``, or a ``scan_id`` whose fused model becomes the prior."""
 
-    points: list[Vec3] = Field(min_length=1, description="(N, 3) prior model points in metres.")
-    label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. a cycle number or date.")
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["points"], ["scan_id"]))
 
-    @field_validator("points")
-    @classmethod
-    def _check(cls, v: list[list[float]]) -> list[list[float]]:
-        for p in v:
+    points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) prior model points in metres.")
+    scan_id: ScanId = Field(default=None, description="A scan of this plant whose fused model becomes the prior "
+                            "(fused now when it has no current fusion): how a first cycle creates the plant.")
+    label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. a "
+                              "cycle number or date (default with `scan_id`: the scan's label).")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "PriorCreate":
+        if (self.points is None) == (self.scan_id is None):
+            raise ValueError("give exactly one of `points` or `scan_id`")
+        for p in self.points or ():
             _finite(p, "points")
-        return v
+        return self
 
 
 class BoundingBox(BaseModel):
@@ -383,11 +393,21 @@ def library_camera(spec: "str | CameraCreate | None"):
 
 
 class RegistrationCreate(_Strict):
-    """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work)."""
+    """JSON body of ``POST /v1/plants/{plant_id}/register`` (binary observation bodies also work):
+    the ``observation``, or a ``scan_id`` whose fused frames are the observation."""
 
-    observation: CloudCreate
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["observation"], ["scan_id"]))
+
+    observation: CloudCreate = Field(default=None, description="This cycle's observation (the scans so far), metres.")
+    scan_id: ScanId = Field(default=None)
     prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="Prior version to register (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "RegistrationCreate":
+        if (self.observation is None) == (self.scan_id is None):
+            raise ValueError("give exactly one of `observation` or `scan_id`")
+        return self
 
 
 class RegistrationPublic(BaseModel):
@@ -410,6 +430,9 @@ class RegistrationPublic(BaseModel):
     approximation_url: str = Field(description="Download of the inflated approximation cloud.")
     seconds: dict[str, float] = Field(description="Timings: `registration`, `inflation`, `total`.")
     plant_scale: float | None = Field(default=None, description="Plant scale s the registration's lengths were multiplied by.")
+    scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
+    confidence: float | None = Field(default=None, description="The library's confidence in the registration, in [0, 1] "
+                                     "(null where the library does not report it).")
 
 
 class RegistrationsPublic(BaseModel):
@@ -458,11 +481,14 @@ class PlanCreate(_Strict):
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Views already captured.")
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids (besides views with `reachable: false`).")
-    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["registration_id"], ["observation"]))
+    model_config = ConfigDict(extra="forbid", strict=True,
+                              json_schema_extra=_exactly_one(["registration_id"], ["observation"], ["scan_id"]))
 
     registration_id: str = Field(default=None, pattern=PLANT_ID_PATTERN, description="A registration of this plant to plan from.")
     observation: CloudCreate = Field(default=None, description="Inline observation (registered first) instead of `registration_id`.")
-    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="With `observation`: prior version (latest when omitted).")
+    scan_id: ScanId = Field(default=None, description="A scan of this plant whose fused frames are the observation "
+                            "(registered first, like `observation`).")
+    prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="With `observation` or `scan_id`: prior version (latest when omitted).")
     config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
@@ -470,8 +496,8 @@ class PlanCreate(_Strict):
 
     @model_validator(mode="after")
     def _one_source(self) -> "PlanCreate":
-        if (self.registration_id is None) == (self.observation is None):
-            raise ValueError("give exactly one of `registration_id` or `observation`")
+        if sum(x is not None for x in (self.registration_id, self.observation, self.scan_id)) != 1:
+            raise ValueError("give exactly one of `registration_id`, `observation` or `scan_id`")
         return self
 
 
@@ -506,18 +532,28 @@ class PlansPublic(BaseModel):
 
 
 class NBVCreate(_Strict):
-    """``POST /v1/plants/{plant_id}/nbv``: pick one next view."""
+    """``POST /v1/plants/{plant_id}/nbv``: pick one next view, from an ``observation`` or a scan's
+    fused frames (``scan_id``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["observation"], ["scan_id"]))
 
     view_space: ViewSpaceCreate
     visited: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS)
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids "
                                     "(never chosen), besides the view space's own unreachable views.")
-    observation: CloudCreate
+    observation: CloudCreate = Field(default=None, description="What the visited views observed, metres.")
+    scan_id: ScanId = Field(default=None)
     method: Literal["prior_guided", "information_gain"] = "prior_guided"
     camera: CameraSpec = None
     plant_scale: Literal["auto"] | Annotated[float, Field(gt=0, allow_inf_nan=False)] = Field(
         default="auto", description="Plant scale of the NBV's voxels: a number or `auto` (the prior's radius / 0.12 m; "
         "information_gain: the observation's x 1.25).")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "NBVCreate":
+        if (self.observation is None) == (self.scan_id is None):
+            raise ValueError("give exactly one of `observation` or `scan_id`")
+        return self
 
 
 class NBVPublic(BaseModel):
@@ -679,3 +715,182 @@ class RowPlanPublic(BaseModel):
 class RowPlansPublic(BaseModel):
     data: list[RowPlanPublic]
     count: int
+
+
+# --------------------------------------------------------------------------------------------
+# Scans: one cycle's depth frames of one plant and their fusion
+
+
+class CameraInfoCreate(_Strict):
+    """A depth camera as ``sensor_msgs/CameraInfo`` gives it: image size, ``K`` and ``D``; the range
+    is not part of CameraInfo (set the depth camera's own)."""
+
+    width: json_int(1, 65535) = Field(description="Image width, pixels.")
+    height: json_int(1, 65535) = Field(description="Image height, pixels.")
+    K: list[float] = Field(min_length=9, max_length=9, description="Row-major 3x3 intrinsic matrix "
+                           "[fx, 0, cx, 0, fy, cy, 0, 0, 1], pixels (no skew: 422 `invalid_camera` otherwise).")
+    D: list[float] = Field(default_factory=list, max_length=14, description="Distortion coefficients k1, k2, p1, p2, "
+                           "k3 (fewer are padded with zeros; terms beyond k3 must be 0).")
+    distortion_model: Literal["plumb_bob", "rational_polynomial", "none", ""] = Field(
+        default="plumb_bob", description="CameraInfo's distortion model (rational_polynomial only with its extra terms 0).")
+    min_range: float = Field(default=0.0, ge=0, description="Nearest depth the camera measures, metres.")
+    max_range: float = Field(default=10.0, gt=0, description="Farthest depth the camera measures, metres.")
+
+
+def _scan_camera(value: Any) -> Any:
+    """A scan's camera: a preset name is kept as given (an unknown one is 422
+    ``unknown_camera_preset`` with the request); an object is the full model, or CameraInfo fields
+    when it has ``K`` (one model, so the message names the field)."""
+    if value is None or isinstance(value, (str, CameraCreate, CameraInfoCreate)):
+        return value
+    if isinstance(value, dict):
+        model = CameraInfoCreate if "K" in value else CameraCreate
+        try:
+            return model.model_validate(value)
+        except ValidationError as exc:
+            error = exc.errors()[0]
+            raise ValueError(f"camera.{'.'.join(map(str, error['loc']))}: {error['msg']}") from None
+    raise ValueError("camera must be a preset name, a camera object or CameraInfo fields")
+
+
+_PRESET_NAME = Annotated[str, WithJsonSchema({"type": "string", "enum": list(CAMERA_PRESETS),
+                                              "description": "A camera preset."})]
+#: ``camera`` of a scan or frame: a preset name, the full model or CameraInfo fields.
+ScanCameraSpec = Annotated[
+    _PRESET_NAME | CameraCreate | CameraInfoCreate | None, BeforeValidator(_scan_camera),
+    Field(default=None, description=f"The depth camera: a preset ({', '.join(CAMERA_PRESETS)}; default `paper`), "
+          "the full model, or CameraInfo fields (`K`, `D`, ...).")]
+
+
+def scan_camera_spec(spec: "str | CameraCreate | CameraInfoCreate | None") -> "str | dict | None":
+    """A request's camera as :func:`tpvp.scan_inputs.scan_camera` takes it."""
+    return spec.model_dump() if isinstance(spec, BaseModel) else spec
+
+
+DepthScale = Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)]
+DepthEncoding = Literal["png", "npy"]
+
+
+class ScanCreate(_Strict):
+    """``POST /v1/plants/{plant_id}/scans``: a new, empty scan (the plant need not exist yet)."""
+
+    label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. the cycle.")
+    camera: ScanCameraSpec
+    depth_scale: DepthScale = Field(default=0.001, description="Metres per unit of 16-bit depth images (0.001: "
+                                    "millimetres, ROS 16UC1); float images are metres.")
+    fusion: dict[str, Any] | None = Field(default=None, description="Partial overrides of `tpvp.fusion.FusionConfig` "
+                                          "(validated now: an unknown or out-of-bounds setting is 422 `invalid_input`).")
+
+
+class FrameCreate(_Strict):
+    """One depth frame: the image, and the pose of the camera's optical frame (z forward, x right,
+    y down) in the plant's world frame when it was taken."""
+
+    depth: str = Field(min_length=1, description="Base64 of the depth image: a 16-bit grayscale PNG, or a .npy array "
+                       "(uint16 times `depth_scale`, or float32 / float64 metres; 0, NaN or Inf: no return).")
+    encoding: DepthEncoding = Field(description="Format of `depth`.")
+    depth_scale: DepthScale | None = Field(default=None, description="Metres per unit of a 16-bit image (default the scan's).")
+    position: list[float] = Field(min_length=3, max_length=3, description="Optical frame position x, y, z, metres.")
+    orientation: list[float] = Field(min_length=4, max_length=4, description="Optical frame orientation, a unit "
+                                     "quaternion x, y, z, w (norm within 1e-3 of 1).")
+    view_id: ViewId | None = Field(default=None, description="The view of the view space the frame was taken from.")
+    camera: ScanCameraSpec = Field(default=None, description="This frame's camera, when not the scan's.")
+
+
+class FramesCreate(_Strict):
+    """``POST .../scans/{scan_id}/frames/batch``: several frames, stored all or none."""
+
+    frames: list[FrameCreate] = Field(min_length=1, max_length=MAX_BATCH_FRAMES,
+                                      description=f"1 to {MAX_BATCH_FRAMES} frames, in capture order.")
+
+
+class CameraPublic(BaseModel):
+    """A camera's full model (as `CameraCreate` takes it)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    min_range: float
+    max_range: float
+    distortion: list[float] = Field(description="plumb_bob k1, k2, p1, p2, k3.")
+
+
+class FramePosePublic(BaseModel):
+    position: list[float] = Field(description="Optical frame position, metres.")
+    orientation: list[float] = Field(description="Unit quaternion x, y, z, w (normalised, w >= 0).")
+
+
+class FramePublic(BaseModel):
+    index: int = Field(description="0, 1, ... in upload order.")
+    view_id: str | None = None
+    width: int
+    height: int
+    valid_pixels: int = Field(description="Pixels with a depth within the camera's range.")
+    pose: FramePosePublic
+
+
+class FramesPublic(BaseModel):
+    data: list[FramePublic]
+    count: int
+
+
+class CorrectionPublic(BaseModel):
+    mean: float
+    max: float
+
+
+class FrameFusionPublic(BaseModel):
+    """One frame's part in a fusion: its refined pose and the correction from the reported one."""
+
+    index: int
+    view_id: str | None = None
+    pose: ViewPublic = Field(description="The refined optical-frame pose.")
+    translation_mm: float = Field(description="Translation of the correction applied, mm (0 when refused).")
+    rotation_deg: float = Field(description="Rotation of the correction applied, degrees.")
+    fitness: float | None = Field(default=None, description="Fraction of the frame's sample points near the other "
+                                  "frames after alignment (null when not aligned).")
+    rmse_mm: float | None = Field(default=None, description="Their root mean square distance, mm.")
+    refined: bool
+    points: int = Field(description="Valid pixels integrated.")
+
+
+class FusionPublic(BaseModel):
+    """A scan's fusion (`tpvp.fusion.FusedModel.summary()`): one surface from its frames."""
+
+    scan_id: str
+    frame_count: int = Field(description="Frames the fusion covers (the scan's first ones).")
+    stale: bool = Field(default=False, description="Frames were added to the scan after this fusion.")
+    points: int = Field(description="Points of the fused model (one per occupied output cell).")
+    mesh_vertices: int
+    mesh_triangles: int
+    thickness_mm: float = Field(description="Residual thickness: RMS distance of the frames' points to the surface, mm.")
+    plant_scale: float = Field(description="Plant scale s the fusion's lengths were multiplied by.")
+    pose_correction_mm: CorrectionPublic
+    pose_correction_deg: CorrectionPublic
+    frames: list[FrameFusionPublic]
+    seconds: dict[str, float]
+    flags: list[str] = Field(default_factory=list, description="E.g. `pose_refinement_refused`.")
+    created_at: datetime | None = None
+    model_url: str = Field(description="Download of the fused points (`?format=npy|ply|pcd|json`).")
+    mesh_url: str = Field(description="Download of the fused mesh (binary PLY).")
+
+
+class ScanPublic(BaseModel):
+    id: str
+    plant_id: str
+    label: str | None = None
+    created_at: datetime
+    camera: CameraPublic = Field(description="The scan's camera (a frame may carry its own).")
+    depth_scale: float
+    fusion_overrides: dict[str, Any] = Field(default_factory=dict, description="The scan's FusionConfig overrides.")
+    frame_count: int
+    frames: list[FramePublic]
+    fusion: FusionPublic | None = Field(default=None, description="The last fusion (null: never fused).")
+
+
+class ScansPublic(BaseModel):
+    data: list[ScanPublic]
+    count: int = Field(description="Total number of the plant's scans (not only this page).")

@@ -9,27 +9,33 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from starlette.concurrency import run_in_threadpool
 
+from tpvp.data.readers import encode_mesh
+from tpvp.errors import InputError
 from tpvp.path import Route, check_route_request
 from tpvp.viewer import plan_scene
 from tpvp.row_inputs import ROW_FIELDS, plant_position, row_settings, row_space
-from tpvp.limits import check_row_plants, check_view_count
+from tpvp.limits import check_frame_count, check_row_plants, check_view_count
+from tpvp.scan_inputs import fusion_config, fusion_plant_scale, fusion_summary
 from tpvp.viewspace import check_plan_request
 
 from . import tasks
-from .api.clouds import parse_inline
+from .api.clouds import check_points, parse_inline
+from .api.frames import Parsed, camera_of
 from .api.viewspaces import build_view_space
 from .compute import ComputePool
 from .core.config import Settings
 from .errors import APIError
 from .metrics import Metrics
 from .models import (NBVCreate, NBVPublic, PathCreate, PlanCreate, RowNBVCreate, RowNBVPublic, RowPlanCreate,
-                     ViewPublic, library_camera)
-from .storage import NotFound, PlanRecord, RegistrationRecord, RowPlanRecord, Store
+                     ScanCreate, ViewPublic, library_camera)
+from .storage import (FrameRecord, NotFound, PlanRecord, PriorVersionRecord, RegistrationRecord, RowPlanRecord,
+                      ScanRecord, Store)
+from .storage.store import utcnow
 
 if TYPE_CHECKING:  # the server process never imports the planner (torch): planning processes do
     from tpvp.planner import Approximation
@@ -50,22 +56,25 @@ class Context:
         return await self.pool.run(functools.partial(fn, *args, **kwargs), timeout_s=self.settings.request_timeout_s)
 
 
-async def register(ctx: Context, plant_id: str, observation: np.ndarray, *, prior_version: int | None,
-                   config: dict | None) -> RegistrationRecord:
-    """Register the plant's prior (``prior_version``, default the latest) onto ``observation``."""
+async def register(ctx: Context, plant_id: str, observation: np.ndarray | None, *, prior_version: int | None,
+                   config: dict | None, scan_id: str | None = None) -> RegistrationRecord:
+    """Register the plant's prior (``prior_version``, default the latest) onto ``observation``, or
+    onto the fused frames of the scan ``scan_id`` (the prior is looked up before the fusion)."""
     tasks.check_bounds(config or {}, max_seconds=ctx.settings.request_timeout_s)
     record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, prior_version)
+    if scan_id is not None:
+        observation = await scan_observation(ctx, plant_id, scan_id)
     tasks.check_work(config, prior_points=len(prior), observation_points=len(observation))
     approximation = await ctx.compute(tasks.register_task, prior, observation, config)
     ctx.metrics.observe_stages(_stages(approximation.seconds))
-    return await store_registration(ctx, plant_id, record.version, approximation, observation)
+    return await store_registration(ctx, plant_id, record.version, approximation, observation, scan_id=scan_id)
 
 
 async def store_registration(ctx: Context, plant_id: str, prior_version: int, approximation: Approximation,
-                             observation: np.ndarray) -> RegistrationRecord:
+                             observation: np.ndarray, *, scan_id: str | None = None) -> RegistrationRecord:
     """Persist an approximation: its registration's figures and the three clouds."""
     result = {**approximation.summary(), "observation_points": int(len(observation)),
-              "approximation_points": int(len(approximation.points))}
+              "approximation_points": int(len(approximation.points)), "scan_id": scan_id}
     return await run_in_threadpool(
         ctx.store.add_registration, ctx.tenant, plant_id, prior_version, result, observation=observation,
         warped=np.asarray(approximation.registration.warped, dtype=np.float64), approximation=approximation.points)
@@ -91,8 +100,10 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
         observation, prior_version, prior = arrays["observation"], reg.prior_version, None  # the warp replaces the prior
         registration, scale = restored_registration(reg.result, arrays["warped"]), reg.result.get("plant_scale")
     else:
-        observation = parse_inline(body.observation, ctx.settings, name="observation")
+        observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
         record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, body.prior_version)
+        if body.scan_id is not None:
+            observation = await scan_observation(ctx, plant_id, body.scan_id)
         tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
         prior_version = record.version
     approximation, result = await ctx.compute(
@@ -103,7 +114,8 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
     ctx.metrics.solver_status.labels(status=result.solver_status).inc()
     registration_id = body.registration_id
     if registration is None and approximation.registration is not None:
-        registration_id = (await store_registration(ctx, plant_id, prior_version, approximation, observation)).id
+        registration_id = (await store_registration(ctx, plant_id, prior_version, approximation, observation,
+                                                    scan_id=body.scan_id)).id
     cfg = tasks.planner_config(overrides or None)
     stored = {
         **result.summary(path=body.include_path), "prior_version": prior_version, "registration_id": registration_id,
@@ -117,7 +129,7 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
 async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPublic:
     """The next best view; ``prior_guided`` needs the plant's prior (404 without the plant)."""
     space, forbidden, _ = await _view_space(ctx, body.view_space)
-    observation = parse_inline(body.observation, ctx.settings, name="observation")
+    observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
     prior = None
     if body.method == "prior_guided":
         try:
@@ -125,12 +137,94 @@ async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPub
         except NotFound:
             raise APIError(404, "plant_not_found", f"plant {plant_id!r} not found (prior_guided needs its prior; "
                            "use method information_gain on a first cycle)") from None
+    if body.scan_id is not None:
+        observation = await scan_observation(ctx, plant_id, body.scan_id)
     choice = await ctx.compute(tasks.nbv_task, prior, observation, space, body.visited, body.method,
                                library_camera(body.camera), body.plant_scale, [*forbidden, *body.forbidden])
     view = space.get(choice.view_id)
     return NBVPublic(plant_id=plant_id, view=ViewPublic(**view.summary()),
                      gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()},
                      method=body.method)
+
+
+# ------------------------------------------------------------------------------------------
+# Scans
+
+
+async def create_scan(ctx: Context, plant_id: str, body: ScanCreate) -> ScanRecord:
+    """A new scan of ``plant_id`` (no plant needed): its camera checked and its fusion overrides
+    validated now, so a scan that cannot be fused is refused before any frame is sent."""
+    camera = camera_of(body.camera, ctx.settings)
+    fusion_config(body.fusion)
+    return await run_in_threadpool(ctx.store.add_scan, ctx.tenant, plant_id, camera=camera.to_dict(),
+                                   depth_scale=body.depth_scale, fusion_config=dict(body.fusion or {}),
+                                   label=body.label, keep=ctx.settings.keep_scans)
+
+
+async def add_frames(ctx: Context, plant_id: str, scan_id: str, count: int,
+                     parse: Callable[[ScanRecord], list[Parsed]]) -> list[FrameRecord]:
+    """Check ``count`` frames with ``parse`` (every one before any is stored) and append them."""
+    scan = await run_in_threadpool(ctx.store.get_scan, ctx.tenant, plant_id, scan_id)
+    check_frame_count(scan.frame_count, count, ctx.settings.max_scan_frames)
+    frames = await run_in_threadpool(parse, scan)
+    return await run_in_threadpool(ctx.store.add_frames, ctx.tenant, plant_id, scan_id, frames,
+                                   max_frames=ctx.settings.max_scan_frames)
+
+
+async def fuse_scan(ctx: Context, plant_id: str, scan_id: str) -> tuple[ScanRecord, np.ndarray | None]:
+    """The scan with a fusion of all its frames: the stored one when it covers them (no points
+    returned), else a new one fused in a planning process and stored (with its points).
+
+    The plant scale is the plant's latest prior's when it has one (the cycle's planning lengths),
+    unless the scan's overrides give a number; a first cycle's is measured on the frames."""
+    scan = await run_in_threadpool(ctx.store.get_scan, ctx.tenant, plant_id, scan_id)
+    if scan.fusion_current:
+        return scan, None
+    if scan.frame_count == 0:
+        raise InputError(f"scan {scan_id!r} has no frames to fuse: add frames first", "empty_scan")
+    config = fusion_config(scan.fusion_config)
+    scan, depths = await run_in_threadpool(ctx.store.load_frames, ctx.tenant, plant_id, scan_id)
+    scale = await run_in_threadpool(_fusion_scale, ctx.store, ctx.tenant, plant_id, config)
+    model = await ctx.compute(tasks.fuse_task, depths, [f.meta for f in scan.frames], scan.fusion_config, scale)
+    ctx.metrics.observe_stages({"fusion": model.seconds["total"]})
+    summary = {**fusion_summary(model), "frame_count": len(depths), "created_at": utcnow().isoformat()}
+    mesh = await run_in_threadpool(encode_mesh, model.vertices, model.triangles)
+    stored = await run_in_threadpool(ctx.store.store_fusion, ctx.tenant, plant_id, scan_id, covered=len(depths),
+                                     summary=summary, points=model.points, mesh=mesh)
+    return stored, model.points
+
+
+def _fusion_scale(store: Store, tenant: str, plant_id: str, config) -> float | None:
+    try:
+        _, prior = store.load_prior(tenant, plant_id, None)
+    except NotFound:
+        prior = None
+    return fusion_plant_scale(config, prior)
+
+
+async def scan_observation(ctx: Context, plant_id: str, scan_id: str) -> np.ndarray:
+    """The fused points of a scan as a cycle's observation (fused now when the stored fusion is
+    missing or stale), with the checks of an uploaded cloud."""
+    return (await _fused_points(ctx, plant_id, scan_id))[1]
+
+
+async def _fused_points(ctx: Context, plant_id: str, scan_id: str) -> tuple[ScanRecord, np.ndarray]:
+    scan, points = await fuse_scan(ctx, plant_id, scan_id)
+    if points is None:
+        _, points = await run_in_threadpool(ctx.store.load_scan_points, ctx.tenant, plant_id, scan_id)
+    return scan, check_points(points, ctx.settings, name=f"scan {scan_id}")
+
+
+async def prior_from_scan(ctx: Context, plant_id: str, scan_id: str, *, label: str | None, if_match: str | None,
+                          if_none_match: str | None) -> tuple[PriorVersionRecord, bool]:
+    """A scan's fused model as the plant's next prior version (the preconditions are checked
+    before the fusion too, so a refused write fuses nothing)."""
+    await run_in_threadpool(ctx.store.check_prior_write, ctx.tenant, plant_id, if_match=if_match,
+                            if_none_match=if_none_match)
+    scan, points = await _fused_points(ctx, plant_id, scan_id)
+    return await run_in_threadpool(ctx.store.put_prior, ctx.tenant, plant_id, points,
+                                   label=scan.label if label is None else label, if_match=if_match,
+                                   if_none_match=if_none_match)
 
 
 async def path(ctx: Context, body: PathCreate) -> Route:

@@ -2,7 +2,7 @@
 
 Each task takes plain arrays, library objects and dicts, and returns the library's own result
 (a :class:`~tpvp.path.Route`, an :class:`~tpvp.planner.Approximation`, a
-:class:`~tpvp.planner.Plan`, an :class:`~tpvp.nbv.NBVChoice`). Exceptions are re-raised as simple
+:class:`~tpvp.planner.Plan`, an :class:`~tpvp.nbv.NBVChoice`, a :class:`~tpvp.fusion.FusedModel`). Exceptions are re-raised as simple
 instances of the same library class, so they survive pickling back to the server, where
 :mod:`tpvp_service.errors` maps them to HTTP.
 """
@@ -38,7 +38,7 @@ def init_worker(warm: bool, processes: int = 1) -> None:
     except (AttributeError, OSError):  # not on this platform, or not permitted
         pass
     if warm:
-        for name in ("tpvp.planner", "tpvp.registration", "tpvp.inflation", "tpvp.nbv", "tpvp.path"):
+        for name in ("tpvp.planner", "tpvp.registration", "tpvp.inflation", "tpvp.nbv", "tpvp.path", "tpvp.fusion"):
             try:
                 __import__(name)
             except ImportError:
@@ -236,6 +236,22 @@ def nbv_task(prior: np.ndarray | None, observation: np.ndarray, view_space, visi
 
     return next_best_view(method, prior, observation, view_space, visited, forbidden=forbidden, camera=camera,
                           plant_scale=plant_scale)
+
+
+# ------------------------------------------------------------------------------------------
+# Scans
+
+
+@_portable
+def fuse_task(depths: list[np.ndarray], records: list[dict[str, Any]], overrides: dict[str, Any] | None,
+              plant_scale: float | None):
+    """One surface from a scan's frames (:func:`tpvp.fusion.fuse_frames`): ``depths`` (H, W)
+    float32 metres with their :func:`tpvp.scan_inputs.frame_record` records, the scan's
+    FusionConfig ``overrides`` and the plant scale (None: the config's)."""
+    from tpvp.fusion import fuse_frames
+    from tpvp.scan_inputs import fusion_config, stored_frames
+
+    return fuse_frames(stored_frames(depths, records), fusion_config(overrides), plant_scale=plant_scale)
 
 
 # ------------------------------------------------------------------------------------------

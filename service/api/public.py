@@ -7,8 +7,8 @@ from typing import TypeVar
 from pydantic import BaseModel, ValidationError
 
 from ..errors import APIError
-from ..models import BoundingBox, PlantPublic, PriorVersionPublic
-from ..storage import PlantRecord, PriorVersionRecord
+from ..models import BoundingBox, FramePublic, FusionPublic, PlantPublic, PriorVersionPublic, ScanPublic
+from ..storage import FrameRecord, PlantRecord, PriorVersionRecord, ScanRecord
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -24,6 +24,26 @@ def plant_public(p: PlantRecord) -> PlantPublic:
     return PlantPublic(plant_id=p.plant_id, created_at=p.created_at, updated_at=p.updated_at,
                        latest_version=p.latest_version, prior=version_public(p.prior),
                        latest_registration_id=p.latest_registration_id, latest_plan_id=p.latest_plan_id)
+
+
+def frame_public(f: FrameRecord) -> FramePublic:
+    return FramePublic(index=f.index, **{k: f.meta[k] for k in ("view_id", "width", "height", "valid_pixels", "pose")})
+
+
+def fusion_public(scan: ScanRecord) -> FusionPublic | None:
+    """The scan's stored fusion (None before its first), ``stale`` when frames came after it."""
+    if scan.fusion is None:
+        return None
+    base = f"/v1/plants/{scan.plant_id}/scans/{scan.id}"
+    return FusionPublic.model_validate({**scan.fusion, "scan_id": scan.id, "stale": not scan.fusion_current,
+                                        "model_url": f"{base}/model", "mesh_url": f"{base}/mesh"})
+
+
+def scan_public(scan: ScanRecord) -> ScanPublic:
+    return ScanPublic(id=scan.id, plant_id=scan.plant_id, label=scan.label, created_at=scan.created_at,
+                      camera=scan.camera, depth_scale=scan.depth_scale, fusion_overrides=scan.fusion_config,
+                      frame_count=scan.frame_count, frames=[frame_public(f) for f in scan.frames],
+                      fusion=fusion_public(scan))
 
 
 def parse_json(model: type[M], raw: bytes) -> M:
@@ -43,3 +63,25 @@ def json_schema_of(model: type[BaseModel]) -> dict:
     schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
     schema.pop("$defs", None)
     return schema
+
+
+#: Request bodies that routes parse by hand (JSON or a binary body): the OpenAPI document gets
+#: their schemas in ``components/schemas`` (:func:`component_schemas`), the routes a reference.
+HAND_PARSED_BODIES: list[type[BaseModel]] = []
+
+
+def body_ref(model: type[BaseModel]) -> dict:
+    """A ``$ref`` to ``model``'s schema in ``components/schemas`` (added by :func:`component_schemas`)."""
+    if model not in HAND_PARSED_BODIES:
+        HAND_PARSED_BODIES.append(model)
+    return {"$ref": f"#/components/schemas/{model.__name__}"}
+
+
+def component_schemas() -> dict[str, dict]:
+    """The schemas of :data:`HAND_PARSED_BODIES` and of the models they refer to, by name."""
+    out: dict[str, dict] = {}
+    for model in HAND_PARSED_BODIES:
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        out[model.__name__] = schema
+    return out

@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     keep_plans: int = Field(default=20, ge=1, description="Plans kept per plant (newest first).")
     max_row_plants: int = Field(default=limits.MAX_ROW_PLANTS, ge=1, le=limits.MAX_ROW_PLANTS_CEILING, description="Most plants of one row plan (`POST /v1/rows/plan`); at most 64.")
     keep_row_plans: int = Field(default=200, ge=1, description="Row plans kept per tenant (newest first).")
+    keep_scans: int = Field(default=20, ge=1, description="Scans (a cycle's depth frames and their fusion) kept per plant (newest first).")
+    max_scan_frames: int = Field(default=limits.MAX_SCAN_FRAMES, ge=1, le=4096, description="Most depth frames of one scan (422 `too_many_frames` above it).")
+    max_frame_side: int = Field(default=limits.MAX_FRAME_SIDE, ge=16, le=8192, description="Largest side of a depth image or scan camera, pixels (422 `image_too_large` above it).")
 
     def resolved_database_url(self) -> str:
         """The SQLAlchemy URL of the store (SQLite file under ``data_dir`` by default)."""

@@ -74,9 +74,14 @@ def test_the_exactly_one_of_rules_are_in_the_schema(server):
     assert branches("ViewSpaceCreate") == [(["preset"], without("views", "builder")),
                                            (["views"], without("preset", "builder")),
                                            (["builder"], without("preset", "views"))]
-    assert branches("PlanCreate") == [(["view_space", "registration_id"], without("observation")),
-                                      (["view_space", "observation"], without("registration_id"))]
-    for name in ("CloudCreate", "ViewSpaceCreate", "PlanCreate"):  # each branch is the whole object
+    assert branches("PlanCreate") == [(["view_space", "registration_id"], without("observation", "scan_id")),
+                                      (["view_space", "observation"], without("registration_id", "scan_id")),
+                                      (["view_space", "scan_id"], without("registration_id", "observation"))]
+    for name, sources in (("RegistrationCreate", ("observation", "scan_id")), ("PriorCreate", ("points", "scan_id")),
+                          ("NBVCreate", ("observation", "scan_id"))):
+        required = [r for r in schemas[name].get("required", [])]
+        assert branches(name) == [([*required, a], without(b)) for a, b in (sources, sources[::-1])], name
+    for name in ("CloudCreate", "ViewSpaceCreate", "PlanCreate", "RegistrationCreate", "PriorCreate", "NBVCreate"):
         for branch in schemas[name]["oneOf"]:
             assert branch["properties"] == schemas[name]["properties"] and branch["additionalProperties"] is False
     assert schemas["CloudCreate"]["properties"]["points"]["minItems"] == 1

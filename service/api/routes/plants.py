@@ -7,11 +7,13 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Header, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
+from ... import planning
 from ...errors import APIError, responses
 from ...models import LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
 from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, check_points, cloud_response, media_type, parse_binary
-from ..deps import API_PREFIX, PlantIdPath, VersionPath, SettingsDep, StoreDep, TenantDep
-from ..public import json_schema_of, parse_json, plant_public, version_public
+from ..deps import API_PREFIX, PlanningDep, PlantIdPath, VersionPath, StoreDep, TenantDep
+from ..public import body_ref, parse_json, plant_public, version_public
+from ...storage import PriorVersionRecord
 
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plants"])
 
@@ -40,7 +42,8 @@ def get_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, respons
 
 @router.delete("/{plant_id}", status_code=204, responses=responses(404, 412))
 def delete_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, if_match: IfMatch = None) -> Response:
-    """Delete a plant, its prior history, registrations and plans (``If-Match`` optional)."""
+    """Delete a plant, its prior history, registrations, plans and scans (``If-Match`` optional; a
+    plant that has only scans, a first cycle, is deleted too)."""
     store.delete_plant(tenant, plant_id, if_match=if_match)
     return Response(status_code=204)
 
@@ -53,29 +56,39 @@ def delete_plant(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, if_m
             "get_plant": {"operationId": "plants-get_plant", "parameters": {"plant_id": "$response.body#/plant_id"}},
             "get_version": {"operationId": "plants-get_version", "parameters": {
                 "plant_id": "$response.body#/plant_id", "version": "$response.body#/version"}}}},
-        **responses(412, 413, 415, 428)},
+        **responses(404, 412, 413, 415, 428, 504)},
     openapi_extra={"requestBody": {"required": True, "content": {
-        "application/json": {"schema": json_schema_of(PriorCreate)}, **BINARY_CLOUD_CONTENT}}})
-async def put_prior(plant_id: PlantIdPath, request: Request, response: Response, tenant: TenantDep,
-                    store: StoreDep, settings: SettingsDep, label: Label = None, if_match: IfMatch = None,
+        "application/json": {"schema": body_ref(PriorCreate)}, **BINARY_CLOUD_CONTENT}}})
+async def put_prior(plant_id: PlantIdPath, request: Request, response: Response, ctx: PlanningDep,
+                    label: Label = None, if_match: IfMatch = None,
                     if_none_match: IfNoneMatch = None) -> PriorVersionPublic:
     """Create the plant (201) or append a new prior version (200, needs ``If-Match``).
 
-    The body is ``.npy``, PLY or PCD (ascii or binary) by Content-Type, or JSON ``PriorCreate``.
+    The body is ``.npy``, PLY or PCD (ascii or binary) by Content-Type, or JSON ``PriorCreate``:
+    ``points``, or the ``scan_id`` of a scan of this plant whose fused model becomes the prior
+    (fused now when it has no current fusion; how a first cycle creates the plant).
     """
     raw = await request.body()
     ctype = media_type(request.headers.get("content-type"))
+    settings, conditions = ctx.settings, {"if_match": if_match, "if_none_match": if_none_match}
     if ctype == "application/json":
         body = parse_json(PriorCreate, raw)
+        label = body.label if body.label is not None else label
+        if body.scan_id is not None:
+            version, created = await planning.prior_from_scan(ctx, plant_id, body.scan_id, label=label, **conditions)
+            return _written(plant_id, response, version, created)
         if len(body.points) > settings.max_json_points:
             raise APIError(422, "too_many_points", f"{len(body.points)} JSON points exceed the limit of "
                            f"{settings.max_json_points}; send a binary body (application/x-npy)")
         points = check_points(body.points, settings, name="points")
-        label = body.label if body.label is not None else label
     else:
         points = parse_binary(raw, ctype, settings, name="prior")
-    version, created = await run_in_threadpool(store.put_prior, tenant, plant_id, points, label=label,
-                                               if_match=if_match, if_none_match=if_none_match)
+    version, created = await run_in_threadpool(ctx.store.put_prior, ctx.tenant, plant_id, points, label=label,
+                                               **conditions)
+    return _written(plant_id, response, version, created)
+
+
+def _written(plant_id: str, response: Response, version: PriorVersionRecord, created: bool) -> PriorVersionPublic:
     response.status_code = 201 if created else 200
     response.headers["ETag"] = version.etag
     if created:

@@ -15,7 +15,7 @@ from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_ty
 from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
                     TenantDep)
 from ..idempotency import body_hash, idempotent
-from ..public import json_schema_of, parse_json
+from ..public import body_ref, parse_json
 
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["registrations"])
 
@@ -34,10 +34,11 @@ def registration_public(r: RegistrationRecord) -> RegistrationPublic:
             "plant_id": "$response.body#/plant_id", "registration_id": "$response.body#/id"}}}},
         **responses(404, 413, 415, 503, 504)},
     openapi_extra={"requestBody": {"required": True, "content": {
-        "application/json": {"schema": json_schema_of(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
+        "application/json": {"schema": body_ref(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
 async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, idempotency_key: IdempotencyKey = None,
                    prior_version: PriorVersionQuery = None):
-    """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud).
+    """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud),
+    or onto a scan's fused frames (``scan_id``: fused now when it has no current fusion).
 
     Returns the registration: Chamfer distances before and after, timings and the link to the
     inflated approximation P~+ that plans are computed on.
@@ -46,14 +47,16 @@ async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, id
     ctype = media_type(request.headers.get("content-type"))
 
     async def compute() -> tuple[int, dict[str, Any]]:
-        version, config = prior_version, None
+        version, config, scan_id, observation = prior_version, None, None, None
         if ctype == "application/json":
             body = parse_json(RegistrationCreate, raw)
-            observation = parse_inline(body.observation, ctx.settings, name="observation")
-            version, config = body.prior_version or prior_version, body.config
+            if body.observation is not None:
+                observation = parse_inline(body.observation, ctx.settings, name="observation")
+            version, config, scan_id = body.prior_version or prior_version, body.config, body.scan_id
         else:
             observation = parse_binary(raw, ctype, ctx.settings, name="observation")
-        record = await planning.register(ctx, plant_id, observation, prior_version=version, config=config)
+        record = await planning.register(ctx, plant_id, observation, prior_version=version, config=config,
+                                         scan_id=scan_id)
         return 201, jsonable_encoder(registration_public(record))
 
     return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"register:{plant_id}", idempotency_key,
