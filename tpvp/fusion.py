@@ -329,7 +329,8 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
     frame's correction held near zero by the pose error's prior, coarse to fine.
 
     Each iteration pairs every sample point with the nearest sample point of another frame
-    (within the stage's distance, normals within 60 degrees of parallel), linearises the
+    (within the stage's distance, normals within 60 degrees of each other, or of opposite sides
+    of one thin sheet), linearises the
     point-to-plane residuals in each frame's small world motion about the frames' centroid
     (rotation w, translation t) and solves one 6F x 6F system; the prior term
     ``|t_i|^2 / sigma_t^2 + |w_i|^2 / sigma_w^2`` on each frame's total correction fixes the
@@ -358,7 +359,7 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
             _iterate(usable, step, distance * scale, centre, prior, total, config, scale,
                      config.icp_fine_iterations if fine else config.icp_iterations, 0.0 if fine else SETTLE)
     points, normals, labels = _level(usable, 1)
-    final = _pairs(points, normals, labels, config.icp_distances[-1] * scale)
+    final = _pairs(points, normals, labels, config.icp_distances[-1] * scale, THIN * scale)
     for i, f in enumerate(usable):
         own = labels == i
         fitness, rmse = 0.0, math.nan
@@ -400,8 +401,12 @@ def _level(frames: list[_Frame], step: int) -> tuple[np.ndarray, np.ndarray, np.
     return points, normals, labels
 
 
-#: The weight of one frame's point-to-plane pairs in the joint alignment, in independent
-#: measurements of the finest ICP distance's half.
+#: Two sides of a surface closer than this are one thin sheet (a leaf) in the alignment, metres
+#: at plant scale 1.
+THIN = 0.0005
+
+#: The weight of one frame's sample points in the joint alignment, in independent measurements
+#: of the finest ICP distance's half (the points without a partner in another frame weigh nothing).
 EFFECTIVE_PAIRS = 200.0
 
 #: A coarse ICP stage ends once its last step moved no point by more than this fraction of the
@@ -425,14 +430,15 @@ def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, 
     precision = 1.0 / (0.5 * config.icp_distances[-1] * scale) ** 2  # of a point-to-plane residual
     for _ in range(iterations):
         points, normals, labels = _level(usable, step)
-        pairs = _pairs(points, normals, labels, limit)
+        pairs = _pairs(points, normals, labels, limit, THIN * scale)
         if pairs is None:
             return
         a, b, weight = pairs
-        # each frame's pairs count as EFFECTIVE_PAIRS independent measurements together: its
-        # points are neither independent nor equally many, and the prior must still hold the
-        # motions its surface leaves free (sliding along a leaf, turning a round fruit)
-        per_frame = np.bincount(labels[a], minlength=count).astype(np.float64)
+        # a frame's points count as EFFECTIVE_PAIRS independent measurements together (they are
+        # neither independent nor equally many), so a frame that overlaps the others little
+        # weighs little, and the prior still holds the motions its surface leaves free (sliding
+        # along a leaf, turning a round fruit)
+        per_frame = np.bincount(labels, minlength=count).astype(np.float64)
         weight = weight * precision * EFFECTIVE_PAIRS / per_frame[labels[a]]
         delta = _solve(points, normals, labels, a, b, weight, centre, count, prior, total)
         for i, f in enumerate(usable):
@@ -442,9 +448,10 @@ def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, 
             return  # settled at this stage's resolution: the next, finer stage goes on
 
 
-def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: float):
-    """Each point's nearest point of another frame (among its 8 nearest) within ``limit`` with a
-    near-parallel normal: ``(indices a, partners b, Huber weights)``, or None when there is none."""
+def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: float, thin: float):
+    """Each point's nearest point of another frame (among its 8 nearest) within ``limit`` whose
+    normal points the same way within 60 degrees, or the opposite way within 60 degrees and no
+    more than ``thin`` off its plane: ``(indices a, partners b, Huber weights)``, or None."""
     from tpvp.neighbours import Neighbours
 
     dist, idx = Neighbours(points).query(points, k=min(8, len(points)))
@@ -454,8 +461,13 @@ def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: f
     has = other[np.arange(len(points)), first]
     a = np.flatnonzero(has)
     b = idx[a, first[has]]
-    parallel = np.abs(np.einsum("ij,ij->i", normals[a], normals[b])) > 0.5
-    a, b = a[parallel], b[parallel]
+    # normals face their cameras: two views of one side of a surface pair up; views of the two
+    # sides pair up only where the sides coincide (a thin leaf), so the two sides of a stem (a
+    # few millimetres apart) never pull together
+    cos = np.einsum("ij,ij->i", normals[a], normals[b])
+    gap = np.abs(np.einsum("ij,ij->i", normals[b], points[a] - points[b]))
+    keep = (cos > 0.5) | ((cos < -0.5) & (gap <= thin))
+    a, b = a[keep], b[keep]
     if len(a) < 6:
         return None
     r = np.einsum("ij,ij->i", normals[b], points[a] - points[b])

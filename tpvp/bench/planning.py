@@ -64,8 +64,7 @@ from tpvp.data.series import UNITS
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
 from tpvp.planner import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
-from tpvp.sim.sensor import PoseError
-from tpvp.sim.world import SENSORS, Sensing
+from tpvp.sim.world import Sensing, add_sensing_arguments, sensing_from_arguments
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
 
 METHODS = (
@@ -137,28 +136,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no per-case progress lines")
 
 
-def add_sensing_arguments(parser: argparse.ArgumentParser, *, default: str) -> None:
-    """``--sensor``, ``--pose-error`` and ``--hand-eye-error`` (shared with ``tpvp simulate`` and
-    ``tpvp demo``)."""
-    parser.add_argument("--sensor", choices=SENSORS, default=default,
-                        help="the simulated robot's sensor: points (the paper's simulator: the true plant's "
-                        "voxels a view sees), ideal (exact depth images at the camera's resolution, fused) or "
-                        f"realistic (the camera's stereo noise and flying pixels); default {default}")
-    parser.add_argument("--pose-error", type=_pose_error, default=PoseError(), metavar="MM,DEG",
-                        help="random error of every reported camera pose (root mean square translation in mm "
-                        "and rotation in degrees), e.g. 1,0.25")
-    parser.add_argument("--hand-eye-error", type=_pose_error, default=PoseError(), metavar="MM,DEG",
-                        help="a hand-eye calibration offset of the reported poses, fixed for a plant's season "
-                        "(exactly MM and DEG in a random direction)")
-
-
-def _pose_error(text: str) -> PoseError:
-    try:
-        return PoseError.parse(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark from parsed arguments; prints the tables and returns 0."""
     from tpvp.data.series import dataset_pairs, paper_pairs
@@ -173,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         profile=args.profile,
         voxel_size=args.voxel_size,
         target_coverage=args.target_coverage,
-        sensing=Sensing(sensor=args.sensor, pose_error=args.pose_error, hand_eye_error=args.hand_eye_error),
+        sensing=sensing_from_arguments(args, default="points"),
     )
     if args.quick:
         from dataclasses import replace

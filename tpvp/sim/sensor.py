@@ -16,7 +16,8 @@ distortion and range, :func:`tpvp.frames.pixel_rays`) of the plant's surface, th
 
 The surface is the plant's own points drawn as small oriented squares (splats: each point's
 normal from its 16 nearest neighbours, half-side its distance to the 8th neighbour, capped at a
-quarter of the ground-truth voxel), so a rendered depth lies within a fraction of a millimetre
+quarter of the ground-truth voxel or twice the cloud's median such distance, whichever is
+larger), so a rendered depth lies within a fraction of a millimetre
 of the scanned surface, not on the faces of voxel cubes. In the hemisphere setting the table
 plane occludes; its pixels are cleared after the flying pixels are drawn (a robot crops its
 workspace), so an edge over the table still throws pixels toward it.
@@ -257,7 +258,11 @@ def _splats(points: np.ndarray, cap: float) -> tuple[np.ndarray, np.ndarray]:
     _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
     a, normal = vectors[:, :, 2], vectors[:, :, 0]
     b = np.cross(normal, a)
-    half = np.minimum(dist[:, min(8, k - 1)], cap)[:, None]
+    spacing = dist[:, min(8, k - 1)]
+    # the cap keeps a splat in a sparse patch of a dense scan from sticking out; a cloud sparse
+    # all over (a down-sampled sample) needs splats of its own spacing to render a closed surface
+    cap = max(cap, 2.0 * float(np.median(spacing)))
+    half = np.minimum(spacing, cap)[:, None]
     half = np.where(half > 0, half, cap)
     vertices = np.stack([points + half * (a + b), points + half * (a - b), points - half * (a + b),
                          points + half * (b - a)], axis=1).reshape(-1, 3)

@@ -19,6 +19,7 @@ ground truth seen, the coverage's input, is that of the true pose.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +30,7 @@ from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanne
 from tpvp.sim.sensor import DepthNoise, DepthSensor, FlyingPixels, PoseError, PoseErrorModel, realistic_noise
 from tpvp.viewspace import View, ViewSpace
 
-__all__ = ["SENSORS", "Capture", "Sensing", "World"]
+__all__ = ["SENSORS", "Capture", "Sensing", "World", "add_sensing_arguments", "sensing_from_arguments", "sensing_given"]
 
 #: The simulated sensors (the module docstring).
 SENSORS = ("points", "ideal", "realistic")
@@ -135,3 +136,36 @@ class World:
             return Capture(view.id, scan.voxel_ids, points, None)
         frame = self.sensor.capture(view, reported=believed)
         return Capture(view.id, scan.voxel_ids, frame.points(), frame)
+
+
+def add_sensing_arguments(parser: argparse.ArgumentParser, *, default: str) -> None:
+    """``--sensor``, ``--pose-error`` and ``--hand-eye-error`` (``tpvp bench``, ``tpvp simulate``,
+    ``tpvp demo``); unset they parse as None (:func:`sensing_from_arguments` applies ``default``)."""
+    parser.add_argument("--sensor", choices=SENSORS, default=None,
+                        help="the simulated robot's sensor: points (the paper's simulator: the true plant's "
+                        "voxels a view sees), ideal (exact depth images at the camera's resolution, fused) or "
+                        f"realistic (the camera's stereo noise and flying pixels); default {default}")
+    parser.add_argument("--pose-error", type=_pose_error, default=None, metavar="MM,DEG",
+                        help="random error of every reported camera pose (root mean square translation in mm "
+                        "and rotation in degrees), e.g. 1,0.25")
+    parser.add_argument("--hand-eye-error", type=_pose_error, default=None, metavar="MM,DEG",
+                        help="a hand-eye calibration offset of the reported poses, fixed for a plant's season "
+                        "(exactly MM and DEG in a random direction)")
+
+
+def _pose_error(text: str) -> PoseError:
+    try:
+        return PoseError.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def sensing_from_arguments(args: argparse.Namespace, *, default: str, **fields) -> Sensing:
+    """The :class:`Sensing` of parsed :func:`add_sensing_arguments` flags (``fields``: the others)."""
+    return Sensing(sensor=args.sensor or default, pose_error=args.pose_error or PoseError(),
+                   hand_eye_error=args.hand_eye_error or PoseError(), **fields)
+
+
+def sensing_given(args: argparse.Namespace) -> bool:
+    """Whether any of the :func:`add_sensing_arguments` flags was given."""
+    return any(getattr(args, name) is not None for name in ("sensor", "pose_error", "hand_eye_error"))
