@@ -50,7 +50,9 @@ def test_ideal_images_see_the_plant_from_the_true_pose(plant):
     assert capture.frame is not None and capture.frame.view_id == "17"
     np.testing.assert_allclose(capture.frame.pose.position, view.position)
     gap, _ = Neighbours(plant).query(capture.points)
-    assert np.median(gap) < 0.0005 and gap.max() < 0.003
+    # the bundled plant is a down-sampled cloud: its splats close the gaps between its points
+    spacing = float(np.median(Neighbours(plant).query(plant, k=9)[0][:, 8]))
+    assert np.median(gap) < 0.5 * spacing and gap.max() < 2 * spacing
     np.testing.assert_array_equal(capture.voxel_ids, world.scanner.seen_voxels(view))
 
 
