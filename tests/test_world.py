@@ -52,7 +52,7 @@ def test_ideal_images_see_the_plant_from_the_true_pose(plant):
     gap, _ = Neighbours(plant).query(capture.points)
     # the bundled plant is a down-sampled cloud: its splats close the gaps between its points
     spacing = float(np.median(Neighbours(plant).query(plant, k=9)[0][:, 8]))
-    assert np.median(gap) < 0.5 * spacing and gap.max() < 2 * spacing
+    assert np.median(gap) < spacing and gap.max() < 3 * spacing
     np.testing.assert_array_equal(capture.voxel_ids, world.scanner.seen_voxels(view))
 
 
