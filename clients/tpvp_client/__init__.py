@@ -30,6 +30,11 @@ from tpvp_client.files import read_cloud, write_cloud
 from tpvp_client.models import (
     NBV,
     BoundingBox,
+    Frame,
+    FrameFusion,
+    FrameIn,
+    FramePose,
+    Fusion,
     Health,
     Page,
     PathLeg,
@@ -42,6 +47,8 @@ from tpvp_client.models import (
     RowNBV,
     RowPlan,
     RowPlanPlant,
+    Scan,
+    ScanCamera,
     ViewPose,
     ViewSpaceSpec,
 )
@@ -62,6 +69,7 @@ __all__ = [
     "InternalServerError", "ComputeTimeoutError", "UnavailableError",
     "Page", "BoundingBox", "PriorVersion", "Plant", "ViewPose", "Registration", "PathLeg",
     "PathPlan", "Plan", "NBV", "Health", "Ready", "ViewSpaceSpec", "RowNBV", "RowPlan", "RowPlanPlant",
+    "Scan", "ScanCamera", "Frame", "FramePose", "FrameIn", "FrameFusion", "Fusion",
     "read_cloud", "write_cloud",
     "pose_to_matrix", "matrix_to_pose", "quaternion_to_matrix", "matrix_to_quaternion",
     "view_pose", "look_at_pose",

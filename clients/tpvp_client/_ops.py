@@ -7,6 +7,8 @@ the transport differs.
 from __future__ import annotations
 
 import base64
+import io
+import math
 import re
 from dataclasses import dataclass
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
@@ -18,6 +20,9 @@ from tpvp_client._transport import RequestSpec
 from tpvp_client.files import NPY_MEDIA_TYPE, decode_points, encode_points
 from tpvp_client.models import (
     NBV,
+    Frame,
+    FrameIn,
+    Fusion,
     Health,
     Page,
     PathPlan,
@@ -28,6 +33,7 @@ from tpvp_client.models import (
     Registration,
     RowNBV,
     RowPlan,
+    Scan,
     ViewPose,
     ViewSpaceSpec,
 )
@@ -99,24 +105,32 @@ def ready() -> Op[Ready]:
 
 def put_prior(
     plant_id: str,
-    points: Any,
+    points: Any = None,
     *,
+    scan_id: str | None = None,
     label: str | None = None,
     if_match: str | None = None,
     create_only: bool = False,
 ) -> Op[PriorVersion]:
-    headers = {"Content-Type": NPY_MEDIA_TYPE}
+    if (points is None) == (scan_id is None):
+        raise ValueError("give exactly one of points or scan_id")
+    headers: dict[str, str] = {}
     if if_match is not None and create_only:
         raise ValueError("give at most one of if_match and create_only")
     if if_match is not None:
         headers["If-Match"] = if_match
     if create_only:
         headers["If-None-Match"] = "*"
-    params = {"label": label} if label is not None else None
+    path = f"{_plant(plant_id)}/prior"
     # Not retried past a connection error: a replayed upload would append a second version.
-    spec = RequestSpec(
-        "PUT", f"{_plant(plant_id)}/prior", params=params, content=encode_points(points, "points"), headers=headers
-    )
+    if scan_id is not None:
+        body: dict[str, Any] = {"scan_id": _check_id(scan_id, "scan_id")}
+        if label is not None:
+            body["label"] = label
+        return Op(RequestSpec("PUT", path, json=body, headers=headers), _model(PriorVersion))
+    params = {"label": label} if label is not None else None
+    spec = RequestSpec("PUT", path, params=params, content=encode_points(points, "points"),
+                       headers={"Content-Type": NPY_MEDIA_TYPE, **headers})
     return Op(spec, _model(PriorVersion))
 
 
@@ -160,15 +174,25 @@ def _download_npy(path: str) -> Op[np.ndarray]:
 # -- registration -----------------------------------------------------------------------------
 
 
+def _observation(observation: Any, scan_id: str | None) -> dict[str, Any]:
+    """``observation`` (a cloud) or ``scan_id`` of a request body; exactly one."""
+    if (observation is None) == (scan_id is None):
+        raise ValueError("give exactly one of observation or scan_id")
+    if scan_id is not None:
+        return {"scan_id": _check_id(scan_id, "scan_id")}
+    return {"observation": cloud_body(observation, "observation")}
+
+
 def register(
     plant_id: str,
-    observation: Any,
+    observation: Any = None,
     *,
+    scan_id: str | None = None,
     prior_version: int | None = None,
     config: Mapping[str, Any] | None = None,
     idempotency_key: str | None = None,
 ) -> Op[Registration]:
-    body: dict[str, Any] = {"observation": cloud_body(observation, "observation")}
+    body: dict[str, Any] = _observation(observation, scan_id)
     if prior_version is not None:
         body["prior_version"] = int(prior_version)
     if config is not None:
@@ -224,14 +248,15 @@ def plan_body(
     forbidden: Sequence[str] = (),
     registration_id: str | None = None,
     observation: Any = None,
+    scan_id: str | None = None,
     prior_version: int | None = None,
     config: Mapping[str, Any] | None = None,
     include_path: bool = False,
     path_metric: str | None = None,
     camera: Any = None,
 ) -> dict[str, Any]:
-    if (registration_id is None) == (observation is None):
-        raise ValueError("give exactly one of registration_id or observation")
+    if sum(x is not None for x in (registration_id, observation, scan_id)) != 1:
+        raise ValueError("give exactly one of registration_id, observation or scan_id")
     if path_metric not in (None, "euclidean", "sphere"):
         raise ValueError(f"path_metric must be 'euclidean', 'sphere' or None, got {path_metric!r}")
     body: dict[str, Any] = {"view_space": _plant_space(view_space), "include_path": bool(include_path)}
@@ -239,8 +264,8 @@ def plan_body(
         body["path_metric"] = path_metric
     if registration_id is not None:
         body["registration_id"] = _check_id(registration_id, "registration_id")
-    if observation is not None:
-        body["observation"] = cloud_body(observation, "observation")
+    if registration_id is None:
+        body.update(_observation(observation, scan_id))
     if prior_version is not None:
         body["prior_version"] = int(prior_version)
     body.update(_cycle_fields(visited=visited, current_view=current_view, forbidden=forbidden, config=config,
@@ -281,21 +306,24 @@ def list_plans(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page[Pl
 
 def nbv(
     plant_id: str,
-    observation: Any,
-    view_space: Any,
+    observation: Any = None,
+    view_space: Any = None,
     *,
     visited: Sequence[str] = (),
     forbidden: Sequence[str] = (),
     method: str = "prior_guided",
     camera: Any = None,
     plant_scale: float | str = "auto",
+    scan_id: str | None = None,
 ) -> Op[NBV]:
     if method not in ("prior_guided", "information_gain"):
         raise ValueError(f"method must be 'prior_guided' or 'information_gain', got {method!r}")
+    if view_space is None:
+        raise ValueError("view_space is required")
     body: dict[str, Any] = {
         "view_space": _plant_space(view_space),
         "visited": [str(v) for v in visited],
-        "observation": cloud_body(observation, "observation"),
+        **_observation(observation, scan_id),
         "method": method,
     }
     if forbidden:
@@ -307,6 +335,150 @@ def nbv(
     # A pure function of its body: safe to repeat.
     spec = RequestSpec("POST", f"{_plant(plant_id)}/nbv", json=body, idempotent=True)
     return Op(spec, _model(NBV))
+
+
+# -- scans ------------------------------------------------------------------------------------
+
+#: Most frames of one batch request (the service's limit); larger batches are split.
+MAX_BATCH_FRAMES = 64
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_NPY_MAGIC = b"\x93NUMPY"
+#: Depth encoding -> Content-Type of a binary frame body.
+DEPTH_MEDIA_TYPES = {"png": "image/png", "npy": NPY_MEDIA_TYPE}
+
+
+def _scan(plant_id: str, scan_id: str) -> str:
+    return f"{_plant(plant_id)}/scans/{_check_id(scan_id, 'scan_id')}"
+
+
+def _depth_scale(value: Any, name: str = "depth_scale") -> float:
+    scale = float(value)
+    if not (math.isfinite(scale) and 0 < scale <= 1):
+        raise ValueError(f"{name} must be metres per unit in (0, 1], e.g. 0.001 for millimetres, got {value!r}")
+    return scale
+
+
+def create_scan(plant_id: str, *, camera: Any = None, label: str | None = None, depth_scale: float | None = None,
+                fusion: Mapping[str, Any] | None = None) -> Op[Scan]:
+    body: dict[str, Any] = {}
+    if camera is not None:
+        body["camera"] = camera_body(camera)
+    if label is not None:
+        body["label"] = str(label)
+    if depth_scale is not None:
+        body["depth_scale"] = _depth_scale(depth_scale)
+    if fusion is not None:
+        body["fusion"] = dict(fusion)
+    spec = RequestSpec("POST", f"{_plant(plant_id)}/scans", json=body).with_idempotency()
+    return Op(spec, _model(Scan))
+
+
+def depth_payload(depth: Any) -> tuple[bytes, str]:
+    """The bytes and encoding (``png`` / ``npy``) of a frame's depth: an array is sent as ``.npy``
+    in its own dtype; bytes are sent as they are, their encoding told by their magic bytes."""
+    if isinstance(depth, (bytes, bytearray, memoryview)):
+        data = bytes(depth)
+        if data.startswith(_PNG_MAGIC):
+            return data, "png"
+        if data.startswith(_NPY_MAGIC):
+            return data, "npy"
+        raise ValueError("depth bytes must be a PNG or a .npy file (neither magic number found)")
+    array = np.asarray(depth)
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"depth must be an array of numbers (uint16 or float metres), got dtype {array.dtype}")
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue(), "npy"
+
+
+def _pose_numbers(values: Any, count: int, name: str) -> list[float]:
+    """``count`` finite numbers (JSON carries no NaN or Inf); a unit quaternion is the service's
+    check (422 ``invalid_orientation``)."""
+    try:
+        out = [float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1)]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {count} numbers, got {values!r}") from None
+    if len(out) != count or not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be {count} finite numbers, got {out}")
+    return out
+
+
+def frame_fields(frame: FrameIn) -> dict[str, Any]:
+    """A frame's ``FrameCreate`` fields besides its depth: the pose (checked for its number of
+    components), and the view id, depth scale and camera when given."""
+    body: dict[str, Any] = {"position": _pose_numbers(frame.position, 3, "position"),
+                            "orientation": _pose_numbers(frame.orientation, 4, "orientation")}
+    if frame.view_id is not None:
+        body["view_id"] = str(frame.view_id)
+    if frame.depth_scale is not None:
+        body["depth_scale"] = _depth_scale(frame.depth_scale)
+    if frame.camera is not None:
+        body["camera"] = camera_body(frame.camera)
+    return body
+
+
+def frame_body(frame: FrameIn) -> dict[str, Any]:
+    """The JSON ``FrameCreate`` of a frame (the depth as base64)."""
+    data, encoding = depth_payload(frame.depth)
+    return {"depth": base64.b64encode(data).decode("ascii"), "encoding": encoding, **frame_fields(frame)}
+
+
+def add_frame(plant_id: str, scan_id: str, depth: Any, *, position: Any, orientation: Any,
+              view_id: str | None = None, depth_scale: float | None = None, camera: Any = None) -> Op[Frame]:
+    """One frame: the bytes of a PNG / ``.npy`` file go as the body itself (the pose in the
+    query), an array (or a frame with its own camera) as JSON."""
+    frame = FrameIn(depth, position, orientation, view_id, depth_scale, camera)
+    path = f"{_scan(plant_id, scan_id)}/frames"
+    if isinstance(depth, (bytes, bytearray, memoryview)) and camera is None:
+        data, encoding = depth_payload(depth)
+        fields = frame_fields(frame)
+        params = {**fields, "position": ",".join(map(repr, fields["position"])),
+                  "orientation": ",".join(map(repr, fields["orientation"]))}
+        spec = RequestSpec("POST", path, params=params, content=data,
+                           headers={"Content-Type": DEPTH_MEDIA_TYPES[encoding]})
+    else:
+        spec = RequestSpec("POST", path, json=frame_body(frame))
+    return Op(spec.with_idempotency(), _model(Frame))
+
+
+def add_frames(plant_id: str, scan_id: str, frames: Sequence[FrameIn]) -> list[Op[list[Frame]]]:
+    """The batch requests of ``frames`` (at most :data:`MAX_BATCH_FRAMES` each), every body built
+    (and every frame's arguments checked) before any is sent."""
+    items = [f if isinstance(f, FrameIn) else FrameIn(**f) for f in frames]
+    if not items:
+        raise ValueError("frames must hold at least one frame")
+    bodies = [frame_body(f) for f in items]
+    path = f"{_scan(plant_id, scan_id)}/frames/batch"
+
+    def parse(r: httpx.Response) -> list[Frame]:
+        return [Frame.model_validate(f) for f in r.json()["data"]]
+
+    return [Op(RequestSpec("POST", path, json={"frames": bodies[i:i + MAX_BATCH_FRAMES]}).with_idempotency(), parse)
+            for i in range(0, len(bodies), MAX_BATCH_FRAMES)]
+
+
+def get_scan(plant_id: str, scan_id: str) -> Op[Scan]:
+    return Op(RequestSpec("GET", _scan(plant_id, scan_id), idempotent=True), _model(Scan))
+
+
+def list_scans(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op[Page[Scan]]:
+    spec = RequestSpec("GET", f"{_plant(plant_id)}/scans", params=_page(limit, offset), idempotent=True)
+    return Op(spec, _model(Page[Scan]))
+
+
+def fuse_scan(plant_id: str, scan_id: str) -> Op[Fusion]:
+    # A repeated fuse returns the stored fusion: safe to retry.
+    return Op(RequestSpec("POST", f"{_scan(plant_id, scan_id)}/fuse", idempotent=True), _model(Fusion))
+
+
+def download_scan_model(plant_id: str, scan_id: str) -> Op[np.ndarray]:
+    return _download_npy(f"{_scan(plant_id, scan_id)}/model")
+
+
+def download_scan_mesh(plant_id: str, scan_id: str) -> Op[bytes]:
+    spec = RequestSpec("GET", f"{_scan(plant_id, scan_id)}/mesh", headers={"Accept": "application/x-ply"},
+                       idempotent=True)
+    return Op(spec, lambda r: r.content)
 
 
 def path_body(

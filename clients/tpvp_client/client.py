@@ -30,8 +30,8 @@ import numpy as np
 from tpvp_client import _ops
 from tpvp_client._transport import AsyncTransport, SyncTransport
 from tpvp_client.local import LocalBackend
-from tpvp_client.models import (NBV, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready, Registration, RowNBV,
-                                RowPlan)
+from tpvp_client.models import (NBV, Frame, FrameIn, Fusion, Health, Page, PathPlan, Plan, Plant, PriorVersion, Ready,
+                                Registration, RowNBV, RowPlan, Scan)
 
 __all__ = ["Client", "AsyncClient"]
 
@@ -126,6 +126,14 @@ class Client(_Base):
         op = http(*args, **kwargs)
         return op.parse(self._transport.request(op.spec))
 
+    def _call_all(self, http: Callable[P, list[_ops.Op[list[T]]]], local: Callable[Concatenate[LocalBackend, P], list[T]],
+                  /, *args: P.args, **kwargs: P.kwargs) -> list[T]:
+        """As :meth:`_call` for an operation of several requests (built before the first is sent),
+        sent one after the other; their results are joined."""
+        if self._local is not None:
+            return local(self._local, *args, **kwargs)
+        return [item for op in http(*args, **kwargs) for item in op.parse(self._transport.request(op.spec))]
+
     def close(self) -> None:
         if self._transport is not None:
             self._transport.close()
@@ -151,8 +159,9 @@ class Client(_Base):
     def put_prior(
         self,
         plant_id: str,
-        points: np.ndarray,
+        points: np.ndarray | None = None,
         *,
+        scan_id: str | None = None,
         label: str | None = None,
         if_match: str | None = None,
         create_only: bool = False,
@@ -162,14 +171,16 @@ class Client(_Base):
         Args:
             plant_id: 1-64 of ``[A-Za-z0-9._-]``.
             points: (N, 3) float, metres, the plant's world frame. Sent as ``.npy``.
-            label: client label (a cycle number, a date).
+            scan_id: instead of ``points``: a scan of this plant whose fused model becomes the
+                prior (fused now when needed; how a first cycle creates the plant).
+            label: client label (a cycle number, a date; default with ``scan_id``: the scan's).
             if_match: the ``etag`` of the version being replaced; a stale one raises
                 ``PreconditionFailedError`` (412), as does a missing one where the server
                 requires it (428).
             create_only: only create (``If-None-Match: *``); an existing plant raises
                 ``ConflictError`` / ``PreconditionFailedError``.
         """
-        return self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, label=label,
+        return self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, scan_id=scan_id, label=label,
                           if_match=if_match, create_only=create_only)
 
     def get_plant(self, plant_id: str) -> Plant:
@@ -201,8 +212,9 @@ class Client(_Base):
     def register(
         self,
         plant_id: str,
-        observation: np.ndarray,
+        observation: np.ndarray | None = None,
         *,
+        scan_id: str | None = None,
         prior_version: int | None = None,
         config: Mapping[str, Any] | None = None,
         idempotency_key: str | None = None,
@@ -211,12 +223,14 @@ class Client(_Base):
 
         Args:
             observation: (M, 3) float, metres, same world frame as the prior.
+            scan_id: instead of ``observation``: a scan of this plant whose fused frames are the
+                observation (fused now when needed).
             prior_version: which prior (latest when None).
             config: partial overrides of the planner config's ``registration`` / ``inflation``.
             idempotency_key: reuse to make a repeated call replay the first result; one is
                 generated per call otherwise (and re-sent on retries).
         """
-        return self._call(_ops.register, LocalBackend.register, plant_id, observation,
+        return self._call(_ops.register, LocalBackend.register, plant_id, observation, scan_id=scan_id,
                           prior_version=prior_version, config=config, idempotency_key=idempotency_key)
 
     def get_registration(self, plant_id: str, registration_id: str) -> Registration:
@@ -249,6 +263,7 @@ class Client(_Base):
         path_metric: str | None = None,
         camera: Any = None,
         idempotency_key: str | None = None,
+        scan_id: str | None = None,
     ) -> Plan:
         """Plan this cycle's views: the least set that covers the predicted plant.
 
@@ -257,8 +272,9 @@ class Client(_Base):
             visited: ids of the views already scanned (their voxels need no cover).
             current_view: where the camera is (the path's start; default the last visited view).
             forbidden: ids of unreachable views (as are views given with ``reachable=False``).
-            registration_id / observation: plan from a stored registration, or register this
-                (M, 3) observation first; exactly one.
+            registration_id / observation / scan_id: plan from a stored registration, or
+                register this (M, 3) observation (or the fused frames of this scan) first;
+                exactly one.
             config: partial overrides merged onto the planner config.
             include_path: order the views into a short path from ``current_view``.
             path_metric: ``"euclidean"`` or ``"sphere"`` (detour around the plant; the
@@ -271,7 +287,7 @@ class Client(_Base):
             _ops.plan, LocalBackend.plan, plant_id, view_space, visited=tuple(visited),
             current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config, include_path=include_path,
-            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key,
+            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key, scan_id=scan_id,
         )
 
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -283,21 +299,25 @@ class Client(_Base):
     def nbv(
         self,
         plant_id: str,
-        observation: np.ndarray,
-        view_space: Any,
+        observation: np.ndarray | None = None,
+        view_space: Any = None,
         *,
         visited: Sequence[str] = (),
         forbidden: Sequence[str] = (),
         method: str = "prior_guided",
         camera: Any = None,
         plant_scale: float | str = "auto",
+        scan_id: str | None = None,
     ) -> NBV:
         """The next best view for an observation: ``prior_guided`` (needs the plant's prior) or
         ``information_gain`` (occupancy-map gain, for a plant with no prior yet). ``forbidden``:
         unreachable views, never chosen (besides the view space's own unreachable ones);
-        ``camera`` as in :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale)."""
+        ``camera`` as in :meth:`plan`; ``plant_scale``: ``"auto"`` or a number (the NBV voxels' scale).
+        ``scan_id`` instead of ``observation``: a scan of this plant whose fused frames are the
+        observation; ``view_space`` is required."""
         return self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space, visited=tuple(visited),
-                          forbidden=tuple(forbidden), method=method, camera=camera, plant_scale=plant_scale)
+                          forbidden=tuple(forbidden), method=method, camera=camera, plant_scale=plant_scale,
+                          scan_id=scan_id)
 
     def path(
         self,
@@ -311,6 +331,69 @@ class Client(_Base):
         """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``."""
         return self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
                           center=tuple(center), radius=radius)
+
+    # -- scans --------------------------------------------------------------------------------
+
+    def create_scan(self, plant_id: str, *, camera: Any = None, label: str | None = None,
+                    depth_scale: float | None = None, fusion: Mapping[str, Any] | None = None) -> Scan:
+        """A new, empty scan (one cycle's depth frames) of a plant; the plant need not exist yet.
+
+        Args:
+            camera: the depth camera: a preset name, a mapping of the full model's fields
+                (``width, height, fx, fy, cx, cy, min_range, max_range, distortion``), a mapping of
+                ``CameraInfo`` fields (``width, height, K, D, distortion_model``, optionally
+                ``min_range, max_range``) or a ``tpvp`` ``Camera`` (None: the service's ``paper``).
+            label: client label (the cycle).
+            depth_scale: metres per unit of 16-bit images (the service's default 0.001, millimetres).
+            fusion: partial overrides of ``tpvp.fusion.FusionConfig`` (checked now).
+        """
+        return self._call(_ops.create_scan, LocalBackend.create_scan, plant_id, camera=camera, label=label,
+                          depth_scale=depth_scale, fusion=fusion)
+
+    def add_frame(self, plant_id: str, scan_id: str, depth: np.ndarray | bytes, *, position: Sequence[float],
+                  orientation: Sequence[float], view_id: str | None = None, depth_scale: float | None = None,
+                  camera: Any = None) -> Frame:
+        """Add one depth frame to a scan.
+
+        Args:
+            depth: an (H, W) array (uint16 times ``depth_scale``, or float32 / float64 metres; sent
+                as ``.npy``) or the bytes of a 16-bit PNG or ``.npy`` file (sent as they are).
+            position, orientation: the camera's optical frame (z forward, x right, y down) in the
+                plant's world frame: (3,) metres and a unit quaternion ``(qx, qy, qz, qw)``.
+            view_id: the view of the view space the frame was taken from.
+            depth_scale: metres per unit of this 16-bit image (default the scan's).
+            camera: this frame's camera, when not the scan's (as :meth:`create_scan`).
+        """
+        return self._call(_ops.add_frame, LocalBackend.add_frame, plant_id, scan_id, depth, position=position,
+                          orientation=orientation, view_id=view_id, depth_scale=depth_scale, camera=camera)
+
+    def add_frames(self, plant_id: str, scan_id: str, frames: Sequence[FrameIn]) -> list[Frame]:
+        """Add several frames (:class:`FrameIn`, or mappings of its fields). Each request of up
+        to 64 frames is stored all or none; a larger batch is sent as several requests, one after
+        the other (those before a refused one stay stored)."""
+        return self._call_all(_ops.add_frames, LocalBackend.add_frames, plant_id, scan_id, list(frames))
+
+    def get_scan(self, plant_id: str, scan_id: str) -> Scan:
+        """A scan: its camera, frames and last fusion (``fusion.stale`` when frames came after it)."""
+        return self._call(_ops.get_scan, LocalBackend.get_scan, plant_id, scan_id)
+
+    def list_scans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Scan]:
+        """The plant's scans, newest first."""
+        return self._call(_ops.list_scans, LocalBackend.list_scans, plant_id, limit=limit, offset=offset)
+
+    def fuse_scan(self, plant_id: str, scan_id: str) -> Fusion:
+        """Fuse the scan's frames into one surface (pose refinement and TSDF fusion); a fusion that
+        already covers the current frames is returned as it is."""
+        return self._call(_ops.fuse_scan, LocalBackend.fuse_scan, plant_id, scan_id)
+
+    def download_scan_model(self, plant_id: str, scan_id: str) -> np.ndarray:
+        """The fused points, (K, 3) float64 metres (``NotFoundError`` ``not_fused`` before the first
+        fusion, ``ConflictError`` ``fusion_stale`` when frames came after it)."""
+        return self._call(_ops.download_scan_model, LocalBackend.download_scan_model, plant_id, scan_id)
+
+    def download_scan_mesh(self, plant_id: str, scan_id: str) -> bytes:
+        """The fused surface as a binary PLY triangle mesh (the errors of :meth:`download_scan_model`)."""
+        return self._call(_ops.download_scan_mesh, LocalBackend.download_scan_mesh, plant_id, scan_id)
 
     # -- crop rows ----------------------------------------------------------------------------
 
@@ -424,6 +507,17 @@ class AsyncClient(_Base):
         op = http(*args, **kwargs)
         return op.parse(await self._transport.request(op.spec))
 
+    async def _call_all(self, http: Callable[P, list[_ops.Op[list[T]]]],
+                        local: Callable[Concatenate[LocalBackend, P], list[T]], /, *args: P.args,
+                        **kwargs: P.kwargs) -> list[T]:
+        """As :meth:`Client._call_all`."""
+        if self._local is not None:
+            return await asyncio.to_thread(local, self._local, *args, **kwargs)
+        out: list[T] = []
+        for op in http(*args, **kwargs):
+            out.extend(op.parse(await self._transport.request(op.spec)))
+        return out
+
     async def close(self) -> None:
         if self._transport is not None:
             await self._transport.close()
@@ -449,15 +543,16 @@ class AsyncClient(_Base):
     async def put_prior(
         self,
         plant_id: str,
-        points: np.ndarray,
+        points: np.ndarray | None = None,
         *,
+        scan_id: str | None = None,
         label: str | None = None,
         if_match: str | None = None,
         create_only: bool = False,
     ) -> PriorVersion:
         """As :meth:`Client.put_prior`."""
-        return await self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, label=label,
-                                if_match=if_match, create_only=create_only)
+        return await self._call(_ops.put_prior, LocalBackend.put_prior, plant_id, points, scan_id=scan_id,
+                                label=label, if_match=if_match, create_only=create_only)
 
     async def get_plant(self, plant_id: str) -> Plant:
         """As :meth:`Client.get_plant`."""
@@ -489,14 +584,15 @@ class AsyncClient(_Base):
     async def register(
         self,
         plant_id: str,
-        observation: np.ndarray,
+        observation: np.ndarray | None = None,
         *,
+        scan_id: str | None = None,
         prior_version: int | None = None,
         config: Mapping[str, Any] | None = None,
         idempotency_key: str | None = None,
     ) -> Registration:
         """As :meth:`Client.register`."""
-        return await self._call(_ops.register, LocalBackend.register, plant_id, observation,
+        return await self._call(_ops.register, LocalBackend.register, plant_id, observation, scan_id=scan_id,
                                 prior_version=prior_version, config=config, idempotency_key=idempotency_key)
 
     async def get_registration(self, plant_id: str, registration_id: str) -> Registration:
@@ -531,13 +627,14 @@ class AsyncClient(_Base):
         path_metric: str | None = None,
         camera: Any = None,
         idempotency_key: str | None = None,
+        scan_id: str | None = None,
     ) -> Plan:
         """As :meth:`Client.plan`."""
         return await self._call(
             _ops.plan, LocalBackend.plan, plant_id, view_space, visited=tuple(visited),
             current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config, include_path=include_path,
-            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key,
+            path_metric=path_metric, camera=camera, idempotency_key=idempotency_key, scan_id=scan_id,
         )
 
     async def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -551,19 +648,20 @@ class AsyncClient(_Base):
     async def nbv(
         self,
         plant_id: str,
-        observation: np.ndarray,
-        view_space: Any,
+        observation: np.ndarray | None = None,
+        view_space: Any = None,
         *,
         visited: Sequence[str] = (),
         forbidden: Sequence[str] = (),
         method: str = "prior_guided",
         camera: Any = None,
         plant_scale: float | str = "auto",
+        scan_id: str | None = None,
     ) -> NBV:
         """As :meth:`Client.nbv`."""
         return await self._call(_ops.nbv, LocalBackend.nbv, plant_id, observation, view_space,
                                 visited=tuple(visited), forbidden=tuple(forbidden), method=method, camera=camera,
-                                plant_scale=plant_scale)
+                                plant_scale=plant_scale, scan_id=scan_id)
 
     async def path(
         self,
@@ -577,6 +675,45 @@ class AsyncClient(_Base):
         """As :meth:`Client.path`."""
         return await self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
                                 center=tuple(center), radius=radius)
+
+    # -- scans --------------------------------------------------------------------------------
+
+    async def create_scan(self, plant_id: str, *, camera: Any = None, label: str | None = None,
+                          depth_scale: float | None = None, fusion: Mapping[str, Any] | None = None) -> Scan:
+        """As :meth:`Client.create_scan`."""
+        return await self._call(_ops.create_scan, LocalBackend.create_scan, plant_id, camera=camera, label=label,
+                                depth_scale=depth_scale, fusion=fusion)
+
+    async def add_frame(self, plant_id: str, scan_id: str, depth: np.ndarray | bytes, *, position: Sequence[float],
+                        orientation: Sequence[float], view_id: str | None = None, depth_scale: float | None = None,
+                        camera: Any = None) -> Frame:
+        """As :meth:`Client.add_frame`."""
+        return await self._call(_ops.add_frame, LocalBackend.add_frame, plant_id, scan_id, depth, position=position,
+                                orientation=orientation, view_id=view_id, depth_scale=depth_scale, camera=camera)
+
+    async def add_frames(self, plant_id: str, scan_id: str, frames: Sequence[FrameIn]) -> list[Frame]:
+        """As :meth:`Client.add_frames`."""
+        return await self._call_all(_ops.add_frames, LocalBackend.add_frames, plant_id, scan_id, list(frames))
+
+    async def get_scan(self, plant_id: str, scan_id: str) -> Scan:
+        """As :meth:`Client.get_scan`."""
+        return await self._call(_ops.get_scan, LocalBackend.get_scan, plant_id, scan_id)
+
+    async def list_scans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Scan]:
+        """As :meth:`Client.list_scans`."""
+        return await self._call(_ops.list_scans, LocalBackend.list_scans, plant_id, limit=limit, offset=offset)
+
+    async def fuse_scan(self, plant_id: str, scan_id: str) -> Fusion:
+        """As :meth:`Client.fuse_scan`."""
+        return await self._call(_ops.fuse_scan, LocalBackend.fuse_scan, plant_id, scan_id)
+
+    async def download_scan_model(self, plant_id: str, scan_id: str) -> np.ndarray:
+        """As :meth:`Client.download_scan_model`."""
+        return await self._call(_ops.download_scan_model, LocalBackend.download_scan_model, plant_id, scan_id)
+
+    async def download_scan_mesh(self, plant_id: str, scan_id: str) -> bytes:
+        """As :meth:`Client.download_scan_mesh`."""
+        return await self._call(_ops.download_scan_mesh, LocalBackend.download_scan_mesh, plant_id, scan_id)
 
     # -- crop rows ----------------------------------------------------------------------------
 

@@ -30,6 +30,9 @@ from tpvp_client.files import as_points
 from tpvp_client.models import (
     NBV,
     BoundingBox,
+    Frame,
+    FrameIn,
+    Fusion,
     Health,
     Page,
     PathPlan,
@@ -41,6 +44,7 @@ from tpvp_client.models import (
     RowNBV,
     RowPlan,
     RowPlanPlant,
+    Scan,
     ViewPose,
 )
 
@@ -112,6 +116,32 @@ class _Registration:
 
 
 @dataclass
+class _Fused:
+    covered: int
+    summary: dict[str, Any]
+    points: np.ndarray
+    mesh: bytes
+
+
+@dataclass
+class _Scan:
+    id: str
+    plant_id: str
+    created_at: datetime
+    label: str | None
+    camera: Any  # tpvp.sim.camera.Camera
+    depth_scale: float
+    overrides: dict[str, Any]
+    depths: list[np.ndarray] = field(default_factory=list)
+    records: list[dict[str, Any]] = field(default_factory=list)
+    fused: _Fused | None = None
+
+    @property
+    def current(self) -> bool:
+        return self.fused is not None and self.fused.covered == len(self.depths)
+
+
+@dataclass
 class _Plant:
     plant_id: str
     created_at: datetime
@@ -124,10 +154,12 @@ class _Plant:
 class LocalBackend:
     """In-memory plants and the library's planning, with the service's semantics."""
 
-    def __init__(self, *, planner_config: Any = None, tenant: str = "local") -> None:
+    def __init__(self, *, planner_config: Any = None, tenant: str = "local", keep_scans: int = 20) -> None:
         self.tenant = tenant
         self._config = planner_config
         self._plants: dict[str, _Plant] = {}
+        self._scans: dict[str, dict[str, _Scan]] = {}  # plant id -> scan id -> scan, oldest first
+        self._keep_scans = keep_scans
         self._idempotent: dict[tuple[str, str], tuple[str, Any]] = {}
         self._row_plans: dict[str, RowPlan] = {}
         self._lock = threading.RLock()
@@ -185,29 +217,25 @@ class LocalBackend:
 
     # -- plants and priors --------------------------------------------------------------------
 
-    def put_prior(self, plant_id: str, points: Any, *, label: str | None = None,
+    def put_prior(self, plant_id: str, points: Any = None, *, scan_id: str | None = None, label: str | None = None,
                   if_match: str | None = None, create_only: bool = False) -> PriorVersion:
         _ops.check_plant_id(plant_id)
+        if (points is None) == (scan_id is None):
+            raise ValueError("give exactly one of points or scan_id")
         if if_match is not None and create_only:
             raise ValueError("give at most one of if_match and create_only")
-        pts = _cloud(points, "prior")
+        if scan_id is not None:
+            self._check_replace(plant_id, if_match, create_only)  # before the fusion, as the service
+            scan = self._scan(plant_id, scan_id)
+            pts = self._scan_observation(plant_id, scan_id)
+            label = scan.label if label is None else label
+        else:
+            pts = _cloud(points, "prior")
         with self._lock:
-            plant = self._plants.get(plant_id)
+            plant = self._check_replace(plant_id, if_match, create_only)
             now = _now()
             if plant is None:
-                if if_match is not None:
-                    raise _error(412, "precondition_failed", f"plant {plant_id!r} does not exist (If-Match given)")
                 plant = _Plant(plant_id, now, now)
-            else:
-                current = plant.versions[-1].model
-                if create_only:
-                    raise _error(412, "precondition_failed", f"plant {plant_id!r} already exists (If-None-Match: *)")
-                if if_match is None:
-                    raise _error(428, "precondition_required",
-                                 f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
-                if not _tag_matches(if_match, current.etag):
-                    raise _error(412, "precondition_failed",
-                                 f"If-Match does not match the current version {current.version} of {plant_id!r}")
             from tpvp.fingerprint import version_tag
 
             number = len(plant.versions) + 1
@@ -222,6 +250,24 @@ class LocalBackend:
             plant.updated_at = now
             self._plants[plant_id] = plant
             return model
+
+    def _check_replace(self, plant_id: str, if_match: str | None, create_only: bool) -> _Plant | None:
+        """The plant a prior write replaces (None: it creates the plant), or the service's 412 / 428."""
+        plant = self._plants.get(plant_id)
+        if plant is None:
+            if if_match is not None:
+                raise _error(412, "precondition_failed", f"plant {plant_id!r} does not exist (If-Match given)")
+            return None
+        current = plant.versions[-1].model
+        if create_only:
+            raise _error(412, "precondition_failed", f"plant {plant_id!r} already exists (If-None-Match: *)")
+        if if_match is None:
+            raise _error(428, "precondition_required",
+                         f"plant {plant_id!r} exists: send If-Match with its ETag to replace the prior")
+        if not _tag_matches(if_match, current.etag):
+            raise _error(412, "precondition_failed",
+                         f"If-Match does not match the current version {current.version} of {plant_id!r}")
+        return plant
 
     def _plant_model(self, plant: _Plant) -> Plant:
         regs = list(plant.registrations)
@@ -242,12 +288,16 @@ class LocalBackend:
 
     def delete_plant(self, plant_id: str, *, if_match: str | None = None) -> None:
         with self._lock:
+            if plant_id in self._scans and plant_id not in self._plants and if_match is None:
+                del self._scans[plant_id]  # a first cycle's plant: scans, no prior yet
+                return
             plant = self._plant(plant_id)
             current = plant.versions[-1].model
             if if_match is not None and not _tag_matches(if_match, current.etag):
                 raise _error(412, "precondition_failed",
                              f"If-Match does not match the current version {current.version} of {plant_id!r}")
             del self._plants[plant_id]
+            self._scans.pop(plant_id, None)
 
     def get_prior(self, plant_id: str, version: int | None = None) -> PriorVersion:
         return self._version(self._plant(plant_id), version).model
@@ -262,9 +312,17 @@ class LocalBackend:
 
     # -- registration -------------------------------------------------------------------------
 
-    def register(self, plant_id: str, observation: Any, *, prior_version: int | None = None,
-                 config: Mapping[str, Any] | None = None, idempotency_key: str | None = None) -> Registration:
+    def register(self, plant_id: str, observation: Any = None, *, scan_id: str | None = None,
+                 prior_version: int | None = None, config: Mapping[str, Any] | None = None,
+                 idempotency_key: str | None = None) -> Registration:
+        if (observation is None) == (scan_id is None):
+            raise ValueError("give exactly one of observation or scan_id")
         plant = self._plant(plant_id)
+        if scan_id is not None:
+            body = (plant_id, "scan", scan_id, prior_version, sorted((config or {}).items()))
+            return self._idempotent_call(
+                f"register:{plant_id}", idempotency_key, body,
+                lambda: self._register(plant, None, prior_version, config, scan_id))
         obs = _cloud(observation, "observation")
         body = (plant_id, _sha256(obs), prior_version, sorted((config or {}).items()))
         return self._idempotent_call(
@@ -272,21 +330,23 @@ class LocalBackend:
             lambda: self._register(plant, obs, prior_version, config),
         )
 
-    def _register(self, plant: _Plant, obs: np.ndarray, prior_version: int | None,
-                  overrides: Mapping[str, Any] | None) -> Registration:
+    def _register(self, plant: _Plant, obs: np.ndarray | None, prior_version: int | None,
+                  overrides: Mapping[str, Any] | None, scan_id: str | None = None) -> Registration:
         from tpvp.planner import approximate
 
         version = self._version(plant, prior_version)
+        if scan_id is not None:
+            obs = self._scan_observation(plant.plant_id, scan_id)
         approximation = _library(approximate, version.points, obs, self._planner_config(overrides))
-        return self._store_registration(plant, version, approximation, obs).model
+        return self._store_registration(plant, version, approximation, obs, scan_id=scan_id).model
 
     def _store_registration(self, plant: _Plant, version: _Version, approximation: Any,
-                            obs: np.ndarray) -> _Registration:
+                            obs: np.ndarray, *, scan_id: str | None = None) -> _Registration:
         reg_id = f"reg_{uuid.uuid4().hex[:20]}"
         model = Registration(
             **approximation.summary(), id=reg_id, plant_id=plant.plant_id, prior_version=version.model.version,
             created_at=_now(), observation_points=len(obs), approximation_points=len(approximation.points),
-            approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation",
+            approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation", scan_id=scan_id,
         )
         reg = _Registration(model, approximation.registration, obs, approximation.points)
         with self._lock:
@@ -317,12 +377,12 @@ class LocalBackend:
              registration_id: str | None = None, observation: Any = None,
              prior_version: int | None = None, config: Mapping[str, Any] | None = None,
              include_path: bool = False, path_metric: str | None = None, camera: Any = None,
-             idempotency_key: str | None = None) -> Plan:
+             idempotency_key: str | None = None, scan_id: str | None = None) -> Plan:
         body = _ops.plan_body(
             view_space, visited=visited, current_view=current_view, forbidden=forbidden,
-            registration_id=registration_id,
-            observation=observation, prior_version=prior_version, config=config,
-            include_path=include_path, path_metric=path_metric, camera=camera,
+            registration_id=registration_id, observation=observation, scan_id=scan_id,
+            prior_version=prior_version, config=config, include_path=include_path, path_metric=path_metric,
+            camera=camera,
         )
         plant = self._plant(plant_id)
         key_body = {k: v for k, v in body.items() if k != "observation"}
@@ -351,10 +411,12 @@ class LocalBackend:
             version = self._version(plant, reg.model.prior_version)
             approximation = _library(approximate, version.points, reg.observation, cfg, registration=reg.result)
         else:
-            obs = _cloud(observation, "observation")
+            obs = _cloud(observation, "observation") if observation is not None else None
             version = self._version(plant, body.get("prior_version"))
+            if body.get("scan_id") is not None:
+                obs = self._scan_observation(plant.plant_id, body["scan_id"])
             approximation = _library(approximate, version.points, obs, cfg)
-            reg = self._store_registration(plant, version, approximation, obs)
+            reg = self._store_registration(plant, version, approximation, obs, scan_id=body.get("scan_id"))
         result = _library(plan_on_approximation, approximation, space, **request, config=cfg, camera=camera)
         plan_id = f"plan_{uuid.uuid4().hex[:20]}"
         model = Plan.model_validate({
@@ -375,18 +437,20 @@ class LocalBackend:
         plans = list(reversed(self._plant(plant_id).plans.values()))
         return Page[Plan](data=plans[offset: offset + limit], count=len(plans))
 
-    def nbv(self, plant_id: str, observation: Any, view_space: Any, *, visited: Sequence[str] = (),
+    def nbv(self, plant_id: str, observation: Any = None, view_space: Any = None, *, visited: Sequence[str] = (),
             forbidden: Sequence[str] = (), method: str = "prior_guided", camera: Any = None,
-            plant_scale: float | str = "auto") -> NBV:
+            plant_scale: float | str = "auto", scan_id: str | None = None) -> NBV:
         body = _ops.nbv(plant_id, observation, view_space, visited=visited, forbidden=forbidden, method=method,
-                        camera=camera, plant_scale=plant_scale).spec.json
+                        camera=camera, plant_scale=plant_scale, scan_id=scan_id).spec.json
         space, unreachable, _ = _view_space(body["view_space"])
-        obs = _cloud(observation, "observation")
+        obs = _cloud(observation, "observation") if observation is not None else None
         from tpvp.nbv import next_best_view
         from tpvp.sim.camera import camera_from
 
         cam = _library(camera_from, body.get("camera"))
         prior = self._plant(plant_id).versions[-1].points if method == "prior_guided" else None
+        if scan_id is not None:
+            obs = self._scan_observation(plant_id, scan_id)
         choice = _library(next_best_view, method, prior, obs, space, list(visited),
                           forbidden=[*unreachable, *body.get("forbidden", [])], camera=cam, plant_scale=plant_scale)
         return NBV(
@@ -403,6 +467,147 @@ class LocalBackend:
         route = _library(route_views, [v["id"] for v in body["views"]], positions, start=start, metric=metric,
                          center=list(body["center"]), radius=radius)
         return PathPlan.model_validate(route.summary())
+
+    # -- scans --------------------------------------------------------------------------------
+
+    def _scan(self, plant_id: str, scan_id: str) -> _Scan:
+        _ops.check_plant_id(plant_id)
+        scan = self._scans.get(plant_id, {}).get(scan_id)
+        if scan is None:
+            raise _error(404, "scan_not_found", f"scan {scan_id!r} not found")
+        return scan
+
+    def create_scan(self, plant_id: str, *, camera: Any = None, label: str | None = None,
+                    depth_scale: float | None = None, fusion: Mapping[str, Any] | None = None) -> Scan:
+        from tpvp.scan_inputs import fusion_config, scan_camera
+
+        body = _ops.create_scan(plant_id, camera=camera, label=label, depth_scale=depth_scale, fusion=fusion).spec.json
+        cam = _library(scan_camera, body.get("camera"))
+        _library(fusion_config, body.get("fusion"))
+        scan = _Scan(f"scan_{uuid.uuid4().hex[:16]}", plant_id, _now(), label, cam,
+                     float(body.get("depth_scale", 0.001)), dict(body.get("fusion") or {}))
+        with self._lock:
+            scans = self._scans.setdefault(plant_id, {})
+            scans[scan.id] = scan
+            for old in list(scans)[:-self._keep_scans]:
+                del scans[old]
+        return self._scan_model(scan)
+
+    def add_frame(self, plant_id: str, scan_id: str, depth: Any, *, position: Any, orientation: Any,
+                  view_id: str | None = None, depth_scale: float | None = None, camera: Any = None) -> Frame:
+        frame = FrameIn(depth, position, orientation, view_id, depth_scale, camera)
+        return self._add(plant_id, scan_id, [(frame, *_ops.depth_payload(depth), _ops.frame_fields(frame))],
+                         ["frame"])[0]
+
+    def add_frames(self, plant_id: str, scan_id: str, frames: Sequence[Any]) -> list[Frame]:
+        """As the HTTP client: each chunk of up to 64 frames all or none, one after the other."""
+        items = [f if isinstance(f, FrameIn) else FrameIn(**f) for f in frames]
+        if not items:
+            raise ValueError("frames must hold at least one frame")
+        wire = [(f, *_ops.depth_payload(f.depth), _ops.frame_fields(f)) for f in items]  # every one checked first
+        out: list[Frame] = []
+        for start in range(0, len(wire), _ops.MAX_BATCH_FRAMES):
+            chunk = wire[start:start + _ops.MAX_BATCH_FRAMES]
+            out += self._add(plant_id, scan_id, chunk, [f"frames[{i}]" for i in range(len(chunk))])
+        return out
+
+    def _add(self, plant_id: str, scan_id: str, frames: list[tuple[FrameIn, bytes, str, dict[str, Any]]],
+             names: list[str]) -> list[Frame]:
+        """Check every frame as the service does (its wire form, the same library checks and
+        names), then append them all."""
+        from tpvp.limits import check_frame_count
+        from tpvp.scan_inputs import depth_image, frame_record, scan_camera, scan_frame
+
+        scan = self._scan(plant_id, scan_id)
+        _library(check_frame_count, len(scan.depths), len(frames))
+        checked = []
+        for (_, data, encoding, fields), name in zip(frames, names):
+            cam = scan.camera if "camera" not in fields else _library(scan_camera, fields["camera"],
+                                                                      name=f"{name}.camera")
+            image = _library(depth_image, data, encoding, name=f"{name}.depth")
+            checked.append(_library(scan_frame, image, cam, position=fields["position"],
+                                    orientation=fields["orientation"],
+                                    depth_scale=fields.get("depth_scale") or scan.depth_scale,
+                                    view_id=fields.get("view_id"), name=name))
+        with self._lock:
+            _library(check_frame_count, len(scan.depths), len(frames))
+            start = len(scan.depths)
+            for f, (_, _, _, fields) in zip(checked, frames):
+                scan.depths.append(f.depth)
+                scan.records.append(frame_record(f, position=fields["position"], orientation=fields["orientation"]))
+        return [self._frame_model(start + i, scan.records[start + i]) for i in range(len(checked))]
+
+    @staticmethod
+    def _frame_model(index: int, record: Mapping[str, Any]) -> Frame:
+        return Frame(index=index, **{k: record[k] for k in ("view_id", "width", "height", "valid_pixels", "pose")})
+
+    def _fusion_model(self, scan: _Scan) -> Fusion | None:
+        if scan.fused is None:
+            return None
+        base = f"/v1/plants/{scan.plant_id}/scans/{scan.id}"
+        return Fusion.model_validate({**scan.fused.summary, "scan_id": scan.id, "stale": not scan.current,
+                                      "model_url": f"{base}/model", "mesh_url": f"{base}/mesh"})
+
+    def _scan_model(self, scan: _Scan) -> Scan:
+        return Scan(id=scan.id, plant_id=scan.plant_id, label=scan.label, created_at=scan.created_at,
+                    camera=scan.camera.to_dict(), depth_scale=scan.depth_scale, fusion_overrides=scan.overrides,
+                    frame_count=len(scan.depths), frames=[self._frame_model(i, r) for i, r in enumerate(scan.records)],
+                    fusion=self._fusion_model(scan))
+
+    def get_scan(self, plant_id: str, scan_id: str) -> Scan:
+        return self._scan_model(self._scan(plant_id, scan_id))
+
+    def list_scans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Scan]:
+        _ops._page(limit, offset)
+        _ops.check_plant_id(plant_id)
+        scans = list(reversed(self._scans.get(plant_id, {}).values()))
+        return Page[Scan](data=[self._scan_model(x) for x in scans[offset: offset + limit]], count=len(scans))
+
+    def fuse_scan(self, plant_id: str, scan_id: str) -> Fusion:
+        return self._fusion_model(self._fuse(plant_id, scan_id))
+
+    def _fuse(self, plant_id: str, scan_id: str) -> _Scan:
+        """The scan with a fusion of all its frames (the stored one when it covers them): the
+        service's steps, the plant's latest prior setting the plant scale."""
+        from tpvp.data.readers import encode_mesh
+        from tpvp.fusion import fuse_frames
+        from tpvp.scan_inputs import fusion_config, fusion_plant_scale, fusion_summary, stored_frames
+
+        scan = self._scan(plant_id, scan_id)
+        if scan.current:
+            return scan
+        if not scan.depths:
+            raise _invalid(f"scan {scan_id!r} has no frames to fuse: add frames first", "empty_scan")
+        depths, records = list(scan.depths), list(scan.records)
+        config = _library(fusion_config, scan.overrides)
+        plant = self._plants.get(plant_id)
+        scale = _library(fusion_plant_scale, config, plant.versions[-1].points if plant else None)
+        model = _library(fuse_frames, stored_frames(depths, records), config, plant_scale=scale)
+        summary = {**fusion_summary(model), "frame_count": len(depths), "created_at": _now().isoformat()}
+        with self._lock:
+            if scan.fused is None or scan.fused.covered <= len(depths):
+                scan.fused = _Fused(len(depths), summary, model.points, encode_mesh(model.vertices, model.triangles))
+        return scan
+
+    def _fused(self, plant_id: str, scan_id: str) -> _Fused:
+        scan = self._scan(plant_id, scan_id)
+        route = f"POST /v1/plants/{plant_id}/scans/{scan_id}/fuse"
+        if scan.fused is None:
+            raise _error(404, "not_fused", f"scan {scan_id!r} has not been fused yet: {route}")
+        if not scan.current:
+            raise _error(409, "fusion_stale", f"scan {scan_id!r} has {len(scan.depths)} frames but its fusion "
+                         f"covers {scan.fused.covered}: fuse it again ({route})")
+        return scan.fused
+
+    def _scan_observation(self, plant_id: str, scan_id: str) -> np.ndarray:
+        """A scan's fused points as an observation (fused now when needed), checked as a cloud."""
+        return _cloud(self._fuse(plant_id, scan_id).fused.points, f"scan {scan_id}")
+
+    def download_scan_model(self, plant_id: str, scan_id: str) -> np.ndarray:
+        return self._fused(plant_id, scan_id).points.copy()
+
+    def download_scan_mesh(self, plant_id: str, scan_id: str) -> bytes:
+        return self._fused(plant_id, scan_id).mesh
 
     # -- crop rows ----------------------------------------------------------------------------
 

@@ -8,6 +8,7 @@ client keeps working. Units are metres in the plant's world frame; orientations 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Generic, Iterable, Literal, Mapping, Sequence, TypeVar
 
@@ -32,6 +33,13 @@ __all__ = [
     "ViewSpaceSpec",
     "RowPlanPlant",
     "RowPlan",
+    "ScanCamera",
+    "FramePose",
+    "Frame",
+    "FrameFusion",
+    "Fusion",
+    "Scan",
+    "FrameIn",
 ]
 
 T = TypeVar("T")
@@ -132,6 +140,9 @@ class Registration(_Model):
     approximation_url: str | None = None
     seconds: dict[str, float]
     plant_scale: float | None = Field(default=None, description="Plant scale s of the registration's lengths.")
+    scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
+    confidence: float | None = Field(default=None, description="The library's confidence in the registration, "
+                                     "[0, 1] (None where the service does not report it).")
 
 
 class PathLeg(_Model):
@@ -245,6 +256,115 @@ class RowNBV(_Model):
     gain: float = Field(description="Sum over plants of the fraction of the plant's prior voxels not yet observed "
                         "that the view sees.")
     gains: dict[str, float]
+
+
+class ScanCamera(_Model):
+    """A scan's depth camera: pinhole intrinsics (pixels), plumb_bob distortion, range (metres)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    min_range: float
+    max_range: float
+    distortion: list[float]
+
+
+class FramePose(_Model):
+    """The optical frame's pose of a frame: ``position`` (3,) metres, ``orientation`` (4,)
+    ``qx, qy, qz, qw`` (normalised, w >= 0)."""
+
+    position: list[float]
+    orientation: list[float]
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(4, 4) ``T_world_camera``."""
+        return pose_to_matrix((*self.position, *self.orientation))
+
+
+class Frame(_Model):
+    """One stored depth frame of a scan."""
+
+    index: int = Field(description="0, 1, ... in upload order.")
+    view_id: str | None = None
+    width: int
+    height: int
+    valid_pixels: int = Field(description="Pixels with a depth within the camera's range.")
+    pose: FramePose
+
+
+class FrameFusion(_Model):
+    """One frame's part in a fusion: its refined pose and the correction applied to it."""
+
+    index: int
+    view_id: str | None = None
+    pose: ViewPose
+    translation_mm: float
+    rotation_deg: float
+    fitness: float | None = None
+    rmse_mm: float | None = None
+    refined: bool
+    points: int
+
+
+class Fusion(_Model):
+    """A scan's fusion: one surface from its frames (``tpvp.fusion``), and where to download it."""
+
+    scan_id: str
+    frame_count: int = Field(description="Frames the fusion covers (the scan's first ones).")
+    stale: bool = Field(default=False, description="Frames were added to the scan after this fusion.")
+    points: int
+    mesh_vertices: int
+    mesh_triangles: int
+    thickness_mm: float = Field(description="Residual thickness of the fused surface, mm.")
+    plant_scale: float
+    pose_correction_mm: dict[str, float]
+    pose_correction_deg: dict[str, float]
+    frames: list[FrameFusion]
+    seconds: dict[str, float]
+    flags: list[str] = Field(default_factory=list)
+    created_at: datetime | None = None
+    model_url: str | None = None
+    mesh_url: str | None = None
+
+
+class Scan(_Model):
+    """One cycle's depth frames of one plant and their last fusion (None: never fused)."""
+
+    id: str
+    plant_id: str
+    label: str | None = None
+    created_at: datetime
+    camera: ScanCamera
+    depth_scale: float
+    fusion_overrides: dict[str, Any] = Field(default_factory=dict)
+    frame_count: int
+    frames: list[Frame]
+    fusion: Fusion | None = None
+
+    @property
+    def fused(self) -> bool:
+        """Whether the scan has a fusion that covers all its frames."""
+        return self.fusion is not None and not self.fusion.stale
+
+
+@dataclass(frozen=True)
+class FrameIn:
+    """One frame to upload (:meth:`Client.add_frames`): ``depth`` is an (H, W) array (uint16
+    times ``depth_scale`` metres per unit, or float32 / float64 metres) or the bytes of a 16-bit
+    PNG or ``.npy`` file; ``position`` (3,) metres and ``orientation`` ``(qx, qy, qz, qw)`` of
+    the camera's optical frame; ``camera`` (a preset name, a mapping of camera or CameraInfo
+    fields) when not the scan's."""
+
+    depth: Any
+    position: Sequence[float]
+    orientation: Sequence[float]
+    view_id: str | None = None
+    depth_scale: float | None = None
+    camera: Any = None
 
 
 class ViewSpaceSpec:

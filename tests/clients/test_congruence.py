@@ -263,3 +263,50 @@ def test_closed_loop_profile_reports_replan_after_everywhere(both, plant_id, tom
     fine = _both(both, lambda c: c.plan(plant_id, space, observation=obs, visited=visited,
                                         config={"registration_mode": "none"}))
     assert fine["http"].replan_after is None and fine["local"].replan_after is None
+
+
+def test_scans_agree(both, plant_id):
+    """The same frames through HTTP and in process: the same fused observation (points within
+    1e-9), the same fusion figures, the same registration on it and the same refusals."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+    from scan_testlib import CAMERA, frames, png, scene_points
+
+    items = frames(5)
+    ins = [tc.FrameIn(f["depth"], f["position"], f["orientation"], view_id=f["view_id"]) for f in items[1:]]
+    scans = _both(both, lambda c: c.create_scan(plant_id, camera=CAMERA, label="c"))
+    for name, c in both.items():
+        c.add_frame(plant_id, scans[name].id, png(items[0]["depth"]), position=items[0]["position"],
+                    orientation=items[0]["orientation"])
+        c.add_frames(plant_id, scans[name].id, ins)
+    fusions = _both(both, lambda c: c.fuse_scan(plant_id, scans[_name(c, both)].id))
+    owned = {"scan_id", "model_url", "mesh_url"}
+    _close(*[{k: v for k, v in _strip(f).items() if k not in owned} for f in fusions.values()], rel=1e-9)
+    points = _both(both, lambda c: c.download_scan_model(plant_id, scans[_name(c, both)].id))
+    np.testing.assert_allclose(points["http"], points["local"], rtol=0, atol=1e-9)
+    stored = _both(both, lambda c: c.get_scan(plant_id, scans[_name(c, both)].id))
+    _close(*[{k: v for k, v in _strip(s).items() if k != "fusion"} for s in stored.values()])
+
+    _both(both, lambda c: c.put_prior(plant_id, scene_points(3000, seed=2)))
+    regs = _both(both, lambda c: c.register(plant_id, scan_id=scans[_name(c, both)].id))
+    _close(*[{k: v for k, v in _strip(r).items() if k != "scan_id"} for r in regs.values()], rel=1e-6, abs_=1e-9)
+    assert regs["http"].scan_id == scans["http"].id and regs["local"].scan_id == scans["local"].id
+
+    bad = items[0]
+    for call in (
+        lambda c: c.add_frame(plant_id, scans[_name(c, both)].id, bad["depth"][:, :100], position=bad["position"],
+                              orientation=bad["orientation"]),
+        lambda c: c.add_frame(plant_id, scans[_name(c, both)].id, np.full_like(bad["depth"], np.nan),
+                              position=bad["position"], orientation=bad["orientation"]),
+        lambda c: c.add_frame(plant_id, scans[_name(c, both)].id, png(bad["depth"]), position=bad["position"],
+                              orientation=[0.0, 0.0, 0.0, 0.5]),
+        lambda c: c.add_frame(plant_id, "scan_missing", bad["depth"], position=bad["position"],
+                              orientation=bad["orientation"]),
+        lambda c: c.download_scan_mesh(plant_id, scans[_name(c, both)].id) if c.add_frames(
+            plant_id, scans[_name(c, both)].id, ins[:1]) else None,                      # stale: 409
+        lambda c: c.create_scan(plant_id, camera={**CAMERA, "width": 9000}),
+    ):
+        errs = _errors(both, call)
+        assert errs["http"] == errs["local"], errs
