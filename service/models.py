@@ -431,8 +431,12 @@ class RegistrationPublic(BaseModel):
     seconds: dict[str, float] = Field(description="Timings: `registration`, `inflation`, `total`.")
     plant_scale: float | None = Field(default=None, description="Plant scale s the registration's lengths were multiplied by.")
     scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
-    confidence: float | None = Field(default=None, description="The library's confidence in the registration, in [0, 1] "
-                                     "(null where the library does not report it).")
+    confidence: float | None = Field(default=None, description="How far the aligned prior can be trusted, in [0, 1]: the "
+                                     "fraction of the observation it explains, lowered where the prior is thicker than "
+                                     "the observed surface (a ghosted prior); below 0.4 `low_confidence` is set. Null "
+                                     "for registrations stored before it was measured.")
+    thickness: float | None = Field(default=None, description="The aligned prior's RMS offset from the observed "
+                                    "surface where the observation saw it, metres.")
 
 
 class RegistrationsPublic(BaseModel):

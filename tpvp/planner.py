@@ -32,7 +32,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import Leg, PathConfig, PathResult, Route, cost_matrix, route, shortest_path
-from tpvp.registration import RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment
+from tpvp.registration import (RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment,
+                               with_confidence)
 from tpvp.registration import get_profile as registration_profile
 from tpvp.scale import PlantScale, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
@@ -191,6 +192,10 @@ def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerCo
     """Align ``prior (N, 3)`` to ``observation (M, 3)`` as ``config.registration_mode`` says, with
     every length at plant scale ``scale`` ('none': the prior as it is, its Chamfer measured)."""
     config = scaled(config, scale)
+    return with_confidence(_aligned(prior, observation, config, scale), observation, config.registration)
+
+
+def _aligned(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, scale: float) -> RegistrationResult:
     if config.registration_mode == "rigid":
         return rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
     if config.registration_mode == "none":
@@ -337,6 +342,8 @@ class Approximation:
                 "iterations": int(reg.iterations), "converged": bool(reg.converged),
                 "low_confidence": bool(reg.low_confidence), "message": str(reg.message or "") or None,
                 "profile": reg.profile, "alignment": reg.alignment,
+                "confidence": None if reg.confidence is None else float(reg.confidence),
+                "thickness": None if reg.thickness is None else float(reg.thickness),
                 "seconds": {k: float(v) for k, v in self.seconds.items()}, "plant_scale": float(self.plant_scale)}
 
 
@@ -348,7 +355,8 @@ def restored_registration(summary: Mapping, warped: np.ndarray) -> RegistrationR
         chamfer_after=float(summary["chamfer_after"]), iterations=int(summary["iterations"]),
         seconds=float(summary.get("seconds", {}).get("registration", 0.0)), converged=bool(summary["converged"]),
         low_confidence=bool(summary["low_confidence"]), message=summary.get("message") or "",
-        profile=summary.get("profile") or "stored", alignment=summary.get("alignment") or "warp")
+        profile=summary.get("profile") or "stored", alignment=summary.get("alignment") or "warp",
+        confidence=summary.get("confidence"), thickness=summary.get("thickness"))
 
 
 def approximate(prior: np.ndarray | None, observation: np.ndarray, config: PlannerConfig | None = None, *,

@@ -141,8 +141,11 @@ class Registration(_Model):
     seconds: dict[str, float]
     plant_scale: float | None = Field(default=None, description="Plant scale s of the registration's lengths.")
     scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
-    confidence: float | None = Field(default=None, description="The library's confidence in the registration, "
-                                     "[0, 1] (None where the service does not report it).")
+    confidence: float | None = Field(default=None, description="How far the aligned prior can be trusted, [0, 1]: "
+                                     "the observation it explains, lowered where the prior is thicker than the "
+                                     "observed surface (None for registrations stored before it was measured).")
+    thickness: float | None = Field(default=None, description="The aligned prior's RMS offset from the observed "
+                                    "surface, metres.")
 
 
 class PathLeg(_Model):

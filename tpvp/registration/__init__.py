@@ -33,6 +33,7 @@ Two named profiles (:data:`PROFILES`):
 """
 
 from .alignment import ALIGNMENTS, alignment_scores, choose_alignment, select_alignment
+from .confidence import Confidence, registration_confidence, with_confidence
 from .config import (PROFILES, ChecksConfig, GraphConfig, LossConfig, OptimiserConfig, RegistrationConfig,
                      get_profile)
 from .graph import DeformationGraph, apply_warp, build_graph, voxel_nodes
@@ -43,6 +44,7 @@ from .result import RegistrationResult
 from .so3 import so3_exp
 
 __all__ = [
+    "Confidence", "registration_confidence", "with_confidence",
     "RegistrationConfig",
     "GraphConfig",
     "LossConfig",

@@ -116,6 +116,21 @@ class ChecksConfig(BaseModel):
         0.5, ge=0, le=1, description="Below this fraction of explained observation points the "
         "result is flagged low_confidence."
     )
+    thickness_radius: float = Field(
+        0.003, gt=0, description="Confidence: the warped prior's points within this distance of an "
+        "observed patch's centre, along its plane, measure the prior's thickness there, metres."
+    )
+    thickness_depth: float = Field(
+        0.006, gt=0, description="Confidence: ... and within this distance of the patch's plane on "
+        "either side, metres."
+    )
+    thickness_tolerance: float = Field(
+        0.001, gt=0, description="Confidence: a prior this thick (RMS off the observed surface, "
+        "metres) halves the confidence."
+    )
+    min_confidence: float = Field(
+        0.4, ge=0, le=1, description="Below this confidence the result is flagged low_confidence."
+    )
     metric_points: int | None = Field(
         20000, ge=1, description="chamfer_before/after and the overlap fraction are measured on "
         "at most this many random points of each cloud (None: all)."

@@ -36,3 +36,10 @@ class RegistrationResult:
     :func:`tpvp.registration.choose_alignment`."""
     alignment_scores: dict[str, float] | None = None
     """The ground-truth-free score of each candidate ``choose_alignment`` compared, metres."""
+    confidence: float | None = None
+    """How far the aligned prior can be trusted, in [0, 1]: the observation it explains, lowered
+    where it is thicker than the observed surface (a ghosted prior);
+    :func:`tpvp.registration.registration_confidence`. None where it was not measured."""
+    thickness: float | None = None
+    """The aligned prior's RMS offset from the observed surface where the observation saw it,
+    metres (median over the observed patches)."""
