@@ -235,14 +235,20 @@ def test_summary_and_bad_input():
         FusionConfig(voxel_size=-1)
 
 
-def test_auto_plant_scale_is_measured_on_the_frames():
-    sensor = DepthSensor(mesh=sphere_mesh(np.array([0.0, 0.0, 0.05]), 0.05), camera=CAMERA)
-    frames = [sensor.capture(v) for v in ring_views(8)]
-    fused = fuse_frames(frames, FusionConfig(refine_poses=False))
+def test_auto_plant_scale_is_not_inflated_by_flying_pixels():
+    mesh = sphere_mesh(np.array([0.0, 0.0, 0.05]), 0.05)
+    views = ring_views(8)
     from tpvp.scale import plant_radius
 
-    seen = plant_radius(np.vstack([f.points() for f in frames])) / 0.12
-    assert fused.plant_scale == pytest.approx(seen, rel=0.02)  # measured on a sample of the pixels
+    clean = [DepthSensor(mesh=mesh, camera=CAMERA).capture(v) for v in views]
+    true_scale = plant_radius(np.vstack([f.points() for f in clean])) / 0.12
+    flying = [DepthSensor(mesh=mesh, camera=CAMERA, flying=FlyingPixels(fraction=0.05), seed=3).capture(v)
+              for v in views]
+    raw_scale = plant_radius(np.vstack([f.points() for f in flying])) / 0.12
+    fused = fuse_frames(flying, FusionConfig(refine_poses=False))
+    assert raw_scale > 1.015 * true_scale  # pushed along their rays past the rim
+    # measured on the cleaned frames: the rim, where flying pixels sit, is cut with them
+    assert fused.plant_scale == pytest.approx(true_scale, rel=0.04)
 
 
 def test_a_single_frame_fuses_without_refinement():

@@ -8,11 +8,12 @@ becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in 
 1. **clean** each frame: depths outside the camera's range go, and so does every pixel at a
    depth discontinuity (a 4-neighbour more than ``edge_sigmas`` noise deviations, or
    ``edge_footprints`` pixel footprints, nearer or farther): flying pixels live there;
-2. **refine the poses**: each frame's points are aligned to the model of the frames before it
-   (point-to-plane ICP, coarse to fine), then each again to all the others; a correction that
-   fits too few points or exceeds the plausible pose error is refused and the reported pose
-   kept; finally one rigid motion removes the corrections' mean, so the fused model sits where
-   the reported poses put it on average instead of where the first frame's error put it;
+2. **refine the poses**: all frames are aligned to each other at once (multi-view
+   point-to-plane alignment, coarse to fine: one linear system over every frame's small motion
+   per iteration), each frame's correction held near zero by a prior on the pose error, so the
+   model stays where the reported poses put it on average instead of being chained to one
+   frame's error; a correction that fits too few points or exceeds the plausible pose error is
+   refused and the reported pose kept;
 3. **integrate** the frames at their refined poses into a truncated signed distance field
    (open3d's ``VoxelBlockGrid``; voxel ``voxel_size``, truncation ``truncation`` voxels or
    ``truncation_sigmas`` noise deviations at the frame's median depth, whichever is larger; a
@@ -54,8 +55,8 @@ class FusionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     plant_scale: PlantScale = Field(
-        "auto", description="Plant scale s of the lengths below: a number, or 'auto' = the frames' points' "
-        "largest distance from their centroid / 0.12 m (tpvp.scale)."
+        "auto", description="Plant scale s of the lengths below: a number, or 'auto' = the cleaned frames' "
+        "points' largest distance from their centroid / 0.12 m (tpvp.scale; the flying pixels are cleaned away first)."
     )
     voxel_size: float = Field(0.0005, gt=0, description="TSDF voxel edge, metres at s = 1.")
     truncation: float = Field(2.0, gt=0, description="TSDF truncation, voxels (at least `truncation_sigmas` "
@@ -673,7 +674,10 @@ def _thickness(frames: list[_Frame], fused: np.ndarray, config: FusionConfig, sc
     return float(np.sqrt(np.mean(along ** 2)))
 
 
-def _resolve_scale(config: FusionConfig, frames: Sequence[DepthFrame], plant_scale: float | None) -> float:
+def _resolve_scale(config: FusionConfig, cleaned: Sequence[_Frame], plant_scale: float | None) -> float:
+    """The given plant scale, else ``config.plant_scale``; 'auto' measures it on the cleaned
+    frames' samples at their reported poses, so flying pixels (removed with the depth jumps they
+    sit on) do not inflate it."""
     if plant_scale is not None:
         value = check_plant_scale(plant_scale)
         if value == "auto":
@@ -684,15 +688,10 @@ def _resolve_scale(config: FusionConfig, frames: Sequence[DepthFrame], plant_sca
         return float(value)
     from tpvp.scale import plant_radius
 
-    sample = np.vstack([f.points(_grid_sample(f.valid, 4000)) for f in frames])
-    return plant_radius(sample, "frames") / PAPER_PLANT_RADIUS
-
-
-def _grid_sample(mask: np.ndarray, count: int) -> np.ndarray:
-    stride = max(1, int(math.sqrt(max(1, int(mask.sum())) / count)))
-    out = np.zeros_like(mask)
-    out[::stride, ::stride] = mask[::stride, ::stride]
-    return out
+    samples = [f.sample @ f.pose[:3, :3].T + f.pose[:3, 3] for f in cleaned if len(f.sample)]
+    if not samples:
+        raise ValueError("no frame keeps any depth after cleaning: nothing to measure the plant scale on")
+    return plant_radius(np.vstack(samples), "frames") / PAPER_PLANT_RADIUS
 
 
 def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None, *,
@@ -720,8 +719,8 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
         if not isinstance(f, DepthFrame):
             raise ValueError(f"frames[{i}] is a {type(f).__name__}, not a DepthFrame")
     t0 = time.perf_counter()
-    scale = _resolve_scale(config, frames, plant_scale)
     cleaned = [_clean(i, f, config, max(config.icp_points, config.icp_fine_points)) for i, f in enumerate(frames)]
+    scale = _resolve_scale(config, cleaned, plant_scale)
     t1 = time.perf_counter()
     quality = _refine(cleaned, config, scale) if config.refine_poses else {
         f.index: (math.nan, math.nan, False) for f in cleaned}
