@@ -80,7 +80,17 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         "realsense_d405 or azure_kinect_nfov")
     parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
                         help="planner profile of every registration and plan (default fine, as tpvp bench)")
-    parser.add_argument("--noise", type=float, default=0.0, metavar="METRES", help="depth noise std of the camera")
+    from tpvp.sim.world import add_sensing_arguments
+
+    add_sensing_arguments(parser, default="ideal")
+    parser.add_argument("--fusion", choices=("tsdf", "union"), default=None,
+                        help="how a cycle's captures become its observation and the next prior: tsdf (depth frames "
+                        "sent as a scan and fused by the service: pose refinement and one surface; the default) or "
+                        "union (the captures' points voxelised, the earlier way, kept to compare; the default with "
+                        "--sensor points)")
+    parser.add_argument("--noise", type=float, default=0.0, metavar="METRES",
+                        help="constant depth noise std along the ray (the points and ideal sensors; the realistic "
+                        "sensor models its camera's own)")
     parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropout")
     parser.add_argument("--cycles", type=int, default=None, help="only the first N frames of each series")
@@ -107,8 +117,10 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
 
 
 def _options(args: argparse.Namespace):
+    from tpvp.sim.world import sensing_from_arguments
     from tpvp_scanner.simulate import SimulationOptions
 
+    sensing = sensing_from_arguments(args, default="ideal")
     try:
         rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
     except ValueError:
@@ -118,7 +130,9 @@ def _options(args: argparse.Namespace):
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
         max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
-        profile=args.profile or "fine", redundancy=args.redundancy,
+        profile=args.profile or "fine", redundancy=args.redundancy, sensor=sensing.sensor,
+        pose_error=sensing.pose_error, hand_eye_error=sensing.hand_eye_error,
+        fusion=args.fusion or ("union" if sensing.sensor == "points" else "tsdf"),
         **({} if args.replans is None else {"replans": args.replans}),
     )
 
@@ -196,8 +210,12 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _row_options(args: argparse.Namespace):
     """The :class:`~tpvp_scanner.row_simulate.RowSimulationOptions` of ``tpvp simulate --row``."""
+    from tpvp.sim.world import sensing_given
     from tpvp_scanner.row_simulate import QUICK, RowSimulationOptions
 
+    if sensing_given(args) or args.fusion is not None:
+        raise ValueError("--sensor, --pose-error, --hand-eye-error and --fusion apply to single plants; a row's "
+                         "season is scanned with the points sensor")
     for flag, given in (("--markdown", args.markdown), ("--report", args.report)):
         if given:
             raise ValueError(f"{flag} does not apply to --row (use --json)")

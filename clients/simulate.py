@@ -13,9 +13,21 @@ created on the service and every frame of the series becomes one *cycle*:
   observation again with every scanned view as ``visited`` (a fresh ``/register`` and ``/plan``)
   and scan what the new plan adds: surface the planned views found (a new leaf only partly seen
   by the first two scans) then gets covered;
-- after each cycle the fused scans (voxelised at the scanner's resolution) are uploaded as the
-  plant's next prior (``PUT /prior`` with ``If-Match``): the prior of cycle k+1 is what the robot
-  saw in cycle k, never the ground truth.
+- after each cycle the cycle's fused model is uploaded as the plant's next prior (``PUT /prior``
+  with ``If-Match``): the prior of cycle k+1 is what the robot saw in cycle k, never the ground
+  truth.
+
+**Sensing and fusion** (:class:`tpvp.sim.world.Sensing`). The robot's camera is ``ideal`` (exact
+depth images at the camera's resolution, the default), ``realistic`` (the camera preset's stereo
+noise and flying pixels) or ``points`` (the simulator behind the paper's numbers: the true
+plant's voxels a view sees); each reported pose may be off (``pose_error`` per capture and a
+``hand_eye_error`` fixed for the plant's season). With ``fusion="tsdf"`` (the default) every
+capture is sent to the service as a depth frame of the cycle's *scan*, the next-best views,
+registrations and plans use the scan (fused by the service: pose refinement and one TSDF
+surface), and the scan's fused model becomes the next prior; with ``fusion="union"`` (the
+earlier behaviour, kept to compare) the reported points of every capture are voxelised at the
+ground truth's resolution and sent as clouds. The coverage is always scored on what the true
+camera saw.
 
 **Each cycle at its plant's scale.** The service plans every cycle at the plant scale of that
 cycle's prior (``plant_scale`` ``"auto"``), and the simulated world follows the plant as well: its
@@ -58,7 +70,9 @@ from tpvp.planner import MAX_CLOSED_LOOP_PLANS
 from tpvp.raycast import voxelize
 from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius, resolve_plant_scale
 from tpvp.sim.camera import camera_from
-from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, GroundTruth, Scan, Scanner
+from tpvp.sim.scanner import GROUND_TRUTH_VOXEL
+from tpvp.sim.sensor import PoseError
+from tpvp.sim.world import Capture, Sensing, World
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name
 
 from tpvp_client.client import Client
@@ -126,6 +140,15 @@ class SimulationOptions:
     the views it adds; at most this many times, fewer when a plan adds none (0: one plan only)."""
     plant_prefix: str = "sim"
     """Plant ids are ``<prefix>-<run token>-<series>-r<rotation>``."""
+    sensor: str = "ideal"
+    """The robot's camera: ``ideal``, ``realistic`` or ``points`` (:mod:`tpvp.sim.world`)."""
+    pose_error: PoseError = PoseError()
+    """Random error of every reported camera pose (root mean square, metres and degrees)."""
+    hand_eye_error: PoseError = PoseError()
+    """A hand-eye offset of the reported poses, fixed for a plant's season."""
+    fusion: str = "tsdf"
+    """How a cycle's captures become its observation and next prior: ``tsdf`` (depth frames in
+    a scan the service fuses) or ``union`` (the captures' points voxelised, the earlier way)."""
 
     def __post_init__(self) -> None:
         if self.view_space not in ("hemisphere", "sphere"):
@@ -144,6 +167,16 @@ class SimulationOptions:
             raise ValueError(f"replans must be an integer >= 0, got {self.replans!r}")
         planner_config(self.profile, self.redundancy)  # ValueError for a bad redundancy
         camera_from(self.camera)  # ValueError for an unknown preset
+        if self.fusion not in ("tsdf", "union"):
+            raise ValueError(f"fusion must be 'tsdf' or 'union', got {self.fusion!r}")
+        if self.fusion == "tsdf" and self.sensor == "points":
+            raise ValueError("the points sensor returns no depth images to fuse: use fusion 'union' with it")
+        self.sensing()  # ValueError for a bad sensor, camera or noise
+
+    def sensing(self) -> Sensing:
+        """The simulated robot's sensing."""
+        return Sensing(sensor=self.sensor, camera=self.camera, noise_std=self.noise_std, dropout=self.dropout,
+                       pose_error=self.pose_error, hand_eye_error=self.hand_eye_error, seed=self.seed)
 
     def planner_config(self) -> dict[str, Any] | None:
         """The planner config sent with every registration and plan (None: the service's default)."""
@@ -215,7 +248,13 @@ class CycleResult:
     first_predicted_coverage: float = math.nan  # of the first plan
     solver_status: str | None = None
     plant_scale: float = math.nan  # the plan's (planned) or the first cycle's NBV scale
-    prior_points: int = 0  # points of the prior uploaded after this cycle
+    fused_points: int = 0  # points of the cycle's fused model, uploaded as the next prior
+    prior_to_truth_mm: float = math.nan  # that model's mean distance to the true plant
+    pose_correction_mm: float = math.nan  # mean correction of the cycle's frame poses (tsdf fusion)
+    pose_correction_deg: float = math.nan
+    fusion_thickness_mm: float = math.nan  # residual thickness of the fused model
+    fusion_seconds: float = math.nan  # the service's seconds for fusing the cycle's frames
+    registration_confidence: float = math.nan  # of the cycle's last registration
     wall_seconds: float = math.nan
 
 
@@ -274,28 +313,40 @@ def plant_id_for(prefix: str, token: str, series: str, rotation: float) -> str:
 # -- one plant --------------------------------------------------------------------------------
 
 
-@dataclass
 class _World:
-    """The simulated truth of one cycle: the plant's voxels and a scanner looking at them."""
+    """The simulated truth of one cycle (a :class:`tpvp.sim.world.World`) and its visibility."""
 
-    ground_truth: GroundTruth
-    scanner: Scanner
-    visibility: Any
-    points: np.ndarray
-    fuse_voxel: float
+    def __init__(self, world: World, view_space: ViewSpace, fuse_voxel: float):
+        self.world = world
+        self.visibility = world.visibility(view_space)
+        self.fuse_voxel = fuse_voxel
 
-    def coverage(self, scans: Sequence[Scan]) -> float:
-        ids = np.concatenate([s.voxel_ids for s in scans]) if scans else np.zeros(0, np.int64)
+    @property
+    def points(self) -> np.ndarray:
+        return self.world.points
+
+    def capture(self, view) -> Capture:
+        return self.world.capture(view)
+
+    def coverage(self, captures: Sequence[Capture]) -> float:
+        ids = np.concatenate([c.voxel_ids for c in captures]) if captures else np.zeros(0, np.int64)
         return surface_coverage(ids, self.visibility)
 
     def expected(self, view_space: ViewSpace, view_ids: Sequence[str] | None = None) -> float:
         """Expected coverage of capturing ``view_ids`` (default every view) once each."""
         rows = None if view_ids is None else [view_space.index(v) for v in view_ids]
-        return expected_coverage(self.visibility, self.scanner.dropout, rows)
+        return expected_coverage(self.visibility, self.world.scanner.dropout, rows)
+
+    def distance_to_truth(self, points: np.ndarray) -> float:
+        """Mean distance of ``points`` to the true plant's points, metres."""
+        from tpvp.neighbours import Neighbours
+
+        return float(np.mean(Neighbours(self.world.points).query(points)[0]))
 
 
-def _fuse(scans: Sequence[Scan], voxel: float) -> np.ndarray:
-    points = np.vstack([s.points for s in scans if len(s.points)])
+def _fuse(captures: Sequence[Capture], voxel: float) -> np.ndarray:
+    """The union of the captures' reported points, voxelised (fusion ``union``)."""
+    points = np.vstack([c.points for c in captures if len(c.points)])
     return voxelize(points, voxel)
 
 
@@ -318,21 +369,58 @@ class _Plant:
     etag: str | None = None
     report: Path | None = None  # write one 3D page per cycle here (``tpvp simulate --report``)
     prior: np.ndarray | None = None  # the prior uploaded last (the previous cycle's fusion)
+    scan_id: str | None = None  # the cycle's scan (fusion "tsdf")
+
+    def __post_init__(self) -> None:
+        import zlib
+
+        self.sensing = self.options.sensing()
+        # one hand-eye offset for the plant's whole season
+        self.poses = self.sensing.pose_model(zlib.crc32(f"{self.series.name} {self.rotation:g}".encode()))
+
+    @property
+    def tsdf(self) -> bool:
+        return self.options.fusion == "tsdf"
 
     def world(self, index: int) -> _World:
         points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
         # the paper's 2 mm ground truth at this cycle's plant scale
-        gt = GroundTruth.from_points(points, GROUND_TRUTH_VOXEL * plant_radius(points) / PAPER_PLANT_RADIUS)
-        scanner = Scanner(
-            gt, camera=camera_from(self.options.camera), table=self.options.view_space == "hemisphere",
-            noise_std=self.options.noise_std, dropout=self.options.dropout, seed=self.options.seed + 1000 * index,
-        )
-        fuse = self.options.fuse_voxel or gt.voxel_size
-        return _World(gt, scanner, scanner.visibility(self.view_space), points, fuse)
+        voxel = GROUND_TRUTH_VOXEL * plant_radius(points) / PAPER_PLANT_RADIUS
+        world = World(points, self.sensing, voxel_size=voxel, table=self.options.view_space == "hemisphere",
+                      poses=self.poses, seed=self.options.seed + 1000 * index)
+        return _World(world, self.view_space, self.options.fuse_voxel or voxel)
+
+    def start_cycle(self, cycle: int) -> None:
+        """A new scan for the cycle's frames (fusion ``tsdf``)."""
+        if self.tsdf:
+            self.scan_id = self.client.create_scan(self.plant_id, camera=self.options.camera,
+                                                   label=f"cycle {cycle}").id
+
+    def capture(self, world: _World, view_id: str) -> Capture:
+        """Capture a view; with fusion ``tsdf`` its frame goes to the cycle's scan at once."""
+        capture = world.capture(self.view_space.get(view_id))
+        if self.tsdf:
+            frame = capture.frame
+            self.client.add_frame(self.plant_id, self.scan_id, frame.depth, position=frame.pose.position,
+                                  orientation=frame.pose.orientation, view_id=view_id)
+        return capture
+
+    def observation(self, world: _World, captures: Sequence[Capture]) -> dict[str, Any]:
+        """The keyword a call takes the cycle's observation by: the scan, or the captures' union."""
+        return {"scan_id": self.scan_id} if self.tsdf else {"observation": _fuse(captures, world.fuse_voxel)}
+
+    def fused(self, world: _World, captures: Sequence[Capture]) -> tuple[np.ndarray, Any]:
+        """The cycle's model so far: ``(points, fusion summary or None)``."""
+        if not self.tsdf:
+            return _fuse(captures, world.fuse_voxel), None
+        fusion = self.client.fuse_scan(self.plant_id, self.scan_id)
+        return self.client.download_scan_model(self.plant_id, self.scan_id), fusion
 
     def upload(self, fused: np.ndarray, label: str) -> None:
+        """The cycle's model becomes the plant's next prior (the scan itself with fusion ``tsdf``)."""
+        source = {"scan_id": self.scan_id} if self.tsdf else {"points": fused}
         version = self.client.put_prior(
-            self.plant_id, fused, label=label, if_match=self.etag, create_only=self.etag is None
+            self.plant_id, **source, label=label, if_match=self.etag, create_only=self.etag is None
         )
         self.etag = version.etag
         self.prior = fused
@@ -343,69 +431,71 @@ class _Plant:
         o = self.options
         budget, gain_stop = o.first_cycle_rule()
         first = o.initial_view_id(self.view_space)
-        scans = [world.scanner.capture(self.view_space.get(first))]
+        captures = [self.capture(world, first)]
         visited = [first]
         first_gain: float | None = None
         nbv_seconds = 0.0
-        scale = resolve_plant_scale("auto", None, scans[0].points)  # one grid for the whole cycle
+        # one grid for the whole cycle, from the first view's model (no flying pixels in it)
+        scale = resolve_plant_scale("auto", None, self.fused(world, captures)[0])
         while len(visited) < min(budget, len(self.view_space)):
             t0 = time.perf_counter()
             choice = self.client.nbv(
-                self.plant_id, _fuse(scans, world.fuse_voxel), self.spec, visited=visited,
-                method="information_gain", camera=o.camera, plant_scale=scale,
+                self.plant_id, view_space=self.spec, visited=visited, method="information_gain", camera=o.camera,
+                plant_scale=scale, **self.observation(world, captures),
             )
             nbv_seconds += time.perf_counter() - t0
             first_gain = choice.gain if first_gain is None else first_gain
             if choice.gain <= 0 or choice.gain <= gain_stop * first_gain:
                 break
             visited.append(choice.view.id)
-            scans.append(world.scanner.capture(self.view_space.get(choice.view.id)))
+            captures.append(self.capture(world, choice.view.id))
             self.progress(f"    nbv {len(visited)}: view {choice.view.id} (gain {choice.gain:.0f})")
-        return {"scans": scans, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds,
+        return {"scans": captures, "visited": visited, "nbv_seconds": nbv_seconds, "planner_seconds": nbv_seconds,
                 "plant_scale": scale}
 
     def planned_cycle(self, world: _World) -> dict[str, Any]:
         """Initial view, NBV, register, plan with path, scan the plan in order."""
         o = self.options
         first = o.initial_view_id(self.view_space)
-        scans = [world.scanner.capture(self.view_space.get(first))]
+        scans = [self.capture(world, first)]
         t0 = time.perf_counter()
-        choice = self.client.nbv(self.plant_id, scans[0].points, self.spec, visited=[first], method="prior_guided",
-                                 camera=o.camera)
+        choice = self.client.nbv(self.plant_id, view_space=self.spec, visited=[first], method="prior_guided",
+                                 camera=o.camera, **self.observation(world, scans))
         nbv_seconds = time.perf_counter() - t0
         nbv_id = choice.view.id
-        scans.append(world.scanner.capture(self.view_space.get(nbv_id)))
-        observation = _fuse(scans, world.fuse_voxel)
+        scans.append(self.capture(world, nbv_id))
 
         t0 = time.perf_counter()
         config = o.planner_config()
-        reg, plan = self.register_and_plan(observation, [first, nbv_id], config)
+        reg, plan = self.register_and_plan(world, scans, [first, nbv_id], config)
         planner_seconds = time.perf_counter() - t0
         planned = [v for v in _path_order(plan) if v not in (first, nbv_id)]
         self.progress(
             f"    nbv {nbv_id}; registered {reg.chamfer_before * 1e3:.2f} -> {reg.chamfer_after * 1e3:.2f} mm; "
             f"plan {len(planned)} views ({plan.solver_status}, predicted {plan.predicted_coverage:.1%})"
         )
-        first_plan, visited = plan, [first, nbv_id]
+        first_plan, first_reg, visited = plan, reg, [first, nbv_id]
+        observation = self.fused(world, scans)[0] if self.report is not None else None  # for the page
         midway = 0
         # The closed loop within the plan (profile closed_loop): capture the plan's first
         # `replan_after` views, then plan again from every scan, until a plan is captured whole.
         while plan.replan_after is not None and midway + 1 < MAX_CLOSED_LOOP_PLANS:
             take = planned[:plan.replan_after]
             self.scan_views(world, scans, visited, take)
-            plan, planned, seconds = self.plan_from_scans(world, scans, visited, config)
+            plan, planned, seconds, reg = self.plan_from_scans(world, scans, visited, config)
             planner_seconds += seconds
             midway += 1
             self.progress(f"    captured {len(take)}, plan again: {len(planned)} views "
                           f"(predicted {plan.predicted_coverage:.1%})")
         self.scan_views(world, scans, visited, planned)
-        approximation = self.client.download_approximation(self.plant_id, reg.id)
+        approximation = self.client.download_approximation(self.plant_id, first_reg.id)
         page = None if self.report is None else self.planned_page(observation, first_plan, approximation,
                                                                   [first, nbv_id])
         first_predicted, coverage_before = first_plan.predicted_coverage, world.coverage(scans)
         loop = self.replan(world, scans, visited, config)
         planner_seconds += loop["seconds"]
         plan = loop["plan"] or plan
+        reg = loop["registration"] or reg
         return {
             "page": page,
             "scans": scans,
@@ -420,32 +510,34 @@ class _Plant:
             "server_seconds": float(reg.seconds.get("total", math.nan)) + float(plan.stage_seconds.get("total", math.nan)),
             "registration_chamfer_mm": reg.chamfer_after * 1e3,
             "registration_chamfer_before_mm": reg.chamfer_before * 1e3,
+            "registration_confidence": _confidence(first_reg),
             "approximation_chamfer_gt_mm": chamfer_distance(approximation, world.points) * 1e3,
             "predicted_coverage": plan.predicted_coverage,
             "solver_status": plan.solver_status,
             "plant_scale": plan.plant_scale if plan.plant_scale is not None else math.nan,
         }
 
-    def register_and_plan(self, observation: np.ndarray, visited: list[str], config: Any) -> tuple[Any, Any]:
-        """Register the stored prior onto ``observation`` and plan from it with ``visited`` scanned,
-        starting at the last of them: ``(registration, plan with path)``."""
+    def register_and_plan(self, world: _World, captures: Sequence[Capture], visited: list[str],
+                          config: Any) -> tuple[Any, Any]:
+        """Register the stored prior onto the cycle's observation so far and plan from it with
+        ``visited`` scanned, starting at the last of them: ``(registration, plan with path)``."""
         o = self.options
-        reg = self.client.register(self.plant_id, observation, config=config)
+        reg = self.client.register(self.plant_id, config=config, **self.observation(world, captures))
         plan = self.client.plan(
             self.plant_id, self.spec, registration_id=reg.id, visited=visited, config=config,
             current_view=visited[-1], include_path=True, path_metric=o.path_metric, camera=o.camera,
         )
         return reg, plan
 
-    def replan(self, world: _World, scans: list[Scan], visited: list[str], config: Any) -> dict[str, Any]:
-        """The closed loop: register the prior onto all of the cycle's fused scans, plan with every
+    def replan(self, world: _World, scans: list[Capture], visited: list[str], config: Any) -> dict[str, Any]:
+        """The closed loop: register the prior onto all of the cycle's observation, plan with every
         scanned view visited, scan the views the plan adds (in path order, from the last view);
         up to ``options.replans`` times, stopping when a plan adds nothing. ``scans`` and
         ``visited`` grow in place."""
         o = self.options
-        done, added, seconds, plan = 0, 0, 0.0, None
+        done, added, seconds, plan, reg = 0, 0, 0.0, None, None
         while done < o.replans:
-            plan, new, took = self.plan_from_scans(world, scans, visited, config)
+            plan, new, took, reg = self.plan_from_scans(world, scans, visited, config)
             seconds += took
             done += 1
             self.progress(f"    re-plan {done}: {len(new)} more views (predicted {plan.predicted_coverage:.1%})")
@@ -453,21 +545,21 @@ class _Plant:
             added += len(new)
             if not new:
                 break
-        return {"replans": done, "views": added, "seconds": seconds, "plan": plan}
+        return {"replans": done, "views": added, "seconds": seconds, "plan": plan, "registration": reg}
 
-    def plan_from_scans(self, world: _World, scans: list[Scan], visited: list[str],
-                        config: Any) -> tuple[Any, list[str], float]:
-        """Register the prior onto every scan of the cycle so far (fused) and plan with ``visited``
-        scanned: ``(plan, the views it adds in path order, seconds of both calls)``."""
+    def plan_from_scans(self, world: _World, scans: list[Capture], visited: list[str],
+                        config: Any) -> tuple[Any, list[str], float, Any]:
+        """Register the prior onto every scan of the cycle so far and plan with ``visited``
+        scanned: ``(plan, the views it adds in path order, seconds of both calls, registration)``."""
         t0 = time.perf_counter()
-        _, plan = self.register_and_plan(_fuse(scans, world.fuse_voxel), visited, config)
+        reg, plan = self.register_and_plan(world, scans, visited, config)
         seen = set(visited)
-        return plan, [v for v in _path_order(plan) if v not in seen], time.perf_counter() - t0
+        return plan, [v for v in _path_order(plan) if v not in seen], time.perf_counter() - t0, reg
 
-    def scan_views(self, world: _World, scans: list[Scan], visited: list[str], view_ids: Sequence[str]) -> None:
+    def scan_views(self, world: _World, scans: list[Capture], visited: list[str], view_ids: Sequence[str]) -> None:
         """Capture ``view_ids`` in order; ``scans`` and ``visited`` grow in place."""
         for view_id in view_ids:
-            scans.append(world.scanner.capture(self.view_space.get(view_id)))
+            scans.append(self.capture(world, view_id))
         visited += view_ids
 
     def planned_page(self, observation: np.ndarray, plan: Any, approximation: np.ndarray, visited: list[str]) -> str:
@@ -504,9 +596,10 @@ class _Plant:
             t0 = time.perf_counter()
             try:
                 world = self.world(index)
+                self.start_cycle(cycle)
                 out = self.first_cycle(world) if kind == "first" else self.planned_cycle(world)
                 scans, visited, page = out.pop("scans"), out.pop("visited"), out.pop("page", None)
-                fused = _fuse(scans, world.fuse_voxel)
+                fused, fusion = self.fused(world, scans)
                 if self.report is not None:
                     (self.report / cycle_page_name(self.plant_id, cycle)).write_text(
                         page or self.first_page(fused, visited, cycle), encoding="utf-8")
@@ -517,7 +610,8 @@ class _Plant:
                     coverage_ceiling=world.expected(self.view_space),
                     movement=_movement(self.view_space, visited, "sphere"),
                     movement_euclidean=_movement(self.view_space, visited, "euclidean"),
-                    prior_points=len(fused), wall_seconds=time.perf_counter() - t0, **out,
+                    fused_points=len(fused), prior_to_truth_mm=world.distance_to_truth(fused) * 1e3,
+                    **_fusion_signals(fusion), wall_seconds=time.perf_counter() - t0, **out,
                 )
             except Exception as exc:  # noqa: BLE001 - reported in the table; the next plant goes on
                 rows.append(CycleResult(**base, status="failed", error=f"{type(exc).__name__}: {exc}",
@@ -530,6 +624,21 @@ class _Plant:
                 f"{row.wall_seconds:.1f} s"
             )
         return rows
+
+
+def _fusion_signals(fusion: Any) -> dict[str, float]:
+    """The per-cycle signals of a scan's fusion (none for the union)."""
+    if fusion is None:
+        return {}
+    return {"pose_correction_mm": float(fusion.pose_correction_mm["mean"]),
+            "pose_correction_deg": float(fusion.pose_correction_deg["mean"]),
+            "fusion_thickness_mm": float(fusion.thickness_mm),
+            "fusion_seconds": float(fusion.seconds.get("total", math.nan))}
+
+
+def _confidence(registration: Any) -> float:
+    value = getattr(registration, "confidence", None)
+    return math.nan if value is None else float(value)
 
 
 def cycle_page_name(plant_id: str, cycle: int) -> str:
@@ -608,6 +717,11 @@ def simulate(
 # -- output -----------------------------------------------------------------------------------
 
 
+#: Per-cycle figures of the sensing and fusion that :func:`summarise` averages.
+_SIGNALS = ("fused_points", "prior_to_truth_mm", "pose_correction_mm", "pose_correction_deg", "fusion_thickness_mm",
+            "registration_confidence")
+
+
 def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
     """Mean views / coverage / movement / planner seconds of the ok cycles, per kind."""
     out: dict[str, Any] = {}
@@ -629,6 +743,12 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             out[kind]["replan_views"] = float(np.mean([r.replan_views for r in ok]))
             out[kind]["coverage_before_replan"] = float(np.mean([r.coverage_before_replan for r in ok]))
             out[kind]["coverage_before_replan_min"] = float(np.min([r.coverage_before_replan for r in ok]))
+        for name in _SIGNALS:  # means of the sensing and fusion signals, where measured
+            values = [getattr(r, name) for r in ok if math.isfinite(getattr(r, name))]
+            if values:
+                out[kind][name] = float(np.mean(values))
+        if any(math.isfinite(r.fusion_seconds) for r in ok):
+            out[kind]["fusion_seconds_p50"] = float(np.nanmedian([r.fusion_seconds for r in ok]))
         gaps = [r.coverage - r.predicted_coverage for r in ok if math.isfinite(r.predicted_coverage)]
         if gaps:  # measured - predicted
             out[kind]["gap_mean"] = float(np.mean(gaps))
@@ -639,8 +759,9 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
 
 _COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "re-plan +views", "coverage %", "before re-plan %",
             "predicted %", "gap pp", "ceiling %",
-            "movement m", "planner s", "reg. Chamfer mm", "status")
-_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15)
+            "movement m", "planner s", "reg. Chamfer mm", "confidence", "fused points", "fused to truth mm",
+            "pose fix mm", "status")
+_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
 
 
 def _cells(r: CycleResult) -> list[str]:
@@ -653,7 +774,9 @@ def _cells(r: CycleResult) -> list[str]:
             str(r.replan_views) if r.status == "ok" and r.kind == "planned" else "-", f(r.coverage * 100, ".2f"),
             f(r.coverage_before_replan * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
             f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.coverage_ceiling * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
-            f(r.registration_chamfer_mm, ".2f"), status]
+            f(r.registration_chamfer_mm, ".2f"), f(r.registration_confidence, ".2f"),
+            str(r.fused_points) if r.status == "ok" else "-", f(r.prior_to_truth_mm, ".2f"),
+            f(r.pose_correction_mm, ".2f"), status]
 
 
 def format_table(rows: Sequence[CycleResult]) -> str:

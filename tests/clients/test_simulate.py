@@ -52,10 +52,16 @@ def test_two_cycles_over_http(client, tomato, tmp_path):
     assert planned.coverage > 0.9
     assert 0 < planned.registration_chamfer_mm <= planned.registration_chamfer_before_mm
     assert planned.planner_seconds > 0 and planned.solver_status
-    # the fused scans became the priors: one version per cycle, the realistic loop
+    # each cycle's scan, fused by the service, became the prior: one version per cycle
     versions = client.list_versions(first.plant_id)
-    assert [v.point_count for v in versions] == [first.prior_points, planned.prior_points]
+    assert [v.point_count for v in versions] == [first.fused_points, planned.fused_points]
     assert [v.label for v in versions] == ["cycle 1 03-05", "cycle 2 03-06"]
+    scans = client.list_scans(first.plant_id)
+    assert [s.frame_count for s in scans.data] == [planned.views, first.views]  # newest first
+    assert [f.view_id for f in scans.data[0].frames] == list(planned.view_ids)
+    for r in rows:  # the fused model lies on the true plant, ideal sensing: well under a millimetre
+        assert 0 < r.prior_to_truth_mm < 1.0 and r.fused_points > 100
+        assert r.fusion_thickness_mm < 0.5 and r.pose_correction_mm < 1.0
 
     write_outputs(report, json_path=tmp_path / "r.json", markdown_path=tmp_path / "r.md")
     data = json.loads((tmp_path / "r.json").read_text())
@@ -171,8 +177,10 @@ class Recording(tc.Client):
         self.plans: list[tuple[list[str], object]] = []
         self.configs: list[object] = []
 
-    def register(self, plant_id, observation, **kwargs):
-        self.registered.append(len(observation))
+    def register(self, plant_id, observation=None, **kwargs):
+        """Records the observation's size: its points, or a scan's frames."""
+        scan_id = kwargs.get("scan_id")
+        self.registered.append(len(observation) if scan_id is None else self.get_scan(plant_id, scan_id).frame_count)
         return super().register(plant_id, observation, **kwargs)
 
     def plan(self, plant_id, view_space, **kwargs):
