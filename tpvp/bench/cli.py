@@ -15,6 +15,7 @@ _SUITES = {
     "registration": ("tpvp.bench.registration", "non-rigid registration and next-best view"),
     "large-space": ("tpvp.bench.large_space", "one plant planned over 1000 Poisson-disk box candidates"),
     "rows": ("tpvp.bench.rows", "crop rows of 3 and 5 real plants planned in one pass vs the alternatives"),
+    "fusion": ("tpvp.bench.fusion", "a cycle's depth frames fused into one surface: seconds, accuracy, pose fixes"),
 }
 
 
