@@ -258,3 +258,18 @@ def test_a_single_frame_fuses_without_refinement():
     assert len(fused.points) > 50 and not fused.frames[0].refined
     assert isinstance(fused.frames[0].pose, View) and fused.frames[0].view_id == "0"
     assert isinstance(DepthFrame, type)
+
+
+def test_a_plant_a_few_pixels_wide_fuses_to_its_measurements():
+    """A seedling of 1 cm at 0.45 m covers a few pixels: its frames keep no normal patch and the
+    field no surface; the fused model is then the cell means of what the frames measured (flagged),
+    on the seedling, not an error."""
+    centre = np.array([0.0, 0.0, 0.03])
+    radius = 0.005
+    mesh = sphere_mesh(centre, radius, n=16)
+    frames = [DepthSensor(mesh=mesh, camera=CAMERA).capture(v) for v in ring_views(4)]
+    assert all(0 < f.valid.sum() < 60 for f in frames)
+    fused = fuse_frames(frames)
+    assert "no_tsdf_surface" in fused.flags and len(fused.points) > 0
+    assert distance_to_sphere(fused.points, centre, radius).max() < 0.0005
+    assert fused.plant_scale == pytest.approx(radius / 0.12, rel=0.5)

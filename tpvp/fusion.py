@@ -272,6 +272,8 @@ def _sample_normals(rays: np.ndarray, depth: np.ndarray, rows: np.ndarray,
     the least-squares plane of the valid pixels of its ``2 NORMAL_RADIUS + 1`` square (noisy
     stereo depth makes a two-pixel difference's normal tens of degrees off); samples with fewer
     than half the square valid are dropped."""
+    if len(rows) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
     h = NORMAL_RADIUS
     offsets = np.arange(-h, h + 1)
     r = np.clip(rows[:, None, None] + offsets[None, :, None], 0, depth.shape[0] - 1)
@@ -455,9 +457,10 @@ def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: f
     more than ``thin`` off its plane: ``(indices a, partners b, Huber weights)``, or None."""
     from tpvp.neighbours import Neighbours
 
-    dist, idx = Neighbours(points).query(points, k=min(8, len(points)))
-    other = labels[idx] != labels[:, None]
-    other &= dist <= limit
+    dist, idx = Neighbours(points).query(points, k=min(8, len(points)), distance_upper_bound=limit)
+    found = dist <= limit  # the bound prunes the search; the missing come back as index len(points)
+    idx = np.where(found, idx, 0)
+    other = found & (labels[idx] != labels[:, None])
     first = np.argmax(other, axis=1)
     has = other[np.arange(len(points)), first]
     a = np.flatnonzero(has)
@@ -479,21 +482,33 @@ def _pairs(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, limit: f
 
 def _solve(points, normals, labels, a, b, weight, centre, count, prior, total) -> np.ndarray:
     """The joint Gauss-Newton step ``(F, 6)`` (w, t per frame) of the point-to-plane residuals
-    ``n_b . (p_a - p_b)`` and the prior on each frame's total correction."""
-    import scipy.sparse as sp
+    ``n_b . (p_a - p_b)`` and the prior on each frame's total correction.
 
+    Each residual involves two frames, so the normal equations are assembled per pair of
+    frames: one 12 x 12 product for all the residuals of a pair, added to its four blocks."""
     n = normals[b]
     r = np.einsum("ij,ij->i", n, points[a] - points[b])
-    ja = np.hstack([_skew_rows(points[a] - centre, n), n])  # d r / d (w_a, t_a)
-    jb = -np.hstack([_skew_rows(points[b] - centre, n), n])  # d r / d (w_b, t_b)
-    rows = np.repeat(np.arange(len(a)), 12)
-    cols = np.hstack([6 * labels[a][:, None] + np.arange(6), 6 * labels[b][:, None] + np.arange(6)]).reshape(-1)
-    jac = sp.csr_matrix((np.hstack([ja, jb]).reshape(-1), (rows, cols)), shape=(len(a), 6 * count))
-    weighted = sp.diags(weight) @ jac
-    h = (jac.T @ weighted).toarray()
-    g = weighted.T @ r
-    h += prior
-    g += prior @ total.reshape(-1)
+    jac = np.hstack([_skew_rows(points[a] - centre, n), n, -_skew_rows(points[b] - centre, n), -n])
+    la, lb = labels[a], labels[b]
+    key = la * count + lb
+    order = np.argsort(key, kind="stable")
+    key, jac, r, weight = key[order], jac[order], r[order], weight[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    h = np.zeros((count, 6, count, 6))
+    g = np.zeros((count, 6))
+    weighted = jac * weight[:, None]
+    for start, stop in zip(starts, np.r_[starts[1:], len(key)]):
+        i, j = divmod(int(key[start]), count)
+        block = weighted[start:stop].T @ jac[start:stop]  # (12, 12)
+        h[i, :, i, :] += block[:6, :6]
+        h[j, :, j, :] += block[6:, 6:]
+        h[i, :, j, :] += block[:6, 6:]
+        h[j, :, i, :] += block[6:, :6]
+        step = weighted[start:stop].T @ r[start:stop]
+        g[i] += step[:6]
+        g[j] += step[6:]
+    h = h.reshape(6 * count, 6 * count) + prior
+    g = g.reshape(-1) + prior @ total.reshape(-1)
     return np.linalg.solve(h, -g).reshape(count, 6)
 
 
@@ -587,7 +602,7 @@ def _undistorted_depth(depth: np.ndarray, camera) -> np.ndarray:
 
 
 def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
-    """``(fused points, mesh vertices, mesh triangles)``.
+    """``(fused points, mesh vertices, mesh triangles, no_field)``.
 
     The distance field's zero crossing is the consensus of the frames: it decides where surface
     is. The fused points are the means, per output cell, of the frames' own points (at their
@@ -598,24 +613,32 @@ def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
     """
     from tpvp.neighbours import Neighbours
 
-    surface = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64)
-    mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
+    measurements = [_measurements(f, config, scale) for f in frames]
+    for f, (points, _) in zip(frames, measurements):
+        f.measured = points
+    cell = config.output_voxel * scale
+    try:  # open3d raises on a grid without blocks or without a zero crossing
+        if grid.hashmap().size() == 0:
+            raise RuntimeError("no voxel block")
+        surface = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64)
+        mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
+    except RuntimeError:  # a plant a few pixels wide leaves no surface in the field
+        return _cell_means(np.vstack([m for m, _ in measurements]), cell, 1), np.zeros((0, 3)), \
+            np.zeros((0, 3), np.int64), True
     vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
     triangles = (mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3) if len(vertices)
                  else np.zeros((0, 3), np.int64))
     surface = surface.reshape(-1, 3)
     if len(surface) == 0:
-        return surface, vertices, triangles
+        return _cell_means(np.vstack([m for m, _ in measurements]), cell, 1), vertices, triangles, True
     tree = Neighbours(surface)
     agreed = []
-    for f in frames:
-        points, tolerance = _measurements(f, config, scale)
-        f.measured = points
+    for points, tolerance in measurements:
         if len(points):
             dist, _ = tree.query(points)
             agreed.append(points[dist.reshape(-1) <= tolerance])
     measured = np.vstack(agreed) if agreed else surface[:0]
-    return _cell_means(measured, config.output_voxel * scale, config.min_cell_points), vertices, triangles
+    return _cell_means(measured, cell, config.min_cell_points), vertices, triangles, False
 
 
 def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.ndarray, float]:
@@ -688,10 +711,24 @@ def _resolve_scale(config: FusionConfig, cleaned: Sequence[_Frame], plant_scale:
         return float(value)
     from tpvp.scale import plant_radius
 
-    samples = [f.sample @ f.pose[:3, :3].T + f.pose[:3, 3] for f in cleaned if len(f.sample)]
-    if not samples:
+    points = np.vstack([f.sample @ f.pose[:3, :3].T + f.pose[:3, 3] for f in cleaned] or [np.zeros((0, 3))])
+    if len(points) < MIN_SCALE_POINTS:  # a seedling a few pixels wide keeps no patch: its kept pixels
+        points = np.vstack([_kept_points(f) for f in cleaned])
+    if len(points) == 0:
         raise ValueError("no frame keeps any depth after cleaning: nothing to measure the plant scale on")
-    return plant_radius(np.vstack(samples), "frames") / PAPER_PLANT_RADIUS
+    return plant_radius(points, "frames") / PAPER_PLANT_RADIUS
+
+
+#: Fewest cleaned sample points the plant scale is measured on; below, every kept pixel counts.
+MIN_SCALE_POINTS = 50
+
+
+def _kept_points(frame: _Frame) -> np.ndarray:
+    """World points of every pixel ``frame`` kept after cleaning, at its current pose."""
+    rays = pixel_rays(frame.frame.camera)[frame.box]
+    keep = frame.depth > 0
+    optical = rays[keep].astype(np.float64) * frame.depth[keep, None]
+    return optical @ frame.pose[:3, :3].T + frame.pose[:3, 3]
 
 
 def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None, *,
@@ -727,7 +764,7 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
     t2 = time.perf_counter()
     grid = _integrate(cleaned, config, scale)
     t3 = time.perf_counter()
-    points, vertices, triangles = _extract(grid, cleaned, config, scale)
+    points, vertices, triangles, no_field = _extract(grid, cleaned, config, scale)
     if len(points) == 0:
         raise ValueError("the frames leave no surface after cleaning (every depth is out of range or at an edge)")
     thickness = _thickness(cleaned, points, config, scale)
@@ -741,5 +778,7 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
                                  f.kept))
     flags = ("pose_refinement_refused",) if config.refine_poses and any(
         not q[2] for i, q in quality.items() if i > 0) else ()
+    if no_field:
+        flags += ("no_tsdf_surface",)
     seconds = {"clean": t1 - t0, "refine": t2 - t1, "integrate": t3 - t2, "extract": t4 - t3, "total": t4 - t0}
     return FusedModel(points, vertices, triangles, tuple(fused), thickness, scale, seconds, flags)
