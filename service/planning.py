@@ -20,7 +20,7 @@ from tpvp.path import Route, check_route_request
 from tpvp.viewer import plan_scene
 from tpvp.row_inputs import ROW_FIELDS, plant_position, row_settings, row_space
 from tpvp.limits import check_frame_count, check_row_plants, check_view_count
-from tpvp.scan_inputs import fusion_config, fusion_plant_scale, fusion_summary
+from tpvp.scan_inputs import check_frames_see, fusion_config, fusion_plant_scale, fusion_summary
 from tpvp.viewspace import check_plan_request
 
 from . import tasks
@@ -163,12 +163,26 @@ async def create_scan(ctx: Context, plant_id: str, body: ScanCreate) -> ScanReco
 
 async def add_frames(ctx: Context, plant_id: str, scan_id: str, count: int,
                      parse: Callable[[ScanRecord], list[Parsed]]) -> list[FrameRecord]:
-    """Check ``count`` frames with ``parse`` (every one before any is stored) and append them."""
+    """Check ``count`` frames with ``parse`` and that each looks at the plant (the latest prior's
+    bounding box, else the scan's earlier frames: :func:`tpvp.scan_inputs.check_frames_see`),
+    every one before any is stored, and append them."""
     scan = await run_in_threadpool(ctx.store.get_scan, ctx.tenant, plant_id, scan_id)
     check_frame_count(scan.frame_count, count, ctx.settings.max_scan_frames)
     frames = await run_in_threadpool(parse, scan)
-    return await run_in_threadpool(ctx.store.add_frames, ctx.tenant, plant_id, scan_id, frames,
-                                   max_frames=ctx.settings.max_scan_frames)
+    prior_box = await run_in_threadpool(_prior_box, ctx.store, ctx.tenant, plant_id)
+    await run_in_threadpool(check_frames_see, [f.frame for f in frames], [f.name for f in frames],
+                            prior_points=prior_box, records=[r.meta for r in scan.frames])
+    return await run_in_threadpool(ctx.store.add_frames, ctx.tenant, plant_id, scan_id,
+                                   [(f.frame.depth, f.record) for f in frames], max_frames=ctx.settings.max_scan_frames)
+
+
+def _prior_box(store: Store, tenant: str, plant_id: str) -> np.ndarray | None:
+    """The (2, 3) corners of the latest prior's bounding box (its stored metadata), or None."""
+    try:
+        prior = store.get_version(tenant, plant_id, None)
+    except NotFound:
+        return None
+    return np.array([prior.bbox_min, prior.bbox_max], dtype=np.float64)
 
 
 async def fuse_scan(ctx: Context, plant_id: str, scan_id: str) -> tuple[ScanRecord, np.ndarray | None]:

@@ -16,6 +16,8 @@ refusal is an :class:`~tpvp.errors.InputError` whose code says what is wrong:
 ``empty_depth``            an image without one depth within the camera's range (all 0, NaN)
 ``invalid_position``       a position with NaN or Inf
 ``invalid_orientation``    a zero, non-unit or non-finite quaternion (x, y, z, w)
+``frame_misses_plant``     a frame whose points, placed by its pose, (almost) all lie outside the
+                           plant's region (:func:`check_frame_sees`): a wrong pose or axes
 ``invalid_input``          a fusion override the config does not know or the bounds refuse
 ========================== ===================================================================
 
@@ -45,13 +47,21 @@ from tpvp.sim.camera import PRESETS, Camera, camera_from
 
 __all__ = [
     "DEPTH_DTYPES",
+    "FRAME_CHECK_POINTS",
     "MIN_FUSION_OUTPUT_VOXEL",
     "MIN_FUSION_VOXEL",
+    "MIN_PLANT_FRACTION",
+    "MIN_REGION_MARGIN",
+    "REGION_MARGIN",
+    "check_frame_sees",
+    "check_frames_see",
     "depth_image",
+    "frame_extent",
     "frame_record",
     "fusion_config",
     "fusion_plant_scale",
     "fusion_summary",
+    "plant_region",
     "scan_camera",
     "scan_frame",
     "stored_frame",
@@ -72,6 +82,19 @@ MIN_FUSION_OUTPUT_VOXEL = 0.0005
 MAX_FUSION_ICP_POINTS = 20_000
 #: A numeric plant scale of a fusion override lies within these (a 1 cm seedling to a 12 m tree).
 FUSION_PLANT_SCALE_RANGE = (0.05, 100.0)
+
+#: A frame is refused (``frame_misses_plant``) when fewer than this fraction of its sampled
+#: valid points lie within the plant's region (:func:`check_frame_sees`).
+MIN_PLANT_FRACTION = 0.01
+#: The plant's region is its reference points' bounding box grown on every side by this
+#: fraction of the box's largest side ...
+REGION_MARGIN = 0.5
+#: ... and by at least this many metres (a seedling's box, or a single flat frame's).
+MIN_REGION_MARGIN = 0.05
+#: About this many of a frame's pixels are looked at by the region checks (a regular grid).
+FRAME_CHECK_POINTS = 4096
+#: A frame's extent (:func:`frame_extent`) spans these percentiles of its points per axis.
+EXTENT_PERCENTILES = (1.0, 99.0)
 
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _DEPTH_PNG_MODES = ("I;16", "I;16B", "I;16L", "I")
@@ -238,13 +261,15 @@ def stored_frame(depth: np.ndarray, camera: "Camera | Mapping[str, Any]", positi
 def frame_record(frame: DepthFrame, *, position: Any, orientation: Any) -> dict[str, Any]:
     """What is kept of a checked frame besides its depth (JSON-ready): the view id, the camera
     (:meth:`Camera.to_dict`), the position and orientation as sent (:func:`stored_frame` rebuilds
-    the pose from them), the normalised pose, the image size and the valid pixels."""
+    the pose from them), the normalised pose, the image size, the valid pixels and the frame's
+    :func:`frame_extent` (the reference of the scan's later frames when the plant has no prior)."""
     pose = frame.pose.summary()
     return {"view_id": frame.view_id, "camera": frame.camera.to_dict(),
             "position": [float(v) for v in np.asarray(position, dtype=np.float64).reshape(-1)],
             "orientation": [float(v) for v in np.asarray(orientation, dtype=np.float64).reshape(-1)],
             "pose": {"position": pose["position"], "orientation": pose["orientation"]},
-            "width": frame.camera.width, "height": frame.camera.height, "valid_pixels": int(frame.valid.sum())}
+            "width": frame.camera.width, "height": frame.camera.height, "valid_pixels": int(frame.valid.sum()),
+            "extent": frame_extent(frame).tolist()}
 
 
 def stored_frames(depths: list[np.ndarray], records: list[Mapping[str, Any]]) -> list[DepthFrame]:
@@ -267,6 +292,102 @@ def _frame_pose(position: Any, orientation: Any, *, name: str, view_id: str | No
         return frame_pose(p, q, name=f"{name}.orientation", view_id=view_id or name)
     except ValueError as exc:
         raise InputError(str(exc), "invalid_orientation") from None
+
+
+# -- does a frame see the plant? -------------------------------------------------------------
+
+
+def _sampled_points(frame: DepthFrame) -> np.ndarray:
+    """World points ``(K, 3)`` of about :data:`FRAME_CHECK_POINTS` valid pixels on a regular grid
+    (all valid pixels when the grid holds none)."""
+    height, width = frame.depth.shape
+    step = max(1, math.isqrt(height * width // FRAME_CHECK_POINTS))
+    grid = np.zeros((height, width), dtype=bool)
+    grid[::step, ::step] = True
+    mask = frame.valid & grid
+    return frame.points(mask if mask.any() else None)
+
+
+def frame_extent(frame: DepthFrame) -> np.ndarray:
+    """``(2, 3)`` float64 lower and upper corners, world metres, of the box spanning the
+    :data:`EXTENT_PERCENTILES` of the frame's sampled points per axis (a stray far pixel does not
+    stretch it)."""
+    return np.percentile(_sampled_points(frame), EXTENT_PERCENTILES, axis=0)
+
+
+def plant_region(reference_points: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's region: lower and upper corners ``(3,)`` of the bounding box of
+    ``reference_points`` (N, 3) world metres, grown on every side by ``m = max(REGION_MARGIN * s,
+    MIN_REGION_MARGIN)``, ``s`` the box's largest side. Half the plant's size on each side leaves
+    room for a cycle's growth and a plant moved a little since its prior."""
+    lower, upper, _ = _region(reference_points)
+    return lower, upper
+
+
+def _region(reference_points: Any) -> tuple[np.ndarray, np.ndarray, float]:
+    points = np.asarray(reference_points, dtype=np.float64).reshape(-1, 3)
+    lower, upper = points.min(axis=0), points.max(axis=0)
+    margin = max(REGION_MARGIN * float((upper - lower).max()), MIN_REGION_MARGIN)
+    return lower - margin, upper + margin, margin
+
+
+def check_frame_sees(frame: DepthFrame, reference_points: Any, *, name: str = "frame",
+                     reference: str = "the plant's prior") -> None:
+    """Refuse (``frame_misses_plant``) a frame that does not look at the plant.
+
+    The frame's valid pixels (:data:`FRAME_CHECK_POINTS` of them on a grid) are placed in the
+    world by its pose; the frame is refused when fewer than :data:`MIN_PLANT_FRACTION` of them
+    lie within :func:`plant_region` of ``reference_points`` (N, 3) world metres. A frame aimed at
+    the plant has the plant, its pot and the ground next to them in that region, most of its
+    pixels at a working distance; a frame whose pose is wrong (the camera body's axes, x forward, sent
+    for its optical frame's, z forward; a pose in another frame) has none there, or only a few
+    stray pixels: 1 % tells the two apart. ``reference`` names the reference in the message; the
+    details hold the fraction within, the region and the distances of the points' centroid and
+    of the nearest point to it (metres).
+    """
+    points = _sampled_points(frame)
+    if not len(points):  # no pixel within the camera's range: scan_frame refuses such a frame
+        return
+    lower, upper, margin = _region(reference_points)
+    outside = np.maximum(np.maximum(lower - points, points - upper), 0.0)
+    distance = np.sqrt((outside * outside).sum(axis=1))
+    fraction = float(np.mean(distance == 0.0))
+    if fraction >= MIN_PLANT_FRACTION:
+        return
+    centroid = points.mean(axis=0)
+    gap = np.maximum(np.maximum(lower - centroid, centroid - upper), 0.0)
+    centroid_distance = float(np.sqrt(gap @ gap))
+    raise InputError(
+        f"{name}: the frame does not look at the plant: {fraction:.1%} of its points lie within the plant's "
+        f"region (the bounding box of {reference} grown by {margin:.2f} m; at least {MIN_PLANT_FRACTION:.0%} "
+        f"must), their centroid is {centroid_distance:.2f} m from it and the nearest point "
+        f"{float(distance.min()):.2f} m; check the pose (position x, y, z metres in the world frame, orientation "
+        "x, y, z, w) and that it is the camera's optical frame (z forward, x right, y down), not the camera "
+        "body's (x forward)",
+        "frame_misses_plant",
+        details={"inside_fraction": fraction, "centroid_distance": centroid_distance,
+                 "nearest_distance": float(distance.min()),
+                 "region": {"min": lower.tolist(), "max": upper.tolist()}})
+
+
+def check_frames_see(frames: "list[DepthFrame]", names: "list[str]", *, prior_points: Any = None,
+                     records: "list[Mapping[str, Any]]" = ()) -> None:
+    """Check a request's frames with :func:`check_frame_sees` as if they came one by one.
+
+    The reference is the plant's latest prior (``prior_points`` (N, 3); its bounding box's two
+    corners are enough) when it has one, else the scan's earlier frames: the :func:`frame_extent`
+    of each stored record (``records``) and of each frame before it in the request. A scan's
+    first frame of a plant without a prior is not checked (nothing to compare it with).
+    """
+    if prior_points is not None:
+        for frame, name in zip(frames, names):
+            check_frame_sees(frame, prior_points, name=name)
+        return
+    extents = [np.asarray(r["extent"], dtype=np.float64) for r in records if r.get("extent") is not None]
+    for frame, name in zip(frames, names):
+        if extents:
+            check_frame_sees(frame, np.vstack(extents), name=name, reference="the scan's earlier frames")
+        extents.append(frame_extent(frame))
 
 
 # -- fusion -----------------------------------------------------------------------------------

@@ -514,9 +514,9 @@ class LocalBackend:
     def _add(self, plant_id: str, scan_id: str, frames: list[tuple[FrameIn, bytes, str, dict[str, Any]]],
              names: list[str]) -> list[Frame]:
         """Check every frame as the service does (its wire form, the same library checks and
-        names), then append them all."""
+        names, then that each looks at the plant), then append them all."""
         from tpvp.limits import check_frame_count
-        from tpvp.scan_inputs import depth_image, frame_record, scan_camera, scan_frame
+        from tpvp.scan_inputs import check_frames_see, depth_image, frame_record, scan_camera, scan_frame
 
         scan = self._scan(plant_id, scan_id)
         _library(check_frame_count, len(scan.depths), len(frames))
@@ -529,6 +529,9 @@ class LocalBackend:
                                     orientation=fields["orientation"],
                                     depth_scale=fields.get("depth_scale") or scan.depth_scale,
                                     view_id=fields.get("view_id"), name=name))
+        plant = self._plants.get(plant_id)
+        prior = plant.versions[-1].points if plant is not None else None
+        _library(check_frames_see, checked, names, prior_points=prior, records=list(scan.records))
         with self._lock:
             _library(check_frame_count, len(scan.depths), len(frames))
             start = len(scan.depths)

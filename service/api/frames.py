@@ -7,11 +7,12 @@ backend refuses the same frames with the same codes.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from tpvp.errors import InputError
+from tpvp.frames import DepthFrame
 from tpvp.scan_inputs import depth_image, frame_record, scan_camera, scan_frame, wire_depth
 from tpvp.sim.camera import Camera
 
@@ -25,8 +26,15 @@ FRAME_CONTENT_TYPES = {"image/png": "png", "application/x-npy": "npy"}
 #: The binary ``requestBody`` content of the frame route (OpenAPI).
 BINARY_FRAME_CONTENT = {ct: {"schema": {"type": "string", "format": "binary"}} for ct in FRAME_CONTENT_TYPES}
 
-#: A checked frame: its depth (H, W) float32 metres and its record (:func:`tpvp.scan_inputs.frame_record`).
-Parsed = tuple[np.ndarray, dict[str, Any]]
+
+class Parsed(NamedTuple):
+    """A checked frame: the name its refusals carry (``frame``, ``frames[i]``), the library frame
+    (its ``depth`` (H, W) float32 metres is what is stored) and its record
+    (:func:`tpvp.scan_inputs.frame_record`)."""
+
+    name: str
+    frame: DepthFrame
+    record: dict[str, Any]
 
 
 def camera_of(spec: Any, settings: Settings, *, name: str = "camera") -> Camera:
@@ -62,7 +70,7 @@ def _checked(image: np.ndarray, camera: Camera, settings: Settings, *, position:
              depth_scale: float, view_id: str | None, name: str) -> Parsed:
     frame = scan_frame(image, camera, position=position, orientation=orientation, depth_scale=depth_scale,
                        view_id=view_id, name=name, max_side=settings.max_frame_side)
-    return frame.depth, frame_record(frame, position=position, orientation=orientation)
+    return Parsed(name, frame, frame_record(frame, position=position, orientation=orientation))
 
 
 def _numbers(text: str | None, count: int, name: str, code: str) -> list[float]:

@@ -272,7 +272,7 @@ def test_scans_agree(both, plant_id):
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
-    from scan_testlib import CAMERA, frames, png, scene_points
+    from scan_testlib import CAMERA, frames, look_away, png, scene_points
 
     items = frames(5)
     ins = [tc.FrameIn(f["depth"], f["position"], f["orientation"], view_id=f["view_id"]) for f in items[1:]]
@@ -304,6 +304,8 @@ def test_scans_agree(both, plant_id):
                               orientation=[0.0, 0.0, 0.0, 0.5]),
         lambda c: c.add_frame(plant_id, "scan_missing", bad["depth"], position=bad["position"],
                               orientation=bad["orientation"]),
+        lambda c: c.add_frame(plant_id, scans[_name(c, both)].id, bad["depth"], position=bad["position"],
+                              orientation=look_away(bad["position"])),                   # misses the plant
         lambda c: c.download_scan_mesh(plant_id, scans[_name(c, both)].id) if c.add_frames(
             plant_id, scans[_name(c, both)].id, ins[:1]) else None,                      # stale: 409
         lambda c: c.create_scan(plant_id, camera={**CAMERA, "width": 9000}),

@@ -16,7 +16,7 @@ import tpvp_client as tc
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 
-from scan_testlib import CAMERA, frames, npy, png, scene_points  # noqa: E402 - after the path above
+from scan_testlib import CAMERA, frames, look_away, npy, png, scene_points  # noqa: E402 - after the path above
 
 TINY = {"width": 4, "height": 3, "fx": 4.0, "fy": 4.0, "cx": 1.5, "cy": 1.0, "max_range": 1.0}
 SPACE = tc.ViewSpaceSpec.preset("hemisphere", n=16, center=(0.0, 0.0, 0.07), radius=0.32)
@@ -118,6 +118,28 @@ def test_bad_input_fails_the_same_way_over_http_and_in_process(client, plant_id)
                      lambda: c.put_prior(plant_id, scene_points(10), scan_id=scan.id)):
             with pytest.raises(ValueError):
                 call()
+
+
+def test_a_frame_looking_away_from_the_plant_fails_the_same_way_over_http_and_in_process(client, plant_id):
+    local = tc.Client.in_process()
+    items = frames(3)
+    f = items[0]
+    away = look_away(f["position"])
+    refusals = {}
+    for name, c in (("http", client), ("local", local)):
+        c.put_prior(plant_id, scene_points(2000))
+        scan = c.create_scan(plant_id, camera=CAMERA)
+        with pytest.raises(tc.UnprocessableError) as one:
+            c.add_frame(plant_id, scan.id, f["depth"], position=f["position"], orientation=away)
+        batch = frame_ins(items)
+        batch[2] = tc.FrameIn(items[2]["depth"], items[2]["position"], look_away(items[2]["position"]))
+        with pytest.raises(tc.UnprocessableError, match=r"frames\[2\]: the frame does not look") as many:
+            c.add_frames(plant_id, scan.id, batch)
+        assert c.get_scan(plant_id, scan.id).frame_count == 0
+        assert c.add_frame(plant_id, scan.id, f["depth"], position=f["position"], orientation=f["orientation"]).index == 0
+        refusals[name] = [(e.value.status_code, e.value.code, str(e.value)) for e in (one, many)]
+    assert refusals["http"][0][:2] == (422, "frame_misses_plant")
+    assert refusals["http"] == refusals["local"]
 
 
 @pytest.mark.slow

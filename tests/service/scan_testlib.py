@@ -25,6 +25,13 @@ def look_at(position, target=TARGET) -> np.ndarray:
     return library_look_at(np.asarray(position, dtype=np.float64), np.asarray(target, dtype=np.float64))
 
 
+def look_away(position, target=TARGET) -> np.ndarray:
+    """Quaternion (x, y, z, w) of an optical frame at ``position`` whose axis points away from
+    ``target`` (a pose that does not look at the plant)."""
+    p = np.asarray(position, dtype=np.float64)
+    return look_at(p, 2 * p - np.asarray(target, dtype=np.float64))
+
+
 def rays(camera=CAMERA) -> np.ndarray:
     """(H * W, 3) optical-frame rays (x, y, 1) of the pixel centres (no distortion)."""
     u, v = np.meshgrid(np.arange(camera["width"]), np.arange(camera["height"]))

@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from scan_testlib import CAMERA, frame_body, frames, npy, png, render, ring, scene_points
+from scan_testlib import CAMERA, frame_body, frames, look_away, npy, png, render, ring, scene_points
 from service_testlib import ready
 
 NPY = {"Content-Type": "application/x-npy"}
@@ -176,6 +176,51 @@ def test_a_batch_with_one_bad_frame_stores_none(server, plant_id):
         assert frame_count(c, plant_id, s["id"]) == 0
         empty = c.post(f"/v1/plants/{plant_id}/scans/{s['id']}/frames/batch", json={"frames": []})
         assert (empty.status_code, empty.json()["code"]) == (422, "validation_error")
+
+
+def test_a_frame_looking_away_from_the_prior_is_refused_in_every_form(server, plant_id):
+    items = frames(3)
+    position = items[0]["position"]
+    away = look_away(position).tolist()  # the plant's image, the optical axis turned away from it
+    bodies = [frame_body(f["depth"], f["position"], f["orientation"]) for f in items]
+    with server.client() as c:
+        c.put(f"/v1/plants/{plant_id}/prior", content=npy(scene_points(2000)), headers=NPY)
+        s = scan(c, plant_id)
+        base = f"/v1/plants/{plant_id}/scans/{s['id']}/frames"
+        one = c.post(base, json=frame_body(items[0]["depth"], position, away))
+        binary = c.post(base, content=png(items[0]["depth"]), headers={"Content-Type": "image/png"},
+                        params=query(position, away))
+        batch = c.post(f"{base}/batch", json={"frames": [*bodies[:2], {**bodies[2], "orientation": away}]})
+        refused = frame_count(c, plant_id, s["id"])
+        good = c.post(base, json=bodies[0])
+        accepted = frame_count(c, plant_id, s["id"])
+    for r, field in ((one, "frame"), (binary, "frame"), (batch, "frames[2]")):
+        assert (r.status_code, r.json()["code"]) == (422, "frame_misses_plant"), r.text
+        message = r.json()["message"]
+        assert message.startswith(f"{field}: the frame does not look at the plant"), message
+        assert "the plant's prior" in message and "optical frame (z forward" in message
+        details = r.json()["details"]
+        assert details["inside_fraction"] < 0.01 and details["centroid_distance"] > 0.1
+    assert refused == 0 and good.status_code == 201 and accepted == 1
+
+
+def test_without_a_prior_a_frame_is_checked_against_the_scans_earlier_frames(server, plant_id):
+    items = frames(3)
+    bodies = [frame_body(f["depth"], f["position"], f["orientation"]) for f in items]
+    away = {**bodies[1], "orientation": look_away(items[1]["position"]).tolist()}
+    with server.client() as c:
+        s = scan(c, plant_id)
+        base = f"/v1/plants/{plant_id}/scans/{s['id']}/frames"
+        batch = c.post(f"{base}/batch", json={"frames": [bodies[0], away]})  # its first frame is the reference
+        empty = frame_count(c, plant_id, s["id"])
+        first = c.post(base, json=bodies[0])
+        refused = c.post(base, json=away)
+        rest = c.post(f"{base}/batch", json={"frames": bodies[1:]})
+        count = frame_count(c, plant_id, s["id"])
+    assert (batch.status_code, batch.json()["code"]) == (422, "frame_misses_plant") and empty == 0
+    assert batch.json()["message"].startswith("frames[1]") and "the scan's earlier frames" in batch.json()["message"]
+    assert first.status_code == 201 and (refused.status_code, refused.json()["code"]) == (422, "frame_misses_plant")
+    assert rest.status_code == 201 and count == 3
 
 
 def test_a_scan_holds_at_most_max_scan_frames(server, plant_id):

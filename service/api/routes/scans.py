@@ -79,7 +79,9 @@ async def add_frame(
 ):
     """Add one frame: JSON ``FrameCreate`` (base64 image), or the image itself as the body
     (``image/png``: 16-bit grayscale; ``application/x-npy``: uint16 or float metres) with the pose
-    in the query. The frame is checked against its camera before anything is stored."""
+    in the query. The frame is checked against its camera, and that it looks at the plant (422
+    ``frame_misses_plant`` when its points miss the region of the latest prior, else of the scan's
+    earlier frames), before anything is stored."""
     raw = await request.body()
     ctype = media_type(request.headers.get("content-type"))
     query = (position, orientation, view_id, depth_scale)
@@ -108,8 +110,8 @@ async def add_frame(
              responses=responses(404, 413))
 async def add_frames(plant_id: PlantIdPath, scan_id: ScanIdPath, body: FramesCreate, ctx: PlanningDep,
                      idempotency_key: IdempotencyKey = None):
-    """Add several frames at once, all or none: every frame is checked (a refusal names its
-    index, ``frames[i]``) before any is stored."""
+    """Add several frames at once, all or none: every frame is checked as if sent one by one (a
+    refusal names its index, ``frames[i]``) before any is stored."""
     def parse(scan):
         return [json_frame(f, scan, ctx.settings, name=f"frames[{i}]") for i, f in enumerate(body.frames)]
 
