@@ -192,18 +192,32 @@ def test_without_refinement_the_perturbation_stays_as_thickness():
     assert all(not f.refined and f.translation_mm == 0 for f in plain.frames)
 
 
-def test_an_implausible_correction_is_refused_and_flagged():
+def test_a_correction_that_fits_too_few_points_is_refused_and_flagged():
     centre = np.array([0.0, 0.0, 0.05])
     sensor = DepthSensor(mesh=_scene(), camera=CAMERA)
     views = ring_views(6, target=centre)
     far = _world_motion([0.0, 0.0, 0.0], [0.0, 0.0, 0.004], centre)
     frames = [sensor.capture(v, reported=_perturbed(v, far) if i == 3 else None) for i, v in enumerate(views)]
-    config = FusionConfig(depth_subpixel=0.0, max_translation=0.0005)  # at most 0.5 mm of correction
+    config = FusionConfig(depth_subpixel=0.0, min_fitness=0.99)  # no frame overlaps the others that much
     fused = fuse_frames(frames, config, plant_scale=1.0)
     refused = fused.frames[3]
-    assert not refused.refined and refused.translation_mm == 0.0
+    assert not refused.refined and refused.translation_mm == 0.0 and refused.fitness < 0.99
     np.testing.assert_allclose(refused.pose.position, frames[3].pose.position)
     assert "pose_refinement_refused" in fused.flags
+
+
+def test_a_correction_beyond_the_plausible_pose_error_is_implausible():
+    from tpvp.fusion import _plausible_pose
+
+    config = FusionConfig()  # 20 mm and 5 degrees at plant scale 1
+    reported = np.eye(4)
+    moved = np.eye(4)
+    moved[:3, 3] = [0.0, 0.015, 0.0]
+    assert _plausible_pose(reported, moved, config, 1.0)
+    assert not _plausible_pose(reported, moved, config, 0.5)  # 10 mm at half the scale
+    turned = np.eye(4)
+    turned[:3, :3] = rotation_vector_matrix(np.radians([0.0, 6.0, 0.0]))
+    assert not _plausible_pose(reported, turned, config, 1.0)
 
 
 def test_flying_pixels_and_noise_leave_no_ghosts():

@@ -76,7 +76,7 @@ class FusionConfig(BaseModel):
     icp_fine_iterations: int = Field(2, ge=1, le=200, description="Gauss-Newton iterations of the finest ICP stage.")
     icp_points: int = Field(250, ge=50, description="Fewest points of each frame an ICP stage uses (the coarsest; "
                             "each finer stage twice as many, up to icp_fine_points; a pixel grid sample).")
-    icp_fine_points: int = Field(2000, ge=100, description="Points of each frame used by the finest ICP stage.")
+    icp_fine_points: int = Field(1500, ge=100, description="Points of each frame used by the finest ICP stage.")
     min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
                                "frame's points find a partner within the finest ICP distance.")
     max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1.")
