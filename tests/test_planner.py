@@ -324,3 +324,15 @@ def test_grid_shifts_cover_every_grid_up_to_the_view_limit():
     capped = plan_cycle(None, box, space, config=_no_registration_config(
         visibility={"grid_shifts": 4, "grid_shifts_max_views": len(space) - 1}))
     assert capped.cover.n_voxels == n_one and len(capped.views) == len(one.views)
+
+
+def test_an_observation_too_small_to_register_keeps_the_prior_as_it_is():
+    rng = np.random.default_rng(4)
+    prior = rng.normal(scale=0.02, size=(500, 3))
+    observation = prior[:20] + 0.0005
+    approx = planner.approximate(prior, observation, planner.default_config())
+    reg = approx.registration
+    assert reg.alignment == "none" and reg.low_confidence and reg.iterations == 0
+    np.testing.assert_array_equal(reg.warped, prior)
+    assert "the observation has 20 points, fewer than the 30 a registration needs" in reg.message
+    assert "registration_low_confidence" in approx.flags

@@ -190,7 +190,8 @@ ALIGNMENT_FACTOR = 2.0
 def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, *,
                    scale: float) -> RegistrationResult:
     """Align ``prior (N, 3)`` to ``observation (M, 3)`` as ``config.registration_mode`` says, with
-    every length at plant scale ``scale`` ('none': the prior as it is, its Chamfer measured)."""
+    every length at plant scale ``scale`` ('none', or an observation with fewer points than a registration
+    needs: the prior as it is, its Chamfer measured; the latter flagged low_confidence)."""
     config = scaled(config, scale)
     return with_confidence(_aligned(prior, observation, config, scale), observation, config.registration)
 
@@ -198,13 +199,18 @@ def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerCo
 def _aligned(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, scale: float) -> RegistrationResult:
     if config.registration_mode == "rigid":
         return rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
-    if config.registration_mode == "none":
+    needed = config.registration.checks.min_observation_points
+    if config.registration_mode == "none" or len(observation) < needed:
         from tpvp.metrics import chamfer_distance
 
         cd = float(chamfer_distance(prior, observation))
+        small = config.registration_mode != "none"
+        message = (f"the observation has {len(observation)} points, fewer than the {needed} a registration needs "
+                   "(a plant a few pixels wide?): the prior is kept as it is") if small else "registration_mode is none"
         return RegistrationResult(warped=np.asarray(prior, dtype=np.float64), chamfer_before=cd, chamfer_after=cd,
-                                  iterations=0, seconds=0.0, converged=True, low_confidence=False,
-                                  message="registration_mode is none", profile="none")
+                                  iterations=0, seconds=0.0, converged=True, low_confidence=small,
+                                  message=message, profile="none" if not small else config.registration.name,
+                                  alignment="none")
     result = register(prior, observation, config=config.registration)
     if not config.registration_choice:
         return result
