@@ -94,6 +94,9 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
     parser.add_argument("--dropout", type=float, default=0.0, help="probability a seen point is lost")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and dropout")
     parser.add_argument("--cycles", type=int, default=None, help="only the first N frames of each series")
+    parser.add_argument("--start", type=int, default=1, metavar="K",
+                        help="the season starts at frame K of each series (default 1); the series' one frame is "
+                        "still set by its last scan")
     parser.add_argument("--first-cycle-views", type=int, default=None,
                         help="view budget of the first (no prior) cycle (default: the planner's first_cycle.max_views)")
     parser.add_argument("--gain-stop", type=float, default=None,
@@ -121,6 +124,8 @@ def _options(args: argparse.Namespace):
     from tpvp_scanner.simulate import SimulationOptions
 
     sensing = sensing_from_arguments(args, default="ideal")
+    if args.start < 1:
+        raise ValueError(f"--start must be a frame number >= 1, got {args.start}")
     try:
         rotations = tuple(float(r) for r in str(args.rotations).split(",") if r.strip())
     except ValueError:
@@ -129,7 +134,7 @@ def _options(args: argparse.Namespace):
         view_space=args.view_space, n_views=args.views, radius=args.radius, rotations=rotations or (0.0,),
         initial_view=args.initial_view, noise_std=args.noise, dropout=args.dropout, seed=args.seed,
         first_cycle_views=args.first_cycle_views, gain_stop=args.gain_stop,
-        max_cycles=args.cycles, path_metric=args.path_metric, camera=args.camera,
+        max_cycles=args.cycles, start_frame=args.start - 1, path_metric=args.path_metric, camera=args.camera,
         profile=args.profile or "fine", redundancy=args.redundancy, sensor=sensing.sensor,
         pose_error=sensing.pose_error, hand_eye_error=sensing.hand_eye_error,
         fusion=args.fusion or ("union" if sensing.sensor == "points" else "tsdf"),
@@ -213,6 +218,8 @@ def _row_options(args: argparse.Namespace):
     from tpvp.sim.world import sensing_given
     from tpvp_scanner.row_simulate import QUICK, RowSimulationOptions
 
+    if args.start != 1:
+        raise ValueError("--start applies to single plants; a row's season starts at every series' first frame")
     if sensing_given(args) or args.fusion is not None:
         raise ValueError("--sensor, --pose-error, --hand-eye-error and --fusion apply to single plants; a row's "
                          "season is scanned with the points sensor")

@@ -119,7 +119,10 @@ class SimulationOptions:
     """The first cycle stops when an NBV's gain is at most this fraction of the first NBV's gain
     (None: the planner's ``first_cycle.gain_threshold``)."""
     max_cycles: int | None = None
-    """Only the first ``max_cycles`` frames of each series."""
+    """Only the first ``max_cycles`` frames of each series (from ``start_frame``)."""
+    start_frame: int = 0
+    """The season starts at this frame of each series (0: the first); the series' one similarity
+    still comes from its last frame, so the plant keeps its size in the season's frame."""
     path_metric: str = "sphere"
     """Metric the service orders the planned views by (``"sphere"`` or ``"euclidean"``)."""
     fuse_voxel: float | None = None
@@ -157,6 +160,8 @@ class SimulationOptions:
             raise ValueError(f"first_cycle_views must be >= 2, got {self.first_cycle_views}")
         if self.gain_stop is not None and not 0.0 <= self.gain_stop < 1.0:
             raise ValueError(f"gain_stop must be in [0, 1), got {self.gain_stop}")
+        if isinstance(self.start_frame, bool) or not isinstance(self.start_frame, int) or self.start_frame < 0:
+            raise ValueError(f"start_frame must be an integer >= 0, got {self.start_frame!r}")
         if self.max_cycles is not None and self.max_cycles < 1:
             raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
         if self.path_metric not in ("sphere", "euclidean"):
@@ -585,10 +590,15 @@ class _Plant:
                            sphere_radius=PAPER_DETOUR_RADIUS, plotly_js="directory")
 
     def run(self) -> list[CycleResult]:
-        frames = self.series.frames[: self.options.max_cycles]
+        start = self.options.start_frame
+        if start >= len(self.series.frames):
+            raise ValueError(f"series {self.series.name} has {len(self.series.frames)} frames: it cannot start at "
+                             f"frame {start + 1}")
+        stop = None if self.options.max_cycles is None else start + self.options.max_cycles
+        frames = self.series.frames[start:stop]
         rows: list[CycleResult] = []
-        for index, frame in enumerate(frames):
-            cycle = index + 1
+        for index, frame in enumerate(frames, start=start):
+            cycle = index - start + 1
             kind = "first" if self.etag is None else "planned"
             self.progress(f"  [{self.plant_id}] cycle {cycle}/{len(frames)} ({frame.name}, {kind})")
             base = dict(plant_id=self.plant_id, series=self.series.name, rotation=self.rotation,

@@ -263,9 +263,24 @@ def test_redundancy_reaches_the_planner_and_the_ceiling_bounds_the_expected_cove
     (["--redundancy", "4"], "redundancy must be an integer in [1, 3], got 4"),
     (["--replans", "-1"], "replans must be an integer >= 0, got -1"),
     (["--replans", "-1", "--row", "2"], "replans must be an integer >= 0, got -1"),
+    (["--start", "0"], "--start must be a frame number >= 1, got 0"),
+    (["--start", "2", "--row", "2"], "--start applies to single plants; a row's season starts at every series' first frame"),
+    (["--sensor", "realistic", "--row", "2"], "a row's season is scanned with the points sensor"),
+    (["--sensor", "points", "--fusion", "tsdf"], "the points sensor returns no depth images to fuse: use fusion 'union' with it"),
 ])
 def test_replans_flag_is_validated(argv, message, capsys):
     from tpvp.cli import main
 
     assert main(["simulate", "--in-process", "--cycles", "1", *argv]) == 2
     assert capsys.readouterr().err.strip().endswith(message)
+
+
+def test_a_season_can_start_at_a_later_frame_of_its_series():
+    tomato = next(s for s in bundled_series() if s.name == "tomato")
+    options = SimulationOptions(max_cycles=1, start_frame=1, first_cycle_views=3)
+    with tc.Client.in_process() as c:
+        (row,) = simulate(c, [tomato], options).cycles
+    assert (row.cycle, row.frame, row.kind, row.status) == (1, tomato.frames[1].name, "first", "ok")
+    with tc.Client.in_process() as c:
+        (failed,) = simulate(c, [tomato], SimulationOptions(start_frame=3 + len(tomato.frames))).cycles
+    assert failed.status == "failed" and f"has {len(tomato.frames)} frames" in failed.error
