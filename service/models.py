@@ -433,7 +433,7 @@ class RegistrationPublic(BaseModel):
     scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
     confidence: float | None = Field(default=None, description="How far the aligned prior can be trusted, in [0, 1]: the "
                                      "fraction of the observation it explains, lowered where the prior is thicker than "
-                                     "the observed surface (a ghosted prior); below 0.4 `low_confidence` is set. Null "
+                                     "the observed surface (a ghosted prior); below 0.25 `low_confidence` is set. Null "
                                      "for registrations stored before it was measured.")
     thickness: float | None = Field(default=None, description="The aligned prior's RMS offset from the observed "
                                     "surface where the observation saw it, metres.")

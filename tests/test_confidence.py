@@ -52,12 +52,19 @@ def test_a_prior_far_from_the_observation_explains_nothing(observation):
 
 def test_with_confidence_flags_a_ghosted_prior(observation):
     rng = np.random.default_rng(5)
-    ghosted = np.vstack([sheet(6000, rng, offset) for offset in (-0.002, 0.0, 0.002)])
+    ghosted = np.vstack([sheet(6000, rng, offset) for offset in (-0.003, 0.0, 0.003)])
     result = RegistrationResult(warped=ghosted, chamfer_before=0.001, chamfer_after=0.001, iterations=1,
                                 seconds=0.0, converged=True, low_confidence=False, message="ok", profile="default")
     flagged = with_confidence(result, observation, RegistrationConfig())
-    assert flagged.low_confidence and flagged.confidence < 0.4
+    assert flagged.low_confidence and flagged.confidence < 0.25
     assert "thick on the observed surface" in flagged.message
     clean = with_confidence(result.__class__(**{**result.__dict__, "warped": sheet(6000, rng)}),
                             observation, RegistrationConfig())
     assert not clean.low_confidence and clean.message == "ok"
+
+
+def test_a_thin_prior_a_little_off_the_observed_surface_is_one_layer(observation):
+    """A warp that sits 1.5 mm off the observed surface is the registration's fit, not a ghost."""
+    shifted = sheet(6000, np.random.default_rng(6), offset=0.0015)
+    measured = registration_confidence(shifted, observation, RegistrationConfig())
+    assert measured.thickness < 0.0002 and measured.confidence > 0.95

@@ -6,10 +6,11 @@ to see the ghosts. Both failures are measured against the observation, without g
 
 * ``explained``: the fraction of observation points with a warped-prior point within
   ``checks.overlap_distance`` (the warp reaches the observed surface);
-* ``thickness``: where the observation saw the surface, how far the warped prior's points lie
-  off the plane of the observed patch (RMS, median over the patches), metres. A single
-  surface lying on the observed one gives about the sensor's noise; ghost layers give their
-  offset.
+* ``thickness``: where the observation saw the surface, how far the warped prior's points
+  spread across the plane of the observed patch, about their own middle layer (RMS, median
+  over the patches), metres. One surface gives about the sensor's noise, wherever the warp put
+  it (how far it sits off the observation is the registration's fit, in ``chamfer_after``);
+  ghost layers give their offsets.
 
 ``confidence = explained / (1 + (thickness / tolerance)^2)``, in [0, 1], with ``tolerance`` =
 ``checks.thickness_tolerance`` at the plant's scale.
@@ -88,8 +89,8 @@ def with_confidence(result: RegistrationResult, observation: np.ndarray,
 
 def _thickness(warped: np.ndarray, prior_tree: Neighbours, observation: np.ndarray,
                sample: np.ndarray, config: RegistrationConfig, rng: np.random.Generator) -> float:
-    """Median over observed patches of the warped prior's RMS offset from the patch's plane
-    (NaN where no patch holds enough prior points)."""
+    """Median over observed patches of the warped prior's RMS spread across the patch's plane,
+    about its median offset (NaN where no patch holds enough prior points)."""
     checks = config.checks
     radius = config.length(checks.thickness_radius)
     depth = config.length(checks.thickness_depth)
@@ -116,5 +117,10 @@ def _thickness(warped: np.ndarray, prior_tree: Neighbours, observation: np.ndarr
     measured = counts >= MIN_PATCH_POINTS
     if not measured.any():
         return float("nan")
-    rms = np.sqrt((np.where(inside, along, 0.0) ** 2).sum(axis=1)[measured] / counts[measured])
-    return float(np.median(rms))
+    along, inside, counts = along[measured], inside[measured], counts[measured]
+    # the spread about the patch's own middle layer: a warp that sits a little off the observed
+    # surface is one layer (its offset is the registration's fit), a ghosted prior is several
+    masked = np.where(inside, along, np.nan)
+    middle = np.nanmedian(masked, axis=1)
+    spread = np.sqrt(np.nansum((masked - middle[:, None]) ** 2, axis=1) / counts)
+    return float(np.median(spread))

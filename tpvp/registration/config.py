@@ -129,7 +129,7 @@ class ChecksConfig(BaseModel):
         "metres) halves the confidence."
     )
     min_confidence: float = Field(
-        0.4, ge=0, le=1, description="Below this confidence the result is flagged low_confidence."
+        0.25, ge=0, le=1, description="Below this confidence the result is flagged low_confidence."
     )
     metric_points: int | None = Field(
         20000, ge=1, description="chamfer_before/after and the overlap fraction are measured on "
