@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast bootstrap openapi bench pictures
+.PHONY: demo test test-fast bootstrap openapi bench pictures fusion-bench sensing-seasons
 
 bootstrap:
 	@./scripts/bootstrap.sh
@@ -26,3 +26,18 @@ bench: bootstrap
 # The README's and docs' pictures (docs/pictures/): benchmark charts, viewer screenshots, season chart.
 pictures: bootstrap
 	$(PY) scripts/docs_pictures.py
+
+# Realistic sensing (docs/fusion.md): the fusion benchmark and the sensing seasons (tomato and
+# maize, both view spaces, every sensing; about an hour on 2 cores), each with its report.
+PLANTS_DIR ?= ../shared/data/plants
+fusion-bench: bootstrap
+	$(VENV)/bin/tpvp bench fusion --dataset $(PLANTS_DIR)/prbonn_4d_tomato --camera paper --pose-error 1,0.25 \
+		--json bench-out/fusion-tomato-r1.json --markdown docs/reports/fusion-tomato-r1.md
+	$(VENV)/bin/tpvp bench fusion --dataset $(PLANTS_DIR)/prbonn_4d_tomato --camera paper --pose-error 3,1 \
+		--json bench-out/fusion-tomato-r3.json --markdown docs/reports/fusion-tomato-r3.md
+	$(VENV)/bin/tpvp bench fusion --dataset $(PLANTS_DIR)/phenotrack3d_maize_2022 --camera paper \
+		--pose-error 1,0.25 --json bench-out/fusion-maize-r1.json --markdown docs/reports/fusion-maize-r1.md
+
+sensing-seasons: bootstrap
+	$(PY) scripts/sensing_seasons.py run bench-out/sensing-seasons
+	$(PY) scripts/sensing_seasons.py report bench-out/sensing-seasons docs/reports/sensing-seasons.md

@@ -7,10 +7,10 @@ created on the service and every frame of the series becomes one *cycle*:
   information gain (``/nbv``, ``information_gain``) and scan each, until the gain falls below
   ``gain_stop`` times the first gain or ``first_cycle_views`` views are scanned;
 - **every later cycle** (the paper's Fig. 3): scan the initial view; ask for the NBV
-  (``prior_guided``, the stored prior's unseen surface) and scan it; register the prior onto the
-  union of both scans (``/register``); plan with ``include_path`` (``/plan``); scan the planned
-  views in path order; then, up to ``replans`` times, send the fused scans of the cycle as the
-  observation again with every scanned view as ``visited`` (a fresh ``/register`` and ``/plan``)
+  (``prior_guided``, the stored prior's unseen surface) and scan it; register the prior onto
+  both scans (``/register``); plan with ``include_path`` (``/plan``); scan the planned views in
+  path order; then, up to ``replans`` times, send all of the cycle's scans as the observation
+  again with every scanned view as ``visited`` (a fresh ``/register`` and ``/plan``)
   and scan what the new plan adds: surface the planned views found (a new leaf only partly seen
   by the first two scans) then gets covered;
 - after each cycle the cycle's fused model is uploaded as the plant's next prior (``PUT /prior``
