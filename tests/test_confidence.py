@@ -68,3 +68,15 @@ def test_a_thin_prior_a_little_off_the_observed_surface_is_one_layer(observation
     shifted = sheet(6000, np.random.default_rng(6), offset=0.0015)
     measured = registration_confidence(shifted, observation, RegistrationConfig())
     assert measured.thickness < 0.0002 and measured.confidence > 0.95
+
+
+def test_a_thickness_no_patch_measures_is_none_and_the_result_stays_json_ready():
+    import json
+
+    observation = np.array([[0.0, 0.0, 0.0], [0.001, 0.0, 0.0], [0.0, 0.001, 0.0]])
+    prior = observation + [0.0, 0.0, 0.0005]  # three points: no patch holds four prior points
+    result = RegistrationResult(warped=prior, chamfer_before=0.001, chamfer_after=0.001, iterations=1,
+                                seconds=0.0, converged=True, low_confidence=False, message="ok", profile="default")
+    measured = with_confidence(result, observation, RegistrationConfig())
+    assert measured.thickness is None and measured.confidence == 1.0
+    json.dumps({"confidence": measured.confidence, "thickness": measured.thickness}, allow_nan=False)

@@ -81,9 +81,11 @@ def with_confidence(result: RegistrationResult, observation: np.ndarray,
     low = measured.confidence < config.checks.min_confidence
     message = result.message
     if low:
-        message += (f"; confidence {measured.confidence:.2f}: {measured.explained:.0%} of the observation "
-                    f"explained, the prior {1000 * measured.thickness:.2g} mm thick on the observed surface")
-    return dataclasses.replace(result, confidence=measured.confidence, thickness=measured.thickness,
+        message += f"; confidence {measured.confidence:.2f}: {measured.explained:.0%} of the observation explained"
+        if np.isfinite(measured.thickness):
+            message += f", the prior {1000 * measured.thickness:.2g} mm thick on the observed surface"
+    thickness = measured.thickness if np.isfinite(measured.thickness) else None  # None: no patch measured it
+    return dataclasses.replace(result, confidence=measured.confidence, thickness=thickness,
                                low_confidence=bool(result.low_confidence or low), message=message)
 
 
