@@ -190,17 +190,23 @@ ALIGNMENT_FACTOR = 2.0
 def register_prior(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, *,
                    scale: float) -> RegistrationResult:
     """Align ``prior (N, 3)`` to ``observation (M, 3)`` as ``config.registration_mode`` says, with
-    every length at plant scale ``scale`` ('none', or an observation with fewer points than a registration
-    needs: the prior as it is, its Chamfer measured; the latter flagged low_confidence)."""
+    every length at plant scale ``scale`` ('none', or an observation of :data:`MIN_OBSERVED_POINTS` or
+    more but fewer points than a registration needs: the prior as it is, its Chamfer measured; the
+    latter flagged low_confidence)."""
     config = scaled(config, scale)
     return with_confidence(_aligned(prior, observation, config, scale), observation, config.registration)
+
+
+#: An observation of fewer points than a registration needs but at least this many (a seedling a
+#: few pixels wide) keeps the prior as it is; with fewer it is no observation and is refused.
+MIN_OBSERVED_POINTS = 3
 
 
 def _aligned(prior: np.ndarray, observation: np.ndarray, config: PlannerConfig, scale: float) -> RegistrationResult:
     if config.registration_mode == "rigid":
         return rigid_icp(prior, observation, max_distance=RIGID_ICP_MAX_DISTANCE * scale)
     needed = config.registration.checks.min_observation_points
-    if config.registration_mode == "none" or len(observation) < needed:
+    if config.registration_mode == "none" or MIN_OBSERVED_POINTS <= len(observation) < needed:
         from tpvp.metrics import chamfer_distance
 
         cd = float(chamfer_distance(prior, observation))

@@ -9,12 +9,15 @@ import pytest
 
 from tpvp.data.readers import encode_cloud
 
+from scan_testlib import CAMERA, frame_body, render, ring
 from service_testlib import cloud
 
 pytestmark = pytest.mark.slow
 
 OBS = {"points": cloud(60, 1).tolist()}
 VIEW_SPACE = {"preset": "hemisphere", "n": 8}
+POSE = ring(1)[0]
+FRAME = frame_body(render(*POSE), *POSE)
 
 #: A well-formed body for every operation that takes one (by operation id).
 BODIES = {
@@ -25,6 +28,9 @@ BODIES = {
     "path-plan_path": {"json": {"views": [{"id": "a", "position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}]}},
     "rows-plan_row": {"json": {"plants": [{"id": "isolated"}], "observation": OBS, "view_space": VIEW_SPACE}},
     "rows-row_next_best_view": {"json": {"plants": [{"id": "isolated"}], "observation": OBS, "view_space": VIEW_SPACE}},
+    "scans-create_scan": {"json": {"camera": CAMERA}},
+    "scans-add_frame": {"json": FRAME},
+    "scans-add_frames": {"json": {"frames": [FRAME]}},
 }
 
 #: What another tenant gets on tenant a's plant: 404, as for a plant that does not exist, except
@@ -34,6 +40,8 @@ NOT_PLANT_BOUND = {
     "path-plan_path": 200,  # no plant involved
     "plants-list_plants": 200,  # lists tenant b's plants only
     "rows-list_row_plans": 200,  # lists tenant b's row plans only
+    "scans-create_scan": 201,  # a scan of tenant b's own (the plant need not exist yet)
+    "scans-list_scans": 200,  # lists tenant b's scans of that id only: none
 }
 
 
@@ -56,11 +64,14 @@ def owned(server):
         assert plan.status_code == 201, plan.text
         row = a.post("/v1/rows/plan", **BODIES["rows-plan_row"])
         assert row.status_code == 201, row.text
+        scan = a.post(f"/v1/plants/{plant}/scans", **BODIES["scans-create_scan"])
+        assert scan.status_code == 201, scan.text
         before = {p: a.get(p).json() for p in (f"/v1/plants/{plant}", f"/v1/plants/{plant}/prior/versions",
-                                               f"/v1/plants/{plant}/registrations", f"/v1/plants/{plant}/plans")}
+                                               f"/v1/plants/{plant}/registrations", f"/v1/plants/{plant}/plans",
+                                               f"/v1/plants/{plant}/scans")}
         before["/v1/rows/plans"] = a.get("/v1/rows/plans").json()
     return {"plant_id": plant, "version": 1, "registration_id": reg.json()["id"], "plan_id": plan.json()["id"],
-            "row_plan_id": row.json()["id"], "before": before}
+            "row_plan_id": row.json()["id"], "scan_id": scan.json()["id"], "before": before}
 
 
 def test_every_operation_has_a_body_here(server):
@@ -81,7 +92,8 @@ def test_another_tenant_never_reaches_a_plant(server, owned):
             assert r.status_code == expected, (method, template, r.status_code, r.text[:300])
             if expected == 404:
                 assert r.json()["code"] in ("plant_not_found", "prior_version_not_found",
-                                            "registration_not_found", "plan_not_found", "row_plan_not_found")
+                                            "registration_not_found", "plan_not_found", "row_plan_not_found",
+                                            "scan_not_found")
         assert len(operations) >= 17  # every /v1 operation of the document
         # b sees only its own plant of that id: version 1, none of a's registrations or plans
         mine = b.get(f"/v1/plants/{owned['plant_id']}").json()
