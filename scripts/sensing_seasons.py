@@ -27,6 +27,8 @@ PLANTS = {
     "maize_late": ["--dataset", str(ROOT.parent / "shared/data/plants/phenotrack3d_maize_2022"), "--start", "20",
                    "--cycles", "10"],
 }
+#: How the report names each plant's season.
+LABELS = {"tomato": "tomato (4 dates)", "maize": "maize, dates 1-10", "maize_late": "maize, dates 20-29"}
 SPACES = ("hemisphere", "sphere")
 #: name -> (label, flags)
 SENSINGS = {
@@ -100,7 +102,7 @@ def report(out: Path, markdown: Path) -> int:
                 cycles = [c for c in data["cycles"] if c["kind"] == "planned" and c["status"] == "ok"]
                 scale = sum(c["plant_scale"] for c in cycles) / max(1, len(cycles))
                 lines.append(
-                    f"| {plant} | {space} | {label} | {s['views']:.2f} | {s['views'] / base:.2f} | "
+                    f"| {LABELS[plant]} | {space} | {label} | {s['views']:.2f} | {s['views'] / base:.2f} | "
                     f"{100 * s['coverage']:.2f} / {100 * s['coverage_min']:.2f} | {s.get('fused_points', math.nan):.0f} | "
                     f"{s.get('prior_to_truth_mm', math.nan):.2f} | {_pair(s, 'pose_correction_mm', 'pose_correction_deg')} | "
                     f"{s.get('registration_confidence', math.nan):.2f} | {scale:.3f} | "
