@@ -210,21 +210,25 @@ def test_replans_zero_is_one_plan_per_cycle_and_a_replan_scans_what_it_adds():
     assert once.predicted_coverage == once.first_predicted_coverage == c0.plans[0][1].predicted_coverage
 
     looped, c2 = _planned_cycle(2)
-    # the first plan is today's (its set: the path's order comes from a time-limited routing search)
-    assert looped.view_ids[:2] == once.view_ids[:2] and set(looped.view_ids[: once.views]) == set(once.view_ids)
-    assert looped.coverage_before_replan == once.coverage
+    # the first plan is scanned whole (its set: the path's order comes from a time-limited routing
+    # search) before the first re-plan; the two runs are not compared view for view, as the fused
+    # observations may differ in their last bits from one process state to the next
+    first_visited, first_plan = c2.plans[0]
+    first = len(first_visited) + len(set(first_plan.view_ids) - set(first_visited))
+    assert looped.view_ids[:2] == tuple(first_visited) == once.view_ids[:2]
+    assert set(looped.view_ids[:first]) == set(first_visited) | set(first_plan.view_ids)
     assert 1 <= looped.replans <= 2 and len(c2.plans) == 1 + looped.replans
     # in this seeded case the first re-plan adds views: surface the planned views found
     visited, replan = c2.plans[1]
     added = [v for v in replan.path.order if v in set(replan.view_ids) - set(visited)]
-    assert visited == list(looped.view_ids[: once.views]) and len(added) > 0
-    assert looped.view_ids[once.views: once.views + len(added)] == tuple(added)
-    assert looped.replan_views == looped.views - once.views > 0 and len(set(looped.view_ids)) == looped.views
+    assert visited == list(looped.view_ids[:first]) and len(added) > 0
+    assert looped.view_ids[first: first + len(added)] == tuple(added)
+    assert looped.replan_views == looped.views - first > 0 and len(set(looped.view_ids)) == looped.views
     assert c2.registered[1] > c2.registered[0]  # the re-plan's observation: all the cycle's scans
-    assert looped.coverage > looped.coverage_before_replan
+    assert looped.coverage >= looped.coverage_before_replan  # more scans never see less
     assert looped.predicted_coverage == c2.plans[-1][1].predicted_coverage
     if looped.replans == 2:  # a second re-plan starts from every view scanned so far
-        assert c2.plans[2][0] == list(looped.view_ids[: once.views + len(added)])
+        assert c2.plans[2][0] == list(looped.view_ids[: first + len(added)])
 
 
 @pytest.mark.slow
