@@ -136,7 +136,9 @@ class FusedModel:
             points (at their refined poses) to the fused surface.
         plant_scale: the plant scale s the lengths were multiplied by.
         seconds: wall-clock seconds of ``clean``, ``refine``, ``integrate``, ``extract`` and ``total``.
-        flags: ``"pose_refinement_refused"`` when a frame's correction was refused.
+        flags: ``"pose_refinement_refused"`` when a frame's correction was refused (or a frame
+            kept too few points to be aligned); ``"no_tsdf_surface"`` when the field held no
+            surface and the points are the cell means of the kept measurements.
     """
 
     points: np.ndarray
