@@ -46,7 +46,7 @@ from tpvp.frames import DepthFrame, pixel_rays, valid_mask
 from tpvp.scale import PAPER_PLANT_RADIUS, PlantScale, check_plant_scale
 from tpvp.viewspace import View, matrix_to_quaternion
 
-__all__ = ["FusionConfig", "FrameFusion", "FusedModel", "fuse_frames", "frame_normals"]
+__all__ = ["FusionConfig", "FrameFusion", "FusedModel", "fuse_frames", "frame_normals", "pose_difference"]
 
 
 class FusionConfig(BaseModel):
@@ -316,8 +316,8 @@ def _world(f: _Frame) -> tuple[np.ndarray, np.ndarray]:
     return _transform(f.pose, f.sample), f.normals @ f.pose[:3, :3].T
 
 
-def _difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Translation (metres, of the camera centre) and rotation (degrees) between two poses."""
+def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Translation (metres, of the camera centre) and rotation (degrees) between two 4x4 poses."""
     t = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
     rel = a[:3, :3].T @ b[:3, :3]
     angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1.0) / 2.0))))
@@ -527,7 +527,7 @@ def _motion(delta: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig, scale: float) -> bool:
     """The refined pose stays within the plausible error of the reported one."""
-    t, r = _difference(reported, pose)
+    t, r = pose_difference(reported, pose)
     return t <= config.max_translation * scale and r <= config.max_rotation_deg
 
 
@@ -619,19 +619,18 @@ def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
     for f, (points, _) in zip(frames, measurements):
         f.measured = points
     cell = config.output_voxel * scale
+    surface, vertices, triangles = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3), np.int64)
     try:  # open3d raises on a grid without blocks or without a zero crossing
-        if grid.hashmap().size() == 0:
-            raise RuntimeError("no voxel block")
-        surface = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64)
-        mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
-    except RuntimeError:  # a plant a few pixels wide leaves no surface in the field
-        return _cell_means(np.vstack([m for m, _ in measurements]), cell, 1), np.zeros((0, 3)), \
-            np.zeros((0, 3), np.int64), True
-    vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
-    triangles = (mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3) if len(vertices)
-                 else np.zeros((0, 3), np.int64))
+        if grid.hashmap().size() > 0:
+            surface = grid.extract_point_cloud(weight_threshold=0.5).point.positions.numpy().astype(np.float64)
+            mesh = grid.extract_triangle_mesh(weight_threshold=0.5)
+            vertices = mesh.vertex.positions.numpy().astype(np.float64).reshape(-1, 3)
+            if len(vertices):
+                triangles = mesh.triangle.indices.numpy().astype(np.int64).reshape(-1, 3)
+    except RuntimeError:
+        pass
     surface = surface.reshape(-1, 3)
-    if len(surface) == 0:
+    if len(surface) == 0:  # a plant a few pixels wide leaves no surface in the field
         return _cell_means(np.vstack([m for m, _ in measurements]), cell, 1), vertices, triangles, True
     tree = Neighbours(surface)
     agreed = []
@@ -651,13 +650,9 @@ def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.nda
     camera = f.frame.camera
     footprint = f.median / camera.fx
     stride = max(1, int(config.output_voxel * scale / (5.0 * footprint)))
-    depth = f.depth[::stride, ::stride]
-    mask = depth > 0
-    rays = pixel_rays(camera)[f.box][::stride, ::stride][mask].astype(np.float64)
-    points = rays * depth[mask][:, None].astype(np.float64)
     voxel = config.voxel_size * scale
     tolerance = max(config.truncation * voxel, config.truncation_sigmas * float(config.sigma(f.median, camera.fx)))
-    return _transform(f.pose, points), tolerance
+    return _kept_points(f, stride), tolerance
 
 
 def _cell_means(points: np.ndarray, cell: float, min_points: int = 1) -> np.ndarray:
@@ -713,7 +708,7 @@ def _resolve_scale(config: FusionConfig, cleaned: Sequence[_Frame], plant_scale:
         return float(value)
     from tpvp.scale import plant_radius
 
-    points = np.vstack([f.sample @ f.pose[:3, :3].T + f.pose[:3, 3] for f in cleaned] or [np.zeros((0, 3))])
+    points = np.vstack([_transform(f.pose, f.sample) for f in cleaned] or [np.zeros((0, 3))])
     if len(points) < MIN_SCALE_POINTS:  # a seedling a few pixels wide keeps no patch: its kept pixels
         points = np.vstack([_kept_points(f) for f in cleaned])
     if len(points) == 0:
@@ -725,12 +720,13 @@ def _resolve_scale(config: FusionConfig, cleaned: Sequence[_Frame], plant_scale:
 MIN_SCALE_POINTS = 50
 
 
-def _kept_points(frame: _Frame) -> np.ndarray:
-    """World points of every pixel ``frame`` kept after cleaning, at its current pose."""
-    rays = pixel_rays(frame.frame.camera)[frame.box]
-    keep = frame.depth > 0
-    optical = rays[keep].astype(np.float64) * frame.depth[keep, None]
-    return optical @ frame.pose[:3, :3].T + frame.pose[:3, 3]
+def _kept_points(frame: _Frame, stride: int = 1) -> np.ndarray:
+    """World points of the pixels ``frame`` kept after cleaning (every ``stride``-th row and
+    column), at its current pose."""
+    depth = frame.depth[::stride, ::stride]
+    keep = depth > 0
+    rays = pixel_rays(frame.frame.camera)[frame.box][::stride, ::stride][keep].astype(np.float64)
+    return _transform(frame.pose, rays * depth[keep][:, None].astype(np.float64))
 
 
 def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None, *,
@@ -774,7 +770,7 @@ def fuse_frames(frames: Sequence[DepthFrame], config: FusionConfig | None = None
     fused = []
     for f in cleaned:
         fitness, rmse, refined = quality[f.index]
-        t, r = _difference(f.reported, f.pose)
+        t, r = pose_difference(f.reported, f.pose)
         pose = View(f.frame.pose.id, f.pose[:3, 3], matrix_to_quaternion(f.pose[:3, :3]))
         fused.append(FrameFusion(f.index, f.frame.view_id, pose, t * 1e3, r, fitness, rmse * 1e3, refined,
                                  f.kept))

@@ -22,15 +22,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 from pathlib import Path
 
 import numpy as np
 
+from tpvp.bench import cpu_count
 from tpvp.data.series import PlantSeries, bundled_series, load_series, normalising_similarity
 from tpvp.frames import pose_from_matrix
-from tpvp.fusion import FusionConfig, fuse_frames
+from tpvp.fusion import FusionConfig, fuse_frames, pose_difference
 from tpvp.neighbours import Neighbours
 from tpvp.raycast import voxelize
 from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     setup = {"series": series.name, "views": len(views), "camera": sensing.camera, "sensor": sensing.sensor,
              "pose_error": [sensing.pose_error.translation, sensing.pose_error.rotation],
              "hand_eye_error": [sensing.hand_eye_error.translation, sensing.hand_eye_error.rotation],
-             "seed": args.seed, "machine": f"{platform.machine()} {_cpus()} cpu"}
+             "seed": args.seed, "machine": f"{platform.machine()} {cpu_count()} cpu"}
     print(_table(summary, setup))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -134,8 +134,8 @@ def _cycle(name: str, truth: np.ndarray, views: list[View], captures, model, uni
 
 def _pose_error(believed: View, true: View) -> tuple[float, float]:
     """Camera-centre distance (mm) and rotation angle (deg) between two poses."""
-    cos = (np.trace(believed.rotation.T @ true.rotation) - 1.0) / 2.0
-    return 1e3 * float(np.linalg.norm(believed.position - true.position)), math.degrees(math.acos(np.clip(cos, -1, 1)))
+    translation, degrees = pose_difference(believed.matrix, true.matrix)
+    return 1e3 * translation, degrees
 
 
 def _common_motion(poses: list[View], truth: list[View]) -> np.ndarray:
@@ -220,9 +220,3 @@ def _markdown(summary: dict, setup: dict, cycles: list[dict]) -> str:
               f"{c['pose_error_after_mm']:.2f} | {c['pose_error_before_deg']:.3f} -> {c['pose_error_after_deg']:.3f} | "
               f"{c['plant_scale']:.3f} ({c['true_plant_scale']:.3f}) |" for c in cycles]
     return "\n".join(lines) + "\n"
-
-
-def _cpus() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tpvp.bench import cpu_count
 from tpvp.data.series import paper_pairs
 from tpvp.metrics import chamfer_distance
 from tpvp.raycast import voxelize
@@ -236,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
                             "cpd": None if missing_cpd else {"points": CPD_POINTS, "alpha": 2.0, "beta": 2.0,
                                                              "w": 0.1, "max_iterations": 50},
                             "machine": f"{platform.machine()} {platform.processor() or ''} "
-                                       f"{_cpu_count()} cpu".strip()}}
+                                       f"{cpu_count()} cpu".strip()}}
         Path(args.json).write_text(json.dumps(report, indent=1))
     return 0
 
@@ -263,12 +264,6 @@ def _methods(args: argparse.Namespace) -> list[str]:
     if unknown:
         raise ValueError(f"--methods must name {list(METHODS)}, got {unknown}")
     return [m for m in METHODS if m in names]
-
-
-def _cpu_count() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _case_line(case: dict) -> str:
