@@ -18,8 +18,6 @@ to see the ghosts. Both failures are measured against the observation, without g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import dataclasses
 
 import numpy as np
@@ -41,16 +39,13 @@ PATCH_PRIOR_POINTS = 160
 MAX_PATCHES = 4000
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Confidence:
     """``confidence`` in [0, 1] with the two figures it is made of (see the module docstring)."""
 
     confidence: float
     explained: float
     thickness: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {"confidence": self.confidence, "explained": self.explained, "thickness": self.thickness}
 
 
 def registration_confidence(warped: np.ndarray, observation: np.ndarray,

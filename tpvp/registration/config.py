@@ -125,8 +125,8 @@ class ChecksConfig(BaseModel):
         "either side, metres."
     )
     thickness_tolerance: float = Field(
-        0.001, gt=0, description="Confidence: a prior this thick (RMS off the observed surface, "
-        "metres) halves the confidence."
+        0.001, gt=0, description="Confidence: a prior this thick (RMS spread across the observed "
+        "surface about its own middle layer, metres) halves the confidence."
     )
     min_confidence: float = Field(
         0.25, ge=0, le=1, description="Below this confidence the result is flagged low_confidence."
