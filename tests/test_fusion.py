@@ -209,15 +209,16 @@ def test_a_correction_that_fits_too_few_points_is_refused_and_flagged():
 def test_a_correction_beyond_the_plausible_pose_error_is_implausible():
     from tpvp.fusion import _plausible_pose
 
-    config = FusionConfig()  # 20 mm and 5 degrees at plant scale 1
+    config = FusionConfig()  # 20 mm and 5 degrees, whatever the plant's size (the robot's error)
     reported = np.eye(4)
     moved = np.eye(4)
     moved[:3, 3] = [0.0, 0.015, 0.0]
-    assert _plausible_pose(reported, moved, config, 1.0)
-    assert not _plausible_pose(reported, moved, config, 0.5)  # 10 mm at half the scale
+    assert _plausible_pose(reported, moved, config)
+    moved[:3, 3] = [0.0, 0.021, 0.0]
+    assert not _plausible_pose(reported, moved, config)
     turned = np.eye(4)
     turned[:3, :3] = rotation_vector_matrix(np.radians([0.0, 6.0, 0.0]))
-    assert not _plausible_pose(reported, turned, config, 1.0)
+    assert not _plausible_pose(reported, turned, config)
 
 
 def test_flying_pixels_and_noise_leave_no_ghosts():
@@ -287,3 +288,22 @@ def test_a_plant_a_few_pixels_wide_fuses_to_its_measurements():
     assert "no_tsdf_surface" in fused.flags and len(fused.points) > 0
     assert distance_to_sphere(fused.points, centre, radius).max() < 0.0005
     assert fused.plant_scale == pytest.approx(radius / 0.12, rel=0.5)
+
+
+def test_cleaning_keeps_a_leaf_two_pixels_wide_and_cuts_a_wide_one_s_rim():
+    """The rim of a silhouette goes where the structure has an inside; a strip one or two pixels
+    wide has none and stays whole. Depth jumps go on both sides wherever they are."""
+    from tpvp.fusion import _discontinuities
+
+    depth = np.zeros((20, 30), dtype=np.float32)
+    depth[2:4, 2:28] = 0.4  # a leaf two pixels wide
+    depth[8:16, 4:12] = 0.4  # a wide leaf
+    depth[8:16, 16:26] = 0.4  # a wide leaf ...
+    depth[11:13, 20:22] = 0.45  # ... with a 50 mm jump inside it
+    threshold = np.full(depth.shape, 0.005)
+    drop = _discontinuities(depth, threshold)
+    assert not drop[2:4, 2:28].any()
+    assert drop[8, 4:12].all() and drop[15, 4:12].all() and drop[8:16, 4].all() and drop[8:16, 11].all()
+    assert not drop[9:15, 5:11].any()  # the wide leaf's inside
+    assert drop[11:13, 20:22].all() and drop[10, 20:22].all() and drop[11:13, 19].all()  # both sides of the jump
+    assert not drop[depth == 0].any()

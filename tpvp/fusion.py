@@ -7,7 +7,9 @@ becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in 
 
 1. **clean** each frame: depths outside the camera's range go, and so does every pixel at a
    depth discontinuity (a 4-neighbour more than ``edge_sigmas`` noise deviations, or
-   ``edge_footprints`` pixel footprints, nearer or farther): flying pixels live there;
+   ``edge_footprints`` pixel footprints, nearer or farther): flying pixels live there; the rim
+   of a silhouette (pixels beside a missing return) goes too, except where the structure is
+   one or two pixels wide (a seedling's leaf at 0.4 m) and the rim is all there is of it;
 2. **refine the poses**: all frames are aligned to each other at once (multi-view
    point-to-plane alignment, coarse to fine: one linear system over every frame's small motion
    per iteration), each frame's correction held near zero by a prior on the pose error, so the
@@ -21,8 +23,10 @@ becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in 
 4. **extract** the zero crossing as points, drop the isolated ones, and average them on a
    ``output_voxel`` grid: one point per occupied cell on the surface, not on the cell's centre.
 
-Every length is for a plant of 0.12 m radius (plant scale 1) and is multiplied by the plant
-scale (:mod:`tpvp.scale`). The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
+Every length of the plant's geometry is for a plant of 0.12 m radius (plant scale 1) and is
+multiplied by the plant scale (:mod:`tpvp.scale`); the alignment's correspondence distances are
+floored by the depth noise (a seedling's scaled lengths fall below it), and the plausible pose
+error is the robot's, in metres, whatever the plant. The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
 edge test and the truncation; its default is the RealSense D435's stereo noise.
 
 The result (:class:`FusedModel`) carries the signals a robot can act on: each frame's pose
@@ -73,13 +77,17 @@ class FusionConfig(BaseModel):
         (0.03, 0.015, 0.008, 0.004, 0.0015), min_length=1, description="Correspondence distances of the "
         "coarse-to-fine point-to-plane ICP stages, metres at s = 1.")
     icp_iterations: int = Field(8, ge=1, le=200, description="Most Gauss-Newton iterations of each coarse ICP stage (it stops once it settles).")
+    icp_noise_sigmas: float = Field(3.0, ge=0, description="No ICP correspondence distance (nor the thin-sheet gap) "
+                                    "is shorter than this many depth noise deviations at the frames' median depth "
+                                    "(a seedling's plant-scaled lengths fall below the noise).")
     icp_fine_iterations: int = Field(2, ge=1, le=200, description="Gauss-Newton iterations of the finest ICP stage.")
     icp_points: int = Field(250, ge=50, description="Fewest points of each frame an ICP stage uses (the coarsest; "
                             "each finer stage twice as many, up to icp_fine_points; a pixel grid sample).")
     icp_fine_points: int = Field(1500, ge=100, description="Points of each frame used by the finest ICP stage.")
     min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
                                "frame's points find a partner within the finest ICP distance.")
-    max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1.")
+    max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres (not scaled "
+                                   "with the plant: a robot's pose error is the robot's).")
     max_rotation_deg: float = Field(5.0, gt=0, description="A larger correction is refused, degrees.")
     min_cell_points: int = Field(1, ge=1, description="An output cell is kept when at least this many of the "
                                  "frames' points that agree with the fused surface fall in it (isolated flying "
@@ -208,12 +216,27 @@ class _Frame:
 
 
 def _discontinuities(depth: np.ndarray, threshold: np.ndarray) -> np.ndarray:
-    """Pixels with a 4-neighbour whose depth differs by more than ``threshold`` or is missing."""
+    """The pixels to drop at depth discontinuities.
+
+    Every pixel with a 4-neighbour whose depth differs by more than ``threshold`` (both sides
+    of a jump: flying pixels sit on one side or the other). A pixel beside a missing return (the
+    silhouette's rim) is dropped only where the structure has an inside: a kept pixel among its
+    8-neighbours with all four 4-neighbours present. A leaf or stem one or two pixels wide has no
+    inside and keeps its rim, which is then all there is of it.
+    """
     padded = np.pad(depth, 1, constant_values=0.0)
-    edge = np.zeros(depth.shape, dtype=bool)
+    jump = np.zeros(depth.shape, dtype=bool)
+    rim = np.zeros(depth.shape, dtype=bool)
     for neighbour in (padded[1:-1, :-2], padded[1:-1, 2:], padded[:-2, 1:-1], padded[2:, 1:-1]):
-        edge |= (neighbour <= 0) | (np.abs(neighbour - depth) > threshold)
-    return edge & (depth > 0)
+        rim |= neighbour <= 0
+        jump |= (neighbour > 0) & (np.abs(neighbour - depth) > threshold)
+    valid = depth > 0
+    inside = np.pad(valid & ~rim & ~jump, 1, constant_values=False)
+    near_inside = np.zeros(depth.shape, dtype=bool)
+    for dr in (0, 1, 2):
+        for dc in (0, 1, 2):
+            near_inside |= inside[dr:dr + depth.shape[0], dc:dc + depth.shape[1]]
+    return valid & (jump | (rim & near_inside))
 
 
 def frame_normals(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +375,10 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
         return quality
     count = len(usable)
     centre = np.vstack([_transform(f.reported, f.sample) for f in usable]).mean(axis=0)
-    prior = _pose_prior([f.reported[:3, 3] - centre for f in usable], config, scale)
+    prior = _pose_prior([f.reported[:3, 3] - centre for f in usable], config)
+    # no alignment length goes below what the depth noise lets two frames agree on
+    floor = config.icp_noise_sigmas * float(np.median([config.sigma(f.median, f.frame.camera.fx) for f in usable]))
+    lengths = _Lengths(max(config.icp_distances[-1] * scale, floor), THIN * scale)
     total = np.zeros((count, 6))  # accumulated correction per frame (w, t), world, about centre
     stages = len(config.icp_distances)
     with threadpool_limits(1, user_api="blas"):  # threads cost more than they save on 6F x 6F
@@ -361,10 +387,10 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
             # each coarser stage samples half as densely, down to icp_points per frame
             points = max(config.icp_points, config.icp_fine_points >> (stages - 1 - stage))
             step = max(1, config.icp_fine_points // points)
-            _iterate(usable, step, distance * scale, centre, prior, total, config, scale,
+            _iterate(usable, step, max(distance * scale, floor), centre, prior, total, lengths,
                      config.icp_fine_iterations if fine else config.icp_iterations, 0.0 if fine else SETTLE)
     points, normals, labels = _level(usable, 1)
-    final = _pairs(points, normals, labels, config.icp_distances[-1] * scale, THIN * scale)
+    final = _pairs(points, normals, labels, lengths.fine, lengths.thin)
     for i, f in enumerate(usable):
         own = labels == i
         fitness, rmse = 0.0, math.nan
@@ -375,19 +401,19 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
             if mine.any():
                 r = np.einsum("ij,ij->i", normals[b[mine]], points[a[mine]] - points[b[mine]])
                 rmse = float(np.sqrt(np.mean(r ** 2)))
-        accepted = fitness >= config.min_fitness and _plausible_pose(f.reported, f.pose, config, scale)
+        accepted = fitness >= config.min_fitness and _plausible_pose(f.reported, f.pose, config)
         if not accepted:
             f.pose = f.reported.copy()
         quality[f.index] = (fitness, rmse, accepted)
     return quality
 
 
-def _pose_prior(levers: list[np.ndarray], config: FusionConfig, scale: float) -> np.ndarray:
+def _pose_prior(levers: list[np.ndarray], config: FusionConfig) -> np.ndarray:
     """Block-diagonal ``(6F, 6F)`` information of the prior on each frame's correction ``(w, t)``
     (a world motion about the frames' centroid): ``|w|^2 / sigma_w^2 + |t + w x v|^2 / sigma_t^2``
     with ``v`` the camera centre relative to the centroid, so ``t + w x v`` is how far the
     camera centre moves; the sigmas are a quarter of the largest plausible correction."""
-    sigma_t, sigma_w = config.max_translation * scale / 4.0, math.radians(config.max_rotation_deg) / 4.0
+    sigma_t, sigma_w = config.max_translation / 4.0, math.radians(config.max_rotation_deg) / 4.0
     weights = np.diag(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)])
     out = np.zeros((6 * len(levers), 6 * len(levers)))
     for i, v in enumerate(levers):
@@ -426,16 +452,25 @@ def _largest_motion(delta: np.ndarray, frames: list[_Frame], centre: np.ndarray)
     return float(np.max(np.linalg.norm(delta[:, :3], axis=1) * reach + np.linalg.norm(delta[:, 3:], axis=1)))
 
 
+@dataclass(frozen=True)
+class _Lengths:
+    """The alignment's fixed lengths, metres: the finest correspondence distance (plant-scaled,
+    floored by the depth noise) and the thin-sheet gap (plant-scaled)."""
+
+    fine: float
+    thin: float
+
+
 def _iterate(usable: list[_Frame], step: int, limit: float, centre: np.ndarray, prior: np.ndarray,
-             total: np.ndarray, config: FusionConfig, scale: float, iterations: int, settle: float = 0.0) -> None:
+             total: np.ndarray, lengths: _Lengths, iterations: int, settle: float = 0.0) -> None:
     """One stage of :func:`_refine`'s Gauss-Newton iterations (at most ``iterations``; a coarse
     stage stops once no point moves more than ``settle`` times its correspondence distance);
     poses and ``total`` updated in place."""
     count = len(usable)
-    precision = 1.0 / (0.5 * config.icp_distances[-1] * scale) ** 2  # of a point-to-plane residual
+    precision = 1.0 / (0.5 * lengths.fine) ** 2  # of a point-to-plane residual
     for _ in range(iterations):
         points, normals, labels = _level(usable, step)
-        pairs = _pairs(points, normals, labels, limit, THIN * scale)
+        pairs = _pairs(points, normals, labels, limit, lengths.thin)
         if pairs is None:
             return
         a, b, weight = pairs
@@ -525,10 +560,10 @@ def _motion(delta: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return m
 
 
-def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig, scale: float) -> bool:
+def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig) -> bool:
     """The refined pose stays within the plausible error of the reported one."""
     t, r = pose_difference(reported, pose)
-    return t <= config.max_translation * scale and r <= config.max_rotation_deg
+    return t <= config.max_translation and r <= config.max_rotation_deg
 
 
 # -- 3-4. integrate and extract -----------------------------------------------------------

@@ -15,7 +15,10 @@ true plant (mm), the reported poses' error against the true camera poses before 
 refinement (camera centre mm, rotation deg; the refined poses are compared after removing the
 motion common to all of them, which moves the whole model and no view against another), the
 plant scale measured against the true plant's, and the sensor's depth noise at the mean view
-distance. The union's points and distance to the truth are printed beside.
+distance, and the completeness: the percent of the ground-truth voxels the true cameras saw
+that have a fused point within reach (the ground-truth voxel edge, three depth noise deviations
+or two pixel footprints at the mean view distance, whichever is largest). The union's points,
+distance to the truth and completeness are printed beside.
 """
 
 from __future__ import annotations
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
             fuse_frames([c.frame for c in captures[:2]], config)  # warm-up: imports, first calls
         model = fuse_frames([c.frame for c in captures], config)
         union = voxelize(np.vstack([c.points for c in captures if len(c.points)]), voxel)
-        cycles.append(_cycle(frame.name, truth, views, captures, model, union, sensing))
+        seen = world.ground_truth.centers[np.unique(np.concatenate([c.voxel_ids for c in captures]))]
+        cycles.append(_cycle(frame.name, truth, seen, views, captures, model, union, sensing))
         print(_line(cycles[-1]), flush=True)
     summary = _summary(cycles)
     setup = {"series": series.name, "views": len(views), "camera": sensing.camera, "sensor": sensing.sensor,
@@ -108,7 +112,7 @@ def _series(directory: Path | None) -> PlantSeries:
     return next(s for s in bundled_series() if s.name == "tomato")
 
 
-def _cycle(name: str, truth: np.ndarray, views: list[View], captures, model, union: np.ndarray,
+def _cycle(name: str, truth: np.ndarray, seen: np.ndarray, views: list[View], captures, model, union: np.ndarray,
            sensing: Sensing) -> dict:
     tree = Neighbours(truth)
     before = [_pose_error(c.frame.pose, v) for c, v in zip(captures, views)]
@@ -116,12 +120,14 @@ def _cycle(name: str, truth: np.ndarray, views: list[View], captures, model, uni
     common = _common_motion(refined, views)
     after = [_pose_error(_moved(p, common), v) for p, v in zip(refined, views)]
     distance = float(np.mean([np.linalg.norm(v.position - truth.mean(axis=0)) for v in views]))
-    sigma = realistic_noise(sensing.camera).sigma(distance, captures[0].frame.camera.fx) \
-        if sensing.sensor == "realistic" else 0.0
+    fx = captures[0].frame.camera.fx
+    sigma = realistic_noise(sensing.camera).sigma(distance, fx) if sensing.sensor == "realistic" else 0.0
+    reach = max(GROUND_TRUTH_VOXEL * plant_radius(truth) / PAPER_PLANT_RADIUS, 3.0 * float(sigma), 2.0 * distance / fx)
     return {
         "frame": name, "frames": len(captures), "seconds": {k: round(v, 4) for k, v in model.seconds.items()},
         "points": len(model.points), "to_truth_mm": 1e3 * float(tree.query(model.points)[0].mean()),
         "union_points": len(union), "union_to_truth_mm": 1e3 * float(tree.query(union)[0].mean()),
+        "completeness": _held(seen, model.points, reach), "union_completeness": _held(seen, union, reach),
         "pose_error_before_mm": float(np.mean([b[0] for b in before])),
         "pose_error_before_deg": float(np.mean([b[1] for b in before])),
         "pose_error_after_mm": float(np.mean([a[0] for a in after])),
@@ -130,6 +136,13 @@ def _cycle(name: str, truth: np.ndarray, views: list[View], captures, model, uni
         "plant_scale": float(model.plant_scale), "true_plant_scale": plant_radius(truth) / PAPER_PLANT_RADIUS,
         "noise_mm_at_mean_distance": 1e3 * float(sigma), "mean_view_distance_m": distance,
     }
+
+
+def _held(seen: np.ndarray, points: np.ndarray, reach: float) -> float:
+    """Percent of the seen ground-truth voxel centres with one of ``points`` within ``reach``."""
+    if len(seen) == 0 or len(points) == 0:
+        return 0.0
+    return 100.0 * float(np.mean(Neighbours(points).query(seen)[0].reshape(-1) <= reach))
 
 
 def _pose_error(believed: View, true: View) -> tuple[float, float]:
@@ -164,7 +177,8 @@ def _summary(cycles: list[dict]) -> dict:
     out = {"cycles": len(cycles), "seconds_p50": float(np.median(total)), "seconds_max": float(np.max(total))}
     for stage in ("clean", "refine", "integrate", "extract"):
         out[f"{stage}_seconds_p50"] = float(np.median([c["seconds"][stage] for c in cycles]))
-    for key in ("points", "to_truth_mm", "union_points", "union_to_truth_mm", "pose_error_before_mm",
+    for key in ("points", "to_truth_mm", "union_points", "union_to_truth_mm", "completeness", "union_completeness",
+                "pose_error_before_mm",
                 "pose_error_before_deg", "pose_error_after_mm", "pose_error_after_deg", "thickness_mm",
                 "noise_mm_at_mean_distance"):
         out[key] = mean(key)
@@ -175,7 +189,8 @@ def _summary(cycles: list[dict]) -> dict:
 def _line(c: dict) -> str:
     return (f"{c['frame']}: {c['frames']} frames fused in {c['seconds']['total']:.2f} s "
             f"(refine {c['seconds']['refine']:.2f}, integrate {c['seconds']['integrate']:.2f}); {c['points']} points "
-            f"{c['to_truth_mm']:.2f} mm from the plant (union {c['union_points']} points, {c['union_to_truth_mm']:.2f} mm); "
+            f"{c['to_truth_mm']:.2f} mm from the plant, holding {c['completeness']:.1f} % of it (union {c['union_points']} "
+            f"points, {c['union_to_truth_mm']:.2f} mm, {c['union_completeness']:.1f} %); "
             f"pose error {c['pose_error_before_mm']:.2f} mm / {c['pose_error_before_deg']:.3f} deg -> "
             f"{c['pose_error_after_mm']:.2f} mm / {c['pose_error_after_deg']:.3f} deg; "
             f"scale {c['plant_scale']:.3f} (true {c['true_plant_scale']:.3f})")
@@ -189,6 +204,8 @@ def _rows(s: dict) -> list[tuple[str, str]]:
          f"{s['extract_seconds_p50']:.2f}"),
         ("fused points (union)", f"{s['points']:.0f} ({s['union_points']:.0f})"),
         ("mean distance to the true plant, mm (union)", f"{s['to_truth_mm']:.3f} ({s['union_to_truth_mm']:.3f})"),
+        ("seen true plant within reach of the model, % (union)",
+         f"{s['completeness']:.1f} ({s['union_completeness']:.1f})"),
         ("depth noise at the mean view distance, mm", f"{s['noise_mm_at_mean_distance']:.3f}"),
         ("pose error before -> after, mm", f"{s['pose_error_before_mm']:.3f} -> {s['pose_error_after_mm']:.3f}"),
         ("pose error before -> after, deg", f"{s['pose_error_before_deg']:.3f} -> {s['pose_error_after_deg']:.3f}"),
@@ -213,10 +230,12 @@ def _markdown(summary: dict, setup: dict, cycles: list[dict]) -> str:
              f"per capture, hand-eye {setup['hand_eye_error'][0] * 1e3:g} mm / {setup['hand_eye_error'][1]:g} deg; "
              f"seed {setup['seed']}; {setup['machine']}.", "", "| figure | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in _rows(summary)]
-    lines += ["", "| frame | seconds | points | to truth mm | union points | union to truth mm | pose mm before -> after "
-                  "| pose deg before -> after | scale (true) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| frame | seconds | points | to truth mm | complete % | union points | union to truth mm | "
+                  "union complete % | pose mm before -> after | pose deg before -> after | scale (true) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {c['frame']} | {c['seconds']['total']:.2f} | {c['points']} | {c['to_truth_mm']:.3f} | "
-              f"{c['union_points']} | {c['union_to_truth_mm']:.3f} | {c['pose_error_before_mm']:.2f} -> "
+              f"{c['completeness']:.1f} | {c['union_points']} | {c['union_to_truth_mm']:.3f} | "
+              f"{c['union_completeness']:.1f} | {c['pose_error_before_mm']:.2f} -> "
               f"{c['pose_error_after_mm']:.2f} | {c['pose_error_before_deg']:.3f} -> {c['pose_error_after_deg']:.3f} | "
               f"{c['plant_scale']:.3f} ({c['true_plant_scale']:.3f}) |" for c in cycles]
     return "\n".join(lines) + "\n"
