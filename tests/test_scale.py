@@ -7,20 +7,38 @@ from tpvp import nbv, viewspace
 from tpvp.data.series import bundled_series, series_pairs
 from tpvp.metrics import surface_coverage
 from tpvp.planner import PlannerConfig, config_with_overrides, plan_cycle
-from tpvp.scale import OBSERVATION_MARGIN, check_plant_scale, plant_radius, resolve_plant_scale
+from tpvp.scale import OBSERVATION_MARGIN, check_plant_scale, plant_radius, resolution_scale, resolve_plant_scale
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GroundTruth, Scanner
 
 
 def test_auto_is_the_prior_radius_over_the_paper_radius():
     rng = np.random.default_rng(3)
-    prior = rng.normal(size=(500, 3))
+    grid = np.stack(np.meshgrid(*[np.arange(100) * 0.001] * 2), -1).reshape(-1, 2)  # 10 cm, 1 mm apart: s 0.58
+    prior = np.column_stack([grid, np.zeros(len(grid))]) + rng.normal(scale=0.0001, size=(len(grid), 3))
     radius = float(np.linalg.norm(prior - prior.mean(0), axis=1).max())
     assert plant_radius(prior) == pytest.approx(radius, rel=1e-12)
     assert resolve_plant_scale("auto", prior) == pytest.approx(radius / 0.12, rel=1e-12)
     # without a prior: the observation's, with the documented margin
     assert resolve_plant_scale("auto", None, prior) == pytest.approx(OBSERVATION_MARGIN * radius / 0.12, rel=1e-12)
     assert resolve_plant_scale(2.5, prior) == 2.5
+
+
+def test_a_cloud_sparser_than_its_size_asks_for_sets_the_scale_by_its_spacing():
+    """A seedling 1 cm across seen from 0.4 m: its points lie a pixel footprint (0.7 mm) apart,
+    several of its size's 2 mm x s voxels; 'auto' takes the scale its spacing asks for, so no
+    planning voxel is finer than its points. A voxel grid at its own scale's voxel changes nothing."""
+    u, v = np.meshgrid(np.arange(15) * 0.0007, np.arange(8) * 0.0007)
+    leaf = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])  # a 10 x 5 mm leaf
+    by_size = plant_radius(leaf) / 0.12
+    assert resolution_scale(leaf) == pytest.approx(0.0007 / (1.5 * 0.002), rel=1e-9)
+    assert by_size < resolution_scale(leaf)
+    assert resolve_plant_scale("auto", leaf) == pytest.approx(0.0007 / 0.003, rel=1e-9)
+    grid = np.stack(np.meshgrid(*[np.arange(100) * 0.001] * 2), -1).reshape(-1, 2)
+    plate = np.column_stack([grid, np.zeros(len(grid))])  # 10 cm, 1 mm apart: s 0.58, its voxel 1.2 mm
+    assert resolution_scale(plate) < plant_radius(plate) / 0.12
+    assert resolve_plant_scale("auto", plate) == pytest.approx(plant_radius(plate) / 0.12, rel=1e-12)
+    assert resolution_scale(leaf[:1]) == 0.0
 
 
 @pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), "big", True, None])

@@ -75,7 +75,35 @@ def resolve_plant_scale(plant_scale: "float | str", prior: np.ndarray | None,
     if value != "auto":
         return value
     if prior is not None:
-        return plant_radius(prior, "prior") / PAPER_PLANT_RADIUS
+        return max(plant_radius(prior, "prior") / PAPER_PLANT_RADIUS, resolution_scale(prior))
     if observation is None:
         raise ValueError("plant_scale 'auto' needs a prior or an observation to measure")
-    return OBSERVATION_MARGIN * plant_radius(observation, "observation") / PAPER_PLANT_RADIUS
+    return max(OBSERVATION_MARGIN * plant_radius(observation, "observation") / PAPER_PLANT_RADIUS,
+               resolution_scale(observation))
+
+
+#: The paper's surface voxel edge at scale 1, metres: a cloud sampled on the surface at this
+#: spacing (times the scale) is as fine as the lengths of its scale.
+PAPER_SPACING = 0.002
+#: A cloud whose points lie more than this many surface voxels apart (median nearest-neighbour
+#: distance) is coarser than its plant's size asks for: a depth camera's pixel footprint on a
+#: seedling a few millimetres tall. Its lengths are then set by its spacing.
+SPACING_MARGIN = 1.5
+#: Points the spacing is measured on (an even sample).
+SPACING_SAMPLE = 2000
+
+
+def resolution_scale(points: np.ndarray) -> float:
+    """The plant scale a cloud's own sampling asks for: its median nearest-neighbour distance /
+    (:data:`SPACING_MARGIN` x :data:`PAPER_SPACING`); 0 for fewer than 2 points. A dense
+    cloud (a voxel grid, a fused surface) gives less than its size's scale and changes nothing;
+    a sparse one (a seedling seen from 0.4 m, its points a pixel footprint apart) keeps the
+    voxels of the planning no finer than its points, so its surface stays closed."""
+    from tpvp.neighbours import Neighbours
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 2:
+        return 0.0
+    sample = pts[:: max(1, len(pts) // SPACING_SAMPLE)]
+    dist = Neighbours(pts).query(sample, k=2)[0].reshape(len(sample), 2)[:, 1]
+    return float(np.median(dist)) / (SPACING_MARGIN * PAPER_SPACING)
