@@ -209,16 +209,19 @@ def test_a_correction_that_fits_too_few_points_is_refused_and_flagged():
 def test_a_correction_beyond_the_plausible_pose_error_is_implausible():
     from tpvp.fusion import _plausible_pose
 
-    config = FusionConfig()  # 20 mm and 5 degrees, whatever the plant's size (the robot's error)
+    config = FusionConfig()  # 20 mm x s, at least 5 mm (a robot's error), and 5 degrees
     reported = np.eye(4)
     moved = np.eye(4)
     moved[:3, 3] = [0.0, 0.015, 0.0]
-    assert _plausible_pose(reported, moved, config)
-    moved[:3, 3] = [0.0, 0.021, 0.0]
-    assert not _plausible_pose(reported, moved, config)
+    assert _plausible_pose(reported, moved, config, 1.0)
+    assert not _plausible_pose(reported, moved, config, 0.5)  # 10 mm at half the scale
+    moved[:3, 3] = [0.0, 0.0045, 0.0]
+    assert _plausible_pose(reported, moved, config, 0.05)  # a seedling's 1 mm bound is raised to 5 mm
+    moved[:3, 3] = [0.0, 0.0055, 0.0]
+    assert not _plausible_pose(reported, moved, config, 0.05)
     turned = np.eye(4)
     turned[:3, :3] = rotation_vector_matrix(np.radians([0.0, 6.0, 0.0]))
-    assert not _plausible_pose(reported, turned, config)
+    assert not _plausible_pose(reported, turned, config, 1.0)
 
 
 def test_flying_pixels_and_noise_leave_no_ghosts():

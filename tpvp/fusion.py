@@ -26,7 +26,7 @@ becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in 
 Every length of the plant's geometry is for a plant of 0.12 m radius (plant scale 1) and is
 multiplied by the plant scale (:mod:`tpvp.scale`); the alignment's correspondence distances are
 floored by the depth noise (a seedling's scaled lengths fall below it), and the plausible pose
-error is the robot's, in metres, whatever the plant. The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
+error by a few millimetres (a robot's error does not shrink with the plant). The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
 edge test and the truncation; its default is the RealSense D435's stereo noise.
 
 The result (:class:`FusedModel`) carries the signals a robot can act on: each frame's pose
@@ -77,8 +77,8 @@ class FusionConfig(BaseModel):
         (0.03, 0.015, 0.008, 0.004, 0.0015), min_length=1, description="Correspondence distances of the "
         "coarse-to-fine point-to-plane ICP stages, metres at s = 1.")
     icp_iterations: int = Field(8, ge=1, le=200, description="Most Gauss-Newton iterations of each coarse ICP stage (it stops once it settles).")
-    icp_noise_sigmas: float = Field(3.0, ge=0, description="No ICP correspondence distance (nor the thin-sheet gap) "
-                                    "is shorter than this many depth noise deviations at the frames' median depth "
+    icp_noise_sigmas: float = Field(3.0, ge=0, description="No ICP correspondence distance is shorter than this "
+                                    "many depth noise deviations at the frames' median depth "
                                     "(a seedling's plant-scaled lengths fall below the noise).")
     icp_fine_iterations: int = Field(2, ge=1, le=200, description="Gauss-Newton iterations of the finest ICP stage.")
     icp_points: int = Field(250, ge=50, description="Fewest points of each frame an ICP stage uses (the coarsest; "
@@ -86,8 +86,9 @@ class FusionConfig(BaseModel):
     icp_fine_points: int = Field(1500, ge=100, description="Points of each frame used by the finest ICP stage.")
     min_fitness: float = Field(0.3, ge=0, le=1, description="A correction is applied only when this fraction of the "
                                "frame's points find a partner within the finest ICP distance.")
-    max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres (not scaled "
-                                   "with the plant: a robot's pose error is the robot's).")
+    max_translation: float = Field(0.02, gt=0, description="A larger correction is refused, metres at s = 1 ...")
+    min_max_translation: float = Field(0.005, gt=0, description="... and never below this many metres, whatever the "
+                                       "plant (a robot's pose error does not shrink with a seedling).")
     max_rotation_deg: float = Field(5.0, gt=0, description="A larger correction is refused, degrees.")
     min_cell_points: int = Field(1, ge=1, description="An output cell is kept when at least this many of the "
                                  "frames' points that agree with the fused surface fall in it (isolated flying "
@@ -375,7 +376,7 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
         return quality
     count = len(usable)
     centre = np.vstack([_transform(f.reported, f.sample) for f in usable]).mean(axis=0)
-    prior = _pose_prior([f.reported[:3, 3] - centre for f in usable], config)
+    prior = _pose_prior([f.reported[:3, 3] - centre for f in usable], config, scale)
     # no alignment length goes below what the depth noise lets two frames agree on
     floor = config.icp_noise_sigmas * float(np.median([config.sigma(f.median, f.frame.camera.fx) for f in usable]))
     lengths = _Lengths(max(config.icp_distances[-1] * scale, floor), THIN * scale)
@@ -401,19 +402,19 @@ def _refine(frames: list[_Frame], config: FusionConfig, scale: float) -> dict[in
             if mine.any():
                 r = np.einsum("ij,ij->i", normals[b[mine]], points[a[mine]] - points[b[mine]])
                 rmse = float(np.sqrt(np.mean(r ** 2)))
-        accepted = fitness >= config.min_fitness and _plausible_pose(f.reported, f.pose, config)
+        accepted = fitness >= config.min_fitness and _plausible_pose(f.reported, f.pose, config, scale)
         if not accepted:
             f.pose = f.reported.copy()
         quality[f.index] = (fitness, rmse, accepted)
     return quality
 
 
-def _pose_prior(levers: list[np.ndarray], config: FusionConfig) -> np.ndarray:
+def _pose_prior(levers: list[np.ndarray], config: FusionConfig, scale: float) -> np.ndarray:
     """Block-diagonal ``(6F, 6F)`` information of the prior on each frame's correction ``(w, t)``
     (a world motion about the frames' centroid): ``|w|^2 / sigma_w^2 + |t + w x v|^2 / sigma_t^2``
     with ``v`` the camera centre relative to the centroid, so ``t + w x v`` is how far the
     camera centre moves; the sigmas are a quarter of the largest plausible correction."""
-    sigma_t, sigma_w = config.max_translation / 4.0, math.radians(config.max_rotation_deg) / 4.0
+    sigma_t, sigma_w = _translation_bound(config, scale) / 4.0, math.radians(config.max_rotation_deg) / 4.0
     weights = np.diag(np.r_[np.full(3, 1.0 / sigma_w ** 2), np.full(3, 1.0 / sigma_t ** 2)])
     out = np.zeros((6 * len(levers), 6 * len(levers)))
     for i, v in enumerate(levers):
@@ -560,10 +561,15 @@ def _motion(delta: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return m
 
 
-def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig) -> bool:
+def _translation_bound(config: FusionConfig, scale: float) -> float:
+    """The largest plausible translation of a correction, metres."""
+    return max(config.max_translation * scale, config.min_max_translation)
+
+
+def _plausible_pose(reported: np.ndarray, pose: np.ndarray, config: FusionConfig, scale: float) -> bool:
     """The refined pose stays within the plausible error of the reported one."""
     t, r = pose_difference(reported, pose)
-    return t <= config.max_translation and r <= config.max_rotation_deg
+    return t <= _translation_bound(config, scale) and r <= config.max_rotation_deg
 
 
 # -- 3-4. integrate and extract -----------------------------------------------------------

@@ -12,7 +12,9 @@ camera range). ``plant_scale`` is either ``"auto"`` (measured from the clouds) o
 
 What ``"auto"`` measures: the prior (last cycle's model of the whole plant); without a prior,
 the observation, whose radius is multiplied by :data:`OBSERVATION_MARGIN`, since one or two
-scans see only part of the plant. The table of every length and its scale-1 value is in
+scans see only part of the plant. A cloud sparser than its size asks for (a seedling seen by a
+depth camera, its points a pixel footprint apart) sets the scale by its spacing instead
+(:func:`resolution_scale`), so no length of its planning is finer than its points. The table of every length and its scale-1 value is in
 ``docs/planning.md`` ("One plant scale").
 """
 
@@ -31,6 +33,7 @@ __all__ = [
     "PlantScale",
     "check_plant_scale",
     "plant_radius",
+    "resolution_scale",
     "resolve_plant_scale",
 ]
 
@@ -70,7 +73,8 @@ def check_plant_scale(plant_scale: object) -> "float | str":
 def resolve_plant_scale(plant_scale: "float | str", prior: np.ndarray | None,
                         observation: np.ndarray | None = None) -> float:
     """The plant scale as a number: ``plant_scale`` itself, or for ``"auto"`` the prior's radius
-    / 0.12 m (without a prior: the observation's radius x :data:`OBSERVATION_MARGIN` / 0.12 m)."""
+    / 0.12 m (without a prior: the observation's radius x :data:`OBSERVATION_MARGIN` / 0.12 m),
+    at least the cloud's :func:`resolution_scale`."""
     value = check_plant_scale(plant_scale)
     if value != "auto":
         return value
