@@ -109,6 +109,10 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
                         "and scan the views added, at most K times, fewer when one adds none (default 2, with --row 1, "
                         "inflation off in a row's re-plans; 0: one plan per cycle)")
+    parser.add_argument("--no-oracle", dest="oracle", action="store_false",
+                        help="skip the equal-coverage oracle of each planned cycle (the set cover on the cycle's true "
+                        "plant from the same initial view at the coverage the cycle reached: oracle_equal_views, and "
+                        "the summary's views_ratio_to_oracle_equal)")
     parser.add_argument("--path-metric", choices=("sphere", "euclidean"), default="sphere",
                         help="metric the service orders planned views by (default sphere, the paper's)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
@@ -137,7 +141,7 @@ def _options(args: argparse.Namespace):
         max_cycles=args.cycles, start_frame=args.start - 1, path_metric=args.path_metric, camera=args.camera,
         profile=args.profile or "fine", redundancy=args.redundancy, sensor=sensing.sensor,
         pose_error=sensing.pose_error, hand_eye_error=sensing.hand_eye_error,
-        fusion=args.fusion or ("union" if sensing.sensor == "points" else "tsdf"),
+        fusion=args.fusion or ("union" if sensing.sensor == "points" else "tsdf"), oracle=args.oracle,
         **({} if args.replans is None else {"replans": args.replans}),
     )
 
@@ -182,7 +186,9 @@ def _run(client, args: argparse.Namespace, series) -> int:
         if kind in summary:
             s = summary[kind]
             gap = f", gap mean {s['gap_mean'] * 100:+.2f} pp" if "gap_mean" in s else ""
-            print(f"{kind:>8} cycles: {s['cycles']}, mean views {s['views']:.2f}, mean coverage "
+            oracle = (f" ({s['views_ratio_to_oracle_equal']:.2f} x the oracle at equal coverage, "
+                      f"{s['oracle_equal_views']:.2f})" if "views_ratio_to_oracle_equal" in s else "")
+            print(f"{kind:>8} cycles: {s['cycles']}, mean views {s['views']:.2f}{oracle}, mean coverage "
                   f"{s['coverage'] * 100:.2f} % (min {s['coverage_min'] * 100:.2f} %){gap}, mean movement "
                   f"{s['movement']:.2f} m, planner p50 {s['planner_seconds_p50']:.2f} s")
             if report.options.dropout > 0:
@@ -226,6 +232,8 @@ def _row_options(args: argparse.Namespace):
     for flag, given in (("--markdown", args.markdown), ("--report", args.report)):
         if given:
             raise ValueError(f"{flag} does not apply to --row (use --json)")
+    if not args.oracle:
+        raise ValueError("--no-oracle applies to single plants; a row's season has no equal-coverage oracle")
     quick = args.quick
     first = args.first_cycle_views
     if first is None and quick:

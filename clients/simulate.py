@@ -149,6 +149,10 @@ class SimulationOptions:
     """Random error of every reported camera pose (root mean square, metres and degrees)."""
     hand_eye_error: PoseError = PoseError()
     """A hand-eye offset of the reported poses, fixed for a plant's season."""
+    oracle: bool = True
+    """Per planned cycle, also solve the set cover on the cycle's true plant from the same initial
+    view at the coverage the cycle reached (``oracle_equal_views``): how far the season is from
+    the fewest views that see as much."""
     fusion: str = "tsdf"
     """How a cycle's captures become its observation and next prior: ``tsdf`` (depth frames in
     a scan the service fuses) or ``union`` (the captures' points voxelised, the earlier way)."""
@@ -260,6 +264,9 @@ class CycleResult:
     fusion_thickness_mm: float = math.nan  # residual thickness of the fused model
     fusion_seconds: float = math.nan  # the service's seconds for fusing the cycle's frames
     registration_confidence: float = math.nan  # of the cycle's last registration
+    # views of the set cover on the cycle's true plant from the same initial view reaching the
+    # coverage the cycle reached, initial view included (planned cycles; options.oracle)
+    oracle_equal_views: float = math.nan
     wall_seconds: float = math.nan
 
 
@@ -347,6 +354,20 @@ class _World:
         from tpvp.neighbours import Neighbours
 
         return float(np.mean(Neighbours(self.world.points).query(points)[0]))
+
+
+def oracle_equal_views(visibility, view_space: ViewSpace, initial: str, coverage: float,
+                       profile: str | None = None) -> int:
+    """The equal-coverage oracle: views of the set cover on the true plant's ``visibility`` from
+    the ``initial`` view reaching ``coverage`` of what the space sees, ``initial`` included (the
+    profile's solver time limit, one worker and a fixed seed, so a season's oracle repeats)."""
+    from tpvp.planner import PlannerConfig, get_profile
+    from tpvp.setcover import solve_set_cover
+
+    solver = (get_profile(profile) if profile else PlannerConfig()).setcover
+    cover = solve_set_cover(visibility, visited=[view_space.index(initial)], target_coverage=coverage,
+                            time_limit_s=solver.time_limit_s, num_workers=1, deterministic=True)
+    return 1 + len(cover.views)
 
 
 def _fuse(captures: Sequence[Capture], voxel: float) -> np.ndarray:
@@ -614,9 +635,13 @@ class _Plant:
                     (self.report / cycle_page_name(self.plant_id, cycle)).write_text(
                         page or self.first_page(fused, visited, cycle), encoding="utf-8")
                 self.upload(fused, label=f"cycle {cycle} {frame.name}")
+                coverage = world.coverage(scans)
+                if kind == "planned" and self.options.oracle and coverage > 0:
+                    out["oracle_equal_views"] = float(oracle_equal_views(
+                        world.visibility, self.view_space, visited[0], coverage, self.options.profile))
                 row = CycleResult(
                     **base, status="ok", views=len(visited), view_ids=tuple(visited),
-                    coverage=world.coverage(scans), expected_coverage=world.expected(self.view_space, visited),
+                    coverage=coverage, expected_coverage=world.expected(self.view_space, visited),
                     coverage_ceiling=world.expected(self.view_space),
                     movement=_movement(self.view_space, visited, "sphere"),
                     movement_euclidean=_movement(self.view_space, visited, "euclidean"),
@@ -753,6 +778,13 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             out[kind]["replan_views"] = float(np.mean([r.replan_views for r in ok]))
             out[kind]["coverage_before_replan"] = float(np.mean([r.coverage_before_replan for r in ok]))
             out[kind]["coverage_before_replan_min"] = float(np.min([r.coverage_before_replan for r in ok]))
+            oracle = [r for r in ok if math.isfinite(r.oracle_equal_views)]
+            if oracle:
+                out[kind]["oracle_equal_views"] = float(np.mean([r.oracle_equal_views for r in oracle]))
+                out[kind]["views_ratio_to_oracle_equal"] = float(np.mean([r.views / r.oracle_equal_views
+                                                                          for r in oracle]))
+                out[kind]["views_ratio_to_oracle_equal_max"] = float(np.max([r.views / r.oracle_equal_views
+                                                                             for r in oracle]))
         for name in _SIGNALS:  # means of the sensing and fusion signals, where measured
             values = [getattr(r, name) for r in ok if math.isfinite(getattr(r, name))]
             if values:
@@ -764,14 +796,17 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             out[kind]["gap_mean"] = float(np.mean(gaps))
             out[kind]["gap_min"] = float(np.min(gaps))
     out["failed"] = sum(r.status != "ok" for r in rows)
+    if "views_ratio_to_oracle_equal" in out.get("planned", {}):  # the season's distance from the fewest views
+        out["views_ratio_to_oracle_equal"] = out["planned"]["views_ratio_to_oracle_equal"]
     return out
 
 
-_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "re-plan +views", "coverage %", "before re-plan %",
+_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "oracle views", "re-plan +views", "coverage %",
+            "before re-plan %",
             "predicted %", "gap pp", "ceiling %",
             "movement m", "planner s", "reg. Chamfer mm", "confidence", "fused points", "fused to truth mm",
             "pose fix mm", "status")
-_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19)
+_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20)
 
 
 def _cells(r: CycleResult) -> list[str]:
@@ -780,7 +815,7 @@ def _cells(r: CycleResult) -> list[str]:
 
     status = "ok" if r.status == "ok" else f"FAILED: {r.error}"
     return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, f(r.plant_scale, ".3f"),
-            str(r.views) if r.status == "ok" else "-",
+            str(r.views) if r.status == "ok" else "-", f(r.oracle_equal_views, ".0f"),
             str(r.replan_views) if r.status == "ok" and r.kind == "planned" else "-", f(r.coverage * 100, ".2f"),
             f(r.coverage_before_replan * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
             f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.coverage_ceiling * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
@@ -804,13 +839,15 @@ def to_markdown(report: SimulationReport) -> str:
     lines = ["| " + " | ".join(_COLUMNS) + " |", "|" + "---|" * len(_COLUMNS)]
     lines += ["| " + " | ".join(_cells(r)) + " |" for r in report.cycles]
     summary = summarise(report.cycles)
-    lines += ["", "| cycles | n | mean views | mean coverage % | min coverage % | mean gap pp | worst gap pp | "
-                  "mean ceiling % | mean movement m | planner s p50 |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| cycles | n | mean views | views / oracle | mean coverage % | min coverage % | mean gap pp | "
+                  "worst gap pp | mean ceiling % | mean movement m | planner s p50 |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind in ("first", "planned"):
         if kind in summary:
             s = summary[kind]
             gap = (f"{s['gap_mean'] * 100:+.2f} | {s['gap_min'] * 100:+.2f}" if "gap_mean" in s else "- | -")
-            lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {s['coverage'] * 100:.2f} | "
+            ratio = f"{s['views_ratio_to_oracle_equal']:.2f}" if "views_ratio_to_oracle_equal" in s else "-"
+            lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {ratio} | {s['coverage'] * 100:.2f} | "
                          f"{s['coverage_min'] * 100:.2f} | {gap} | {s['coverage_ceiling'] * 100:.2f} | {s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
     lines.append("")
     lines.append(f"View space: {report.options.view_space}; server: {report.server}; "

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from tpvp_scanner.simulate import (SimulationOptions, format_table, simulate, series_frame, summarise,
-                              to_markdown, write_outputs)
+from tpvp_scanner.simulate import (CycleResult, SimulationOptions, format_table, oracle_equal_views, simulate,
+                                   series_frame, summarise, to_markdown, write_outputs)
 from tpvp.data.series import bundled_series, normalising_similarity
 
 OPTIONS = SimulationOptions(max_cycles=2, first_cycle_views=6)
@@ -52,6 +52,9 @@ def test_two_cycles_over_http(client, tomato, tmp_path):
     assert planned.coverage > 0.9
     assert 0 < planned.registration_chamfer_mm <= planned.registration_chamfer_before_mm
     assert planned.planner_seconds > 0 and planned.solver_status
+    # the equal-coverage oracle: never more views than the cycle took to see as much
+    assert first.oracle_equal_views != first.oracle_equal_views  # NaN: first cycles have none
+    assert 2 <= planned.oracle_equal_views <= planned.views
     # each cycle's scan, fused by the service, became the prior: one version per cycle
     versions = client.list_versions(first.plant_id)
     assert [v.point_count for v in versions] == [first.fused_points, planned.fused_points]
@@ -67,6 +70,7 @@ def test_two_cycles_over_http(client, tomato, tmp_path):
     data = json.loads((tmp_path / "r.json").read_text())
     assert [c["views"] for c in data["cycles"]] == [first.views, planned.views]
     assert data["summary"]["planned"]["cycles"] == 1 and data["summary"]["failed"] == 0
+    assert data["summary"]["views_ratio_to_oracle_equal"] == pytest.approx(planned.views / planned.oracle_equal_views)
     md = (tmp_path / "r.md").read_text()
     assert md.count("\n| tomato |") == 2 and f"{planned.coverage * 100:.2f}" in md
     assert "03-06" in format_table(rows)
@@ -288,3 +292,27 @@ def test_a_season_can_start_at_a_later_frame_of_its_series():
     with tc.Client.in_process() as c:
         (failed,) = simulate(c, [tomato], SimulationOptions(start_frame=3 + len(tomato.frames))).cycles
     assert failed.status == "failed" and f"has {len(tomato.frames)} frames" in failed.error
+
+
+def test_the_equal_coverage_oracle_is_the_fewest_views_from_the_initial_one():
+    """Six voxels, five views: the initial view sees two; one view sees the other four, two
+    others two each. Whole coverage takes the initial view and the one; two thirds, the initial
+    and any view of two; a third, the initial view alone."""
+    from tpvp.viewspace import hemisphere
+
+    space = hemisphere(n=5)
+    visibility = np.array([[1, 1, 0, 0, 0, 0], [0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1], [0, 0, 1, 1, 1, 1],
+                           [0, 0, 0, 0, 0, 1]], dtype=bool)
+    first = space[0].id
+    assert oracle_equal_views(visibility, space, first, 1.0) == 2
+    assert oracle_equal_views(visibility, space, first, 4 / 6) == 2
+    assert oracle_equal_views(visibility, space, first, 2 / 6) == 1
+    assert oracle_equal_views(visibility[[1, 2, 0, 3, 4]], space, space[2].id, 1.0) == 2  # wherever it is
+    # the season's ratio: the mean over planned cycles of views / oracle views
+    rows = [CycleResult("p", "s", 0.0, 1, "a", "first", "ok", views=5, coverage=1.0),
+            CycleResult("p", "s", 0.0, 2, "b", "planned", "ok", views=6, coverage=0.99, oracle_equal_views=4.0),
+            CycleResult("p", "s", 0.0, 3, "c", "planned", "ok", views=9, coverage=0.99, oracle_equal_views=6.0)]
+    summary = summarise(rows)
+    assert summary["views_ratio_to_oracle_equal"] == pytest.approx((6 / 4 + 9 / 6) / 2)
+    assert summary["planned"]["oracle_equal_views"] == 5.0 and summary["planned"]["views_ratio_to_oracle_equal_max"] == 1.5
+    assert "views_ratio_to_oracle_equal" not in summary["first"]
