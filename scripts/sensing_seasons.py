@@ -85,11 +85,13 @@ def report(out: Path, markdown: Path) -> int:
              "without a prior). "
              "Per planned cycle, means: views, coverage of the true plant (what the true camera saw), the fused "
              "model's points and mean distance to the true plant (the next prior), the pose corrections the fusion "
-             "applied and the registration's confidence. The ratio is the views against the same plant and view "
-             "space with ideal depth images.", "",
-             "| plant | view space | sensing | views | x ideal | coverage mean / lowest % | fused points | "
+             "applied and the registration's confidence. x ideal: the views against the same plant and view "
+             "space with ideal depth images; x oracle: the mean over planned cycles of the views against the set "
+             "cover on that cycle's true plant from the same initial view at the coverage the cycle reached "
+             "(`views_ratio_to_oracle_equal`; '-' for seasons played before it was recorded).", "",
+             "| plant | view space | sensing | views | x ideal | x oracle | coverage mean / lowest % | fused points | "
              "to truth mm | pose fix mm / deg | confidence | plant scale | fusion s p50 |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for plant in PLANTS:
         for space in SPACES:
             ideal = found.get(f"{plant}_{space}_ideal_tsdf")
@@ -103,6 +105,7 @@ def report(out: Path, markdown: Path) -> int:
                 scale = sum(c["plant_scale"] for c in cycles) / max(1, len(cycles))
                 lines.append(
                     f"| {LABELS[plant]} | {space} | {label} | {s['views']:.2f} | {s['views'] / base:.2f} | "
+                    f"{_num(s.get('views_ratio_to_oracle_equal'))} | "
                     f"{100 * s['coverage']:.2f} / {100 * s['coverage_min']:.2f} | {s.get('fused_points', math.nan):.0f} | "
                     f"{s.get('prior_to_truth_mm', math.nan):.2f} | {_pair(s, 'pose_correction_mm', 'pose_correction_deg')} | "
                     f"{s.get('registration_confidence', math.nan):.2f} | {scale:.3f} | "

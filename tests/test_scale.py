@@ -25,20 +25,24 @@ def test_auto_is_the_prior_radius_over_the_paper_radius():
 
 
 def test_a_cloud_sparser_than_its_size_asks_for_sets_the_scale_by_its_spacing():
-    """A seedling 1 cm across seen from 0.4 m: its points lie a pixel footprint (0.7 mm) apart,
+    """A seedling's leaf seen from 0.4 m: its points lie a pixel footprint (0.7 mm) apart,
     several of its size's 2 mm x s voxels; 'auto' takes the scale its spacing asks for, so no
     planning voxel is finer than its points. A voxel grid at its own scale's voxel changes nothing."""
-    u, v = np.meshgrid(np.arange(15) * 0.0007, np.arange(8) * 0.0007)
-    leaf = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])  # a 10 x 5 mm leaf
+    u, v = np.meshgrid(np.arange(40) * 0.0007, np.arange(20) * 0.0007)
+    leaf = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])  # a 28 x 14 mm leaf
     by_size = plant_radius(leaf) / 0.12
     assert resolution_scale(leaf) == pytest.approx(0.0007 / (1.5 * 0.002), rel=1e-9)
-    assert by_size < resolution_scale(leaf)
+    assert by_size < resolution_scale(leaf) < 2.5 * by_size
     assert resolve_plant_scale("auto", leaf) == pytest.approx(0.0007 / 0.003, rel=1e-9)
     grid = np.stack(np.meshgrid(*[np.arange(100) * 0.001] * 2), -1).reshape(-1, 2)
     plate = np.column_stack([grid, np.zeros(len(grid))])  # 10 cm, 1 mm apart: s 0.58, its voxel 1.2 mm
     assert resolution_scale(plate) < plant_radius(plate) / 0.12
     assert resolve_plant_scale("auto", plate) == pytest.approx(plant_radius(plate) / 0.12, rel=1e-12)
-    assert resolution_scale(leaf[:1]) == 0.0
+    assert resolution_scale(leaf[:49]) == 0.0  # too few points to be a surface
+    scattered = np.random.default_rng(0).uniform(0, 0.1, size=(300, 3))  # 300 points in a 10 cm box
+    by_size = plant_radius(scattered) / 0.12
+    assert resolution_scale(scattered) > 2.5 * by_size
+    assert resolve_plant_scale("auto", scattered) == pytest.approx(2.5 * by_size, rel=1e-12)  # capped
 
 
 @pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), "big", True, None])

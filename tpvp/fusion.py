@@ -672,44 +672,15 @@ def _extract(grid, frames: list[_Frame], config: FusionConfig, scale: float):
         pass
     surface = surface.reshape(-1, 3)
     if len(surface) == 0:  # a plant a few pixels wide leaves no surface in the field
-        supported = _supported(measurements, [np.ones(len(m), dtype=bool) for m, _ in measurements])
-        if len(supported) == 0:  # one frame, or frames that agree nowhere: what they measured
-            supported = np.vstack([m for m, _ in measurements])
-        return _cell_means(supported, cell, 1), vertices, triangles, True
+        return _cell_means(np.vstack([m for m, _ in measurements]), cell, 1), vertices, triangles, True
     tree = Neighbours(surface)
-    agreed, lost = [], []
+    agreed = []
     for points, tolerance in measurements:
-        dist = tree.query(points)[0].reshape(-1) if len(points) else np.zeros(0)
-        agreed.append(points[dist <= tolerance])
-        lost.append(dist > LOST_TOLERANCES * tolerance)
-    measured = np.vstack(agreed + [_supported(measurements, lost)])
+        if len(points):
+            dist, _ = tree.query(points)
+            agreed.append(points[dist.reshape(-1) <= tolerance])
+    measured = np.vstack(agreed) if agreed else surface[:0]
     return _cell_means(measured, cell, config.min_cell_points), vertices, triangles, False
-
-
-#: A frame's point farther than this many truncations from the field's surface lies where the
-#: field kept no surface at all (a leaf thinner than the pose errors, carved by neighbouring rays).
-LOST_TOLERANCES = 3.0
-
-
-def _supported(measurements: list[tuple[np.ndarray, float]], candidates: list[np.ndarray]) -> np.ndarray:
-    """The ``candidates`` (a mask per frame) of the frames' points that another frame measured
-    too, within the point's own frame's tolerance: a structure the frames agree on where the
-    field lost it. A flying pixel, thrown along its own ray, has no such partner."""
-    from tpvp.neighbours import Neighbours
-
-    frames = [(m, t, c) for (m, t), c in zip(measurements, candidates) if len(m)]
-    if len(frames) < 2 or not any(c.any() for _, _, c in frames):
-        return np.zeros((0, 3))
-    points = np.vstack([m for m, _, _ in frames])
-    labels = np.concatenate([np.full(len(m), i) for i, (m, _, _) in enumerate(frames)])
-    tolerance = np.concatenate([np.full(len(m), t) for m, t, _ in frames])
-    pick = np.flatnonzero(np.concatenate([c for _, _, c in frames]))
-    k = min(8, len(points))
-    dist, idx = Neighbours(points).query(points[pick], k=k, distance_upper_bound=float(tolerance.max()))
-    dist, idx = dist.reshape(len(pick), k), idx.reshape(len(pick), k)
-    found = dist <= tolerance[pick, None]
-    other = found & (labels[np.where(found, idx, 0)] != labels[pick, None])
-    return points[pick[other.any(axis=1)]]
 
 
 def _measurements(f: _Frame, config: FusionConfig, scale: float) -> tuple[np.ndarray, float]:

@@ -74,16 +74,22 @@ def resolve_plant_scale(plant_scale: "float | str", prior: np.ndarray | None,
                         observation: np.ndarray | None = None) -> float:
     """The plant scale as a number: ``plant_scale`` itself, or for ``"auto"`` the prior's radius
     / 0.12 m (without a prior: the observation's radius x :data:`OBSERVATION_MARGIN` / 0.12 m),
-    at least the cloud's :func:`resolution_scale`."""
+    at least the cloud's :func:`resolution_scale` (up to :data:`SPACING_CAP` times)."""
     value = check_plant_scale(plant_scale)
     if value != "auto":
         return value
     if prior is not None:
-        return max(plant_radius(prior, "prior") / PAPER_PLANT_RADIUS, resolution_scale(prior))
+        return _at_least_its_spacing(plant_radius(prior, "prior") / PAPER_PLANT_RADIUS, prior)
     if observation is None:
         raise ValueError("plant_scale 'auto' needs a prior or an observation to measure")
-    return max(OBSERVATION_MARGIN * plant_radius(observation, "observation") / PAPER_PLANT_RADIUS,
-               resolution_scale(observation))
+    return _at_least_its_spacing(OBSERVATION_MARGIN * plant_radius(observation, "observation") / PAPER_PLANT_RADIUS,
+                                 observation)
+
+
+def _at_least_its_spacing(by_size: float, points: np.ndarray) -> float:
+    """``by_size``, raised to the cloud's :func:`resolution_scale`, at most :data:`SPACING_CAP`
+    times (a handful of scattered points is not a surface to plan finer or coarser on)."""
+    return max(by_size, min(resolution_scale(points), SPACING_CAP * by_size))
 
 
 #: The paper's surface voxel edge at scale 1, metres: a cloud sampled on the surface at this
@@ -95,18 +101,23 @@ PAPER_SPACING = 0.002
 SPACING_MARGIN = 1.5
 #: Points the spacing is measured on (an even sample).
 SPACING_SAMPLE = 2000
+#: The spacing raises the scale of a cloud's size at most this many times, and only for a cloud
+#: of at least :data:`SPACING_MIN_POINTS` points.
+SPACING_CAP = 2.5
+SPACING_MIN_POINTS = 50
 
 
 def resolution_scale(points: np.ndarray) -> float:
     """The plant scale a cloud's own sampling asks for: its median nearest-neighbour distance /
-    (:data:`SPACING_MARGIN` x :data:`PAPER_SPACING`); 0 for fewer than 2 points. A dense
+    (:data:`SPACING_MARGIN` x :data:`PAPER_SPACING`); 0 for fewer than :data:`SPACING_MIN_POINTS`
+    points. A dense
     cloud (a voxel grid, a fused surface) gives less than its size's scale and changes nothing;
     a sparse one (a seedling seen from 0.4 m, its points a pixel footprint apart) keeps the
     voxels of the planning no finer than its points, so its surface stays closed."""
     from tpvp.neighbours import Neighbours
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if len(pts) < 2:
+    if len(pts) < SPACING_MIN_POINTS:
         return 0.0
     sample = pts[:: max(1, len(pts) // SPACING_SAMPLE)]
     dist = Neighbours(pts).query(sample, k=2)[0].reshape(len(sample), 2)[:, 1]

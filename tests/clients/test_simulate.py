@@ -194,9 +194,10 @@ class Recording(tc.Client):
         return answer
 
 
-def _planned_cycle(replans, profile="fine", **more):
+def _planned_cycle(replans, profile="fine", first_cycle_views=4, **more):
     tomato = next(s for s in bundled_series() if s.name == "tomato")
-    options = SimulationOptions(max_cycles=2, first_cycle_views=4, replans=replans, profile=profile, **more)
+    options = SimulationOptions(max_cycles=2, first_cycle_views=first_cycle_views, replans=replans, profile=profile,
+                                **more)
     with Recording.in_process() as c:
         first, planned = simulate(c, [tomato], options).cycles
         assert (first.status, planned.status) == ("ok", "ok"), planned.error
@@ -208,12 +209,12 @@ def test_replans_zero_is_one_plan_per_cycle_and_a_replan_scans_what_it_adds():
     """With ``replans=0`` a planned cycle registers and plans once (the flow before the loop); with
     ``replans=2`` the cycle starts the same (same seeds), then re-registers all its scans, plans
     with every scanned view visited and scans exactly the views that plan adds, in path order."""
-    once, c0 = _planned_cycle(0)
+    once, c0 = _planned_cycle(0, first_cycle_views=3)  # a prior of three views: the re-plan finds more
     assert (len(c0.registered), len(c0.plans)) == (1, 1)
     assert (once.replans, once.replan_views, once.coverage) == (0, 0, once.coverage_before_replan)
     assert once.predicted_coverage == once.first_predicted_coverage == c0.plans[0][1].predicted_coverage
 
-    looped, c2 = _planned_cycle(2)
+    looped, c2 = _planned_cycle(2, first_cycle_views=3)
     # the first plan is scanned whole (its set: the path's order comes from a time-limited routing
     # search) before the first re-plan; the two runs are not compared view for view, as the fused
     # observations may differ in their last bits from one process state to the next
