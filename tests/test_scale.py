@@ -38,7 +38,7 @@ def test_a_cloud_sparser_than_its_size_asks_for_sets_the_scale_by_its_spacing():
     plate = np.column_stack([grid, np.zeros(len(grid))])  # 10 cm, 1 mm apart: s 0.58, its voxel 1.2 mm
     assert resolution_scale(plate) < plant_radius(plate) / 0.12
     assert resolve_plant_scale("auto", plate) == pytest.approx(plant_radius(plate) / 0.12, rel=1e-12)
-    assert resolution_scale(leaf[:49]) == 0.0  # too few points to be a surface
+    assert resolution_scale(leaf[:7]) == 0.0  # too few points to be a surface
     scattered = np.random.default_rng(0).uniform(0, 0.1, size=(300, 3))  # 300 points in a 10 cm box
     by_size = plant_radius(scattered) / 0.12
     assert resolution_scale(scattered) > 2.5 * by_size

@@ -104,7 +104,7 @@ SPACING_SAMPLE = 2000
 #: The spacing raises the scale of a cloud's size at most this many times, and only for a cloud
 #: of at least :data:`SPACING_MIN_POINTS` points.
 SPACING_CAP = 2.5
-SPACING_MIN_POINTS = 50
+SPACING_MIN_POINTS = 8
 
 
 def resolution_scale(points: np.ndarray) -> float:
