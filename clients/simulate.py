@@ -361,10 +361,10 @@ def oracle_equal_views(visibility, view_space: ViewSpace, initial: str, coverage
     """The equal-coverage oracle: views of the set cover on the true plant's ``visibility`` from
     the ``initial`` view reaching ``coverage`` of what the space sees, ``initial`` included (the
     profile's solver time limit, one worker and a fixed seed, so a season's oracle repeats)."""
-    from tpvp.planner import PlannerConfig, get_profile
+    from tpvp.planner import default_config, get_profile
     from tpvp.setcover import solve_set_cover
 
-    solver = (get_profile(profile) if profile else PlannerConfig()).setcover
+    solver = (get_profile(profile) if profile else default_config()).setcover
     cover = solve_set_cover(visibility, visited=[view_space.index(initial)], target_coverage=coverage,
                             time_limit_s=solver.time_limit_s, num_workers=1, deterministic=True)
     return 1 + len(cover.views)
@@ -780,11 +780,10 @@ def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
             out[kind]["coverage_before_replan_min"] = float(np.min([r.coverage_before_replan for r in ok]))
             oracle = [r for r in ok if math.isfinite(r.oracle_equal_views)]
             if oracle:
+                ratios = [r.views / r.oracle_equal_views for r in oracle]
                 out[kind]["oracle_equal_views"] = float(np.mean([r.oracle_equal_views for r in oracle]))
-                out[kind]["views_ratio_to_oracle_equal"] = float(np.mean([r.views / r.oracle_equal_views
-                                                                          for r in oracle]))
-                out[kind]["views_ratio_to_oracle_equal_max"] = float(np.max([r.views / r.oracle_equal_views
-                                                                             for r in oracle]))
+                out[kind]["views_ratio_to_oracle_equal"] = float(np.mean(ratios))
+                out[kind]["views_ratio_to_oracle_equal_max"] = float(np.max(ratios))
         for name in _SIGNALS:  # means of the sensing and fusion signals, where measured
             values = [getattr(r, name) for r in ok if math.isfinite(getattr(r, name))]
             if values:

@@ -26,8 +26,9 @@ becomes five leaves); :func:`fuse_frames` makes one surface of them instead, in 
 Every length of the plant's geometry is for a plant of 0.12 m radius (plant scale 1) and is
 multiplied by the plant scale (:mod:`tpvp.scale`); the alignment's correspondence distances are
 floored by the depth noise (a seedling's scaled lengths fall below it), and the plausible pose
-error by a few millimetres (a robot's error does not shrink with the plant). The depth noise (:class:`~tpvp.sim.sensor.DepthNoise`) sets the
-edge test and the truncation; its default is the RealSense D435's stereo noise.
+error by a few millimetres (a robot's error does not shrink with the plant). The depth noise
+(:class:`~tpvp.sim.sensor.DepthNoise`) sets the edge test and the truncation; its default is the
+RealSense D435's stereo noise.
 
 The result (:class:`FusedModel`) carries the signals a robot can act on: each frame's pose
 correction (mm, degrees) and whether it was applied, and the fused surface's residual

@@ -14,8 +14,8 @@ What ``"auto"`` measures: the prior (last cycle's model of the whole plant); wit
 the observation, whose radius is multiplied by :data:`OBSERVATION_MARGIN`, since one or two
 scans see only part of the plant. A cloud sparser than its size asks for (a seedling seen by a
 depth camera, its points a pixel footprint apart) sets the scale by its spacing instead
-(:func:`resolution_scale`), so no length of its planning is finer than its points. The table of every length and its scale-1 value is in
-``docs/planning.md`` ("One plant scale").
+(:func:`resolution_scale`), so no length of its planning is finer than its points. The table of
+every length and its scale-1 value is in ``docs/planning.md`` ("One plant scale").
 """
 
 from __future__ import annotations
@@ -110,10 +110,10 @@ SPACING_MIN_POINTS = 8
 def resolution_scale(points: np.ndarray) -> float:
     """The plant scale a cloud's own sampling asks for: its median nearest-neighbour distance /
     (:data:`SPACING_MARGIN` x :data:`PAPER_SPACING`); 0 for fewer than :data:`SPACING_MIN_POINTS`
-    points. A dense
-    cloud (a voxel grid, a fused surface) gives less than its size's scale and changes nothing;
-    a sparse one (a seedling seen from 0.4 m, its points a pixel footprint apart) keeps the
-    voxels of the planning no finer than its points, so its surface stays closed."""
+    points. A dense cloud (a voxel grid, a fused surface) gives less than its size's scale and
+    changes nothing; a sparse one (a seedling seen from 0.4 m, its points a pixel footprint
+    apart) keeps the voxels of the planning no finer than its points, so its surface stays
+    closed."""
     from tpvp.neighbours import Neighbours
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
