@@ -18,7 +18,7 @@ test-fast: bootstrap
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 openapi: bootstrap
-	$(VENV)/bin/tpvp openapi --output openapi/openapi.json
+	$(VENV)/bin/tpvp openapi --output openapi/openapi.json --reference docs/api.md
 
 bench: bootstrap
 	$(VENV)/bin/tpvp bench --json bench-out/planning.json --markdown bench-out/planning.md

@@ -16,6 +16,7 @@ from pathlib import Path
 from .core.config import Settings, is_loopback
 
 DEFAULT_OPENAPI = Path("openapi/openapi.json")
+DEFAULT_REFERENCE = Path("docs/api.md")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -88,6 +89,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
     openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")
+    openapi.add_argument("--reference", type=Path, default=None, metavar="FILE",
+                         help=f"also write the markdown API reference rendered from the document (docs: {DEFAULT_REFERENCE})")
     openapi.set_defaults(func=_openapi)
 
     from .bench import add_arguments
@@ -267,6 +270,12 @@ def render_openapi() -> str:
 
 def _openapi(args: argparse.Namespace) -> int:
     text = render_openapi()
+    if args.reference is not None:
+        from .reference import render_reference
+
+        args.reference.parent.mkdir(parents=True, exist_ok=True)
+        args.reference.write_text(render_reference(json.loads(text)))
+        print(f"wrote {args.reference}", file=sys.stderr if str(args.output) == "-" else sys.stdout)
     if str(args.output) == "-":
         sys.stdout.write(text)
         return 0

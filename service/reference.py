@@ -1,0 +1,152 @@
+"""The HTTP API reference page (docs/api.md), rendered from the OpenAPI document.
+
+Every operation (method, path, parameters, request bodies, answers) and every schema of
+``components/schemas`` with its fields (type, required, limits, default, description), so the
+reference is the document the server publishes and cannot drift from it.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+HEADER = """# HTTP API reference
+
+Generated from [openapi/openapi.json](../openapi/openapi.json) by `make openapi`; do not edit.
+What the routes do and how errors, versions and idempotency work: [service.md](service.md).
+"""
+
+_LIMITS = (("minimum", ">= {}"), ("exclusiveMinimum", "> {}"), ("maximum", "<= {}"),
+           ("exclusiveMaximum", "< {}"), ("minItems", "at least {} items"), ("maxItems", "at most {} items"),
+           ("minLength", "at least {} characters"), ("maxLength", "at most {} characters"),
+           ("minProperties", "at least {} entries"), ("maxProperties", "at most {} entries"),
+           ("pattern", "matches `{}`"), ("format", "format `{}`"), ("contentEncoding", "encoding `{}`"))
+
+
+def _anchor(name: str) -> str:
+    return name.lower()
+
+
+def _cell(text: Any) -> str:
+    """Text safe inside a markdown table cell (one line, pipes escaped)."""
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
+def type_name(schema: dict[str, Any]) -> str:
+    """A short reading of a schema's type: ``number``, ``array of View``, ``A or B``, ..."""
+    if "$ref" in schema:
+        name = schema["$ref"].rsplit("/", 1)[-1]
+        return f"[{name}](#{_anchor(name)})"
+    for key in ("oneOf", "anyOf"):
+        if key in schema:
+            parts = [type_name(s) for s in schema[key]]
+            return " or ".join(dict.fromkeys(parts))
+    if "allOf" in schema and len(schema["allOf"]) == 1:
+        return type_name(schema["allOf"][0])
+    if "const" in schema:
+        return f"`{json.dumps(schema['const'])}`"
+    if "enum" in schema:
+        return "one of " + ", ".join(f"`{json.dumps(v)}`" for v in schema["enum"])
+    kind = schema.get("type")
+    if kind == "array":
+        items = schema.get("items")
+        if isinstance(items, dict) and items:
+            return f"array of {type_name(items)}"
+        if "prefixItems" in schema:
+            return "[" + ", ".join(type_name(s) for s in schema["prefixItems"]) + "]"
+        return "array"
+    if kind == "object" and isinstance(schema.get("additionalProperties"), dict):
+        return f"object of {type_name(schema['additionalProperties'])}"
+    if isinstance(kind, list):
+        return " or ".join(kind)
+    return kind or "any"
+
+
+def limits(schema: dict[str, Any]) -> str:
+    """The schema's limits, formats and patterns, with those of the one non-null branch."""
+    parts = [template.format(schema[key]) for key, template in _LIMITS if key in schema]
+    branches = [s for s in schema.get("anyOf", ()) if s.get("type") != "null"]
+    if len(branches) == 1:
+        inner = limits(branches[0])
+        parts += [inner] if inner else []
+    items = schema.get("items")
+    if isinstance(items, dict):
+        inner = limits(items)
+        parts += [f"each {inner}"] if inner else []
+    return "; ".join(parts)
+
+
+def _default(schema: dict[str, Any]) -> str:
+    return f"`{json.dumps(schema['default'])}`" if "default" in schema else ""
+
+
+def render_schema(name: str, schema: dict[str, Any]) -> str:
+    lines = [f"### {name}", ""]
+    if schema.get("description"):
+        lines += [" ".join(schema["description"].split()), ""]
+    properties = schema.get("properties") or {}
+    required = set(schema.get("required") or ())
+    if properties:
+        lines += ["| field | type | required | limits | default | description |", "|---|---|---|---|---|---|"]
+        for field, sub in properties.items():
+            lines.append(f"| `{field}` | {_cell(type_name(sub))} | {'yes' if field in required else ''} | "
+                         f"{_cell(limits(sub))} | {_cell(_default(sub))} | {_cell(sub.get('description', ''))} |")
+        lines.append("")
+    else:
+        lines += [f"Type: {type_name(schema)}" + (f" ({limits(schema)})" if limits(schema) else ""), ""]
+    for key in ("oneOf", "anyOf"):
+        rules = [s for s in schema.get(key, ()) if "required" in s or "not" in s]
+        if rules and properties:
+            lines += ["Exactly one of: " + "; ".join(" + ".join(f"`{f}`" for f in s.get("required", ())) or "none"
+                                                   for s in rules) + ".", ""]
+    return "\n".join(lines)
+
+
+def _bodies(content: dict[str, Any]) -> str:
+    parts = []
+    for media, body in content.items():
+        schema = body.get("schema") or {}
+        parts.append(f"`{media}`: {type_name(schema)}")
+    return "; ".join(parts)
+
+
+def render_operation(method: str, path: str, op: dict[str, Any]) -> str:
+    lines = [f"### {method.upper()} `{path}`", ""]
+    text = op.get("description") or op.get("summary") or ""
+    if text:
+        lines += [" ".join(text.split()), ""]
+    lines += [f"Operation id `{op.get('operationId', '')}`" + ("; needs the Bearer key." if op.get("security") else "."), ""]
+    params = op.get("parameters") or []
+    if params:
+        lines += ["| parameter | in | type | required | limits | description |", "|---|---|---|---|---|---|"]
+        for p in params:
+            schema = p.get("schema") or {}
+            lines.append(f"| `{p['name']}` | {p['in']} | {_cell(type_name(schema))} | "
+                         f"{'yes' if p.get('required') else ''} | {_cell(limits(schema))} | "
+                         f"{_cell(p.get('description', ''))} |")
+        lines.append("")
+    body = op.get("requestBody")
+    if body:
+        lines += [f"Request body{' (required)' if body.get('required') else ''}: {_bodies(body.get('content', {}))}", ""]
+    lines += ["| status | body | meaning |", "|---|---|---|"]
+    for status, answer in op.get("responses", {}).items():
+        lines.append(f"| {status} | {_cell(_bodies(answer.get('content', {})))} | {_cell(answer.get('description', ''))} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def render_reference(document: dict[str, Any]) -> str:
+    """The markdown reference of an OpenAPI ``document``."""
+    out = [HEADER, "## Operations", ""]
+    out += ["| method | path | operation |", "|---|---|---|"]
+    operations = [(path, method, op) for path, item in document.get("paths", {}).items()
+                  for method, op in item.items() if isinstance(op, dict) and "responses" in op]
+    for path, method, op in operations:
+        out.append(f"| {method.upper()} | `{path}` | {_cell(op.get('summary', ''))} |")
+    out.append("")
+    for path, method, op in operations:
+        out.append(render_operation(method, path, op))
+    out += ["## Bodies", ""]
+    for name, schema in sorted(document.get("components", {}).get("schemas", {}).items()):
+        out.append(render_schema(name, schema))
+    return "\n".join(out).rstrip() + "\n"
