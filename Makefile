@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast bootstrap openapi bench pictures fusion-bench sensing-seasons
+.PHONY: demo test test-fast bootstrap openapi bench pictures fusion-bench sensing-seasons integration-guide
 
 bootstrap:
 	@./scripts/bootstrap.sh
@@ -41,3 +41,7 @@ fusion-bench: bootstrap
 sensing-seasons: bootstrap
 	$(PY) scripts/sensing_seasons.py run bench-out/sensing-seasons
 	$(PY) scripts/sensing_seasons.py report bench-out/sensing-seasons docs/reports/sensing-seasons.md
+
+# docs/integration.md: one whole cycle over plain HTTP and with the SDK, run against a real service.
+integration-guide: bootstrap
+	$(PY) scripts/integration_guide.py --output docs/integration.md
