@@ -18,7 +18,7 @@ from fastapi.routing import APIRoute
 import tpvp
 
 from . import errors
-from .api.public import component_schemas
+from .api.public import apply_settings, component_schemas, setting_bounds
 from .api.routes import health, pages, path, plans, plants, registrations, rows, scans
 from .compute import ComputePool
 from .core.config import Settings, get_settings
@@ -31,8 +31,9 @@ def _operation_id(route: APIRoute) -> str:
 
 
 class ServiceApp(FastAPI):
-    """FastAPI with a JSON 413 for declared oversize bodies in front of Starlette's limit, and the
-    schemas of the request bodies routes parse by hand in ``components/schemas``."""
+    """FastAPI with a JSON 413 for declared oversize bodies in front of Starlette's limit, the
+    schemas of the request bodies routes parse by hand in ``components/schemas``, and the limits
+    of the app's settings (views, JSON points, row plants) as the bounds of its document."""
 
     def build_middleware_stack(self):  # noqa: ANN201 - ASGI app
         stack = super().build_middleware_stack()
@@ -44,6 +45,7 @@ class ServiceApp(FastAPI):
             schemas = document.setdefault("components", {}).setdefault("schemas", {})
             for name, schema in component_schemas().items():
                 schemas.setdefault(name, schema)
+            apply_settings(document, setting_bounds(self.state.settings))
             self.openapi_schema = document
         return self.openapi_schema
 

@@ -15,7 +15,8 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, Strict, ValidationError, WithJsonSchema,
-                      field_validator, model_validator)
+                      field_validator, model_validator, with_config)
+from typing_extensions import TypedDict
 
 from tpvp.limits import MAX_BATCH_FRAMES, MAX_ROW_PLANTS_CEILING, MAX_VIEWS_CEILING
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
@@ -41,9 +42,33 @@ ZERO_QUATERNION = 1e-9
 Quat = Annotated[list[float], Field(min_length=4, max_length=4, description="Quaternion x, y, z, w; not all components 0.",
                                     json_schema_extra={"not": {"items": {"minimum": -ZERO_QUATERNION,
                                                                          "maximum": ZERO_QUATERNION}}})]
+#: Header values the HTTP server's parser (h11) accepts: no NUL, vertical tab or form feed (a
+#: request with one is refused before the app sees it).
+HEADER_VALUE_PATTERN = r"^[^\x00\x0b\x0c]*$"
 #: Labels are free text without NUL characters (databases cannot store those).
 LABEL_PATTERN = r"^[^\x00]*$"
 CloudFormat = Literal["npy", "ply", "pcd", "json"]
+#: Base64 as the service decodes it (``base64.b64decode(..., validate=True)``): the standard
+#: alphabet, padded, no line breaks.
+BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?$"
+BASE64_SCHEMA = {"format": "byte", "contentEncoding": "base64", "pattern": BASE64_PATTERN}
+#: Schema keyword naming the deployment setting (``tpvp_service.core.config.Settings``) that
+#: bounds a field: the served OpenAPI document replaces the field's ``maxItems`` (arrays) or
+#: ``maximum`` (integers) by that setting's value (:func:`tpvp_service.api.public.apply_settings`),
+#: so the document states the limit the server checks.
+SETTING_BOUND = "x-setting-bound"
+
+
+def bounded_by(setting: str) -> dict[str, Any]:
+    """``json_schema_extra`` of a field whose bound is the deployment's ``setting``."""
+    return {SETTING_BOUND: setting}
+
+
+@with_config(ConfigDict(extra="allow"))
+class ConfigOverrides(TypedDict):
+    """Partial overrides of a config, section -> field -> value, validated by the server (an
+    unknown or out-of-bounds setting is 422 `invalid_input`). One named schema, so client
+    generators make one class of it wherever a body carries one."""
 PathMetric = Literal["euclidean", "sphere"]
 
 
@@ -72,19 +97,25 @@ class _Strict(BaseModel):
 
 def _exactly_one(*groups: list[str]):  # noqa: ANN202 - a pydantic json_schema_extra callable
     """JSON schema: exactly one of the field ``groups`` is present (the models' "exactly one of"
-    validators, written in the contract too). Each ``oneOf`` branch is the whole object schema
-    with its group required and the other groups absent, so a generator that draws from one
-    branch alone still draws valid bodies. Optional fields of these groups are not nullable in
-    the schema: leave a field out instead of sending null."""
+    validators, written in the contract too). The schema is a ``oneOf`` of whole object schemas,
+    one per group, titled ``<Model>By<Field>``: each requires its group's fields and has no
+    property of the other groups' first fields (``additionalProperties: false``), so the branches
+    exclude each other without ``not``, which client generators cannot read, and a generator
+    that draws from one branch alone still draws valid bodies. Optional fields of these groups
+    are not nullable in the schema: leave a field out instead of sending null."""
 
     def extra(schema: dict[str, Any]) -> None:
-        base = {k: v for k, v in schema.items() if k in ("type", "properties", "additionalProperties")}
-        required = list(schema.get("required", []))
+        properties, required = schema.pop("properties"), list(schema.pop("required", []))
+        for key in ("type", "additionalProperties"):
+            schema.pop(key, None)
+        title = schema.get("title", "")
 
         def branch(group: list[str]) -> dict[str, Any]:
-            others = [name for g in groups if g is not group for name in g[:1]]
-            return {**base, "required": [*required, *group],
-                    "not": {"anyOf": [{"required": [name]} for name in others]}}
+            excluded = {g[0] for g in groups if g is not group}
+            head = "".join(part.capitalize() for part in group[0].split("_"))
+            return {"title": f"{title}By{head}", "type": "object",
+                    "properties": {k: v for k, v in properties.items() if k not in excluded},
+                    "required": [*required, *group], "additionalProperties": False}
 
         schema["oneOf"] = [branch(group) for group in groups]
 
@@ -121,8 +152,11 @@ class CloudCreate(_Strict):
 
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["points"], ["data", "format"]))
 
-    points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) points in metres.")
-    data: str = Field(default=None, min_length=1, description="Base64 of a binary cloud file (npy, ply or pcd).")
+    points: list[Vec3] = Field(default=None, min_length=1, json_schema_extra=bounded_by("max_json_points"),
+                               description="(N, 3) points in metres, at most `TPVP_MAX_JSON_POINTS` (422 "
+                               "`too_many_points`; larger clouds go as base64 `data` or a binary body).")
+    data: str = Field(default=None, min_length=1, json_schema_extra=BASE64_SCHEMA,
+                      description="Base64 of a binary cloud file (npy, ply or pcd).")
     format: Literal["npy", "ply", "pcd"] = Field(default=None, description="Format of `data` (required with it).")
 
     @model_validator(mode="after")
@@ -143,7 +177,9 @@ class PriorCreate(_Strict):
 
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["points"], ["scan_id"]))
 
-    points: list[Vec3] = Field(default=None, min_length=1, description="(N, 3) prior model points in metres.")
+    points: list[Vec3] = Field(default=None, min_length=1, json_schema_extra=bounded_by("max_json_points"),
+                               description="(N, 3) prior model points in metres, at most `TPVP_MAX_JSON_POINTS` "
+                               "(422 `too_many_points`; larger clouds go as a binary body).")
     scan_id: ScanId = Field(default=None, description="A scan of this plant whose fused model becomes the prior "
                             "(fused now when it has no current fusion): how a first cycle creates the plant.")
     label: str | None = Field(default=None, max_length=128, pattern=LABEL_PATTERN, description="Client label, e.g. a "
@@ -248,7 +284,8 @@ class HeightBandCreate(_Strict):
 class _SampledBuilder(_Strict):
     """Options both Poisson-disk builders share (see `tpvp.viewspace.shell`)."""
 
-    n: json_int(1, MAX_VIEWS) = Field(default=1000, description="Number of views sampled.")
+    n: json_int(1, MAX_VIEWS) = Field(default=1000, json_schema_extra=bounded_by("max_views"),
+                                      description="Number of views sampled.")
     target: Vec3 | None = Field(default=None, description="The plant's centroid the views look at (default: the builder's centre).")
     aim: Literal["centroid", "axis"] = Field(default="centroid", description="Look at the centroid, or at the nearest point of the plant's vertical axis.")
     axis_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Bottom and top z of the plant's vertical axis, metres.")
@@ -312,10 +349,11 @@ class ViewSpaceCreate(_Strict):
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["preset"], ["views"], ["builder"]))
 
     preset: Literal["hemisphere", "sphere"] = Field(default=None, description="A built-in view space.")
-    n: json_int(1, MAX_VIEWS) | None = Field(default=None, description="Number of views of the preset (library default when omitted).")
+    n: json_int(1, MAX_VIEWS) | None = Field(default=None, json_schema_extra=bounded_by("max_views"), description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
-    views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, description="Explicit candidate views.")
+    views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, json_schema_extra=bounded_by("max_views"),
+                                    description="Explicit candidate views.")
     builder: ViewSpaceBuilder = Field(default=None, description="A Poisson-disk box or shell sampled by the server.")
 
     @model_validator(mode="after")
@@ -401,7 +439,7 @@ class RegistrationCreate(_Strict):
     observation: CloudCreate = Field(default=None, description="This cycle's observation (the scans so far), metres.")
     scan_id: ScanId = Field(default=None)
     prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="Prior version to register (latest when omitted).")
-    config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
+    config: ConfigOverrides | None = Field(default=None, description="Partial overrides of the planner config's `registration` and `inflation` sections.")
 
     @model_validator(mode="after")
     def _one_source(self) -> "RegistrationCreate":
@@ -466,7 +504,8 @@ class PathPublic(BaseModel):
 class PathCreate(_Strict):
     """``POST /v1/path``: order views into a short open path from ``start``."""
 
-    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS, description="Views with unique ids (422 `invalid_views` otherwise).")
+    views: list[ViewCreate] = Field(min_length=1, max_length=MAX_VIEWS, json_schema_extra=bounded_by("max_views"),
+                                    description="Views with unique ids (422 `invalid_views` otherwise).")
     start: ViewId | None = Field(default=None, description="Id (among `views`; 422 `invalid_views` otherwise) of the view the path starts at.")
     metric: PathMetric = "euclidean"
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
@@ -493,7 +532,7 @@ class PlanCreate(_Strict):
     scan_id: ScanId = Field(default=None, description="A scan of this plant whose fused frames are the observation "
                             "(registered first, like `observation`).")
     prior_version: json_int(1, MAX_INT) | None = Field(default=None, description="With `observation` or `scan_id`: prior version (latest when omitted).")
-    config: dict[str, Any] | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
+    config: ConfigOverrides | None = Field(default=None, description="Partial overrides merged onto the planner config (validated, bounded).")
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
     camera: CameraSpec = None
@@ -619,7 +658,8 @@ class RowViewSpaceCreate(_Strict):
     side: Literal["both", "left", "right"] = Field(default="both", description="Both sides of the row, or one.")
     aim_z: list[float] | None = Field(default=None, min_length=2, max_length=2, description="Heights of the "
                                       "centre line the views look at (default `height`).")
-    n: json_int(1, MAX_VIEWS) = Field(default=1000, description="Number of views sampled.")
+    n: json_int(1, MAX_VIEWS) = Field(default=1000, json_schema_extra=bounded_by("max_views"),
+                                      description="Number of views sampled.")
     bands: list[HeightBandCreate] = Field(default_factory=list, max_length=16, description="Height bands, each "
                                           "sampled on its own; labels unique (422 `invalid_input` otherwise).")
     clearance: float = Field(default=0.0, ge=0.0, le=10.0, description="Minimum distance of a view from every "
@@ -639,7 +679,7 @@ class _RowInputs(_Strict):
 
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["view_space"], ["row_view_space"]))
 
-    plants: list[RowPlantCreate] = Field(min_length=1, max_length=MAX_ROW_PLANTS, description="The row's plants, "
+    plants: list[RowPlantCreate] = Field(min_length=1, max_length=MAX_ROW_PLANTS, json_schema_extra=bounded_by("max_row_plants"), description="The row's plants, "
                                          "ids unique (422 `invalid_plants`), at most `TPVP_MAX_ROW_PLANTS` (422 `too_many_plants`).")
     observation: CloudCreate = Field(description="This cycle's fused scans of the whole row segment, metres.")
     view_space: ViewSpaceCreate = Field(default=None, description="Candidate views: a preset, explicit views or a builder.")
@@ -676,7 +716,7 @@ class RowPlanCreate(_RowInputs):
 
     current_view: ViewId | None = Field(default=None, description="Where the camera is now (path start; default the last visited view).")
     forbidden: list[ViewId] = Field(default_factory=list, max_length=MAX_VIEWS, description="Unreachable view ids.")
-    config: dict[str, Any] | None = Field(default=None, description="Partial overrides of the planner config (validated, bounded).")
+    config: ConfigOverrides | None = Field(default=None, description="Partial overrides of the planner config (validated, bounded).")
     target_coverage: float | None = Field(default=None, gt=0.0, le=1.0, description="Each plant's coverage target, a "
                                           "fraction of its coverable surface voxels (library default 0.998; without it "
                                           "`config.setcover.target_coverage`, when given, is every plant's).")
@@ -790,7 +830,7 @@ class FrameCreate(_Strict):
     """One depth frame: the image, and the pose of the camera's optical frame (z forward, x right,
     y down) in the plant's world frame when it was taken."""
 
-    depth: str = Field(min_length=1, description="Base64 of the depth image: a 16-bit grayscale PNG, or a .npy array "
+    depth: str = Field(min_length=1, json_schema_extra=BASE64_SCHEMA, description="Base64 of the depth image: a 16-bit grayscale PNG, or a .npy array "
                        "(uint16 times `depth_scale`, or float32 / float64 metres; 0, NaN or Inf: no return).")
     encoding: DepthEncoding = Field(description="Format of `depth`.")
     depth_scale: DepthScale | None = Field(default=None, description="Metres per unit of a 16-bit image (default the scan's).")

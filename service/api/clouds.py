@@ -26,8 +26,17 @@ CONTENT_TYPES = {
 MEDIA_TYPES = {"npy": "application/x-npy", "ply": "application/x-ply", "pcd": "application/x-pcd",
                "json": "application/json"}
 
-#: The ``requestBody`` of routes that take a cloud as a binary body (OpenAPI).
-BINARY_CLOUD_CONTENT = {ct: {"schema": {"type": "string", "format": "binary"}} for ct in CONTENT_TYPES}
+#: The ``requestBody`` of routes that take a cloud as a binary body (OpenAPI). npy comes last:
+#: openapi-python-client sends a binary body with the last binary type an operation declares.
+BINARY_CLOUD_CONTENT = {ct: {"schema": {"type": "string", "format": "binary"}}
+                        for ct in sorted(CONTENT_TYPES, key=lambda ct: ct == "application/x-npy")}
+
+
+def cloud_download(json_schema: dict) -> dict[str, dict]:
+    """The ``content`` of a cloud download's 200 (OpenAPI): the binary formats, npy (the
+    default) first, as binary strings, then ``?format=json`` with ``json_schema``."""
+    binary = {"schema": {"type": "string", "format": "binary"}}
+    return {**{t: binary for f, t in MEDIA_TYPES.items() if f != "json"}, "application/json": {"schema": json_schema}}
 
 
 def media_type(request_content_type: str | None) -> str:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
+from ..core.config import Settings
 from ..errors import APIError
-from ..models import BoundingBox, FramePublic, FusionPublic, PlantPublic, PriorVersionPublic, ScanPublic
+from ..models import SETTING_BOUND, BoundingBox, FramePublic, FusionPublic, PlantPublic, PriorVersionPublic, ScanPublic
 from ..storage import FrameRecord, PlantRecord, PriorVersionRecord, ScanRecord
 
 M = TypeVar("M", bound=BaseModel)
@@ -65,8 +66,9 @@ def json_schema_of(model: type[BaseModel]) -> dict:
     return schema
 
 
-#: Request bodies that routes parse by hand (JSON or a binary body): the OpenAPI document gets
-#: their schemas in ``components/schemas`` (:func:`component_schemas`), the routes a reference.
+#: Models that routes declare by hand: request bodies parsed by hand (JSON or a binary body) and
+#: the JSON answers of downloads that may also be binary. The OpenAPI document gets their schemas
+#: in ``components/schemas`` (:func:`component_schemas`), the routes a reference.
 HAND_PARSED_BODIES: list[type[BaseModel]] = []
 
 
@@ -85,3 +87,35 @@ def component_schemas() -> dict[str, dict]:
         out.update(schema.pop("$defs", {}))
         out[model.__name__] = schema
     return out
+
+
+def setting_bounds(settings: Settings) -> dict[str, int]:
+    """The value of every :data:`~tpvp_service.models.SETTING_BOUND` name under ``settings``: the
+    limits the server checks (JSON points are bounded by both point limits)."""
+    return {"max_views": settings.max_views, "max_row_plants": settings.max_row_plants,
+            "max_json_points": min(settings.max_json_points, settings.max_points)}
+
+
+def apply_settings(node: Any, bounds: dict[str, int]) -> None:
+    """Replace, in place, the bound of every schema in ``node`` that names a setting
+    (:data:`~tpvp_service.models.SETTING_BOUND`) by that setting's value in ``bounds``."""
+    if isinstance(node, list):
+        for item in node:
+            apply_settings(item, bounds)
+        return
+    if not isinstance(node, dict):
+        return
+    setting = node.pop(SETTING_BOUND, None)
+    if setting is not None:
+        _bound(node, bounds[setting])
+    for value in node.values():
+        apply_settings(value, bounds)
+
+
+def _bound(schema: dict[str, Any], value: int) -> None:
+    if schema.get("type") == "array":
+        schema["maxItems"] = value
+    elif schema.get("type") == "integer":
+        schema["maximum"] = value
+    for branch in schema.get("anyOf", ()):
+        _bound(branch, value)

@@ -9,8 +9,8 @@ from starlette.concurrency import run_in_threadpool
 
 from ... import planning
 from ...errors import APIError, responses
-from ...models import LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
-from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, check_points, cloud_response, media_type, parse_binary
+from ...models import HEADER_VALUE_PATTERN, LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
+from ..clouds import BINARY_CLOUD_CONTENT, check_points, cloud_download, cloud_response, media_type, parse_binary
 from ..deps import API_PREFIX, PlanningDep, PlantIdPath, VersionPath, StoreDep, TenantDep
 from ..public import body_ref, parse_json, plant_public, version_public
 from ...storage import PriorVersionRecord
@@ -20,8 +20,9 @@ router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plants"])
 Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
 Offset = Annotated[int, Query(ge=0, le=MAX_INT, description="Items to skip.")]
 Label = Annotated[str | None, Query(max_length=128, pattern=LABEL_PATTERN, description="Client label of a binary upload (cycle, date).")]
-IfMatch = Annotated[str | None, Header(alias="If-Match", max_length=256, description="ETag of the version being replaced.")]
-IfNoneMatch = Annotated[str | None, Header(alias="If-None-Match", max_length=256,
+IfMatch = Annotated[str | None, Header(alias="If-Match", max_length=256, pattern=HEADER_VALUE_PATTERN,
+                                       description="ETag of the version being replaced.")]
+IfNoneMatch = Annotated[str | None, Header(alias="If-None-Match", max_length=256, pattern=HEADER_VALUE_PATTERN,
                                            description="`*` to create only (412 when the plant exists).")]
 
 
@@ -124,9 +125,9 @@ def get_version(plant_id: PlantIdPath, version: VersionPath, tenant: TenantDep, 
     return version_public(record)
 
 
-@router.get("/{plant_id}/prior/versions/{version}/cloud", response_model=PointsPublic, responses={
-    200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values() if t != "application/json"},
-          "description": "The cloud in the chosen format"}, **responses(404)})
+@router.get("/{plant_id}/prior/versions/{version}/cloud", response_class=Response, responses={
+    200: {"content": cloud_download(body_ref(PointsPublic)), "description": "The cloud in the chosen format"},
+    **responses(404)})
 def download_version(plant_id: PlantIdPath, version: VersionPath, tenant: TenantDep, store: StoreDep,
                      format: Literal["npy", "ply", "pcd", "json"] = "npy",
                      binary: Annotated[bool, Query(description="Binary PLY/PCD (false: ascii).")] = True) -> Response:

@@ -9,9 +9,9 @@ from fastapi.encoders import jsonable_encoder
 
 from ... import planning
 from ...errors import responses
-from ...models import RegistrationCreate, RegistrationPublic, RegistrationsPublic
+from ...models import PointsPublic, RegistrationCreate, RegistrationPublic, RegistrationsPublic
 from ...storage import RegistrationRecord
-from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_type, parse_binary, parse_inline
+from ..clouds import BINARY_CLOUD_CONTENT, cloud_download, cloud_response, media_type, parse_binary, parse_inline
 from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
                     TenantDep)
 from ..idempotency import body_hash, idempotent
@@ -76,8 +76,8 @@ def get_registration(plant_id: PlantIdPath, registration_id: RecordIdPath, tenan
     return registration_public(store.get_registration(tenant, plant_id, registration_id))
 
 
-@router.get("/{plant_id}/registrations/{registration_id}/approximation", response_model=None, responses={
-    200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()},
+@router.get("/{plant_id}/registrations/{registration_id}/approximation", response_class=Response, responses={
+    200: {"content": cloud_download(body_ref(PointsPublic)),
           "description": "The approximation P~+ (warped prior, observation and inflation points)"}, **responses(404)})
 def download_approximation(plant_id: PlantIdPath, registration_id: RecordIdPath, tenant: TenantDep, store: StoreDep,
                            format: Literal["npy", "ply", "pcd", "json"] = "npy",

@@ -18,7 +18,7 @@ from ... import planning
 from ...errors import responses
 from ...models import (MAX_INT, PLANT_ID_PATTERN, VIEW_ID_PATTERN, FrameCreate, FramePublic, FramesCreate,
                        FramesPublic, FusionPublic, PointsPublic, ScanCreate, ScanPublic, ScansPublic)
-from ..clouds import MEDIA_TYPES, cloud_response, media_type
+from ..clouds import cloud_download, cloud_response, media_type
 from ..deps import API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, StoreDep, TenantDep
 from ..frames import BINARY_FRAME_CONTENT, binary_frame, json_frame
 from ..idempotency import body_hash, idempotent
@@ -135,9 +135,8 @@ async def fuse_scan(plant_id: PlantIdPath, scan_id: ScanIdPath, ctx: PlanningDep
     return fusion_public(scan)
 
 
-@router.get("/{plant_id}/scans/{scan_id}/model", response_model=PointsPublic, responses={
-    200: {"content": {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()
-                      if t != "application/json"}, "description": "The fused points in the chosen format"},
+@router.get("/{plant_id}/scans/{scan_id}/model", response_class=Response, responses={
+    200: {"content": cloud_download(body_ref(PointsPublic)), "description": "The fused points in the chosen format"},
     **responses(404, 409)})
 def download_scan_model(plant_id: PlantIdPath, scan_id: ScanIdPath, tenant: TenantDep, store: StoreDep,
                         format: Literal["npy", "ply", "pcd", "json"] = "npy",
