@@ -254,11 +254,12 @@ def _keys_revoke(args: argparse.Namespace) -> int:
     return 0
 
 
-def openapi_document() -> dict:
-    """The app's OpenAPI document (built without starting the store or the workers)."""
+def openapi_document(settings: Settings | None = None) -> dict:
+    """The OpenAPI document of an app with ``settings`` (default: the ``TPVP_*`` environment), built
+    without starting the store or the workers; its limits are those settings'."""
     from .main import create_app
 
-    return create_app(Settings()).openapi()
+    return create_app(settings or Settings()).openapi()
 
 
 def render_openapi() -> str:

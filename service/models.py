@@ -49,8 +49,9 @@ HEADER_VALUE_PATTERN = r"^[^\x00\x0b\x0c]*$"
 LABEL_PATTERN = r"^[^\x00]*$"
 CloudFormat = Literal["npy", "ply", "pcd", "json"]
 #: Base64 as the service decodes it (``base64.b64decode(..., validate=True)``): the standard
-#: alphabet, padded, no line breaks.
-BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)?$"
+#: alphabet, padded, no line breaks; after whole 4-character groups the decoder also takes any
+#: number of ``=``.
+BASE64_PATTERN = r"^(?:(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)|(?:[A-Za-z0-9+/]{4})+=*)$"
 BASE64_SCHEMA = {"format": "byte", "contentEncoding": "base64", "pattern": BASE64_PATTERN}
 #: Schema keyword naming the deployment setting (``tpvp_service.core.config.Settings``) that
 #: bounds a field: the served OpenAPI document replaces the field's ``maxItems`` (arrays) or
@@ -114,12 +115,20 @@ def _exactly_one(*groups: list[str]):  # noqa: ANN202 - a pydantic json_schema_e
             excluded = {g[0] for g in groups if g is not group}
             head = "".join(part.capitalize() for part in group[0].split("_"))
             return {"title": f"{title}By{head}", "type": "object",
-                    "properties": {k: v for k, v in properties.items() if k not in excluded},
+                    "properties": {k: _without_null_default(v) for k, v in properties.items() if k not in excluded},
                     "required": [*required, *group], "additionalProperties": False}
 
         schema["oneOf"] = [branch(group) for group in groups]
 
     return extra
+
+
+def _without_null_default(schema: dict[str, Any]) -> dict[str, Any]:
+    """``schema`` without a ``default`` of null that it does not allow (a field left out)."""
+    nullable = schema.get("type") == "null" or any(b.get("type") == "null" for b in schema.get("anyOf", ()))
+    if "default" in schema and schema["default"] is None and not nullable:
+        return {k: v for k, v in schema.items() if k != "default"}
+    return schema
 
 
 def _finite(values: list[float], name: str) -> list[float]:

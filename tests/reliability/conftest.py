@@ -12,12 +12,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 
-from service_testlib import Server, running_server  # noqa: E402 - after the path above
-
-
-#: The reliability servers' settings: a short time limit and small limits (the corpus relies on them).
-ENV = {"TPVP_REQUEST_TIMEOUT_S": "20", "TPVP_QUEUE_SIZE": "4", "TPVP_MAX_JSON_POINTS": "5000",
-       "TPVP_MAX_BODY_BYTES": str(4 * 1024 * 1024), "TPVP_MAX_POINTS": "200000"}
+from reliability_testlib import ENV  # noqa: E402 - after the path above
+from service_testlib import Server, running_server  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,7 @@
 """What the fuzz runs (the CI test and ``tpvp bench reliability``) check beyond schemathesis's own
-checks: a request the schema accepts never fails *validation* (422 ``validation_error``); a
-semantic 422 (a bad cloud, a failed registration) is still a valid answer to it."""
+checks: a request the schema accepts is never refused by a rule the schema states (validation,
+the limits, base64); a semantic 422 (a bad cloud, a failed registration) is still a valid answer
+to it."""
 
 from __future__ import annotations
 
@@ -28,19 +29,24 @@ def auth(key: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {key}"}
 
 
+#: Codes of the refusals whose rules the schema states (its types, patterns and bounds, the
+#: limits of the server's settings among them).
+SCHEMA_RULE_CODES = {"validation_error", "too_many_points", "too_many_views", "too_many_plants"}
+
+
 @schemathesis.check
-def schema_valid_requests_pass_validation(ctx, response, case) -> bool | None:  # noqa: ANN001 - check API
+def schema_valid_requests_pass_the_schema_rules(ctx, response, case) -> bool | None:  # noqa: ANN001 - check API
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or response.status_code != 422:
         return None
     if not _body_is_valid(case):  # some "positive" coverage cases still carry a broken body
         return None
     try:
-        code = response.json().get("code")
+        body = response.json()
     except ValueError:
-        code = None
-    if code == "validation_error":
-        raise AssertionError(f"a schema-valid request failed validation: {response.text[:500]}")
+        body = {}
+    if body.get("code") in SCHEMA_RULE_CODES or "not valid base64" in str(body.get("message")):
+        raise AssertionError(f"a schema-valid request was refused by a rule the schema states: {response.text[:500]}")
     return None
 
 
@@ -56,6 +62,13 @@ def _body_is_valid(case) -> bool:  # noqa: ANN001 - a schemathesis Case
 
 
 #: schemathesis's positive-data check counts every 422 as a rejection, semantic ones included;
-#: :func:`schema_valid_requests_pass_validation` replaces it.
+#: :func:`schema_valid_requests_pass_the_schema_rules` replaces it.
 EXCLUDED = [positive_data_acceptance]
-ADDITIONAL = [schema_valid_requests_pass_validation]
+ADDITIONAL = [schema_valid_requests_pass_the_schema_rules]
+
+
+def settings_of(env: dict[str, str]) -> "Settings":
+    """The service settings of a server started with the ``TPVP_*`` variables ``env``."""
+    from tpvp_service.core.config import Settings
+
+    return Settings(**{name.removeprefix("TPVP_").lower(): value for name, value in env.items()})

@@ -21,6 +21,10 @@ import pytest
 
 from service_testlib import free_port
 
+#: The reliability servers' settings: a short time limit and small limits (the corpus relies on them).
+ENV = {"TPVP_REQUEST_TIMEOUT_S": "20", "TPVP_QUEUE_SIZE": "4", "TPVP_MAX_JSON_POINTS": "5000",
+       "TPVP_MAX_BODY_BYTES": str(4 * 1024 * 1024), "TPVP_MAX_POINTS": "200000"}
+
 PG_BIN = Path(os.environ.get("TPVP_PG_BIN", "/usr/lib/postgresql/15/bin"))
 #: The unprivileged user that runs a private cluster when the tests run as root (PostgreSQL
 #: refuses to run as root).

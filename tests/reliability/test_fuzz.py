@@ -13,7 +13,8 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 
-from fuzz import ADDITIONAL, EXCLUDED, auth, load
+from fuzz import ADDITIONAL, EXCLUDED, auth, load, settings_of
+from reliability_testlib import ENV
 from tpvp_service.cli import openapi_document
 
 pytestmark = pytest.mark.slow
@@ -31,10 +32,10 @@ def _logged(response, case) -> None:  # noqa: ANN001 - schemathesis objects
             f.write(json.dumps({"operation": case.operation.label, "mode": mode, "status": response.status_code}) + "\n")
 
 
-#: The document the server serves (``test_the_fuzzed_document_is_the_served_one`` checks it); built
-#: in-process so that the cases exist at collection time, before any server runs (schemathesis
-#: gets a copy: it rewrites its document).
-DOCUMENT = openapi_document()
+#: The document the server serves (``test_the_fuzzed_document_is_the_served_one`` checks it): built
+#: in-process with the servers' settings (their limits are its bounds), so that the cases exist
+#: at collection time, before any server runs (schemathesis gets a copy: it rewrites its document).
+DOCUMENT = openapi_document(settings_of(ENV))
 schema = load(copy.deepcopy(DOCUMENT))
 
 
