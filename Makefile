@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast bootstrap openapi bench pictures fusion-bench sensing-seasons
+.PHONY: demo test test-fast bootstrap openapi fuzz bench pictures fusion-bench sensing-seasons
 
 bootstrap:
 	@./scripts/bootstrap.sh
@@ -19,6 +19,12 @@ test-fast: bootstrap
 
 openapi: bootstrap
 	$(VENV)/bin/tpvp openapi --output openapi/openapi.json
+
+# The reliability suite's schemathesis fuzz with FUZZ_EXAMPLES examples per operation (the suite's
+# own run takes 15), on SQLite and PostgreSQL (127.0.0.1:5432; skipped when unreachable).
+FUZZ_EXAMPLES ?= 150
+fuzz: bootstrap
+	TPVP_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/reliability/test_fuzz.py $(PYTEST_ARGS)
 
 bench: bootstrap
 	$(VENV)/bin/tpvp bench --json bench-out/planning.json --markdown bench-out/planning.md
