@@ -64,28 +64,27 @@ def test_every_v1_operation_declares_the_statuses_it_can_answer(server):
 
 def test_the_exactly_one_of_rules_are_in_the_schema(server):
     schemas = httpx.get(server.url + "/openapi.json").json()["components"]["schemas"]
-    def branches(name: str) -> list[tuple[list[str], dict]]:
-        return [(b["required"], b["not"]) for b in schemas[name]["oneOf"]]
 
-    def without(*fields: str) -> dict:
-        return {"anyOf": [{"required": [field]} for field in fields]}
+    def branches(name: str) -> list[tuple[list[str], list[str]]]:
+        """Each branch's required fields and the fields of the other branches it lacks."""
+        every = set().union(*(b["properties"] for b in schemas[name]["oneOf"]))
+        return [(b["required"], sorted(every - set(b["properties"]))) for b in schemas[name]["oneOf"]]
 
-    assert branches("CloudCreate") == [(["points"], without("data")), (["data", "format"], without("points"))]
-    assert branches("ViewSpaceCreate") == [(["preset"], without("views", "builder")),
-                                           (["views"], without("preset", "builder")),
-                                           (["builder"], without("preset", "views"))]
-    assert branches("PlanCreate") == [(["view_space", "registration_id"], without("observation", "scan_id")),
-                                      (["view_space", "observation"], without("registration_id", "scan_id")),
-                                      (["view_space", "scan_id"], without("registration_id", "observation"))]
-    for name, sources in (("RegistrationCreate", ("observation", "scan_id")), ("PriorCreate", ("points", "scan_id")),
-                          ("NBVCreate", ("observation", "scan_id"))):
-        required = [r for r in schemas[name].get("required", [])]
-        assert branches(name) == [([*required, a], without(b)) for a, b in (sources, sources[::-1])], name
+    assert branches("CloudCreate") == [(["points"], ["data"]), (["data", "format"], ["points"])]
+    assert branches("ViewSpaceCreate") == [(["preset"], ["builder", "views"]), (["views"], ["builder", "preset"]),
+                                           (["builder"], ["preset", "views"])]
+    assert branches("PlanCreate") == [(["view_space", "registration_id"], ["observation", "scan_id"]),
+                                      (["view_space", "observation"], ["registration_id", "scan_id"]),
+                                      (["view_space", "scan_id"], ["observation", "registration_id"])]
+    assert branches("RegistrationCreate") == [(["observation"], ["scan_id"]), (["scan_id"], ["observation"])]
+    assert branches("PriorCreate") == [(["points"], ["scan_id"]), (["scan_id"], ["points"])]
+    assert branches("NBVCreate") == [(["view_space", "observation"], ["scan_id"]),
+                                     (["view_space", "scan_id"], ["observation"])]
     for name in ("CloudCreate", "ViewSpaceCreate", "PlanCreate", "RegistrationCreate", "PriorCreate", "NBVCreate"):
         for branch in schemas[name]["oneOf"]:
-            assert branch["properties"] == schemas[name]["properties"] and branch["additionalProperties"] is False
-    assert schemas["CloudCreate"]["properties"]["points"]["minItems"] == 1
-    assert schemas["ViewSpaceCreate"]["properties"]["views"]["minItems"] == 1
+            assert branch["type"] == "object" and branch["additionalProperties"] is False, name
+    assert schemas["CloudCreate"]["oneOf"][0]["properties"]["points"]["minItems"] == 1
+    assert schemas["ViewSpaceCreate"]["oneOf"][1]["properties"]["views"]["minItems"] == 1
     assert schemas["ViewCreate"]["properties"]["orientation"]["not"] == {"items": {"minimum": -1e-9, "maximum": 1e-9}}
 
 

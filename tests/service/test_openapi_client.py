@@ -134,3 +134,32 @@ def test_one_cycle_through_the_generated_client(generated, live, case):
                                               if_match=version.etag)
     assert replaced.status_code == 200, replaced.content
     assert replaced.parsed.version == 2 and replaced.parsed.point_count == len(grown)
+
+
+def _raw_status(url: str, key: str, header: bytes) -> int:
+    """The status of GET /v1/plants/p/prior with ``If-None-Match: <header>``, sent byte for byte."""
+    import socket
+    from urllib.parse import urlsplit
+
+    where = urlsplit(url)
+    with socket.create_connection((where.hostname, where.port), timeout=30) as conn:
+        conn.sendall(b"GET /v1/plants/p/prior HTTP/1.1\r\nHost: test\r\nAuthorization: Bearer " + key.encode()
+                     + b"\r\nIf-None-Match: " + header + b"\r\nConnection: close\r\n\r\n")
+        answer = b""
+        while chunk := conn.recv(65536):
+            answer += chunk
+    return int(answer.split(b" ", 2)[1])
+
+
+def test_header_rule_of_the_document_is_the_servers(live):
+    import re
+
+    doc = json.loads(DOC.read_text())
+    (parameter,) = [p for p in doc["paths"]["/v1/plants/{plant_id}/prior"]["get"]["parameters"]
+                    if p["name"] == "If-None-Match"]
+    (schema,) = [b for b in parameter["schema"]["anyOf"] if b["type"] == "string"]
+    for byte in sorted(set(range(256)) - {0x0A, 0x0D}):  # CR and LF end a header
+        value = b"a" + bytes([byte]) + b"b"
+        allowed = re.fullmatch(schema["pattern"], value.decode("latin-1")) is not None
+        status = _raw_status(live.url, live.key_a, value)
+        assert status == (404 if allowed else 400), (hex(byte), status)  # 404: no plant p, the header taken
