@@ -64,12 +64,6 @@ def bounded_by(setting: str) -> dict[str, Any]:
     """``json_schema_extra`` of a field whose bound is the deployment's ``setting``."""
     return {SETTING_BOUND: setting}
 
-
-@with_config(ConfigDict(extra="allow"))
-class ConfigOverrides(TypedDict):
-    """Partial overrides of a config, section -> field -> value, validated by the server (an
-    unknown or out-of-bounds setting is 422 `invalid_input`). One named schema, so client
-    generators make one class of it wherever a body carries one."""
 PathMetric = Literal["euclidean", "sphere"]
 
 
@@ -135,6 +129,14 @@ def _finite(values: list[float], name: str) -> list[float]:
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"{name} must contain only finite numbers (no NaN or Inf)")
     return values
+
+
+# One named schema (not an inline object in every body that carries it), so client generators
+# make one class of it.
+@with_config(ConfigDict(extra="allow"))
+class ConfigOverrides(TypedDict):
+    """Partial overrides of a config, section -> field -> value, validated by the server (an
+    unknown or out-of-bounds setting is 422 `invalid_input`)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -358,7 +360,8 @@ class ViewSpaceCreate(_Strict):
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["preset"], ["views"], ["builder"]))
 
     preset: Literal["hemisphere", "sphere"] = Field(default=None, description="A built-in view space.")
-    n: json_int(1, MAX_VIEWS) | None = Field(default=None, json_schema_extra=bounded_by("max_views"), description="Number of views of the preset (library default when omitted).")
+    n: json_int(1, MAX_VIEWS) | None = Field(default=None, json_schema_extra=bounded_by("max_views"),
+                                             description="Number of views of the preset (library default when omitted).")
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius in metres (library default when omitted).")
     views: list[ViewCreate] = Field(default=None, min_length=1, max_length=MAX_VIEWS, json_schema_extra=bounded_by("max_views"),
@@ -688,8 +691,8 @@ class _RowInputs(_Strict):
 
     model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_exactly_one(["view_space"], ["row_view_space"]))
 
-    plants: list[RowPlantCreate] = Field(min_length=1, max_length=MAX_ROW_PLANTS, json_schema_extra=bounded_by("max_row_plants"), description="The row's plants, "
-                                         "ids unique (422 `invalid_plants`), at most `TPVP_MAX_ROW_PLANTS` (422 `too_many_plants`).")
+    plants: list[RowPlantCreate] = Field(min_length=1, max_length=MAX_ROW_PLANTS, json_schema_extra=bounded_by("max_row_plants"),
+                                         description="The row's plants, ids unique (422 `invalid_plants`), at most `TPVP_MAX_ROW_PLANTS` (422 `too_many_plants`).")
     observation: CloudCreate = Field(description="This cycle's fused scans of the whole row segment, metres.")
     view_space: ViewSpaceCreate = Field(default=None, description="Candidate views: a preset, explicit views or a builder.")
     row_view_space: RowViewSpaceCreate = Field(default=None, description="Candidate views around the row (built "
