@@ -80,12 +80,33 @@ def _default(schema: dict[str, Any]) -> str:
     return f"`{json.dumps(schema['default'])}`" if "default" in schema else ""
 
 
+def _branches(schema: dict[str, Any]) -> list[dict[str, Any]]:
+    """The object branches of a ``oneOf`` body (each a whole object schema), else none."""
+    branches = schema.get("oneOf") or []
+    return branches if branches and all("properties" in b for b in branches) else []
+
+
 def render_schema(name: str, schema: dict[str, Any]) -> str:
     lines = [f"### {name}", ""]
     if schema.get("description"):
         lines += [" ".join(schema["description"].split()), ""]
-    properties = schema.get("properties") or {}
+    properties = dict(schema.get("properties") or {})
     required = set(schema.get("required") or ())
+    choices: list[list[str]] = []
+    if branches := _branches(schema):
+        # one table of every branch's fields; "required" where every branch requires it, and
+        # the branches told apart by the fields each one alone requires
+        for branch in branches:
+            for field, sub in branch["properties"].items():
+                properties.setdefault(field, sub)
+        needs = [set(b.get("required") or ()) for b in branches]
+        required |= set.intersection(*needs)
+        choices = [[f for f in branch["properties"] if f in need - required] for branch, need in zip(branches, needs)]
+    else:
+        for key in ("oneOf", "anyOf"):
+            rules = [s for s in schema.get(key, ()) if "required" in s or "not" in s]
+            if rules and properties:
+                choices = [list(s.get("required", ())) for s in rules]
     if properties:
         lines += ["| field | type | required | limits | default | description |", "|---|---|---|---|---|---|"]
         for field, sub in properties.items():
@@ -94,11 +115,8 @@ def render_schema(name: str, schema: dict[str, Any]) -> str:
         lines.append("")
     else:
         lines += [f"Type: {type_name(schema)}" + (f" ({limits(schema)})" if limits(schema) else ""), ""]
-    for key in ("oneOf", "anyOf"):
-        rules = [s for s in schema.get(key, ()) if "required" in s or "not" in s]
-        if rules and properties:
-            lines += ["Exactly one of: " + "; ".join(" + ".join(f"`{f}`" for f in s.get("required", ())) or "none"
-                                                   for s in rules) + ".", ""]
+    if choices:
+        lines += ["Exactly one of: " + "; ".join(" + ".join(f"`{f}`" for f in c) or "none" for c in choices) + ".", ""]
     return "\n".join(lines)
 
 

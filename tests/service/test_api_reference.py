@@ -47,3 +47,12 @@ def test_a_schema_renders_its_fields_required_defaults_and_exclusive_choice():
     assert "| `a` | integer | yes | >= 0 |  | first \\| only |" in text
     assert "| `b` | boolean |  |  | `false` |  |" in text
     assert "Exactly one of: `b`; `c`." in text
+
+
+def test_a_body_of_exclusive_branches_renders_one_table_and_the_choice():
+    branch = {"a": {"type": "integer"}}
+    schema = {"oneOf": [{"properties": {**branch, "x": {"type": "string"}}, "required": ["a", "x"]},
+                        {"properties": {**branch, "y": {"type": "string"}}, "required": ["a", "y"]}]}
+    text = render_schema("Body", schema)
+    assert "| `a` | integer | yes |" in text and "| `x` | string |  |" in text and "| `y` | string |  |" in text
+    assert "Exactly one of: `x`; `y`." in text
