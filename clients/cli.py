@@ -109,6 +109,10 @@ def _add_scan_options(parser: argparse.ArgumentParser, *, default_series: str) -
                         help="closed-loop re-plans of each planned cycle: plan again from all of the cycle's scans "
                         "and scan the views added, at most K times, fewer when one adds none (default 2, with --row 1, "
                         "inflation off in a row's re-plans; 0: one plan per cycle)")
+    parser.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None,
+                        help="plan reproducibly: one CP-SAT worker limited by its deterministic time, the local search "
+                        "and the path without the clock, so two runs print the same table under any load (default: on "
+                        "for demo, off for simulate; single plants only)")
     parser.add_argument("--no-oracle", dest="oracle", action="store_false",
                         help="skip the equal-coverage oracle of each planned cycle (the set cover on the cycle's true "
                         "plant from the same initial view at the coverage the cycle reached: oracle_equal_views, and "
@@ -142,6 +146,7 @@ def _options(args: argparse.Namespace):
         profile=args.profile or "fine", redundancy=args.redundancy, sensor=sensing.sensor,
         pose_error=sensing.pose_error, hand_eye_error=sensing.hand_eye_error,
         fusion=args.fusion or ("union" if sensing.sensor == "points" else "tsdf"), oracle=args.oracle,
+        deterministic=bool(args.deterministic if args.deterministic is not None else args.command == "demo"),
         **({} if args.replans is None else {"replans": args.replans}),
     )
 
@@ -234,6 +239,8 @@ def _row_options(args: argparse.Namespace):
             raise ValueError(f"{flag} does not apply to --row (use --json)")
     if not args.oracle:
         raise ValueError("--no-oracle applies to single plants; a row's season has no equal-coverage oracle")
+    if args.deterministic:
+        raise ValueError("--deterministic applies to single plants")
     quick = args.quick
     first = args.first_cycle_views
     if first is None and quick:

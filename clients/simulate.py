@@ -137,6 +137,11 @@ class SimulationOptions:
     """Views each surface voxel must be seen by for the plan to count it covered, sent as the
     planner's ``setcover.redundancy`` (None: the profile's, 1). 2 makes a plan robust to a
     scanner that loses points of a view (``dropout``), at the price of more views."""
+    deterministic: bool = False
+    """Plan reproducibly: the set cover's CP-SAT on one worker, its search interleaved and
+    limited by CP-SAT's deterministic time, the local search and the path without the clock
+    (``setcover.deterministic``, ``path.deterministic``), so the same season gives the same
+    table under any machine load (``tpvp demo``'s default)."""
     replans: int = 2
     """Closed-loop re-plans of a planned cycle: after the planned views are scanned, register the
     prior onto all the cycle's fused scans, plan again with every scanned view visited and scan
@@ -174,7 +179,7 @@ class SimulationOptions:
             raise ValueError(f"fuse_voxel must be positive, got {self.fuse_voxel}")
         if isinstance(self.replans, bool) or not isinstance(self.replans, int) or self.replans < 0:
             raise ValueError(f"replans must be an integer >= 0, got {self.replans!r}")
-        planner_config(self.profile, self.redundancy)  # ValueError for a bad redundancy
+        planner_config(self.profile, self.redundancy, self.deterministic)  # ValueError for a bad redundancy
         camera_from(self.camera)  # ValueError for an unknown preset
         if self.fusion not in ("tsdf", "union"):
             raise ValueError(f"fusion must be 'tsdf' or 'union', got {self.fusion!r}")
@@ -189,7 +194,7 @@ class SimulationOptions:
 
     def planner_config(self) -> dict[str, Any] | None:
         """The planner config sent with every registration and plan (None: the service's default)."""
-        return planner_config(self.profile, self.redundancy)
+        return planner_config(self.profile, self.redundancy, self.deterministic)
 
     def build_view_space(self) -> ViewSpace:
         return by_name(self.view_space, n=self.n_views, radius=self.radius)
@@ -208,9 +213,10 @@ class SimulationOptions:
         return view_id
 
 
-def planner_config(profile: str | None, redundancy: int | None) -> dict[str, Any] | None:
+def planner_config(profile: str | None, redundancy: int | None, deterministic: bool = False) -> dict[str, Any] | None:
     """The planner config a simulated scanner sends: the profile and, when given, the set
-    cover's redundancy (None when both are None: the service's default)."""
+    cover's redundancy and the reproducible solver settings (None when none is given: the
+    service's default)."""
     from tpvp.setcover import MAX_REDUNDANCY
 
     if redundancy is not None and (isinstance(redundancy, bool) or not isinstance(redundancy, int)
@@ -219,6 +225,9 @@ def planner_config(profile: str | None, redundancy: int | None) -> dict[str, Any
     config: dict[str, Any] = {} if profile is None else {"profile": profile}
     if redundancy is not None:
         config["setcover"] = {"redundancy": redundancy}
+    if deterministic:
+        config["setcover"] = {**config.get("setcover", {}), "deterministic": True, "num_workers": 1}
+        config["path"] = {"deterministic": True}
     return config or None
 
 

@@ -317,3 +317,29 @@ def test_the_equal_coverage_oracle_is_the_fewest_views_from_the_initial_one():
     assert summary["views_ratio_to_oracle_equal"] == pytest.approx((6 / 4 + 9 / 6) / 2)
     assert summary["planned"]["oracle_equal_views"] == 5.0 and summary["planned"]["views_ratio_to_oracle_equal_max"] == 1.5
     assert "views_ratio_to_oracle_equal" not in summary["first"]
+
+
+def test_deterministic_seasons_send_the_reproducible_solver_settings():
+    from tpvp.planner import config_with_overrides
+    from tpvp_scanner.simulate import planner_config
+
+    assert planner_config("fine", None) == {"profile": "fine"}
+    config = planner_config("fine", 2, deterministic=True)
+    assert config == {"profile": "fine", "setcover": {"redundancy": 2, "deterministic": True, "num_workers": 1},
+                      "path": {"deterministic": True}}
+    assert SimulationOptions(deterministic=True).planner_config() == planner_config("fine", None, True)
+    resolved = config_with_overrides(config)
+    assert resolved.setcover.deterministic and resolved.setcover.num_workers == 1 and resolved.path.deterministic
+
+
+def test_demo_plans_deterministically_unless_told_otherwise():
+    import argparse
+
+    from tpvp_scanner.cli import _options, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    assert _options(parser.parse_args(["demo"])).deterministic
+    assert not _options(parser.parse_args(["demo", "--no-deterministic"])).deterministic
+    assert not _options(parser.parse_args(["simulate"])).deterministic
+    assert _options(parser.parse_args(["simulate", "--deterministic"])).deterministic
