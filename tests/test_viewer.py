@@ -41,6 +41,21 @@ def test_directory_page_points_at_the_bundle_beside_it(tmp_path):
     assert write_plotly_js(tmp_path).read_text() == get_plotlyjs()
 
 
+def test_url_page_loads_plotly_from_that_path_only():
+    html = _page(plotly_js="/static/plotly-1.2.3.min.js")
+    assert re.findall(r"<script[^>]*\bsrc=\"([^\"]+)\"", html) == ["/static/plotly-1.2.3.min.js"]
+    from plotly.offline import get_plotlyjs
+
+    assert get_plotlyjs()[:500] not in html
+    assert len(html) < len(_page()) - 3_000_000
+
+
+@pytest.mark.parametrize("value", ["cdn", "//cdn.example.org/plotly.js", "static/plotly.js", ""])
+def test_plotly_js_other_than_a_same_origin_path_is_refused(value):
+    with pytest.raises(ValueError, match="plotly_js must be 'inline', 'directory' or a URL path"):
+        _page(plotly_js=value)
+
+
 def test_missing_layers_and_downsampling_are_stated():
     cloud = np.random.default_rng(1).normal(size=(500, 3))
     html = _page(clouds={"prior": cloud}, missing={"warped": "registration pruned by retention"}, max_points=100)

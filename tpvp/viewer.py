@@ -9,9 +9,11 @@ Each layer is one legend entry; a click on it hides or shows the layer. Layers w
 layers the caller could not supply (never stored, or pruned) are listed as missing.
 
 The JavaScript is plotly's own bundle from the installed ``plotly`` package: inlined in the page
-(``plotly_js="inline"``, the default: the file opens anywhere, offline) or referenced as
+(``plotly_js="inline"``, the default: the file opens anywhere, offline), referenced as
 ``plotly.min.js`` beside the page (``plotly_js="directory"``, for many pages in one folder; write
-it with :func:`write_plotly_js`). The page never loads anything from the network.
+it with :func:`write_plotly_js`), or loaded from a URL path the caller serves it at (any value
+starting with ``/``, e.g. the service's ``/static/plotly-<version>.min.js``). A page written to a
+file never loads anything from the network.
 
 :func:`plan_page` builds the page of a :class:`tpvp.planner.Plan` computed in this process;
 :func:`stored_plan_page` that of a plan in its JSON form (the service's record, or the SDK's
@@ -83,7 +85,7 @@ def viewer_page(
     sphere_radius: float | None = None,
     camera: Camera | None = None,
     max_points: int = 20000,
-    plotly_js: Literal["inline", "directory"] = "inline",
+    plotly_js: Literal["inline", "directory"] | str = "inline",
 ) -> str:
     """The HTML page (a ``str``) of one plan or registration.
 
@@ -103,7 +105,8 @@ def viewer_page(
         detour arcs around the ball of ``sphere_radius`` about ``center`` for ``"sphere"``.
     camera: intrinsics giving the frusta their aspect (default the simulated scanner's).
     max_points: layers with more points are randomly down-sampled for display.
-    plotly_js: ``"inline"`` (self-contained) or ``"directory"`` (``plotly.min.js`` beside it).
+    plotly_js: ``"inline"`` (self-contained), ``"directory"`` (``plotly.min.js`` beside it) or
+        an absolute URL path (``"/static/plotly-6.0.0.min.js"``) the page loads plotly.js from.
     """
     unknown = (set(clouds) | set(missing or {})) - set(LAYERS)
     if unknown:
@@ -112,8 +115,8 @@ def viewer_page(
         raise ValueError(f"max_points must be >= 1, got {max_points}")
     if path_metric not in ("euclidean", "sphere"):
         raise ValueError(f"path_metric must be 'euclidean' or 'sphere', got {path_metric!r}")
-    if plotly_js not in ("inline", "directory"):
-        raise ValueError(f"plotly_js must be 'inline' or 'directory', got {plotly_js!r}")
+    if plotly_js not in ("inline", "directory") and not _is_url_path(plotly_js):
+        raise ValueError(f"plotly_js must be 'inline', 'directory' or a URL path starting with '/', got {plotly_js!r}")
     views = _resolve_views(candidates, visited, planned, current_view)
     import plotly.graph_objects as go
 
@@ -233,7 +236,7 @@ def plan_scene(view_space: "ViewSpace", *, visited: Sequence[str], current_view:
 
 def stored_plan_page(plan: Mapping, scene: Mapping | None, *, title: str, clouds: Mapping[str, np.ndarray],
                      missing: Mapping[str, str] | None = None,
-                     plotly_js: Literal["inline", "directory"] = "inline") -> str:
+                     plotly_js: Literal["inline", "directory"] | str = "inline") -> str:
     """The page of a plan in its JSON form (the service's ``PlanPublic``: ``views`` with ``id``,
     ``position``, ``orientation``; ``predicted_coverage``, ``solver_status``, ``stage_seconds``,
     optional ``path`` and ``flags``) and its :func:`plan_scene` (None when it was not kept: then
@@ -262,7 +265,7 @@ def stored_plan_page(plan: Mapping, scene: Mapping | None, *, title: str, clouds
 def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.ndarray | None,
               observation: np.ndarray, visited: Sequence[str], current_view: str | None = None,
               sphere_radius: float | None = None, camera: Camera | None = None, max_points: int = 20000,
-              plotly_js: Literal["inline", "directory"] = "inline") -> str:
+              plotly_js: Literal["inline", "directory"] | str = "inline") -> str:
     """The page of a plan computed in this process (:func:`tpvp.planner.plan_cycle`'s result).
 
     ``prior`` and ``observation`` are the clouds the plan was computed from; ``visited`` the ids
@@ -430,6 +433,11 @@ table.index td { padding: 2px 8px; }
 """
 
 
+def _is_url_path(value: object) -> bool:
+    """True for an absolute path on the page's own origin (``/static/...``), not ``//host/...``."""
+    return isinstance(value, str) and value.startswith("/") and not value.startswith("//")
+
+
 def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence[str], sampled: Sequence[str],
               missing: Mapping[str, str], plotly_js: str) -> str:
     if plotly_js == "inline":
@@ -437,7 +445,8 @@ def _document(title: str, plot: str, figures: Mapping[str, str], notes: Sequence
 
         script = f"<script>{get_plotlyjs()}</script>"
     else:
-        script = f'<script src="{PLOTLY_JS_NAME}"></script>'
+        src = PLOTLY_JS_NAME if plotly_js == "directory" else plotly_js
+        script = f'<script src="{escape(src)}"></script>'
     rows = "".join(f'<tr><td>{escape(k)}</td><td class="v">{escape(v)}</td></tr>' for k, v in figures.items())
     side = [f"<h2>Figures</h2><table>{rows}</table>"] if figures else []
     if missing:
