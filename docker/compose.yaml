@@ -6,7 +6,8 @@
 # The replicas share the database; the first to start creates the schema (the others wait on a
 # PostgreSQL advisory lock). Put any HTTP load balancer in front of ports 8001-8003.
 # Change the object store's credentials (AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY, both services)
-# before exposing anything; any other S3 store works the same through TPVP_BLOB_URL.
+# before exposing anything; any other S3 store works the same through TPVP_BLOB_URL. The replicas
+# share TPVP_LINK_SECRET so that a page link one of them signed opens on any: change it too.
 
 x-tpvp: &tpvp
   build:
@@ -53,6 +54,8 @@ x-tpvp: &tpvp
     TPVP_KEEP_PLANS: "20"
     TPVP_KEEP_ROW_PLANS: "200"
     TPVP_KEEP_SCANS: "20"
+    TPVP_LINK_SECRET: change-me-to-a-random-secret-of-32-or-more-characters
+    TPVP_PAGE_LINK_TTL_S: "3600"
   healthcheck:
     test: ["CMD", "curl", "-fsS", "http://127.0.0.1:8000/readyz"]
     interval: 10s

@@ -19,7 +19,7 @@ import tpvp
 
 from . import errors
 from .api.public import component_schemas
-from .api.routes import health, pages, path, plans, plants, registrations, rows, scans
+from .api.routes import health, pages, path, plans, plants, registrations, rows, scans, static
 from .compute import ComputePool
 from .core.config import Settings, get_settings
 from .metrics import Metrics
@@ -55,6 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.link_key = settings.link_key()
         store = settings.open_store()
         store.prepare_blobs()
         store.migrate()
@@ -95,6 +96,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    for module in (plants, registrations, plans, scans, pages, path, health, rows):
+    for module in (plants, registrations, plans, scans, pages, path, health, rows, static):
         app.include_router(module.router)
     return app

@@ -437,6 +437,9 @@ class RegistrationPublic(BaseModel):
                                      "for registrations stored before it was measured.")
     thickness: float | None = Field(default=None, description="The aligned prior's RMS offset from the observed "
                                     "surface where the observation saw it, metres.")
+    page_url: str | None = Field(default=None, description="The registration's 3D page as a signed link: opens in a "
+                                 "browser without the API key until `TPVP_PAGE_LINK_TTL_S` passes or the key that "
+                                 "asked for it is revoked; every answer signs a fresh one.")
 
 
 class RegistrationsPublic(BaseModel):
@@ -524,6 +527,9 @@ class PlanPublic(BaseModel):
     plant_scale: float | None = Field(default=None, description="Plant scale s the plan's lengths were multiplied by (paper's lengths x s).")
     replan_after: int | None = Field(default=None, description="With `config.replan_fraction` (profile `closed_loop`): capture this many of "
                                      "`views` (the first, in path order), then plan again with every scan; null: capture them all.")
+    page_url: str | None = Field(default=None, description="The plan's 3D page as a signed link: opens in a browser "
+                                 "without the API key until `TPVP_PAGE_LINK_TTL_S` passes or the key that asked for "
+                                 "it is revoked; every answer signs a fresh one.")
 
 
 class PlansPublic(BaseModel):

@@ -1,9 +1,17 @@
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 
 # Tests must not depend on more threads than CI's two cores.
 os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+# The service's default data directory is $XDG_DATA_HOME/tpvp: a test (or a server it starts)
+# that sets no TPVP_DATA_DIR writes into this temporary directory, never into the real home.
+os.environ["XDG_DATA_HOME"] = tempfile.mkdtemp(prefix="tpvp-tests-xdg-")
+atexit.register(shutil.rmtree, os.environ["XDG_DATA_HOME"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -49,15 +49,18 @@ MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 
 async def get_tenant(request: Request, settings: SettingsDep, store: StoreDep,
                      credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
-    """The tenant of the request's API key; 401 ``unauthorized`` without a valid one."""
+    """The tenant of the request's API key; 401 ``unauthorized`` without a valid one. The key's id
+    is kept as ``request.state.key_id`` (None without authentication) to sign page links."""
+    request.state.key_id = None
     if not settings.auth:
         return NO_AUTH_TENANT
     challenge = {"WWW-Authenticate": "Bearer"}
     if credentials is None or credentials.scheme.lower() != "bearer" or not credentials.credentials:
         raise APIError(401, "unauthorized", "missing API key: send Authorization: Bearer <key>", headers=challenge)
-    tenant = await run_in_threadpool(store.tenant_of, credentials.credentials)
-    if tenant is None:
+    found = await run_in_threadpool(store.key_of, credentials.credentials)
+    if found is None:
         raise APIError(401, "unauthorized", "invalid or revoked API key", headers=challenge)
+    request.state.key_id, tenant = found
     return tenant
 
 

@@ -23,23 +23,34 @@ def body_hash(*parts: bytes | str) -> str:
     return h.hexdigest()
 
 
-def _replay(stored: IdempotentResult, digest: str, *, replayed: bool) -> JSONResponse:
+Annotate = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+def _same(payload: dict[str, Any]) -> dict[str, Any]:
+    return payload
+
+
+def _replay(stored: IdempotentResult, digest: str, *, replayed: bool, annotate: Annotate) -> JSONResponse:
     if stored.body_hash != digest:
         raise APIError(422, "idempotency_key_reused", "this Idempotency-Key was used with a different request body")
-    return JSONResponse(stored.response, status_code=stored.status,
+    return JSONResponse(annotate(stored.response), status_code=stored.status,
                         headers={REPLAY_HEADER: "true"} if replayed else None)
 
 
 async def idempotent(store: Store, settings: Settings, tenant: str, scope: str, key: str | None, digest: str,
-                     compute: Callable[[], Awaitable[tuple[int, dict[str, Any]]]]) -> JSONResponse:
-    """Run ``compute`` once per (tenant, scope, key); later calls replay its stored result."""
+                     compute: Callable[[], Awaitable[tuple[int, dict[str, Any]]]], *,
+                     annotate: Annotate = _same) -> JSONResponse:
+    """Run ``compute`` once per (tenant, scope, key); later calls replay its stored result.
+
+    ``annotate`` adds what belongs to this answer only (a freshly signed page link) to the
+    result, first or replayed; the stored result never has it."""
     if key is not None:
         stored = await run_in_threadpool(store.get_idempotent, tenant, scope, key, ttl_s=settings.idempotency_ttl_s)
         if stored is not None:
-            return _replay(stored, digest, replayed=True)
+            return _replay(stored, digest, replayed=True, annotate=annotate)
     status, payload = await compute()
     if key is None:
-        return JSONResponse(payload, status_code=status)
+        return JSONResponse(annotate(payload), status_code=status)
     stored = await run_in_threadpool(store.put_idempotent, tenant, scope, key, digest, status, payload,
                                      ttl_s=settings.idempotency_ttl_s)
-    return _replay(stored, digest, replayed=stored.response is not payload)
+    return _replay(stored, digest, replayed=stored.response is not payload, annotate=annotate)

@@ -351,9 +351,23 @@ class Store:
 
     def tenant_of(self, secret: str) -> str | None:
         """The tenant of a valid, unrevoked key, else None."""
-        q = select(s.api_keys.c.tenant).where(s.api_keys.c.key_hash == hash_key(secret), s.api_keys.c.revoked_at.is_(None))
+        found = self.key_of(secret)
+        return None if found is None else found[1]
+
+    def key_of(self, secret: str) -> tuple[str, str] | None:
+        """``(key id, tenant)`` of a valid, unrevoked key, else None."""
+        q = select(s.api_keys.c.id, s.api_keys.c.tenant).where(s.api_keys.c.key_hash == hash_key(secret),
+                                                               s.api_keys.c.revoked_at.is_(None))
         with self.engine.connect() as conn:
-            return conn.execute(q).scalar()
+            row = conn.execute(q).first()
+        return None if row is None else (row.id, row.tenant)
+
+    def key_active(self, key_id: str, tenant: str) -> bool:
+        """True while key ``key_id`` exists, is unrevoked and belongs to ``tenant``."""
+        q = select(s.api_keys.c.id).where(s.api_keys.c.id == key_id, s.api_keys.c.tenant == tenant,
+                                          s.api_keys.c.revoked_at.is_(None))
+        with self.engine.connect() as conn:
+            return conn.execute(q).first() is not None
 
     # -- plants and priors -------------------------------------------------------------------
 

@@ -69,6 +69,7 @@ class Server:
     key_a: str
     key_b: str
     proc: subprocess.Popen
+    data_dir: Path | None = None
 
     def client(self, key: str | None = "a", **kw) -> httpx.Client:
         headers = {}
@@ -113,7 +114,7 @@ def running_server(backend: str, data_dir: Path, *, env: dict[str, str] | None =
         _, key_b = store.create_key("greenhouse-b", "tests")
         proc, base = start_server({"TPVP_DATA_DIR": str(data_dir), "TPVP_DATABASE_URL": url, **(env or {})})
         try:
-            yield Server(base, backend, store, key_a, key_b, proc)
+            yield Server(base, backend, store, key_a, key_b, proc, data_dir)
         finally:
             stop_server(proc)
             store.close()

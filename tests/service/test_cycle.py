@@ -107,12 +107,23 @@ def test_full_cycle_matches_library(server, plant_id, case, registered):
     assert f'tpvp_setcover_solver_status_total{{status="{plan["solver_status"]}"}}' in metrics
 
 
+def _stored(answer: dict) -> dict:
+    """An answer without its ``page_url`` (signed afresh for every answer)."""
+    return {k: v for k, v in answer.items() if k != "page_url"}
+
+
+def _path(url: str) -> str:
+    from urllib.parse import urlsplit
+
+    return urlsplit(url).path
+
+
 def test_idempotent_register_and_plan(server, plant_id, case, registered):
     prior, space, observation = case
     with server.client() as c:
         again = c.post(f"/v1/plants/{plant_id}/register", content=encode_cloud(observation, "npy"),
                        headers={**NPY, "Idempotency-Key": f"reg-{plant_id}"})
-        assert again.status_code == 201 and again.json() == registered
+        assert again.status_code == 201 and _stored(again.json()) == _stored(registered)
         assert again.headers["idempotent-replayed"] == "true"
         assert c.get(f"/v1/plants/{plant_id}/registrations").json()["count"] == 1  # not run twice
         other = c.post(f"/v1/plants/{plant_id}/register", content=encode_cloud(observation[:-1], "npy"),
@@ -122,7 +133,9 @@ def test_idempotent_register_and_plan(server, plant_id, case, registered):
         first = c.post(f"/v1/plants/{plant_id}/plan", json=body, headers={"Idempotency-Key": "plan-1"})
         second = c.post(f"/v1/plants/{plant_id}/plan", json=body, headers={"Idempotency-Key": "plan-1"})
         changed = c.post(f"/v1/plants/{plant_id}/plan", json={**body, "visited": ["17"]}, headers={"Idempotency-Key": "plan-1"})
-        assert first.status_code == 201 and second.json() == first.json()
+        assert first.status_code == 201 and _stored(second.json()) == _stored(first.json())
+        assert {_path(r["page_url"]) for r in (first.json(), second.json())} == {
+            f"/v1/plants/{plant_id}/plans/{first.json()['id']}/view"}  # a replay signs its own page link
         assert second.headers.get("idempotent-replayed") == "true" and "idempotent-replayed" not in first.headers
         assert changed.status_code == 422 and changed.json()["code"] == "idempotency_key_reused"
         assert c.get(f"/v1/plants/{plant_id}/plans").json()["count"] == 1

@@ -31,12 +31,27 @@ def test_dockerfile_installs_torch_first_and_open3d_libs():
         assert lib in text
 
 
-def test_settings_defaults_are_safe(monkeypatch):
+def test_settings_defaults_are_safe(monkeypatch, tmp_path):
     for var in VARIABLES:
         monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
     s = Settings()
-    assert s.host == "127.0.0.1" and s.auth is True and str(s.data_dir) == "tpvp-data"
-    assert s.resolved_database_url().startswith("sqlite:///") and s.resolved_database_url().endswith("tpvp-data/tpvp.sqlite3")
+    assert s.host == "127.0.0.1" and s.auth is True and s.data_dir == tmp_path / "tpvp"
+    assert s.resolved_database_url() == f"sqlite:///{tmp_path / 'tpvp' / 'tpvp.sqlite3'}"
+    assert s.link_secret is None and s.page_link_ttl_s == 3600
+
+
+def test_default_data_dir_follows_xdg_then_home(monkeypatch, tmp_path):
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.delenv("TPVP_DATA_DIR", raising=False)
+    monkeypatch.delenv("XDG_DATA_HOME", raising=False)
+    assert Settings().data_dir == tmp_path / "home" / ".local" / "share" / "tpvp"
+    monkeypatch.setenv("XDG_DATA_HOME", "relative/ignored")  # the XDG spec: relative paths are invalid
+    assert Settings().data_dir == tmp_path / "home" / ".local" / "share" / "tpvp"
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert Settings().data_dir == tmp_path / "xdg" / "tpvp"
+    monkeypatch.setenv("TPVP_DATA_DIR", str(tmp_path / "mine"))
+    assert Settings().data_dir == tmp_path / "mine"
 
 
 def test_server_process_does_not_import_the_heavy_library():

@@ -15,14 +15,17 @@ from ..clouds import BINARY_CLOUD_CONTENT, MEDIA_TYPES, cloud_response, media_ty
 from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
                     TenantDep)
 from ..idempotency import body_hash, idempotent
+from ..links import PageLinks, PageLinksDep
 from ..public import body_ref, parse_json
 
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["registrations"])
 
 
-def registration_public(r: RegistrationRecord) -> RegistrationPublic:
+def registration_public(r: RegistrationRecord, links: PageLinks | None) -> RegistrationPublic:
+    """The registration's answer; ``links`` signs its ``page_url`` (None: added per answer later)."""
     return RegistrationPublic.model_validate({
-        **r.result, "approximation_url": f"/v1/plants/{r.plant_id}/registrations/{r.id}/approximation"})
+        **r.result, "approximation_url": f"/v1/plants/{r.plant_id}/registrations/{r.id}/approximation",
+        "page_url": None if links is None else links.registration(r.plant_id, r.id)})
 
 
 @router.post(
@@ -35,8 +38,8 @@ def registration_public(r: RegistrationRecord) -> RegistrationPublic:
         **responses(404, 413, 415, 503, 504)},
     openapi_extra={"requestBody": {"required": True, "content": {
         "application/json": {"schema": body_ref(RegistrationCreate)}, **BINARY_CLOUD_CONTENT}}})
-async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, idempotency_key: IdempotencyKey = None,
-                   prior_version: PriorVersionQuery = None):
+async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, links: PageLinksDep,
+                   idempotency_key: IdempotencyKey = None, prior_version: PriorVersionQuery = None):
     """Register the plant's prior onto an observation (JSON ``RegistrationCreate`` or a binary cloud),
     or onto a scan's fused frames (``scan_id``: fused now when it has no current fusion).
 
@@ -57,23 +60,26 @@ async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, id
             observation = parse_binary(raw, ctype, ctx.settings, name="observation")
         record = await planning.register(ctx, plant_id, observation, prior_version=version, config=config,
                                          scan_id=scan_id)
-        return 201, jsonable_encoder(registration_public(record))
+        return 201, jsonable_encoder(registration_public(record, None))
 
     return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"register:{plant_id}", idempotency_key,
-                            body_hash(ctype, raw, str(prior_version)), compute)
+                            body_hash(ctype, raw, str(prior_version)), compute,
+                            annotate=lambda p: {**p, "page_url": links.registration(plant_id, p["id"])})
 
 
 @router.get("/{plant_id}/registrations", responses=responses(404))
-def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep) -> RegistrationsPublic:
+def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep,
+                       links: PageLinksDep) -> RegistrationsPublic:
     """The plant's latest registrations, newest first."""
     regs = store.list_registrations(tenant, plant_id)
-    return RegistrationsPublic(data=[registration_public(r) for r in regs], count=len(regs))
+    return RegistrationsPublic(data=[registration_public(r, links) for r in regs], count=len(regs))
 
 
 @router.get("/{plant_id}/registrations/{registration_id}", responses=responses(404))
-def get_registration(plant_id: PlantIdPath, registration_id: RecordIdPath, tenant: TenantDep, store: StoreDep) -> RegistrationPublic:
-    """One registration."""
-    return registration_public(store.get_registration(tenant, plant_id, registration_id))
+def get_registration(plant_id: PlantIdPath, registration_id: RecordIdPath, tenant: TenantDep, store: StoreDep,
+                     links: PageLinksDep) -> RegistrationPublic:
+    """One registration, with a fresh ``page_url``."""
+    return registration_public(store.get_registration(tenant, plant_id, registration_id), links)
 
 
 @router.get("/{plant_id}/registrations/{registration_id}/approximation", response_model=None, responses={
