@@ -18,10 +18,29 @@ from .core.config import Settings, is_loopback
 DEFAULT_OPENAPI = Path("openapi/openapi.json")
 
 
+def _data_dir_option() -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("--data-dir", type=Path, default=None,
+                        help="data directory: SQLite store, file blobs, link secret (TPVP_DATA_DIR, default "
+                             "$XDG_DATA_HOME/tpvp, else ~/.local/share/tpvp)")
+    return parent
+
+
+def _in_data_dir(func):
+    """``func`` with ``--data-dir`` applied first, as ``TPVP_DATA_DIR`` (which uvicorn's workers read too)."""
+    def run(args: argparse.Namespace) -> int:
+        if getattr(args, "data_dir", None) is not None:
+            os.environ["TPVP_DATA_DIR"] = str(args.data_dir.expanduser().resolve())
+        return func(args)
+
+    return run
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``serve``, ``keys``, ``migrate``, ``retention``, ``gc``, ``openapi``, ``service-bench`` and
     ``capacity-bench`` to the ``tpvp`` parser."""
-    serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)",
+    data = _data_dir_option()
+    serve = subparsers.add_parser("serve", help="run the planning service (uvicorn)", parents=[data],
                                   description="Run the HTTP planning service. Settings come from TPVP_* variables; "
                                               "these options override them.")
     serve.add_argument("--host", default=None, help="bind address (TPVP_HOST, default 127.0.0.1)")
@@ -30,29 +49,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--no-auth", action="store_true",
                        help="serve /v1 without API keys (local experiments; refused on a non-loopback host)")
     serve.add_argument("--log-level", default="info", help="uvicorn log level")
-    serve.set_defaults(func=_serve)
+    serve.set_defaults(func=_in_data_dir(_serve))
 
     keys = subparsers.add_parser("keys", help="manage API keys (tenant-bound; only hashes are stored)")
     ksub = keys.add_subparsers(dest="keys_command", metavar="ACTION")
     ksub.required = True
-    create = ksub.add_parser("create", help="create a key for a tenant and print it once")
+    create = ksub.add_parser("create", help="create a key for a tenant and print it once", parents=[data])
     create.add_argument("--tenant", required=True, help="tenant (greenhouse) the key belongs to")
     create.add_argument("--name", default=None, help="a note on who uses the key")
-    create.set_defaults(func=_keys_create)
-    lst = ksub.add_parser("list", help="list keys (ids, tenants, prefixes; never the secrets)")
+    create.set_defaults(func=_in_data_dir(_keys_create))
+    lst = ksub.add_parser("list", help="list keys (ids, tenants, prefixes; never the secrets)", parents=[data])
     lst.add_argument("--tenant", default=None, help="only this tenant's keys")
     lst.add_argument("--json", action="store_true", help="print JSON")
-    lst.set_defaults(func=_keys_list)
-    revoke = ksub.add_parser("revoke", help="revoke a key by id")
+    lst.set_defaults(func=_in_data_dir(_keys_list))
+    revoke = ksub.add_parser("revoke", help="revoke a key by id", parents=[data])
     revoke.add_argument("key_id", help="id from `tpvp keys list`")
-    revoke.set_defaults(func=_keys_revoke)
+    revoke.set_defaults(func=_in_data_dir(_keys_revoke))
 
     migrate = subparsers.add_parser(
         "migrate", help="create or migrate the store's schema (moves in-database clouds to the blob store)",
+        parents=[data],
         description="Bring the database named by TPVP_DATABASE_URL (default: SQLite in TPVP_DATA_DIR) to the current "
                     "schema; clouds still in the database move to the blob store (TPVP_BLOB_URL), each verified by "
                     "its SHA-256. The service does the same at start-up; this runs it on its own.")
-    migrate.set_defaults(func=_migrate)
+    migrate.set_defaults(func=_in_data_dir(_migrate))
 
     retention = subparsers.add_parser(
         "retention", help="show or set how much history a tenant's plants keep",
@@ -60,10 +80,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "may have its own. Counts apply on the next write, ages on the next write and in `tpvp gc`.")
     rsub = retention.add_subparsers(dest="retention_command", metavar="ACTION")
     rsub.required = True
-    show = rsub.add_parser("show", help="the default and every tenant's own retention (or one tenant's)")
+    show = rsub.add_parser("show", help="the default and every tenant's own retention (or one tenant's)",
+                           parents=[data])
     show.add_argument("--tenant", default=None, help="only this tenant's effective retention")
-    show.set_defaults(func=_retention_show)
-    rset = rsub.add_parser("set", help="give a tenant its own retention (options not given keep their current value)")
+    show.set_defaults(func=_in_data_dir(_retention_show))
+    rset = rsub.add_parser("set", help="give a tenant its own retention (options not given keep their current value)",
+                           parents=[data])
     rset.add_argument("--tenant", required=True)
     for flag, meaning in (("--keep-prior-versions", "prior versions per plant (0 = all)"),
                           ("--prior-max-age-days", "age limit of prior versions (0 = none)"),
@@ -71,20 +93,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           ("--registration-max-age-days", "age limit of registrations (0 = none)"),
                           ("--keep-plans", "plans per plant (0 = all)")):
         rset.add_argument(flag, type=float if "days" in flag else int, default=None, help=meaning)
-    rset.set_defaults(func=_retention_set)
-    reset = rsub.add_parser("reset", help="return a tenant to the default retention")
+    rset.set_defaults(func=_in_data_dir(_retention_set))
+    reset = rsub.add_parser("reset", help="return a tenant to the default retention", parents=[data])
     reset.add_argument("--tenant", required=True)
-    reset.set_defaults(func=_retention_reset)
+    reset.set_defaults(func=_in_data_dir(_retention_reset))
 
     gc = subparsers.add_parser(
-        "gc", help="apply the retention settings and delete blobs that no metadata refers to",
+        "gc", help="apply the retention settings and delete blobs that no metadata refers to", parents=[data],
         description="Prune prior versions and registrations beyond the retention settings (TPVP_KEEP_*, "
                     "TPVP_*_MAX_AGE_DAYS), then delete blobs no row refers to (left by a crash between the blob "
                     "and the metadata write, or by a blob store that was down when a plant was deleted).")
     gc.add_argument("--grace-s", type=float, default=3600.0,
                     help="only delete unreferenced blobs older than this (writes in flight; default 3600)")
     gc.add_argument("--dry-run", action="store_true", help="count, delete nothing")
-    gc.set_defaults(func=_gc)
+    gc.set_defaults(func=_in_data_dir(_gc))
 
     openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
     openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")
@@ -119,6 +141,7 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     if not settings.auth:
         print("tpvp serve: WARNING: authentication is off (--no-auth); loopback only", file=sys.stderr)
+    print(f"tpvp serve: data directory {Path(settings.data_dir).resolve()}", file=sys.stderr, flush=True)
     uvicorn.run("tpvp_service.main:create_app", factory=True, host=settings.host, port=settings.port,
                 workers=settings.workers, log_level=args.log_level)
     return 0
@@ -227,7 +250,7 @@ def _keys_create(args: argparse.Namespace) -> int:
     if not re.match(PLANT_ID_PATTERN, args.tenant):
         raise ValueError(f"tenant must match {PLANT_ID_PATTERN}, got {args.tenant!r}")
     record, secret = _store().create_key(args.tenant, args.name)
-    print(f"id:     {record.id}\ntenant: {record.tenant}\nkey:    {secret}")
+    print(f"id:     {record.id}\ntenant: {record.tenant}\nkey:    {secret}\ndata:   {Path(Settings().data_dir).resolve()}")
     print("Store the key now: only its hash is kept.", file=sys.stderr)
     return 0
 

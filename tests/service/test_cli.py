@@ -113,3 +113,60 @@ def test_retention_per_tenant(tmp_path):
     assert r.returncode == 2 and "--keep-plans must be >= 0" in r.stderr
     assert tpvp("retention", "reset", "--tenant", "gh-1", env=env).returncode == 0
     assert tpvp("retention", "show", env=env).stdout.splitlines()[1:] == []
+
+
+def _from(cwd, *args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+    cwd.mkdir(parents=True, exist_ok=True)
+    environment = {k: v for k, v in os.environ.items() if k != "TPVP_DATA_DIR"}
+    return subprocess.run([sys.executable, "-m", "tpvp_service", *args], env={**environment, **env}, cwd=cwd,
+                          capture_output=True, text=True, timeout=60)
+
+
+def _fields(out: str) -> dict[str, str]:
+    return {k: v.strip() for k, v in (line.split(":", 1) for line in out.strip().splitlines())}
+
+
+def test_keys_and_serve_share_the_default_data_dir_from_any_working_directory(tmp_path):
+    from service_testlib import wait_live
+    from tpvp_service.process import free_port, serve_command, spawn
+
+    env = {"XDG_DATA_HOME": str(tmp_path / "xdg"), "TPVP_DATABASE_URL": "", "TPVP_WARM_WORKERS": "false"}
+    created = _from(tmp_path / "a", "keys", "create", "--tenant", "gh-1", env=env)
+    assert created.returncode == 0, created.stderr
+    fields = _fields(created.stdout)
+    assert fields["data"] == str(tmp_path / "xdg" / "tpvp")
+    listed = json.loads(_from(tmp_path / "b", "keys", "list", "--json", env=env).stdout)
+    assert [k["id"] for k in listed] == [fields["id"]]
+    (tmp_path / "c").mkdir()
+    port, log = free_port(), tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = spawn(serve_command(port), env={k: v for k, v in {**os.environ, **env}.items() if k != "TPVP_DATA_DIR"},
+                     inherit=False, cwd=tmp_path / "c", stdout=out, stderr=subprocess.STDOUT)
+    try:
+        wait_live(proc, f"http://127.0.0.1:{port}")
+        r = httpx.get(f"http://127.0.0.1:{port}/v1/plants", headers={"Authorization": f"Bearer {fields['key']}"},
+                      timeout=10)
+    finally:
+        stop_server(proc)
+    assert r.status_code == 200
+    assert f"tpvp serve: data directory {tmp_path / 'xdg' / 'tpvp'}" in log.read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b", "c", "serve.log", "xdg"]
+    assert [p.name for p in (tmp_path / "a").iterdir()] == []  # nothing relative to the working directory
+
+
+def test_data_dir_option_and_variable_override_the_default(tmp_path):
+    env = {"XDG_DATA_HOME": str(tmp_path / "xdg"), "TPVP_DATABASE_URL": ""}
+    opt = _from(tmp_path / "a", "keys", "create", "--tenant", "gh-1", "--data-dir", "../mine", env=env)
+    assert opt.returncode == 0, opt.stderr
+    assert _fields(opt.stdout)["data"] == str(tmp_path / "mine") and (tmp_path / "mine" / "tpvp.sqlite3").exists()
+    var = _from(tmp_path / "b", "keys", "create", "--tenant", "gh-2", env={**env, "TPVP_DATA_DIR": str(tmp_path / "var")})
+    assert _fields(var.stdout)["data"] == str(tmp_path / "var")
+
+    def tenants(*args: str, extra: dict[str, str] | None = None) -> list[str]:
+        out = _from(tmp_path / "c", "keys", "list", "--json", *args, env={**env, **(extra or {})})
+        return [k["tenant"] for k in json.loads(out.stdout)]
+
+    assert tenants("--data-dir", str(tmp_path / "mine")) == ["gh-1"]
+    assert tenants(extra={"TPVP_DATA_DIR": str(tmp_path / "var")}) == ["gh-2"]
+    assert tenants("--data-dir", str(tmp_path / "mine"), extra={"TPVP_DATA_DIR": str(tmp_path / "var")}) == ["gh-1"]
+    assert tenants() == [] and (tmp_path / "xdg" / "tpvp").exists()  # the default store holds neither
