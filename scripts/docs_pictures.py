@@ -82,18 +82,19 @@ def _service_pages() -> None:
             reg = client.register("maize", observation)
             plan = client.plan("maize", tc.ViewSpaceSpec.preset("hemisphere"), registration_id=reg.id,
                                visited=["17", "8"], include_path=True)
-            for what, url in (("plan", f"/v1/plants/maize/plans/{plan.id}/view"),
-                              ("registration", f"/v1/plants/maize/registrations/{reg.id}/view")):
+            for what, ids in (("plan", {"plan_id": plan.id}), ("registration", {"registration_id": reg.id})):
+                url = client.page_url("maize", **ids)  # a signed link: no key header
                 times, size = [], 0
                 for _ in range(3):
                     t0 = time.perf_counter()
-                    r = httpx.get(service.base_url + url, timeout=120,
-                                  headers={"Authorization": f"Bearer {service.api_key}"})
+                    r = httpx.get(url, timeout=120)
                     times.append(time.perf_counter() - t0)
                     r.raise_for_status()
                     size = len(r.content)
-                print(f"service {what} page: {size:,} bytes, GET {statistics.median(times):.2f} s "
-                      f"median of 3 ({', '.join(f'{x:.2f}' for x in times)})")
+                inline = httpx.get(url + "&plotly=inline", timeout=120)
+                inline.raise_for_status()
+                print(f"service {what} page: {size:,} bytes ({len(inline.content):,} with plotly=inline), GET "
+                      f"{statistics.median(times):.2f} s median of 3 ({', '.join(f'{x:.2f}' for x in times)})")
 
 
 def _run(cmd: list[str]) -> None:

@@ -11,13 +11,14 @@ import io
 import math
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Generic, Mapping, Sequence, TypeVar
 
 import httpx
 import numpy as np
 
 from tpvp_client._transport import RequestSpec
-from tpvp_client.files import NPY_MEDIA_TYPE, decode_points, encode_points
+from tpvp_client.files import NPY_MEDIA_TYPE, decode_points, encode_points, write_page
 from tpvp_client.models import (
     NBV,
     Frame,
@@ -216,6 +217,38 @@ def list_registrations(plant_id: str, *, limit: int = 50, offset: int = 0) -> Op
 def download_approximation(plant_id: str, registration_id: str) -> Op[np.ndarray]:
     return _download_npy(
         f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}/approximation")
+
+
+# -- pages ------------------------------------------------------------------------------------
+
+
+def page_resource(plant_id: str, plan_id: str | None, registration_id: str | None) -> str:
+    """The path of the plan or registration whose 3D page is wanted; exactly one id (ValueError)."""
+    if (plan_id is None) == (registration_id is None):
+        raise ValueError("give exactly one of plan_id or registration_id")
+    if plan_id is not None:
+        return f"{_plant(plant_id)}/plans/{_check_id(plan_id, 'plan_id')}"
+    return f"{_plant(plant_id)}/registrations/{_check_id(registration_id, 'registration_id')}"
+
+
+def page_url(plant_id: str, *, plan_id: str | None = None, registration_id: str | None = None) -> Op[str]:
+    """The resource's freshly signed ``page_url`` (read from its answer)."""
+    def parse(r: httpx.Response) -> str:
+        url = r.json().get("page_url")
+        if not url:
+            raise ValueError("the service's answer carries no page_url (a service older than signed page links)")
+        return url
+
+    spec = RequestSpec("GET", page_resource(plant_id, plan_id, registration_id), idempotent=True)
+    return Op(spec, parse)
+
+
+def save_page(plant_id: str, path: Any, *, plan_id: str | None = None,
+              registration_id: str | None = None) -> Op[Path]:
+    """GET the page as one self-contained HTML document (plotly.js inlined) and write it to ``path``."""
+    spec = RequestSpec("GET", page_resource(plant_id, plan_id, registration_id) + "/view",
+                       params={"plotly": "inline"}, headers={"Accept": "text/html"}, idempotent=True)
+    return Op(spec, lambda r: write_page(path, r.content))
 
 
 # -- plan, NBV, path --------------------------------------------------------------------------

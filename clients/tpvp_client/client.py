@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import asyncio
 import importlib.util
+import os
+from pathlib import Path
 from typing import Any, Callable, Concatenate, Mapping, ParamSpec, Self, Sequence, TypeVar
 
 import httpx
@@ -295,6 +297,24 @@ class Client(_Base):
 
     def list_plans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Plan]:
         return self._call(_ops.list_plans, LocalBackend.list_plans, plant_id, limit=limit, offset=offset)
+
+    # -- 3D pages -----------------------------------------------------------------------------
+
+    def page_url(self, plant_id: str, *, plan_id: str | None = None, registration_id: str | None = None) -> str:
+        """A link to the 3D page of a plan (or a registration) that a browser opens without the
+        API key: signed by the service for this client's key, valid for the service's
+        ``TPVP_PAGE_LINK_TTL_S`` (default 1 h) or until the key is revoked. Give exactly one id.
+        The in-process backend has no server to open it from (``NotImplementedError``: use
+        :meth:`save_page`)."""
+        return self._call(_ops.page_url, LocalBackend.page_url, plant_id, plan_id=plan_id,
+                          registration_id=registration_id)
+
+    def save_page(self, plant_id: str, path: str | os.PathLike, *, plan_id: str | None = None,
+                  registration_id: str | None = None) -> Path:
+        """Write the 3D page of a plan (or a registration) to ``path`` as one self-contained HTML
+        file (plotly.js inlined: it opens offline, anywhere); returns the path."""
+        return self._call(_ops.save_page, LocalBackend.save_page, plant_id, path, plan_id=plan_id,
+                          registration_id=registration_id)
 
     def nbv(
         self,
@@ -644,6 +664,18 @@ class AsyncClient(_Base):
     async def list_plans(self, plant_id: str, *, limit: int = 50, offset: int = 0) -> Page[Plan]:
         """As :meth:`Client.list_plans`."""
         return await self._call(_ops.list_plans, LocalBackend.list_plans, plant_id, limit=limit, offset=offset)
+
+    async def page_url(self, plant_id: str, *, plan_id: str | None = None,
+                       registration_id: str | None = None) -> str:
+        """As :meth:`Client.page_url`."""
+        return await self._call(_ops.page_url, LocalBackend.page_url, plant_id, plan_id=plan_id,
+                                registration_id=registration_id)
+
+    async def save_page(self, plant_id: str, path: str | os.PathLike, *, plan_id: str | None = None,
+                        registration_id: str | None = None) -> Path:
+        """As :meth:`Client.save_page`."""
+        return await self._call(_ops.save_page, LocalBackend.save_page, plant_id, path, plan_id=plan_id,
+                                registration_id=registration_id)
 
     async def nbv(
         self,

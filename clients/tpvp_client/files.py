@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["read_cloud", "write_cloud", "encode_points", "decode_points", "as_points", "NPY_MEDIA_TYPE"]
+__all__ = ["read_cloud", "write_cloud", "encode_points", "decode_points", "as_points", "write_page", "NPY_MEDIA_TYPE"]
 
 NPY_MEDIA_TYPE = "application/x-npy"
 
@@ -120,3 +120,12 @@ def write_cloud(
     tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
     tmp.write_bytes(payload)
     os.replace(tmp, target)
+
+
+def write_page(path: str | os.PathLike, html: bytes) -> Path:
+    """Write an HTML page to ``path`` whole or not at all (a sibling draft renamed over it)."""
+    path = Path(path)
+    draft = path.with_name(f".{path.name}.part")
+    draft.write_bytes(html)
+    os.replace(draft, path)
+    return path

@@ -20,13 +20,14 @@ import threading
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from tpvp_client import _ops
 from tpvp_client.errors import APIStatusError, status_error
-from tpvp_client.files import as_points
+from tpvp_client.files import as_points, write_page
 from tpvp_client.models import (
     NBV,
     BoundingBox,
@@ -149,6 +150,7 @@ class _Plant:
     versions: list[_Version] = field(default_factory=list)
     registrations: dict[str, _Registration] = field(default_factory=dict)
     plans: dict[str, Plan] = field(default_factory=dict)
+    scenes: dict[str, dict[str, Any]] = field(default_factory=dict)  # plan id -> what its page draws
 
 
 class LocalBackend:
@@ -396,6 +398,7 @@ class LocalBackend:
     def _plan(self, plant: _Plant, body: dict[str, Any], observation: Any) -> Plan:
         from tpvp.planner import approximate, check_plan_request, plan_on_approximation
         from tpvp.sim.camera import camera_from
+        from tpvp.viewer import plan_scene
 
         space, forbidden, costs = _view_space(body["view_space"])
         overrides = dict(body.get("config") or {})
@@ -422,8 +425,11 @@ class LocalBackend:
         model = Plan.model_validate({
             **result.summary(path=body["include_path"]), "id": plan_id, "plant_id": plant.plant_id,
             "prior_version": reg.model.prior_version, "registration_id": reg.model.id, "created_at": _now()})
+        scene = plan_scene(space, visited=body["visited"], current_view=body.get("current_view"),
+                           path_metric=cfg.path.metric, sphere_radius=cfg.path.sphere_radius)
         with self._lock:
             plant.plans[plan_id] = model
+            plant.scenes[plan_id] = scene
         return model
 
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -436,6 +442,54 @@ class LocalBackend:
         _ops._page(limit, offset)
         plans = list(reversed(self._plant(plant_id).plans.values()))
         return Page[Plan](data=plans[offset: offset + limit], count=len(plans))
+
+    # -- 3D pages -----------------------------------------------------------------------------
+
+    def page_url(self, plant_id: str, *, plan_id: str | None = None, registration_id: str | None = None) -> str:
+        _ops.page_resource(plant_id, plan_id, registration_id)
+        raise NotImplementedError("the in-process backend has no server a browser could open a page from: "
+                                  "save_page(plant_id, path, ...) writes the page to a file")
+
+    def save_page(self, plant_id: str, path: Any, *, plan_id: str | None = None,
+                  registration_id: str | None = None) -> Path:
+        """Write the page the service answers with ``plotly=inline``, built from this backend's records."""
+        return write_page(path, self._page_html(plant_id, plan_id, registration_id))
+
+    def _page_html(self, plant_id: str, plan_id: str | None, registration_id: str | None) -> bytes:
+        from tpvp.viewer import registration_figures, stored_plan_page, viewer_page
+
+        _ops.page_resource(plant_id, plan_id, registration_id)
+        plant = self._plant(plant_id)
+        if plan_id is not None:
+            plan = self.get_plan(plant_id, plan_id)
+            reg = plant.registrations.get(plan.registration_id or "")
+            clouds, missing = self._page_clouds(plant, reg, plan.prior_version, plan.registration_id)
+            html = stored_plan_page(plan.model_dump(mode="json"), plant.scenes.get(plan_id),
+                                    title=f"Plan {plan_id} of plant {plant_id}", clouds=clouds, missing=missing)
+            return html.encode("utf-8")
+        reg = self._registration(plant, registration_id)
+        clouds, missing = self._page_clouds(plant, reg, reg.model.prior_version, registration_id)
+        m = reg.model
+        figures = registration_figures(
+            chamfer_before=m.chamfer_before, chamfer_after=m.chamfer_after, seconds=m.seconds,
+            observation_points=m.observation_points, approximation_points=m.approximation_points,
+            low_confidence=m.low_confidence)
+        html = viewer_page(title=f"Registration {registration_id} of plant {plant_id}", clouds=clouds,
+                           missing=missing, figures=figures)
+        return html.encode("utf-8")
+
+    def _page_clouds(self, plant: _Plant, reg: _Registration | None, prior_version: int,
+                     registration_id: str | None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+        from tpvp.viewer import approximation_layers
+
+        if reg is None:
+            why = "the plan has no registration" if registration_id is None else \
+                f"registration {registration_id} is no longer stored"
+            clouds, missing = {}, dict.fromkeys(("warped", "growth", "observation", "approximation"), why)
+        else:
+            clouds, missing = approximation_layers(reg.approximation, reg.observation, warped=reg.result.warped)
+        clouds["prior"] = self._version(plant, prior_version).points
+        return clouds, missing
 
     def nbv(self, plant_id: str, observation: Any = None, view_space: Any = None, *, visited: Sequence[str] = (),
             forbidden: Sequence[str] = (), method: str = "prior_guided", camera: Any = None,
