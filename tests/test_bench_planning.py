@@ -1,6 +1,7 @@
 """The quick planning benchmark end to end, with its numbers checked for sanity."""
 
 import json
+import re
 from html import escape
 
 import numpy as np
@@ -92,6 +93,8 @@ def test_quick_benchmark_cases_are_consistent(quick):
 
 @pytest.mark.slow
 def test_quick_benchmark_writes_markdown_and_pictures(quick):
+    from plotly.offline import get_plotlyjs
+
     text = (quick / "r.md").read_text()
     for name in planning.METHODS:
         assert f"| {name} |" in text
@@ -108,6 +111,8 @@ def test_quick_benchmark_writes_markdown_and_pictures(quick):
         assert escape(f"TPVP plan: {first['pair']}, rotation {first['rotation_deg']:g} deg, initial view "
                       f"{first['initial_view']}, {space}") in html
         assert f'<td>planned views</td><td class="v">{first["views"] - 2}</td>' in html
+        # the CLI's files stay self-contained: plotly.js inlined, no script fetched
+        assert get_plotlyjs()[:500] in html and re.search(r"<script[^>]*\bsrc=", html) is None
         assert coverage[space]["tpvp"] == [[r["views"], r["coverage"]] for r in rows if r["method"] == "tpvp"]
     for stem in ("coverage_vs_views", "methods", "stage_seconds"):
         assert (quick / "plots" / f"{stem}.png").stat().st_size > 10_000

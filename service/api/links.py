@@ -53,13 +53,7 @@ def verify(secret: bytes, token: str, *, path: str, now: float | None = None) ->
     """The claims of ``token`` if it is signed under ``secret``, unexpired and made for ``path``;
     else :class:`~tpvp_service.errors.APIError` 401 ``invalid_link`` / ``link_expired`` or 403
     ``link_not_for_this_page``. The signing key is checked by the caller (it needs the store)."""
-    payload, _, signature = token.partition(".")
-    try:
-        valid = hmac.compare_digest(_unb64(signature), _mac(secret, payload))
-        fields = json.loads(_unb64(payload)) if valid else None
-        claims = LinkClaims(str(fields["t"]), str(fields["k"]), str(fields["p"]), int(fields["e"])) if valid else None
-    except (binascii.Error, ValueError, KeyError, TypeError):
-        claims = None
+    claims = _decode(secret, token)
     if claims is None:
         raise APIError(401, "invalid_link", "the page link's signature does not match: the link was altered or "
                                             "signed by another server; ask for a new page_url")
@@ -70,6 +64,18 @@ def verify(secret: bytes, token: str, *, path: str, now: float | None = None) ->
     if claims.path != path:
         raise APIError(403, "link_not_for_this_page", f"this page link opens {claims.path}, not this page")
     return claims
+
+
+def _decode(secret: bytes, token: str) -> LinkClaims | None:
+    """The claims of a token whose signature matches, else None (also for any malformed token)."""
+    payload, _, signature = token.partition(".")
+    try:
+        if not hmac.compare_digest(_unb64(signature), _mac(secret, payload)):
+            return None
+        fields = json.loads(_unb64(payload))
+        return LinkClaims(str(fields["t"]), str(fields["k"]), str(fields["p"]), int(fields["e"]))
+    except (binascii.Error, ValueError, KeyError, TypeError):
+        return None
 
 
 def plan_page_path(plant_id: str, plan_id: str) -> str:
