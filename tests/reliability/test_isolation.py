@@ -45,6 +45,15 @@ NOT_PLANT_BOUND = {
 }
 
 
+
+def _unsigned(body):
+    """An answer without the ``page_url`` links (every answer signs its own)."""
+    if isinstance(body, dict):
+        return {k: _unsigned(v) for k, v in body.items() if k != "page_url"}
+    if isinstance(body, list):
+        return [_unsigned(v) for v in body]
+    return body
+
 def _operations(doc: dict) -> list[tuple[str, str, dict]]:
     return [(method.upper(), path, op) for path, item in doc["paths"].items() if path.startswith("/v1")
             for method, op in item.items()]
@@ -66,10 +75,10 @@ def owned(server):
         assert row.status_code == 201, row.text
         scan = a.post(f"/v1/plants/{plant}/scans", **BODIES["scans-create_scan"])
         assert scan.status_code == 201, scan.text
-        before = {p: a.get(p).json() for p in (f"/v1/plants/{plant}", f"/v1/plants/{plant}/prior/versions",
+        before = {p: _unsigned(a.get(p).json()) for p in (f"/v1/plants/{plant}", f"/v1/plants/{plant}/prior/versions",
                                                f"/v1/plants/{plant}/registrations", f"/v1/plants/{plant}/plans",
                                                f"/v1/plants/{plant}/scans")}
-        before["/v1/rows/plans"] = a.get("/v1/rows/plans").json()
+        before["/v1/rows/plans"] = _unsigned(a.get("/v1/rows/plans").json())
     return {"plant_id": plant, "version": 1, "registration_id": reg.json()["id"], "plan_id": plan.json()["id"],
             "row_plan_id": row.json()["id"], "scan_id": scan.json()["id"], "before": before}
 
@@ -103,4 +112,4 @@ def test_another_tenant_never_reaches_a_plant(server, owned):
         assert b.delete(f"/v1/plants/{owned['plant_id']}").status_code == 204
     with server.client("a") as a:  # tenant a's plant is exactly as it was
         for path, body in owned["before"].items():
-            assert a.get(path).json() == body, path
+            assert _unsigned(a.get(path).json()) == body, path

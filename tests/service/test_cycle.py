@@ -98,7 +98,7 @@ def test_full_cycle_matches_library(server, plant_id, case, registered):
         alone = c.post("/v1/path", json={"views": views, "start": VISITED[-1], "metric": path["metric"]}).json()
         assert alone["total_cost"] == pytest.approx(path["total_cost"], rel=1e-9)
         # it is stored
-        assert c.get(f"/v1/plants/{plant_id}/plans/{plan['id']}").json() == plan
+        assert _stored(c.get(f"/v1/plants/{plant_id}/plans/{plan['id']}").json()) == _stored(plan)
         assert [p["id"] for p in c.get(f"/v1/plants/{plant_id}/plans").json()["data"]] == [plan["id"]]
         plant = c.get(f"/v1/plants/{plant_id}").json()
         assert plant["latest_plan_id"] == plan["id"] and plant["latest_registration_id"] == reg["id"]
