@@ -19,7 +19,7 @@ import tpvp
 
 from . import errors
 from .api.public import apply_settings, component_schemas, setting_bounds
-from .api.routes import health, pages, path, plans, plants, registrations, rows, scans
+from .api.routes import health, pages, path, plans, plants, registrations, rows, scans, static
 from .compute import ComputePool
 from .core.config import Settings, get_settings
 from .metrics import Metrics
@@ -57,6 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.link_key = settings.link_key()
         store = settings.open_store()
         store.prepare_blobs()
         store.migrate()
@@ -97,6 +98,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             metrics.rejected.inc()
         return response
 
-    for module in (plants, registrations, plans, scans, pages, path, health, rows):
+    for module in (plants, registrations, plans, scans, pages, path, health, rows, static):
         app.include_router(module.router)
     return app
