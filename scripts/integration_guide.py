@@ -104,9 +104,11 @@ answer = http.post("/v1/plants/tomato-07/plan", json={
     "registration_id": registration["id"], "include_path": True, "camera": camera})
 plan = answer.json()
 """, "answer"),
-    ("5. Look at the plan", "The plan's 3D page: the plant, the approximation, the chosen views and the "
-     "path, in a browser.", """
-page = http.get(f"/v1/plants/tomato-07/plans/{plan['id']}/view")
+    ("5. Look at the plan", "The plan's 3D page (the plant, the approximation, the chosen views and the "
+     "path) opens in a browser from the answer's `page_url`: a signed link, valid for an hour, that "
+     "needs no key (revoking the key that asked for it ends it).", """
+print(plan["page_url"].split("?")[0] + "?token=...")
+page = httpx.get(plan["page_url"])              # no Authorization header: what a browser does
 """, "page"),
     ("6. Scan the planned views, store the next prior", "The robot follows the path and scans; what it saw "
      "becomes the next cycle's prior. `If-Match` with the ETag of step 1: if another controller replaced "
