@@ -107,7 +107,6 @@ plan = answer.json()
     ("5. Look at the plan", "The plan's 3D page (the plant, the approximation, the chosen views and the "
      "path) opens in a browser from the answer's `page_url`: a signed link, valid for an hour, that "
      "needs no key (revoking the key that asked for it ends it).", """
-print(plan["page_url"].split("?")[0] + "?token=...")
 page = httpx.get(plan["page_url"])              # no Authorization header: what a browser does
 """, "page"),
     ("6. Scan the planned views, store the next prior", "The robot follows the path and scans; what it saw "
