@@ -213,7 +213,8 @@ class ViewCreate(_Strict):
 
     id: ViewId
     position: Vec3
-    orientation: Quat = Field(description="Camera-to-world rotation as a quaternion x, y, z, w (need not be unit; normalised).")
+    orientation: Quat = Field(description="Camera-to-world rotation, a unit quaternion x, y, z, w (norm within 1e-3 of 1, "
+                              "then normalised; any other norm is 422 `invalid_orientation`).")
     reachable: bool = Field(default=True, description="False forbids the view (the arm cannot reach it).")
     cost: float | None = Field(default=None, gt=0.0, le=1e6, description="Cost of using this view in the set cover (default 1; e.g. seconds to reach it).")
 

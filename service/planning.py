@@ -21,7 +21,7 @@ from tpvp.viewer import plan_scene
 from tpvp.row_inputs import ROW_FIELDS, plant_position, row_settings, row_space
 from tpvp.limits import check_frame_count, check_row_plants, check_view_count
 from tpvp.scan_inputs import check_frames_see, fusion_config, fusion_plant_scale, fusion_summary
-from tpvp.viewspace import check_plan_request
+from tpvp.viewspace import check_plan_request, views_of_poses
 
 from . import tasks
 from .api.clouds import check_points, parse_inline
@@ -245,6 +245,8 @@ async def path(ctx: Context, body: PathCreate) -> Route:
     """The shortest open path through the request's views."""
     ids = [v.id for v in body.views]
     check_route_request(ids, body.start, ctx.settings.max_views)
+    views_of_poses([(v.id, v.position, v.orientation) for v in body.views])  # the path needs no
+    # orientation, but a non-unit one is the caller's mistake all the same
     positions = np.array([v.position for v in body.views], dtype=np.float64)
     route = await ctx.compute(tasks.path_task, ids, positions, body.start, body.metric, body.center, body.radius,
                               ctx.settings.max_views)

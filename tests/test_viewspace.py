@@ -205,3 +205,26 @@ def test_builders_refuse_bad_input():
         View("v", [0, 0, 1], [0, 0, 0, 1], band="")
     with pytest.raises(ValueError, match="kind must be one of"):
         vs.build("cone", center=[0, 0, 0])
+
+
+def _poses(*orientations):
+    return [(f"v{i}", [0.4, 0.1 * i, 0.1], q) for i, q in enumerate(orientations)]
+
+
+@pytest.mark.parametrize("bad, norm", [([0, 0, 0, 2], "2"), ([0, 0, 0, 0], None), ([0.5, 0, 0, 0.5], "0.707107"),
+                                       ([0, 0, 0, 1.0011], "1.0011")])
+def test_a_requested_view_that_is_not_a_unit_quaternion_is_refused_naming_it(bad, norm):
+    from tpvp.errors import InputError
+
+    with pytest.raises(InputError) as info:
+        vs.requested_view_space(poses=_poses([0, 0, 0, 1], bad))
+    assert info.value.code == "invalid_orientation"
+    what = "it is the zero quaternion" if norm is None else f"its norm is {norm} "
+    assert str(info.value).startswith(f"views[1] (id 'v1') orientation must be a unit quaternion (x, y, z, w); {what}")
+    assert info.value.details["norm"] == pytest.approx(float(np.linalg.norm(bad)))
+
+
+def test_a_requested_view_within_float_noise_of_unit_is_normalised():
+    space = vs.requested_view_space(poses=_poses([0, 0, 0, 1.0009], [0, 0, -0.7072, 0.7072]))
+    np.testing.assert_allclose(space[0].orientation, [0, 0, 0, 1])
+    np.testing.assert_allclose(space[1].orientation, [0, 0, -2 ** -0.5, 2 ** -0.5])

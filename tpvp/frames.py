@@ -37,7 +37,7 @@ from typing import Any, Literal, Mapping, Sequence
 import numpy as np
 
 from tpvp.sim.camera import Camera, camera_from
-from tpvp.viewspace import View, matrix_to_quaternion
+from tpvp.viewspace import QUATERNION_TOLERANCE, View, matrix_to_quaternion, unit_quaternion
 
 __all__ = [
     "DEPTH_ENCODINGS",
@@ -51,8 +51,6 @@ __all__ = [
     "pixel_rays",
 ]
 
-#: A quaternion whose norm is within this of 1 (relative) is normalised; any other is refused.
-QUATERNION_TOLERANCE = 1e-3
 #: Encodings of a depth image sent as bytes: a 16-bit grayscale PNG, or a ``.npy`` array
 #: (uint16 with a depth scale, or float32 / float64 metres).
 DEPTH_ENCODINGS = ("png", "npy")
@@ -68,7 +66,8 @@ def frame_pose(position: Any, orientation: Any, *, name: str = "frame", view_id:
 
     ``orientation`` is (x, y, z, w). Raises ValueError naming ``name`` when a component is not
     finite, the quaternion is zero, or its norm differs from 1 by more than
-    :data:`QUATERNION_TOLERANCE` (relative); within it the quaternion is normalised.
+    :data:`QUATERNION_TOLERANCE` (relative; :func:`tpvp.viewspace.unit_quaternion`, the check
+    of every quaternion a request brings); within it the quaternion is normalised.
     """
     try:
         p = np.asarray(position, dtype=np.float64).reshape(-1)
@@ -80,13 +79,7 @@ def frame_pose(position: Any, orientation: Any, *, name: str = "frame", view_id:
                          f"got {p.shape[0]} and {q.shape[0]}")
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise ValueError(f"{name}: position or orientation has NaN or Inf components")
-    norm = float(np.linalg.norm(q))
-    if norm == 0.0:
-        raise ValueError(f"{name}: orientation is the zero quaternion; a pose needs a unit quaternion (x, y, z, w)")
-    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
-        raise ValueError(f"{name}: orientation must be a unit quaternion (x, y, z, w); its norm is {norm:.6g} "
-                         f"(accepted: within {QUATERNION_TOLERANCE:g} of 1)")
-    return View(view_id or name, p, q / norm)
+    return View(view_id or name, p, unit_quaternion(q, f"{name}: orientation"))
 
 
 def pose_from_matrix(matrix: np.ndarray, *, name: str = "frame", view_id: str | None = None) -> View:

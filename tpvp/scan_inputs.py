@@ -291,7 +291,7 @@ def _frame_pose(position: Any, orientation: Any, *, name: str, view_id: str | No
     try:
         return frame_pose(p, q, name=f"{name}.orientation", view_id=view_id or name)
     except ValueError as exc:
-        raise InputError(str(exc), "invalid_orientation") from None
+        raise InputError(str(exc), "invalid_orientation", getattr(exc, "details", None)) from None
 
 
 # -- does a frame see the plant? -------------------------------------------------------------

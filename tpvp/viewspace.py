@@ -35,6 +35,9 @@ PAPER_INITIAL_VIEWS = {"near_horizontal": "17", "oblique": "8", "near_top": "21"
 PAPER_VIEW_RADIUS = 0.4
 
 _UNIT_TOLERANCE = 1e-6
+#: A quaternion that arrives from outside (a request's view, a frame's pose) whose norm is within
+#: this of 1 (relative: float noise, rounding in a file) is normalised; any other is refused.
+QUATERNION_TOLERANCE = 1e-3
 
 
 def _as_vector(value, name: str, size: int) -> np.ndarray:
@@ -47,6 +50,25 @@ def _as_vector(value, name: str, size: int) -> np.ndarray:
     if not np.isfinite(array).all():
         raise ValueError(f"{name} has NaN or Inf components: {array.tolist()}")
     return array
+
+
+def unit_quaternion(value, name: str) -> np.ndarray:
+    """``value`` as a unit quaternion (x, y, z, w), float64 ``(4,)``.
+
+    A norm within :data:`QUATERNION_TOLERANCE` of 1 is float noise and is divided out; any other
+    norm (a zero quaternion, an unnormalised one such as (0, 0, 0, 2)) is a mistake in the input:
+    :class:`~tpvp.errors.InputError` ``invalid_orientation`` naming ``name`` and the norm (in
+    ``details``). A malformed value (not 4 finite numbers) raises ValueError naming ``name``.
+    """
+    from tpvp.errors import InputError
+
+    quat = _as_vector(value, name, 4)
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        what = "it is the zero quaternion" if norm == 0.0 else f"its norm is {norm:.6g}"
+        raise InputError(f"{name} must be a unit quaternion (x, y, z, w); {what} (accepted: within "
+                         f"{QUATERNION_TOLERANCE:g} of 1, then normalised)", "invalid_orientation", {"norm": norm})
+    return quat / norm
 
 
 @dataclass(frozen=True, eq=False)
@@ -720,13 +742,15 @@ def requested_view_space(
 ) -> ViewSpace:
     """The view space of a request: exactly one of a ``preset`` (:func:`by_name` with ``n``,
     ``radius`` (default :data:`PAPER_VIEW_RADIUS`) and ``center``), explicit ``poses`` (``(id,
-    position (3,) metres, orientation (4,) x y z w)``, the quaternion normalised; ``radius``
+    position (3,) metres, orientation (4,) x y z w)``, each a unit quaternion within
+    :data:`QUATERNION_TOLERANCE` (:func:`unit_quaternion`, then normalised); ``radius``
     default their mean distance from ``center``) or a ``builder`` (:func:`build` with
     ``builder_params``).
 
     Raises:
         InputError: ``too_many_views`` beyond ``max_views`` (default :data:`tpvp.limits.MAX_VIEWS`),
-            ``invalid_views`` on repeated ids.
+            ``invalid_views`` on repeated ids, ``invalid_orientation`` on a pose that is not a unit
+            quaternion.
         ValueError: On a bad preset, pose or builder parameter.
     """
     from tpvp.limits import MAX_VIEWS, check_view_count
@@ -749,13 +773,22 @@ def requested_view_space(
     return space
 
 
-def _from_poses(poses, center: np.ndarray, radius: float | None) -> ViewSpace:
+def views_of_poses(poses: Sequence[tuple[str, Sequence[float], Sequence[float]]]) -> tuple[View, ...]:
+    """The :class:`View` of every request pose ``(id, position (3,) metres, orientation (4,) x y z
+    w)``: ids unique (``invalid_views``), each orientation a unit quaternion within
+    :data:`QUATERNION_TOLERANCE` (:func:`unit_quaternion`; the error names the pose's index and id)."""
     check_view_ids([str(p[0]) for p in poses])
     views = []
-    for view_id, position, orientation in poses:
-        q = _as_vector(orientation, f"view {view_id!r} orientation", 4)
-        views.append(View(str(view_id), _as_vector(position, f"view {view_id!r} position", 3), q / np.linalg.norm(q)))
+    for index, (view_id, position, orientation) in enumerate(poses):
+        name = f"views[{index}] (id {str(view_id)!r})"
+        views.append(View(str(view_id), _as_vector(position, f"{name} position", 3),
+                          unit_quaternion(orientation, f"{name} orientation")))
+    return tuple(views)
+
+
+def _from_poses(poses, center: np.ndarray, radius: float | None) -> ViewSpace:
+    views = views_of_poses(poses)
     if radius is None:
         positions = np.array([v.position for v in views])
         radius = float(np.linalg.norm(positions - center, axis=1).mean()) or PAPER_VIEW_RADIUS
-    return ViewSpace(tuple(views), center, radius, "custom")
+    return ViewSpace(views, center, radius, "custom")

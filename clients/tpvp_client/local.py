@@ -461,8 +461,12 @@ class LocalBackend:
     def path(self, views: Sequence[Any], *, start: str | None = None, metric: str = "euclidean",
              center: Sequence[float] = (0.0, 0.0, 0.0), radius: float | None = None) -> PathPlan:
         body = _ops.path_body(views, start=start, metric=metric, center=center, radius=radius)
-        from tpvp.path import route_views
+        from tpvp.path import check_route_request, route_views
+        from tpvp.viewspace import views_of_poses
 
+        ids = [v["id"] for v in body["views"]]
+        _library(check_route_request, ids, start, None)
+        _library(views_of_poses, [(v["id"], v["position"], v["orientation"]) for v in body["views"]])
         positions = np.array([v["position"] for v in body["views"]], dtype=np.float64).reshape(-1, 3)
         route = _library(route_views, [v["id"] for v in body["views"]], positions, start=start, metric=metric,
                          center=list(body["center"]), radius=radius)

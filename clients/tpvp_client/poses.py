@@ -35,13 +35,18 @@ Pose7 = tuple[float, float, float, float, float, float, float]
 """``(x, y, z, qx, qy, qz, qw)``: position in metres and a unit quaternion, ROS order."""
 
 _ORTHO_TOL = 1e-6
+#: A quaternion whose norm is within this of 1 (float noise) is normalised; any other is refused:
+#: the service's rule (``tpvp.viewspace.QUATERNION_TOLERANCE``, 422 ``invalid_orientation``).
+QUATERNION_TOLERANCE = 1e-3
 
 
 def quaternion_to_matrix(quaternion: Sequence[float] | np.ndarray) -> np.ndarray:
     """Rotation matrix of a quaternion.
 
     Args:
-        quaternion: (4,) ``(qx, qy, qz, qw)``; normalised here (a zero quaternion is refused).
+        quaternion: (4,) ``(qx, qy, qz, qw)``, a unit quaternion: a norm within
+            :data:`QUATERNION_TOLERANCE` of 1 is normalised here, any other (zero, or such as
+            ``(0, 0, 0, 2)``) raises ValueError with the norm, as the service refuses it.
 
     Returns:
         (3, 3) float64 rotation matrix (camera -> world for a camera pose).
@@ -50,8 +55,9 @@ def quaternion_to_matrix(quaternion: Sequence[float] | np.ndarray) -> np.ndarray
     if q.shape != (4,) or not np.all(np.isfinite(q)):
         raise ValueError(f"quaternion must be 4 finite numbers (qx, qy, qz, qw), got {q!r}")
     norm = float(np.linalg.norm(q))
-    if norm < 1e-12:
-        raise ValueError("quaternion must not be zero")
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        raise ValueError(f"quaternion must be a unit quaternion (qx, qy, qz, qw); its norm is {norm:.6g} "
+                         f"(accepted: within {QUATERNION_TOLERANCE:g} of 1, then normalised)")
     x, y, z, w = q / norm
     return np.array(
         [

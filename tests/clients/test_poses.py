@@ -13,6 +13,7 @@ RNG_SEED = 1234
 def test_quaternion_to_matrix_matches_scipy():
     rng = np.random.default_rng(RNG_SEED)
     for q in rng.normal(size=(200, 4)):
+        q /= np.linalg.norm(q)
         expected = Rotation.from_quat(q).as_matrix()  # scipy: x, y, z, w
         np.testing.assert_allclose(poses.quaternion_to_matrix(q), expected, atol=1e-12)
 
@@ -61,6 +62,21 @@ def test_view_pose_of_library_view():
 def test_bad_quaternion_raises(bad):
     with pytest.raises(ValueError, match="quaternion"):
         poses.quaternion_to_matrix(bad)
+
+
+@pytest.mark.parametrize("bad, norm", [((0, 0, 0, 2), "2"), ((0, 0, 0.5, 0.5), "0.707107"), ((0, 0, 0, 1.0011), "1.0011")])
+def test_a_quaternion_that_is_not_unit_is_refused_with_its_norm(bad, norm):
+    with pytest.raises(ValueError, match=f"its norm is {norm} "):
+        poses.quaternion_to_matrix(bad)
+
+
+def test_float_noise_in_a_quaternion_is_normalised_as_the_service_does():
+    from tpvp.viewspace import QUATERNION_TOLERANCE, unit_quaternion
+
+    assert poses.QUATERNION_TOLERANCE == QUATERNION_TOLERANCE
+    q = np.array([0.0, 0.0, 0.0, 1.0009])
+    np.testing.assert_allclose(poses.quaternion_to_matrix(q), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(unit_quaternion(q, "q"), [0, 0, 0, 1])
 
 
 def test_non_rigid_matrix_raises():

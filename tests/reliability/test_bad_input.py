@@ -162,6 +162,10 @@ CORPUS = [
     post("quaternion-three", "/v1/path", {"views": [{**views(1)[0], "orientation": [0, 0, 1]}]}, 422, "validation_error"),
     post("quaternion-nan", "/v1/path", None, 422, "validation_error", content=b'{"views": [{"id": "a", '
          b'"position": [0.4, 0, 0], "orientation": [0, 0, NaN, 1]}]}', headers={"Content-Type": "application/json"}),
+    post("quaternion-not-unit", "/v1/path", {"views": [{**views(1)[0], "orientation": [0, 0, 0, 2]}]}, 422,
+         "invalid_orientation"),
+    post("plan-quaternion-not-unit", f"/v1/plants/{PLANT}/plan", {**PLAN, "view_space": {"views": [
+        *views(2), {**views(1, start=2)[0], "orientation": [0, 0, 0.5, 0.5]}]}}, 422, "invalid_orientation"),
     post("views-1e5", "/v1/path", {"views": views(100_000)}, 413, "body_too_large"),
     post("views-5001", "/v1/path", {"views": views(5001)}, 422, "validation_error"),  # the schema's bound
     post("views-over-setting", "/v1/path", {"views": views(2001)}, 422, "too_many_views"),  # TPVP_MAX_VIEWS 2000
