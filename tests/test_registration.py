@@ -405,3 +405,44 @@ def test_scipy_neighbours_give_the_same_registration(monkeypatch):
     fallback = register(prior, observation)
     np.testing.assert_allclose(fallback.warped, fast.warped, atol=1e-6)
     assert fallback.chamfer_after == pytest.approx(fast.chamfer_after, abs=1e-7)
+
+
+# --------------------------------------------------------------------------- converged
+
+
+def _budget(iterations: int, tolerance: float = 0.01):
+    """The default profile with no early stop: the budget of ``iterations`` outer iterations ends it."""
+    return with_(RegistrationConfig(), optimiser={"iterations": iterations, "relative_tolerance": 0.0,
+                                                  "loss_tolerance": 0.0, "coarse_iterations": 0},
+                 checks={"converged_tolerance": tolerance})
+
+
+def test_converged_says_whether_the_warp_stopped_improving_when_the_budget_ends():
+    prior = strip()
+    truth = bend(prior)
+    still_moving = register(prior, truth, config=_budget(1))
+    assert not still_moving.converged
+    assert still_moving.message.startswith("iteration budget used while still improving: the last outer "
+                                           "iteration improved the loss by ")
+    settled = register(prior, truth, config=_budget(40))
+    assert settled.iterations == 40 and settled.converged
+    assert settled.message.startswith("iteration budget used; converged: the last outer iteration improved "
+                                      "the loss by ")
+
+
+def test_the_converged_tolerance_changes_the_flag_only():
+    prior = strip()
+    truth = bend(prior)
+    strict, loose = (register(prior, truth, config=_budget(3, t)) for t in (0.0, 1.0))
+    assert (strict.converged, loose.converged) == (False, True)
+    np.testing.assert_array_equal(strict.warped, loose.warped)
+    assert (strict.chamfer_after, strict.iterations) == (loose.chamfer_after, loose.iterations)
+
+
+def test_budget_end_compares_the_best_loss_before_and_after():
+    from tpvp.registration.solver import budget_end
+
+    assert budget_end(1.0, 0.995, 0.01, "x") == (True, "iteration budget used; converged: x improved the loss "
+                                                       "by 0.50% (< 1%)")
+    assert budget_end(1.0, 0.9, 0.01, "x")[0] is False
+    assert budget_end(float("inf"), 0.9, 0.01, "x")[0] is False  # nothing to compare with: not converged

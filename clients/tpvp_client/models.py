@@ -129,7 +129,11 @@ class Registration(_Model):
     chamfer_before: float = Field(description="Chamfer distance prior vs observation, metres.")
     chamfer_after: float = Field(description="Chamfer distance warped prior vs observation, metres.")
     iterations: int
-    converged: bool
+    converged: bool = Field(description="True when the warp had stopped improving: a stopping test ended the "
+                           "optimisation, or its budget ended with the best loss improved by less than "
+                           "`registration.checks.converged_tolerance` (1 %) over the last outer iteration. "
+                           "False: diverged, or still improving when the budget ended (the warp is usable; "
+                           "`low_confidence` says whether to trust it).")
     low_confidence: bool
     message: str | None = None
     profile: str | None = None

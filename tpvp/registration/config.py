@@ -139,6 +139,12 @@ class ChecksConfig(BaseModel):
         10.0, gt=1, description="Stop as diverged when the loss exceeds this multiple of the "
         "best loss so far."
     )
+    converged_tolerance: float = Field(
+        0.01, ge=0, le=1, description="A registration whose budget ran out is `converged` when its "
+        "best loss improved by less than this fraction over the last outer L-BFGS iteration (Adam: "
+        "over its last tenth of steps): the warp had stopped improving. Reported only; the "
+        "optimisation and its result do not depend on it."
+    )
 
 
 class RegistrationConfig(BaseModel):

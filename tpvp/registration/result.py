@@ -16,9 +16,11 @@ class RegistrationResult:
     ``warped`` is the prior after the warp, ``(N, 3)`` float64 metres, in the input order.
     ``chamfer_before`` / ``chamfer_after``: symmetric Chamfer distance (mean of the two mean
     nearest-neighbour distances) between the (warped) prior and the observation, metres.
-    ``converged`` is False when the iteration budget ran out without meeting a stopping test or
-    the optimisation diverged; ``low_confidence`` flags a warp that explains too little of the
-    observation (``message`` says why).
+    ``converged`` says whether the warp had stopped improving: True when a stopping test ended
+    the optimisation, or when the budget ended and the last outer iteration improved the best
+    loss by less than ``checks.converged_tolerance``; False when it diverged or was still
+    improving. ``low_confidence`` flags a warp that explains too little of the observation
+    (``message`` says why).
     """
 
     warped: np.ndarray

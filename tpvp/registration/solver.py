@@ -30,6 +30,8 @@ class Solution(NamedTuple):
     """``(J, 3)`` node translations in units of the loss's ``t_unit`` metres."""
     iterations: int
     converged: bool
+    """True when a stopping test ended the optimisation, or when its budget ended with the best
+    loss no longer improving (:func:`budget_end`); False when it diverged or was still improving."""
     message: str
 
 
@@ -41,6 +43,17 @@ class _Best(NamedTuple):
 
 def nan_error(iteration: int) -> RegistrationError:
     return RegistrationError(f"the registration loss became NaN or Inf at iteration {iteration}")
+
+
+def budget_end(best_before: float, best: float, tolerance: float, what: str) -> tuple[bool, str]:
+    """``(converged, message)`` of an optimisation whose iteration budget ran out: converged when
+    the best loss ``best`` is less than ``tolerance`` (a fraction) below ``best_before``, the best
+    before ``what`` (the last outer iteration, or the last tenth of the Adam steps)."""
+    gain = (best_before - best) / best_before if math.isfinite(best_before) and best_before > 0 else math.inf
+    if gain < tolerance:
+        return True, f"iteration budget used; converged: {what} improved the loss by {gain:.2%} (< {tolerance:.0%})"
+    shown = "" if not math.isfinite(gain) else f" by {gain:.2%}"
+    return False, f"iteration budget used while still improving: {what} improved the loss{shown} (>= {tolerance:.0%})"
 
 
 def solve(problem: EDLoss, points: np.ndarray, graph: DeformationGraph) -> Solution:
@@ -67,6 +80,8 @@ def run_adam(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Solutio
     opt = torch.optim.Adam([omega, tau], lr=optimiser.learning_rate)
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=optimiser.lr_decay)
     best = _Best(math.inf, omega.detach().clone(), tau.detach().clone())
+    window = max(1, optimiser.iterations // 10)  # the last tenth of the steps decides `converged`
+    best_before_window = math.inf
     for it in range(1, optimiser.iterations + 1):
         if config.loss.correspondences == "kdtree":
             problem.refresh(omega, tau)
@@ -75,6 +90,8 @@ def run_adam(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Solutio
         value = float(loss.detach())
         if not math.isfinite(value):
             raise nan_error(it)
+        if it == optimiser.iterations - window + 1:
+            best_before_window = best.value
         if value < best.value:
             best = _Best(value, omega.detach().clone(), tau.detach().clone())
         elif value > checks.divergence_factor * best.value:
@@ -84,7 +101,9 @@ def run_adam(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Solutio
         loss.backward()
         opt.step()
         sched.step()
-    return Solution(best.omega, best.tau, optimiser.iterations, False, "iteration budget used")
+    converged, message = budget_end(best_before_window, best.value, checks.converged_tolerance,
+                                    f"the last {window} steps")
+    return Solution(best.omega, best.tau, optimiser.iterations, converged, message)
 
 
 def run_lbfgs(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Solution:
@@ -136,9 +155,12 @@ def run_lbfgs(problem: EDLoss, omega: torch.Tensor, tau: torch.Tensor) -> Soluti
     # score the last step's parameters at fresh correspondences
     problem.refresh(*split(x))
     value, _ = fun(x)
+    best_before = best_value
     if math.isfinite(value) and value < best_value:
-        best_x = x.clone()
-    return stop(best_x, optimiser.iterations, False, "iteration budget used")
+        best_value, best_x = value, x.clone()
+    converged, message = budget_end(best_before, best_value, config.checks.converged_tolerance,
+                                    "the last outer iteration")
+    return stop(best_x, optimiser.iterations, converged, message)
 
 
 def coarse_start(points: np.ndarray, graph: DeformationGraph,
