@@ -518,8 +518,16 @@ class PlanPublic(BaseModel):
     created_at: datetime
     views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`); empty, with the flag "
                                     "`nothing_to_plan`, when the visited views already see the whole approximation.")
-    predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
-    uncovered_voxels: int
+    predicted_coverage: float = Field(description="Fraction of the visible surface voxels (those some visited or allowed "
+                                      "view sees) that the visited and chosen views see, in [0, 1]: "
+                                      "1 - uncovered_voxels / (surface_voxels - unseeable_voxels).")
+    uncovered_voxels: int = Field(description="Visible surface voxels the visited and chosen views leave unseen (left out "
+                                  "by a coverage target below 1); 0 with `nothing_to_plan`.")
+    surface_voxels: int | None = Field(default=None, description="Every surface voxel of the approximation (null in plans "
+                                       "stored before it was reported).")
+    unseeable_voxels: int | None = Field(default=None, description="Surface voxels no visited or allowed view sees "
+                                         "(occluded, outside every view, or seen only by forbidden views); in no "
+                                         "coverage figure.")
     solver_status: str = Field(description="Set-cover solver status: `optimal`, `feasible`, `greedy` or `trivial`.")
     objective: float | None = None
     bound: float | None = None

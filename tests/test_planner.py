@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import tpvp.planner as planner
-from tpvp.errors import PlanningError
+from tpvp.errors import InputError, PlanningError
 from tpvp.metrics import movement_cost
-from tpvp.planner import PlannerConfig, first_cycle, order_views, plan_cycle
+from tpvp.planner import MIN_VISIBLE_FRACTION, PlannerConfig, first_cycle, order_views, plan_cycle
+from tpvp.setcover import SetCoverConfig
 from tpvp.viewspace import View, ViewSpace, from_positions, hemisphere, look_at, sphere
 from tpvp.visibility import compute_visibility
 
@@ -85,9 +86,10 @@ def test_box_plan_takes_the_brute_force_minimum_of_views(visited, forbidden):
     assert set(chosen) <= set(allowed)
     seen = matrix[visited + chosen].any(0)
     assert seen[reachable].all()
-    # what no allowed or visited view sees is reported, the rest is covered in full
-    assert plan.uncovered_voxels == int((matrix.any(0) & ~reachable).sum())
-    assert plan.predicted_coverage == 1.0
+    # what no allowed or visited view sees is reported as unseeable, the rest is covered in full
+    assert plan.surface_voxels == matrix.shape[1]
+    assert plan.unseeable_voxels == int((~reachable).sum())
+    assert plan.uncovered_voxels == 0 and plan.predicted_coverage == 1.0
 
 
 def test_box_brute_force_cases_are_what_they_claim():
@@ -147,13 +149,60 @@ def test_solver_timeout_is_flagged(monkeypatch):
     assert "solver_timeout" in plan.flags and plan.views
 
 
-def test_observation_no_view_can_see_is_reported_not_failed():
+def test_a_view_space_that_cannot_see_the_plant_is_refused_naming_why():
     plate = _plate()
     away = from_positions(np.array([[0.4, 0, 0.0], [0, 0.4, 0]]), center=(1.0, 1.0, 0.0))
-    plan = plan_cycle(None, plate, away, config=_no_registration_config())
     surface = compute_visibility(plate, away).matrix.shape[1]
     assert surface == len(plate)  # one voxel per plate point, none of them seen
-    assert plan.views == () and plan.uncovered_voxels == surface and plan.predicted_coverage == 1.0
+    with pytest.raises(InputError) as info:
+        plan_cycle(None, plate, away, config=_no_registration_config())
+    assert info.value.code == "invalid_input"
+    assert str(info.value).startswith(f"the view space cannot see the plant: no view sees any of the plant's "
+                                      f"{surface} surface voxels; the view space's centre is "
+                                      f"{np.linalg.norm(plate.mean(0) - [1.0, 1.0, 0.0]):.3f} m from")
+    assert info.value.details["visible_voxels"] == 0 and info.value.details["surface_voxels"] == surface
+
+
+def test_a_view_space_that_sees_a_sliver_of_the_plant_is_refused_with_the_share(monkeypatch):
+    plate = _plate()
+    space = sphere(26)
+    seen = compute_visibility(plate, space).matrix.toarray().astype(bool)
+    # keep the one view that sees the fewest voxels, forbid the rest; the plate's 81 voxels
+    # are too few for a share under 1 %, so the bound is raised above that view's share
+    weakest = int(np.argmin(np.where(seen.any(1), seen.sum(1), len(plate))))
+    share = seen[weakest].sum() / seen.shape[1]
+    assert 0 < share < 0.1 and MIN_VISIBLE_FRACTION == 0.01
+    monkeypatch.setattr(planner, "MIN_VISIBLE_FRACTION", 0.1)
+    forbidden = [space.ids[i] for i in range(len(space)) if i != weakest]
+    with pytest.raises(InputError, match=rf"its views see {seen[weakest].sum()} of the plant's {seen.shape[1]} "
+                                         rf"surface voxels \({100 * share:.1f}%; at least 10% needed\); the "
+                                         rf"forbidden views would see {seen.any(0).sum()}"):
+        plan_cycle(None, plate, space, forbidden=forbidden, config=_no_registration_config())
+    monkeypatch.setattr(planner, "MIN_VISIBLE_FRACTION", share)  # exactly the share: planned
+    assert plan_cycle(None, plate, space, forbidden=forbidden, config=_no_registration_config()).views
+
+
+def test_nothing_to_plan_reports_full_coverage_and_no_uncovered_voxels():
+    box = _box()
+    space = hemisphere(32)  # every view visited; none of them sees the box's bottom face
+    matrix = compute_visibility(box, space).matrix.toarray().astype(bool)
+    plan = plan_cycle(None, box, space, visited=space.ids, config=_no_registration_config())
+    assert plan.views == () and "nothing_to_plan" in plan.flags
+    assert (plan.predicted_coverage, plan.uncovered_voxels) == (1.0, 0)
+    assert plan.surface_voxels == matrix.shape[1]
+    assert plan.unseeable_voxels == int((~matrix.any(0)).sum()) > 0
+    summary = plan.summary()
+    assert (summary["uncovered_voxels"], summary["surface_voxels"], summary["unseeable_voxels"]) == (
+        0, plan.surface_voxels, plan.unseeable_voxels)
+
+
+def test_a_partial_cover_counts_what_it_leaves_out_among_the_visible_voxels():
+    box = _box()
+    config = _no_registration_config().model_copy(update={"setcover": SetCoverConfig(target_coverage=0.8)})
+    plan = plan_cycle(None, box, sphere(26), config=config)
+    visible = plan.surface_voxels - plan.unseeable_voxels
+    assert plan.uncovered_voxels > 0
+    assert plan.predicted_coverage == pytest.approx(1 - plan.uncovered_voxels / visible, abs=1e-12)
 
 
 @pytest.mark.parametrize("kwargs", [dict(visited=["nope"]), dict(current_view="nope"),

@@ -414,12 +414,17 @@ class Plan:
 
     Attributes:
         views: The views to capture, in path order, not including the visited ones.
-        predicted_coverage: Fraction of the approximation's view-space-visible surface voxels
-            that the visited and planned views see together (1.0 for a full cover); with
-            ``visibility.grid_shifts`` over the surface voxels of every grid.
-        uncovered_voxels: Surface voxels of the approximation that no visited or allowed view
-            sees (occluded, or seen only by forbidden views); reported, not covered (with grid
-            shifts: of every grid, so about ``grid_shifts`` times the one-grid count).
+        predicted_coverage: Fraction of the *visible* surface voxels (those some visited or
+            allowed view sees) that the visited and planned views see together: exactly
+            ``1 - uncovered_voxels / (surface_voxels - unseeable_voxels)`` (1.0 for a full cover).
+        uncovered_voxels: Visible surface voxels that the visited and planned views leave unseen
+            (what a coverage target below 1 leaves out); 0 for a full cover and for
+            ``nothing_to_plan``.
+        surface_voxels: Every surface voxel of the approximation.
+        unseeable_voxels: Surface voxels no visited or allowed view sees (occluded, out of the
+            views' frusta, or seen only by forbidden views): counted in no coverage figure.
+            With ``visibility.grid_shifts`` the three counts are of every grid (about
+            ``grid_shifts`` times the one-grid counts).
         solver_status: Set cover status ("optimal", "feasible", "greedy", "trivial").
         objective: Set cover objective (the number of new views under unit costs).
         bound: The solver's bound on the objective.
@@ -455,6 +460,8 @@ class Plan:
     path: Route | None = None
     plant_scale: float = 1.0
     replan_after: int | None = None
+    surface_voxels: int = 0
+    unseeable_voxels: int = 0
 
     @property
     def view_ids(self) -> tuple[str, ...]:
@@ -472,6 +479,7 @@ class Plan:
         return {
             "views": [v.summary() for v in self.views],
             "predicted_coverage": float(self.predicted_coverage), "uncovered_voxels": int(self.uncovered_voxels),
+            "surface_voxels": int(self.surface_voxels), "unseeable_voxels": int(self.unseeable_voxels),
             "solver_status": str(self.solver_status), "objective": _finite(self.objective),
             "bound": _finite(self.bound), "stage_seconds": {k: float(v) for k, v in self.stage_seconds.items()},
             "flags": list(self.flags), "plant_scale": float(self.plant_scale),
@@ -571,6 +579,7 @@ def plan_on_approximation(
     t = time.perf_counter()
     check_reach(camera, view_space.positions, points)
     vis = _visibility(points, view_space, config.visibility, camera, scale)
+    check_sees_plant(vis, view_space, request.visited, request.forbidden, points)
     seconds["visibility"] = time.perf_counter() - t
 
     # 4. Set cover: the fewest views seeing what the visited views have not.
@@ -592,10 +601,13 @@ def plan_on_approximation(
 
     if cover.status == "trivial":
         flags.append("nothing_to_plan")
+    visible = cover.n_voxels - cover.uncoverable
     return Plan(
         views=tuple(ordered),
         predicted_coverage=cover.covered_fraction,
-        uncovered_voxels=cover.uncoverable,
+        uncovered_voxels=visible - round(cover.covered_fraction * visible),
+        surface_voxels=cover.n_voxels,
+        unseeable_voxels=cover.uncoverable,
         solver_status=cover.status,
         objective=cover.objective,
         bound=cover.bound,
@@ -795,6 +807,44 @@ def first_cycle(
 
 # --------------------------------------------------------------------------------------------
 # Stages
+
+
+#: A view space whose views (visited or allowed) see less than this fraction of the plant's
+#: surface voxels cannot see the plant: the plan is refused rather than made on a sliver.
+MIN_VISIBLE_FRACTION = 0.01
+
+
+def check_sees_plant(vis: SurfaceVisibility, view_space: ViewSpace, visited: Sequence[int],
+                     forbidden: Sequence[int], points: np.ndarray) -> None:
+    """Refuse (:class:`~tpvp.errors.InputError` ``invalid_input``) a view space whose visited and
+    allowed views see less than :data:`MIN_VISIBLE_FRACTION` of the surface voxels (``points``
+    (K, 3) metres, the approximation): no plan could see the plant. The message gives the share
+    that is visible, what forbidden views would add and how far the view space's centre is from
+    the plant's centroid (a preset centred elsewhere is the usual cause)."""
+    from tpvp.errors import InputError
+
+    n_surface = vis.matrix.shape[1]
+    usable = np.ones(len(view_space), dtype=bool)
+    usable[list(forbidden)] = False
+    usable[list(visited)] = True
+    per_voxel = lambda rows: np.asarray(vis.matrix[np.flatnonzero(rows)].sum(axis=0)).ravel() > 0  # noqa: E731
+    if n_surface == 0 or not usable.any():  # every view forbidden: the set cover's PlanningError
+        return
+    visible = int(per_voxel(usable).sum())
+    if visible >= MIN_VISIBLE_FRACTION * n_surface:
+        return
+    by_forbidden = int(per_voxel(~usable).sum()) if (~usable).any() else 0
+    offset = float(np.linalg.norm(np.asarray(view_space.center) - points.mean(axis=0)))
+    share = visible / n_surface
+    why = (f"no view sees any of the plant's {n_surface} surface voxels" if visible == 0
+           else f"its views see {visible} of the plant's {n_surface} surface voxels ({share:.1%}; at least "
+                f"{MIN_VISIBLE_FRACTION:.0%} needed)")
+    hint = (f"; the forbidden views would see {by_forbidden}" if by_forbidden else "")
+    raise InputError(
+        f"the view space cannot see the plant: {why}{hint}; the view space's centre is {offset:.3f} m from the "
+        f"plant's centroid (centre the view space on the plant, or give views that look at it)", "invalid_input",
+        {"surface_voxels": n_surface, "visible_voxels": visible, "visible_fraction": share,
+         "forbidden_visible_voxels": by_forbidden, "center_distance": offset})
 
 
 def _visibility(points, view_space, cfg: VisibilityConfig, camera, scale: float) -> SurfaceVisibility:

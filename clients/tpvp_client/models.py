@@ -178,8 +178,11 @@ class Plan(_Model):
     registration_id: str | None = None
     created_at: datetime
     views: list[ViewPose]
-    predicted_coverage: float = Field(description="Fraction of the approximation's voxels seen, [0, 1].")
-    uncovered_voxels: int
+    predicted_coverage: float = Field(description="Fraction of the visible surface voxels seen by the visited and "
+                                      "chosen views, [0, 1]: 1 - uncovered_voxels / (surface_voxels - unseeable_voxels).")
+    uncovered_voxels: int = Field(description="Visible surface voxels left unseen (0 with `nothing_to_plan`).")
+    surface_voxels: int | None = Field(default=None, description="Every surface voxel of the approximation.")
+    unseeable_voxels: int | None = Field(default=None, description="Surface voxels no visited or allowed view sees.")
     solver_status: str
     objective: float | None = None
     bound: float | None = None

@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
+import base64
+import io
+
 import numpy as np
 
+from tpvp.data.series import bundled_series, series_pairs
+
 from service_testlib import cloud
+
+NPY = {"Content-Type": "application/x-npy"}
+
+
+def npy(points: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, points, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def b64(points: np.ndarray) -> str:
+    return base64.b64encode(npy(points)).decode()
 
 
 def _views(*orientations):
@@ -33,3 +50,31 @@ def test_a_plan_on_views_that_are_not_unit_quaternions_is_refused_before_any_wor
         assert (r.status_code, r.json()["code"]) == (422, "invalid_orientation"), r.text
         assert r.json()["message"].startswith("views[1] (id 'v1') orientation must be a unit quaternion")
         assert c.get(f"/v1/plants/{plant_id}/registrations").json()["count"] == 0
+
+
+def test_a_plan_whose_view_space_cannot_see_the_plant_is_refused_naming_why(server, plant_id):
+    with server.client() as c:
+        assert c.put(f"/v1/plants/{plant_id}/prior", json={"points": cloud(400, 0).tolist()}).status_code == 201
+        blind = {"preset": "hemisphere", "center": [1.25, 0.05, 0.05]}  # the plant stands 1.2 m off its centre
+        r = c.post(f"/v1/plants/{plant_id}/plan", json={"view_space": blind, "observation": {"points": cloud(400, 1).tolist()}})
+        assert r.status_code == 422, r.text
+        body = r.json()
+        assert body["code"] == "invalid_input"
+        assert body["message"].startswith("the view space cannot see the plant: no view sees any of the plant's ")
+        assert body["details"]["visible_voxels"] == 0 and body["details"]["surface_voxels"] > 0
+        assert c.get(f"/v1/plants/{plant_id}/plans").json()["count"] == 0
+
+
+def test_nothing_to_plan_answers_full_coverage_with_no_uncovered_voxels(server, plant_id):
+    pair = series_pairs(next(s for s in bundled_series() if s.name == "tomato"), last=1)[0]
+    space = {"preset": "hemisphere", "n": 32}
+    with server.client() as c:
+        assert c.put(f"/v1/plants/{plant_id}/prior", content=npy(pair.prior), headers=NPY).status_code == 201
+        # every view visited: nothing left to plan, and the plant's inside is seen by none of them
+        r = c.post(f"/v1/plants/{plant_id}/plan", json={"view_space": space, "visited": [str(i) for i in range(32)],
+                                                         "observation": {"data": b64(pair.current), "format": "npy"}})
+        assert r.status_code == 201, r.text
+        plan = r.json()
+        assert plan["views"] == [] and "nothing_to_plan" in plan["flags"]
+        assert (plan["predicted_coverage"], plan["uncovered_voxels"]) == (1.0, 0)
+        assert plan["surface_voxels"] > plan["unseeable_voxels"] > 0
