@@ -135,6 +135,8 @@ def install(app: FastAPI) -> None:
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
                   for e in exc.errors()]
+        if (wrong := json_content_type_error(request.headers.get("content-type"), errors)) is not None:
+            return error_response(wrong)
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         where = ".".join(str(p) for p in first["loc"])
         return JSONResponse(_body("validation_error", f"{where}: {first['msg']}", errors), status_code=422)
@@ -162,6 +164,23 @@ def install(app: FastAPI) -> None:
     async def _other(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return JSONResponse(_body("internal_error", "internal server error"), status_code=500)
+
+
+def is_json(content_type: str | None) -> bool:
+    """Whether a Content-Type header names JSON (``application/json`` or ``application/*+json``)."""
+    media = (content_type or "").split(";", 1)[0].strip().lower()
+    return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
+
+
+def json_content_type_error(content_type: str | None, errors: list[dict[str, Any]]) -> APIError | None:
+    """The 415 of a JSON route whose body came without a JSON Content-Type (FastAPI then reads
+    the body as bytes and says only "Input should be a valid dictionary"); None otherwise."""
+    if is_json(content_type) or not any(e["loc"] == ["body"] for e in errors):
+        return None
+    media = (content_type or "").split(";", 1)[0].strip()
+    found = f"the Content-Type header is {media!r}" if media else "the Content-Type header is missing"
+    return APIError(415, "unsupported_media_type", f"{found}: this route takes a JSON body; send it with "
+                    "Content-Type: application/json")
 
 
 def allowed_methods(request: Request) -> list[str]:

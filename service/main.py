@@ -44,8 +44,19 @@ class ServiceApp(FastAPI):
             schemas = document.setdefault("components", {}).setdefault("schemas", {})
             for name, schema in component_schemas().items():
                 schemas.setdefault(name, schema)
+            _declare_unsupported_media_type(document)
             self.openapi_schema = document
         return self.openapi_schema
+
+
+def _declare_unsupported_media_type(document: dict) -> None:
+    """Every operation that takes a body can answer 415 (a missing or wrong Content-Type)."""
+    for item in document.get("paths", {}).values():
+        for operation in item.values():
+            if isinstance(operation, dict) and "requestBody" in operation:
+                operation.setdefault("responses", {}).setdefault("415", {
+                    "description": "Unsupported Content-Type",
+                    "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorPublic"}}}})
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

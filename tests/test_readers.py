@@ -71,7 +71,7 @@ def test_real_shared_files_load(shared_plants):
      b"end_header\n1 2 3\n4 5 6\n", "ply", "truncated"),
     (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n", "ply", "'y'"),
     (b"ply\nformat binary_little_endian 1.0\n", "ply", "not terminated"),
-    (b"hello", "ply", "magic"),
+    (b"hello", "ply", r"^not a PLY file: expected a header starting 'ply', found 5 bytes starting b'hello'$"),
     (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 5\nDATA binary\n" + b"\0" * 12,
      "pcd", "truncated"),
     (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA binary_compressed\n",
@@ -161,3 +161,30 @@ def test_lzf_back_references():
     assert lzf_decompress(stream, 8) == b"abcabcab"
     with pytest.raises(CloudFormatError, match="before the start"):
         lzf_decompress(bytes([(1 << 5), 9]), 3)
+
+
+def _npy(array) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=True)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize("data, fmt, message", [
+    (np.random.default_rng(3).bytes(1 << 20), "npy", r"^not an NPY file: expected the magic bytes b'\\x93NUMPY', "
+     r"found 1048576 bytes starting b'"),
+    (b'{"points": [[0, 0, 0]]}', "npy", "^not an NPY file: .*, found JSON text$"),
+    (np.random.default_rng(4).bytes(4096), "ply", "^not a PLY file: expected a header starting 'ply', found 4096 bytes"),
+    (np.random.default_rng(5).bytes(4096), "pcd", "^not a PCD file: expected a header ending in a 'DATA' line, found 4096 bytes"),
+    (_npy(np.zeros((4, 3))), "ply", "^not a PLY file: .*, found an NPY file$"),
+    (_npy(np.zeros((4, 3))), "pcd", "^not a PCD file: .*, found an NPY file$"),
+    (encode_cloud(np.zeros((4, 3)), "ply"), "npy", "^not an NPY file: .*, found a PLY file$"),
+    (_npy(np.array([None, 1], dtype=object)), "npy", r"^NPY array of dtype '\|O' is not a cloud: expected numbers"),
+    (_npy(np.zeros((100, 3)))[:-8], "npy", r"^NPY data is truncated: its header promises shape \(100, 3\) of <f8 "
+     r"\(2400 bytes\), the file holds 2392$"),
+])
+def test_a_body_that_is_not_its_format_says_what_was_expected_and_what_was_found(data, fmt, message):
+    with pytest.raises(CloudFormatError, match=message) as info:
+        parse_cloud(data, fmt)
+    assert "allow_pickle" not in str(info.value) and "pickle" not in str(info.value)

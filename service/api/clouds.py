@@ -39,7 +39,9 @@ def parse_binary(data: bytes, content_type: str, settings: Settings, *, name: st
     fmt = CONTENT_TYPES.get(content_type)
     if fmt is None:
         known = ", ".join([*CONTENT_TYPES, "application/json"])
-        raise APIError(415, "unsupported_media_type", f"Content-Type {content_type or '(none)'!r} is not a cloud format; use {known}")
+        found = f"the Content-Type header {content_type!r} is not a cloud format" if content_type else \
+            "the Content-Type header is missing"
+        raise APIError(415, "unsupported_media_type", f"{name}: {found}; send one of {known}")
     if not data:
         raise APIError(422, "invalid_cloud", f"{name}: empty body")
     return check_points(parse_cloud(data, fmt), settings, name=name)

@@ -57,8 +57,9 @@ def binary_frame(raw: bytes, content_type: str, scan: ScanRecord, settings: Sett
     encoding = FRAME_CONTENT_TYPES.get(content_type)
     if encoding is None:
         known = ", ".join([*FRAME_CONTENT_TYPES, "application/json"])
-        raise APIError(415, "unsupported_media_type", f"Content-Type {content_type or '(none)'!r} is not a depth "
-                       f"image format; use {known}")
+        found = f"the Content-Type header {content_type!r} is not a depth image format" if content_type else \
+            "the Content-Type header is missing"
+        raise APIError(415, "unsupported_media_type", f"frame: {found}; send one of {known}")
     image = depth_image(raw, encoding, name="frame.depth", max_side=settings.max_frame_side)
     p = _numbers(position, 3, "frame.position", "invalid_position")
     q = _numbers(orientation, 4, "frame.orientation", "invalid_orientation")

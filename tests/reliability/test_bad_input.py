@@ -114,6 +114,7 @@ CORPUS = [
     put("npy-over-point-limit", npy(cloud(200_001).astype(np.float32)), NPY, 422, "too_many_points"),
     put("npy-millimetres", npy(cloud(200) * 1000.0), NPY, 422, "implausible_extent"),
     put("npy-kilometres", npy(cloud(200) * 1e6), NPY, 422, "implausible_extent"),
+    put("npy-random-bytes", np.random.default_rng(8).bytes(1 << 20), NPY, 422, "invalid_cloud"),
     put("empty-body", b"", NPY, 422, "invalid_cloud"),
     put("body-over-limit", b"\x00" * (4 * 1024 * 1024 + 1), NPY, 413, "body_too_large"),
     put("unsupported-type", GOOD_NPY, "text/plain", 415, "unsupported_media_type"),
@@ -166,6 +167,10 @@ CORPUS = [
          "invalid_orientation"),
     post("plan-quaternion-not-unit", f"/v1/plants/{PLANT}/plan", {**PLAN, "view_space": {"views": [
         *views(2), {**views(1, start=2)[0], "orientation": [0, 0, 0.5, 0.5]}]}}, 422, "invalid_orientation"),
+    post("path-no-content-type", "/v1/path", None, 415, "unsupported_media_type",
+         content=b'{"views": [{"id": "a", "position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}]}'),
+    post("plan-text-plain", f"/v1/plants/{PLANT}/plan", None, 415, "unsupported_media_type",
+         content=b'{"view_space": {"preset": "hemisphere"}}', headers={"Content-Type": "text/plain"}),
     post("views-1e5", "/v1/path", {"views": views(100_000)}, 413, "body_too_large"),
     post("views-5001", "/v1/path", {"views": views(5001)}, 422, "validation_error"),  # the schema's bound
     post("views-over-setting", "/v1/path", {"views": views(2001)}, 422, "too_many_views"),  # TPVP_MAX_VIEWS 2000

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 
 import numpy as np
 
@@ -78,3 +79,38 @@ def test_nothing_to_plan_answers_full_coverage_with_no_uncovered_voxels(server, 
         assert plan["views"] == [] and "nothing_to_plan" in plan["flags"]
         assert (plan["predicted_coverage"], plan["uncovered_voxels"]) == (1.0, 0)
         assert plan["surface_voxels"] > plan["unseeable_voxels"] > 0
+
+
+def test_ten_megabytes_of_random_bytes_as_npy_get_the_projects_own_message(server, plant_id):
+    garbage = np.random.default_rng(7).bytes(10 * 1024 * 1024)
+    with server.client() as c:
+        r = c.put(f"/v1/plants/{plant_id}/prior", content=garbage, headers=NPY)
+        assert r.status_code == 422, r.text
+        assert r.json()["code"] == "invalid_cloud"
+        assert r.json()["message"].startswith("not an NPY file: expected the magic bytes b'\\x93NUMPY', found "
+                                              "10485760 bytes starting b'")
+        assert "pickle" not in r.json()["message"]
+        r = c.put(f"/v1/plants/{plant_id}/prior", content=npy(cloud(50)), headers={"Content-Type": "application/x-ply"})
+        assert (r.status_code, r.json()["code"]) == (422, "invalid_cloud")
+        assert r.json()["message"] == "not a PLY file: expected a header starting 'ply', found an NPY file"
+        assert c.get(f"/v1/plants/{plant_id}").status_code == 404  # nothing stored
+
+
+def test_a_json_route_without_a_json_content_type_names_the_header(server, plant_id):
+    body = json.dumps({"views": _views([0, 0, 0, 1], [0, 0, 0, 1])}).encode()
+    with server.client() as c:
+        r = c.post("/v1/path", content=body)  # httpx sends no Content-Type for raw bytes
+        assert r.status_code == 415, r.text
+        assert r.json() == {"code": "unsupported_media_type", "details": None, "message":
+                            "the Content-Type header is missing: this route takes a JSON body; send it with "
+                            "Content-Type: application/json"}
+        r = c.post(f"/v1/plants/{plant_id}/plan", content=body, headers={"Content-Type": "text/plain"})
+        assert (r.status_code, r.json()["message"]) == (415, "the Content-Type header is 'text/plain': this route "
+                                                        "takes a JSON body; send it with Content-Type: application/json")
+        # a JSON body that is not an object is still the validation error it was
+        r = c.post("/v1/path", content=b"[]", headers={"Content-Type": "application/json"})
+        assert (r.status_code, r.json()["code"]) == (422, "validation_error")
+        r = c.put(f"/v1/plants/{plant_id}/prior", content=npy(cloud(50)))
+        assert (r.status_code, r.json()["message"]) == (415, "prior: the Content-Type header is missing; send one of "
+                                                        "application/x-npy, application/x-ply, application/x-pcd, "
+                                                        "application/json")

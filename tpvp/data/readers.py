@@ -196,9 +196,27 @@ def _split_header(data: bytes, terminator: bytes, what: str) -> tuple[list[str],
     return header, body
 
 
+#: What a body that is not the format it claims looks like, by its first bytes.
+_MAGICS = ((b"\x93NUMPY", "an NPY file"), (b"ply", "a PLY file"), (b"\x89PNG", "a PNG image"),
+           (b"\x1f\x8b", "gzip data"), (b"PK\x03\x04", "a ZIP archive"))
+
+
+def found_format(data: bytes) -> str:
+    """What ``data`` looks like, for a message saying what was found instead of the format
+    expected: a known format by its magic bytes, JSON or PCD text, else its first 16 bytes."""
+    for magic, what in _MAGICS:
+        if data.startswith(magic):
+            return what
+    if re.match(rb"\s*[\[{]", data):
+        return "JSON text"
+    if re.search(rb"^(# \.PCD|VERSION|FIELDS) ", data[:512], flags=re.MULTILINE):
+        return "a PCD header"
+    return f"{len(data)} bytes starting {data[:16]!r}"
+
+
 def _parse_ply(data: bytes) -> np.ndarray:
     if not data.startswith(b"ply"):
-        raise CloudFormatError("not a PLY file (missing 'ply' magic)")
+        raise CloudFormatError(f"not a PLY file: expected a header starting 'ply', found {found_format(data)}")
     match = re.search(rb"end_header\r?\n", data)
     if match is None:
         raise CloudFormatError("PLY header is not terminated (no 'end_header' line)")
@@ -277,7 +295,7 @@ _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("
 def _parse_pcd(data: bytes) -> np.ndarray:
     match = re.search(rb"^DATA[ \t]+(\w+)[ \t]*\r?\n", data, flags=re.MULTILINE)
     if match is None:
-        raise CloudFormatError("not a PCD file (no 'DATA' header line)")
+        raise CloudFormatError(f"not a PCD file: expected a header ending in a 'DATA' line, found {found_format(data)}")
     kind = match.group(1).decode()
     header: dict[str, list[str]] = {}
     for line in data[: match.start()].decode("ascii", errors="replace").splitlines():
@@ -396,15 +414,38 @@ def _parse_xyz(data: bytes) -> np.ndarray:
 
 
 def _parse_npy(data: bytes) -> np.ndarray:
+    if not data.startswith(b"\x93NUMPY"):
+        raise CloudFormatError(f"not an NPY file: expected the magic bytes b'\\x93NUMPY', found {found_format(data)}")
+    _check_npy_header(data)
     try:
         array = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
-        raise CloudFormatError(f"NPY data is unreadable or truncated: {exc}") from None
+        raise CloudFormatError(f"NPY data is unreadable: {exc}") from None
     if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu":
         raise CloudFormatError("NPY data must hold a numeric (N, 3) array")
     if array.ndim != 2 or array.shape[1] != 3:
         raise CloudFormatError(f"NPY array must have shape (N, 3), got {array.shape}")
     return array.astype(np.float64)
+
+
+def _check_npy_header(data: bytes) -> None:
+    """Refuse an NPY header that is unreadable, holds no numbers (object arrays would need
+    pickle) or promises more data than ``data`` holds, before any array is allocated."""
+    buffer = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(buffer)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(buffer)
+    except (ValueError, OSError, EOFError) as exc:
+        raise CloudFormatError(f"NPY header is unreadable: {exc}") from None
+    if dtype.kind not in "fiu":
+        raise CloudFormatError(f"NPY array of dtype {dtype.str!r} is not a cloud: expected numbers, an (N, 3) "
+                               "float or integer array")
+    needed = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    have = len(data) - buffer.tell()
+    if have < needed:
+        raise CloudFormatError(f"NPY data is truncated: its header promises shape {tuple(shape)} of {dtype.str} "
+                               f"({needed} bytes), the file holds {have}")
 
 
 def _parse_gz(data: bytes) -> np.ndarray:
