@@ -7,7 +7,9 @@ from tpvp import nbv, viewspace
 from tpvp.data.series import bundled_series, series_pairs
 from tpvp.metrics import surface_coverage
 from tpvp.planner import PlannerConfig, config_with_overrides, plan_cycle
-from tpvp.scale import OBSERVATION_MARGIN, check_plant_scale, plant_radius, resolution_scale, resolve_plant_scale
+from tpvp.errors import InputError
+from tpvp.scale import (OBSERVATION_MARGIN, check_plant_scale, check_units, plant_radius, resolution_scale,
+                        resolve_plant_scale)
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GroundTruth, Scanner
 
@@ -94,3 +96,49 @@ def test_planning_is_invariant_under_a_uniform_scaling_of_all_inputs():
         assert len(set(plan.view_ids) ^ set(base.view_ids)) <= tolerance
         assert plan.predicted_coverage == pytest.approx(base.predicted_coverage, abs=1e-3)
         assert cov == pytest.approx(coverage, abs=0.003)  # 0.3 percentage points
+
+
+def _real_cycles():
+    """(label, prior, observation) of every bundled pair: the whole current plant, and the
+    scans of one or two views of it (a partial observation) as the simulator takes them."""
+    space = viewspace.hemisphere(32)
+    for series in bundled_series():
+        for pair in series_pairs(series):
+            yield pair.label, pair.prior, pair.current
+            scanner = Scanner(GroundTruth.from_points(pair.current, 0.002), table=True)
+            for views in (["17"], ["8"], ["21"], ["17", "8"]):
+                scans = np.vstack([scanner.capture(space.get(v)).points for v in views])
+                yield f"{pair.label} scans {'+'.join(views)}", pair.prior, scans
+
+
+@pytest.fixture(scope="module")
+def real_cycles():
+    return list(_real_cycles())
+
+
+def test_the_unit_check_passes_every_real_cycle(real_cycles):
+    assert len(real_cycles) == 25
+    for label, prior, observation in real_cycles:
+        check_units(prior, observation)  # growth and partial scans are not a unit change
+        check_units(observation, prior)  # nor is a plant that shrank as much (or a later prior)
+
+
+@pytest.mark.parametrize("factor, units", [(10, "millimetres vs centimetres"), (100, "centimetres vs metres"),
+                                           (1000, "millimetres vs metres")])
+def test_a_prior_and_an_observation_in_other_units_are_refused_with_the_factor(real_cycles, factor, units):
+    for label, prior, observation in real_cycles:
+        for larger, (p, o) in (("prior", (prior * factor, observation)), ("observation", (prior, observation * factor))):
+            smaller = "observation" if larger == "prior" else "prior"
+            with pytest.raises(InputError, match=rf"^the {larger} is about {factor}x the {smaller}: {units}\?") as info:
+                check_units(p, o)
+            assert info.value.code == "unit_mismatch", label
+            assert (info.value.details["factor"], info.value.details["larger"]) == (factor, larger)
+
+
+def test_a_plan_in_mixed_units_fails_before_the_registration(real_cycles, monkeypatch):
+    import tpvp.planner as planner
+
+    label, prior, observation = real_cycles[0]
+    monkeypatch.setattr(planner, "register_prior", lambda *a, **k: pytest.fail("registered"))
+    with pytest.raises(InputError, match="^the prior is about 100x the observation: centimetres vs metres"):
+        planner.approximate(prior * 100, observation)

@@ -224,10 +224,15 @@ METHODS = ("prior_guided", "information_gain")
 def next_best_view(method: str, prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace,
                    visited: Iterable[str], *, forbidden: Iterable[str] = (), camera: Camera | str | None = None,
                    plant_scale: float | str = "auto") -> NBVChoice:
-    """:func:`prior_guided` (needs ``prior``) or :func:`information_gain` (ignores it) by name."""
+    """:func:`prior_guided` (needs ``prior``; a prior in other units than the observation is
+    :func:`tpvp.scale.check_units`' ``unit_mismatch``) or :func:`information_gain` (ignores it) by
+    name."""
     if method == "prior_guided":
         if prior is None:
             raise ValueError("method 'prior_guided' needs a prior")
+        from tpvp.scale import check_units
+
+        check_units(prior, observation)
         return prior_guided(prior, observation, view_space, visited, forbidden=forbidden, camera=camera,
                             plant_scale=plant_scale)
     if method == "information_gain":

@@ -35,7 +35,7 @@ from tpvp.path import Leg, PathConfig, PathResult, Route, cost_matrix, route, sh
 from tpvp.registration import (RegistrationConfig, RegistrationResult, register, rigid_icp, select_alignment,
                                with_confidence)
 from tpvp.registration import get_profile as registration_profile
-from tpvp.scale import PlantScale, resolve_plant_scale
+from tpvp.scale import PlantScale, check_units, resolve_plant_scale
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
 from tpvp.viewspace import View, ViewSpace, check_plan_request
@@ -377,11 +377,15 @@ def approximate(prior: np.ndarray | None, observation: np.ndarray, config: Plann
 
     ``prior`` None is a plant's first planned cycle: the observation alone is planned on
     (flagged "no_prior"). ``registration``, one already computed for this prior and observation,
-    skips the registration. ``config`` defaults to :func:`default_config`.
+    skips the registration. ``config`` defaults to :func:`default_config`. A prior and an
+    observation in different units raise :class:`~tpvp.errors.InputError` ``unit_mismatch``
+    (:func:`tpvp.scale.check_units`) before any registration work.
     """
     config = config or default_config()
     observation = validate_points(observation, "observation")
     prior = None if prior is None else validate_points(prior, "prior")
+    if prior is not None and registration is None:
+        check_units(prior, observation)
     scale = plant_scale_of(config, prior, observation, registration)
     t0 = time.perf_counter()
     # 1. Registration of the prior onto the observation -> P~.

@@ -32,6 +32,7 @@ __all__ = [
     "PAPER_PLANT_RADIUS",
     "PlantScale",
     "check_plant_scale",
+    "check_units",
     "plant_radius",
     "resolution_scale",
     "resolve_plant_scale",
@@ -122,3 +123,64 @@ def resolution_scale(points: np.ndarray) -> float:
     sample = pts[:: max(1, len(pts) // SPACING_SAMPLE)]
     dist = Neighbours(pts).query(sample, k=2)[0].reshape(len(sample), 2)[:, 1]
     return float(np.median(dist)) / (SPACING_MARGIN * PAPER_SPACING)
+
+
+#: Prior and observation of one plant whose extents differ by this factor or more (either way)
+#: are in different units, when their point spacings differ the same way by at least
+#: :data:`UNIT_SPACING_RATIO`. Genuine cycles stay far inside: a plant grows 1.5-3x between scans
+#: and a partial scan is smaller than the whole prior (on the bundled pairs and their simulated
+#: scans the extent ratio is 0.82-1.21, on a seedling maize series 0.46-0.89).
+UNIT_EXTENT_RATIO = 5.0
+#: ... and a unit change scales the spacing as much as the extent, where a change of sensor
+#: (a raw scan against a fused model: 0.28-1.07 on the same pairs) moves the spacing alone.
+UNIT_SPACING_RATIO = 2.0
+#: The unit pairs a factor of 10, 100 or 1000 usually means.
+_UNIT_PAIRS = {10: "millimetres vs centimetres", 100: "centimetres vs metres", 1000: "millimetres vs metres"}
+
+
+def _extent(points: np.ndarray) -> float:
+    """Diagonal of the 1st-99th percentile box, metres (a few outliers do not set it)."""
+    low, high = np.percentile(points, [1, 99], axis=0)
+    return float(np.linalg.norm(high - low))
+
+
+def _spacing(points: np.ndarray) -> float:
+    """Median nearest-neighbour distance (on an even sample), metres; 0 below 8 points."""
+    return resolution_scale(points) * SPACING_MARGIN * PAPER_SPACING
+
+
+def check_units(prior: np.ndarray, observation: np.ndarray) -> None:
+    """Refuse a prior and an observation of one plant that are in different units.
+
+    ``prior (N, 3)`` and ``observation (M, 3)`` should both be metres. When their extents (the
+    diagonal of the 1st-99th percentile box) differ by :data:`UNIT_EXTENT_RATIO` or more and
+    their point spacings (median nearest-neighbour distance) differ the same way by
+    :data:`UNIT_SPACING_RATIO` or more, raises :class:`~tpvp.errors.InputError`
+    ``unit_mismatch`` naming the likely factor (the power of ten nearest the extent ratio) and
+    units, e.g. "the prior is about 100x the observation: centimetres vs metres?". ``details``:
+    ``factor``, ``larger`` ("prior" or "observation"), ``extent_ratio`` and ``spacing_ratio``
+    (prior / observation).
+    """
+    from tpvp.errors import InputError
+
+    prior = validate_points(prior, "prior")
+    observation = validate_points(observation, "observation")
+    extents = _extent(prior), _extent(observation)
+    if min(extents) <= 0:
+        return
+    ratio = extents[0] / extents[1]
+    if 1.0 / UNIT_EXTENT_RATIO < ratio < UNIT_EXTENT_RATIO:
+        return
+    spacings = _spacing(prior), _spacing(observation)
+    spacing_ratio = spacings[0] / spacings[1] if min(spacings) > 0 else None
+    if spacing_ratio is not None and not (spacing_ratio >= UNIT_SPACING_RATIO if ratio > 1
+                                          else spacing_ratio <= 1.0 / UNIT_SPACING_RATIO):
+        return
+    larger, smaller = ("prior", "observation") if ratio > 1 else ("observation", "prior")
+    factor = int(10 ** min(3, max(1, round(abs(np.log10(ratio))))))
+    spacing = "" if spacing_ratio is None else f", point spacing {spacing_ratio:.3g}x"
+    raise InputError(
+        f"the {larger} is about {factor}x the {smaller}: {_UNIT_PAIRS[factor]}? (extents {extents[0]:.4g} and "
+        f"{extents[1]:.4g} for prior and observation{spacing}); send both clouds in metres",
+        "unit_mismatch",
+        {"factor": factor, "larger": larger, "extent_ratio": ratio, "spacing_ratio": spacing_ratio})

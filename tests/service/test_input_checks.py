@@ -114,3 +114,19 @@ def test_a_json_route_without_a_json_content_type_names_the_header(server, plant
         assert (r.status_code, r.json()["message"]) == (415, "prior: the Content-Type header is missing; send one of "
                                                         "application/x-npy, application/x-ply, application/x-pcd, "
                                                         "application/json")
+
+
+def test_a_prior_in_centimetres_and_an_observation_in_metres_are_refused_naming_the_factor(server, plant_id):
+    pair = series_pairs(next(s for s in bundled_series() if s.name == "tomato"), last=1)[0]
+    seedling = 0.2  # a plant of about 5 cm: in centimetres its prior is a 4.5 "m" plant, under the extent limit
+    with server.client() as c:
+        assert c.put(f"/v1/plants/{plant_id}/prior", content=npy(pair.prior * seedling * 100), headers=NPY).status_code == 201
+        for route, extra in (("register", {}), ("plan", {"view_space": {"preset": "hemisphere", "n": 8}})):
+            r = c.post(f"/v1/plants/{plant_id}/{route}",
+                       json={"observation": {"data": b64(pair.current * seedling), "format": "npy"}, **extra})
+            assert r.status_code == 422, r.text
+            body = r.json()
+            assert body["code"] == "unit_mismatch"
+            assert body["message"].startswith("the prior is about 100x the observation: centimetres vs metres?")
+            assert (body["details"]["factor"], body["details"]["larger"]) == (100, "prior")
+        assert c.get(f"/v1/plants/{plant_id}/registrations").json()["count"] == 0
