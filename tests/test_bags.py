@@ -472,6 +472,9 @@ def test_tree_refuses_two_parents_both_kinds_and_loops():
         tree.add("a", "b", 0, (0, 0, 0), (0, 0, 0, 1), static=False)
     with pytest.raises(ValueError, match="zero quaternion"):
         tree.add("a", "d", 0, (0, 0, 0), (0, 0, 0, 0), static=True)
+    with pytest.raises(ValueError, match=r"'a' -> 'd' at 0\.000000000 s: rotation must be a unit quaternion \(x, y, z, "
+                                         r"w\); its norm is 2 "):
+        tree.add("a", "d", 0, (0, 0, 0), (0, 0, 0, 2), static=True)
     tree.add("b", "a", 0, (0, 0, 0), (0, 0, 0, 1), static=True)
     with pytest.raises(ValueError, match="the TF tree has a loop through"):
         tree.root("b")

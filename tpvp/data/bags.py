@@ -46,7 +46,7 @@ import numpy as np
 
 from tpvp.frames import DepthFrame, camera_from_info, pose_from_matrix
 from tpvp.sim.camera import Camera
-from tpvp.viewspace import quaternion_to_matrix
+from tpvp.viewspace import quaternion_to_matrix, unit_quaternion
 
 __all__ = [
     "BAG_DEPTH_ENCODINGS",
@@ -191,14 +191,13 @@ class TransformTree:
             raise ValueError(f"TF frame {child!r} is on both /tf_static and /tf")
         t = np.asarray(translation, dtype=np.float64)
         q = np.asarray(rotation, dtype=np.float64)
-        norm = float(np.linalg.norm(q))
-        if not (np.isfinite(t).all() and np.isfinite(q).all() and norm > 0):
-            raise ValueError(f"the transform {parent!r} -> {child!r} at {format_stamp(stamp)} s is not finite "
-                             "or has a zero quaternion")
+        if not (np.isfinite(t).all() and np.isfinite(q).all()):
+            raise ValueError(f"the transform {parent!r} -> {child!r} at {format_stamp(stamp)} s is not finite")
+        q = unit_quaternion(q, f"the transform {parent!r} -> {child!r} at {format_stamp(stamp)} s: rotation")
         if static:
-            self._static[child] = _rigid(t, q / norm)  # tf2 keeps the latest static transform
+            self._static[child] = _rigid(t, q)  # tf2 keeps the latest static transform
         else:
-            self._samples.setdefault(child, []).append((int(stamp), t, q / norm))
+            self._samples.setdefault(child, []).append((int(stamp), t, q))
             self._tracks.pop(child, None)
 
     @property
