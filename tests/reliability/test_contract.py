@@ -89,15 +89,17 @@ def test_the_exactly_one_of_rules_are_in_the_schema(server):
     assert schemas["ViewCreate"]["properties"]["orientation"]["not"] == {"items": {"minimum": -1e-9, "maximum": 1e-9}}
 
 
-@pytest.mark.parametrize("orientation, status", [
-    ([0, 0, 0, 0], 422), ([1e-10, 0, -1e-10, 0], 422), ([2e-9, 0, 0, 0], 200), ([0, 0, 0, 1], 200)])
-def test_the_quaternion_rule_is_the_schema_rule(server, orientation, status):
+@pytest.mark.parametrize("orientation, status, code", [
+    ([0, 0, 0, 0], 422, "validation_error"), ([1e-10, 0, -1e-10, 0], 422, "validation_error"),
+    ([2e-9, 0, 0, 0], 422, "invalid_orientation"), ([0, 0, 0, 1.0009], 200, None), ([0, 0, 0, 1], 200, None)])
+def test_the_quaternion_rule_is_the_schema_rule_then_the_unit_norm(server, orientation, status, code):
+    # the schema states "not zero"; the unit norm (within 1e-3) is the library's semantic check
     views = [{"id": "a", "position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]},
              {"id": "b", "position": [0, 0.4, 0], "orientation": orientation}]
     with server.client() as c:
         r = c.post("/v1/path", json={"views": views})
-    assert r.status_code == status, r.text
-    if status == 422:
+    assert (r.status_code, r.json().get("code")) == (status, code), r.text
+    if code == "validation_error":
         assert r.json()["details"][0]["loc"] == ["body", "views", 1, "orientation"]
 
 
