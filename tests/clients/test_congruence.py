@@ -312,3 +312,13 @@ def test_scans_agree(both, plant_id):
     ):
         errs = _errors(both, call)
         assert errs["http"] == errs["local"], errs
+
+
+def test_a_view_that_is_not_a_unit_quaternion_is_refused_alike_everywhere(both, plant_id, small_cloud):
+    views = [tc.ViewPose(id="a", position=[0.4, 0, 0], orientation=[0, 0, 0, 1]),
+             tc.ViewPose(id="b", position=[0, 0.4, 0], orientation=[0, 0, 0, 2])]
+    _both(both, lambda c: c.put_prior(plant_id, small_cloud))
+    for call in (lambda c: c.path(views),
+                 lambda c: c.plan(plant_id, tc.ViewSpaceSpec.from_views(views), observation=small_cloud)):
+        errs = _errors(both, call)
+        assert errs["http"] == errs["local"] == (tc.UnprocessableError, 422, "invalid_orientation"), errs
