@@ -245,8 +245,8 @@ async def path(ctx: Context, body: PathCreate) -> Route:
     """The shortest open path through the request's views."""
     ids = [v.id for v in body.views]
     check_route_request(ids, body.start, ctx.settings.max_views)
-    views_of_poses([(v.id, v.position, v.orientation) for v in body.views])  # the path needs no
-    # orientation, but a non-unit one is the caller's mistake all the same
+    # the path uses no orientation, but a non-unit one is the caller's mistake all the same
+    views_of_poses([(v.id, v.position, v.orientation) for v in body.views])
     positions = np.array([v.position for v in body.views], dtype=np.float64)
     route = await ctx.compute(tasks.path_task, ids, positions, body.start, body.metric, body.center, body.radius,
                               ctx.settings.max_views)

@@ -468,7 +468,7 @@ class LocalBackend:
         _library(check_route_request, ids, start, None)
         _library(views_of_poses, [(v["id"], v["position"], v["orientation"]) for v in body["views"]])
         positions = np.array([v["position"] for v in body["views"]], dtype=np.float64).reshape(-1, 3)
-        route = _library(route_views, [v["id"] for v in body["views"]], positions, start=start, metric=metric,
+        route = _library(route_views, ids, positions, start=start, metric=metric,
                          center=list(body["center"]), radius=radius)
         return PathPlan.model_validate(route.summary())
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -441,7 +442,7 @@ def _check_npy_header(data: bytes) -> None:
     if dtype.kind not in "fiu":
         raise CloudFormatError(f"NPY array of dtype {dtype.str!r} is not a cloud: expected numbers, an (N, 3) "
                                "float or integer array")
-    needed = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    needed = math.prod(shape) * dtype.itemsize  # Python integers: a hostile shape cannot overflow
     have = len(data) - buffer.tell()
     if have < needed:
         raise CloudFormatError(f"NPY data is truncated: its header promises shape {tuple(shape)} of {dtype.str} "
