@@ -831,13 +831,12 @@ def check_sees_plant(vis: SurfaceVisibility, view_space: ViewSpace, visited: Seq
     usable = np.ones(len(view_space), dtype=bool)
     usable[list(forbidden)] = False
     usable[list(visited)] = True
-    per_voxel = lambda rows: np.asarray(vis.matrix[np.flatnonzero(rows)].sum(axis=0)).ravel() > 0  # noqa: E731
     if n_surface == 0 or not usable.any():  # every view forbidden: the set cover's PlanningError
         return
-    visible = int(per_voxel(usable).sum())
+    visible = _seen_by(vis.matrix, usable)
     if visible >= MIN_VISIBLE_FRACTION * n_surface:
         return
-    by_forbidden = int(per_voxel(~usable).sum()) if (~usable).any() else 0
+    by_forbidden = _seen_by(vis.matrix, ~usable)
     offset = float(np.linalg.norm(np.asarray(view_space.center) - points.mean(axis=0)))
     share = visible / n_surface
     why = (f"no view sees any of the plant's {n_surface} surface voxels" if visible == 0
@@ -849,6 +848,14 @@ def check_sees_plant(vis: SurfaceVisibility, view_space: ViewSpace, visited: Seq
         f"plant's centroid (centre the view space on the plant, or give views that look at it)", "invalid_input",
         {"surface_voxels": n_surface, "visible_voxels": visible, "visible_fraction": share,
          "forbidden_visible_voxels": by_forbidden, "center_distance": offset})
+
+
+def _seen_by(matrix, views: np.ndarray) -> int:
+    """Surface voxels (columns of the (V, S) visibility ``matrix``) that at least one of the views
+    in the (V,) mask ``views`` sees."""
+    if not views.any():
+        return 0
+    return int((np.asarray(matrix[np.flatnonzero(views)].sum(axis=0)).ravel() > 0).sum())
 
 
 def _visibility(points, view_space, cfg: VisibilityConfig, camera, scale: float) -> SurfaceVisibility:
