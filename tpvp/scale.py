@@ -129,7 +129,8 @@ def resolution_scale(points: np.ndarray) -> float:
 #: are in different units, when their point spacings differ the same way by at least
 #: :data:`UNIT_SPACING_RATIO`. Genuine cycles stay far inside: a plant grows 1.5-3x between scans
 #: and a partial scan is smaller than the whole prior (on the bundled pairs and their simulated
-#: scans the extent ratio is 0.82-1.21, on a seedling maize series 0.46-0.89).
+#: scans the extent ratio is 0.82-1.21; on the shared phenotrack3d maize series, seedling to
+#: mature, scans three apart 0.46-0.89).
 UNIT_EXTENT_RATIO = 5.0
 #: ... and a unit change scales the spacing as much as the extent, where a change of sensor
 #: (a raw scan against a fused model: 0.28-1.07 on the same pairs) moves the spacing alone.
