@@ -260,7 +260,8 @@ class ViewCreate(_Strict):
 
     id: ViewId
     position: Vec3
-    orientation: Quat = Field(description="Camera-to-world rotation as a quaternion x, y, z, w (need not be unit; normalised).")
+    orientation: Quat = Field(description="Camera-to-world rotation, a unit quaternion x, y, z, w (norm within 1e-3 of 1, "
+                              "then normalised; any other norm is 422 `invalid_orientation`).")
     reachable: bool = Field(default=True, description="False forbids the view (the arm cannot reach it).")
     cost: float | None = Field(default=None, gt=0.0, le=1e6, description="Cost of using this view in the set cover (default 1; e.g. seconds to reach it).")
 
@@ -468,7 +469,11 @@ class RegistrationPublic(BaseModel):
     chamfer_before: float = Field(description="Chamfer distance prior vs observation before warping, metres.")
     chamfer_after: float = Field(description="Chamfer distance warped prior vs observation, metres.")
     iterations: int
-    converged: bool
+    converged: bool = Field(description="True when the warp had stopped improving: a stopping test ended the "
+                           "optimisation, or its budget ended with the best loss improved by less than "
+                           "`registration.checks.converged_tolerance` (1 %) over the last outer iteration. "
+                           "False: diverged, or still improving when the budget ended (the warp is usable; "
+                           "`low_confidence` says whether to trust it).")
     low_confidence: bool
     message: str | None = None
     profile: str | None = Field(default=None, description="Registration profile used.")
@@ -567,8 +572,16 @@ class PlanPublic(BaseModel):
     created_at: datetime
     views: list[ViewPublic] = Field(description="Chosen views (in path order when `include_path`); empty, with the flag "
                                     "`nothing_to_plan`, when the visited views already see the whole approximation.")
-    predicted_coverage: float = Field(description="Fraction of the approximation's voxels the chosen views see, in [0, 1].")
-    uncovered_voxels: int
+    predicted_coverage: float = Field(description="Fraction of the visible surface voxels (those some visited or allowed "
+                                      "view sees) that the visited and chosen views see, in [0, 1]: "
+                                      "1 - uncovered_voxels / (surface_voxels - unseeable_voxels).")
+    uncovered_voxels: int = Field(description="Visible surface voxels the visited and chosen views leave unseen (left out "
+                                  "by a coverage target below 1); 0 with `nothing_to_plan`.")
+    surface_voxels: int | None = Field(default=None, description="Every surface voxel of the approximation (null in plans "
+                                       "stored before it was reported).")
+    unseeable_voxels: int | None = Field(default=None, description="Surface voxels no visited or allowed view sees "
+                                         "(occluded, outside every view, or seen only by forbidden views); in no "
+                                         "coverage figure.")
     solver_status: str = Field(description="Set-cover solver status: `optimal`, `feasible`, `greedy` or `trivial`.")
     objective: float | None = None
     bound: float | None = None

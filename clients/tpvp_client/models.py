@@ -129,7 +129,11 @@ class Registration(_Model):
     chamfer_before: float = Field(description="Chamfer distance prior vs observation, metres.")
     chamfer_after: float = Field(description="Chamfer distance warped prior vs observation, metres.")
     iterations: int
-    converged: bool
+    converged: bool = Field(description="True when the warp had stopped improving: a stopping test ended the "
+                           "optimisation, or its budget ended with the best loss improved by less than "
+                           "`registration.checks.converged_tolerance` (1 %) over the last outer iteration. "
+                           "False: diverged, or still improving when the budget ended (the warp is usable; "
+                           "`low_confidence` says whether to trust it).")
     low_confidence: bool
     message: str | None = None
     profile: str | None = None
@@ -174,8 +178,11 @@ class Plan(_Model):
     registration_id: str | None = None
     created_at: datetime
     views: list[ViewPose]
-    predicted_coverage: float = Field(description="Fraction of the approximation's voxels seen, [0, 1].")
-    uncovered_voxels: int
+    predicted_coverage: float = Field(description="Fraction of the visible surface voxels seen by the visited and "
+                                      "chosen views, [0, 1]: 1 - uncovered_voxels / (surface_voxels - unseeable_voxels).")
+    uncovered_voxels: int = Field(description="Visible surface voxels left unseen (0 with `nothing_to_plan`).")
+    surface_voxels: int | None = Field(default=None, description="Every surface voxel of the approximation.")
+    unseeable_voxels: int | None = Field(default=None, description="Surface voxels no visited or allowed view sees.")
     solver_status: str
     objective: float | None = None
     bound: float | None = None
