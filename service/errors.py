@@ -120,6 +120,17 @@ def _body(code: str, message: str, details: Any = None) -> dict[str, Any]:
     return jsonable_encoder(ErrorPublic(code=code, message=message, details=details))
 
 
+def validation_error(errors: list[dict[str, Any]]) -> APIError:
+    """The error of a body that failed validation (``errors``: loc, msg, type each): 400
+    ``bad_request`` when it is not JSON at all, else 422 ``validation_error`` naming the first."""
+    first = errors[0] if errors else {"loc": [], "msg": "invalid request", "type": ""}
+    where = ".".join(str(p) for p in first["loc"])
+    broken = next((e for e in errors if e.get("type") == "json_invalid"), None)
+    if broken is not None:
+        return APIError(400, "bad_request", f"the body is not valid JSON: {broken['msg']}", details=errors)
+    return APIError(422, "validation_error", f"{where}: {first['msg']}", details=errors)
+
+
 def error_response(err: APIError) -> JSONResponse:
     return JSONResponse(_body(err.code, err.message, err.details), status_code=err.status, headers=err.headers)
 
@@ -137,9 +148,7 @@ def install(app: FastAPI) -> None:
                   for e in exc.errors()]
         if (wrong := json_content_type_error(request.headers.get("content-type"), errors)) is not None:
             return error_response(wrong)
-        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
-        where = ".".join(str(p) for p in first["loc"])
-        return JSONResponse(_body("validation_error", f"{where}: {first['msg']}", errors), status_code=422)
+        return error_response(validation_error(errors))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

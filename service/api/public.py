@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from ..core.config import Settings
-from ..errors import APIError
+from ..errors import APIError, validation_error
 from ..models import SETTING_BOUND, BoundingBox, FramePublic, FusionPublic, PlantPublic, PriorVersionPublic, ScanPublic
 from ..storage import FrameRecord, PlantRecord, PriorVersionRecord, ScanRecord
 
@@ -48,15 +48,12 @@ def scan_public(scan: ScanRecord) -> ScanPublic:
 
 
 def parse_json(model: type[M], raw: bytes) -> M:
-    """``model`` from a raw JSON body; 422 ``validation_error`` like FastAPI's own."""
+    """``model`` from a raw JSON body; refused as FastAPI's own bodies are (:func:`validation_error`)."""
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:
-        errors = [{"loc": ["body", *e.get("loc", ())], "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
-        first = errors[0]
-        raise APIError(422, "validation_error", f"{'.'.join(map(str, first['loc']))}: {first['msg']}",
-                       details=errors) from None
+        raise validation_error([{"loc": ["body", *e.get("loc", ())], "msg": e.get("msg", ""), "type": e.get("type", "")}
+                                for e in exc.errors()]) from None
 
 
 def json_schema_of(model: type[BaseModel]) -> dict:
