@@ -13,7 +13,7 @@ import importlib
 _SUITES = {
     "planning": ("tpvp.bench.planning", "the paper's view-planning benchmark (default)"),
     "registration": ("tpvp.bench.registration", "non-rigid registration and next-best view"),
-    "large-space": ("tpvp.bench.large_space", "one plant planned over 1000 Poisson-disk box candidates"),
+    "large-space": ("tpvp.bench.large_space", "one plant planned over 1000 Poisson-disk box or shell candidates"),
     "rows": ("tpvp.bench.rows", "crop rows of 3 and 5 real plants planned in one pass vs the alternatives"),
     "fusion": ("tpvp.bench.fusion", "a cycle's depth frames fused into one surface: seconds, accuracy, pose fixes"),
 }
