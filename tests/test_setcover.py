@@ -429,3 +429,137 @@ def test_covers_with_the_local_search_still_match_brute_force(seed, monkeypatch)
     assert result.status == "optimal" and result.objective == best
     plain = solve_set_cover(matrix, num_workers=2)
     assert plain.status == "optimal" and plain.objective == _brute_full_cover_size(matrix[:, matrix.any(axis=0)])
+
+
+# --------------------------------------------------------------------------------------------
+# Proven bounds: the LP relaxation's, whatever CP-SAT manages in its time
+
+
+@pytest.fixture
+def cp_sat_finds_nothing(monkeypatch):
+    """CP-SAT stopped before any solution (as on a starved machine at its time limit)."""
+    from ortools.sat.python import cp_model
+
+    monkeypatch.setattr(cp_model.CpSolver, "Solve", lambda self, model, *args: cp_model.UNKNOWN)
+
+
+def _triangles(n):
+    """n disjoint odd cycles: voxels 3k..3k+2, views 3k..3k+2, view 3k+i sees voxels 3k+i and
+    3k+(i+1)%3. Every cover takes 2 views per cycle; the LP takes 1.5 (each view at 1/2)."""
+    matrix = np.zeros((3 * n, 3 * n), dtype=bool)
+    for k in range(n):
+        for i in range(3):
+            matrix[3 * k + i, [3 * k + i, 3 * k + (i + 1) % 3]] = True
+    return matrix
+
+
+def test_lp_bound_of_odd_cycles_is_their_fractional_cover():
+    from tpvp.setcover import _lp_relaxation
+
+    n = 4
+    relaxation = _lp_relaxation(_triangles(n), np.ones(3 * n, dtype=np.int64), np.full(3 * n, 2.0),
+                                need=None, group_needs=None, demand=np.ones(3 * n), time_limit_s=10)
+    assert relaxation.bound == pytest.approx(2.0 * 1.5 * n, abs=1e-6)
+    assert relaxation.values == pytest.approx(np.full(3 * n, 0.5), abs=1e-6)
+
+
+def test_stopped_solver_still_returns_the_rounded_lp_bound(cp_sat_finds_nothing):
+    # The LP gives 1.5 per cycle (6 in all), rounded up to whole views: 6 <= the optimum 8.
+    result = solve_set_cover(_triangles(4), num_workers=2)
+    assert result.status == "greedy" and result.timed_out
+    assert result.objective == 8 and result.bound == 6
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("case", ["full", "partial", "weighted", "redundant", "groups"])
+@pytest.mark.parametrize("lp", ["solved", "out_of_time"])
+def test_bound_without_cp_sat_never_exceeds_the_brute_force_optimum(seed, case, lp, cp_sat_finds_nothing,
+                                                                    monkeypatch):
+    # "out_of_time": HiGHS gives no duals, so the bound is the quick packing bound.
+    import types
+
+    import scipy.optimize
+
+    if lp == "out_of_time":
+        monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: types.SimpleNamespace(status=1, ineqlin=None))
+    rng = np.random.default_rng(1100 + seed)
+    matrix = _random_instance(1100 + seed, n_views=9, density=0.3)
+    costs = rng.uniform(0.5, 3.0, size=9) if case == "weighted" else np.ones(9)
+    kwargs = {"num_workers": 2, "visited": [0]}
+    if case == "partial":
+        kwargs["target_coverage"] = 0.8
+    if case == "weighted":
+        kwargs["costs"] = costs
+    redundancy = 2 if case in ("redundant", "groups") else 1
+    group, targets = None, None
+    if case == "groups":
+        group, targets = rng.integers(0, 2, size=40), [0.7, 0.9]
+        kwargs.update(groups=group, group_targets=targets)
+    result = solve_set_cover(matrix, redundancy=redundancy, **kwargs)
+    best = _brute_redundant_min_cost(matrix, costs, kwargs.get("target_coverage", 1.0), list(range(1, 9)), [0],
+                                     redundancy, group, targets)
+    assert 0 < result.bound <= best + 1e-9
+    assert result.objective >= best - 1e-9
+    assert result.status in ("optimal", "greedy")  # nothing but the greedy cover and the LP
+    assert (result.status == "optimal") == (result.objective <= result.bound + 1e-9)
+
+
+def _lp_optimum(matrix, target=1.0):
+    """The LP relaxation's optimum (unit costs, every voxel coverable) by linprog on the
+    unreduced matrix."""
+    from scipy.optimize import linprog
+
+    n_views, n_voxels = matrix.shape
+    need = int(np.ceil(target * n_voxels - 1e-9))
+    a_ub = np.block([[-matrix.T.astype(float), np.eye(n_voxels)], [np.zeros((1, n_views)), -np.ones((1, n_voxels))]])
+    b_ub = np.concatenate([np.zeros(n_voxels), [-need]])
+    c = np.concatenate([np.ones(n_views), np.zeros(n_voxels)])
+    return linprog(c, A_ub=sp.csr_matrix(a_ub), b_ub=b_ub, bounds=(0, 1), method="highs").fun
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("target", [1.0, 0.95])
+def test_large_problem_steps_with_cp_sat_stopped_early_carry_the_lp_bound(seed, target, monkeypatch,
+                                                                          cp_sat_finds_nothing):
+    # Every instance takes the large-problem steps (LP, CP-SAT on its support, search,
+    # CP-SAT); CP-SAT returns nothing, so the bound is the LP's rounded up (the reductions keep
+    # the LP's optimum), and the cover the greedy one or the search's.
+    import tpvp.setcover as setcover
+
+    monkeypatch.setattr(setcover, "_SEARCH_MIN_CELLS", 0)
+    rng = np.random.default_rng(1200 + seed)
+    matrix = rng.random((60, 300)) < 0.08
+    matrix = matrix[:, matrix.any(axis=0)]
+    result = solve_set_cover(matrix, target_coverage=target, num_workers=2)
+    assert result.bound == np.ceil(_lp_optimum(matrix, target) - 1e-6) > 0
+    assert result.bound <= result.objective == len(result.views)
+    assert result.covered_fraction >= target - 1e-12
+    assert (result.status == "optimal") == (result.objective == result.bound)
+
+
+def _blocks(n_blocks=8, block=40, n_small=6, seed=0):
+    """Disjoint blocks of voxels, one view seeing each whole block and ``n_small`` views per
+    block seeing random halves of it: each block needs a view of its own (the LP's bound is
+    ``n_blocks``), and the greedy cover takes the whole-block views."""
+    rng = np.random.default_rng(seed)
+    matrix = np.zeros((n_blocks * (n_small + 1), n_blocks * block), dtype=bool)
+    for b in range(n_blocks):
+        cols = slice(b * block, (b + 1) * block)
+        matrix[b, cols] = True
+        for k in range(n_small):
+            matrix[n_blocks + b * n_small + k, cols] = rng.random(block) < 0.5
+    return matrix
+
+
+def test_cover_that_meets_the_lp_bound_is_optimal_without_cp_sat(monkeypatch):
+    import tpvp.setcover as setcover
+    from ortools.sat.python import cp_model
+
+    def fail(self, model, *args):
+        raise AssertionError("CP-SAT ran although the LP bound proves the greedy cover")
+
+    monkeypatch.setattr(setcover, "_SEARCH_MIN_CELLS", 0)
+    monkeypatch.setattr(cp_model.CpSolver, "Solve", fail)
+    result = solve_set_cover(_blocks(), num_workers=2)
+    assert result.status == "optimal" and not result.timed_out
+    assert result.objective == result.bound == 8 and result.views == tuple(range(8))

@@ -30,13 +30,28 @@ only while every demand is 1 (a dominated view may be the second view a voxel ne
 
 CP-SAT is given ``num_workers`` explicitly (with 1-2 workers it may not prove optimality in a
 minute on 100 x 10k instances), a time limit, and a greedy solution as a hint; the result says
-whether the solution is proven ``optimal`` or only ``feasible`` and carries the solver's bound.
-When CP-SAT stops without proving an optimum (a crop row of 1000 candidates: it often returns
-the greedy hint), the hint matters: before CP-SAT runs on a large reduced problem, a local
-search improves the greedy cover within a share of the time (take a few overlapping views out, put views back greedily,
-drop those no longer needed, keep the result when it costs no more; it stops early once moves
-stop paying) and CP-SAT starts from its result (minimum-cost covers only, not the view-budget
-variant).
+whether the solution is proven ``optimal`` or only ``feasible`` and carries a proven bound.
+
+Minimum-cost covers also get the bound of the linear-programming relaxation (``x_v`` and the
+covered indicators in [0, 1], solved with HiGHS through ``scipy.optimize.linprog``): by weak
+duality any non-negative duals ``lambda`` of the constraints ``A z <= b`` give the bound
+``-lambda b + sum_j min(0, c_j + (A^T lambda)_j)``, so the bound taken from HiGHS's duals holds
+whatever their accuracy, and under equal costs it is rounded up to whole views. On a large
+reduced problem (a crop row, a 1000-candidate space; CP-SAT there often stops with the greedy
+hint and no bound) the stage runs
+
+1. the greedy cover, then the LP relaxation (its bound; a share of the time);
+2. CP-SAT on the small problem of the views the LP uses (its support) and the hint's, started
+   from the hint: the LP's support usually holds a cover as small as the optimum's;
+3. the local search on the best cover so far (take a few overlapping views out, put views back
+   greedily, drop those no longer needed, keep the result when it costs no more; it stops once
+   moves stop paying or the cover meets the bound);
+4. CP-SAT on the whole problem from the best cover, told the bound (so a cover that meets it is
+   proven at once),
+
+and stops as soon as a cover's cost meets the bound (then it is ``optimal``). A smaller
+problem goes to CP-SAT as it is, and gets the LP bound only when CP-SAT stops unproven. The
+view-budget variant (maximum coverage) uses CP-SAT alone.
 """
 
 from __future__ import annotations
@@ -76,6 +91,17 @@ _SEARCH_SHARE = 0.5
 #: CP-SAT proves the optimum of the planning benchmark's single-plant covers (32-63 views, at
 #: most 180k cells) within a fraction of a second, and the search would only add its time.
 _SEARCH_MIN_CELLS = 1_000_000
+
+#: Most of the time left after the greedy cover the LP relaxation may take on a large problem
+#: (HiGHS takes 0.4-0.8 CPU s on a 1000-candidate space's 995 x 3000 reduced problem).
+_LP_SHARE = 0.6
+
+#: Most of the time left after the LP the CP-SAT run on the LP's support may take (on a
+#: 1000-candidate space, about 90 views and 2500 merged columns: 0.3-1 s to its optimum).
+_SUPPORT_SHARE = 0.5
+
+#: An LP value above this puts the view in the LP's support.
+_SUPPORT_MIN = 1e-6
 
 #: The local search stops after this many moves in a row that found no cheaper cover.
 _SEARCH_STALL = 200
@@ -304,28 +330,30 @@ def solve_set_cover(
         patterns, weights, col_demand = patterns[:, keep_cols], weights[keep_cols], col_demand[keep_cols]
     group_needs = None if full_cover or column_group is None else (column_group, group_need)
 
-    hint = greedy_cover(patterns, weights, cost[view_ids], need=need, max_views=max_views,
+    view_cost = cost[view_ids]
+    hint = greedy_cover(patterns, weights, view_cost, need=need, max_views=max_views,
                         group_needs=group_needs, demand=col_demand)
-    greedy_cost = float(cost[view_ids][hint].sum())
-    # The limit bounds the whole call: the search and the solver share what the reductions left
-    # of it, less a reserve for the solver's shutdown and the epilogue (both slow on a loaded
-    # machine); the solver's share is counted after its model is built.
+    # The limit bounds the whole call: the stages share what the reductions left of it, less a
+    # reserve for the solver's shutdown and the epilogue (both slow on a loaded machine); the
+    # solver's share is counted after its model is built.
     deadline = start + (1.0 - _STOP_RESERVE) * time_limit_s
+    model = dict(need=None if full_cover else need, group_needs=group_needs, demand=col_demand)
+    solver = dict(num_workers=num_workers, seed=seed, deterministic=deterministic)
     if max_views is None and patterns.size >= _SEARCH_MIN_CELLS:
-        # The local search improves the hint within its share of the time (it stops sooner when
-        # moves stop paying).
-        # one target over every column unless per group (a full cover: all of them)
-        group, group_target = _targets(weights, int(weights.sum()) if full_cover else need, group_needs)
-        now = time.perf_counter()
-        hint = _local_search(patterns, weights, cost[view_ids], hint, col_demand, group, group_target,
-                             deadline=now + _SEARCH_SHARE * max(0.0, deadline - now), seed=seed)
-    chosen, status, objective, bound, timed_out = _solve_cp_sat(
-        patterns, weights, cost[view_ids], hint,
-        need=None if full_cover else need, max_views=max_views, group_needs=group_needs,
-        demand=col_demand, deadline=deadline, num_workers=num_workers, seed=seed, deterministic=deterministic,
-    )
-    if status == "greedy" and objective < greedy_cost - 1e-9:
-        status = "feasible"  # CP-SAT found nothing in time, but the search improved its hint
+        chosen, status, objective, bound, timed_out = _solve_large(
+            patterns, weights, view_cost, hint, deadline=deadline, **model, **solver)
+    else:
+        chosen, status, objective, bound, timed_out = _solve_cp_sat(
+            patterns, weights, view_cost, hint, max_views=max_views, deadline=deadline, **model, **solver)
+        if max_views is None and status != "optimal":
+            # CP-SAT stopped unproven: the LP's bound, in what the reserve leaves (a small
+            # problem's LP takes milliseconds).
+            relaxation = _lp_relaxation(patterns, weights, view_cost, **model,
+                                        time_limit_s=max(0.05, start + time_limit_s - time.perf_counter()))
+            status, bound = _with_bound(status, objective, bound, relaxation.bound, view_cost)
+            timed_out = status != "optimal"
+        if status == "greedy" and objective < float(view_cost[hint].sum()) - 1e-9:
+            status = "feasible"
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | (_count(matrix, np.asarray(views, dtype=np.int64), n_voxels) > 0)
     return _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
@@ -429,15 +457,202 @@ def _prune(patterns, weights, demand, group, target, chosen, seen, order) -> Non
 
 
 # --------------------------------------------------------------------------------------------
+# Large problems: LP bound, CP-SAT on the LP's support, local search, CP-SAT
+
+
+def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, deadline, num_workers,
+                 seed, deterministic):
+    """The steps of the module docstring for a large minimum-cost problem; returns what
+    :func:`_solve_cp_sat` does (chosen mask, status, objective, bound, timed_out)."""
+    greedy_cost = float(costs[hint].sum())
+
+    def left() -> float:
+        return max(0.0, deadline - time.perf_counter())
+
+    # 1. LP relaxation: a proven bound, and the views a fractional optimum uses.
+    relaxation = _lp_relaxation(patterns, weights, costs, need=need, group_needs=group_needs, demand=demand,
+                                time_limit_s=max(0.05, _LP_SHARE * left()))
+    bound = _rounded_bound(relaxation.bound, costs)
+    best = hint.copy()
+
+    def proven() -> bool:
+        return float(costs[best].sum()) <= bound + 1e-9
+
+    # 2. CP-SAT on the LP's support and the best cover's views: a small model, quick to solve.
+    if not proven() and relaxation.values is not None:
+        keep = (relaxation.values > _SUPPORT_MIN) | best
+        found = _support_cover(patterns, weights, costs, best, keep, need=need, group_needs=group_needs,
+                               demand=demand, lower_bound=bound, deadline=time.perf_counter() + _SUPPORT_SHARE * left(),
+                               num_workers=num_workers, seed=seed, deterministic=deterministic)
+        if float(costs[found].sum()) < float(costs[best].sum()) - 1e-9:
+            best = found
+    # 3. Local search on the best cover (it stops once the cover meets the bound).
+    if not proven():
+        group, target = _targets(weights, int(weights.sum()) if need is None else need, group_needs)
+        best = _local_search(patterns, weights, costs, best, demand, group, target,
+                             deadline=time.perf_counter() + _SEARCH_SHARE * left(), seed=seed, floor=bound)
+    if proven():
+        objective = float(costs[best].sum())
+        return best, "optimal", objective, objective, False
+    # 4. CP-SAT on the whole problem from the best cover, told the bound.
+    chosen, status, objective, cp_bound, timed_out = _solve_cp_sat(
+        patterns, weights, costs, best, need=need, max_views=None, group_needs=group_needs, demand=demand,
+        deadline=deadline, num_workers=num_workers, seed=seed, deterministic=deterministic, lower_bound=bound)
+    if status == "greedy" and objective < greedy_cost - 1e-9:
+        status = "feasible"  # CP-SAT found nothing in time, but the earlier steps improved the hint
+    return chosen, status, objective, cp_bound, timed_out
+
+
+def _support_cover(patterns, weights, costs, hint, keep, *, need, group_needs, demand, lower_bound, deadline,
+                   num_workers, seed, deterministic) -> np.ndarray:
+    """(V,) the best cover CP-SAT finds among the ``keep`` views (``hint`` among them) before
+    ``deadline``; columns that look alike from those views merge into one."""
+    rows = np.flatnonzero(keep)
+    keys = [demand] if group_needs is None else [demand, group_needs[0]]
+    sub, sub_weights, sub_keys = _merge_identical_columns(sp.csc_matrix(patterns[rows]), np.vstack(keys),
+                                                          enabled=True, weights=weights)
+    seen = sub.any(axis=0)  # a column no kept view sees cannot count
+    if need is None and not seen.all():
+        return hint.copy()  # cannot happen while the hint, a full cover, is kept
+    sub, sub_weights, sub_keys = sub[:, seen], sub_weights[seen], sub_keys[:, seen]
+    sub_group_needs = None if group_needs is None else (sub_keys[1], group_needs[1])
+    chosen, *_ = _solve_cp_sat(sub, sub_weights, costs[rows], hint[rows], need=need, max_views=None,
+                               group_needs=sub_group_needs, demand=sub_keys[0], deadline=deadline,
+                               num_workers=num_workers, seed=seed, deterministic=deterministic, lower_bound=lower_bound)
+    found = np.zeros(len(keep), dtype=bool)
+    found[rows[chosen]] = True
+    return found
+
+
+# --------------------------------------------------------------------------------------------
+# LP relaxation
+
+
+@dataclass(frozen=True)
+class _Relaxation:
+    """``bound``: a proven lower bound on the cost of every cover (:func:`_quick_bound`'s
+    when HiGHS ran out of time); ``values``: (V,) the LP's view values, or None then."""
+
+    bound: float
+    values: np.ndarray | None
+
+
+def _lp_relaxation(patterns, weights, costs, *, need, group_needs, demand, time_limit_s: float) -> _Relaxation:
+    """The LP relaxation of the reduced cover, solved by HiGHS within ``time_limit_s``.
+
+    Variables ``z = (x (V), y (U))`` in [0, 1] (``y`` only when ``need`` is given): a full cover
+    asks ``sum_v P[v, u] x_v >= demand[u]`` of every column; a partial one ``sum_v P[v, u] x_v
+    >= demand[u] y_u`` and, per group, ``sum_u weights[u] y_u >= `` its target. The bound is the
+    Lagrangian value of HiGHS's duals (see the module docstring), so it is a lower bound even
+    when they are inexact.
+    """
+    from scipy.optimize import linprog
+
+    n_views, n_cols = patterns.shape
+    sees = sp.csr_matrix(np.asarray(patterns, dtype=np.float64).T)  # (U, V)
+    demand = np.asarray(demand, dtype=np.float64)
+    if need is None:
+        a_ub, b_ub, c = -sees, -demand, np.asarray(costs, dtype=np.float64)
+    else:
+        group, target = _targets(weights, need, group_needs)
+        need_rows = sp.csr_matrix((-np.asarray(weights, dtype=np.float64), (group, np.arange(n_cols))),
+                                  shape=(len(target), n_cols))
+        a_ub = sp.vstack([sp.hstack([-sees, sp.diags(demand)]),
+                          sp.hstack([sp.csr_matrix((len(target), n_views)), need_rows])]).tocsr()
+        b_ub = np.concatenate([np.zeros(n_cols), -target.astype(np.float64)])
+        c = np.concatenate([np.asarray(costs, dtype=np.float64), np.zeros(n_cols)])
+    res = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=(0.0, 1.0), method="highs",
+                  options={"time_limit": float(time_limit_s)})
+    marginals = getattr(getattr(res, "ineqlin", None), "marginals", None)
+    if res.status != 0 or marginals is None:  # out of time: the quick bound instead
+        return _Relaxation(_quick_bound(patterns, weights, costs, need=need, group_needs=group_needs,
+                                        demand=demand), None)
+    duals = np.maximum(0.0, -np.asarray(marginals, dtype=np.float64))
+    reduced = c + a_ub.T @ duals
+    bound = float(-(duals @ b_ub) + np.minimum(0.0, reduced).sum())
+    return _Relaxation(max(0.0, bound - 1e-9 * (1.0 + abs(bound))), np.asarray(res.x[:n_views]))
+
+
+def _quick_bound(patterns, weights, costs, *, need, group_needs, demand) -> float:
+    """A proven lower bound on a cover's cost without an LP solve (tens of milliseconds): the
+    better of a packing bound and a knapsack bound.
+
+    Packing: dual values ``pi_u >= 0`` are raised column by column, the columns fewest views
+    see first, each as far as every view keeps ``c_v - sum_u P[v, u] pi_u >= 0``, so the views'
+    terms of the Lagrangian bound vanish; a full cover's bound is then ``sum_u demand[u] pi_u``.
+    A partial cover's adds the price ``mu_g`` of each group's covered weight, the best of the
+    concave ``mu T_g + sum_u min(0, demand[u] pi_u - mu w_u)`` (at one of its breakpoints).
+    Knapsack: a view adds at most ``G_v = sum_u P[v, u] w_u / demand[u]`` to the covered weight,
+    so the cover costs at least the cheapest fractional choice of views whose ``G_v`` sum to
+    the weight that must be covered (views taken by ``c_v / G_v``).
+    """
+    packing = _packing_bound(patterns, weights, costs, need=need, group_needs=group_needs, demand=demand)
+    weights = np.asarray(weights, dtype=np.float64)
+    need_weight = float(weights.sum()) if need is None else float(_targets(weights, need, group_needs)[1].sum())
+    gain = np.asarray(patterns, dtype=np.float64) @ (weights / np.asarray(demand, dtype=np.float64))
+    useful = gain > 0
+    order = np.argsort(costs[useful] / gain[useful], kind="stable")
+    gain, cost = gain[useful][order], np.asarray(costs, dtype=np.float64)[useful][order]
+    before = np.concatenate([[0.0], np.cumsum(gain)[:-1]])  # weight of the cheaper views
+    part = np.clip((need_weight - before) / gain, 0.0, 1.0)
+    return max(packing, float(cost @ part) * (1.0 - 1e-9))
+
+
+def _packing_bound(patterns, weights, costs, *, need, group_needs, demand) -> float:
+    """The packing bound of :func:`_quick_bound`."""
+    csc = sp.csc_matrix(np.asarray(patterns, dtype=bool))
+    demand = np.asarray(demand, dtype=np.float64)
+    slack = np.asarray(costs, dtype=np.float64).copy()
+    pi = np.zeros(csc.shape[1])
+    for u in np.argsort(np.diff(csc.indptr), kind="stable"):
+        views = csc.indices[csc.indptr[u]:csc.indptr[u + 1]]
+        if len(views):
+            pi[u] = max(0.0, float(slack[views].min()))
+            slack[views] -= pi[u]
+    if need is None:
+        return max(0.0, float(pi @ demand) * (1.0 - 1e-9))
+    group, target = _targets(weights, need, group_needs)
+    bound = 0.0
+    for g, t in enumerate(target):
+        cols = np.flatnonzero(group == g)
+        gain, weight = pi[cols] * demand[cols], np.asarray(weights, dtype=np.float64)[cols]
+        order = np.argsort(gain / weight, kind="stable")
+        gain, weight = gain[order], weight[order]
+        mu = gain / weight  # the breakpoints; at mu the columns up to it pay mu w_u - gain
+        values = mu * t - (mu * np.cumsum(weight) - np.cumsum(gain))
+        bound += max(0.0, float(values.max(initial=0.0)))
+    return bound * (1.0 - 1e-9)
+
+
+def _rounded_bound(bound: float, costs: np.ndarray) -> float:
+    """``bound`` rounded up to whole views when every view costs the same (a cover's cost is
+    then a multiple of that cost)."""
+    if costs.size and np.all(costs == costs[0]):
+        return math.ceil(bound / float(costs[0]) - 1e-6) * float(costs[0])
+    return bound
+
+
+def _with_bound(status: str, objective: float, bound: float, lp_bound: float, costs: np.ndarray) -> tuple[str, float]:
+    """``(status, bound)`` of a minimum-cost result given the LP bound too: the better of the
+    two bounds, and ``optimal`` once the cover's cost meets it."""
+    bound = max(bound, _rounded_bound(lp_bound, costs))
+    if objective <= bound + 1e-9:
+        return "optimal", objective
+    return status, bound
+
+
+# --------------------------------------------------------------------------------------------
 # CP-SAT model
 
 
 def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, num_workers,
-                  seed, deterministic, demand, group_needs=None):
+                  seed, deterministic, demand, group_needs=None, lower_bound=0.0):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
     CP-SAT runs until ``deadline`` (perf_counter seconds; at least 0.05 s), counted after the
     model is built: building it in Python takes about a second for 10^4 constraints.
+    ``lower_bound`` is a proven bound on a minimum cover's cost: under equal costs the model
+    states it (so a cover meeting it is proven at once), and the result's bound is never below it.
 
     ``need=None`` means every column must be covered (the paper's ILP); ``group_needs``
     ``(group (U,), need (G,))`` replaces the one ``need`` by one constraint per group;
@@ -481,6 +696,8 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
             model.Add(sum(x) <= int(max_views))
     total_cost = cp_model.LinearExpr.WeightedSum(x, [int(c) for c in int_costs])
     if max_views is None:
+        if unit_costs and lower_bound > 0:
+            model.Add(total_cost >= math.ceil(lower_bound / float(costs[0]) - 1e-6))
         model.Minimize(total_cost)
     else:
         # Lexicographic: coverage first, then cost (a cost sum never outweighs one voxel).
@@ -504,8 +721,6 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
         raw_bound = None
     else:
         raise SolverError(f"CP-SAT returned {solver.StatusName(code)} on the set cover")
-    timed_out = status != "optimal"
-
     if max_views is None:
         objective = float(costs[chosen].sum())
         if raw_bound is None:
@@ -514,9 +729,9 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
             bound = math.ceil(raw_bound - 1e-9) * float(costs[0]) / int(int_costs[0])
         else:
             bound = raw_bound * cost_unit
-        bound = min(bound, objective)
-        if status == "optimal":
-            bound = objective
+        bound = min(max(bound, _rounded_bound(lower_bound, costs)), objective)
+        if status == "optimal" or objective <= bound + 1e-9:
+            status, bound = "optimal", objective
     else:
         objective = float(_weight_covered(patterns, weights, chosen, demand))
         if raw_bound is None:
@@ -525,7 +740,7 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
             big = int(int_costs.sum()) + 1
             bound = float(math.floor((raw_bound + big - 1) / big))  # undo the cost tie-break
         bound = objective if status == "optimal" else max(bound, objective)
-    return chosen, status, objective, bound, timed_out
+    return chosen, status, objective, bound, status != "optimal"
 
 
 # --------------------------------------------------------------------------------------------
@@ -533,8 +748,9 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
 
 
 def _local_search(patterns, weights, costs, chosen, demand, group, group_target, *, deadline: float,
-                  seed: int) -> np.ndarray:
-    """A cheaper cover than ``chosen`` if one is found before ``deadline`` (perf_counter s).
+                  seed: int, floor: float = 0.0) -> np.ndarray:
+    """A cheaper cover than ``chosen`` if one is found before ``deadline`` (perf_counter s);
+    it stops at a cover costing ``floor`` or less (a proven lower bound: none is cheaper).
 
     Each move takes a few views out of the cover (a random one and those sharing the most
     columns with it), puts views back greedily (:func:`_fill`, most still-needed weight per
@@ -553,7 +769,7 @@ def _local_search(patterns, weights, costs, chosen, demand, group, group_target,
         return best  # not a cover of the targets: nothing to improve
     best_cost = float(costs[best].sum())
     stall = 0
-    while time.perf_counter() < deadline and best.sum() > 1 and stall < _SEARCH_STALL:
+    while time.perf_counter() < deadline and best.sum() > 1 and stall < _SEARCH_STALL and best_cost > floor + 1e-9:
         stall += 1
         mask, count = best.copy(), best_count.copy()
         members = np.flatnonzero(mask)
@@ -576,20 +792,23 @@ def _local_search(patterns, weights, costs, chosen, demand, group, group_target,
 # Reductions
 
 
-def _merge_identical_columns(sub: sp.csc_matrix, keys: np.ndarray, *,
-                             enabled: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Dense (V, U) patterns of the distinct voxel columns, (U,) their multiplicities and their
-    (K, U) keys: ``keys`` (K, S) integers (a demand, a group) are part of a column's identity."""
+def _merge_identical_columns(sub: sp.csc_matrix, keys: np.ndarray, *, enabled: bool,
+                             weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense (V, U) patterns of the distinct voxel columns, (U,) their total weights (each input
+    column weighs ``weights``, default 1: the merged counts) and their (K, U) keys: ``keys``
+    (K, S) integers (a demand, a group) are part of a column's identity."""
     dense = sub.toarray().astype(bool)
     keys = np.asarray(keys, dtype=np.int64).reshape(-1, dense.shape[1])
+    weights = np.ones(dense.shape[1], dtype=np.int64) if weights is None else np.asarray(weights, dtype=np.int64)
     if not enabled:
-        return dense, np.ones(dense.shape[1], dtype=np.int64), keys
+        return dense, weights, keys
     packed = np.packbits(dense, axis=0)  # (ceil(V/8), S) bytes: one key per column
     packed = np.vstack([packed] + [k.astype(">i8").view(np.uint8).reshape(-1, 8).T for k in keys])
-    _, first, counts = np.unique(packed.T, axis=0, return_index=True, return_counts=True)
+    _, first, inverse = np.unique(packed.T, axis=0, return_index=True, return_inverse=True)
+    totals = np.bincount(inverse.ravel(), weights, minlength=len(first)).astype(np.int64)
     order = np.argsort(first)
     picked = first[order]
-    return dense[:, picked], counts[order].astype(np.int64), keys[:, picked]
+    return dense[:, picked], totals[order], keys[:, picked]
 
 
 def _undominated_views(patterns: np.ndarray, costs: np.ndarray, *, enabled: bool) -> np.ndarray:
