@@ -82,9 +82,9 @@ _STOP_RESERVE = 0.05
 #: Integer resolution of per-view costs handed to CP-SAT (costs are scaled so the largest is this).
 _COST_SCALE = 1000
 
-#: Most of the time left after the reductions the local search may spend on CP-SAT's hint (on a
-#: 5-plant crop row of 1000 candidates CP-SAT returns the greedy cover after 3-5 s, while the
-#: search finds covers 3-4 views smaller within a second).
+#: Most of the time left after CP-SAT on the LP's support the local search may spend on the
+#: whole problem's hint (on a 5-plant crop row of 1000 candidates CP-SAT returned the greedy
+#: cover after 3-5 s, while the search found covers 3-4 views smaller within a second).
 _SEARCH_SHARE = 0.5
 
 #: Reduced problems of at least this many view x column cells get the local search; below it
@@ -166,15 +166,16 @@ class CoverResult:
     """The views chosen by :func:`solve_set_cover`.
 
     Attributes:
-        status: ``"optimal"`` (proven), ``"feasible"`` (a cover better than the greedy one,
-            from CP-SAT or the local search after it, optimality not proven within the time
-            limit), ``"greedy"`` (neither found anything better than the greedy hint in time;
-            the greedy solution is returned) or ``"trivial"`` (nothing left to
+        status: ``"optimal"`` (proven by CP-SAT, or the cover's cost meets ``bound``),
+            ``"feasible"`` (optimality not proven within the time limit; CP-SAT's best cover,
+            or the local search's), ``"greedy"`` (CP-SAT found no cover in time and nothing
+            improved the greedy one, which is returned) or ``"trivial"`` (nothing left to
             cover, no view chosen).
         objective: Total cost of the chosen views (their number under unit costs); in the
             maximum-coverage variant, the number of newly covered voxels.
-        bound: The solver's proven bound on ``objective`` (a lower bound when minimising cost, an
-            upper bound when maximising coverage); equals ``objective`` when optimal.
+        bound: A proven bound on ``objective`` (a lower bound when minimising cost: the best
+            of CP-SAT's and the LP relaxation's; an upper bound when maximising coverage, from
+            CP-SAT or the voxel count); equals ``objective`` when optimal.
         views: Chosen view indices (rows of the visibility matrix), ascending; visited views are
             not included.
         covered_fraction: Fraction of the coverable voxels seen by the visited and chosen views
@@ -230,10 +231,10 @@ def solve_set_cover(
             counting those the visited views already see.
         max_views: If given, maximise the covered voxels with at most this many new views
             (maximum coverage) instead of minimising cost; ties are broken by lower cost.
-        time_limit_s: Wall-clock limit of the call in seconds: CP-SAT runs for what the checks
-            and reductions leave of 95 % of it (at least 0.05 s; the rest is kept for stopping
-            the solver and building the result), then the best cover found is returned with its
-            bound.
+        time_limit_s: Wall-clock limit of the call in seconds: the solving steps share what
+            the checks and reductions leave of 95 % of it (CP-SAT at least 0.05 s; the rest is
+            kept for stopping the solver, a small problem's LP bound and building the result),
+            then the best cover found is returned with its bound.
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.

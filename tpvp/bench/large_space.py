@@ -13,7 +13,8 @@ views (those nearest the paper's oblique initial view and its mirror about the p
 visibility and set cover stages and of the whole cycle, the CPU seconds of those two stages run
 again on the same inputs (p50, all threads; unlike wall time not inflated by other work on a
 shared machine), the set
-cover's status, objective and bound, and the coverage the scanner measures for the visited and
+cover's status, objective and bound (of the last run; every run's status, views and bound
+too), and the coverage the scanner measures for the visited and
 planned views. ``load`` processes spinning on the CPU beside the plans stand for other work on
 the machine (the test suite running beside a planner); they stop before the CPU re-runs.
 """
@@ -62,6 +63,7 @@ class LargeSpaceRow:
     setcover_cpu_seconds: float
     total_seconds: float
     status: str
+    runs: tuple[tuple[str, float, float], ...]
     objective: float
     bound: float
     time_limit_s: float
@@ -145,7 +147,8 @@ def large_space_row(n_views: int = 1000, *, repeats: int = 3, profile: str = "fi
         plant=pair.label, space=region, n_views=len(space), repeats=repeats, profile=profile, load=load,
         visibility_seconds=p50("visibility"), visibility_cpu_seconds=float(np.median(cpu[:, 0])),
         setcover_seconds=p50("setcover"), setcover_cpu_seconds=float(np.median(cpu[:, 1])), total_seconds=p50("total"),
-        status=plan.solver_status, objective=plan.objective, bound=plan.bound,
+        status=plan.solver_status, runs=tuple((p.solver_status, p.objective, p.bound) for p in plans),
+        objective=plan.objective, bound=plan.bound,
         time_limit_s=config.setcover.time_limit_s, planned_views=len(plan.views),
         predicted_coverage=plan.predicted_coverage, measured_coverage=coverage,
         surface_voxels=plan.cover.n_voxels if plan.cover is not None else 0,
@@ -166,8 +169,9 @@ def _stage_cpu_seconds(approximation: np.ndarray, space, visited: list[int], con
 
 
 def format_row(row: LargeSpaceRow) -> str:
-    """The row as a small markdown table, with its case line."""
-    return "\n".join([
+    """The row as a small markdown table, with its case line and, over several runs, each
+    run's status, views and bound."""
+    lines = [
         f"large space: {row.plant}, {row.n_views} {row.space} candidates, profile {row.profile}, "
         f"p50 of {row.repeats} runs, {row.machine}" + (f", {row.load} spinning processes beside" if row.load else ""),
         "| candidates | visibility s (CPU s) | set cover s (CPU s) | total s | status | views (bound) "
@@ -177,7 +181,10 @@ def format_row(row: LargeSpaceRow) -> str:
         f"| {row.setcover_seconds:.2f} ({row.setcover_cpu_seconds:.2f}) | {row.total_seconds:.2f} "
         f"| {row.status} | {row.objective:g} ({row.bound:g}) | {100 * row.predicted_coverage:.2f} "
         f"| {100 * row.measured_coverage:.2f} |",
-    ])
+    ]
+    if len(row.runs) > 1:
+        lines.append("runs: " + ", ".join(f"{status} {objective:g} ({bound:g})" for status, objective, bound in row.runs))
+    return "\n".join(lines)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
