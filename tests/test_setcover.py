@@ -563,3 +563,25 @@ def test_cover_that_meets_the_lp_bound_is_optimal_without_cp_sat(monkeypatch):
     result = solve_set_cover(_blocks(), num_workers=2)
     assert result.status == "optimal" and not result.timed_out
     assert result.objective == result.bound == 8 and result.views == tuple(range(8))
+
+
+def test_lp_guided_greedy_proves_the_cover_the_plain_greedy_misses(monkeypatch):
+    # Views 0-2 see blocks of 2, 4 and 8 voxels, views 3 and 4 each half of every block: the
+    # greedy cover takes the three blocks, the optimum the two halves, which the LP (value 2)
+    # uses alone; priced by their LP values the greedy takes them, and the bound proves them.
+    import tpvp.setcover as setcover
+    from ortools.sat.python import cp_model
+
+    def fail(self, model, *args):
+        raise AssertionError("CP-SAT ran although the LP-guided greedy cover meets the bound")
+
+    matrix = np.zeros((5, 14), dtype=bool)
+    for view, block in enumerate([range(0, 2), range(2, 6), range(6, 14)]):
+        matrix[view, list(block)] = True
+        matrix[3, list(block)[::2]] = True
+        matrix[4, list(block)[1::2]] = True
+    assert greedy_cover(matrix, np.ones(14, dtype=np.int64), np.ones(5), need=14).sum() == 3
+    monkeypatch.setattr(setcover, "_SEARCH_MIN_CELLS", 0)
+    monkeypatch.setattr(cp_model.CpSolver, "Solve", fail)
+    result = solve_set_cover(matrix, num_workers=2)
+    assert result.status == "optimal" and result.views == (3, 4) and result.bound == 2

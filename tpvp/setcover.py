@@ -41,8 +41,9 @@ reduced problem (a crop row, a 1000-candidate space; CP-SAT there often stops wi
 hint and no bound) the stage runs
 
 1. the greedy cover, then the LP relaxation (its bound; a share of the time);
-2. CP-SAT on the small problem of the views the LP uses (its support) and the hint's, started
-   from the hint: the LP's support usually holds a cover as small as the optimum's;
+2. the greedy cover again with each view priced ``c_v / (x_v + 0.05)`` by its LP value, then
+   CP-SAT on the small problem of the views the LP uses (its support) and the best cover's,
+   started from that cover: the LP's support usually holds a cover as small as the optimum's;
 3. the local search on the best cover so far (take a few overlapping views out, put views back
    greedily, drop those no longer needed, keep the result when it costs no more; it stops once
    moves stop paying or the cover meets the bound);
@@ -99,6 +100,11 @@ _LP_SHARE = 0.6
 #: Most of the time left after the LP the CP-SAT run on the LP's support may take (on a
 #: 1000-candidate space, about 90 views and 2500 merged columns: 0.3-1 s to its optimum).
 _SUPPORT_SHARE = 0.5
+
+#: The LP-guided greedy cover prices a view ``c_v / (x_v + this)`` (``x_v`` its LP value), so
+#: the views the LP uses go first (on a 1000-candidate box: 31 views, the optimum, against the
+#: plain greedy's 37).
+_GUIDED_OFFSET = 0.05
 
 #: An LP value above this puts the view in the LP's support.
 _SUPPORT_MIN = 1e-6
@@ -479,7 +485,14 @@ def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, d
     def proven() -> bool:
         return float(costs[best].sum()) <= bound + 1e-9
 
-    # 2. CP-SAT on the LP's support and the best cover's views: a small model, quick to solve.
+    # 2. The greedy cover again with views priced by their LP values (milliseconds), then CP-SAT
+    # on the LP's support and the best cover's views: a small model, quick to solve.
+    if not proven() and relaxation.values is not None:
+        guided = greedy_cover(patterns, weights, costs / (relaxation.values + _GUIDED_OFFSET),
+                              need=int(weights.sum()) if need is None else need, group_needs=group_needs,
+                              demand=demand)
+        if float(costs[guided].sum()) < float(costs[best].sum()) - 1e-9:
+            best = guided
     if not proven() and relaxation.values is not None:
         keep = (relaxation.values > _SUPPORT_MIN) | best
         found = _support_cover(patterns, weights, costs, best, keep, need=need, group_needs=group_needs,
