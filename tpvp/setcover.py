@@ -36,7 +36,8 @@ Minimum-cost covers also get the bound of the linear-programming relaxation (``x
 covered indicators in [0, 1], solved with HiGHS through ``scipy.optimize.linprog``): by weak
 duality any non-negative duals ``lambda`` of the constraints ``A z <= b`` give the bound
 ``-lambda b + sum_j min(0, c_j + (A^T lambda)_j)``, so the bound taken from HiGHS's duals holds
-whatever their accuracy, and under equal costs it is rounded up to whole views. On a large
+whatever their accuracy, and under equal costs it is rounded up to whole views (when HiGHS
+runs out of time, a packing or knapsack bound from a few numpy passes stands in). On a large
 reduced problem (a crop row, a 1000-candidate space; CP-SAT there often stops with the greedy
 hint and no bound) the stage runs
 
