@@ -89,13 +89,14 @@ _COST_SCALE = 1000
 #: cover after 3-5 s, while the search found covers 3-4 views smaller within a second).
 _SEARCH_SHARE = 0.5
 
-#: Reduced problems of at least this many view x column cells get the local search; below it
-#: CP-SAT proves the optimum of the planning benchmark's single-plant covers (32-63 views, at
-#: most 180k cells) within a fraction of a second, and the search would only add its time.
+#: Reduced minimum-cost problems of at least this many view x column cells get the large-problem
+#: steps (LP, CP-SAT on its support, local search); below it CP-SAT proves the optimum of the
+#: planning benchmark's single-plant covers (32-63 views, at most 180k cells) within a fraction
+#: of a second, and the steps would only add their time (and may return another optimal cover).
 _SEARCH_MIN_CELLS = 1_000_000
 
 #: Most of the time left after the greedy cover the LP relaxation may take on a large problem
-#: (HiGHS takes 0.4-0.8 CPU s on a 1000-candidate space's 995 x 3000 reduced problem).
+#: (HiGHS takes 0.6-0.9 CPU s on a 1000-candidate space's 995 x 3000 reduced problem).
 _LP_SHARE = 0.6
 
 #: Most of the time left after the LP the CP-SAT run on the LP's support may take (on a
