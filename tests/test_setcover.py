@@ -382,7 +382,7 @@ def _brute_full_cover_size(matrix):
 def test_local_search_improves_the_greedy_cover_to_the_optimum(seed):
     # Seeded instances on which the greedy cover is not the smallest; the search (seeded, and
     # stopped by its stall rule, not by the clock) finds the brute-force optimum.
-    from tpvp.setcover import _local_search
+    from tpvp.setcover import _Clock, _local_search
 
     rng = np.random.default_rng(seed)
     matrix = rng.random((12, 50)) < 0.25
@@ -393,13 +393,13 @@ def test_local_search_improves_the_greedy_cover_to_the_optimum(seed):
     best = _brute_full_cover_size(matrix)
     assert greedy.sum() > best
     found = _local_search(matrix, weights, costs, greedy, np.ones(n, dtype=np.int64), np.zeros(n, dtype=np.int64),
-                          np.array([n]), deadline=float("inf"), seed=0)
+                          np.array([n]), clock=_Clock(float("inf"), 0.0, False), seed=0)
     assert found.sum() == best and matrix[found].any(axis=0).all()
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_local_search_keeps_every_group_target_and_demand(seed):
-    from tpvp.setcover import _local_search
+    from tpvp.setcover import _Clock, _local_search
 
     rng = np.random.default_rng(40 + seed)
     matrix = rng.random((14, 80)) < 0.3
@@ -411,7 +411,7 @@ def test_local_search_keeps_every_group_target_and_demand(seed):
     target = np.array([int(0.9 * weights[group == g].sum()) for g in range(3)])
     costs = rng.uniform(0.5, 2.0, size=14)
     start = greedy_cover(matrix, weights, costs, need=0, group_needs=(group, target), demand=demand)
-    found = _local_search(matrix, weights, costs, start, demand, group, target, deadline=float("inf"), seed=seed)
+    found = _local_search(matrix, weights, costs, start, demand, group, target, clock=_Clock(float("inf"), 0.0, False), seed=seed)
     ok = matrix[found].sum(axis=0) >= demand
     assert all(weights[ok & (group == g)].sum() >= target[g] for g in range(3))
     assert costs[found].sum() <= costs[start].sum() + 1e-9
@@ -585,3 +585,49 @@ def test_lp_guided_greedy_proves_the_cover_the_plain_greedy_misses(monkeypatch):
     monkeypatch.setattr(cp_model.CpSolver, "Solve", fail)
     result = solve_set_cover(matrix, num_workers=2)
     assert result.status == "optimal" and result.views == (3, 4) and result.bound == 2
+
+
+class _FastClock:
+    """A ``time`` module whose clock runs half a second per reading: a machine so loaded that
+    every wall-clock limit has passed by the time it is checked."""
+
+    def __init__(self) -> None:
+        import time
+
+        self.now = time.perf_counter()
+
+    def perf_counter(self) -> float:
+        self.now += 0.5
+        return self.now
+
+
+def test_deterministic_covers_do_not_depend_on_the_wall_clock(monkeypatch):
+    import tpvp.setcover as setcover
+
+    # a large problem (10^6 cells): the LP, the local search and CP-SAT all share the limit
+    rng = np.random.default_rng(0)
+    dense = rng.random((500, 2000)) < 0.01
+    dense[rng.integers(0, 500, 2000), np.arange(2000)] = True  # every voxel seen by some view
+    matrix = sp.csr_matrix(dense)
+    idle = solve_set_cover(matrix, deterministic=True, num_workers=1, time_limit_s=1.0)
+    monkeypatch.setattr(setcover, "time", _FastClock())
+    loaded = solve_set_cover(matrix, deterministic=True, num_workers=1, time_limit_s=1.0)
+    assert (loaded.status, loaded.views, loaded.bound) == (idle.status, idle.views, idle.bound)
+    assert matrix[list(idle.views)].sum(axis=0).min() >= 1
+
+
+def test_deterministic_local_search_counts_moves_not_seconds():
+    from tpvp.setcover import _Clock, _local_search
+
+    rng = np.random.default_rng(5)
+    matrix = rng.random((30, 200)) < 0.15
+    matrix[rng.integers(0, 30, 200), np.arange(200)] = True
+    n = matrix.shape[1]
+    weights, costs = np.ones(n, dtype=np.int64), np.ones(30)
+    start = np.ones(30, dtype=bool)
+    args = (matrix, weights, costs, start, np.ones(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.array([n]))
+    spent = _local_search(*args, clock=_Clock(0.0, 0.0, False), seed=1)  # a wall clock already past
+    assert spent.all()  # no move made
+    found = _local_search(*args, clock=_Clock(0.0, 0.0, True), seed=1)  # deterministic: moves, not time
+    assert found.sum() < 30 and matrix[found].any(axis=0).all()
+    assert np.array_equal(found, _local_search(*args, clock=_Clock(0.0, 0.0, True), seed=1))

@@ -113,6 +113,11 @@ _SUPPORT_MIN = 1e-6
 
 #: The local search stops after this many moves in a row that found no cheaper cover.
 _SEARCH_STALL = 200
+#: Deterministic mode: the local search's moves at most (it ends sooner on a stall or at the
+#: bound), and how many times its share CP-SAT's wall clock and HiGHS may run on a loaded
+#: machine before they are stopped anyway (CP-SAT's own stop is its deterministic time).
+_DETERMINISTIC_MOVES = 4 * _SEARCH_STALL
+_DETERMINISTIC_GUARD = 10.0
 
 #: Views the local search takes out of the cover at a time (the range it draws from).
 _SEARCH_MOVE = (2, 5)
@@ -157,9 +162,12 @@ class SetCoverConfig(BaseModel):
     reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
     seed: int = Field(0, description="CP-SAT random seed.")
     deterministic: bool = Field(
-        False, description="Interleave the CP-SAT workers in fixed batches (its `interleave_search`) "
-        "so one model always gives the same cover; parallel workers otherwise race, and among "
-        "several optimal covers any may come back. Slower on hard partial covers."
+        False, description="The same input always gives the same cover, under any machine load: "
+        "CP-SAT's workers interleaved in fixed batches (its `interleave_search`) and stopped by "
+        "its deterministic time instead of the wall clock (time_limit_s then counts deterministic "
+        "seconds, about wall seconds on an idle machine), the local search by its moves. Otherwise "
+        "parallel workers race and a loaded machine stops the search sooner, so among several "
+        "good covers any may come back. Slower on hard partial covers."
     )
 
     def solver_options(self) -> dict:
@@ -246,8 +254,10 @@ def solve_set_cover(
         num_workers: CP-SAT search workers.
         reduce: Apply the exact reductions described in the module docstring.
         seed: CP-SAT random seed.
-        deterministic: Run CP-SAT's workers interleaved in fixed batches, so the same input
-            gives the same cover (see :class:`SetCoverConfig`).
+        deterministic: The same input gives the same cover under any machine load: CP-SAT's
+            workers interleaved in fixed batches and stopped by deterministic time (its share of
+            the limit, about seconds on an idle machine; a loaded one takes longer), the local
+            search limited by moves (see :class:`SetCoverConfig`).
         groups: Optional (S,) integer group of every voxel in ``[0, G)`` (a crop row: the
             plant it belongs to). With ``group_targets`` each group must reach its own
             coverage target instead of ``target_coverage`` over all voxels.
@@ -345,20 +355,22 @@ def solve_set_cover(
     # The limit bounds the whole call: the stages share what the reductions left of it, less a
     # reserve for the solver's shutdown and the epilogue (both slow on a loaded machine); the
     # solver's share is counted after its model is built.
-    deadline = start + (1.0 - _STOP_RESERVE) * time_limit_s
+    clock = _Clock(start + (1.0 - _STOP_RESERVE) * time_limit_s, (1.0 - _STOP_RESERVE) * time_limit_s,
+                   deterministic)
     model = dict(need=None if full_cover else need, group_needs=group_needs, demand=col_demand)
-    solver = dict(num_workers=num_workers, seed=seed, deterministic=deterministic)
+    solver = dict(num_workers=num_workers, seed=seed, clock=clock)
     if max_views is None and patterns.size >= _SEARCH_MIN_CELLS:
         chosen, status, objective, bound, timed_out = _solve_large(
-            patterns, weights, view_cost, hint, deadline=deadline, **model, **solver)
+            patterns, weights, view_cost, hint, **model, **solver)
     else:
         chosen, status, objective, bound, timed_out = _solve_cp_sat(
-            patterns, weights, view_cost, hint, max_views=max_views, deadline=deadline, **model, **solver)
+            patterns, weights, view_cost, hint, max_views=max_views, **model, **solver)
         if max_views is None and status != "optimal":
             # CP-SAT stopped unproven: the LP's bound, in what the reserve leaves (a small
             # problem's LP takes milliseconds).
+            reserve = time_limit_s * (_DETERMINISTIC_GUARD if deterministic else 1.0)
             relaxation = _lp_relaxation(patterns, weights, view_cost, **model,
-                                        time_limit_s=max(0.05, start + time_limit_s - time.perf_counter()))
+                                        time_limit_s=max(0.05, start + reserve - time.perf_counter()))
             status, bound = _with_bound(status, objective, bound, relaxation.bound, view_cost)
             timed_out = status != "optimal"
         if status == "greedy" and objective < float(view_cost[hint].sum()) - 1e-9:
@@ -469,18 +481,41 @@ def _prune(patterns, weights, demand, group, target, chosen, seen, order) -> Non
 # Large problems: LP bound, CP-SAT on the LP's support, local search, CP-SAT
 
 
-def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, deadline, num_workers,
-                 seed, deterministic):
+class _Clock:
+    """The time the solving steps share. On the wall clock, the seconds to ``deadline``
+    (perf_counter). Deterministic, a fixed ``budget`` of seconds handed out in shares whatever
+    the machine's load: CP-SAT counts its share in deterministic time (about seconds on an idle
+    machine), the local search in moves, so the same input gives the same cover."""
+
+    def __init__(self, deadline: float, budget: float, deterministic: bool) -> None:
+        self.deadline, self.budget, self.deterministic = float(deadline), float(budget), bool(deterministic)
+
+    def left(self) -> float:
+        if self.deterministic:
+            return max(0.0, self.budget)
+        return max(0.0, self.deadline - time.perf_counter())
+
+    def share(self, fraction: float) -> "_Clock":
+        """A clock for a step given ``fraction`` of what is left (deterministic: taken from it)."""
+        amount = fraction * self.left()
+        if self.deterministic:
+            self.budget -= amount
+            return _Clock(self.deadline, amount, True)
+        return _Clock(time.perf_counter() + amount, amount, False)
+
+    def wall_limit(self) -> float:
+        """Seconds a step that only knows the wall clock (HiGHS) may run."""
+        return max(0.05, self.left() * (_DETERMINISTIC_GUARD if self.deterministic else 1.0))
+
+
+def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, clock: _Clock, num_workers,
+                 seed):
     """The steps of the module docstring for a large minimum-cost problem; returns what
     :func:`_solve_cp_sat` does (chosen mask, status, objective, bound, timed_out)."""
     greedy_cost = float(costs[hint].sum())
-
-    def left() -> float:
-        return max(0.0, deadline - time.perf_counter())
-
     # 1. LP relaxation: a proven bound, and the views a fractional optimum uses.
     relaxation = _lp_relaxation(patterns, weights, costs, need=need, group_needs=group_needs, demand=demand,
-                                time_limit_s=max(0.05, _LP_SHARE * left()))
+                                time_limit_s=clock.share(_LP_SHARE).wall_limit())
     bound = _rounded_bound(relaxation.bound, costs)
     best = hint.copy()
 
@@ -498,31 +533,31 @@ def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, d
     if not proven() and relaxation.values is not None:
         keep = (relaxation.values > _SUPPORT_MIN) | best
         found = _support_cover(patterns, weights, costs, best, keep, need=need, group_needs=group_needs,
-                               demand=demand, lower_bound=bound, deadline=time.perf_counter() + _SUPPORT_SHARE * left(),
-                               num_workers=num_workers, seed=seed, deterministic=deterministic)
+                               demand=demand, lower_bound=bound, clock=clock.share(_SUPPORT_SHARE),
+                               num_workers=num_workers, seed=seed)
         if float(costs[found].sum()) < float(costs[best].sum()) - 1e-9:
             best = found
     # 3. Local search on the best cover (it stops once the cover meets the bound).
     if not proven():
         group, target = _targets(weights, int(weights.sum()) if need is None else need, group_needs)
         best = _local_search(patterns, weights, costs, best, demand, group, target,
-                             deadline=time.perf_counter() + _SEARCH_SHARE * left(), seed=seed, floor=bound)
+                             clock=clock.share(_SEARCH_SHARE), seed=seed, floor=bound)
     if proven():
         objective = float(costs[best].sum())
         return best, "optimal", objective, objective, False
     # 4. CP-SAT on the whole problem from the best cover, told the bound.
     chosen, status, objective, cp_bound, timed_out = _solve_cp_sat(
         patterns, weights, costs, best, need=need, max_views=None, group_needs=group_needs, demand=demand,
-        deadline=deadline, num_workers=num_workers, seed=seed, deterministic=deterministic, lower_bound=bound)
+        clock=clock, num_workers=num_workers, seed=seed, lower_bound=bound)
     if status == "greedy" and objective < greedy_cost - 1e-9:
         status = "feasible"  # CP-SAT found nothing in time, but the earlier steps improved the hint
     return chosen, status, objective, cp_bound, timed_out
 
 
-def _support_cover(patterns, weights, costs, hint, keep, *, need, group_needs, demand, lower_bound, deadline,
-                   num_workers, seed, deterministic) -> np.ndarray:
-    """(V,) the best cover CP-SAT finds among the ``keep`` views (``hint`` among them) before
-    ``deadline``; columns that look alike from those views merge into one."""
+def _support_cover(patterns, weights, costs, hint, keep, *, need, group_needs, demand, lower_bound, clock: _Clock,
+                   num_workers, seed) -> np.ndarray:
+    """(V,) the best cover CP-SAT finds among the ``keep`` views (``hint`` among them) within
+    ``clock``; columns that look alike from those views merge into one."""
     rows = np.flatnonzero(keep)
     keys = [demand] if group_needs is None else [demand, group_needs[0]]
     sub, sub_weights, sub_keys = _merge_identical_columns(sp.csc_matrix(patterns[rows]), np.vstack(keys),
@@ -533,8 +568,8 @@ def _support_cover(patterns, weights, costs, hint, keep, *, need, group_needs, d
     sub, sub_weights, sub_keys = sub[:, seen], sub_weights[seen], sub_keys[:, seen]
     sub_group_needs = None if group_needs is None else (sub_keys[1], group_needs[1])
     chosen, *_ = _solve_cp_sat(sub, sub_weights, costs[rows], hint[rows], need=need, max_views=None,
-                               group_needs=sub_group_needs, demand=sub_keys[0], deadline=deadline,
-                               num_workers=num_workers, seed=seed, deterministic=deterministic, lower_bound=lower_bound)
+                               group_needs=sub_group_needs, demand=sub_keys[0], clock=clock,
+                               num_workers=num_workers, seed=seed, lower_bound=lower_bound)
     found = np.zeros(len(keep), dtype=bool)
     found[rows[chosen]] = True
     return found
@@ -661,12 +696,13 @@ def _with_bound(status: str, objective: float, bound: float, lp_bound: float, co
 # CP-SAT model
 
 
-def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, num_workers,
-                  seed, deterministic, demand, group_needs=None, lower_bound=0.0):
+def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, clock: _Clock, num_workers,
+                  seed, demand, group_needs=None, lower_bound=0.0):
     """Solve the reduced model; returns (chosen mask, status, objective, bound, timed_out).
 
-    CP-SAT runs until ``deadline`` (perf_counter seconds; at least 0.05 s), counted after the
-    model is built: building it in Python takes about a second for 10^4 constraints.
+    CP-SAT runs for what ``clock`` has left (at least 0.05 s), counted after the model is
+    built: building it in Python takes about a second for 10^4 constraints. A deterministic
+    clock interleaves its workers and stops it by deterministic time.
     ``lower_bound`` is a proven bound on a minimum cover's cost: under equal costs the model
     states it (so a cover meeting it is proven at once), and the result's bound is never below it.
 
@@ -723,10 +759,14 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
         model.AddHint(x[v], bool(hint[v]))
 
     solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = max(0.05, float(deadline) - time.perf_counter())
+    seconds = max(0.05, clock.left())
+    if clock.deterministic:
+        solver.parameters.max_deterministic_time = seconds
+        seconds *= _DETERMINISTIC_GUARD
+    solver.parameters.max_time_in_seconds = seconds
     solver.parameters.num_workers = int(num_workers)
     solver.parameters.random_seed = int(seed)
-    solver.parameters.interleave_search = bool(deterministic)
+    solver.parameters.interleave_search = clock.deterministic
     code = solver.Solve(model)
     if code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         chosen = np.array([solver.BooleanValue(xv) for xv in x], dtype=bool)
@@ -763,10 +803,11 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, deadline, 
 # Local search
 
 
-def _local_search(patterns, weights, costs, chosen, demand, group, group_target, *, deadline: float,
+def _local_search(patterns, weights, costs, chosen, demand, group, group_target, *, clock: _Clock,
                   seed: int, floor: float = 0.0) -> np.ndarray:
-    """A cheaper cover than ``chosen`` if one is found before ``deadline`` (perf_counter s);
-    it stops at a cover costing ``floor`` or less (a proven lower bound: none is cheaper).
+    """A cheaper cover than ``chosen`` if one is found within ``clock`` (deterministic: within
+    ``_DETERMINISTIC_MOVES`` moves); it stops at a cover costing ``floor`` or less (a proven
+    lower bound: none is cheaper).
 
     Each move takes a few views out of the cover (a random one and those sharing the most
     columns with it), puts views back greedily (:func:`_fill`, most still-needed weight per
@@ -784,9 +825,14 @@ def _local_search(patterns, weights, costs, chosen, demand, group, group_target,
     if np.any(_satisfied_weight(best_count, demand, weights, group, len(target)) < target):
         return best  # not a cover of the targets: nothing to improve
     best_cost = float(costs[best].sum())
-    stall = 0
-    while time.perf_counter() < deadline and best.sum() > 1 and stall < _SEARCH_STALL and best_cost > floor + 1e-9:
+    stall = moves = 0
+
+    def more_time() -> bool:
+        return moves < _DETERMINISTIC_MOVES if clock.deterministic else clock.left() > 0
+
+    while more_time() and best.sum() > 1 and stall < _SEARCH_STALL and best_cost > floor + 1e-9:
         stall += 1
+        moves += 1
         mask, count = best.copy(), best_count.copy()
         members = np.flatnonzero(mask)
         pivot = rng.choice(members)
