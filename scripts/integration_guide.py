@@ -153,6 +153,8 @@ def shorten(value: Any, *, items: int = 4, digits: int = 4) -> Any:
     rounded."""
     if isinstance(value, float):
         return float(f"{value:.{digits}g}")
+    if isinstance(value, str) and "?token=" in value:
+        return value.split("?token=")[0] + "?token=..."  # a signed page link
     if isinstance(value, list):
         head = [shorten(v, items=items, digits=digits) for v in value[:items]]
         return head + ([f"... {len(value) - items} more"] if len(value) > items else [])
