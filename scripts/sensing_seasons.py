@@ -95,12 +95,17 @@ def report(out: Path, markdown: Path) -> int:
     for plant in PLANTS:
         for space in SPACES:
             ideal = found.get(f"{plant}_{space}_ideal_tsdf")
-            base = _planned(ideal)["views"] if ideal else math.nan
+            base = _planned(ideal)["views"] if ideal and _planned(ideal) else math.nan
             for sensing, (label, _) in SENSINGS.items():
                 data = found.get(f"{plant}_{space}_{sensing}")
                 if data is None:
                     continue
                 s = _planned(data)
+                if s is None:  # every planned cycle failed (or the season had none)
+                    failed = data["summary"].get("failed", 0)
+                    lines.append(f"| {LABELS[plant]} | {space} | {label} | no planned cycle ({failed} failed) |"
+                                 + " - |" * 9)
+                    continue
                 cycles = [c for c in data["cycles"] if c["kind"] == "planned" and c["status"] == "ok"]
                 scale = sum(c["plant_scale"] for c in cycles) / max(1, len(cycles))
                 lines.append(
@@ -119,8 +124,9 @@ def report(out: Path, markdown: Path) -> int:
     return 0
 
 
-def _planned(data: dict) -> dict:
-    return data["summary"]["planned"]
+def _planned(data: dict) -> dict | None:
+    """The summary of a season's planned cycles; None when it has none that succeeded."""
+    return data["summary"].get("planned")
 
 
 def _pair(s: dict, a: str, b: str) -> str:
