@@ -132,7 +132,7 @@ class SimulationOptions:
     """Camera preset of the simulated scanner, sent with every NBV and plan."""
     profile: str | None = "fine"
     """Planner profile sent with every registration and plan (None: the service's default,
-    ``paper``); ``fine``, as ``tpvp bench``, is what the season targets were measured with."""
+    also ``fine``, as ``tpvp bench``: what the season targets were measured with)."""
     redundancy: int | None = None
     """Views each surface voxel must be seen by for the plan to count it covered, sent as the
     planner's ``setcover.redundancy`` (None: the profile's, 1). 2 makes a plan robust to a
