@@ -373,8 +373,8 @@ def solve_set_cover(
                                         time_limit_s=max(0.05, start + reserve - time.perf_counter()))
             status, bound = _with_bound(status, objective, bound, relaxation.bound, view_cost)
             timed_out = status != "optimal"
-        if status == "greedy" and objective < float(view_cost[hint].sum()) - 1e-9:
-            status = "feasible"
+    if status == "greedy" and objective < float(view_cost[hint].sum()) - 1e-9:
+        status = "feasible"  # CP-SAT found nothing in time, but the search or the LP's steps improved the hint
     views = tuple(sorted(int(v) for v in view_ids[chosen]))
     covered = seen_visited | (_count(matrix, np.asarray(views, dtype=np.int64), n_voxels) > 0)
     return _result(status, objective, bound, views, covered, n_coverable, uncoverable, n_voxels,
@@ -512,7 +512,6 @@ def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, c
                  seed):
     """The steps of the module docstring for a large minimum-cost problem; returns what
     :func:`_solve_cp_sat` does (chosen mask, status, objective, bound, timed_out)."""
-    greedy_cost = float(costs[hint].sum())
     # 1. LP relaxation: a proven bound, and the views a fractional optimum uses.
     relaxation = _lp_relaxation(patterns, weights, costs, need=need, group_needs=group_needs, demand=demand,
                                 time_limit_s=clock.share(_LP_SHARE).wall_limit())
@@ -546,12 +545,8 @@ def _solve_large(patterns, weights, costs, hint, *, need, group_needs, demand, c
         objective = float(costs[best].sum())
         return best, "optimal", objective, objective, False
     # 4. CP-SAT on the whole problem from the best cover, told the bound.
-    chosen, status, objective, cp_bound, timed_out = _solve_cp_sat(
-        patterns, weights, costs, best, need=need, max_views=None, group_needs=group_needs, demand=demand,
-        clock=clock, num_workers=num_workers, seed=seed, lower_bound=bound)
-    if status == "greedy" and objective < greedy_cost - 1e-9:
-        status = "feasible"  # CP-SAT found nothing in time, but the earlier steps improved the hint
-    return chosen, status, objective, cp_bound, timed_out
+    return _solve_cp_sat(patterns, weights, costs, best, need=need, max_views=None, group_needs=group_needs,
+                         demand=demand, clock=clock, num_workers=num_workers, seed=seed, lower_bound=bound)
 
 
 def _support_cover(patterns, weights, costs, hint, keep, *, need, group_needs, demand, lower_bound, clock: _Clock,
@@ -785,9 +780,9 @@ def _solve_cp_sat(patterns, weights, costs, hint, *, need, max_views, clock: _Cl
             bound = math.ceil(raw_bound - 1e-9) * float(costs[0]) / int(int_costs[0])
         else:
             bound = raw_bound * cost_unit
-        bound = min(max(bound, _rounded_bound(lower_bound, costs)), objective)
-        if status == "optimal" or objective <= bound + 1e-9:
-            status, bound = "optimal", objective
+        if status == "optimal":
+            bound = objective
+        status, bound = _with_bound(status, objective, bound, lower_bound, costs)
     else:
         objective = float(_weight_covered(patterns, weights, chosen, demand))
         if raw_bound is None:
