@@ -120,6 +120,12 @@ def _body(code: str, message: str, details: Any = None) -> dict[str, Any]:
     return jsonable_encoder(ErrorPublic(code=code, message=message, details=details))
 
 
+def validation_details(raw: list[dict[str, Any]], prefix: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """pydantic's or FastAPI's validation errors as an error body's ``details`` (loc, msg, type
+    each), every location under ``prefix``."""
+    return [{"loc": [*prefix, *e.get("loc", ())], "msg": e.get("msg", ""), "type": e.get("type", "")} for e in raw]
+
+
 def validation_error(errors: list[dict[str, Any]]) -> APIError:
     """The error of a body that failed validation (``errors``: loc, msg, type each): 400
     ``bad_request`` when it is not JSON at all, else 422 ``validation_error`` naming the first."""
@@ -144,8 +150,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
+        errors = validation_details(exc.errors())
         if (wrong := json_content_type_error(request.headers.get("content-type"), errors)) is not None:
             return error_response(wrong)
         return error_response(validation_error(errors))
@@ -175,9 +180,14 @@ def install(app: FastAPI) -> None:
         return JSONResponse(_body("internal_error", "internal server error"), status_code=500)
 
 
+def media_type(content_type: str | None) -> str:
+    """The media type of a Content-Type header, lower case, without its parameters."""
+    return (content_type or "").split(";", 1)[0].strip().lower()
+
+
 def is_json(content_type: str | None) -> bool:
     """Whether a Content-Type header names JSON (``application/json`` or ``application/*+json``)."""
-    media = (content_type or "").split(";", 1)[0].strip().lower()
+    media = media_type(content_type)
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 

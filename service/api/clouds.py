@@ -39,10 +39,6 @@ def cloud_download(json_schema: dict) -> dict[str, dict]:
     return {**{t: binary for f, t in MEDIA_TYPES.items() if f != "json"}, "application/json": {"schema": json_schema}}
 
 
-def media_type(request_content_type: str | None) -> str:
-    return (request_content_type or "").split(";", 1)[0].strip().lower()
-
-
 def parse_binary(data: bytes, content_type: str, settings: Settings, *, name: str) -> np.ndarray:
     """Points of a binary cloud body; 415 for an unknown Content-Type."""
     fmt = CONTENT_TYPES.get(content_type)

@@ -7,7 +7,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from ..core.config import Settings
-from ..errors import APIError, validation_error
+from ..errors import validation_details, validation_error
 from ..models import SETTING_BOUND, BoundingBox, FramePublic, FusionPublic, PlantPublic, PriorVersionPublic, ScanPublic
 from ..storage import FrameRecord, PlantRecord, PriorVersionRecord, ScanRecord
 
@@ -52,8 +52,7 @@ def parse_json(model: type[M], raw: bytes) -> M:
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:
-        raise validation_error([{"loc": ["body", *e.get("loc", ())], "msg": e.get("msg", ""), "type": e.get("type", "")}
-                                for e in exc.errors()]) from None
+        raise validation_error(validation_details(exc.errors(), ("body",))) from None
 
 
 def json_schema_of(model: type[BaseModel]) -> dict:

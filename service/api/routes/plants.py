@@ -8,9 +8,9 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from ... import planning
-from ...errors import APIError, responses
+from ...errors import APIError, media_type, responses
 from ...models import HEADER_VALUE_PATTERN, LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
-from ..clouds import BINARY_CLOUD_CONTENT, check_points, cloud_download, cloud_response, media_type, parse_binary
+from ..clouds import BINARY_CLOUD_CONTENT, check_points, cloud_download, cloud_response, parse_binary
 from ..deps import API_PREFIX, PlanningDep, PlantIdPath, VersionPath, StoreDep, TenantDep
 from ..public import body_ref, parse_json, plant_public, version_public
 from ...storage import PriorVersionRecord

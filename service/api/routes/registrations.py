@@ -8,10 +8,10 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.encoders import jsonable_encoder
 
 from ... import planning
-from ...errors import responses
+from ...errors import media_type, responses
 from ...models import PointsPublic, RegistrationCreate, RegistrationPublic, RegistrationsPublic
 from ...storage import RegistrationRecord
-from ..clouds import BINARY_CLOUD_CONTENT, cloud_download, cloud_response, media_type, parse_binary, parse_inline
+from ..clouds import BINARY_CLOUD_CONTENT, cloud_download, cloud_response, parse_binary, parse_inline
 from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
                     TenantDep)
 from ..idempotency import body_hash, idempotent

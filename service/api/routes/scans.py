@@ -15,10 +15,10 @@ from fastapi.encoders import jsonable_encoder
 from tpvp.errors import InputError
 
 from ... import planning
-from ...errors import responses
+from ...errors import media_type, responses
 from ...models import (MAX_INT, PLANT_ID_PATTERN, VIEW_ID_PATTERN, FrameCreate, FramePublic, FramesCreate,
                        FramesPublic, FusionPublic, PointsPublic, ScanCreate, ScanPublic, ScansPublic)
-from ..clouds import cloud_download, cloud_response, media_type
+from ..clouds import cloud_download, cloud_response
 from ..deps import API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, StoreDep, TenantDep
 from ..frames import BINARY_FRAME_CONTENT, binary_frame, json_frame
 from ..idempotency import body_hash, idempotent
