@@ -37,8 +37,9 @@ if TYPE_CHECKING:
     from tpvp.planner import Plan
     from tpvp.viewspace import ViewSpace
 
-__all__ = ["LAYERS", "PLOTLY_JS_NAME", "approximation_layers", "index_page", "plan_figures", "plan_page", "plan_scene",
-           "registration_figures", "split_approximation", "stored_plan_page", "viewer_page", "write_plotly_js"]
+__all__ = ["LAYERS", "PLOTLY_JS_NAME", "REGISTRATION_LAYERS", "approximation_layers", "index_page", "plan_figures",
+           "plan_page", "plan_scene", "registration_figures", "split_approximation", "stored_plan_page",
+           "stored_registration_page", "viewer_page", "write_plotly_js"]
 
 #: Point layers a page can show: name -> (legend label, colour, shown at first).
 LAYERS: dict[str, tuple[str, str, bool]] = {
@@ -177,6 +178,24 @@ def registration_figures(*, chamfer_before: float, chamfer_after: float, seconds
     for stage, secs in seconds.items():
         out[f"{stage} s"] = f"{secs:.3f}"
     return out
+
+
+#: The layers of a page drawn from its registration (each named as missing when that is gone).
+REGISTRATION_LAYERS = ("warped", "growth", "observation", "approximation")
+
+
+def stored_registration_page(registration: Mapping, *, title: str, clouds: Mapping[str, np.ndarray],
+                             missing: Mapping[str, str] | None = None,
+                             plotly_js: Literal["inline", "directory"] | str = "inline") -> str:
+    """The page of a registration in its JSON form (the service's ``RegistrationPublic``:
+    ``chamfer_before``, ``chamfer_after``, ``observation_points``, ``approximation_points``,
+    optional ``seconds`` and ``low_confidence``) with its ``clouds``."""
+    figures = registration_figures(
+        chamfer_before=registration["chamfer_before"], chamfer_after=registration["chamfer_after"],
+        seconds=registration.get("seconds") or {}, observation_points=registration["observation_points"],
+        approximation_points=registration["approximation_points"],
+        low_confidence=bool(registration.get("low_confidence")))
+    return viewer_page(title=title, clouds=clouds, missing=missing, figures=figures, plotly_js=plotly_js)
 
 
 def split_approximation(approximation: np.ndarray, observation: np.ndarray,

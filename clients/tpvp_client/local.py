@@ -456,7 +456,7 @@ class LocalBackend:
         return write_page(path, self._page_html(plant_id, plan_id, registration_id))
 
     def _page_html(self, plant_id: str, plan_id: str | None, registration_id: str | None) -> bytes:
-        from tpvp.viewer import registration_figures, stored_plan_page, viewer_page
+        from tpvp.viewer import stored_plan_page, stored_registration_page
 
         _ops.page_resource(plant_id, plan_id, registration_id)
         plant = self._plant(plant_id)
@@ -469,23 +469,19 @@ class LocalBackend:
             return html.encode("utf-8")
         reg = self._registration(plant, registration_id)
         clouds, missing = self._page_clouds(plant, reg, reg.model.prior_version, registration_id)
-        m = reg.model
-        figures = registration_figures(
-            chamfer_before=m.chamfer_before, chamfer_after=m.chamfer_after, seconds=m.seconds,
-            observation_points=m.observation_points, approximation_points=m.approximation_points,
-            low_confidence=m.low_confidence)
-        html = viewer_page(title=f"Registration {registration_id} of plant {plant_id}", clouds=clouds,
-                           missing=missing, figures=figures)
+        html = stored_registration_page(reg.model.model_dump(mode="json"),
+                                        title=f"Registration {registration_id} of plant {plant_id}",
+                                        clouds=clouds, missing=missing)
         return html.encode("utf-8")
 
     def _page_clouds(self, plant: _Plant, reg: _Registration | None, prior_version: int,
                      registration_id: str | None) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-        from tpvp.viewer import approximation_layers
+        from tpvp.viewer import REGISTRATION_LAYERS, approximation_layers
 
         if reg is None:
             why = "the plan has no registration" if registration_id is None else \
                 f"registration {registration_id} is no longer stored"
-            clouds, missing = {}, dict.fromkeys(("warped", "growth", "observation", "approximation"), why)
+            clouds, missing = {}, dict.fromkeys(REGISTRATION_LAYERS, why)
         else:
             clouds, missing = approximation_layers(reg.approximation, reg.observation, warped=reg.result.warped)
         clouds["prior"] = self._version(plant, prior_version).points

@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
 
-from tpvp.viewer import approximation_layers, registration_figures, stored_plan_page, viewer_page
+from tpvp.viewer import REGISTRATION_LAYERS, approximation_layers, stored_plan_page, stored_registration_page
 
 from ...errors import responses
 from ...storage import NotFound, Store
@@ -68,25 +68,19 @@ def view_registration(plant_id: PlantIdPath, registration_id: str, tenant: PageT
     record = store.get_registration(tenant, plant_id, registration_id)
     clouds, missing = _registration_clouds(store, tenant, plant_id, registration_id)
     _add_prior(clouds, missing, store, tenant, plant_id, record.prior_version)
-    r = record.result
-    figures = registration_figures(
-        chamfer_before=r["chamfer_before"], chamfer_after=r["chamfer_after"], seconds=r.get("seconds", {}),
-        observation_points=r["observation_points"], approximation_points=r["approximation_points"],
-        low_confidence=bool(r.get("low_confidence")))
-    html = viewer_page(title=f"Registration {registration_id} of plant {plant_id}", clouds=clouds,
-                       missing=missing, figures=figures, plotly_js=_plotly(request, plotly))
-    return HTMLResponse(html)
+    return HTMLResponse(stored_registration_page(
+        record.result, title=f"Registration {registration_id} of plant {plant_id}", clouds=clouds, missing=missing,
+        plotly_js=_plotly(request, plotly)))
 
 
 def _registration_clouds(store: Store, tenant: str, plant_id: str,
                          registration_id: str | None) -> tuple[dict, dict[str, str]]:
-    layers = ("warped", "growth", "observation", "approximation")
     if registration_id is None:
-        return {}, dict.fromkeys(layers, "the plan has no registration")
+        return {}, dict.fromkeys(REGISTRATION_LAYERS, "the plan has no registration")
     try:
         _, arrays = store.load_registration(tenant, plant_id, registration_id)
     except NotFound:
-        return {}, dict.fromkeys(layers, f"registration {registration_id} is no longer stored (pruned by retention)")
+        return {}, dict.fromkeys(REGISTRATION_LAYERS, f"registration {registration_id} is no longer stored (pruned by retention)")
     return approximation_layers(arrays["approximation"], arrays["observation"], warped=arrays["warped"])
 
 
