@@ -19,22 +19,21 @@ DEFAULT_OPENAPI = Path("openapi/openapi.json")
 DEFAULT_REFERENCE = Path("docs/api.md")
 
 
+class _DataDir(argparse.Action):
+    """``--data-dir``: set as ``TPVP_DATA_DIR`` when parsed (the settings, and uvicorn's workers,
+    read it from there)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: ANN001 - argparse's
+        os.environ["TPVP_DATA_DIR"] = str(Path(values).expanduser().resolve())
+        setattr(namespace, self.dest, Path(values))
+
+
 def _data_dir_option() -> argparse.ArgumentParser:
     parent = argparse.ArgumentParser(add_help=False)
-    parent.add_argument("--data-dir", type=Path, default=None,
+    parent.add_argument("--data-dir", action=_DataDir, default=None, metavar="DATA_DIR",
                         help="data directory: SQLite store, file blobs, link secret (TPVP_DATA_DIR, default "
                              "$XDG_DATA_HOME/tpvp, else ~/.local/share/tpvp)")
     return parent
-
-
-def _in_data_dir(func):
-    """``func`` with ``--data-dir`` applied first, as ``TPVP_DATA_DIR`` (which uvicorn's workers read too)."""
-    def run(args: argparse.Namespace) -> int:
-        if getattr(args, "data_dir", None) is not None:
-            os.environ["TPVP_DATA_DIR"] = str(args.data_dir.expanduser().resolve())
-        return func(args)
-
-    return run
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -50,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--no-auth", action="store_true",
                        help="serve /v1 without API keys (local experiments; refused on a non-loopback host)")
     serve.add_argument("--log-level", default="info", help="uvicorn log level")
-    serve.set_defaults(func=_in_data_dir(_serve))
+    serve.set_defaults(func=_serve)
 
     keys = subparsers.add_parser("keys", help="manage API keys (tenant-bound; only hashes are stored)")
     ksub = keys.add_subparsers(dest="keys_command", metavar="ACTION")
@@ -58,14 +57,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create = ksub.add_parser("create", help="create a key for a tenant and print it once", parents=[data])
     create.add_argument("--tenant", required=True, help="tenant (greenhouse) the key belongs to")
     create.add_argument("--name", default=None, help="a note on who uses the key")
-    create.set_defaults(func=_in_data_dir(_keys_create))
+    create.set_defaults(func=_keys_create)
     lst = ksub.add_parser("list", help="list keys (ids, tenants, prefixes; never the secrets)", parents=[data])
     lst.add_argument("--tenant", default=None, help="only this tenant's keys")
     lst.add_argument("--json", action="store_true", help="print JSON")
-    lst.set_defaults(func=_in_data_dir(_keys_list))
+    lst.set_defaults(func=_keys_list)
     revoke = ksub.add_parser("revoke", help="revoke a key by id", parents=[data])
     revoke.add_argument("key_id", help="id from `tpvp keys list`")
-    revoke.set_defaults(func=_in_data_dir(_keys_revoke))
+    revoke.set_defaults(func=_keys_revoke)
 
     migrate = subparsers.add_parser(
         "migrate", help="create or migrate the store's schema (moves in-database clouds to the blob store)",
@@ -73,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Bring the database named by TPVP_DATABASE_URL (default: SQLite in TPVP_DATA_DIR) to the current "
                     "schema; clouds still in the database move to the blob store (TPVP_BLOB_URL), each verified by "
                     "its SHA-256. The service does the same at start-up; this runs it on its own.")
-    migrate.set_defaults(func=_in_data_dir(_migrate))
+    migrate.set_defaults(func=_migrate)
 
     retention = subparsers.add_parser(
         "retention", help="show or set how much history a tenant's plants keep",
@@ -84,7 +83,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show = rsub.add_parser("show", help="the default and every tenant's own retention (or one tenant's)",
                            parents=[data])
     show.add_argument("--tenant", default=None, help="only this tenant's effective retention")
-    show.set_defaults(func=_in_data_dir(_retention_show))
+    show.set_defaults(func=_retention_show)
     rset = rsub.add_parser("set", help="give a tenant its own retention (options not given keep their current value)",
                            parents=[data])
     rset.add_argument("--tenant", required=True)
@@ -94,10 +93,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           ("--registration-max-age-days", "age limit of registrations (0 = none)"),
                           ("--keep-plans", "plans per plant (0 = all)")):
         rset.add_argument(flag, type=float if "days" in flag else int, default=None, help=meaning)
-    rset.set_defaults(func=_in_data_dir(_retention_set))
+    rset.set_defaults(func=_retention_set)
     reset = rsub.add_parser("reset", help="return a tenant to the default retention", parents=[data])
     reset.add_argument("--tenant", required=True)
-    reset.set_defaults(func=_in_data_dir(_retention_reset))
+    reset.set_defaults(func=_retention_reset)
 
     gc = subparsers.add_parser(
         "gc", help="apply the retention settings and delete blobs that no metadata refers to", parents=[data],
@@ -107,7 +106,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gc.add_argument("--grace-s", type=float, default=3600.0,
                     help="only delete unreferenced blobs older than this (writes in flight; default 3600)")
     gc.add_argument("--dry-run", action="store_true", help="count, delete nothing")
-    gc.set_defaults(func=_in_data_dir(_gc))
+    gc.set_defaults(func=_gc)
 
     openapi = subparsers.add_parser("openapi", help="write the service's OpenAPI document")
     openapi.add_argument("--output", type=Path, default=DEFAULT_OPENAPI, help=f"file to write (default {DEFAULT_OPENAPI}; - for stdout)")

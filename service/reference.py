@@ -114,7 +114,8 @@ def render_schema(name: str, schema: dict[str, Any]) -> str:
                          f"{_cell(limits(sub))} | {_cell(_default(sub))} | {_cell(sub.get('description', ''))} |")
         lines.append("")
     else:
-        lines += [f"Type: {type_name(schema)}" + (f" ({limits(schema)})" if limits(schema) else ""), ""]
+        rule = limits(schema)
+        lines += [f"Type: {type_name(schema)}" + (f" ({rule})" if rule else ""), ""]
     if choices:
         lines += ["Exactly one of: " + "; ".join(" + ".join(f"`{f}`" for f in c) or "none" for c in choices) + ".", ""]
     return "\n".join(lines)
