@@ -17,8 +17,10 @@ test: bootstrap
 test-fast: bootstrap
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
+# The contract and the pages rendered from the models: docs/api.md (OpenAPI), docs/options.md (PlannerConfig).
 openapi: bootstrap
 	$(VENV)/bin/tpvp openapi --output openapi/openapi.json --reference docs/api.md
+	$(PY) -m tpvp_service.reference docs/options.md
 
 # The reliability suite's schemathesis fuzz with FUZZ_EXAMPLES examples per operation (the suite's
 # own run takes 15), on SQLite and PostgreSQL (127.0.0.1:5432; skipped when unreachable).

@@ -169,3 +169,89 @@ def render_reference(document: dict[str, Any]) -> str:
     for name, schema in sorted(document.get("components", {}).get("schemas", {}).items()):
         out.append(render_schema(name, schema))
     return "\n".join(out).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# The planner's options (docs/options.md), rendered from PlannerConfig's JSON schema
+
+OPTIONS_HEADER = """# Planner options
+
+Generated from `PlannerConfig.model_json_schema()` by `make openapi`; do not edit.
+Every setting of one planning cycle, by its dotted path: the library takes them as
+`PlannerConfig(...)`, a request's `config` over HTTP as a partial tree merged onto the
+profile it names ([service.md](service.md#semantics)). The default is what `PlannerConfig()`
+holds; the profiles ([planning.md](planning.md#profiles)) change some of them. Lengths are
+metres at plant scale 1, multiplied by the cycle's plant scale
+([planning.md](planning.md#one-plant-scale)).
+"""
+
+
+def _model_of(schema: dict[str, Any], models: dict[str, Any]) -> str | None:
+    """The name of the nested model a property holds (``$ref``, or ``allOf`` of one ``$ref``)."""
+    ref = schema.get("$ref") or next((s["$ref"] for s in schema.get("allOf", ()) if "$ref" in s), None)
+    name = ref.rsplit("/", 1)[-1] if ref else None
+    return name if name in models else None
+
+
+def _option_limits(schema: dict[str, Any]) -> str:
+    """:func:`limits`, or where a choice of several branches has none of its own, each branch's
+    (``"auto"`` or a number > 0: ``> 0``)."""
+    return limits(schema) or "; ".join(filter(None, (limits(s) for s in schema.get("anyOf", ()))))
+
+
+def _options_section(path: str, schema: dict[str, Any], models: dict[str, Any], defaults: dict[str, Any] | None,
+                     out: list[str]) -> None:
+    """Append the table of one model at ``path`` to ``out``, then those of its nested models."""
+    out += [f"## {path or 'Top level'}", "", f"`{schema.get('title', '')}`: " + " ".join(schema.get("description", "").split()), ""]
+    out += ["| setting | type | default | limits | description |", "|---|---|---|---|---|"]
+    nested = []
+    for field, sub in (schema.get("properties") or {}).items():
+        name = f"{path}.{field}" if path else field
+        if model := _model_of(sub, models):
+            nested.append((name, model, (defaults or {}).get(field)))
+            kind, default = f"[{model}](#{name.replace('.', '')})", ""
+        else:
+            kind = type_name(sub)
+            default = f"`{json.dumps(defaults[field])}`" if defaults and field in defaults else _default(sub)
+        out.append(f"| `{name}` | {_cell(kind)} | {_cell(default)} | {_cell(_option_limits(sub))} | "
+                   f"{_cell(sub.get('description', ''))} |")
+    out.append("")
+    for name, model, values in nested:
+        _options_section(name, models[model], models, values, out)
+
+
+def render_options(schema: dict[str, Any], defaults: dict[str, Any] | None = None) -> str:
+    """The markdown reference of a settings model's JSON ``schema``: one table per model, the
+    top level first, then each nested model in field order; every setting's dotted path, type,
+    default, limits and description.
+
+    ``defaults`` (the default instance dumped as JSON) gives the default column where it is
+    given: a nested model built by a default factory may hold other values than its own
+    schema's defaults.
+    """
+    out = [OPTIONS_HEADER]
+    _options_section("", schema, schema.get("$defs", {}), defaults, out)
+    return "\n".join(out).rstrip() + "\n"
+
+
+def planner_config_class() -> type:
+    """``tpvp.PlannerConfig``, the planner's config tree."""
+    try:
+        from tpvp import PlannerConfig
+    except ImportError:  # a library whose package root does not export it yet
+        from tpvp.planner import PlannerConfig
+    return PlannerConfig
+
+
+def options_page() -> str:
+    """docs/options.md: every setting of the planner's config tree."""
+    config = planner_config_class()
+    return render_options(config.model_json_schema(), config().model_dump(mode="json"))
+
+
+if __name__ == "__main__":  # `python -m tpvp_service.reference FILE`: write the options page (make openapi)
+    import sys
+    from pathlib import Path
+
+    Path(sys.argv[1]).write_text(options_page())
+    print(f"wrote {sys.argv[1]}")
