@@ -1,8 +1,9 @@
-"""The HTTP API reference page (docs/api.md), rendered from the OpenAPI document.
+"""The reference pages rendered from the models, so they cannot drift from them.
 
-Every operation (method, path, parameters, request bodies, answers) and every schema of
-``components/schemas`` with its fields (type, required, limits, default, description), so the
-reference is the document the server publishes and cannot drift from it.
+docs/api.md, from the OpenAPI document: every operation (method, path, parameters, request
+bodies, answers) and every schema of ``components/schemas`` with its fields (type, required,
+limits, default, description). docs/options.md, from ``PlannerConfig``'s JSON schema: every
+planner setting by its dotted path (``python -m tpvp_service.reference FILE`` writes it).
 """
 
 from __future__ import annotations
