@@ -19,29 +19,61 @@ SCHEMA_VERSION = 4
 
 metadata = MetaData()
 
+
+# The columns many tables share, defined once: who owns a row, when it was written, blob keys.
+def _tenant(**kw) -> Column:
+    return Column("tenant", String(64), **kw)
+
+
+def _plant_id(**kw) -> Column:
+    return Column("plant_id", String(64), **kw)
+
+
+def _id() -> Column:
+    return Column("id", String(40), primary_key=True)
+
+
+def _time(name: str = "created_at", *, nullable: bool = False) -> Column:
+    return Column(name, DateTime(timezone=True), nullable=nullable)
+
+
+def _blob_key(name: str = "blob_key", *, nullable: bool = False) -> Column:
+    return Column(name, String(140), nullable=nullable)
+
+
+def _of_plant() -> ForeignKeyConstraint:
+    """A row that goes when its plant's row goes."""
+    return ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE")
+
+
+def of_plant(table: Table, tenant: str, plant_id: str) -> tuple:
+    """The conditions that select one plant's rows of ``table``."""
+    return table.c.tenant == tenant, table.c.plant_id == plant_id
+
+
 schema_version = Table(
     "tpvp_schema", metadata,
     Column("version", Integer, primary_key=True),
-    Column("applied_at", DateTime(timezone=True), nullable=False),
+    _time("applied_at"),
 )
 
 api_keys = Table(
     "api_keys", metadata,
     Column("id", String(32), primary_key=True),
-    Column("tenant", String(64), nullable=False),
+    _tenant(nullable=False),
     Column("name", String(128), nullable=True),
     Column("prefix", String(16), nullable=False),
     Column("key_hash", String(64), nullable=False, unique=True),
-    Column("created_at", DateTime(timezone=True), nullable=False),
-    Column("revoked_at", DateTime(timezone=True), nullable=True),
+    _time(),
+    _time("revoked_at", nullable=True),
 )
 
 plants = Table(
     "plants", metadata,
-    Column("tenant", String(64), primary_key=True),
-    Column("plant_id", String(64), primary_key=True),
-    Column("created_at", DateTime(timezone=True), nullable=False),
-    Column("updated_at", DateTime(timezone=True), nullable=False),
+    _tenant(primary_key=True),
+    _plant_id(primary_key=True),
+    _time(),
+    _time("updated_at"),
     Column("latest_version", Integer, nullable=False),
     Column("latest_registration_id", String(40), nullable=True),
     Column("latest_plan_id", String(40), nullable=True),
@@ -49,43 +81,43 @@ plants = Table(
 
 prior_versions = Table(
     "prior_versions", metadata,
-    Column("tenant", String(64), primary_key=True),
-    Column("plant_id", String(64), primary_key=True),
+    _tenant(primary_key=True),
+    _plant_id(primary_key=True),
     Column("version", Integer, primary_key=True),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _time(),
     Column("label", String(128), nullable=True),
     Column("point_count", BigInteger, nullable=False),
     Column("min_x", Float, nullable=False), Column("min_y", Float, nullable=False), Column("min_z", Float, nullable=False),
     Column("max_x", Float, nullable=False), Column("max_y", Float, nullable=False), Column("max_z", Float, nullable=False),
     Column("sha256", String(64), nullable=False),  # of the points as little-endian float64
-    Column("blob_key", String(140), nullable=False),  # zlib-compressed .npy, float32 when lossless
+    _blob_key(),  # zlib-compressed .npy, float32 when lossless
     Column("stored_bytes", BigInteger, nullable=False),
-    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+    _of_plant(),
 )
 
 registrations = Table(
     "registrations", metadata,
-    Column("id", String(40), primary_key=True),
-    Column("tenant", String(64), nullable=False),
-    Column("plant_id", String(64), nullable=False),
+    _id(),
+    _tenant(nullable=False),
+    _plant_id(nullable=False),
     Column("prior_version", Integer, nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _time(),
     Column("result", Text, nullable=False),  # JSON of the public fields
-    Column("blob_key", String(140), nullable=False),  # one cloud holding warped, observation, inflation
+    _blob_key(),  # one cloud holding warped, observation, inflation
     Column("layout", Text, nullable=False),  # JSON {"warped": [start, stop], "observation": ..., "approximation": ...}
     Column("stored_bytes", BigInteger, nullable=False),
-    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+    _of_plant(),
     Index("ix_registrations_plant", "tenant", "plant_id", "created_at"),
 )
 
 plans = Table(
     "plans", metadata,
-    Column("id", String(40), primary_key=True),
-    Column("tenant", String(64), nullable=False),
-    Column("plant_id", String(64), nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _id(),
+    _tenant(nullable=False),
+    _plant_id(nullable=False),
+    _time(),
     Column("result", Text, nullable=False),  # JSON of PlanPublic
-    ForeignKeyConstraint(["tenant", "plant_id"], ["plants.tenant", "plants.plant_id"], ondelete="CASCADE"),
+    _of_plant(),
     Index("ix_plans_plant", "tenant", "plant_id", "created_at"),
 )
 
@@ -93,9 +125,9 @@ plans = Table(
 # plant it names is deleted (the plants are listed in the result).
 row_plans = Table(
     "row_plans", metadata,
-    Column("id", String(40), primary_key=True),
-    Column("tenant", String(64), nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _id(),
+    _tenant(nullable=False),
+    _time(),
     Column("result", Text, nullable=False),  # JSON of RowPlanPublic
     Index("ix_row_plans_tenant", "tenant", "created_at"),
 )
@@ -106,10 +138,10 @@ row_plans = Table(
 # ``fused_frames``, the first ones: frames are only ever appended), its points and mesh blobs.
 scans = Table(
     "scans", metadata,
-    Column("id", String(40), primary_key=True),
-    Column("tenant", String(64), nullable=False),
-    Column("plant_id", String(64), nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _id(),
+    _tenant(nullable=False),
+    _plant_id(nullable=False),
+    _time(),
     Column("label", String(128), nullable=True),
     Column("camera", Text, nullable=False),  # JSON of the scan's camera (tpvp Camera.to_dict)
     Column("depth_scale", Float, nullable=False),  # metres per unit of 16-bit images
@@ -117,8 +149,8 @@ scans = Table(
     Column("frame_count", Integer, nullable=False),
     Column("fused_frames", Integer, nullable=True),  # frames the stored fusion covers (NULL: never fused)
     Column("fusion", Text, nullable=True),  # JSON of the fusion's summary
-    Column("points_key", String(140), nullable=True),  # the fused points (a cloud blob)
-    Column("mesh_key", String(140), nullable=True),  # the fused mesh (binary PLY)
+    _blob_key("points_key", nullable=True),  # the fused points (a cloud blob)
+    _blob_key("mesh_key", nullable=True),  # the fused mesh (binary PLY)
     Column("fused_bytes", BigInteger, nullable=True),
     Index("ix_scans_plant", "tenant", "plant_id", "created_at"),
 )
@@ -128,11 +160,11 @@ scan_frames = Table(
     "scan_frames", metadata,
     Column("scan_id", String(40), primary_key=True),
     Column("frame_index", Integer, primary_key=True),  # 0, 1, ... in upload order
-    Column("tenant", String(64), nullable=False),
-    Column("plant_id", String(64), nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _tenant(nullable=False),
+    _plant_id(nullable=False),
+    _time(),
     Column("meta", Text, nullable=False),  # JSON: view_id, camera, position and orientation as sent, pose, sizes
-    Column("blob_key", String(140), nullable=False),
+    _blob_key(),
     Column("stored_bytes", BigInteger, nullable=False),
     ForeignKeyConstraint(["scan_id"], ["scans.id"], ondelete="CASCADE"),
 )
@@ -145,28 +177,28 @@ BLOB_REFERENCES = ((prior_versions, "blob_key"), (registrations, "blob_key"), (s
 # get the service's default (the TPVP_KEEP_* settings).
 tenant_retention = Table(
     "tenant_retention", metadata,
-    Column("tenant", String(64), primary_key=True),
+    _tenant(primary_key=True),
     Column("prior_versions", Integer, nullable=True),
     Column("prior_max_age_s", Float, nullable=True),
     Column("registrations", Integer, nullable=True),
     Column("registration_max_age_s", Float, nullable=True),
     Column("plans", Integer, nullable=True),
-    Column("updated_at", DateTime(timezone=True), nullable=False),
+    _time("updated_at"),
 )
 
 idempotency = Table(
     "idempotency", metadata,
-    Column("tenant", String(64), primary_key=True),
+    _tenant(primary_key=True),
     Column("scope", String(160), primary_key=True),
     Column("key", String(128), primary_key=True),
     Column("body_hash", String(64), nullable=False),
     Column("status", Integer, nullable=False),
     Column("response", Text, nullable=False),
-    Column("created_at", DateTime(timezone=True), nullable=False),
+    _time(),
 )
 
 # version -> (statements before the data step, statements after it) that migrate a store from
-# version - 1. Version 2 moves the clouds to the blob store (``Store._move_clouds_to_blobs``);
+# version - 1. Version 2 moves the clouds to the blob store (``migration.move_clouds_to_blobs``);
 # version 3 adds the row plans, version 4 the scans.
 MIGRATIONS: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     2: (("ALTER TABLE prior_versions ADD COLUMN blob_key VARCHAR(140)",
