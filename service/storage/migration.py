@@ -1,4 +1,8 @@
-"""The data step of schema version 2: clouds leave the database for the blob store.
+"""Bringing a store to :data:`schema.SCHEMA_VERSION`, and the data step of version 2.
+
+:func:`migrate` creates a new store's tables or runs, in one transaction, the steps of
+:data:`schema.MIGRATIONS` from the store's version up. Version 2 has a data step: clouds leave
+the database for the blob store.
 
 Version 1 kept every cloud as a zlib-compressed float64 ``.npy`` in the row (``prior_versions.cloud``
 and a registration's ``observation``, ``warped`` and ``approximation``). Each one is decoded, its
@@ -12,14 +16,57 @@ columns stay, and a rerun starts over (blobs written before the failure are reus
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
-from sqlalchemy import Connection, text
+from sqlalchemy import Connection, func, insert, select, text
 
 from . import schema as s
 from .blobs import BlobStore, blob_key
 from .codec import (PRIOR_LEVEL, REGISTRATION_LEVEL, decode_points, encode_points, namespace, points_sha256,
                     registration_cloud, split_registration)
 from .errors import StoreError
+from .timestamps import utcnow
+
+if TYPE_CHECKING:
+    from .backend import Backend
+
+#: The PostgreSQL advisory lock that lets one of several replicas starting at once migrate.
+_MIGRATION_LOCK = 7273770501
+
+
+def migrate(db: Backend) -> int:
+    """Create or migrate the schema to :data:`schema.SCHEMA_VERSION`; returns that version."""
+    with db.transaction() as conn:
+        if not db.is_sqlite:  # several replicas may start at once
+            conn.execute(text(f"SELECT pg_advisory_xact_lock({_MIGRATION_LOCK})"))
+        s.metadata.create_all(conn, checkfirst=True)
+        current = conn.execute(select(func.max(s.schema_version.c.version))).scalar()
+        if current is None:
+            conn.execute(insert(s.schema_version).values(version=s.SCHEMA_VERSION, applied_at=utcnow()))
+            return s.SCHEMA_VERSION
+        if current > s.SCHEMA_VERSION:
+            raise StoreError(f"store schema version {current} is newer than this service ({s.SCHEMA_VERSION})")
+        for version in range(current + 1, s.SCHEMA_VERSION + 1):
+            _step(db, conn, version)
+    return s.SCHEMA_VERSION
+
+
+def _step(db: Backend, conn: Connection, version: int) -> None:
+    """The statements (and for version 2 the data step) from ``version - 1`` to ``version``."""
+    before, after = s.MIGRATIONS.get(version, ((), ()))
+    for statement in before:
+        conn.execute(text(statement))
+    if version == 2:
+        db.migrated = move_clouds_to_blobs(conn, db.blobs)
+    for statement in after:
+        conn.execute(text(statement))
+    conn.execute(insert(s.schema_version).values(version=version, applied_at=utcnow()))
+
+
+def schema_version(db: Backend) -> int | None:
+    """The store's schema version (None before the first :func:`migrate`)."""
+    with db.read() as conn:
+        return conn.execute(select(func.max(s.schema_version.c.version))).scalar()
 
 
 def move_clouds_to_blobs(conn: Connection, blobs: BlobStore) -> dict[str, int]:

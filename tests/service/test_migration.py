@@ -16,7 +16,8 @@ from sqlalchemy import (BigInteger, Column, DateTime, Float, Integer, LargeBinar
 
 from tpvp_service.storage import Store, StoreError
 from tpvp_service.storage import schema as s
-from tpvp_service.storage.store import points_sha256, utcnow
+from tpvp_service.storage.codec import points_sha256
+from tpvp_service.storage.timestamps import utcnow
 
 from service_testlib import cloud, fresh_database
 

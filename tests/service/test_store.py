@@ -3,14 +3,19 @@ atomic writes, pruning, key hashing."""
 
 from __future__ import annotations
 
+from datetime import timedelta
 
 import numpy as np
 import pytest
 from sqlalchemy import insert, text
 
 from tpvp_service.storage import BlobCorrupt, NotFound, PreconditionFailed, Retention, Store, StoreError
+from tpvp_service.storage import priors
 from tpvp_service.storage import schema as s
-from tpvp_service.storage import store as store_module
+from tpvp_service.storage.blobs import blob_key
+from tpvp_service.storage.codec import decode_points, points_sha256
+from tpvp_service.storage.keys import hash_key
+from tpvp_service.storage.timestamps import utcnow
 
 from service_testlib import cloud, fresh_database
 
@@ -36,31 +41,31 @@ def test_schema_is_versioned_and_migrate_is_idempotent(store):
 
 def test_newer_schema_is_refused(store):
     with store.engine.begin() as conn:
-        conn.execute(insert(s.schema_version).values(version=s.SCHEMA_VERSION + 1, applied_at=store_module.utcnow()))
+        conn.execute(insert(s.schema_version).values(version=s.SCHEMA_VERSION + 1, applied_at=utcnow()))
     with pytest.raises(StoreError, match="newer"):
         store.migrate()
 
 
 def test_crash_mid_write_leaves_no_half_version(store, monkeypatch):
     pts = cloud(50)
-    real_insert = store_module.insert
+    real_insert = priors.insert
 
     def failing_insert(table):
         if table is s.prior_versions:
             raise RuntimeError("simulated crash while writing the cloud")
         return real_insert(table)
 
-    monkeypatch.setattr(store_module, "insert", failing_insert)
+    monkeypatch.setattr(priors, "insert", failing_insert)
     with pytest.raises(RuntimeError):
         store.put_prior("t", "p", pts)
-    monkeypatch.setattr(store_module, "insert", real_insert)
+    monkeypatch.setattr(priors, "insert", real_insert)
     with pytest.raises(NotFound):
         store.get_plant("t", "p")  # the plant row was rolled back with the version
     v1, _ = store.put_prior("t", "p", pts)
-    monkeypatch.setattr(store_module, "insert", failing_insert)
+    monkeypatch.setattr(priors, "insert", failing_insert)
     with pytest.raises(RuntimeError):
         store.put_prior("t", "p", pts * 0.5, if_match=v1.etag)
-    monkeypatch.setattr(store_module, "insert", real_insert)
+    monkeypatch.setattr(priors, "insert", real_insert)
     plant = store.get_plant("t", "p")
     assert plant.latest_version == 1 and plant.prior.etag == v1.etag  # the bump was rolled back
 
@@ -70,7 +75,7 @@ def test_points_roundtrip_and_hash(store):
     v, created = store.put_prior("t", "p", pts, label="c3")
     rec, back = store.load_prior("t", "p")
     assert created and np.array_equal(back, pts) and back.dtype == np.float64
-    assert rec.sha256 == store_module.points_sha256(pts) and rec.label == "c3"
+    assert rec.sha256 == points_sha256(pts) and rec.label == "c3"
     assert rec.bbox_min == tuple(pts.min(axis=0)) and rec.point_count == 1000
 
 
@@ -98,7 +103,7 @@ def test_keys_store_only_hashes(store):
     record, secret = store.create_key("gh", "n")
     with store.engine.connect() as conn:
         stored = [tuple(r) for r in conn.execute(text("SELECT * FROM api_keys"))]
-    assert secret not in repr(stored) and store_module.hash_key(secret) in repr(stored)
+    assert secret not in repr(stored) and hash_key(secret) in repr(stored)
     assert store.tenant_of(secret) == "gh" and store.tenant_of(secret + "x") is None
     assert store.revoke_key(record.id) and store.tenant_of(secret) is None
 
@@ -113,7 +118,7 @@ def test_float32_upload_is_stored_as_float32_and_read_back_exactly(store):
     v64, _ = store.put_prior("t", "p64", cloud(2000, seed=3))
     _, back = store.load_prior("t", "p32")
     assert back.dtype == np.float64 and np.array_equal(back, pts32.astype(np.float64))
-    assert v32.sha256 == store_module.points_sha256(pts32.astype(np.float64))
+    assert v32.sha256 == points_sha256(pts32.astype(np.float64))
     # zlib on random mantissas barely compresses: float32 halves the bytes of the float64 cloud
     assert 0.45 < v32.stored_bytes / v64.stored_bytes < 0.55
 
@@ -125,7 +130,7 @@ def test_registration_is_one_blob_without_copies(store):
     before = _blob_keys(store)
     reg = store.add_registration("t", "p", 1, {}, observation=obs, warped=warped, approximation=approx)
     (key,) = _blob_keys(store) - before
-    assert len(store_module.decode_points(store.blobs.get(key))) == 750  # the approximation alone
+    assert len(decode_points(store.blobs.get(key))) == 750  # the approximation alone
     _, arrays = store.load_registration("t", "p", reg.id)
     for name, expected in (("observation", obs), ("warped", warped), ("approximation", approx)):
         assert np.array_equal(arrays[name], expected), name
@@ -172,7 +177,7 @@ def test_prior_retention_by_count_and_age_keeps_the_latest(store):
     assert [v.version for v in store.list_versions("t", "p", limit=10, offset=0)[0]] == [3, 4]
     assert len(_blob_keys(store)) == 2
     with store.engine.begin() as conn:  # age every version by two days
-        conn.execute(s.prior_versions.update().values(created_at=store_module.utcnow() - store_module.timedelta(days=2)))
+        conn.execute(s.prior_versions.update().values(created_at=utcnow() - timedelta(days=2)))
     store.retention = Retention(prior_max_age_s=86400)
     report = store.gc(grace_s=0)
     assert report.pruned_versions == 1 and report.deleted == 0
@@ -183,7 +188,7 @@ def test_prior_retention_by_count_and_age_keeps_the_latest(store):
 def test_gc_deletes_only_old_unreferenced_blobs(store):
     store.put_prior("t", "p", cloud(10))
     referenced = _blob_keys(store)
-    orphan = store_module.blob_key("ab" * 16, b"left by a crash before the metadata commit")
+    orphan = blob_key("ab" * 16, b"left by a crash before the metadata commit")
     store.blobs.put(orphan, b"left by a crash before the metadata commit")
     young = store.gc(grace_s=3600)
     assert young.deleted == 0 and orphan in _blob_keys(store)  # a write in flight may still commit it
