@@ -1,6 +1,7 @@
 """Point-cloud readers: round trips, real files, and every kind of bad input."""
 
 import gzip
+import io
 import json
 
 import numpy as np
@@ -107,8 +108,6 @@ def test_npy_wrong_shape_and_empty():
 
 
 def encode_npy(array):
-    import io
-
     buffer = io.BytesIO()
     np.save(buffer, array)
     return buffer.getvalue()
@@ -153,19 +152,148 @@ def test_pcd_binary_compressed():
         parse_cloud(header + body[:-5], "pcd")
 
 
-def test_lzf_back_references():
-    from tpvp.data.readers import lzf_decompress
+def _compressed_pcd(points: int, stream: bytes, raw: int | None = None) -> bytes:
+    """A float32 x y z binary_compressed PCD of ``points`` points whose LZF data is ``stream``."""
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {points}\nHEIGHT 1\n"
+              f"POINTS {points}\nDATA binary_compressed\n").encode()
+    return header + np.array([len(stream), 12 * points if raw is None else raw], dtype="<u4").tobytes() + stream
 
-    # "abc" literal, then a back-reference of length 5 at distance 3 -> "abcabcab"
-    stream = bytes([2]) + b"abc" + bytes([(3 << 5) | 0, 2])
-    assert lzf_decompress(stream, 8) == b"abcabcab"
-    with pytest.raises(CloudFormatError, match="before the start"):
-        lzf_decompress(bytes([(1 << 5), 9]), 3)
+
+def test_pcd_lzf_back_references():
+    # x as a literal run, then a back-reference of 8 bytes at distance 4 copies it into y and z
+    x = np.float32(1.5).tobytes()
+    np.testing.assert_array_equal(parse_cloud(_compressed_pcd(1, bytes([3]) + x + bytes([6 << 5, 3])), "pcd"),
+                                  [[1.5, 1.5, 1.5]])
+    with pytest.raises(CloudFormatError, match="^PCD binary_compressed data is malformed: "):
+        parse_cloud(_compressed_pcd(1, bytes([1 << 5, 9])), "pcd")  # a back-reference before the start
+
+
+def _pypcd4(points, encoding) -> bytes:
+    import pypcd4
+
+    buffer = io.BytesIO()
+    pypcd4.PointCloud.from_xyz_points(np.asarray(points, dtype=np.float32)).save(buffer, encoding=encoding)
+    return buffer.getvalue()
+
+
+def test_pcd_written_by_pypcd4_every_encoding():
+    import pypcd4
+
+    pts = np.repeat(POINTS[:40], 5, axis=0).astype(np.float32)  # repeats: LZF back-references
+    for encoding in (pypcd4.Encoding.ASCII, pypcd4.Encoding.BINARY, pypcd4.Encoding.BINARY_COMPRESSED):
+        np.testing.assert_allclose(parse_cloud(_pypcd4(pts, encoding), "pcd"), pts, rtol=1e-6, atol=1e-9)
+
+
+def test_truncated_or_corrupt_binary_compressed_pcd_is_refused_with_what_is_wrong():
+    import pypcd4
+
+    data = _pypcd4(np.repeat(POINTS[:40], 5, axis=0), pypcd4.Encoding.BINARY_COMPRESSED)
+    with pytest.raises(CloudFormatError, match=r"^PCD binary_compressed data truncated: \d+ bytes declared, "):
+        parse_cloud(data[:-10], "pcd")
+    with pytest.raises(CloudFormatError, match=r"^PCD binary_compressed data truncated \(no size words\)$"):
+        parse_cloud(data[: data.index(b"DATA binary_compressed\n") + 27], "pcd")
+    with pytest.raises(CloudFormatError, match="^PCD binary_compressed holds 2400 bytes uncompressed, header "
+                                               "declares 12000$"):
+        parse_cloud(data.replace(b"POINTS 200", b"POINTS 1000"), "pcd")
+    # sizes no LZF stream reaches are refused before anything of that size is allocated
+    with pytest.raises(CloudFormatError, match="^PCD binary_compressed data is corrupt: 10 bytes of LZF cannot "
+                                               "hold 1200000000 bytes$"):
+        parse_cloud(_compressed_pcd(100_000_000, b"\0" * 10), "pcd")
+
+
+def test_pcd_header_may_leave_out_count_width_points_and_any_version():
+    rows = b"DATA ascii\n1 2 3\n4 5 6\n"
+    for header in (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\n",
+                   b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 2\n",
+                   b"VERSION 0.6\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nPOINTS 2\n"):
+        np.testing.assert_array_equal(parse_cloud(header + rows, "pcd"), [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize("header, message", [
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F Q F\nCOUNT 1 1 1\nPOINTS 1\n",
+     r"^PCD header is missing or has a bad field: TYPE\[1\]: Input should be 'F', 'U' or 'I'$"),
+    (b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n",
+     "^PCD header is missing or has a bad field: POINTS: Field required; WIDTH: Field required$"),
+    (b"FIELDS x y z\nSIZE 4 2 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\n", r"^PCD field type \('F', 2\) is not supported$"),
+    (b"FIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nPOINTS 1\n", "^PCD file has no 'z' field$"),
+    (b"FIELDS x y z\nSIZE 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\n",
+     "^PCD header FIELDS, SIZE, TYPE and COUNT differ in length$"),
+])
+def test_pcd_header_problems_are_named(header, message):
+    with pytest.raises(CloudFormatError, match=message):
+        parse_cloud(header + b"DATA ascii\n1 2 3\n", "pcd")
+
+
+def test_ascii_rows_fewer_than_declared_are_refused_without_allocating_the_declared_count():
+    ply = (b"ply\nformat ascii 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\n"
+           b"property float z\nend_header\n0 0 0\n")
+    with pytest.raises(CloudFormatError, match="^PLY data truncated: header declares 1000000000000 points, found 2$"):
+        parse_cloud(ply, "ply")
+    pcd = (b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 10000000\nPOINTS 10000000\n"
+           b"DATA ascii\n" + b"0 0 0\n" * 10)
+    with pytest.raises(CloudFormatError, match="^PCD data truncated: header declares 10000000 points, found 10$"):
+        parse_cloud(pcd, "pcd")
+
+
+def _ply_ascii(rows: bytes, count: int) -> bytes:
+    return (f"ply\nformat ascii 1.0\nelement vertex {count}\nproperty float x\nproperty float y\n"
+            f"property float z\nend_header\n").encode() + rows
+
+
+def test_ply_with_nan_or_inf_is_refused():
+    with pytest.raises(CloudFormatError, match=r"^PLY cloud has 1 point\(s\) with NaN or Inf coordinates$"):
+        parse_cloud(_ply_ascii(b"0 0 0\nnan 0 0\n0 1e-3 0\n", 3), "ply")
+    binary = bytearray(encode_cloud(np.zeros((3, 3)), "ply"))
+    binary[-8:] = np.array([np.inf]).tobytes()
+    with pytest.raises(CloudFormatError, match=r"^PLY cloud has 1 point\(s\) with NaN or Inf coordinates$"):
+        parse_cloud(bytes(binary), "ply")
+
+
+@pytest.mark.parametrize("data, message", [
+    (_ply_ascii(b"1 2 3 4\n", 1), "^PLY ascii data is malformed: element 'vertex': row 0: expected end-of-line$"),
+    (_ply_ascii(b"1 2 x\n", 1), "^PLY ascii data is malformed: element 'vertex': row 0: property 'z': malformed input$"),
+    (_ply_ascii(b"1 2 \xff\n", 1), "^PLY ascii data is malformed: it is not ASCII text$"),
+    (b"ply\nformat ascii 2.0\nelement vertex 1\nproperty float x\nend_header\n", "^bad PLY header: line 2: "),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\nend_header\n",
+     "^bad PLY header: two properties with same name$"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+     b"property list uchar int n\nend_header\n1 2 3 0\n", "^PLY vertex element with list properties is not supported$"),
+    (b"ply\nformat ascii 1.0\nelement face 0\nproperty list uchar int vertex_indices\nelement vertex 1\n"
+     b"property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n", "^PLY file has no leading 'vertex' element$"),
+])
+def test_ply_problems_are_named(data, message):
+    with pytest.raises(CloudFormatError, match=message):
+        parse_cloud(data, "ply")
+
+
+def test_mesh_ply_reads_as_its_vertices_whatever_follows_them():
+    from tpvp.data.readers import encode_mesh
+
+    mesh = encode_mesh(POINTS[:10], [[0, 1, 2], [2, 3, 4]])
+    np.testing.assert_allclose(parse_cloud(mesh, "ply"), POINTS[:10], rtol=1e-6)
+    np.testing.assert_allclose(parse_cloud(mesh[:-5], "ply"), POINTS[:10], rtol=1e-6)  # faces are not read
+
+
+def test_crlf_headers():
+    ply = (b"ply\r\nformat binary_little_endian 1.0\r\nelement vertex 1\r\nproperty float x\r\nproperty float y\r\n"
+           b"property float z\r\nend_header\r\n" + np.arange(3, dtype="<f4").tobytes())
+    np.testing.assert_array_equal(parse_cloud(ply, "ply"), [[0, 1, 2]])
+    pcd = b"VERSION 0.7\r\nFIELDS x y z\r\nSIZE 4 4 4\r\nTYPE F F F\r\nCOUNT 1 1 1\r\nPOINTS 1\r\nDATA ascii\r\n1 2 3\r\n"
+    np.testing.assert_array_equal(parse_cloud(pcd, "pcd"), [[1, 2, 3]])
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_written_files_are_what_plyfile_and_pypcd4_read(binary):
+    import plyfile
+    import pypcd4
+
+    vertex = plyfile.PlyData.read(io.BytesIO(encode_cloud(POINTS, "ply", binary=binary)))["vertex"]
+    np.testing.assert_allclose(np.column_stack([vertex["x"], vertex["y"], vertex["z"]]), POINTS, rtol=1e-8)
+    cloud = pypcd4.PointCloud.from_fileobj(io.BytesIO(encode_cloud(POINTS, "pcd", binary=binary)))
+    np.testing.assert_allclose(cloud.numpy(("x", "y", "z")), POINTS, rtol=1e-8)
 
 
 def _npy(array) -> bytes:
-    import io
-
     buffer = io.BytesIO()
     np.save(buffer, array, allow_pickle=True)
     return buffer.getvalue()

@@ -4,9 +4,12 @@ Every reader returns an ``(N, 3)`` ``float64`` array of x, y, z in the file's ow
 plant data of this project comes in millimetres or metres; see :mod:`tpvp.data.series` for the
 normalisation). Extra per-point columns (normals, colours, labels) are read past and dropped.
 
-A reader never returns a partial cloud: a truncated or malformed file raises
+PLY (ascii, binary little- or big-endian) is read with plyfile, PCD (ascii, binary and PCL's
+LZF ``binary_compressed``) with pypcd4; around them this module checks what the libraries take on
+trust. A reader never returns a partial cloud: a truncated or malformed file raises
 :class:`~tpvp.errors.CloudFormatError` (a :class:`ValueError`) that names the problem, and so do
-NaN/Inf coordinates and empty clouds.
+NaN/Inf coordinates and empty clouds; sizes a header declares are checked against the data before
+anything of that size is allocated.
 """
 
 from __future__ import annotations
@@ -17,9 +20,12 @@ import json
 import math
 import os
 import re
+import struct
+import tempfile
 from pathlib import Path
 
 import numpy as np
+import plyfile
 
 from tpvp.errors import CloudFormatError
 
@@ -128,22 +134,9 @@ def encode_cloud(points, format: str, *, binary: bool = True) -> bytes:
         np.savetxt(buffer, pts, fmt="%.9g")
         return buffer.getvalue().encode()
     if fmt == "ply":
-        kind = "binary_little_endian" if binary else "ascii"
-        header = (
-            f"ply\nformat {kind} 1.0\nelement vertex {len(pts)}\n"
-            "property double x\nproperty double y\nproperty double z\nend_header\n"
-        ).encode()
-        body = pts.astype("<f8").tobytes() if binary else _ascii_rows(pts)
-        return header + body
+        return _encode_ply(pts, binary)
     if fmt == "pcd":
-        kind = "binary" if binary else "ascii"
-        header = (
-            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\n"
-            "SIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\n"
-            f"WIDTH {len(pts)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\nDATA {kind}\n"
-        ).encode()
-        body = pts.astype("<f8").tobytes() if binary else _ascii_rows(pts)
-        return header + body
+        return _encode_pcd(pts, binary)
     raise CloudFormatError(f"writing {fmt.upper()} is not supported; use ply, pcd, xyz or npy")
 
 
@@ -172,29 +165,36 @@ def encode_mesh(vertices, triangles) -> bytes:
     return header + verts.astype("<f4").tobytes() + faces.tobytes()
 
 
+def _encode_ply(points: np.ndarray, binary: bool) -> bytes:
+    """PLY of double x, y, z; the ascii rows as :func:`_ascii_rows` writes them (plyfile writes a
+    row at a time, 17 times slower)."""
+    table = points.view([("x", "f8"), ("y", "f8"), ("z", "f8")]).reshape(-1)
+    ply = plyfile.PlyData([plyfile.PlyElement.describe(table, "vertex")], text=not binary, byte_order="<")
+    if not binary:
+        return (ply.header + "\n").encode() + _ascii_rows(points)
+    buffer = io.BytesIO()
+    ply.write(buffer)
+    return buffer.getvalue()
+
+
+def _encode_pcd(points: np.ndarray, binary: bool) -> bytes:
+    """PCD of double x, y, z; the ascii rows as :func:`_ascii_rows` writes them (pypcd4 writes
+    fixed ``%.10f``, ten decimals whatever the magnitude, and twice as slowly)."""
+    import pypcd4
+
+    cloud = pypcd4.PointCloud.from_points(points, ("x", "y", "z"), (np.float64,) * 3)
+    if not binary:
+        return cloud.metadata.compose_header(pypcd4.Encoding.ASCII).encode() + _ascii_rows(points)
+    buffer = io.BytesIO()
+    cloud.save(buffer, encoding=pypcd4.Encoding.BINARY)
+    return buffer.getvalue()
+
+
 def _ascii_rows(points: np.ndarray) -> bytes:
+    """One line per point, nine significant digits (what the readers get back to 1e-9)."""
     buffer = io.StringIO()
     np.savetxt(buffer, points, fmt="%.9g")
     return buffer.getvalue().encode()
-
-
-# --- PLY ------------------------------------------------------------------------------------
-
-_PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
-
-
-def _split_header(data: bytes, terminator: bytes, what: str) -> tuple[list[str], bytes]:
-    end = data.find(terminator)
-    if end < 0:
-        raise CloudFormatError(f"{what} header is not terminated (no {terminator.strip().decode()!r} line)")
-    header = data[:end].decode("ascii", errors="replace").splitlines()
-    body = data[end + len(terminator):]
-    return header, body
 
 
 #: What a body that is not the format it claims looks like, by its first bytes.
@@ -215,82 +215,93 @@ def found_format(data: bytes) -> str:
     return f"{len(data)} bytes starting {data[:16]!r}"
 
 
+def _line_count(body: bytes) -> int:
+    """Lines in ``body`` at most (LF, CR or CRLF endings): a bound on the rows a text body holds."""
+    return max(body.count(b"\n"), body.count(b"\r")) + 1
+
+
+def _truncated(what: str, count: int, found: int) -> CloudFormatError:
+    return CloudFormatError(f"{what} data truncated: header declares {count} points, found {found}")
+
+
+# --- PLY (plyfile) ----------------------------------------------------------------------------
+
 def _parse_ply(data: bytes) -> np.ndarray:
     if not data.startswith(b"ply"):
         raise CloudFormatError(f"not a PLY file: expected a header starting 'ply', found {found_format(data)}")
-    match = re.search(rb"end_header\r?\n", data)
-    if match is None:
+    end = re.search(rb"end_header\r?\n", data)
+    if end is None:
         raise CloudFormatError("PLY header is not terminated (no 'end_header' line)")
-    header = data[: match.start()].decode("ascii", errors="replace").splitlines()
-    body = data[match.end():]
-    fmt = None
-    elements: list[tuple[str, int, list[tuple[str, str, str | None]]]] = []
-    for line in header[1:]:
-        parts = line.split()
-        if not parts or parts[0] in ("comment", "obj_info"):
-            continue
-        if parts[0] == "format":
-            fmt = parts[1] if len(parts) > 1 else None
-        elif parts[0] == "element":
-            if len(parts) != 3 or not parts[2].isdigit():
-                raise CloudFormatError(f"bad PLY element line {line!r}")
-            elements.append((parts[1], int(parts[2]), []))
-        elif parts[0] == "property":
-            if not elements:
-                raise CloudFormatError("PLY property before any element")
-            if parts[1] == "list":
-                if len(parts) != 5:
-                    raise CloudFormatError(f"bad PLY list property {line!r}")
-                elements[-1][2].append((parts[4], parts[3], parts[2]))
-            else:
-                if len(parts) != 3 or parts[1] not in _PLY_TYPES:
-                    raise CloudFormatError(f"bad PLY property {line!r}")
-                elements[-1][2].append((parts[2], parts[1], None))
-    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise CloudFormatError(f"unknown PLY format {fmt!r}")
-    if not elements or elements[0][0] != "vertex":
-        # Vertices after other elements would need parsing lists; every writer puts them first.
+    header = _ply_header(data[: end.end()])
+    vertex = _ply_vertex(header)
+    body = data[end.end():]
+    if header.text:
+        # plyfile allocates the declared rows before it reads any: a hostile count stops here.
+        if vertex.count > _line_count(body):
+            raise _truncated("PLY", vertex.count, _line_count(body))
+    elif len(body) < (needed := vertex.count * vertex.dtype(header.byte_order).itemsize):
+        raise CloudFormatError(
+            f"PLY data truncated: header declares {vertex.count} vertices ({needed} bytes), "
+            f"file holds {len(body)} bytes"
+        )
+    # PlyData.read reads every element, those with list properties (faces) a row at a time in
+    # Python; a header naming the vertices alone makes it read them and stop. It reads a file it
+    # can memory-map at numpy's speed, a BytesIO value by value (200 times slower).
+    header.elements = [vertex]
+    with tempfile.TemporaryFile() as file:
+        file.write(header.header.encode("ascii") + b"\n")
+        file.write(body)
+        file.seek(0)
+        return _ply_xyz(file, vertex.count)
+
+
+def _ply_header(head: bytes) -> plyfile.PlyData:
+    """The header of a PLY file (``head`` ends with its ``end_header`` line) as a PlyData of
+    empty elements. plyfile has no public call that reads only the header; ``_parse_header`` is
+    the one PlyData.read uses for it, and what plyfile's author points to for this."""
+    try:
+        return plyfile.PlyData._parse_header(io.BytesIO(head))
+    except plyfile.PlyHeaderParseError as exc:
+        raise CloudFormatError(f"bad PLY header: {exc}") from None
+    except UnicodeDecodeError:
+        raise CloudFormatError("bad PLY header: it is not ASCII text") from None
+    except ValueError as exc:  # a repeated element or property name
+        raise CloudFormatError(f"bad PLY header: {exc}") from None
+
+
+def _ply_vertex(header: plyfile.PlyData) -> plyfile.PlyElement:
+    """The leading ``vertex`` element, with x, y and z and no list property."""
+    if not header.elements or header.elements[0].name != "vertex":
+        # Vertices after other elements would mean reading those first; every writer puts them first.
         raise CloudFormatError("PLY file has no leading 'vertex' element")
-    _, count, props = elements[0]
-    names = [p[0] for p in props]
+    vertex = header.elements[0]
+    names = [prop.name for prop in vertex.properties]
     for axis in ("x", "y", "z"):
         if axis not in names:
             raise CloudFormatError(f"PLY vertex element has no '{axis}' property")
-    if any(p[2] is not None for p in props):
+    if any(isinstance(prop, plyfile.PlyListProperty) for prop in vertex.properties):
         raise CloudFormatError("PLY vertex element with list properties is not supported")
-    if fmt == "ascii":
-        return _parse_ascii_table(body, count, len(props), names, "PLY")
-    endian = "<" if fmt == "binary_little_endian" else ">"
-    dtype = np.dtype([(name, endian + _PLY_TYPES[kind]) for name, kind, _ in props])
-    needed = dtype.itemsize * count
-    if len(body) < needed:
-        raise CloudFormatError(
-            f"PLY data truncated: header declares {count} vertices ({needed} bytes), "
-            f"file holds {len(body)} bytes"
-        )
-    table = np.frombuffer(body, dtype=dtype, count=count)
+    return vertex
+
+
+def _ply_xyz(file, count: int) -> np.ndarray:
+    try:
+        table = plyfile.PlyData.read(file)["vertex"].data
+    except plyfile.PlyElementParseError as exc:
+        if exc.message == "early end-of-file":
+            raise _truncated("PLY", count, exc.row or 0) from None
+        raise CloudFormatError(f"PLY ascii data is malformed: {exc}") from None
+    except UnicodeDecodeError:
+        raise CloudFormatError("PLY ascii data is malformed: it is not ASCII text") from None
     return np.column_stack([table["x"], table["y"], table["z"]]).astype(np.float64)
 
 
-def _parse_ascii_table(body: bytes, count: int, width: int, names: list[str], what: str) -> np.ndarray:
-    lines = body.decode("ascii", errors="replace").splitlines()
-    rows = [line for line in lines[: count + 1] if line.strip()][:count]
-    if len(rows) < count:
-        raise CloudFormatError(f"{what} data truncated: header declares {count} points, found {len(rows)}")
-    try:
-        table = np.loadtxt(io.StringIO("\n".join(rows)), dtype=np.float64, ndmin=2)
-    except ValueError as exc:
-        raise CloudFormatError(f"{what} ascii data is malformed: {exc}") from None
-    if table.shape[1] < width:
-        raise CloudFormatError(f"{what} ascii rows have {table.shape[1]} values, header declares {width}")
-    idx = [names.index(axis) for axis in ("x", "y", "z")]
-    return table[:, idx]
+# --- PCD (pypcd4) -----------------------------------------------------------------------------
 
-
-# --- PCD ------------------------------------------------------------------------------------
-
-_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
-              ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+#: The DATA encodings PCL writes.
+_PCD_KINDS = ("ascii", "binary", "binary_compressed")
+#: The most output bytes one input byte of LZF yields: a 3-byte back-reference copies 264 bytes.
+_LZF_MAX_RATIO = 88
 
 
 def _parse_pcd(data: bytes) -> np.ndarray:
@@ -298,104 +309,95 @@ def _parse_pcd(data: bytes) -> np.ndarray:
     if match is None:
         raise CloudFormatError(f"not a PCD file: expected a header ending in a 'DATA' line, found {found_format(data)}")
     kind = match.group(1).decode()
-    header: dict[str, list[str]] = {}
-    for line in data[: match.start()].decode("ascii", errors="replace").splitlines():
-        parts = line.split()
-        if parts and not parts[0].startswith("#"):
-            header[parts[0].upper()] = parts[1:]
-    body = data[match.end():]
-    try:
-        fields = header["FIELDS"]
-        sizes = [int(s) for s in header["SIZE"]]
-        types = header["TYPE"]
-        counts = [int(c) for c in header.get("COUNT", ["1"] * len(fields))]
-        npoints = int(header["POINTS"][0]) if "POINTS" in header else int(header["WIDTH"][0]) * int(
-            header.get("HEIGHT", ["1"])[0]
-        )
-    except (KeyError, ValueError, IndexError) as exc:
-        raise CloudFormatError(f"PCD header is missing or has a bad field: {exc}") from None
-    if not (len(fields) == len(sizes) == len(types) == len(counts)):
-        raise CloudFormatError("PCD header FIELDS, SIZE, TYPE and COUNT differ in length")
-    for axis in ("x", "y", "z"):
-        if axis not in fields:
-            raise CloudFormatError(f"PCD file has no '{axis}' field")
-    columns: list[str] = []
-    for name, count in zip(fields, counts):
-        columns += [name] if count == 1 else [f"{name}_{i}" for i in range(count)]
-    if kind == "ascii":
-        return _parse_ascii_table(body, npoints, len(columns), columns, "PCD")
-    if kind not in ("binary", "binary_compressed"):
+    if kind not in _PCD_KINDS:
         raise CloudFormatError(f"PCD DATA {kind!r} is not supported (use ascii, binary or binary_compressed)")
-    try:
-        dtype = np.dtype([
-            (name, "<" + _PCD_TYPES[(t.upper(), s)], (c,) if c > 1 else ())
-            for name, s, t, c in zip(fields, sizes, types, counts)
-        ])
-    except KeyError as exc:
-        raise CloudFormatError(f"PCD field type {exc} is not supported") from None
-    needed = dtype.itemsize * npoints
+    metadata = _pcd_metadata(data[: match.end()])
+    body = data[match.end():]
+    dtype = _pcd_dtype(metadata)
     if kind == "binary_compressed":
-        return _pcd_compressed_xyz(body, dtype, npoints)
-    if len(body) < needed:
+        _check_pcd_compressed(body, dtype.itemsize * metadata.points)
+    elif kind == "binary" and len(body) < (needed := dtype.itemsize * metadata.points):
         raise CloudFormatError(
-            f"PCD data truncated: header declares {npoints} points ({needed} bytes), file holds {len(body)} bytes"
+            f"PCD data truncated: header declares {metadata.points} points ({needed} bytes), "
+            f"file holds {len(body)} bytes"
         )
-    table = np.frombuffer(body, dtype=dtype, count=npoints)
+    import pypcd4
+
+    # pypcd4 reads the header again from the stream: the one it writes holds what was checked.
+    stream = io.BytesIO(metadata.compose_header().encode() + body)
+    try:
+        table = np.atleast_1d(pypcd4.PointCloud.from_fileobj(stream).pc_data)
+    except (ValueError, TypeError, RuntimeError) as exc:  # numpy's and lzf's refusals of the rows
+        raise CloudFormatError(f"PCD {kind} data is malformed: {exc}") from None
+    if len(table) < metadata.points:
+        raise _truncated("PCD", metadata.points, len(table))
+    table = table[: metadata.points]
     return np.column_stack([table["x"], table["y"], table["z"]]).astype(np.float64)
 
 
-def _pcd_compressed_xyz(body: bytes, dtype: np.dtype, npoints: int) -> np.ndarray:
-    """PCL's ``binary_compressed``: two uint32 sizes, then LZF of the fields stored one after another."""
+def _pcd_metadata(head: bytes):
+    """pypcd4's reading of a PCD header (``head`` ends with its DATA line), checked."""
+    import pypcd4
+
+    try:
+        lines = [line.strip() for line in head.decode("utf-8").split("\n")]
+    except UnicodeDecodeError:
+        raise CloudFormatError("PCD header is not UTF-8 text") from None
+    # pypcd4 takes VERSION 0.7 alone; the other versions lay the data out alike, so it is left out.
+    lines = [line for line in lines if line and not line.startswith("#") and line.split()[0].upper() != "VERSION"]
+    try:
+        metadata = pypcd4.MetaData.parse_header(_pcd_defaults(lines) + lines)
+    except ValueError as exc:
+        errors = getattr(exc, "errors", None)  # pydantic's ValidationError, a ValueError
+        bad = "; ".join(f"{_pcd_line(e['loc'])}: {e['msg']}" for e in errors()) if errors else exc
+        raise CloudFormatError(f"PCD header is missing or has a bad field: {bad}") from None
+    if not (len(metadata.fields) == len(metadata.size) == len(metadata.type) == len(metadata.count)):
+        raise CloudFormatError("PCD header FIELDS, SIZE, TYPE and COUNT differ in length")
+    for axis in ("x", "y", "z"):
+        if axis not in metadata.fields:
+            raise CloudFormatError(f"PCD file has no '{axis}' field")
+    return metadata
+
+
+def _pcd_line(loc: tuple) -> str:
+    """The header line (and value) of a pydantic error location: ``('type', 0)`` -> ``TYPE[0]``."""
+    return str(loc[0]).upper() + "".join(f"[{part}]" for part in loc[1:])
+
+
+def _pcd_defaults(lines: list[str]) -> list[str]:
+    """Header lines for what a header may leave out and pypcd4 requires: COUNT (1 per field),
+    WIDTH (the POINTS) and POINTS (WIDTH x HEIGHT). They go before the file's own lines, which
+    pypcd4 reads later and so keeps."""
+    words = {parts[0].upper(): parts[1:] for parts in map(str.split, lines)}
+    defaults = [f"COUNT {' '.join(['1'] * len(words['FIELDS']))}"] if words.get("FIELDS") else []
+    if words.get("POINTS"):
+        defaults.append(f"WIDTH {words['POINTS'][0]}")
+    width, height = (words.get("WIDTH") or ["?"])[0], (words.get("HEIGHT") or ["1"])[0]
+    if width.isdigit() and height.isdigit():
+        defaults.append(f"POINTS {int(width) * int(height)}")
+    return defaults
+
+
+def _pcd_dtype(metadata) -> np.dtype:
+    try:
+        return metadata.build_dtype()
+    except KeyError as exc:
+        raise CloudFormatError(f"PCD field type {exc} is not supported") from None
+
+
+def _check_pcd_compressed(body: bytes, expected: int) -> None:
+    """PCL's ``binary_compressed``: two uint32 sizes, then LZF of the fields one after another.
+    The sizes are checked before lzf allocates the uncompressed size."""
     if len(body) < 8:
         raise CloudFormatError("PCD binary_compressed data truncated (no size words)")
-    compressed, raw = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
-    if raw != dtype.itemsize * npoints:
-        raise CloudFormatError(
-            f"PCD binary_compressed holds {raw} bytes uncompressed, header declares {dtype.itemsize * npoints}"
-        )
+    compressed, raw = struct.unpack("<II", body[:8])
+    if raw != expected:
+        raise CloudFormatError(f"PCD binary_compressed holds {raw} bytes uncompressed, header declares {expected}")
     if len(body) < 8 + compressed:
         raise CloudFormatError(f"PCD binary_compressed data truncated: {compressed} bytes declared, {len(body) - 8} present")
-    data = lzf_decompress(body[8: 8 + compressed], raw)
-    columns, offset = {}, 0
-    for name in dtype.names:
-        field = dtype.fields[name][0]
-        size = field.itemsize * npoints
-        columns[name] = np.frombuffer(data[offset: offset + size], dtype=field.base, count=npoints * max(1, field.itemsize // field.base.itemsize))
-        offset += size
-    return np.column_stack([columns["x"], columns["y"], columns["z"]]).astype(np.float64)
-
-
-def lzf_decompress(data: bytes, expected: int) -> bytes:
-    """Decompress LZF (the format of PCL's compressed PCD) to exactly ``expected`` bytes."""
-    out = bytearray()
-    i, n = 0, len(data)
-    while i < n:
-        ctrl = data[i]
-        i += 1
-        if ctrl < 32:  # literal run of ctrl + 1 bytes
-            end = i + ctrl + 1
-            if end > n:
-                raise CloudFormatError("PCD compressed data is corrupt (literal run past the end)")
-            out += data[i:end]
-            i = end
-            continue
-        length = ctrl >> 5
-        if length == 7:
-            if i >= n:
-                raise CloudFormatError("PCD compressed data is corrupt (truncated back-reference)")
-            length += data[i]
-            i += 1
-        if i >= n:
-            raise CloudFormatError("PCD compressed data is corrupt (truncated back-reference)")
-        ref = len(out) - ((ctrl & 0x1F) << 8) - data[i] - 1
-        i += 1
-        if ref < 0:
-            raise CloudFormatError("PCD compressed data is corrupt (back-reference before the start)")
-        for k in range(length + 2):  # may overlap itself, so byte by byte
-            out.append(out[ref + k])
-    if len(out) != expected:
-        raise CloudFormatError(f"PCD compressed data decompresses to {len(out)} bytes, {expected} expected")
-    return bytes(out)
+    if raw > _LZF_MAX_RATIO * compressed:
+        raise CloudFormatError(f"PCD binary_compressed data is corrupt: {compressed} bytes of LZF cannot "
+                               f"hold {raw} bytes")
 
 
 # --- XYZ / NPY / phenotrack3d -----------------------------------------------------------------
