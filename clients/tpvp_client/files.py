@@ -6,9 +6,10 @@ form needs numpy only.
 
 Files: :func:`read_cloud` / :func:`write_cloud` return and take ``(N, 3)`` ``float64`` arrays in
 the file's units (the SDK works in metres: a file in millimetres must be scaled by the caller,
-``points / 1000``). ``.npy`` files need numpy only; PLY, PCD (ASCII or binary) and XYZ go through
-:mod:`tpvp.data.readers`, the parser the service uses, which comes with the ``local`` extra
-(``pip install "tpvp-client[local]"``).
+``points / 1000``). ``.npy`` files need numpy only; PLY, PCD (ascii, binary or binary_compressed)
+and XYZ go through :mod:`tpvp.data.readers`, the reader the service uses (plyfile and pypcd4 with
+its checks around them), which comes with the ``local`` extra (``pip install "tpvp-client[local]"``):
+one reader, so a file the SDK reads is one the service accepts, with the same messages.
 """
 
 from __future__ import annotations
