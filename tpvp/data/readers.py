@@ -21,7 +21,6 @@ import math
 import os
 import re
 import struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -235,24 +234,39 @@ def _parse_ply(data: bytes) -> np.ndarray:
     header = _ply_header(data[: end.end()])
     vertex = _ply_vertex(header)
     body = data[end.end():]
-    if header.text:
-        # plyfile allocates the declared rows before it reads any: a hostile count stops here.
-        if vertex.count > _line_count(body):
-            raise _truncated("PLY", vertex.count, _line_count(body))
-    elif len(body) < (needed := vertex.count * vertex.dtype(header.byte_order).itemsize):
+    table = _ply_ascii_rows(header, vertex, body) if header.text else _ply_binary_rows(header, vertex, body)
+    return np.column_stack([table["x"], table["y"], table["z"]]).astype(np.float64)
+
+
+def _ply_binary_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: bytes) -> np.ndarray:
+    """The vertex rows of a binary body, as plyfile reads a file it can memory-map: a view of
+    the bytes as the element's row type. (Given bytes, PlyData.read reads a value at a time, 190
+    times slower.)"""
+    dtype = vertex.dtype(header.byte_order)
+    if len(body) < (needed := vertex.count * dtype.itemsize):
         raise CloudFormatError(
             f"PLY data truncated: header declares {vertex.count} vertices ({needed} bytes), "
             f"file holds {len(body)} bytes"
         )
-    # PlyData.read reads every element, those with list properties (faces) a row at a time in
-    # Python; a header naming the vertices alone makes it read them and stop. It reads a file it
-    # can memory-map at numpy's speed, a BytesIO value by value (200 times slower).
+    return np.frombuffer(body, dtype=dtype, count=vertex.count)
+
+
+def _ply_ascii_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: bytes) -> np.ndarray:
+    """The vertex rows of an ascii body, read by plyfile."""
+    # plyfile allocates the declared rows before it reads any: a hostile count stops here.
+    if vertex.count > _line_count(body):
+        raise _truncated("PLY", vertex.count, _line_count(body))
+    # PlyData.read reads every element (faces too, a row at a time); a header naming the
+    # vertices alone makes it stop after them.
     header.elements = [vertex]
-    with tempfile.TemporaryFile() as file:
-        file.write(header.header.encode("ascii") + b"\n")
-        file.write(body)
-        file.seek(0)
-        return _ply_xyz(file, vertex.count)
+    try:
+        return plyfile.PlyData.read(io.BytesIO(header.header.encode("ascii") + b"\n" + body))["vertex"].data
+    except plyfile.PlyElementParseError as exc:
+        if exc.message == "early end-of-file":
+            raise _truncated("PLY", vertex.count, exc.row or 0) from None
+        raise CloudFormatError(f"PLY ascii data is malformed: {exc}") from None
+    except UnicodeDecodeError:
+        raise CloudFormatError("PLY ascii data is malformed: it is not ASCII text") from None
 
 
 def _ply_header(head: bytes) -> plyfile.PlyData:
@@ -282,18 +296,6 @@ def _ply_vertex(header: plyfile.PlyData) -> plyfile.PlyElement:
     if any(isinstance(prop, plyfile.PlyListProperty) for prop in vertex.properties):
         raise CloudFormatError("PLY vertex element with list properties is not supported")
     return vertex
-
-
-def _ply_xyz(file, count: int) -> np.ndarray:
-    try:
-        table = plyfile.PlyData.read(file)["vertex"].data
-    except plyfile.PlyElementParseError as exc:
-        if exc.message == "early end-of-file":
-            raise _truncated("PLY", count, exc.row or 0) from None
-        raise CloudFormatError(f"PLY ascii data is malformed: {exc}") from None
-    except UnicodeDecodeError:
-        raise CloudFormatError("PLY ascii data is malformed: it is not ASCII text") from None
-    return np.column_stack([table["x"], table["y"], table["z"]]).astype(np.float64)
 
 
 # --- PCD (pypcd4) -----------------------------------------------------------------------------
