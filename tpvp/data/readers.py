@@ -26,6 +26,9 @@ from pathlib import Path
 import numpy as np
 import plyfile
 
+# pypcd4 is imported where a PCD is read or written: it builds pydantic models as it loads (70 ms),
+# and most importers of this module only want validate_points.
+
 from tpvp.errors import CloudFormatError
 
 #: Formats understood by :func:`parse_cloud` / :func:`encode_cloud`.
