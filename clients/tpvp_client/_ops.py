@@ -484,7 +484,7 @@ def add_frames(plant_id: str, scan_id: str, frames: Sequence[FrameIn]) -> list[O
     path = f"{_scan(plant_id, scan_id)}/frames/batch"
 
     def parse(r: httpx.Response) -> list[Frame]:
-        return [Frame.model_validate(f) for f in r.json()["data"]]
+        return Page[Frame].model_validate(r.json()).data
 
     return [Op(RequestSpec("POST", path, json={"frames": bodies[i:i + MAX_BATCH_FRAMES]}).with_idempotency(), parse)
             for i in range(0, len(bodies), MAX_BATCH_FRAMES)]

@@ -1,8 +1,9 @@
 """Typed results of the SDK (frozen pydantic models) and the view-space argument.
 
 These mirror the service's ``XPublic`` wire models field by field but are the SDK's own: the
-SDK never imports the server's code. Unknown fields a newer server adds are ignored, so an old
-client keeps working. Units are metres in the plant's world frame; orientations are quaternions
+SDK never imports the server's code (``tests/clients/test_models_match_openapi.py`` holds each
+against its schema in ``openapi/openapi.json``). Unknown fields a newer server adds are ignored,
+so an old client keeps working. Units are metres in the plant's world frame; orientations are quaternions
 ``(qx, qy, qz, qw)`` of the camera optical frame (z forward, x right, y down), camera -> world.
 """
 
@@ -14,6 +15,7 @@ from typing import Any, Generic, Iterable, Literal, Mapping, Sequence, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from typing_extensions import TypedDict  # pydantic needs this one before Python 3.12
 
 from tpvp_client.poses import Pose7, pose_to_matrix, view_pose
 
@@ -37,6 +39,7 @@ __all__ = [
     "FramePose",
     "Frame",
     "FrameFusion",
+    "PoseCorrection",
     "Fusion",
     "Scan",
     "FrameIn",
@@ -79,7 +82,7 @@ class PriorVersion(_Model):
     sha256: str = Field(description="SHA-256 of the points as little-endian float64 (N, 3), C order.")
     label: str | None = None
     created_at: datetime
-    cloud_url: str | None = None
+    cloud_url: str
 
 
 class Plant(_Model):
@@ -141,7 +144,7 @@ class Registration(_Model):
                                   "'warp', 'rigid' or 'none'.")
     observation_points: int
     approximation_points: int
-    approximation_url: str | None = None
+    approximation_url: str
     seconds: dict[str, float]
     plant_scale: float | None = Field(default=None, description="Plant scale s of the registration's lengths.")
     scan_id: str | None = Field(default=None, description="The scan whose fused frames were the observation.")
@@ -150,6 +153,8 @@ class Registration(_Model):
                                      "observed surface (None for registrations stored before it was measured).")
     thickness: float | None = Field(default=None, description="The aligned prior's RMS offset from the observed "
                                     "surface, metres.")
+    page_url: str | None = Field(default=None, description="The registration's 3D page as a signed link (None from "
+                                 "the in-process backend).")
 
 
 class PathLeg(_Model):
@@ -175,7 +180,7 @@ class Plan(_Model):
     id: str
     plant_id: str
     prior_version: int
-    registration_id: str | None = None
+    registration_id: str | None = Field(description="The registration planned from.")
     created_at: datetime
     views: list[ViewPose]
     predicted_coverage: float = Field(description="Fraction of the visible surface voxels seen by the visited and "
@@ -192,6 +197,8 @@ class Plan(_Model):
     plant_scale: float | None = Field(default=None, description="Plant scale s of the plan's lengths.")
     replan_after: int | None = Field(default=None, description="Capture this many of the views (the first, in "
                                      "path order), then plan again with every scan; None: capture them all.")
+    page_url: str | None = Field(default=None, description="The plan's 3D page as a signed link (None from the "
+                                 "in-process backend).")
 
     @property
     def view_ids(self) -> list[str]:
@@ -209,14 +216,16 @@ class NBV(_Model):
 
 
 class Health(_Model):
-    status: str
+    status: Literal["ok"]
 
 
 class Ready(_Model):
-    status: str
+    status: Literal["ready", "not_ready"]
     database: bool
     workers: bool
     schema_version: int | None = None
+    blob_store: bool = Field(default=False, description="The blob store of the clouds answers.")
+    reason: str | None = Field(default=None, description="Why the service is not ready.")
 
 
 class RowPlanPlant(_Model):
@@ -320,6 +329,14 @@ class FrameFusion(_Model):
     points: int
 
 
+class PoseCorrection(TypedDict):
+    """The mean and the largest correction of a fusion's frame poses (a plain dict:
+    ``fusion.pose_correction_mm["mean"]``)."""
+
+    mean: float
+    max: float
+
+
 class Fusion(_Model):
     """A scan's fusion: one surface from its frames (``tpvp.fusion``), and where to download it."""
 
@@ -331,14 +348,14 @@ class Fusion(_Model):
     mesh_triangles: int
     thickness_mm: float = Field(description="Residual thickness of the fused surface, mm.")
     plant_scale: float
-    pose_correction_mm: dict[str, float]
-    pose_correction_deg: dict[str, float]
+    pose_correction_mm: PoseCorrection
+    pose_correction_deg: PoseCorrection
     frames: list[FrameFusion]
     seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
     created_at: datetime | None = None
-    model_url: str | None = None
-    mesh_url: str | None = None
+    model_url: str
+    mesh_url: str
 
 
 class Scan(_Model):

@@ -15,7 +15,7 @@ import tpvp_client as tc
 from tpvp.viewspace import hemisphere
 
 _SERVER_OWNED = {"id", "created_at", "updated_at", "cloud_url", "approximation_url", "registration_id",
-                 "latest_registration_id", "latest_plan_id", "seconds", "stage_seconds"}
+                 "latest_registration_id", "latest_plan_id", "seconds", "stage_seconds", "page_url"}
 
 
 def _strip(value):
