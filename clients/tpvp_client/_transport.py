@@ -1,5 +1,8 @@
 """HTTP transport of the SDK: base URL and key resolution, retries with back-off, error mapping.
 
+:class:`SyncTransport` is the one description of a call's attempts: ``AsyncTransport``
+(``_async_transport.py``) is written from it by ``scripts/gen_async_client.py``.
+
 One *logical call* (``client.plan(...)``) may take several *attempts*. Each logical call that
 the server treats idempotently gets one ``Idempotency-Key`` generated before the first attempt
 and re-sent unchanged on every retry, so the server replays its stored result instead of
@@ -15,7 +18,6 @@ planning twice. Retry rules (:func:`_retryable`):
 
 from __future__ import annotations
 
-import asyncio
 import os
 import random
 import time
@@ -28,7 +30,7 @@ import httpx
 from tpvp_client import _constants as C
 from tpvp_client.errors import APIConnectionError, APIStatusError, APITimeoutError, status_error
 
-__all__ = ["RequestSpec", "SyncTransport", "AsyncTransport", "resolve_base_url", "resolve_api_key"]
+__all__ = ["RequestSpec", "SyncTransport", "resolve_base_url", "resolve_api_key"]
 
 
 def resolve_base_url(base_url: str | None) -> str:
@@ -223,46 +225,3 @@ class SyncTransport(_Base):
             time.sleep(delay)
             attempt += 1
 
-
-class AsyncTransport(_Base):
-    """Asyncio transport over an :class:`httpx.AsyncClient` (injectable; closed only if owned)."""
-
-    def __init__(
-        self,
-        base_url: str | None = None,
-        api_key: str | None = None,
-        *,
-        timeout: httpx.Timeout | float | None = None,
-        max_retries: int | None = None,
-        http_client: httpx.AsyncClient | None = None,
-        default_headers: Mapping[str, str] | None = None,
-    ) -> None:
-        super().__init__(
-            base_url, api_key, timeout=timeout, max_retries=max_retries, default_headers=default_headers
-        )
-        self._owns_client = http_client is None
-        self._client = http_client or httpx.AsyncClient()
-
-    async def close(self) -> None:
-        if self._owns_client:
-            await self._client.aclose()
-
-    async def request(self, spec: RequestSpec) -> httpx.Response:
-        """Send ``spec`` with retries; return the 2xx/3xx response or raise an ``APIError``."""
-        attempt = 0
-        while True:
-            try:
-                response = await self._client.send(self._build(self._client, spec))
-                await response.aread()
-            except httpx.HTTPError as exc:
-                delay = self._retry_delay(spec, attempt, exc, None)
-                if delay is None:
-                    raise _map_exception(exc) from exc
-            else:
-                if response.status_code < 400:
-                    return response
-                delay = self._retry_delay(spec, attempt, None, response)
-                if delay is None:
-                    raise _status_error(response)
-            await asyncio.sleep(delay)
-            attempt += 1
