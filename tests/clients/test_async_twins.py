@@ -32,7 +32,7 @@ GEN = _generator()
 @pytest.mark.parametrize("twin", GEN.TWINS, ids=lambda t: t.target)
 def test_generated_module_is_current(twin):
     path = GEN.PACKAGE / twin.target
-    assert path.read_text() == GEN.render(twin), f"{path.name} is stale: run python {SCRIPT.relative_to(SCRIPT.parents[1])}"
+    assert path.read_text() == GEN.render(twin), f"{path.name} is stale: run python scripts/{SCRIPT.name}"
 
 
 def test_check_mode_names_nothing_when_current():

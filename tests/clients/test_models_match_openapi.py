@@ -108,9 +108,9 @@ def differences(sdk: dict, spec: dict, spec_name: str, names: dict[str, str]) ->
     out = [f"{spec_name}.{f}: not in the SDK model" for f in sorted(set(theirs) - set(ours) - left_out)]
     out += [f"{spec_name}.{f}: in the SDK model, not in the spec" for f in sorted(set(ours) - set(theirs))]
     for field in sorted(set(ours) & set(theirs)):
-        a, b = _shape(ours[field], names), _shape(theirs[field])
-        if a != b:
-            out.append(f"{spec_name}.{field}: SDK {json.dumps(a, sort_keys=True)} != spec {json.dumps(b, sort_keys=True)}")
+        mine, wire = (json.dumps(s, sort_keys=True) for s in (_shape(ours[field], names), _shape(theirs[field])))
+        if mine != wire:
+            out.append(f"{spec_name}.{field}: SDK {mine} != spec {wire}")
     required = (set(spec.get("required", [])) - left_out) ^ set(sdk.get("required", []))
     out += [f"{spec_name}.{f}: required in {'the spec' if f in spec.get('required', []) else 'the SDK'} only"
             for f in sorted(required)]
