@@ -80,3 +80,7 @@ def get_planning(tenant: TenantDep, store: StoreDep, settings: SettingsDep, pool
 
 
 PlanningDep = Annotated[Context, Depends(get_planning)]
+
+#: Paging of the list routes.
+Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
+Offset = Annotated[int, Query(ge=0, le=MAX_INT, description="Items to skip.")]

@@ -66,13 +66,17 @@ def get_plan(db: Backend, tenant: str, plant_id: str, plan_id: str) -> PlanRecor
     return _plan(row)
 
 
-def list_plans(db: Backend, tenant: str, plant_id: str) -> list[PlanRecord]:
+def list_plans(db: Backend, tenant: str, plant_id: str, *, limit: int | None = None,
+               offset: int = 0) -> tuple[list[PlanRecord], int]:
+    """The plant's plans, newest first, from ``offset`` on (at most ``limit``), and how many it has."""
     get_plant(db, tenant, plant_id)
     c = s.plans.c
+    where = s.of_plant(s.plans, tenant, plant_id)
     with db.read() as conn:
-        rows = conn.execute(select(s.plans).where(*s.of_plant(s.plans, tenant, plant_id))
-                            .order_by(c.created_at.desc(), c.id))
-        return [_plan(x) for x in rows]
+        count = conn.execute(select(func.count()).select_from(s.plans).where(*where)).scalar_one()
+        rows = conn.execute(select(s.plans).where(*where).order_by(c.created_at.desc(), c.id)
+                            .limit(limit).offset(offset))
+        return [_plan(x) for x in rows], count
 
 
 def _plan(row: Any) -> PlanRecord:

@@ -13,7 +13,7 @@ from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from sqlalchemy import insert, select
+from sqlalchemy import func, insert, select
 
 from . import schema as s
 from .codec import decode_points, encode_points, namespace, registration_cloud, split_registration, storage_dtype
@@ -83,12 +83,17 @@ def load_registration(db: Backend, tenant: str, plant_id: str,
     return record, split_registration(decode_points(db.blobs.get(row.blob_key)), json.loads(row.layout))
 
 
-def list_registrations(db: Backend, tenant: str, plant_id: str) -> list[RegistrationRecord]:
+def list_registrations(db: Backend, tenant: str, plant_id: str, *, limit: int | None = None,
+                       offset: int = 0) -> tuple[list[RegistrationRecord], int]:
+    """The plant's registrations, newest first, from ``offset`` on (at most ``limit``), and how many
+    it has."""
     get_plant(db, tenant, plant_id)
+    where = s.of_plant(s.registrations, tenant, plant_id)
     with db.read() as conn:
-        rows = conn.execute(select(*_RECORD_COLUMNS).where(*s.of_plant(s.registrations, tenant, plant_id))
-                            .order_by(_r.created_at.desc(), _r.id))
-        return [_registration(x) for x in rows]
+        count = conn.execute(select(func.count()).select_from(s.registrations).where(*where)).scalar_one()
+        rows = conn.execute(select(*_RECORD_COLUMNS).where(*where).order_by(_r.created_at.desc(), _r.id)
+                            .limit(limit).offset(offset))
+        return [_registration(x) for x in rows], count
 
 
 def _registration(row: Any) -> RegistrationRecord:

@@ -26,12 +26,7 @@ from tpvp_client._transport import RequestSpec
 DOC = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
 
 #: (method, path template, query parameter) the SDK sends though the spec does not declare it, and why.
-UNDECLARED: dict[tuple[str, str, str], str] = {
-    ("GET", "/v1/plants/{plant_id}/registrations", "limit"): "the service lists them all (not paged yet)",
-    ("GET", "/v1/plants/{plant_id}/registrations", "offset"): "the service lists them all (not paged yet)",
-    ("GET", "/v1/plants/{plant_id}/plans", "limit"): "the service lists them all (not paged yet)",
-    ("GET", "/v1/plants/{plant_id}/plans", "offset"): "the service lists them all (not paged yet)",
-}
+UNDECLARED: dict[tuple[str, str, str], str] = {}
 
 #: Headers every request may carry besides the operation's own parameters.
 _COMMON_HEADERS = {"content-type", "accept"}

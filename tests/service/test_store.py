@@ -87,6 +87,18 @@ def test_stale_etag_and_concurrent_create(store):
     assert store.put_prior("t", "p", cloud(10, 3), if_match=f'"x", {v2.etag}')[0].version == 3  # an If-Match list
 
 
+def test_registrations_and_plans_are_paged_newest_first(store):
+    store.put_prior("t", "p", cloud(10))
+    arr = cloud(5)
+    regs = [store.add_registration("t", "p", 1, {"x": i}, observation=arr, warped=arr, approximation=arr).id
+            for i in range(4)]
+    plans = [store.add_plan("t", "p", {"i": i}).id for i in range(4)]
+    page, count = store.list_registrations("t", "p", limit=2, offset=1)
+    assert ([r.id for r in page], count) == ([regs[2], regs[1]], 4)
+    page, count = store.list_plans("t", "p", limit=2, offset=3)
+    assert ([p.id for p in page], count) == ([plans[0]], 4)
+
+
 def test_registrations_and_plans_are_pruned(store):
     store.retention = Retention(registrations=3, plans=3)
     store.put_prior("t", "p", cloud(10))
@@ -94,8 +106,8 @@ def test_registrations_and_plans_are_pruned(store):
     regs = [store.add_registration("t", "p", 1, {"x": i}, observation=arr, warped=arr, approximation=arr).id
             for i in range(5)]
     plans = [store.add_plan("t", "p", {"i": i}).id for i in range(5)]
-    assert {r.id for r in store.list_registrations("t", "p")} == set(regs[-3:])
-    assert {p.id for p in store.list_plans("t", "p")} == set(plans[-3:])
+    assert {r.id for r in store.list_registrations("t", "p")[0]} == set(regs[-3:])
+    assert {p.id for p in store.list_plans("t", "p")[0]} == set(plans[-3:])
     assert store.get_plant("t", "p").latest_plan_id == plans[-1]
 
 
@@ -225,9 +237,9 @@ def test_a_tenant_may_have_its_own_retention(store):
             etag = store.put_prior(tenant, "p", cloud(10, seed=i), if_match=etag)[0].etag
             store.add_registration(tenant, "p", i + 1, {}, observation=cloud(5), warped=cloud(6), approximation=cloud(6))
     assert store.list_versions("strict", "p", limit=10, offset=0)[1] == 1
-    assert len(store.list_registrations("strict", "p")) == 1
+    assert store.list_registrations("strict", "p")[1] == 1
     assert store.list_versions("default", "p", limit=10, offset=0)[1] == 3  # the default keeps every version
-    assert len(store.list_registrations("default", "p")) == 3
+    assert store.list_registrations("default", "p")[1] == 3
     assert store.retention_for("strict") == (Retention(prior_versions=1, registrations=1), True)
     store.set_retention("strict", None)
     assert store.retention_for("strict") == (store.retention, False)

@@ -10,7 +10,7 @@ from fastapi.encoders import jsonable_encoder
 from ... import planning
 from ...errors import responses
 from ...models import NBVCreate, NBVPublic, PlanCreate, PlanPublic, PlansPublic
-from ..deps import API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, RecordIdPath, StoreDep, TenantDep
+from ..deps import API_PREFIX, Limit, Offset, IdempotencyKey, PlanningDep, PlantIdPath, RecordIdPath, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 from ..links import PageLinks, PageLinksDep
 
@@ -41,10 +41,11 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, ctx: PlanningDep, links:
 
 
 @router.get("/{plant_id}/plans", responses=responses(404))
-def list_plans(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, links: PageLinksDep) -> PlansPublic:
-    """The plant's latest plans, newest first."""
-    plans = store.list_plans(tenant, plant_id)
-    return PlansPublic(data=[plan_public(p.result, links) for p in plans], count=len(plans))
+def list_plans(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, links: PageLinksDep, limit: Limit = 50,
+               offset: Offset = 0) -> PlansPublic:
+    """The plant's latest plans, newest first (``count``: all it keeps)."""
+    plans, count = store.list_plans(tenant, plant_id, limit=limit, offset=offset)
+    return PlansPublic(data=[plan_public(p.result, links) for p in plans], count=count)
 
 
 @router.get("/{plant_id}/plans/{plan_id}", responses=responses(404))

@@ -9,16 +9,14 @@ from starlette.concurrency import run_in_threadpool
 
 from ... import planning
 from ...errors import APIError, media_type, responses
-from ...models import HEADER_VALUE_PATTERN, LABEL_PATTERN, MAX_INT, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
+from ...models import HEADER_VALUE_PATTERN, LABEL_PATTERN, PlantPublic, PlantsPublic, PointsPublic, PriorCreate, PriorVersionPublic, PriorVersionsPublic
 from ..clouds import BINARY_CLOUD_CONTENT, check_points, cloud_download, cloud_response, parse_binary
-from ..deps import API_PREFIX, PlanningDep, PlantIdPath, VersionPath, StoreDep, TenantDep
+from ..deps import API_PREFIX, Limit, Offset, PlanningDep, PlantIdPath, VersionPath, StoreDep, TenantDep
 from ..public import body_ref, parse_json, plant_public, version_public
 from ...storage import PriorVersionRecord
 
 router = APIRouter(prefix=f"{API_PREFIX}/plants", tags=["plants"])
 
-Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
-Offset = Annotated[int, Query(ge=0, le=MAX_INT, description="Items to skip.")]
 Label = Annotated[str | None, Query(max_length=128, pattern=LABEL_PATTERN, description="Client label of a binary upload (cycle, date).")]
 IfMatch = Annotated[str | None, Header(alias="If-Match", max_length=256, pattern=HEADER_VALUE_PATTERN,
                                        description="ETag of the version being replaced.")]

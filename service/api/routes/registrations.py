@@ -12,7 +12,7 @@ from ...errors import media_type, responses
 from ...models import PointsPublic, RegistrationCreate, RegistrationPublic, RegistrationsPublic
 from ...storage import RegistrationRecord
 from ..clouds import BINARY_CLOUD_CONTENT, cloud_download, cloud_response, parse_binary, parse_inline
-from ..deps import (API_PREFIX, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
+from ..deps import (API_PREFIX, Limit, Offset, IdempotencyKey, PlanningDep, PlantIdPath, PriorVersionQuery, RecordIdPath, StoreDep,
                     TenantDep)
 from ..idempotency import body_hash, idempotent
 from ..links import PageLinks, PageLinksDep
@@ -68,11 +68,11 @@ async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, li
 
 
 @router.get("/{plant_id}/registrations", responses=responses(404))
-def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep,
-                       links: PageLinksDep) -> RegistrationsPublic:
-    """The plant's latest registrations, newest first."""
-    regs = store.list_registrations(tenant, plant_id)
-    return RegistrationsPublic(data=[registration_public(r, links) for r in regs], count=len(regs))
+def list_registrations(plant_id: PlantIdPath, tenant: TenantDep, store: StoreDep, links: PageLinksDep,
+                       limit: Limit = 50, offset: Offset = 0) -> RegistrationsPublic:
+    """The plant's latest registrations, newest first (``count``: all it keeps)."""
+    regs, count = store.list_registrations(tenant, plant_id, limit=limit, offset=offset)
+    return RegistrationsPublic(data=[registration_public(r, links) for r in regs], count=count)
 
 
 @router.get("/{plant_id}/registrations/{registration_id}", responses=responses(404))

@@ -4,20 +4,18 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Path
 from fastapi.encoders import jsonable_encoder
 
 from ... import planning
 from ...errors import responses
-from ...models import MAX_INT, PLANT_ID_PATTERN, RowNBVCreate, RowNBVPublic, RowPlanCreate, RowPlanPublic, RowPlansPublic
-from ..deps import API_PREFIX, IdempotencyKey, PlanningDep, StoreDep, TenantDep
+from ...models import PLANT_ID_PATTERN, RowNBVCreate, RowNBVPublic, RowPlanCreate, RowPlanPublic, RowPlansPublic
+from ..deps import API_PREFIX, Limit, Offset, IdempotencyKey, PlanningDep, StoreDep, TenantDep
 from ..idempotency import body_hash, idempotent
 
 router = APIRouter(prefix=f"{API_PREFIX}/rows", tags=["rows"])
 
 RowPlanIdPath = Annotated[str, Path(pattern=PLANT_ID_PATTERN, max_length=64, description="Id of a row plan (`rowplan_...`).")]
-Limit = Annotated[int, Query(ge=1, le=200, description="Page size.")]
-Offset = Annotated[int, Query(ge=0, le=MAX_INT, description="Items to skip.")]
 
 
 @router.post("/plan", status_code=201, response_model=RowPlanPublic, responses={
