@@ -228,3 +228,14 @@ def test_a_requested_view_within_float_noise_of_unit_is_normalised():
     space = vs.requested_view_space(poses=_poses([0, 0, 0, 1.0009], [0, 0, -0.7072, 0.7072]))
     np.testing.assert_allclose(space[0].orientation, [0, 0, 0, 1])
     np.testing.assert_allclose(space[1].orientation, [0, 0, -2 ** -0.5, 2 ** -0.5])
+
+
+def test_rotation_about_z_keeps_heights_and_radii():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3))
+    rot = vs.rotate_z(pts, 45.0)
+    np.testing.assert_allclose(rot[:, 2], pts[:, 2])
+    np.testing.assert_allclose(np.linalg.norm(rot[:, :2], axis=1), np.linalg.norm(pts[:, :2], axis=1))
+    np.testing.assert_allclose(vs.rotate_z(rot, -45.0), pts, atol=1e-12)
+    np.testing.assert_allclose(vs.rotate_z([[1.0, 0.0, 0.5]], 90.0), [[0.0, 1.0, 0.5]], atol=1e-15)
+    np.testing.assert_allclose(vs.rotation_z(30.0) @ vs.rotation_z(-30.0), np.eye(3), atol=1e-15)
