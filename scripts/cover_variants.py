@@ -45,6 +45,7 @@ from tpvp.planner import (_visibility, approximate, closed_loop_cycle, get_profi
 from tpvp.setcover import solve_set_cover
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
+from tpvp.viewspace import rotate_z
 
 
 def _config(space_name: str, profile: str = "fine"):
@@ -66,7 +67,7 @@ def build_cases(cache: Path, limit: int | None) -> list[dict]:
             if path.exists():
                 cases.append(pickle.loads(path.read_bytes()))
                 continue
-            prior, current = bp._rotate_z(pair.prior, rot), bp._rotate_z(pair.current, rot)
+            prior, current = rotate_z(pair.prior, rot), rotate_z(pair.current, rot)
             scanner = Scanner(GroundTruth.from_points(current, GROUND_TRUTH_VOXEL), table=table, table_size=TABLE_SIZE)
             truth = scanner.visibility(space).tocsr()
             obs0 = scanner.capture(space.get(init)).points

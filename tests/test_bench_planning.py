@@ -7,7 +7,7 @@ from html import escape
 import numpy as np
 import pytest
 
-from tpvp.bench import planning
+from tpvp.bench import planning, planning_report
 
 
 @pytest.fixture(scope="module")
@@ -160,8 +160,8 @@ def test_ratio_to_oracle_equal_is_the_mean_of_per_case_ratios():
     assert cl["plans_per_cycle"] == 2.5 and cl["cycle_plan_seconds_p50"] == 2.0
     targets = {t["name"]: t for t in planning.check_targets({"summary": summary})}
     assert not targets["views / oracle_equal views <= 1.10"]["met"]
-    text = planning.markdown_report({"summary": summary, "meta": {"n_cases": 2, "wall_seconds": 1.0,
-                                                                  "machine": "m"}, "targets": []})
+    text = planning_report.markdown_report({"summary": summary, "meta": {"n_cases": 2, "wall_seconds": 1.0,
+                                                                         "machine": "m"}, "targets": []})
     assert "| oracle_equal | 10.00 ± 2.00 |" in text
     assert "tpvp views / oracle_equal views (same coverage per case): mean 1.125, max 1.250" in text
     assert "tpvp_closed_loop views / oracle_equal views (same coverage per case): mean 1.050, max 1.100" in text
@@ -195,12 +195,3 @@ def test_oracle_equal_reaches_the_given_coverage_with_the_fewest_views():
 def test_oracle_equal_needs_tpvp_in_the_run():
     with pytest.raises(ValueError, match="'tpvp' must run too"):
         planning.run_benchmark([], planning.BenchSettings(methods=("oracle_equal",)))
-
-
-def test_rotation_about_z_keeps_heights_and_radii():
-    rng = np.random.default_rng(0)
-    pts = rng.normal(size=(50, 3))
-    rot = planning._rotate_z(pts, 45.0)
-    np.testing.assert_allclose(rot[:, 2], pts[:, 2])
-    np.testing.assert_allclose(np.linalg.norm(rot[:, :2], axis=1), np.linalg.norm(pts[:, :2], axis=1))
-    np.testing.assert_allclose(planning._rotate_z(rot, -45.0), pts, atol=1e-12)

@@ -42,13 +42,15 @@ Methods, all on the same cases in one run:
                         over cases of tpvp views / oracle_equal views; ``tpvp_closed_loop`` gets
                         its own oracle at its own coverage (``oracle_equal_views`` per case);
 ``all_views``           every view of the space, ordered by the path planner.
+
+This module runs the cases and sums them up (:func:`run_benchmark`, :func:`summarise`,
+:func:`check_targets`); :mod:`tpvp.bench.planning_report` writes the tables, files and pictures.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys
@@ -65,7 +67,7 @@ from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
 from tpvp.planner import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
 from tpvp.sim.world import Sensing, add_sensing_arguments, sensing_from_arguments
-from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace, rotate_z
 
 METHODS = (
     "tpvp", "tpvp_closed_loop", "tpvp_paper", "tpvp_no_inflation", "tpvp_initial_only", "rigid_prior",
@@ -138,6 +140,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark from parsed arguments; prints the tables and returns 0."""
+    from tpvp.bench.planning_report import markdown_report, write_outputs, write_plots
     from tpvp.data.series import dataset_pairs, paper_pairs
 
     if args.dataset:
@@ -182,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint.unlink(missing_ok=True)
     text = markdown_report(result)
     print(text)
-    _write_outputs(args, result, text)
+    write_outputs(args, result, text)
     if args.plots:
         for line in write_plots(result, pairs, settings, args.plots, pages=pages):
             print(line)
@@ -193,6 +196,8 @@ def _run_true_size(pairs, settings: BenchSettings, args: argparse.Namespace) -> 
     """``--true-size``: the same cases normalised and at true size, printed side by side."""
     from dataclasses import replace
 
+    from tpvp.bench.planning_report import true_size_report, write_outputs
+
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     runs = {}
     for size in ("normalised", "true size"):
@@ -200,56 +205,8 @@ def _run_true_size(pairs, settings: BenchSettings, args: argparse.Namespace) -> 
                                    limit=args.limit, progress=progress)
     text = true_size_report(runs["normalised"], runs["true size"])
     print(text)
-    _write_outputs(args, runs, text)
+    write_outputs(args, runs, text)
     return 0
-
-
-def _write_outputs(args: argparse.Namespace, result: dict, text: str) -> None:
-    """``--json`` and ``--markdown`` files of a run."""
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1, default=_json_default))
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text)
-
-
-#: ``--true-size`` targets: the true-size run within this of the normalised one.
-TRUE_SIZE_COVERAGE_PP = 0.3
-TRUE_SIZE_VIEWS = 1.0
-
-
-def true_size_report(normalised: dict, true_size: dict) -> str:
-    """The normalised and true-size runs side by side (markdown), with the agreement targets.
-
-    One table row per view space and size; further sections (another view space, a large
-    candidate space) are separate tables after it.
-    """
-    lines = [f"Planning benchmark at true size: {true_size['meta']['n_cases']} cases per run, wall time "
-             f"{normalised['meta']['wall_seconds'] + true_size['meta']['wall_seconds']:.0f} s, "
-             f"{true_size['meta']['machine']}.", "",
-             "| view space | plants | views | coverage % | min coverage % | plan s p50 | plant scale (range) |",
-             "|---|---|---|---|---|---|---|"]
-    targets = []
-    for space in true_size["summary"]:
-        rows = {}
-        for size, result in (("normalised (0.12 m)", normalised), ("true size (m)", true_size)):
-            m = result["summary"][space]["tpvp"]
-            scales = [r["plant_scale"] for r in result["cases"] if r["view_space"] == space and r["method"] == "tpvp"]
-            rows[size] = m
-            lines.append(f"| {space} | {size} | {m['views']:.2f} ± {m['views_std']:.2f} | "
-                         f"{m['coverage']:.2f} ± {m['coverage_std']:.2f} | {m['coverage_min']:.2f} | "
-                         f"{m['plan_seconds_p50']:.2f} | {min(scales):.3g}-{max(scales):.3g} |")
-        a, b = rows.values()
-        d_cov, d_views = b["coverage"] - a["coverage"], b["views"] - a["views"]
-        targets.append(_target(f"coverage within {TRUE_SIZE_COVERAGE_PP} pp", space, d_cov,
-                               TRUE_SIZE_COVERAGE_PP, abs(d_cov) <= TRUE_SIZE_COVERAGE_PP))
-        targets.append(_target(f"views within {TRUE_SIZE_VIEWS}", space, d_views, TRUE_SIZE_VIEWS,
-                               abs(d_views) <= TRUE_SIZE_VIEWS))
-    lines += ["", "| target | view space | true size - normalised | threshold | met |", "|---|---|---|---|---|"]
-    lines += [f"| {t['name']} | {t['view_space']} | {t['value']:+.2f} | {t['threshold']:.2f} | "
-              f"{'yes' if t['met'] else 'no'} |" for t in targets]
-    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------
@@ -292,7 +249,7 @@ def run_benchmark(
                             on_plan=None if on_plan is None else (lambda info, page: on_plan({**info, "case": n}, page)))
             records += out
             if checkpoint is not None:
-                checkpoint.write_text(json.dumps({"cases": records}, default=_json_default))
+                checkpoint.write_text(json.dumps({"cases": records}, default=json_default))
             if progress:
                 tp = next((r for r in out if r["method"] == "tpvp"), out[0])
                 progress(f"[{space_name} {n}/{len(cases)}] {pair.label} rot {rot:g} init {init}: "
@@ -322,7 +279,7 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
     from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE
     from tpvp.sim.world import World
 
-    prior, current = _rotate_z(pair.prior, rotation_deg), _rotate_z(pair.current, rotation_deg)
+    prior, current = rotate_z(pair.prior, rotation_deg), rotate_z(pair.current, rotation_deg)
     camera, size = None, 1.0
     if settings.true_size:  # the same case at the plant's true size: every input times `size`
         size = pair.metres_per_normalised_metre
@@ -573,37 +530,38 @@ def check_targets(result: dict) -> list[dict]:
         tp = s.get("tpvp")
         if tp is None:
             continue
-        out.append(_target("coverage >= 99.0 %", space, tp["coverage"], 99.0, tp["coverage"] >= 99.0))
+        out.append(target_entry("coverage >= 99.0 %", space, tp["coverage"], 99.0, tp["coverage"] >= 99.0))
         if "oracle" in s:
             bound = s["oracle"]["views"] + 1.0
-            out.append(_target("views <= oracle + 1", space, tp["views"], bound, tp["views"] <= bound))
+            out.append(target_entry("views <= oracle + 1", space, tp["views"], bound, tp["views"] <= bound))
         if "views_ratio_to_oracle_equal" in tp:
             ratio = tp["views_ratio_to_oracle_equal"]
-            out.append(_target(f"views / oracle_equal views <= {ORACLE_EQUAL_RATIO:.2f}", space, ratio,
-                               ORACLE_EQUAL_RATIO, ratio <= ORACLE_EQUAL_RATIO,
-                               note="mean of per-case ratios"))
+            out.append(target_entry(f"views / oracle_equal views <= {ORACLE_EQUAL_RATIO:.2f}", space, ratio,
+                                    ORACLE_EQUAL_RATIO, ratio <= ORACLE_EQUAL_RATIO,
+                                    note="mean of per-case ratios"))
         curve = s.get("nbv_curve")
         if curve:
             k = next((i + 1 for i, c in enumerate(curve) if c >= tp["coverage"]), None)
-            out.append(_target(
+            out.append(target_entry(
                 "fewer views than NBV for the same coverage", space, tp["views"],
                 None if k is None else float(k), k is None or tp["views"] < k,
                 note=f"NBV mean coverage reaches {tp['coverage']:.2f} % after "
                      f"{k if k else f'more than {len(curve)}'} views"))
         if "plan_seconds_p50" in tp:
             p50 = tp["plan_seconds_p50"]
-            out.append(_target("planner p50 <= 1.0 s", space, p50, 1.0, p50 <= 1.0,
-                               note=f"{os.cpu_count()} CPU cores, shared"))
+            out.append(target_entry("planner p50 <= 1.0 s", space, p50, 1.0, p50 <= 1.0,
+                                    note=f"{os.cpu_count()} CPU cores, shared"))
         if "tpvp_no_inflation" in s:
             ni = s["tpvp_no_inflation"]["coverage"]
-            out.append(_target("inflation raises coverage", space, tp["coverage"], ni, tp["coverage"] > ni))
+            out.append(target_entry("inflation raises coverage", space, tp["coverage"], ni, tp["coverage"] > ni))
         if "tpvp_initial_only" in s:
             io = s["tpvp_initial_only"]["coverage"]
-            out.append(_target("the NBV helps (coverage)", space, tp["coverage"], io, tp["coverage"] >= io))
+            out.append(target_entry("the NBV helps (coverage)", space, tp["coverage"], io, tp["coverage"] >= io))
     return out
 
 
-def _target(name, space, value, threshold, met, note=None):
+def target_entry(name, space, value, threshold, met, note=None) -> dict:
+    """One target's ``{name, view_space, value, threshold, met}`` (and ``note`` when given)."""
     entry = {"name": name, "view_space": space, "value": value, "threshold": threshold, "met": bool(met)}
     if note:
         entry["note"] = note
@@ -611,85 +569,7 @@ def _target(name, space, value, threshold, met, note=None):
 
 
 # --------------------------------------------------------------------------------------------
-# Output
-
-
-def markdown_report(result: dict) -> str:
-    """The benchmark's tables (one per view space, then the targets) as markdown."""
-    lines = []
-    meta = result["meta"]
-    lines.append(f"Planning benchmark: {meta['n_cases']} cases, wall time {meta['wall_seconds']:.0f} s, "
-                 f"{meta['machine']}.")
-    for space, methods in result["summary"].items():
-        n = max((m.get("n", 0) for k, m in methods.items() if isinstance(m, dict)), default=0)
-        lines += ["", f"### {space} ({n} cases)", "",
-                  "| method | views | coverage % | movement m (sphere) | movement m (euclid.) | plan s p50 |",
-                  "|---|---|---|---|---|---|"]
-        for method in METHODS:
-            m = methods.get(method)
-            if m is None:
-                continue
-            p50 = m.get("plan_seconds_p50")
-            lines.append(
-                f"| {method} | {m['views']:.2f} ± {m['views_std']:.2f} | "
-                f"{m['coverage']:.2f} ± {m['coverage_std']:.2f} | "
-                f"{m['movement_sphere']:.2f} ± {m['movement_sphere_std']:.2f} | "
-                f"{m['movement_euclidean']:.2f} ± {m['movement_euclidean_std']:.2f} | "
-                f"{'-' if p50 is None else f'{p50:.2f}'} |")
-        tp = methods.get("tpvp", {})
-        for method in EQUAL_COVERAGE_METHODS:
-            m = methods.get(method, {})
-            if "views_ratio_to_oracle_equal" in m:
-                lines += ["", f"{method} views / oracle_equal views (same coverage per case): mean "
-                          f"{m['views_ratio_to_oracle_equal']:.3f}, max {m['views_ratio_to_oracle_equal_max']:.3f}"]
-        cl = methods.get("tpvp_closed_loop", {})
-        if "plans_per_cycle" in cl:
-            lines += ["", f"tpvp_closed_loop: {cl['plans_per_cycle']:.2f} plans per cycle, plan s p50 per plan "
-                      f"{cl.get('plan_seconds_p50', 0):.2f}, per cycle {cl['cycle_plan_seconds_p50']:.2f}"]
-        if "stage_seconds_p50" in tp:
-            st = tp["stage_seconds_p50"]
-            lines += ["", "tpvp stage seconds (p50): " + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
-                      + f"; NBV choice p50 {tp.get('nbv_seconds_p50', 0):.3f} s"]
-    by_kind = result.get("by_kind", {})
-    if by_kind:
-        lines += ["", "### by plant type (tpvp / tpvp_closed_loop / tpvp_no_inflation / oracle_equal)", "",
-                  "| view space | plant | method | views | coverage % | views / oracle_equal |",
-                  "|---|---|---|---|---|---|"]
-        for space, kinds in by_kind.items():
-            for kind, methods in kinds.items():
-                for method in ("tpvp", "tpvp_closed_loop", "tpvp_no_inflation", "oracle_equal"):
-                    m = methods.get(method)
-                    if m:
-                        ratio = m.get("views_ratio_to_oracle_equal")
-                        lines.append(f"| {space} | {kind} | {method} | {m['views']:.2f} ± {m['views_std']:.2f}"
-                                     f" | {m['coverage']:.2f} ± {m['coverage_std']:.2f} | "
-                                     f"{'-' if ratio is None else f'{ratio:.3f}'} |")
-    if result.get("targets"):
-        lines += ["", "### targets", "", "| target | view space | value | threshold | met |",
-                  "|---|---|---|---|---|"]
-        for t in result["targets"]:
-            thr = "-" if t["threshold"] is None else f"{t['threshold']:.2f}"
-            note = f" ({t['note']})" if t.get("note") else ""
-            lines.append(f"| {t['name']}{note} | {t['view_space']} | {t['value']:.2f} | {thr} | "
-                         f"{'yes' if t['met'] else 'no'} |")
-    return "\n".join(lines)
-
-
-def write_plots(result: dict, pairs, settings: BenchSettings, directory: Path, *,
-                pages: dict[str, tuple[str, float]] | None = None) -> list[str]:
-    """Write the charts (:func:`tpvp.charts.bench_charts`), the SVG plans and the plan pages
-    (``pages``: view space -> (HTML, seconds it took to build)) into ``directory``; returns lines
-    saying what was written."""
-    from tpvp.charts import bench_charts
-
-    directory.mkdir(parents=True, exist_ok=True)
-    notes = [f"plots: wrote {path}" for path in bench_charts(result, directory)]
-    notes += _plan_pictures(result, pairs, directory)
-    for space_name, (html, seconds) in (pages or {}).items():
-        path = directory / f"plan_{space_name}.html"
-        path.write_text(html, encoding="utf-8")
-        notes.append(f"plots: wrote {path} ({len(html.encode()):,} bytes, built in {seconds:.2f} s)")
-    return notes
+# Helpers
 
 
 def _page_builder(plan, space: ViewSpace, info: dict, prior, observation, visited, config: PlannerConfig):
@@ -703,32 +583,6 @@ def _page_builder(plan, space: ViewSpace, info: dict, prior, observation, visite
                          sphere_radius=config.path.sphere_radius)
 
     return build
-
-
-def _plan_pictures(result: dict, pairs, directory: Path) -> list[str]:
-    from tpvp.plot import plan_svg, route_polyline
-
-    notes = []
-    for space_name in result["summary"]:
-        rec = next((r for r in result["cases"] if r["view_space"] == space_name and r["method"] == "tpvp"), None)
-        pair = next((p for p in pairs if rec and p.label == rec["pair"]), None)
-        if rec is None or pair is None:
-            continue
-        space, _ = _view_space(space_name)
-        idx = [space.index(i) for i in rec["view_ids"]]
-        positions = space.positions[idx]
-        svg = plan_svg(_rotate_z(pair.current, rec["rotation_deg"]), space.positions,
-                       visited=idx[:2], planned=idx[2:], path=route_polyline(positions),
-                       title=f"tpvp {space_name} {rec['pair']}: {rec['views']} views, "
-                             f"{rec['coverage']:.1f}%")
-        path = directory / f"plan_{space_name}.svg"
-        path.write_text(svg)
-        notes.append(f"plots: wrote {path}")
-    return notes
-
-
-# --------------------------------------------------------------------------------------------
-# Helpers
 
 
 def _planner_config(settings: BenchSettings) -> PlannerConfig:
@@ -754,13 +608,6 @@ def _view_space(name: str) -> tuple[ViewSpace, bool]:
     if name == "sphere":
         return viewspace.sphere(), False
     raise ValueError(f"view space must be one of {VIEW_SPACES}, got {name!r}")
-
-
-def _rotate_z(points: np.ndarray, degrees: float) -> np.ndarray:
-    a = math.radians(degrees)
-    c, s = math.cos(a), math.sin(a)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return np.asarray(points, dtype=np.float64) @ rot.T
 
 
 def _one_pair_per_kind(pairs):
@@ -799,7 +646,8 @@ def _meta(wall: float, settings: BenchSettings) -> dict:
     }
 
 
-def _json_default(obj):
+def json_default(obj):
+    """``json.dumps``' ``default`` for the numpy scalars and arrays in a result."""
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, np.ndarray):

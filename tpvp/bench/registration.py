@@ -50,7 +50,7 @@ from tpvp.raycast import voxelize
 from tpvp.planner import ALIGNMENT_FACTOR, RIGID_ICP_MAX_DISTANCE
 from tpvp.registration import get_profile, register, rigid_icp, select_alignment
 from tpvp.sim.scanner import GroundTruth, Scanner
-from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, rotate_z, sphere
 
 METHODS = ("none", "rigid_icp", "ed", "ed_choice", "ed_released", "cpd")
 DEFAULT_METHODS = METHODS
@@ -76,12 +76,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", metavar="DIR",
                         help="plants directory holding prbonn_4d_tomato and phenotrack3d_maize_2022 "
                              "(default: $TPVP_PLANTS_DIR or ../shared/data/plants)")
-
-
-def _rotate_z(points: np.ndarray, degrees: float) -> np.ndarray:
-    a = np.radians(degrees)
-    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    return points @ rot.T
 
 
 def _cpd(prior: np.ndarray, observation: np.ndarray, rng: np.random.Generator):
@@ -213,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
     cases = []
     for pair in pairs:
         for degrees in rotations:
-            prior, current = _rotate_z(pair.prior, degrees), _rotate_z(pair.current, degrees)
+            prior, current = rotate_z(pair.prior, degrees), rotate_z(pair.current, degrees)
             for initial_name, initial in initials.items():
                 case = _case(prior, current, view_space, initial, rng, methods)
                 case.update(pair=pair.label, rotation_deg=degrees, initial_view=initial_name)
