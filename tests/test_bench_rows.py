@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from tpvp.bench.rows import format_table, row_spacing, summarise
+from tpvp.bench.rows import row_spacing, summarise
+from tpvp.bench.rows_report import format_table
 
 
 def _case(plants, coverage, views, movement, seconds):

@@ -46,7 +46,8 @@ Coverage is measured per plant: the fraction of its ground-truth voxels that som
 sees which the captured views (initial + planned) see. Movement is the Euclidean length of the
 visit sequence from the last visited view (the row's next-best view). ``plan_seconds`` is the
 planner's wall time; ``cpu_seconds`` the CPU time of the method's call, every thread (CP-SAT's
-workers) included, the nbv method's simulated captures too.
+workers) included, the nbv method's simulated captures too. :mod:`tpvp.bench.rows_report` writes
+the table.
 """
 
 from __future__ import annotations
@@ -236,7 +237,7 @@ MAX_ROW_PLANS = 16
 
 def _per_plant(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
     shares, _ = split_observation(observation, [p.prior for p in plants], RowConfig().split_distance)
-    views, seconds, stages = [], 0.0, {}
+    views, seconds, stages = [], 0.0, []
     current = initial[-1]
     # Euclidean moves, as the row plan's (the sphere detour is around one plant, not a row).
     config = config.model_copy(update={"path": config.path.model_copy(update={"metric": "euclidean"})})
@@ -245,9 +246,8 @@ def _per_plant(plants, space, scanner, initial, observation, config, visibility,
         views += [v for v in plan.view_ids if v not in views]
         current = views[-1] if views else current
         seconds += plan.stage_seconds["total"]
-        for stage, value in plan.stage_seconds.items():
-            stages[stage] = stages.get(stage, 0.0) + value
-    return views, seconds, stages
+        stages.append(plan.stage_seconds)
+    return views, seconds, _summed_stages(stages)
 
 
 def _nbv(plants, space, scanner, initial, observation, config, visibility, owner, budget, row_target=None):
@@ -330,33 +330,6 @@ def summarise(cases) -> dict:
     return out
 
 
-def format_table(result: dict) -> str:
-    lines = [f"{'plants':>6} {'method':<10} {'cov mean %':>10} {'cov min %':>9} {'views':>6} "
-             f"{'movement m':>10} {'plan s p50':>10} {'CPU s p50':>9}"]
-    for n, methods in result["summary"].items():
-        for method, s in methods.items():
-            lines.append(f"{n:>6} {method:<10} {s['coverage_mean']:>10.2f} {s['coverage_min']:>9.2f} "
-                         f"{s['views']:>6.1f} {s['movement']:>10.2f} {s['plan_seconds_p50']:>10.2f} "
-                         f"{s['cpu_seconds_p50']:>9.2f}")
-    for case in (c for c in result["cases"] if "row" in c["methods"]):
-        stages = case["methods"]["row"]["stage_seconds"]
-        lines.append(f"row of {case['plants']}: stages " + ", ".join(
-            f"{k} {v:.2f} s" for k, v in stages.items()) + "; per-plant coverage % " + ", ".join(
-            f"{c:.1f}" for c in case["methods"]["row"]["coverage"]))
-    for case in (c for c in result["cases"] if "row_equal" in c["methods"]):
-        equal = case["methods"]["row_equal"]
-        lines.append(f"row of {case['plants']}: row_equal took per-plant target {equal['target']:g} "
-                     f"({equal['plans']} row plans tried) to reach per_plant's coverage")
-    meta = result["meta"]
-    spacing = ", ".join(sorted({f"{c['spacing']:.3f}" for c in result["cases"] if "spacing" in c}))
-    target = f", row target {meta['row_target']}" if meta.get("row_target") else ""
-    target += f", per-plant target {meta['plant_target']}" if meta.get("plant_target") else ""
-    target += f", candidates seed {meta['seed']}" if meta.get("seed") else ""
-    lines.append(f"{meta['candidates']} candidates, profile {meta['profile']}{target}, spacing {spacing or '?'} m; "
-                 f"wall {meta['wall_seconds']:.0f} s, CPU {meta.get('cpu_seconds', 0.0):.0f} s on {meta['machine']}")
-    return "\n".join(lines)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="one row of 2 plants over 300 candidates on the bundled sample")
@@ -378,6 +351,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tpvp.bench.rows_report import format_table
     from tpvp.data.series import bundled_series, paper_pairs, series_pairs, shared_plants_dir
 
     if args.spacing is not None and not (np.isfinite(args.spacing) and args.spacing > 0):
