@@ -180,7 +180,8 @@ def _progress(args: argparse.Namespace):
 
 
 def _run(client, args: argparse.Namespace, series) -> int:
-    from tpvp_scanner.simulate import format_table, simulate, summarise, write_outputs, write_report
+    from tpvp_scanner.season_report import format_table, summarise, write_outputs, write_report
+    from tpvp_scanner.simulate import simulate
 
     if args.report:
         args.report.mkdir(parents=True, exist_ok=True)
@@ -259,7 +260,8 @@ def _row_options(args: argparse.Namespace):
 def _run_row(client, args: argparse.Namespace, series, options) -> int:
     import json
 
-    from tpvp_scanner.row_simulate import format_row_table, simulate_row
+    from tpvp_scanner.row_simulate import simulate_row
+    from tpvp_scanner.season_report import format_row_table
 
     report = simulate_row(client, series, options, progress=_progress(args))
     print(format_row_table(report))

@@ -34,7 +34,8 @@ nearest to the plant's position + (0, -0.3, 0.15) m (one side of the row).
 **Measures.** Per-plant coverage as ``tpvp bench rows`` measures it: of the ground-truth voxels
 the plant owns (the nearest true plant) that some candidate sees, the fraction the captured
 views see. Movement: the Euclidean length of the scanning sequence. A failed cycle (the service
-refused the row, ...) is reported and ends the season.
+refused the row, ...) is reported and ends the season. Its table:
+:func:`tpvp_scanner.season_report.format_row_table`.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ import re
 import secrets
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -58,12 +59,10 @@ from tpvp.viewspace import ViewSpace
 
 from tpvp_client.client import Client
 from tpvp_client.models import ViewSpaceSpec
-from tpvp_scanner.simulate import _fuse, json_ready, planner_config, series_frame
+from tpvp_scanner.season_report import json_ready
+from tpvp_scanner.simulate import Progress, fuse_union, planner_config, quiet, series_frame
 
-__all__ = ["RowSimulationOptions", "RowCycleResult", "RowSimulationReport", "simulate_row", "format_row_table",
-           "QUICK"]
-
-Progress = Callable[[str], None]
+__all__ = ["RowSimulationOptions", "RowCycleResult", "RowSimulationReport", "simulate_row", "QUICK"]
 
 
 @dataclass(frozen=True)
@@ -218,7 +217,7 @@ class _Row:
         row_id = f"{self.plant_ids[0]}-nbv"[:64]  # information gain needs no stored plant
         while len(visited) < min(budget, len(self.space)):
             t0 = time.perf_counter()
-            choice = self.client.nbv(row_id, _fuse(scans, GROUND_TRUTH_VOXEL), self.spec, visited=visited,
+            choice = self.client.nbv(row_id, fuse_union(scans, GROUND_TRUTH_VOXEL), self.spec, visited=visited,
                                      method="information_gain", camera=self.options.camera, plant_scale=1.0)
             seconds += time.perf_counter() - t0
             first_gain = choice.gain if first_gain is None else first_gain
@@ -234,7 +233,7 @@ class _Row:
         plants = list(zip(self.plant_ids, self.positions.tolist()))
         config = planner_config(o.profile, o.redundancy)
         t0 = time.perf_counter()
-        nbv = self.client.row_nbv(plants, _fuse(scans, GROUND_TRUTH_VOXEL), self.spec, visited=self.initial,
+        nbv = self.client.row_nbv(plants, fuse_union(scans, GROUND_TRUTH_VOXEL), self.spec, visited=self.initial,
                                   camera=o.camera)
         seconds = time.perf_counter() - t0
         visited = [*self.initial, nbv.view.id]
@@ -266,7 +265,7 @@ class _Row:
         """One row plan from every scan so far with ``visited`` scanned, from the last of them:
         ``(plan, seconds)``."""
         t0 = time.perf_counter()
-        plan = self.client.plan_row(plants, _fuse(scans, GROUND_TRUTH_VOXEL), self.spec, visited=visited,
+        plan = self.client.plan_row(plants, fuse_union(scans, GROUND_TRUTH_VOXEL), self.spec, visited=visited,
                                     current_view=visited[-1], config=config, monotone=self.options.monotone,
                                     camera=self.options.camera)
         return plan, time.perf_counter() - t0
@@ -297,7 +296,7 @@ class _Row:
                 out = (self.first_cycle if kind == "first" else self.planned_cycle)(scanner, scans)
                 visited = out.pop("visited")
                 before = out.pop("visited_before_replan", None)
-                self.upload(_fuse(scans, GROUND_TRUTH_VOXEL), label=f"cycle {cycle}")
+                self.upload(fuse_union(scans, GROUND_TRUTH_VOXEL), label=f"cycle {cycle}")
                 coverage = _plant_coverage(visibility, owner, self.space.indices(visited), len(self.plant_ids))
                 if before is not None:
                     out["coverage_before_replan"] = tuple(
@@ -325,17 +324,13 @@ def _plant_id(prefix: str, token: str, series: str, k: int) -> str:
     return f"{head[:60 - len(str(k))]}-{k}"
 
 
-def _quiet(message: str) -> None:
-    """The default progress sink: nothing."""
-
-
 def simulate_row(client: Client, series: Sequence[PlantSeries], options: RowSimulationOptions = RowSimulationOptions(),
                  *, token: str | None = None, progress: Progress | None = None) -> RowSimulationReport:
     """A season of a row of ``options.plants`` plants made of ``series`` in turn (see the module
     docstring); plants are created on the service behind ``client``."""
     if not series:
         raise ValueError("series must hold at least one plant series")
-    progress = progress or _quiet
+    progress = progress or quiet
     token = token or secrets.token_hex(3)
     t_start = time.perf_counter()
     chosen = [series[k % len(series)] for k in range(options.plants)]
@@ -366,37 +361,3 @@ def simulate_row(client: Client, series: Sequence[PlantSeries], options: RowSimu
     server = "in-process" if client.is_local else str(client.base_url)
     return RowSimulationReport(options, tuple(ids), tuple(s.name for s in chosen), len(space), float(spacing), tuple(cycles),
                                time.perf_counter() - t_start, server)
-
-
-_COLUMNS = ("cycle", "kind", "views", "re-plan views", "coverage % per plant", "mean %", "min %",
-            "mean before re-plan %", "predicted % per plant", "movement m", "planner s", "solver", "status")
-
-
-def _cells(r: RowCycleResult) -> list[str]:
-    def f(v: float, fmt: str) -> str:
-        return "-" if not math.isfinite(v) else format(v, fmt)
-
-    ok = r.status == "ok"
-    planned = ok and r.kind == "planned"
-    return [str(r.cycle), r.kind, str(r.views) if ok else "-", str(r.replan_views) if planned else "-",
-            " ".join(f"{c * 100:.2f}" for c in r.coverage) or "-",
-            f(float(np.mean(r.coverage)) * 100, ".2f") if r.coverage else "-",
-            f(float(np.min(r.coverage)) * 100, ".2f") if r.coverage else "-",
-            f(float(np.mean(r.coverage_before_replan)) * 100, ".2f") if r.coverage_before_replan else "-",
-            " ".join(f"{c * 100:.2f}" for c in r.predicted) or "-",
-            f(r.movement, ".2f"), f(r.planner_seconds, ".2f"), r.solver_status or "-",
-            "ok" if ok else f"FAILED: {r.error}"]
-
-
-def format_row_table(report: RowSimulationReport) -> str:
-    """The cycles of the row as a fixed-width text table, the plants above it."""
-    cells = [list(_COLUMNS)] + [_cells(r) for r in report.cycles]
-    widths = [max(len(row[i]) for row in cells) for i in range(len(_COLUMNS))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    head = [f"row of {len(report.plant_ids)} plants, {report.spacing:.3g} m apart, "
-            f"{report.candidates} candidates: " + ", ".join(
-                f"{i} ({s})" for i, s in zip(report.plant_ids, report.series))]
-    failed = sum(r.status != "ok" for r in report.cycles)
-    tail = [f"server {report.server}; wall time {report.seconds:.0f} s; failed cycles {failed}"]
-    return "\n".join(head + lines + tail)

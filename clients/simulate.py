@@ -49,7 +49,8 @@ own would give each cycle a different frame and make the uploaded prior useless 
 
 A cycle that fails (the service answers an error, a registration is refused, ...) is reported
 in the table and the simulation goes on with the next plant: the failed plant's later cycles
-would have no valid prior.
+would have no valid prior. :mod:`tpvp_scanner.season_report` writes the season's tables, JSON and
+``--report`` index page.
 """
 
 from __future__ import annotations
@@ -73,10 +74,11 @@ from tpvp.sim.camera import camera_from
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL
 from tpvp.sim.sensor import PoseError
 from tpvp.sim.world import Capture, Sensing, World
-from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name
+from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS, ViewSpace, by_name, rotate_z
 
 from tpvp_client.client import Client
 from tpvp_client.models import ViewSpaceSpec
+from tpvp_scanner.season_report import cycle_page_name, json_ready, summarise
 
 __all__ = [
     "SimulationOptions",
@@ -86,8 +88,6 @@ __all__ = [
     "series_frame",
     "simulate",
     "simulate_series",
-    "format_table",
-    "to_markdown",
 ]
 
 Progress = Callable[[str], None]
@@ -279,17 +279,6 @@ class CycleResult:
     wall_seconds: float = math.nan
 
 
-def json_ready(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None, tuples as lists (strict JSON)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    return value
-
-
 @dataclass(frozen=True)
 class SimulationReport:
     options: SimulationOptions
@@ -314,15 +303,6 @@ def series_frame(series: PlantSeries, *, radius: float = 0.12) -> Similarity:
     """The one similarity of a whole series: its last frame's centroid to the origin, farthest
     point at ``radius`` metres (see the module docstring)."""
     return normalising_similarity(series.frames[-1].load(), radius=radius)
-
-
-def _rotate_z(points: np.ndarray, degrees: float) -> np.ndarray:
-    if degrees == 0:
-        return points
-    a = math.radians(degrees)
-    c, s = math.cos(a), math.sin(a)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return points @ rot.T
 
 
 def plant_id_for(prefix: str, token: str, series: str, rotation: float) -> str:
@@ -379,7 +359,7 @@ def oracle_equal_views(visibility, view_space: ViewSpace, initial: str, coverage
     return 1 + len(cover.views)
 
 
-def _fuse(captures: Sequence[Capture], voxel: float) -> np.ndarray:
+def fuse_union(captures: Sequence[Capture], voxel: float) -> np.ndarray:
     """The union of the captures' reported points, voxelised (fusion ``union``)."""
     points = np.vstack([c.points for c in captures if len(c.points)])
     return voxelize(points, voxel)
@@ -418,7 +398,7 @@ class _Plant:
         return self.options.fusion == "tsdf"
 
     def world(self, index: int) -> _World:
-        points = _rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
+        points = rotate_z(self.similarity.apply(self.series.frames[index].load()), self.rotation)
         # the paper's 2 mm ground truth at this cycle's plant scale
         voxel = GROUND_TRUTH_VOXEL * plant_radius(points) / PAPER_PLANT_RADIUS
         world = World(points, self.sensing, voxel_size=voxel, table=self.options.view_space == "hemisphere",
@@ -442,12 +422,12 @@ class _Plant:
 
     def observation(self, world: _World, captures: Sequence[Capture]) -> dict[str, Any]:
         """The keyword a call takes the cycle's observation by: the scan, or the captures' union."""
-        return {"scan_id": self.scan_id} if self.tsdf else {"observation": _fuse(captures, world.fuse_voxel)}
+        return {"scan_id": self.scan_id} if self.tsdf else {"observation": fuse_union(captures, world.fuse_voxel)}
 
     def fused(self, world: _World, captures: Sequence[Capture]) -> tuple[np.ndarray, Any]:
         """The cycle's model so far: ``(points, fusion summary or None)``."""
         if not self.tsdf:
-            return _fuse(captures, world.fuse_voxel), None
+            return fuse_union(captures, world.fuse_voxel), None
         fusion = self.client.fuse_scan(self.plant_id, self.scan_id)
         return self.client.download_scan_model(self.plant_id, self.scan_id), fusion
 
@@ -685,11 +665,6 @@ def _confidence(registration: Any) -> float:
     return math.nan if value is None else float(value)
 
 
-def cycle_page_name(plant_id: str, cycle: int) -> str:
-    """File name of a cycle's 3D page in a ``--report`` directory."""
-    return f"{plant_id}-cycle{cycle:02d}.html"
-
-
 def _path_order(plan: Any) -> list[str]:
     ids = plan.view_ids
     if plan.path is None:
@@ -699,7 +674,7 @@ def _path_order(plan: Any) -> list[str]:
     return ordered + [v for v in ids if v not in set(ordered)]
 
 
-def _quiet(message: str) -> None:
+def quiet(message: str) -> None:
     """The default progress sink: nothing (the CLI passes one that writes to stderr)."""
 
 
@@ -714,7 +689,7 @@ def simulate_series(
 ) -> list[CycleResult]:
     """Every cycle of one series for every rotation of ``options`` (one plant each); with
     ``report`` one 3D page per cycle is written into that directory."""
-    progress = progress or _quiet
+    progress = progress or quiet
     token = token or secrets.token_hex(3)
     view_space = options.build_view_space()
     spec = ViewSpaceSpec.from_views(view_space)
@@ -741,8 +716,8 @@ def simulate(
     """The season of every series in ``series_list``; a failed plant does not stop the others.
 
     With ``report`` (a directory) one 3D page per cycle is written there as it is played;
-    :func:`write_report` adds the index page and the season chart."""
-    progress = progress or _quiet
+    :func:`tpvp_scanner.season_report.write_report` adds the index page and the season chart."""
+    progress = progress or quiet
     token = secrets.token_hex(3)
     t0 = time.perf_counter()
     rows: list[CycleResult] = []
@@ -756,147 +731,3 @@ def simulate(
             progress(f"  FAILED: {type(exc).__name__}: {exc}")
     server = "in-process" if client.is_local else str(client.base_url)
     return SimulationReport(options, tuple(rows), time.perf_counter() - t0, server)
-
-
-# -- output -----------------------------------------------------------------------------------
-
-
-#: Per-cycle figures of the sensing and fusion that :func:`summarise` averages.
-_SIGNALS = ("fused_points", "prior_to_truth_mm", "pose_correction_mm", "pose_correction_deg", "fusion_thickness_mm",
-            "registration_confidence")
-
-
-def summarise(rows: Sequence[CycleResult]) -> dict[str, Any]:
-    """Mean views / coverage / movement / planner seconds of the ok cycles, per kind."""
-    out: dict[str, Any] = {}
-    for kind in ("first", "planned"):
-        ok = [r for r in rows if r.status == "ok" and r.kind == kind]
-        if not ok:
-            continue
-        out[kind] = {
-            "cycles": len(ok),
-            "views": float(np.mean([r.views for r in ok])),
-            "coverage": float(np.mean([r.coverage for r in ok])),
-            "coverage_min": float(np.min([r.coverage for r in ok])),
-            "expected_coverage": float(np.mean([r.expected_coverage for r in ok])),
-            "coverage_ceiling": float(np.mean([r.coverage_ceiling for r in ok])),
-            "movement": float(np.mean([r.movement for r in ok])),
-            "planner_seconds_p50": float(np.median([r.planner_seconds for r in ok])),
-        }
-        if kind == "planned":
-            out[kind]["replan_views"] = float(np.mean([r.replan_views for r in ok]))
-            out[kind]["coverage_before_replan"] = float(np.mean([r.coverage_before_replan for r in ok]))
-            out[kind]["coverage_before_replan_min"] = float(np.min([r.coverage_before_replan for r in ok]))
-            oracle = [r for r in ok if math.isfinite(r.oracle_equal_views)]
-            if oracle:
-                ratios = [r.views / r.oracle_equal_views for r in oracle]
-                out[kind]["oracle_equal_views"] = float(np.mean([r.oracle_equal_views for r in oracle]))
-                out[kind]["views_ratio_to_oracle_equal"] = float(np.mean(ratios))
-                out[kind]["views_ratio_to_oracle_equal_max"] = float(np.max(ratios))
-        for name in _SIGNALS:  # means of the sensing and fusion signals, where measured
-            values = [getattr(r, name) for r in ok if math.isfinite(getattr(r, name))]
-            if values:
-                out[kind][name] = float(np.mean(values))
-        if any(math.isfinite(r.fusion_seconds) for r in ok):
-            out[kind]["fusion_seconds_p50"] = float(np.nanmedian([r.fusion_seconds for r in ok]))
-        gaps = [r.coverage - r.predicted_coverage for r in ok if math.isfinite(r.predicted_coverage)]
-        if gaps:  # measured - predicted
-            out[kind]["gap_mean"] = float(np.mean(gaps))
-            out[kind]["gap_min"] = float(np.min(gaps))
-    out["failed"] = sum(r.status != "ok" for r in rows)
-    if "views_ratio_to_oracle_equal" in out.get("planned", {}):  # the season's distance from the fewest views
-        out["views_ratio_to_oracle_equal"] = out["planned"]["views_ratio_to_oracle_equal"]
-    return out
-
-
-_COLUMNS = ("plant", "rot", "cycle", "frame", "kind", "scale", "views", "oracle views", "re-plan +views", "coverage %",
-            "before re-plan %",
-            "predicted %", "gap pp", "ceiling %",
-            "movement m", "planner s", "reg. Chamfer mm", "confidence", "fused points", "fused to truth mm",
-            "pose fix mm", "status")
-_RIGHT = (1, 2, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20)
-
-
-def _cells(r: CycleResult) -> list[str]:
-    def f(v: float, fmt: str) -> str:
-        return "-" if not math.isfinite(v) else format(v, fmt)
-
-    status = "ok" if r.status == "ok" else f"FAILED: {r.error}"
-    return [r.series, f"{r.rotation:g}", str(r.cycle), r.frame, r.kind, f(r.plant_scale, ".3f"),
-            str(r.views) if r.status == "ok" else "-", f(r.oracle_equal_views, ".0f"),
-            str(r.replan_views) if r.status == "ok" and r.kind == "planned" else "-", f(r.coverage * 100, ".2f"),
-            f(r.coverage_before_replan * 100, ".2f"), f(r.predicted_coverage * 100, ".2f"),
-            f((r.coverage - r.predicted_coverage) * 100, "+.2f"), f(r.coverage_ceiling * 100, ".2f"), f(r.movement, ".2f"), f(r.planner_seconds, ".2f"),
-            f(r.registration_chamfer_mm, ".2f"), f(r.registration_confidence, ".2f"),
-            str(r.fused_points) if r.status == "ok" else "-", f(r.prior_to_truth_mm, ".2f"),
-            f(r.pose_correction_mm, ".2f"), status]
-
-
-def format_table(rows: Sequence[CycleResult]) -> str:
-    """A fixed-width text table of the cycles (what the terminal shows)."""
-    cells = [list(_COLUMNS)] + [_cells(r) for r in rows]
-    widths = [max(len(row[i]) for row in cells) for i in range(len(_COLUMNS))]
-    lines = ["  ".join(c.rjust(w) if i in _RIGHT else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths)))
-             for row in cells]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(line.rstrip() for line in lines)
-
-
-def to_markdown(report: SimulationReport) -> str:
-    """The cycles table and the per-kind means as markdown."""
-    lines = ["| " + " | ".join(_COLUMNS) + " |", "|" + "---|" * len(_COLUMNS)]
-    lines += ["| " + " | ".join(_cells(r)) + " |" for r in report.cycles]
-    summary = summarise(report.cycles)
-    lines += ["", "| cycles | n | mean views | views / oracle | mean coverage % | min coverage % | mean gap pp | "
-                  "worst gap pp | mean ceiling % | mean movement m | planner s p50 |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for kind in ("first", "planned"):
-        if kind in summary:
-            s = summary[kind]
-            gap = (f"{s['gap_mean'] * 100:+.2f} | {s['gap_min'] * 100:+.2f}" if "gap_mean" in s else "- | -")
-            ratio = f"{s['views_ratio_to_oracle_equal']:.2f}" if "views_ratio_to_oracle_equal" in s else "-"
-            lines.append(f"| {kind} | {s['cycles']} | {s['views']:.2f} | {ratio} | {s['coverage'] * 100:.2f} | "
-                         f"{s['coverage_min'] * 100:.2f} | {gap} | {s['coverage_ceiling'] * 100:.2f} | {s['movement']:.2f} | {s['planner_seconds_p50']:.2f} |")
-    lines.append("")
-    lines.append(f"View space: {report.options.view_space}; server: {report.server}; "
-                 f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}.")
-    return "\n".join(lines) + "\n"
-
-
-def write_outputs(report: SimulationReport, *, json_path: str | Path | None, markdown_path: str | Path | None) -> None:
-    import json
-
-    if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(report.to_json(), indent=2) + "\n")
-    if markdown_path:
-        Path(markdown_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(markdown_path).write_text(to_markdown(report))
-
-
-def write_report(report: SimulationReport, directory: str | Path) -> list[Path]:
-    """The season's index page (``index.html``: the season chart and the cycles table, each cycle
-    linked to its 3D page), the chart (:func:`tpvp.charts.season_charts`) and plotly's bundle the
-    cycle pages load; returns the files written."""
-    from tpvp.charts import season_charts
-    from tpvp.viewer import index_page, write_plotly_js
-
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    written = [write_plotly_js(directory)]
-    season = report.to_json()
-    images = []
-    if any(r.status == "ok" for r in report.cycles):
-        written += season_charts(season, directory)
-        images = ["season.png"]
-    links = [cycle_page_name(r.plant_id, r.cycle) if (directory / cycle_page_name(r.plant_id, r.cycle)).exists()
-             else None for r in report.cycles]
-    summary = summarise(report.cycles)
-    html = index_page(
-        title=f"Simulated season: view space {report.options.view_space}, server {report.server}",
-        columns=("plant id", *_COLUMNS), rows=[[r.plant_id, *_cells(r)] for r in report.cycles], links=links,
-        images=images, notes=[f"wall time {report.seconds:.0f} s; failed cycles: {summary['failed']}. "
-                              "Each plant links to the 3D page of that cycle."])
-    index = directory / "index.html"
-    index.write_text(html, encoding="utf-8")
-    return [*written, index]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from tpvp_scanner.row_simulate import QUICK, RowSimulationOptions, format_row_table, simulate_row
+from tpvp_scanner.row_simulate import QUICK, RowSimulationOptions, simulate_row
+from tpvp_scanner.season_report import format_row_table
 from tpvp.cli import main
 from tpvp.data.series import bundled_series
 

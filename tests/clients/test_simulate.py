@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import tpvp_client as tc
-from tpvp_scanner.simulate import (CycleResult, SimulationOptions, format_table, oracle_equal_views, simulate,
-                                   series_frame, summarise, to_markdown, write_outputs)
+from tpvp_scanner.season_report import format_table, summarise, to_markdown, write_outputs
+from tpvp_scanner.simulate import CycleResult, SimulationOptions, oracle_equal_views, simulate, series_frame
 from tpvp.data.series import bundled_series, normalising_similarity
 
 OPTIONS = SimulationOptions(max_cycles=2, first_cycle_views=6)
@@ -132,7 +132,7 @@ def test_bad_options_raise():
 def test_season_report_pages_and_chart(tomato, tmp_path):
     from browser_testlib import chromium_or_skip, open_page
 
-    from tpvp_scanner.simulate import cycle_page_name, write_report
+    from tpvp_scanner.season_report import cycle_page_name, write_report
     from tpvp.viewer import PLOTLY_JS_NAME
 
     out = tmp_path / "report"
