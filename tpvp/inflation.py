@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from tpvp.bounds import MAX_MAGNITUDE, MIN_GRID_M
 from tpvp.data.readers import validate_points
 from tpvp.neighbours import Neighbours
 
@@ -30,15 +31,16 @@ class InflationConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    grid: float = Field(0.004, gt=0, description="Candidate grid resolution, metres (Sec. III-B).")
-    near: float = Field(0.003, gt=0, description="gamma_near: keep if NN distance to Q < near.")
-    far: float = Field(0.005, ge=0, description="gamma_far: keep if NN distance to P~ > far.")
+    grid: float = Field(0.004, ge=MIN_GRID_M, le=MAX_MAGNITUDE,
+                        description="Candidate grid resolution, metres (Sec. III-B).")
+    near: float = Field(0.003, gt=0, le=MAX_MAGNITUDE, description="gamma_near: keep if NN distance to Q < near.")
+    far: float = Field(0.005, ge=0, le=MAX_MAGNITUDE, description="gamma_far: keep if NN distance to P~ > far.")
     margin: float = Field(
-        0.004, ge=0, description="The candidate box is the observation's bounding box grown by "
+        0.004, ge=0, le=MAX_MAGNITUDE, description="The candidate box is the observation's bounding box grown by "
         "this much on every side, metres."
     )
     scale: float = Field(
-        1.0, gt=0, description="Plant scale s: multiplies grid, near, far and margin. The "
+        1.0, gt=0, le=MAX_MAGNITUDE, description="Plant scale s: multiplies grid, near, far and margin. The "
         "planner sets it from its plant_scale; set it here only when calling inflate() on its own."
     )
 

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Literal, Sequence
+from typing import Annotated, Callable, Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
 from tpvp.errors import SolverError
 
 __all__ = ["Leg", "PathConfig", "PathResult", "Route", "check_route_request", "cost_matrix", "held_karp", "route",
@@ -51,8 +52,8 @@ class PathConfig(BaseModel):
     exact_max_nodes: int = Field(
         15, ge=1, le=20, description="Largest node count (start included) solved by Held-Karp."
     )
-    time_limit_s: float = Field(
-        0.2, gt=0, description="OR-Tools routing time limit beyond exact_max_nodes (seconds); "
+    time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(
+        0.2, gt=0, le=MAX_MAGNITUDE, description="OR-Tools routing time limit beyond exact_max_nodes (seconds); "
         "guided local search always runs to it (0.2 s is within a few % of 1 s on 16-63 views)."
     )
     deterministic: bool = Field(
@@ -63,6 +64,7 @@ class PathConfig(BaseModel):
     sphere_radius: float = Field(
         0.12 * 2**0.5,
         gt=0,
+        le=MAX_MAGNITUDE,
         description="Radius r of the sphere the 'sphere' metric detours around, metres "
         "(object size 0.12 m * sqrt 2).",
     )

@@ -29,6 +29,7 @@ from typing import Any, Callable, Literal, Mapping, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from tpvp.bounds import MAX_COUNT, MAX_MAGNITUDE, MIN_GRID_M
 from tpvp.data.readers import validate_points
 from tpvp.inflation import InflationConfig, inflate
 from tpvp.path import Leg, PathConfig, PathResult, Route, cost_matrix, route, shortest_path
@@ -84,20 +85,20 @@ class FirstCycleConfig(BaseModel):
         "from its centroid x 1.25 / 0.12 m, measured once per cycle (tpvp.scale)."
     )
     gain_threshold: float = Field(
-        0.001, ge=0, description="Stop when the best view's information gain (unknown voxels "
+        0.001, ge=0, le=MAX_MAGNITUDE, description="Stop when the best view's information gain (unknown voxels "
         "it would reveal) falls below this fraction of the first view's gain. The first NBV's "
         "gain is dominated by the unknown box around the plant, so later gains are tiny in "
         "relative terms: on the bundled tomato 0.02 stopped after 3 views (75-86 % coverage), "
         "0.001 after 4-5 views (87-96 %)."
     )
     max_views: int = Field(
-        20, ge=1, description="View budget of the first cycle, initial view included."
+        20, ge=1, le=MAX_COUNT, description="View budget of the first cycle, initial view included."
     )
     voxel_size: float = Field(
-        0.004, gt=0, description="Occupancy voxel edge of the gain, metres at plant scale 1."
+        0.004, ge=MIN_GRID_M, le=MAX_MAGNITUDE, description="Occupancy voxel edge of the gain, metres at plant scale 1."
     )
     margin: float = Field(
-        0.02, ge=0, description="The occupancy map covers the observation's box grown by this, "
+        0.02, ge=0, le=MAX_MAGNITUDE, description="The occupancy map covers the observation's box grown by this, "
         "metres at plant scale 1."
     )
 

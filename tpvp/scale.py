@@ -25,6 +25,7 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field
 
+from tpvp.bounds import MAX_MAGNITUDE
 from tpvp.data.readers import validate_points
 
 __all__ = [
@@ -47,7 +48,7 @@ PAPER_PLANT_RADIUS = 0.12
 OBSERVATION_MARGIN = 1.25
 
 #: A config field: ``"auto"`` or a positive number.
-PlantScale = Union[Literal["auto"], Annotated[float, Field(gt=0, allow_inf_nan=False)]]
+PlantScale = Union[Literal["auto"], Annotated[float, Field(gt=0, le=MAX_MAGNITUDE, allow_inf_nan=False)]]
 
 
 def plant_radius(points: np.ndarray, name: str = "points") -> float:

@@ -61,12 +61,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Annotated, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 from pydantic import BaseModel, ConfigDict, Field
 
+from tpvp.bounds import MAX_COUNT, MAX_MAGNITUDE, MAX_WORKERS, REQUEST_TIME_LIMIT
 from tpvp.errors import PlanningError, SolverError
 
 __all__ = [
@@ -131,14 +132,14 @@ class SetCoverConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    time_limit_s: float = Field(
-        10.0, gt=0, description="Wall-clock limit of the set cover stage in seconds, reductions "
+    time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(
+        10.0, gt=0, le=MAX_MAGNITUDE, description="Wall-clock limit of the set cover stage in seconds, reductions "
         "included; CP-SAT gets the rest (released code: 10 s for the solver)."
     )
     num_workers: int = Field(
         8,
         ge=1,
-        le=64,
+        le=MAX_WORKERS,
         description="CP-SAT search workers. Set explicitly: with 1-2 workers CP-SAT may not prove "
         "optimality of a 100 x 10k cover within a minute (docs/method.md#engineering-facts-measured-on-the-projects-2-core-machines).",
     )
@@ -151,6 +152,7 @@ class SetCoverConfig(BaseModel):
     max_views: int | None = Field(
         None,
         ge=1,
+        le=MAX_COUNT,
         description="View budget; when set the stage maximises coverage within it instead.",
     )
     redundancy: int = Field(
@@ -160,7 +162,7 @@ class SetCoverConfig(BaseModel):
         "points of a view (dropout), at the price of more views; 1 is the paper's cover.",
     )
     reduce: bool = Field(True, description="Apply the exact problem reductions before solving.")
-    seed: int = Field(0, description="CP-SAT random seed.")
+    seed: int = Field(0, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE, description="CP-SAT random seed.")
     deterministic: bool = Field(
         False, description="The same input always gives the same cover, under any machine load: "
         "CP-SAT's workers interleaved in fixed batches (its `interleave_search`) and stopped by "

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from pydantic import BaseModel, ConfigDict, Field
 
+from tpvp.bounds import MAX_COUNT, MAX_MAGNITUDE, MIN_GRID_M
 from tpvp.data.readers import validate_points
 from tpvp.neighbours import Neighbours
 from tpvp.raycast import (VoxelScene, decode_keys, encode_keys, grid_anchor, occupied_faces, rows_to_matrix,
@@ -63,20 +64,20 @@ class VisibilityConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     voxel_size: float = Field(
-        0.004, gt=0, description="Voxel edge of the approximation's surface voxels, metres "
+        0.004, ge=MIN_GRID_M, le=MAX_MAGNITUDE, description="Voxel edge of the approximation's surface voxels, metres "
         "(paper: OctoMap at 0.004 m)."
     )
     table: bool = Field(
         False, description="Add an occluding table plane under the plant (the hemisphere "
         "setting of the simulator, docs/method.md#the-simulator-behind-the-published-numbers)."
     )
-    table_size: float = Field(0.4, gt=0, description="Edge of the square table plane, metres.")
+    table_size: float = Field(0.4, gt=0, le=MAX_MAGNITUDE, description="Edge of the square table plane, metres.")
     table_z: float | None = Field(
-        None, description="Height of the table plane, metres; None: just under the lowest "
-        "approximation voxel."
+        None, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE, description="Height of the table plane, metres; None: just "
+        "under the lowest approximation voxel."
     )
     min_view_clearance: float = Field(
-        0.01, ge=0, description="A view closer than this to an occupied voxel is 'inside the "
+        0.01, ge=0, le=MAX_MAGNITUDE, description="A view closer than this to an occupied voxel is 'inside the "
         "plant' and rejected, metres."
     )
     grid_shifts: int = Field(
@@ -86,7 +87,7 @@ class VisibilityConfig(BaseModel):
         "the paper's model."
     )
     grid_shifts_max_views: int = Field(
-        256, ge=1, description="Above this many candidate views only the first grid is used: "
+        256, ge=1, le=MAX_COUNT, description="Above this many candidate views only the first grid is used: "
         "each extra grid costs one more ray casting of every view and a larger set cover, "
         "which a large reachable space cannot afford in its time budget."
     )

@@ -12,6 +12,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from tpvp.bounds import MAX_COUNT, MAX_ITERATIONS, MAX_MAGNITUDE, MAX_WORKERS, MIN_GRID_M
+
 __all__ = ["GraphConfig", "LossConfig", "OptimiserConfig", "ChecksConfig", "RegistrationConfig",
            "PROFILES", "get_profile"]
 
@@ -24,12 +26,14 @@ class GraphConfig(BaseModel):
     model_config = _FROZEN
 
     node_voxel: float = Field(
-        0.004, gt=0, description="Voxel size of the node down-sampling n_j, metres (Sec. III-A)."
+        0.004, ge=MIN_GRID_M, le=MAX_MAGNITUDE,
+        description="Voxel size of the node down-sampling n_j, metres (Sec. III-A)."
     )
-    graph_k: int = Field(8, ge=1, description="k of the k-NN node graph (edges, ARAP term).")
-    anchors: int = Field(4, ge=1, description="K_a, nodes each point is attached to.")
+    graph_k: int = Field(8, ge=1, le=MAX_MAGNITUDE, description="k of the k-NN node graph (edges, ARAP term).")
+    anchors: int = Field(4, ge=1, le=MAX_MAGNITUDE, description="K_a, nodes each point is attached to.")
     anchor_sigma: float = Field(
-        0.006, gt=0, description="Gaussian anchor kernel w_ij ~ exp(-d^2/sigma^2), metres (1.5 x 0.004)."
+        0.006, gt=0, le=MAX_MAGNITUDE,
+        description="Gaussian anchor kernel w_ij ~ exp(-d^2/sigma^2), metres (1.5 x 0.004)."
     )
 
 
@@ -38,23 +42,23 @@ class LossConfig(BaseModel):
 
     model_config = _FROZEN
 
-    w_arap: float = Field(1.0, ge=0, description="lambda_arap, eq. (2).")
-    w_chamfer: float = Field(0.1, ge=0, description="lambda_cd, eq. (2).")
-    w_laplacian: float = Field(0.01, ge=0, description="lambda_lap, eq. (2).")
+    w_arap: float = Field(1.0, ge=0, le=MAX_MAGNITUDE, description="lambda_arap, eq. (2).")
+    w_chamfer: float = Field(0.1, ge=0, le=MAX_MAGNITUDE, description="lambda_cd, eq. (2).")
+    w_laplacian: float = Field(0.01, ge=0, le=MAX_MAGNITUDE, description="lambda_lap, eq. (2).")
     laplacian_acts: bool = Field(
         True, description="Give the Laplacian term a gradient. False reproduces the released "
         "code, which evaluates it without gradient (it then changes only the reported loss)."
     )
-    laplacian_k: int = Field(8, ge=1, description="Neighbours of the Laplacian (first order).")
+    laplacian_k: int = Field(8, ge=1, le=MAX_MAGNITUDE, description="Neighbours of the Laplacian (first order).")
     correspondences: Literal["sampled", "kdtree"] = Field(
         "kdtree", description="'sampled': brute-force nearest neighbours between "
         "`chamfer_samples` random points of each cloud, redrawn every step (released; Adam "
         "only); 'kdtree': nearest neighbours of all optimisation points and observation samples "
         "from KD-trees, refreshed every outer iteration."
     )
-    chamfer_samples: int = Field(3000, ge=1, description="Points of each cloud in the Chamfer L_cd.")
+    chamfer_samples: int = Field(3000, ge=1, le=MAX_COUNT, description="Points of each cloud in the Chamfer L_cd.")
     max_prior_points: int | None = Field(
-        3000, ge=1, description="Optimise on a random subsample of the prior of this size and "
+        3000, ge=1, le=MAX_COUNT, description="Optimise on a random subsample of the prior of this size and "
         "warp all points once at the end (None: all points take part)."
     )
 
@@ -69,29 +73,29 @@ class OptimiserConfig(BaseModel):
         "`inner_iterations` L-BFGS steps per outer iteration on fixed KD-tree correspondences, "
         "with the hand-written gradient."
     )
-    iterations: int = Field(10, ge=1, description="Adam steps, or outer L-BFGS iterations.")
-    inner_iterations: int = Field(6, ge=1, description="'lbfgs': L-BFGS steps per outer iteration.")
+    iterations: int = Field(10, ge=1, le=MAX_ITERATIONS, description="Adam steps, or outer L-BFGS iterations.")
+    inner_iterations: int = Field(6, ge=1, le=MAX_ITERATIONS, description="'lbfgs': L-BFGS steps per outer iteration.")
     inner_evaluations: int | None = Field(
-        7, ge=1, description="'lbfgs': at most this many loss evaluations per outer iteration "
+        7, ge=1, le=MAX_ITERATIONS, description="'lbfgs': at most this many loss evaluations per outer iteration "
         "(line-search trials included; None: no limit beyond `inner_iterations` steps)."
     )
-    learning_rate: float = Field(0.001, gt=0, description="'adam': learning rate (released 0.001).")
+    learning_rate: float = Field(0.001, gt=0, le=MAX_MAGNITUDE, description="'adam': learning rate (released 0.001).")
     lr_decay: float = Field(0.999, gt=0, le=1, description="'adam': exponential decay per step.")
     loss_tolerance: float = Field(
-        1e-7, ge=0, description="Stop when the loss falls below this (square metres at plant "
+        1e-7, ge=0, le=MAX_MAGNITUDE, description="Stop when the loss falls below this (square metres at plant "
         "scale 1; times scale^2, as the loss is a sum of squared lengths)."
     )
     relative_tolerance: float = Field(
-        1e-3, ge=0, description="Stop when an outer iteration lowers the loss by less than this "
+        1e-3, ge=0, le=MAX_MAGNITUDE, description="Stop when an outer iteration lowers the loss by less than this "
         "fraction (0 disables; the released code has no such test)."
     )
     coarse_iterations: int = Field(
-        10, ge=0, description="'lbfgs': outer iterations on a coarser graph (nodes every "
+        10, ge=0, le=MAX_ITERATIONS, description="'lbfgs': outer iterations on a coarser graph (nodes every "
         "`coarse_factor` x node_voxel) whose warp initialises the node transforms (0: start "
         "from the identity). The fine stage then runs `iterations` on the paper's graph."
     )
     coarse_factor: float = Field(
-        3.0, gt=1, description="Node spacing (and anchor kernel) of the coarse graph relative "
+        3.0, gt=1, le=MAX_MAGNITUDE, description="Node spacing (and anchor kernel) of the coarse graph relative "
         "to the fine one."
     )
 
@@ -102,14 +106,14 @@ class ChecksConfig(BaseModel):
     model_config = _FROZEN
 
     min_observation_points: int = Field(
-        30, ge=1, description="An observation with fewer points raises ValueError."
+        30, ge=1, le=MAX_COUNT, description="An observation with fewer points raises ValueError."
     )
     no_overlap_margin: float = Field(
-        0.05, ge=0, description="If no observation point lies within this distance of the "
+        0.05, ge=0, le=MAX_MAGNITUDE, description="If no observation point lies within this distance of the "
         "prior (before the warp), RegistrationError is raised, metres."
     )
     overlap_distance: float = Field(
-        0.008, gt=0, description="An observation point is explained when the warped prior is "
+        0.008, gt=0, le=MAX_MAGNITUDE, description="An observation point is explained when the warped prior is "
         "within this distance, metres."
     )
     min_overlap: float = Field(
@@ -117,26 +121,26 @@ class ChecksConfig(BaseModel):
         "result is flagged low_confidence."
     )
     thickness_radius: float = Field(
-        0.003, gt=0, description="Confidence: the warped prior's points within this distance of an "
+        0.003, gt=0, le=MAX_MAGNITUDE, description="Confidence: the warped prior's points within this distance of an "
         "observed patch's centre, along its plane, measure the prior's thickness there, metres."
     )
     thickness_depth: float = Field(
-        0.006, gt=0, description="Confidence: ... and within this distance of the patch's plane on "
+        0.006, gt=0, le=MAX_MAGNITUDE, description="Confidence: ... and within this distance of the patch's plane on "
         "either side, metres."
     )
     thickness_tolerance: float = Field(
-        0.001, gt=0, description="Confidence: a prior this thick (RMS spread across the observed "
+        0.001, gt=0, le=MAX_MAGNITUDE, description="Confidence: a prior this thick (RMS spread across the observed "
         "surface about its own middle layer, metres) halves the confidence."
     )
     min_confidence: float = Field(
         0.25, ge=0, le=1, description="Below this confidence the result is flagged low_confidence."
     )
     metric_points: int | None = Field(
-        20000, ge=1, description="chamfer_before/after and the overlap fraction are measured on "
+        20000, ge=1, le=MAX_COUNT, description="chamfer_before/after and the overlap fraction are measured on "
         "at most this many random points of each cloud (None: all)."
     )
     divergence_factor: float = Field(
-        10.0, gt=1, description="Stop as diverged when the loss exceeds this multiple of the "
+        10.0, gt=1, le=MAX_MAGNITUDE, description="Stop as diverged when the loss exceeds this multiple of the "
         "best loss so far."
     )
     converged_tolerance: float = Field(
@@ -159,7 +163,7 @@ class RegistrationConfig(BaseModel):
 
     name: str = Field("custom", description="Profile name reported in the result.")
     scale: float = Field(
-        1.0, gt=0, description="Plant scale s: the lengths of every stage are metres at s = 1 and "
+        1.0, gt=0, le=MAX_MAGNITUDE, description="Plant scale s: the lengths of every stage are metres at s = 1 and "
         "are multiplied by it. The planner sets it from its plant_scale (tpvp.scale); set it here "
         "only when calling register() on its own."
     )
@@ -171,10 +175,10 @@ class RegistrationConfig(BaseModel):
         "cpu", description="Torch device; 'auto' takes CUDA when available."
     )
     threads: int | None = Field(
-        1, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone); one "
+        1, ge=1, le=MAX_WORKERS, description="torch.set_num_threads for CPU runs (None leaves it alone); one "
         "thread measured fastest for these small problems on a shared 2-core machine."
     )
-    seed: int = Field(0, description="Seed of the point subsampling.")
+    seed: int = Field(0, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE, description="Seed of the point subsampling.")
 
     @model_validator(mode="after")
     def _lbfgs_needs_kdtree(self) -> "RegistrationConfig":
