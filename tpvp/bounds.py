@@ -66,7 +66,8 @@ def bound_message(path: str, error: Mapping[str, Any]) -> str | None:
     if not math.isfinite(value):
         return f"{path} must be finite"
     if abs(value) > MAX_MAGNITUDE:
-        return f"{path}={value:g} is out of range (|value| <= {MAX_MAGNITUDE:g})"
+        largest = f"{MAX_MAGNITUDE:.0e}".replace("e+0", "e")
+        return f"{path}={value:g} is out of range (|value| <= {largest})"
     if error["type"] == "less_than_equal" and bound in (MAX_ITERATIONS, MAX_WORKERS):
         return f"{path}={value:g} exceeds {bound}"
     if error["type"] == "greater_than_equal" and bound == MIN_GRID_M:

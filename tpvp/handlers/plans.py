@@ -1,0 +1,111 @@
+"""Plan one cycle of a plant: from a stored registration, or registering an observation first."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from tpvp.bounds import check_registration_work
+
+from .backend import Backend
+from .candidates import Candidates
+from .config import with_path_metric
+from .registrations import store_registration
+from .storage import Record
+
+__all__ = ["PlanRequest", "Planned", "approximate_and_plan", "plan"]
+
+
+@dataclass(frozen=True, eq=False)
+class PlanRequest:
+    """One cycle of ``plant_id`` over ``candidates``: from exactly one of ``registration_id``
+    (a stored registration), ``observation`` (N, 3) metres or ``scan_id`` (a scan's fused frames),
+    both of which register prior ``prior_version`` (None: the latest) first; ``visited``,
+    ``current_view`` and ``forbidden`` view ids, the planner ``config`` overrides, the path's
+    ``path_metric`` (None: the config's), whether the stored plan keeps its path
+    (``include_path``) and the ``camera`` (a preset name, camera fields or a Camera; None: the
+    default)."""
+
+    plant_id: str
+    candidates: Candidates
+    visited: Sequence[str] = ()
+    current_view: str | None = None
+    forbidden: Sequence[str] = ()
+    registration_id: str | None = None
+    observation: np.ndarray | None = None
+    scan_id: str | None = None
+    prior_version: int | None = None
+    config: Mapping[str, Any] | None = None
+    path_metric: str | None = None
+    include_path: bool = False
+    camera: Any = None
+
+
+@dataclass(frozen=True, eq=False)
+class Planned:
+    """The stored plan (the storage's record), the library's plan and approximation."""
+
+    record: Record
+    plan: Any  # tpvp.planner.Plan
+    approximation: Any  # tpvp.planner.Approximation
+
+
+async def plan(backend: Backend, request: PlanRequest) -> Planned:
+    """Check the request (camera, config, view ids) before any registration work; take the
+    stored registration or register the observation; plan; store the new registration and the
+    plan with what its 3D page draws."""
+    from tpvp.planner import restored_registration
+    from tpvp.sim.camera import camera_from
+    from tpvp.viewer import plan_scene
+    from tpvp.viewspace import check_plan_request
+
+    camera = camera_from(request.camera)
+    config = backend.config(with_path_metric(request.config, request.path_metric))
+    space = request.candidates.space
+    cycle = {"visited": list(request.visited), "current_view": request.current_view,
+             "forbidden": request.candidates.forbidden(request.forbidden), "view_costs": request.candidates.costs}
+    check_plan_request(space, **cycle)
+    prior = registration = scale = None
+    if request.registration_id is not None:
+        stored = await backend.storage.load_registration(request.plant_id, request.registration_id)
+        observation, prior_version = stored.observation, stored.prior_version  # the warp replaces the prior
+        registration, scale = restored_registration(stored.summary, stored.warped), stored.summary.get("plant_scale")
+    else:
+        loaded = await backend.storage.load_prior(request.plant_id, request.prior_version)
+        observation = await backend.observation(request.plant_id, request.observation, request.scan_id)
+        check_registration_work(config, prior_points=len(loaded.points), observation_points=len(observation))
+        prior, prior_version = loaded.points, loaded.version
+    approximation, result = await backend.compute(
+        approximate_and_plan, prior, observation, space, **cycle, config=config, registration=registration,
+        registration_scale=scale, camera=camera)
+    registration_id = request.registration_id
+    if registration is None and approximation.registration is not None:
+        registration_id = (await store_registration(backend, request.plant_id, prior_version, approximation,
+                                                    observation, scan_id=request.scan_id)).id
+    summary = {**result.summary(path=request.include_path), "prior_version": prior_version,
+               "registration_id": registration_id}
+    scene = plan_scene(space, visited=list(request.visited), current_view=request.current_view,
+                       path_metric=config.path.metric, sphere_radius=config.path.sphere_radius)
+    return Planned(await backend.storage.add_plan(request.plant_id, summary, scene), result, approximation)
+
+
+def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view_space: Any, *,
+                         visited: list[str], current_view: str | None, forbidden: list[str],
+                         view_costs: Mapping[str, float] | None, config: Any, registration: Any = None,
+                         registration_scale: float | None = None, camera: Any = None) -> tuple[Any, Any]:
+    """One cycle's computation: ``(approximation, plan)``, :func:`tpvp.planner.approximate`
+    (skipping the registration when ``registration`` is given) then
+    :func:`~tpvp.planner.plan_on_approximation`.
+
+    A stored ``registration`` comes without its prior: an 'auto' plant scale is then the one it
+    was made at (``registration_scale``), not one measured anew on the warped prior."""
+    from tpvp.planner import approximate, plan_on_approximation
+
+    if registration is not None and registration_scale and config.plant_scale == "auto":
+        config = config.model_copy(update={"plant_scale": float(registration_scale)})
+    approximation = approximate(prior, observation, config, registration=registration)
+    result = plan_on_approximation(approximation, view_space, visited=visited, current_view=current_view,
+                                   forbidden=forbidden, view_costs=view_costs, config=config, camera=camera)
+    return approximation, result
