@@ -96,10 +96,10 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
     """One cycle of the last tomato and the last maize pair: the next prior (the current plant)
     and the registration of the prior onto an observation from views 17 and 8."""
     from tpvp.data.series import paper_pairs
+    from tpvp.planner import approximate
     from tpvp.sim.scanner import GroundTruth, Scanner
     from tpvp.viewspace import hemisphere
 
-    from . import tasks
     from .storage.codec import PRIOR_LEVEL, encode_points, registration_cloud, storage_dtype
 
     pairs = paper_pairs()
@@ -113,7 +113,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
             prior = pair.prior.astype(dtype).astype(np.float64)
             current = pair.current.astype(dtype).astype(np.float64)
             observation = np.vstack([scanner.capture(space.get(v)).points for v in ("17", "8")]).astype(dtype).astype(np.float64)
-            out = tasks.register_task(prior, observation, None)
+            out = approximate(prior, observation)
             warped, approx = out.registration.warped, out.points
             before = {"prior": _v1_blob(current), "registration": _v1_blob(observation) + _v1_blob(warped) + _v1_blob(approx)}
             cloud, _ = registration_cloud(observation, warped, approx)

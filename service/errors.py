@@ -19,6 +19,7 @@ from sqlalchemy.exc import DisconnectionError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 
 from tpvp.errors import TPVPError, error_code
+from tpvp.handlers import RecordNotFound
 
 from .models import ErrorPublic
 from .storage import (BlobCorrupt, BlobMissing, BlobUnavailable, FusionStale, NotFound, NotFused, PreconditionFailed,
@@ -74,7 +75,7 @@ def library_status(retryable: bool) -> int:
 
 def from_library(exc: BaseException) -> APIError | None:
     """The :class:`APIError` of a library exception, or None when it is not one of ours."""
-    if isinstance(exc, NotFound):
+    if isinstance(exc, (NotFound, RecordNotFound)):
         return APIError(404, f"{exc.what}_not_found", str(exc))
     for kind, status, code in _STORE_ERRORS:
         if isinstance(exc, kind):

@@ -1,27 +1,29 @@
-"""The service's planning steps: a parsed request -> the library's work in a planning process ->
-the stored record. The routes parse, call one of these and return the public model.
+"""The service's planning steps: a parsed request -> the library's handler -> the stored record.
+The routes parse, call one of these and return the public model.
 
-Everything heavy runs in the compute pool (:mod:`tpvp_service.tasks`); what is checked here (view
-spaces, config bounds, the registration's work) is refused before it takes a planning slot.
+Each planning request is :mod:`tpvp.handlers`' handler, run over :class:`ServiceStorage` (the
+tenant's part of the :class:`~tpvp_service.storage.Store`); everything heavy runs in the
+compute pool (:func:`tpvp_service.tasks.run_task`). What the handlers check (view spaces, config
+bounds, the registration's work) is refused before it takes a planning slot.
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 from starlette.concurrency import run_in_threadpool
 
+from tpvp import handlers
 from tpvp.data.readers import encode_mesh
 from tpvp.errors import InputError
-from tpvp.path import Route, check_route_request
-from tpvp.viewer import plan_scene
-from tpvp.row_inputs import ROW_FIELDS, plant_position, row_settings, row_space
-from tpvp.limits import check_frame_count, check_row_plants, check_view_count
+from tpvp.handlers import (Backend, Candidates, Limits, NBVRequest, PathRequest, PlanRequest, RegisterRequest,
+                           RowMember, RowNBVRequest, RowPlanRequest, StoredPrior, StoredRegistration, StoredResult)
+from tpvp.limits import check_frame_count
+from tpvp.path import Route
 from tpvp.scan_inputs import check_frames_see, fusion_config, fusion_plant_scale, fusion_summary
-from tpvp.viewspace import check_plan_request, views_of_poses
 
 from . import tasks
 from .api.clouds import check_points, parse_inline
@@ -29,16 +31,12 @@ from .api.frames import Parsed, camera_of
 from .api.viewspaces import build_view_space
 from .compute import ComputePool
 from .core.config import Settings
-from .errors import APIError
 from .metrics import Metrics
 from .models import (NBVCreate, NBVPublic, PathCreate, PlanCreate, RowNBVCreate, RowNBVPublic, RowPlanCreate,
                      ScanCreate, ViewPublic, library_camera)
 from .storage import (FrameRecord, NotFound, PlanRecord, PriorVersionRecord, RegistrationRecord, RowPlanRecord,
                       ScanRecord, Store)
 from .storage.store import utcnow
-
-if TYPE_CHECKING:  # the server process never imports the planner (torch): planning processes do
-    from tpvp.planner import Approximation
 
 
 @dataclass(frozen=True)
@@ -55,96 +53,101 @@ class Context:
         """``fn`` in a planning process, within the request time limit."""
         return await self.pool.run(functools.partial(fn, *args, **kwargs), timeout_s=self.settings.request_timeout_s)
 
+    def backend(self) -> Backend:
+        """The handlers' :class:`~tpvp.handlers.Backend`: this tenant's storage, the compute pool,
+        the request limits of the settings."""
+        limits = Limits(max_seconds=self.settings.request_timeout_s, max_views=self.settings.max_views,
+                        max_row_plants=self.settings.max_row_plants)
+        return Backend(ServiceStorage(self), compute=functools.partial(self.compute, tasks.run_task), limits=limits)
+
+
+@dataclass(frozen=True)
+class ServiceStorage:
+    """:class:`tpvp.handlers.PlanningStorage` and :class:`~tpvp.handlers.IdempotencyStorage` over
+    the store, for the context's tenant (every store call off the event loop)."""
+
+    ctx: Context
+
+    def _call(self, method: Callable[..., Any], *args: Any, **kwargs: Any):
+        return run_in_threadpool(method, self.ctx.tenant, *args, **kwargs)
+
+    async def load_prior(self, plant_id: str, version: int | None) -> StoredPrior:
+        record, points = await self._call(self.ctx.store.load_prior, plant_id, version)
+        return StoredPrior(record.version, points)
+
+    async def latest_prior(self, plant_id: str) -> StoredPrior | None:
+        try:
+            return await self.load_prior(plant_id, None)
+        except NotFound:
+            return None
+
+    async def scan_observation(self, plant_id: str, scan_id: str) -> np.ndarray:
+        return await scan_observation(self.ctx, plant_id, scan_id)
+
+    async def load_registration(self, plant_id: str, registration_id: str) -> StoredRegistration:
+        record, arrays = await self._call(self.ctx.store.load_registration, plant_id, registration_id)
+        return StoredRegistration(record.id, record.prior_version, record.result, arrays["observation"],
+                                  arrays["warped"])
+
+    async def add_registration(self, plant_id: str, prior_version: int, summary: Mapping[str, Any], *,
+                               observation: np.ndarray, warped: np.ndarray,
+                               approximation: np.ndarray) -> RegistrationRecord:
+        return await self._call(self.ctx.store.add_registration, plant_id, prior_version, dict(summary),
+                                observation=observation, warped=warped, approximation=approximation)
+
+    async def add_plan(self, plant_id: str, summary: Mapping[str, Any], scene: Mapping[str, Any]) -> PlanRecord:
+        # the scene is what the plan's 3D page draws besides the plan (not part of PlanPublic)
+        return await self._call(self.ctx.store.add_plan, plant_id, {**summary, "scene": scene})
+
+    async def add_row_plan(self, summary: Mapping[str, Any]) -> RowPlanRecord:
+        return await self._call(self.ctx.store.add_row_plan, dict(summary), keep=self.ctx.settings.keep_row_plans)
+
+    async def get_idempotent(self, scope: str, key: str) -> StoredResult | None:
+        """A kept ``(status, JSON payload)`` answer."""
+        kept = await self._call(self.ctx.store.get_idempotent, scope, key, ttl_s=self.ctx.settings.idempotency_ttl_s)
+        return None if kept is None else StoredResult(kept.body_hash, (kept.status, kept.response))
+
+    async def put_idempotent(self, scope: str, key: str, digest: str, result: tuple[int, Any]) -> StoredResult:
+        status, payload = result
+        kept = await self._call(self.ctx.store.put_idempotent, scope, key, digest, status, payload,
+                                ttl_s=self.ctx.settings.idempotency_ttl_s)
+        return StoredResult(kept.body_hash, result if kept.response is payload else (kept.status, kept.response))
+
 
 async def register(ctx: Context, plant_id: str, observation: np.ndarray | None, *, prior_version: int | None,
                    config: dict | None, scan_id: str | None = None) -> RegistrationRecord:
     """Register the plant's prior (``prior_version``, default the latest) onto ``observation``, or
-    onto the fused frames of the scan ``scan_id`` (the prior is looked up before the fusion)."""
-    tasks.check_bounds(config or {}, max_seconds=ctx.settings.request_timeout_s)
-    record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, prior_version)
-    if scan_id is not None:
-        observation = await scan_observation(ctx, plant_id, scan_id)
-    tasks.check_work(config, prior_points=len(prior), observation_points=len(observation))
-    approximation = await ctx.compute(tasks.register_task, prior, observation, config)
-    ctx.metrics.observe_stages(_stages(approximation.seconds))
-    return await store_registration(ctx, plant_id, record.version, approximation, observation, scan_id=scan_id)
-
-
-async def store_registration(ctx: Context, plant_id: str, prior_version: int, approximation: Approximation,
-                             observation: np.ndarray, *, scan_id: str | None = None) -> RegistrationRecord:
-    """Persist an approximation: its registration's figures and the three clouds."""
-    result = {**approximation.summary(), "observation_points": int(len(observation)),
-              "approximation_points": int(len(approximation.points)), "scan_id": scan_id}
-    return await run_in_threadpool(
-        ctx.store.add_registration, ctx.tenant, plant_id, prior_version, result, observation=observation,
-        warped=np.asarray(approximation.registration.warped, dtype=np.float64), approximation=approximation.points)
+    onto the fused frames of the scan ``scan_id`` (:func:`tpvp.handlers.register`)."""
+    done = await handlers.register(ctx.backend(), RegisterRequest(plant_id, observation, scan_id, prior_version, config))
+    ctx.metrics.observe_stages(_stages(done.approximation.seconds))
+    return done.record
 
 
 async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
-    """One planning cycle from a stored registration or an inline observation (registered first,
-    and that registration stored too)."""
-    space, forbidden, costs = await _view_space(ctx, body.view_space)
-    camera = library_camera(body.camera)
-    overrides = dict(body.config or {})
-    if body.path_metric is not None:
-        overrides["path"] = {**overrides.get("path", {}), "metric": body.path_metric}
-    tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
-    forbidden = [*forbidden, *body.forbidden]
-    check_plan_request(space, visited=body.visited, current_view=body.current_view, forbidden=forbidden,
-                       view_costs=costs)
-    registration = scale = None
-    if body.registration_id is not None:
-        from tpvp.planner import restored_registration
-
-        reg, arrays = await run_in_threadpool(ctx.store.load_registration, ctx.tenant, plant_id, body.registration_id)
-        observation, prior_version, prior = arrays["observation"], reg.prior_version, None  # the warp replaces the prior
-        registration, scale = restored_registration(reg.result, arrays["warped"]), reg.result.get("plant_scale")
-    else:
-        observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
-        record, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, body.prior_version)
-        if body.scan_id is not None:
-            observation = await scan_observation(ctx, plant_id, body.scan_id)
-        tasks.check_work(overrides or None, prior_points=len(prior), observation_points=len(observation))
-        prior_version = record.version
-    approximation, result = await ctx.compute(
-        tasks.plan_task, prior, observation, space, visited=body.visited, current_view=body.current_view,
-        forbidden=forbidden, view_costs=costs, overrides=overrides or None,
-        registration=registration, registration_scale=scale, camera=camera)
-    ctx.metrics.observe_stages(_stages(result.stage_seconds))
-    ctx.metrics.solver_status.labels(status=result.solver_status).inc()
-    registration_id = body.registration_id
-    if registration is None and approximation.registration is not None:
-        registration_id = (await store_registration(ctx, plant_id, prior_version, approximation, observation,
-                                                    scan_id=body.scan_id)).id
-    cfg = tasks.planner_config(overrides or None)
-    stored = {
-        **result.summary(path=body.include_path), "prior_version": prior_version, "registration_id": registration_id,
-        # what the plan's 3D page draws besides the plan (not part of PlanPublic)
-        "scene": plan_scene(space, visited=body.visited, current_view=body.current_view,
-                            path_metric=cfg.path.metric, sphere_radius=cfg.path.sphere_radius),
-    }
-    return await run_in_threadpool(ctx.store.add_plan, ctx.tenant, plant_id, stored)
+    """One planning cycle from a stored registration or an inline observation or scan (registered
+    first, and that registration stored too: :func:`tpvp.handlers.plan`)."""
+    candidates = await _candidates(ctx, body.view_space)
+    observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
+    done = await handlers.plan(ctx.backend(), PlanRequest(
+        plant_id, candidates, visited=body.visited, current_view=body.current_view, forbidden=body.forbidden,
+        registration_id=body.registration_id, observation=observation, scan_id=body.scan_id,
+        prior_version=body.prior_version, config=body.config, path_metric=body.path_metric,
+        include_path=body.include_path, camera=library_camera(body.camera)))
+    ctx.metrics.observe_stages(_stages(done.plan.stage_seconds))
+    ctx.metrics.solver_status.labels(status=done.plan.solver_status).inc()
+    return done.record
 
 
 async def next_best_view(ctx: Context, plant_id: str, body: NBVCreate) -> NBVPublic:
     """The next best view; ``prior_guided`` needs the plant's prior (404 without the plant)."""
-    space, forbidden, _ = await _view_space(ctx, body.view_space)
+    candidates = await _candidates(ctx, body.view_space)
     observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
-    prior = None
-    if body.method == "prior_guided":
-        try:
-            _, prior = await run_in_threadpool(ctx.store.load_prior, ctx.tenant, plant_id, None)
-        except NotFound:
-            raise APIError(404, "plant_not_found", f"plant {plant_id!r} not found (prior_guided needs its prior; "
-                           "use method information_gain on a first cycle)") from None
-    if body.scan_id is not None:
-        observation = await scan_observation(ctx, plant_id, body.scan_id)
-    choice = await ctx.compute(tasks.nbv_task, prior, observation, space, body.visited, body.method,
-                               library_camera(body.camera), body.plant_scale, [*forbidden, *body.forbidden])
-    view = space.get(choice.view_id)
-    return NBVPublic(plant_id=plant_id, view=ViewPublic(**view.summary()),
-                     gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()},
-                     method=body.method)
+    chosen = await handlers.next_best_view(ctx.backend(), NBVRequest(
+        plant_id, candidates, observation=observation, scan_id=body.scan_id, visited=body.visited,
+        forbidden=body.forbidden, method=body.method, camera=library_camera(body.camera),
+        plant_scale=body.plant_scale))
+    return NBVPublic(plant_id=plant_id, view=ViewPublic(**chosen.view.summary()), gain=float(chosen.choice.gain),
+                     gains={str(k): float(v) for k, v in chosen.choice.gains.items()}, method=body.method)
 
 
 # ------------------------------------------------------------------------------------------
@@ -242,19 +245,15 @@ async def prior_from_scan(ctx: Context, plant_id: str, scan_id: str, *, label: s
 
 
 async def path(ctx: Context, body: PathCreate) -> Route:
-    """The shortest open path through the request's views."""
-    ids = [v.id for v in body.views]
-    check_route_request(ids, body.start, ctx.settings.max_views)
-    # the path uses no orientation, but a non-unit one is the caller's mistake all the same
-    views_of_poses([(v.id, v.position, v.orientation) for v in body.views])
-    positions = np.array([v.position for v in body.views], dtype=np.float64)
-    route = await ctx.compute(tasks.path_task, ids, positions, body.start, body.metric, body.center, body.radius,
-                              ctx.settings.max_views)
+    """The shortest open path through the request's views (:func:`tpvp.handlers.path`)."""
+    route = await handlers.path(ctx.backend(), PathRequest(
+        [(v.id, v.position, v.orientation) for v in body.views], start=body.start, metric=body.metric,
+        center=body.center, radius=body.radius))
     ctx.metrics.observe_stages({"path": route.seconds})
     return route
 
 
-async def _view_space(ctx: Context, spec):
+async def _candidates(ctx: Context, spec) -> Candidates:
     """The request's view space, built off the event loop (a Poisson-disk builder of 5000 views
     takes a while; the server keeps answering meanwhile)."""
     return await run_in_threadpool(build_view_space, spec, ctx.settings)
@@ -269,80 +268,30 @@ def _stages(seconds: dict[str, float]) -> dict[str, float]:
 
 
 async def plan_row(ctx: Context, body: RowPlanCreate) -> RowPlanRecord:
-    """One cycle of a row segment (:func:`tpvp.rows.plan_row`), every plant from its latest prior."""
-    overrides = dict(body.config or {})
-    tasks.check_bounds(overrides, max_seconds=ctx.settings.request_timeout_s)
-    inputs = await _row_inputs(ctx, body, overrides or None)
-    row = {"monotone": body.monotone,
-           **row_settings({name: getattr(body, name) for name in ROW_FIELDS}, overrides)}
-    result = await ctx.compute(
-        tasks.row_plan_task, inputs.plant_tuples(), inputs.observation, inputs.space,
-        visited=body.visited, current_view=body.current_view, forbidden=inputs.forbidden,
-        view_costs=inputs.costs, overrides=overrides or None, row=row, camera=inputs.camera)
-    ctx.metrics.observe_stages(_stages(result.stage_seconds))
-    ctx.metrics.solver_status.labels(status=result.solver_status).inc()
-    stored = {**result.summary({i: position for i, _, _, position in inputs.plants}), "monotone": body.monotone}
-    versions = {i: version for i, version, _, _ in inputs.plants}
-    stored["plants"] = [{**p, "prior_version": versions[p["plant_id"]]} for p in stored["plants"]]
-    return await run_in_threadpool(ctx.store.add_row_plan, ctx.tenant, stored, keep=ctx.settings.keep_row_plans)
+    """One cycle of a row segment (:func:`tpvp.handlers.plan_row`), every plant from its latest prior."""
+    done = await handlers.plan_row(ctx.backend(), RowPlanRequest(
+        **await _row_fields(ctx, body), current_view=body.current_view, config=body.config,
+        target_coverage=body.target_coverage, split_distance=body.split_distance,
+        overlap_distance=body.overlap_distance, monotone=body.monotone))
+    ctx.metrics.observe_stages(_stages(done.plan.stage_seconds))
+    ctx.metrics.solver_status.labels(status=done.plan.solver_status).inc()
+    return done.record
 
 
 async def row_next_best_view(ctx: Context, body: RowNBVCreate) -> RowNBVPublic:
-    """The row's next-best view (:func:`tpvp.rows.row_next_best_view`) from every plant's latest prior."""
-    inputs = await _row_inputs(ctx, body, None)
-    choice = await ctx.compute(tasks.row_nbv_task, inputs.plant_tuples(), inputs.observation, inputs.space,
-                               visited=body.visited, forbidden=inputs.forbidden, camera=inputs.camera)
-    view = inputs.space.get(choice.view_id)
+    """The row's next-best view (:func:`tpvp.handlers.row_next_best_view`) from every plant's latest prior."""
+    chosen = await handlers.row_next_best_view(ctx.backend(), RowNBVRequest(**await _row_fields(ctx, body)))
     return RowNBVPublic(
-        plant_ids=[i for i, _, _, _ in inputs.plants], prior_versions={i: v for i, v, _, _ in inputs.plants},
-        view=ViewPublic(**view.summary()),
-        gain=float(choice.gain), gains={str(k): float(v) for k, v in choice.gains.items()})
+        plant_ids=[p.id for p in body.plants], prior_versions=chosen.prior_versions,
+        view=ViewPublic(**chosen.view.summary()), gain=float(chosen.choice.gain),
+        gains={str(k): float(v) for k, v in chosen.choice.gains.items()})
 
 
-@dataclass(frozen=True)
-class _RowRequest:
-    """A row request's inputs, checked: ``plants`` ``(id, prior version, prior, position)``, the
-    candidates, their forbidden ids (the view space's and the request's) and per-view costs."""
-
-    plants: list[tuple[str, int, Any, Any]]
-    observation: np.ndarray
-    space: Any
-    forbidden: list[str]
-    costs: dict[str, float] | None
-    camera: Any
-
-    def plant_tuples(self) -> list[tuple[str, Any, Any]]:
-        return [(i, prior, position) for i, _, prior, position in self.plants]
-
-
-async def _row_inputs(ctx: Context, body: RowPlanCreate | RowNBVCreate, overrides: dict | None) -> _RowRequest:
-    """The plants, observation, candidates and camera of a row request, refused (4xx) before any
-    planning: too many plants, too many views, a bad cloud or camera, a plant that is unknown or
-    another tenant's (404), a prior or observation over the registration's bound of ``overrides``."""
-    check_row_plants([p.id for p in body.plants], ctx.settings.max_row_plants)
-    space = forbidden = costs = None
-    if body.view_space is not None:
-        space, forbidden, costs = await _view_space(ctx, body.view_space)
-    else:
-        check_view_count(body.row_view_space.n, ctx.settings.max_views)
-    camera = library_camera(body.camera)
-    observation = parse_inline(body.observation, ctx.settings, name="observation")
-    plants = await run_in_threadpool(_load_row, ctx.store, ctx.tenant, body)
-    for _, _, prior, _ in plants:  # the registration bound holds for each plant
-        tasks.check_work(overrides, prior_points=len(prior), observation_points=len(observation))
-    if space is None:
-        space = await run_in_threadpool(row_space, body.row_view_space.model_dump(),
-                                        [p[3] for p in plants], [p[2] for p in plants])
-        forbidden, costs = [], None
-    return _RowRequest(plants, observation, space, [*forbidden, *body.forbidden], costs, camera)
-
-
-def _load_row(store: Store, tenant: str, body: RowPlanCreate | RowNBVCreate) -> list[tuple[str, int, Any, Any]]:
-    """``(id, prior version, prior (N, 3), position (3,))`` per plant: its latest prior (404
-    ``plant_not_found`` naming a plant that is unknown or another tenant's)."""
-    out = []
-    for plant in body.plants:
-        record, prior = store.load_prior(tenant, plant.id, None)
-        position = plant_position(prior) if plant.position is None else plant.position
-        out.append((plant.id, record.version, prior, position))
-    return out
+async def _row_fields(ctx: Context, body: RowPlanCreate | RowNBVCreate) -> dict[str, Any]:
+    """What every row request holds, as the library's row request takes it."""
+    candidates = None if body.view_space is None else await _candidates(ctx, body.view_space)
+    return {"plants": [RowMember(p.id, p.position) for p in body.plants],
+            "observation": parse_inline(body.observation, ctx.settings, name="observation"),
+            "candidates": candidates,
+            "row_space": None if body.row_view_space is None else body.row_view_space.model_dump(),
+            "visited": body.visited, "forbidden": body.forbidden, "camera": library_camera(body.camera)}

@@ -1,4 +1,5 @@
-"""``Idempotency-Key`` on POST: a retry replays the stored result; the same key with another body is 422."""
+"""``Idempotency-Key`` on POST: a retry replays the stored answer; the same key with another body
+is 422 (:func:`tpvp.handlers.idempotent` over the store)."""
 
 from __future__ import annotations
 
@@ -6,11 +7,10 @@ import hashlib
 from typing import Any, Awaitable, Callable
 
 from fastapi.responses import JSONResponse
-from starlette.concurrency import run_in_threadpool
 
-from ..core.config import Settings
-from ..errors import APIError
-from ..storage import IdempotentResult, Store
+from tpvp.handlers import idempotent as kept_once
+
+from ..planning import Context, ServiceStorage
 
 REPLAY_HEADER = "Idempotent-Replayed"
 
@@ -30,27 +30,13 @@ def _same(payload: dict[str, Any]) -> dict[str, Any]:
     return payload
 
 
-def _replay(stored: IdempotentResult, digest: str, *, replayed: bool, annotate: Annotate) -> JSONResponse:
-    if stored.body_hash != digest:
-        raise APIError(422, "idempotency_key_reused", "this Idempotency-Key was used with a different request body")
-    return JSONResponse(annotate(stored.response), status_code=stored.status,
-                        headers={REPLAY_HEADER: "true"} if replayed else None)
-
-
-async def idempotent(store: Store, settings: Settings, tenant: str, scope: str, key: str | None, digest: str,
+async def idempotent(ctx: Context, scope: str, key: str | None, digest: str,
                      compute: Callable[[], Awaitable[tuple[int, dict[str, Any]]]], *,
                      annotate: Annotate = _same) -> JSONResponse:
-    """Run ``compute`` once per (tenant, scope, key); later calls replay its stored result.
+    """Run ``compute`` (``(status, JSON payload)``) once per (tenant, scope, key); later calls
+    replay its stored answer.
 
     ``annotate`` adds what belongs to this answer only (a freshly signed page link) to the
-    result, first or replayed; the stored result never has it."""
-    if key is not None:
-        stored = await run_in_threadpool(store.get_idempotent, tenant, scope, key, ttl_s=settings.idempotency_ttl_s)
-        if stored is not None:
-            return _replay(stored, digest, replayed=True, annotate=annotate)
-    status, payload = await compute()
-    if key is None:
-        return JSONResponse(annotate(payload), status_code=status)
-    stored = await run_in_threadpool(store.put_idempotent, tenant, scope, key, digest, status, payload,
-                                     ttl_s=settings.idempotency_ttl_s)
-    return _replay(stored, digest, replayed=stored.response is not payload, annotate=annotate)
+    answer, first or replayed; the stored answer never has it."""
+    (status, payload), replayed = await kept_once(ServiceStorage(ctx), scope, key, digest, compute)
+    return JSONResponse(annotate(payload), status_code=status, headers={REPLAY_HEADER: "true"} if replayed else None)

@@ -9,7 +9,9 @@ import pytest
 from tpvp_service import tasks
 from tpvp_service.compute import ComputePool
 from tpvp_service.errors import APIError, from_library
+from tpvp.bounds import check_registration_work, registration_work
 from tpvp.errors import PlanningError
+from tpvp.handlers import request_config
 from tpvp.planner import merge_settings
 
 import service_testlib
@@ -36,7 +38,7 @@ def test_dead_worker_is_503_and_the_pool_recovers(pool):
 
 def test_library_errors_cross_the_process_boundary(pool):
     with pytest.raises(ValueError, match="not a known setting"):
-        asyncio.run(pool.run(tasks.register_task, None, None, {"no_such_section": 1}, timeout_s=60))
+        asyncio.run(pool.run(tasks.run_task, request_config, {"no_such_section": 1}, timeout_s=60))
     mapped = from_library(PlanningError("every view is forbidden"))
     assert (mapped.status, mapped.code) == (422, "planning_failed")
 
@@ -45,11 +47,11 @@ def test_overrides_merge_and_bounds():
     assert merge_settings({"a": {"b": 1, "c": 2}}, {"a": {"b": 5}}) == {"a": {"b": 5, "c": 2}}
     with pytest.raises(ValueError, match="config.a.x"):
         merge_settings({"a": {"b": 1}}, {"a": {"x": 1}})
-    tasks.check_bounds({"setcover": {"time_limit_s": 5}}, max_seconds=10)
+    request_config({"setcover": {"time_limit_s": 5}}, max_seconds=10)
     for bad in ({"setcover": {"time_limit_s": 11}}, {"registration": {"optimiser": {"iterations": 5001}}},
                 {"x": float("nan")}, {"x": [1, 2]}, {"setcover": {"num_workers": 64}}):
         with pytest.raises(ValueError):
-            tasks.check_bounds(bad, max_seconds=10)
+            request_config(bad, max_seconds=10)
 
 
 def test_worker_initialiser_shares_the_cores_unless_the_operator_chose(monkeypatch):
@@ -78,13 +80,13 @@ def test_worker_initialiser_shares_the_cores_unless_the_operator_chose(monkeypat
 ])
 def test_override_bounds_name_the_offending_setting(overrides, message):
     with pytest.raises(ValueError, match=message):
-        tasks.check_bounds(overrides, max_seconds=120)
+        request_config(overrides, max_seconds=120)
 
 
 def test_override_bounds_accept_ordinary_settings():
-    tasks.check_bounds({"registration": {"optimiser": {"coarse_iterations": 20, "inner_evaluations": 9,
-                                                       "iterations": 40}},
-                        "setcover": {"time_limit_s": 10}}, max_seconds=120)
+    request_config({"registration": {"optimiser": {"coarse_iterations": 20, "inner_evaluations": 9,
+                                                   "iterations": 40}},
+                    "setcover": {"time_limit_s": 10}}, max_seconds=120)
 
 
 def _alive(pid: int) -> bool:
@@ -154,15 +156,15 @@ def test_override_bounds_bound_the_total_work():
     heavy = {"registration": {"optimiser": {"iterations": 5000, "inner_iterations": 5000, "loss_tolerance": 0,
                                             "relative_tolerance": 0},
                               "graph": {"node_voxel": 0.002}, "loss": {"chamfer_samples": 5000}}}
-    tasks.check_bounds(heavy, max_seconds=120)
+    heavy_config = request_config(heavy, max_seconds=120)
     with pytest.raises(ValueError, match="point-steps"):
-        tasks.check_work(heavy, prior_points=5000, observation_points=5000)
+        check_registration_work(heavy_config, prior_points=5000, observation_points=5000)
     # the default profile on the largest cloud, and the released (Adam) profile, stay accepted
-    assert tasks.registration_work(tasks.planner_config(None), 500_000, 500_000) == 140 * 6000
-    tasks.check_work(None, prior_points=500_000, observation_points=500_000)
+    assert registration_work(request_config(None), 500_000, 500_000) == 140 * 6000
+    check_registration_work(request_config(None), prior_points=500_000, observation_points=500_000)
     released = {"registration": {"optimiser": {"method": "adam", "iterations": 300},
                                  "loss": {"correspondences": "sampled", "chamfer_samples": 1000,
                                           "max_prior_points": None}}}
-    tasks.check_work(released, prior_points=500_000, observation_points=500_000)
+    check_registration_work(request_config(released), prior_points=500_000, observation_points=500_000)
     with pytest.raises(ValueError, match="smallest grid"):
-        tasks.check_bounds({"visibility": {"voxel_size": 0.0001}}, max_seconds=120)
+        request_config({"visibility": {"voxel_size": 0.0001}}, max_seconds=120)

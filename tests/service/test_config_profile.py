@@ -2,7 +2,7 @@
 
 import pytest
 
-from tpvp_service.tasks import planner_config
+from tpvp.handlers import request_config as planner_config
 from tpvp.planner import PlannerConfig, get_profile
 
 

@@ -35,8 +35,7 @@ async def plan(plant_id: PlantIdPath, body: PlanCreate, ctx: PlanningDep, links:
         record = await planning.plan(ctx, plant_id, body)
         return 201, jsonable_encoder(PlanPublic.model_validate(record.result))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"plan:{plant_id}", idempotency_key,
-                            body_hash(body.model_dump_json()), compute,
+    return await idempotent(ctx, f"plan:{plant_id}", idempotency_key, body_hash(body.model_dump_json()), compute,
                             annotate=lambda p: {**p, "page_url": links.plan(plant_id, p["id"])})
 
 

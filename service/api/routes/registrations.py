@@ -62,7 +62,7 @@ async def register(plant_id: PlantIdPath, request: Request, ctx: PlanningDep, li
                                          scan_id=scan_id)
         return 201, jsonable_encoder(registration_public(record, None))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"register:{plant_id}", idempotency_key,
+    return await idempotent(ctx, f"register:{plant_id}", idempotency_key,
                             body_hash(ctype, raw, str(prior_version)), compute,
                             annotate=lambda p: {**p, "page_url": links.registration(plant_id, p["id"])})
 

@@ -35,8 +35,7 @@ async def plan_row(body: RowPlanCreate, ctx: PlanningDep, idempotency_key: Idemp
         record = await planning.plan_row(ctx, body)
         return 201, jsonable_encoder(RowPlanPublic.model_validate(record.result))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, "row_plan", idempotency_key,
-                            body_hash(body.model_dump_json()), compute)
+    return await idempotent(ctx, "row_plan", idempotency_key, body_hash(body.model_dump_json()), compute)
 
 
 @router.post("/nbv", responses=responses(404, 413, 503, 504))

@@ -43,7 +43,7 @@ async def create_scan(plant_id: PlantIdPath, body: ScanCreate, ctx: PlanningDep,
     async def compute() -> tuple[int, dict[str, Any]]:
         return 201, jsonable_encoder(scan_public(await planning.create_scan(ctx, plant_id, body)))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"scan:{plant_id}", idempotency_key,
+    return await idempotent(ctx, f"scan:{plant_id}", idempotency_key,
                             body_hash(body.model_dump_json()), compute)
 
 
@@ -102,7 +102,7 @@ async def add_frame(
         records = await planning.add_frames(ctx, plant_id, scan_id, 1, parse)
         return 201, jsonable_encoder(frame_public(records[0]))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"frame:{plant_id}:{scan_id}", idempotency_key,
+    return await idempotent(ctx, f"frame:{plant_id}:{scan_id}", idempotency_key,
                             body_hash(ctype, raw, repr(query)), compute)
 
 
@@ -119,7 +119,7 @@ async def add_frames(plant_id: PlantIdPath, scan_id: ScanIdPath, body: FramesCre
         records = await planning.add_frames(ctx, plant_id, scan_id, len(body.frames), parse)
         return 201, jsonable_encoder(FramesPublic(data=[frame_public(r) for r in records], count=len(records)))
 
-    return await idempotent(ctx.store, ctx.settings, ctx.tenant, f"frames:{plant_id}:{scan_id}", idempotency_key,
+    return await idempotent(ctx, f"frames:{plant_id}:{scan_id}", idempotency_key,
                             body_hash(body.model_dump_json()), compute)
 
 
