@@ -6,9 +6,10 @@ codes (``plant_not_found`` 404, ``precondition_failed`` 412, ``precondition_requ
 ``invalid_input`` 422, ...), same ``If-Match`` / ``Idempotency-Key`` rules. State lives in memory
 and ends with the client. Useful for notebooks, tests, and a robot that plans on board.
 
-It runs the same library calls the service's workers run (registration, inflation, the cycle
-planner, the NBV functions, the path solver), so a plan made here and one made by a server from
-the same inputs agree; ``tests/clients/test_congruence.py`` checks that.
+Each planning request runs the same handler the service runs (:mod:`tpvp.handlers`: register,
+plan, next-best view, path, row plan), over this backend's records, so a plan made here and one
+made by a server from the same inputs agree, bounds and errors included;
+``tests/clients/test_congruence.py`` checks that.
 
 The heavy library modules are imported on first use only.
 """
@@ -64,18 +65,27 @@ def _invalid(message: str, code: str = "invalid_input") -> APIStatusError:
 
 
 def _library(fn: Any, *args: Any, **kwargs: Any) -> Any:
-    """Run a library call; its failures become the status errors the service would answer (each
-    library error's code, 422 unless a retry may cure it: then 503)."""
+    """Run a library call; its failures become the status errors the service would answer (a
+    record that is not stored 404, else each library error's code, 422 unless a retry may cure
+    it: then 503)."""
     from tpvp.errors import error_code
+    from tpvp.handlers import RecordNotFound
 
     try:
         return fn(*args, **kwargs)
+    except RecordNotFound as exc:
+        raise _error(404, exc.code, str(exc)) from None
     except Exception as exc:
         library = error_code(exc)
         if library is None:
             raise
         code, retryable = library
         raise _error(503 if retryable else 422, code, str(exc)) from None
+
+
+async def _record(handling: Any) -> Any:
+    """The stored record of a handler's result."""
+    return (await handling).record
 
 
 def _cloud(points: Any, name: str) -> np.ndarray:
@@ -111,8 +121,9 @@ class _Version:
 @dataclass
 class _Registration:
     model: Registration
-    result: Any  # tpvp.registration.RegistrationResult
+    summary: dict[str, Any]  # what tpvp.planner.restored_registration reads back
     observation: np.ndarray
+    warped: np.ndarray
     approximation: np.ndarray
 
 
@@ -162,7 +173,7 @@ class LocalBackend:
         self._plants: dict[str, _Plant] = {}
         self._scans: dict[str, dict[str, _Scan]] = {}  # plant id -> scan id -> scan, oldest first
         self._keep_scans = keep_scans
-        self._idempotent: dict[tuple[str, str], tuple[str, Any]] = {}
+        self._idempotent: dict[tuple[str, str], Any] = {}  # (scope, key) -> tpvp.handlers.StoredResult
         self._row_plans: dict[str, RowPlan] = {}
         self._lock = threading.RLock()
 
@@ -182,32 +193,27 @@ class LocalBackend:
             raise _error(404, "prior_version_not_found", f"prior version '{plant.plant_id}/{version}' not found")
         return plant.versions[int(version) - 1]
 
-    def _planner_config(self, overrides: Mapping[str, Any] | None) -> Any:
-        from pydantic import ValidationError
+    def _backend(self) -> Any:
+        """The handlers' :class:`tpvp.handlers.Backend`: this backend's records, computed here."""
+        from tpvp.handlers import Backend
 
-        from tpvp.planner import config_with_overrides
+        return Backend(_Memory(self), base=self._config)
 
-        try:
-            return config_with_overrides(overrides, base=self._config)
-        except ValidationError as exc:
-            raise _invalid(f"config: {exc}") from None
-        except ValueError as exc:  # an unknown setting or profile
-            raise _invalid(str(exc)) from None
+    @staticmethod
+    def _handle(handling: Any) -> Any:
+        """The result of a handler's coroutine, run here; its library failures become the
+        service's status errors."""
+        from tpvp.handlers import run_now
 
-    def _idempotent_call(self, scope: str, key: str | None, body: Any, fn: Any) -> Any:
-        """Replay the stored result of ``key``; the same key with another body is a 422."""
-        if key is None:
-            return fn()
+        return _library(run_now, handling)
+
+    def _kept(self, scope: str, key: str | None, body: Any, handling: Any) -> Any:
+        """``handling()``'s result, kept for ``key`` (:func:`tpvp.handlers.idempotent`): a replay
+        returns it, the same key with another ``body`` is a 422."""
+        from tpvp.handlers import idempotent
+
         digest = hashlib.sha256(repr(body).encode()).hexdigest()
-        with self._lock:
-            stored = self._idempotent.get((scope, key))
-            if stored is not None:
-                if stored[0] != digest:
-                    raise _invalid("Idempotency-Key reused with a different request body", "idempotency_key_reused")
-                return stored[1]
-            result = fn()
-            self._idempotent[(scope, key)] = (digest, result)
-            return result
+        return self._handle(idempotent(_Memory(self), scope, key, digest, handling))[0]
 
     # -- health -------------------------------------------------------------------------------
 
@@ -317,43 +323,28 @@ class LocalBackend:
     def register(self, plant_id: str, observation: Any = None, *, scan_id: str | None = None,
                  prior_version: int | None = None, config: Mapping[str, Any] | None = None,
                  idempotency_key: str | None = None) -> Registration:
+        from tpvp.handlers import RegisterRequest, register
+
         if (observation is None) == (scan_id is None):
             raise ValueError("give exactly one of observation or scan_id")
+        _ops.check_plant_id(plant_id)
+        obs = None if observation is None else _cloud(observation, "observation")
+        source = ("scan", scan_id) if obs is None else (_sha256(obs),)
+        request = RegisterRequest(plant_id, obs, scan_id, prior_version, config)
+        return self._kept(f"register:{plant_id}", idempotency_key,
+                          (plant_id, *source, prior_version, sorted((config or {}).items())),
+                          lambda: _record(register(self._backend(), request)))
+
+    def _add_registration(self, plant_id: str, prior_version: int, summary: Mapping[str, Any], *,
+                          observation: np.ndarray, warped: np.ndarray, approximation: np.ndarray) -> Registration:
         plant = self._plant(plant_id)
-        if scan_id is not None:
-            body = (plant_id, "scan", scan_id, prior_version, sorted((config or {}).items()))
-            return self._idempotent_call(
-                f"register:{plant_id}", idempotency_key, body,
-                lambda: self._register(plant, None, prior_version, config, scan_id))
-        obs = _cloud(observation, "observation")
-        body = (plant_id, _sha256(obs), prior_version, sorted((config or {}).items()))
-        return self._idempotent_call(
-            f"register:{plant_id}", idempotency_key, body,
-            lambda: self._register(plant, obs, prior_version, config),
-        )
-
-    def _register(self, plant: _Plant, obs: np.ndarray | None, prior_version: int | None,
-                  overrides: Mapping[str, Any] | None, scan_id: str | None = None) -> Registration:
-        from tpvp.planner import approximate
-
-        version = self._version(plant, prior_version)
-        if scan_id is not None:
-            obs = self._scan_observation(plant.plant_id, scan_id)
-        approximation = _library(approximate, version.points, obs, self._planner_config(overrides))
-        return self._store_registration(plant, version, approximation, obs, scan_id=scan_id).model
-
-    def _store_registration(self, plant: _Plant, version: _Version, approximation: Any,
-                            obs: np.ndarray, *, scan_id: str | None = None) -> _Registration:
         reg_id = f"reg_{uuid.uuid4().hex[:20]}"
         model = Registration(
-            **approximation.summary(), id=reg_id, plant_id=plant.plant_id, prior_version=version.model.version,
-            created_at=_now(), observation_points=len(obs), approximation_points=len(approximation.points),
-            approximation_url=f"/v1/plants/{plant.plant_id}/registrations/{reg_id}/approximation", scan_id=scan_id,
-        )
-        reg = _Registration(model, approximation.registration, obs, approximation.points)
+            **summary, id=reg_id, plant_id=plant_id, prior_version=prior_version, created_at=_now(),
+            approximation_url=f"/v1/plants/{plant_id}/registrations/{reg_id}/approximation")
         with self._lock:
-            plant.registrations[reg_id] = reg
-        return reg
+            plant.registrations[reg_id] = _Registration(model, dict(summary), observation, warped, approximation)
+        return model
 
     def _registration(self, plant: _Plant, registration_id: str) -> _Registration:
         reg = plant.registrations.get(registration_id)
@@ -380,56 +371,38 @@ class LocalBackend:
              prior_version: int | None = None, config: Mapping[str, Any] | None = None,
              include_path: bool = False, path_metric: str | None = None, camera: Any = None,
              idempotency_key: str | None = None, scan_id: str | None = None) -> Plan:
+        from tpvp.handlers import PlanRequest, plan
+
         body = _ops.plan_body(
             view_space, visited=visited, current_view=current_view, forbidden=forbidden,
             registration_id=registration_id, observation=observation, scan_id=scan_id,
             prior_version=prior_version, config=config, include_path=include_path, path_metric=path_metric,
             camera=camera,
         )
-        plant = self._plant(plant_id)
+        _ops.check_plant_id(plant_id)
+        obs = None if observation is None else _cloud(observation, "observation")
         key_body = {k: v for k, v in body.items() if k != "observation"}
-        if observation is not None:
-            key_body["observation_sha256"] = _sha256(as_points(observation, "observation"))
-        return self._idempotent_call(
-            f"plan:{plant_id}", idempotency_key, repr(sorted(key_body.items())),
-            lambda: self._plan(plant, body, observation),
-        )
+        if obs is not None:
+            key_body["observation_sha256"] = _sha256(obs)
 
-    def _plan(self, plant: _Plant, body: dict[str, Any], observation: Any) -> Plan:
-        from tpvp.planner import approximate, check_plan_request, plan_on_approximation
-        from tpvp.sim.camera import camera_from
-        from tpvp.viewer import plan_scene
+        def handling() -> Any:
+            request = PlanRequest(
+                plant_id, _library(_candidates, body["view_space"]), visited=body["visited"],
+                current_view=body.get("current_view"), forbidden=body.get("forbidden", []),
+                registration_id=body.get("registration_id"), observation=obs, scan_id=body.get("scan_id"),
+                prior_version=body.get("prior_version"), config=body.get("config"),
+                path_metric=body.get("path_metric"), include_path=body["include_path"], camera=body.get("camera"))
+            return _record(plan(self._backend(), request))
 
-        space, forbidden, costs = _view_space(body["view_space"])
-        overrides = dict(body.get("config") or {})
-        if body.get("path_metric") is not None:
-            overrides["path"] = {**overrides.get("path", {}), "metric": body["path_metric"]}
-        cfg = self._planner_config(overrides)
-        camera = _library(camera_from, body.get("camera"))
-        request = {"visited": body["visited"], "current_view": body.get("current_view"),
-                   "forbidden": [*forbidden, *body.get("forbidden", [])], "view_costs": costs or None}
-        _library(check_plan_request, space, **request)  # before the registration's work
-        if body.get("registration_id") is not None:
-            reg = self._registration(plant, body["registration_id"])
-            version = self._version(plant, reg.model.prior_version)
-            approximation = _library(approximate, version.points, reg.observation, cfg, registration=reg.result)
-        else:
-            obs = _cloud(observation, "observation") if observation is not None else None
-            version = self._version(plant, body.get("prior_version"))
-            if body.get("scan_id") is not None:
-                obs = self._scan_observation(plant.plant_id, body["scan_id"])
-            approximation = _library(approximate, version.points, obs, cfg)
-            reg = self._store_registration(plant, version, approximation, obs, scan_id=body.get("scan_id"))
-        result = _library(plan_on_approximation, approximation, space, **request, config=cfg, camera=camera)
+        return self._kept(f"plan:{plant_id}", idempotency_key, repr(sorted(key_body.items())), handling)
+
+    def _add_plan(self, plant_id: str, summary: Mapping[str, Any], scene: Mapping[str, Any]) -> Plan:
+        plant = self._plant(plant_id)
         plan_id = f"plan_{uuid.uuid4().hex[:20]}"
-        model = Plan.model_validate({
-            **result.summary(path=body["include_path"]), "id": plan_id, "plant_id": plant.plant_id,
-            "prior_version": reg.model.prior_version, "registration_id": reg.model.id, "created_at": _now()})
-        scene = plan_scene(space, visited=body["visited"], current_view=body.get("current_view"),
-                           path_metric=cfg.path.metric, sphere_radius=cfg.path.sphere_radius)
+        model = Plan.model_validate({**summary, "id": plan_id, "plant_id": plant_id, "created_at": _now()})
         with self._lock:
             plant.plans[plan_id] = model
-            plant.scenes[plan_id] = scene
+            plant.scenes[plan_id] = dict(scene)
         return model
 
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -483,43 +456,35 @@ class LocalBackend:
                 f"registration {registration_id} is no longer stored"
             clouds, missing = {}, dict.fromkeys(REGISTRATION_LAYERS, why)
         else:
-            clouds, missing = approximation_layers(reg.approximation, reg.observation, warped=reg.result.warped)
+            clouds, missing = approximation_layers(reg.approximation, reg.observation, warped=reg.warped)
         clouds["prior"] = self._version(plant, prior_version).points
         return clouds, missing
 
     def nbv(self, plant_id: str, observation: Any = None, view_space: Any = None, *, visited: Sequence[str] = (),
             forbidden: Sequence[str] = (), method: str = "prior_guided", camera: Any = None,
             plant_scale: float | str = "auto", scan_id: str | None = None) -> NBV:
+        from tpvp.handlers import NBVRequest, next_best_view
+
         body = _ops.nbv(plant_id, observation, view_space, visited=visited, forbidden=forbidden, method=method,
                         camera=camera, plant_scale=plant_scale, scan_id=scan_id).spec.json
-        space, unreachable, _ = _view_space(body["view_space"])
+        candidates = _library(_candidates, body["view_space"])
         obs = _cloud(observation, "observation") if observation is not None else None
-        from tpvp.nbv import next_best_view
-        from tpvp.sim.camera import camera_from
-
-        cam = _library(camera_from, body.get("camera"))
-        prior = self._plant(plant_id).versions[-1].points if method == "prior_guided" else None
-        if scan_id is not None:
-            obs = self._scan_observation(plant_id, scan_id)
-        choice = _library(next_best_view, method, prior, obs, space, list(visited),
-                          forbidden=[*unreachable, *body.get("forbidden", [])], camera=cam, plant_scale=plant_scale)
+        chosen = self._handle(next_best_view(self._backend(), NBVRequest(
+            plant_id, candidates, observation=obs, scan_id=scan_id, visited=body["visited"],
+            forbidden=body.get("forbidden", []), method=method, camera=body.get("camera"), plant_scale=plant_scale)))
         return NBV(
-            plant_id=plant_id, view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
-            gains={k: float(v) for k, v in choice.gains.items()}, method=method,
+            plant_id=plant_id, view=ViewPose.of(chosen.view), gain=float(chosen.choice.gain),
+            gains={k: float(v) for k, v in chosen.choice.gains.items()}, method=method,
         )
 
     def path(self, views: Sequence[Any], *, start: str | None = None, metric: str = "euclidean",
              center: Sequence[float] = (0.0, 0.0, 0.0), radius: float | None = None) -> PathPlan:
-        body = _ops.path_body(views, start=start, metric=metric, center=center, radius=radius)
-        from tpvp.path import check_route_request, route_views
-        from tpvp.viewspace import views_of_poses
+        from tpvp.handlers import PathRequest, path
 
-        ids = [v["id"] for v in body["views"]]
-        _library(check_route_request, ids, start, None)
-        _library(views_of_poses, [(v["id"], v["position"], v["orientation"]) for v in body["views"]])
-        positions = np.array([v["position"] for v in body["views"]], dtype=np.float64).reshape(-1, 3)
-        route = _library(route_views, ids, positions, start=start, metric=metric,
-                         center=list(body["center"]), radius=radius)
+        body = _ops.path_body(views, start=start, metric=metric, center=center, radius=radius)
+        route = self._handle(path(self._backend(), PathRequest(
+            [(v["id"], v["position"], v["orientation"]) for v in body["views"]], start=start, metric=metric,
+            center=body["center"], radius=radius)))
         return PathPlan.model_validate(route.summary())
 
     # -- scans --------------------------------------------------------------------------------
@@ -673,6 +638,8 @@ class LocalBackend:
                  config: Mapping[str, Any] | None = None, target_coverage: float | None = None,
                  split_distance: float | None = None, overlap_distance: float | None = None,
                  monotone: bool = False, camera: Any = None, idempotency_key: str | None = None) -> RowPlan:
+        from tpvp.handlers import RowPlanRequest, plan_row
+
         body = _ops.row_plan_body(
             plants, observation, view_space, visited=visited, current_view=current_view, forbidden=forbidden,
             config=config, target_coverage=target_coverage, split_distance=split_distance,
@@ -680,65 +647,30 @@ class LocalBackend:
         obs = _cloud(observation, "observation")
         key_body = {k: v for k, v in body.items() if k != "observation"}
         key_body["observation_sha256"] = _sha256(obs)
-        return self._idempotent_call("row_plan", idempotency_key, repr(sorted(key_body.items())),
-                                     lambda: self._plan_row(body, obs))
 
-    def _row_inputs(self, body: dict[str, Any]):
-        """``(rows, space, forbidden, costs, camera)`` of a row body: ``rows`` ``(id, latest
-        version, position)`` per plant, the candidates, their forbidden ids (the view space's and
-        the body's) and per-view costs; the service's refusals."""
-        from tpvp.limits import check_row_plants, check_view_count
-        from tpvp.row_inputs import plant_position, row_space
-        from tpvp.sim.camera import camera_from
+        def handling() -> Any:
+            request = RowPlanRequest(
+                **_row_fields(body, obs), current_view=body.get("current_view"), config=body.get("config"),
+                target_coverage=body.get("target_coverage"), split_distance=body.get("split_distance"),
+                overlap_distance=body.get("overlap_distance"), monotone=body["monotone"])
+            return _record(plan_row(self._backend(), request))
 
-        _library(check_row_plants, [p["id"] for p in body["plants"]])
-        space = forbidden = costs = None
-        if "view_space" in body:
-            space, forbidden, costs = _view_space(body["view_space"])
-        else:
-            _library(check_view_count, int(body["row_view_space"].get("n", 1000)))
-        camera = _library(camera_from, body.get("camera"))
-        rows = []
-        for item in body["plants"]:
-            version = self._plant(item["id"]).versions[-1]
-            position = item.get("position")
-            rows.append((item["id"], version, plant_position(version.points) if position is None else position))
-        if space is None:
-            space = _library(row_space, body["row_view_space"], [r[2] for r in rows], [r[1].points for r in rows])
-            forbidden, costs = [], {}
-        return rows, space, [*forbidden, *body.get("forbidden", [])], costs or None, camera
+        return self._kept("row_plan", idempotency_key, repr(sorted(key_body.items())), handling)
 
     def row_nbv(self, plants: Sequence[Any], observation: Any, view_space: Any, *, visited: Sequence[str] = (),
                 forbidden: Sequence[str] = (), camera: Any = None) -> RowNBV:
-        from tpvp.rows import RowPlant, row_next_best_view
+        from tpvp.handlers import RowNBVRequest, row_next_best_view
 
         body = _ops.row_nbv_body(plants, observation, view_space, visited=visited, forbidden=forbidden, camera=camera)
         obs = _cloud(observation, "observation")
-        rows, space, forbidden, _, camera = self._row_inputs(body)
-        choice = _library(row_next_best_view, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space,
-                          body["visited"], forbidden=forbidden, camera=camera)
-        return RowNBV(plant_ids=[i for i, _, _ in rows], prior_versions={i: v.model.version for i, v, _ in rows},
-                      view=ViewPose.of(space.get(choice.view_id)), gain=float(choice.gain),
-                      gains={k: float(v) for k, v in choice.gains.items()})
+        chosen = self._handle(row_next_best_view(self._backend(), RowNBVRequest(**_row_fields(body, obs))))
+        return RowNBV(plant_ids=[p["id"] for p in body["plants"]], prior_versions=chosen.prior_versions,
+                      view=ViewPose.of(chosen.view), gain=float(chosen.choice.gain),
+                      gains={k: float(v) for k, v in chosen.choice.gains.items()})
 
-    def _plan_row(self, body: dict[str, Any], obs: np.ndarray) -> RowPlan:
-        from tpvp.row_inputs import row_settings
-        from tpvp.rows import RowConfig, RowPlant, plan_row
-
-        cfg = self._planner_config(body.get("config"))
-        rows, space, forbidden, costs, camera = self._row_inputs(body)
-        row = row_settings(body, body.get("config"))
-        config = _library(RowConfig, planner=cfg, monotone=body["monotone"], **row)
-        plan = _library(
-            plan_row, [RowPlant(i, v.points, pos) for i, v, pos in rows], obs, space, visited=body["visited"],
-            current_view=body.get("current_view"), forbidden=forbidden,
-            view_costs=costs, config=config, camera=camera)
+    def _add_row_plan(self, summary: Mapping[str, Any]) -> RowPlan:
         plan_id = f"rowplan_{uuid.uuid4().hex[:16]}"
-        summary = plan.summary({i: pos for i, _, pos in rows})
-        versions = {i: v.model.version for i, v, _ in rows}
-        summary["plants"] = [{**p, "prior_version": versions[p["plant_id"]]} for p in summary["plants"]]
-        model = RowPlan.model_validate({**summary, "id": plan_id, "created_at": _now(),
-                                        "monotone": bool(config.monotone)})
+        model = RowPlan.model_validate({**summary, "id": plan_id, "created_at": _now()})
         with self._lock:
             self._row_plans[plan_id] = model
         return model
@@ -758,18 +690,70 @@ class LocalBackend:
 # -- library glue -----------------------------------------------------------------------------
 
 
-def _view_space(body: Mapping[str, Any]):
-    """The library view space of a ``view_space`` body, its forbidden ids and per-view costs."""
-    from tpvp.viewspace import requested_view_space
+def _candidates(body: Mapping[str, Any]) -> Any:
+    """The :class:`tpvp.handlers.Candidates` of a ``view_space`` body."""
+    from tpvp.handlers import request_candidates
 
     builder = body.get("builder")
-    views = body.get("views")
-    space = _library(
-        requested_view_space, preset=body.get("preset"), n=body.get("n"), radius=body.get("radius"),
-        center=body.get("center", (0.0, 0.0, 0.0)),
-        poses=None if views is None else [(v["id"], v["position"], v["orientation"]) for v in views],
+    return request_candidates(
+        preset=body.get("preset"), n=body.get("n"), radius=body.get("radius"),
+        center=body.get("center", (0.0, 0.0, 0.0)), views=body.get("views"),
         builder=None if builder is None else builder["kind"],
         builder_params=None if builder is None else {k: v for k, v in builder.items() if k != "kind"})
-    forbidden = [v["id"] for v in views or () if v.get("reachable") is False]
-    costs = {v["id"]: float(v["cost"]) for v in views or () if v.get("cost") is not None}
-    return space, forbidden, costs
+
+
+def _row_fields(body: Mapping[str, Any], observation: np.ndarray) -> dict[str, Any]:
+    """The fields of :class:`tpvp.handlers.RowNBVRequest` in a row body (``observation`` checked)."""
+    from tpvp.handlers import RowMember
+
+    view_space = body.get("view_space")
+    return {"plants": [RowMember(p["id"], p.get("position")) for p in body["plants"]], "observation": observation,
+            "candidates": None if view_space is None else _library(_candidates, view_space),
+            "row_space": body.get("row_view_space"), "visited": body["visited"],
+            "forbidden": body.get("forbidden", []), "camera": body.get("camera")}
+
+
+class _Memory:
+    """A backend's records as the handlers' storage (:class:`tpvp.handlers.PlanningStorage` and
+    :class:`~tpvp.handlers.IdempotencyStorage`); nothing here waits."""
+
+    def __init__(self, backend: LocalBackend) -> None:
+        self._backend = backend
+
+    async def load_prior(self, plant_id: str, version: int | None) -> Any:
+        from tpvp.handlers import StoredPrior
+
+        found = self._backend._version(self._backend._plant(plant_id), version)
+        return StoredPrior(found.model.version, found.points)
+
+    async def latest_prior(self, plant_id: str) -> Any:
+        plant = self._backend._plants.get(plant_id)
+        return None if plant is None else await self.load_prior(plant_id, None)
+
+    async def scan_observation(self, plant_id: str, scan_id: str) -> np.ndarray:
+        return self._backend._scan_observation(plant_id, scan_id)
+
+    async def load_registration(self, plant_id: str, registration_id: str) -> Any:
+        from tpvp.handlers import StoredRegistration
+
+        reg = self._backend._registration(self._backend._plant(plant_id), registration_id)
+        return StoredRegistration(reg.model.id, reg.model.prior_version, reg.summary, reg.observation, reg.warped)
+
+    async def add_registration(self, plant_id: str, prior_version: int, summary: Mapping[str, Any],
+                               **clouds: np.ndarray) -> Registration:
+        return self._backend._add_registration(plant_id, prior_version, summary, **clouds)
+
+    async def add_plan(self, plant_id: str, summary: Mapping[str, Any], scene: Mapping[str, Any]) -> Plan:
+        return self._backend._add_plan(plant_id, summary, scene)
+
+    async def add_row_plan(self, summary: Mapping[str, Any]) -> RowPlan:
+        return self._backend._add_row_plan(summary)
+
+    async def get_idempotent(self, scope: str, key: str) -> Any:
+        return self._backend._idempotent.get((scope, key))
+
+    async def put_idempotent(self, scope: str, key: str, digest: str, result: Any) -> Any:
+        from tpvp.handlers import StoredResult
+
+        with self._backend._lock:
+            return self._backend._idempotent.setdefault((scope, key), StoredResult(digest, result))

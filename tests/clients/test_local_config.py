@@ -1,26 +1,28 @@
 """The in-process backend reads `config` overrides exactly as the service does."""
 
+import numpy as np
 import pytest
 
 from tpvp_client.errors import UnprocessableError
 from tpvp_client.local import LocalBackend
-from tpvp_service.tasks import planner_config
+from tpvp.handlers import request_config
 from tpvp.planner import get_profile
 
 
 @pytest.mark.parametrize("overrides", [None, {"profile": "fine"}, {"setcover": {"time_limit_s": 3}},
                                        {"profile": "fine", "path": {"metric": "euclidean"}}])
 def test_same_config_as_the_service(overrides):
-    assert LocalBackend()._planner_config(overrides) == planner_config(overrides)
+    assert LocalBackend()._backend().config(overrides) == request_config(overrides)
 
 
 def test_profile_overrides_a_configured_base_and_errors_stay_422():
     backend = LocalBackend(planner_config=get_profile("fine"))
-    assert backend._planner_config({"profile": "paper"}) == get_profile("paper")
+    assert backend._backend().config({"profile": "paper"}) == get_profile("paper")
+    observation = np.random.default_rng(2).uniform(-0.02, 0.02, (400, 3))
     with pytest.raises(UnprocessableError, match="config.nope is not a known setting"):
-        backend._planner_config({"nope": 1})
+        backend.register("p", observation, config={"nope": 1})
     with pytest.raises(UnprocessableError, match="config: "):
-        backend._planner_config({"setcover": {"time_limit_s": -1}})
+        backend.register("p", observation, config={"setcover": {"time_limit_s": -1}})
 
 
 def test_camera_reaches_the_library_and_bad_cameras_stay_422():
