@@ -4,8 +4,8 @@ A handler takes a typed request and a :class:`Backend` (a :class:`PlanningStorag
 compute, the request limits, the base config) and returns a typed result; it checks what can
 be checked before any heavy work, computes through ``backend.compute`` (top-level library
 functions and picklable arguments, so that the service runs them in its planning processes)
-and raises the library's errors (:mod:`tpvp.errors`; :class:`RecordNotFound`,
-:class:`IdempotencyKeyReused`). It knows nothing of HTTP: the service maps those errors to
+and raises the library's errors (:mod:`tpvp.errors`, and :class:`RecordNotFound` for a record
+a request needs that is not stored). It knows nothing of HTTP: the service maps those errors to
 status codes in one table, the in-process backend to the same status errors.
 
 - :func:`register`: a prior registered onto an observation or a scan, stored;
@@ -27,11 +27,11 @@ from .paths import PathRequest, path
 from .plans import PlanRequest, Planned, approximate_and_plan, plan
 from .registrations import RegisterRequest, Registered, register, store_registration
 from .rows import RowChosenView, RowMember, RowNBVRequest, RowPlanned, RowPlanRequest, plan_row, row_next_best_view
-from .storage import (IdempotencyKeyReused, IdempotencyStorage, PlanningStorage, Record, RecordNotFound, StoredPrior,
-                      StoredRegistration, StoredResult, idempotent)
+from .storage import (IdempotencyStorage, PlanningStorage, Record, RecordNotFound, StoredPrior, StoredRegistration,
+                      StoredResult, idempotent)
 
 __all__ = [
-    "Backend", "Candidates", "ChosenView", "Compute", "IdempotencyKeyReused", "IdempotencyStorage", "Limits",
+    "Backend", "Candidates", "ChosenView", "Compute", "IdempotencyStorage", "Limits",
     "NBVRequest", "PathRequest", "PlanRequest", "Planned", "PlanningStorage", "Record", "RecordNotFound",
     "RegisterRequest", "Registered", "RowChosenView", "RowMember", "RowNBVRequest", "RowPlanRequest", "RowPlanned",
     "StoredPrior", "StoredRegistration", "StoredResult", "approximate_and_plan", "idempotent", "next_best_view",

@@ -16,7 +16,7 @@ import numpy as np
 
 from tpvp.errors import InputError, TPVPError
 
-__all__ = ["IdempotencyKeyReused", "IdempotencyStorage", "PlanningStorage", "Record", "RecordNotFound",
+__all__ = ["IdempotencyStorage", "PlanningStorage", "Record", "RecordNotFound",
            "StoredPrior", "StoredRegistration", "StoredResult", "idempotent"]
 
 T = TypeVar("T")
@@ -109,19 +109,11 @@ class RecordNotFound(TPVPError):
         return (type(self), (self.what, str(self)))
 
 
-class IdempotencyKeyReused(InputError):
-    """An idempotency key sent again with another request."""
-
-    def __init__(self, message: str = "this Idempotency-Key was used with a different request body",
-                 code: str = "idempotency_key_reused", details: Any = None) -> None:
-        super().__init__(message, code, details)
-
-
 async def idempotent(storage: IdempotencyStorage, scope: str, key: str | None, digest: str,
                      compute: Callable[[], Awaitable[T]]) -> tuple[T, bool]:
     """``(result, replayed)``: ``compute()`` once per ``(scope, key)``, later requests with the
     same key get its kept result (``replayed``). The same key with another request (``digest``)
-    raises :class:`IdempotencyKeyReused`; no key computes every time."""
+    raises :class:`~tpvp.errors.InputError` ``idempotency_key_reused``; no key computes every time."""
     if key is None:
         return await compute(), False
     kept = await storage.get_idempotent(scope, key)
@@ -134,5 +126,5 @@ async def idempotent(storage: IdempotencyStorage, scope: str, key: str | None, d
 
 def _same_request(kept: StoredResult, digest: str) -> Any:
     if kept.digest != digest:
-        raise IdempotencyKeyReused()
+        raise InputError("this Idempotency-Key was used with a different request body", "idempotency_key_reused")
     return kept.result
