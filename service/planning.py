@@ -118,7 +118,8 @@ async def register(ctx: Context, plant_id: str, observation: np.ndarray | None, 
                    config: dict | None, scan_id: str | None = None) -> RegistrationRecord:
     """Register the plant's prior (``prior_version``, default the latest) onto ``observation``, or
     onto the fused frames of the scan ``scan_id`` (:func:`tpvp.handlers.register`)."""
-    done = await handlers.register(ctx.backend(), RegisterRequest(plant_id, observation, scan_id, prior_version, config))
+    request = RegisterRequest(plant_id, observation, scan_id, prior_version, config)
+    done = await handlers.register(ctx.backend(), request)
     ctx.metrics.observe_stages(_stages(done.approximation.seconds))
     return done.record
 

@@ -9,10 +9,12 @@ from tpvp.viewspace import hemisphere
 
 #: Each out of its bound on the config models (tpvp.bounds), or their product over the work bound.
 OUT_OF_BOUNDS = [
-    ({"registration": {"optimiser": {"iterations": 5001}}}, "config.registration.optimiser.iterations=5001 exceeds 5000"),
+    ({"registration": {"optimiser": {"iterations": 5001}}},
+     "config.registration.optimiser.iterations=5001 exceeds 5000"),
     ({"setcover": {"num_workers": 64}}, "config.setcover.num_workers=64 exceeds 16"),
     ({"registration": {"threads": 64}}, "config.registration.threads=64 exceeds 16"),
-    ({"visibility": {"voxel_size": 0.0001}}, "config.visibility.voxel_size=0.0001 is below the smallest grid of 0.001 m"),
+    ({"visibility": {"voxel_size": 0.0001}},
+     "config.visibility.voxel_size=0.0001 is below the smallest grid of 0.001 m"),
     ({"inflation": {"grid": 0}}, "config.inflation.grid=0 is below the smallest grid of 0.001 m"),
     ({"plant_scale": 2e6}, "config.plant_scale=2e+06 is out of range (|value| <= 1e6)"),
     ({"registration": {"loss": {"chamfer_samples": 2_000_000}}},

@@ -4,7 +4,7 @@ the config the overrides merge onto."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Awaitable, Callable, Mapping, TypeVar
+from typing import TYPE_CHECKING, Any, Awaitable, Callable, Mapping, TypeVar
 
 import numpy as np
 
@@ -12,6 +12,9 @@ from tpvp.limits import MAX_ROW_PLANTS, MAX_VIEWS
 
 from .config import request_config
 from .storage import PlanningStorage
+
+if TYPE_CHECKING:  # the planner (torch) loads on first use
+    from tpvp.planner import PlannerConfig
 
 __all__ = ["Backend", "Compute", "Limits", "run_here", "run_now"]
 
@@ -60,9 +63,9 @@ class Backend:
     storage: PlanningStorage
     compute: Compute = run_here
     limits: Limits = field(default_factory=Limits)
-    base: Any = None
+    base: PlannerConfig | None = None
 
-    def config(self, overrides: Mapping[str, Any] | None) -> Any:
+    def config(self, overrides: Mapping[str, Any] | None) -> PlannerConfig:
         """The request's :class:`~tpvp.planner.PlannerConfig` (:func:`tpvp.handlers.request_config`)."""
         return request_config(overrides, base=self.base, max_seconds=self.limits.max_seconds)
 

@@ -7,16 +7,20 @@ service and the SDK's in-process backend alike. The models' own constraints boun
 
 from __future__ import annotations
 
-from typing import Any, Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
 from pydantic import BaseModel, ValidationError
 
 from tpvp.bounds import REQUEST_TIME_LIMIT, bound_message
 
+if TYPE_CHECKING:  # the planner (torch) loads on first use
+    from tpvp.planner import PlannerConfig
+
 __all__ = ["request_config", "with_path_metric"]
 
 
-def request_config(overrides: Mapping[str, Any] | None, *, base: Any = None, max_seconds: float | None = None):
+def request_config(overrides: Mapping[str, Any] | None, *, base: PlannerConfig | None = None,
+                   max_seconds: float | None = None) -> PlannerConfig:
     """The :class:`~tpvp.planner.PlannerConfig` of ``overrides`` (a partial, nested dict; a
     ``"profile"`` key picks the base profile, else ``base``, else the default profile:
     :func:`tpvp.planner.config_with_overrides`).

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from .backend import Backend
 from .candidates import Candidates
 from .storage import RecordNotFound
+
+if TYPE_CHECKING:
+    from tpvp.nbv import NBVChoice
+    from tpvp.viewspace import View
 
 __all__ = ["ChosenView", "NBVRequest", "next_best_view"]
 
@@ -35,8 +39,8 @@ class NBVRequest:
 class ChosenView:
     """The chosen ``view`` of the candidates and the library's ``choice`` (its gain, every gain)."""
 
-    view: Any  # tpvp.viewspace.View
-    choice: Any  # tpvp.nbv.NBVChoice
+    view: View
+    choice: NBVChoice
 
 
 async def next_best_view(backend: Backend, request: NBVRequest) -> ChosenView:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -14,6 +14,11 @@ from .candidates import Candidates
 from .config import with_path_metric
 from .registrations import store_registration
 from .storage import Record
+
+if TYPE_CHECKING:  # the planner (torch) loads on first use
+    from tpvp.planner import Approximation, Plan, PlannerConfig
+    from tpvp.registration import RegistrationResult
+    from tpvp.viewspace import ViewSpace
 
 __all__ = ["PlanRequest", "Planned", "approximate_and_plan", "plan"]
 
@@ -48,8 +53,8 @@ class Planned:
     """The stored plan (the storage's record), the library's plan and approximation."""
 
     record: Record
-    plan: Any  # tpvp.planner.Plan
-    approximation: Any  # tpvp.planner.Approximation
+    plan: Plan
+    approximation: Approximation
 
 
 async def plan(backend: Backend, request: PlanRequest) -> Planned:
@@ -91,10 +96,11 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
     return Planned(await backend.storage.add_plan(request.plant_id, summary, scene), result, approximation)
 
 
-def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view_space: Any, *,
+def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view_space: ViewSpace, *,
                          visited: list[str], current_view: str | None, forbidden: list[str],
-                         view_costs: Mapping[str, float] | None, config: Any, registration: Any = None,
-                         registration_scale: float | None = None, camera: Any = None) -> tuple[Any, Any]:
+                         view_costs: Mapping[str, float] | None, config: PlannerConfig,
+                         registration: RegistrationResult | None = None, registration_scale: float | None = None,
+                         camera: Any = None) -> tuple[Approximation, Plan]:
     """One cycle's computation: ``(approximation, plan)``, :func:`tpvp.planner.approximate`
     (skipping the registration when ``registration`` is given) then
     :func:`~tpvp.planner.plan_on_approximation`.

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -11,6 +11,9 @@ from tpvp.bounds import check_registration_work
 
 from .backend import Backend
 from .storage import Record
+
+if TYPE_CHECKING:  # the planner (torch) loads on first use
+    from tpvp.planner import Approximation
 
 __all__ = ["RegisterRequest", "Registered", "register", "store_registration"]
 
@@ -33,7 +36,7 @@ class Registered:
     """The stored registration (the storage's record) and the approximation it keeps."""
 
     record: Record
-    approximation: Any  # tpvp.planner.Approximation
+    approximation: Approximation
 
 
 async def register(backend: Backend, request: RegisterRequest) -> Registered:
@@ -51,7 +54,7 @@ async def register(backend: Backend, request: RegisterRequest) -> Registered:
     return Registered(record, approximation)
 
 
-async def store_registration(backend: Backend, plant_id: str, prior_version: int, approximation: Any,
+async def store_registration(backend: Backend, plant_id: str, prior_version: int, approximation: Approximation,
                              observation: np.ndarray, *, scan_id: str | None = None) -> Record:
     """Store an approximation's registration: its figures and its three clouds."""
     summary = {**approximation.summary(), "observation_points": int(len(observation)),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
@@ -12,6 +12,11 @@ from tpvp.bounds import check_registration_work
 from .backend import Backend
 from .candidates import Candidates
 from .storage import Record, StoredPrior
+
+if TYPE_CHECKING:  # the planner (torch) loads on first use
+    from tpvp.nbv import NBVChoice
+    from tpvp.rows import RowPlan, RowPlant
+    from tpvp.viewspace import View, ViewSpace
 
 __all__ = ["RowChosenView", "RowMember", "RowNBVRequest", "RowPlanRequest", "RowPlanned", "plan_row",
            "row_next_best_view"]
@@ -62,15 +67,15 @@ class RowPlanned:
     """The stored row plan (the storage's record) and the library's :class:`~tpvp.rows.RowPlan`."""
 
     record: Record
-    plan: Any
+    plan: RowPlan
 
 
 @dataclass(frozen=True, eq=False)
 class RowChosenView:
     """The row's chosen ``view``, the library's ``choice`` and each plant's prior version."""
 
-    view: Any  # tpvp.viewspace.View
-    choice: Any  # tpvp.nbv.NBVChoice
+    view: View
+    choice: NBVChoice
     prior_versions: dict[str, int]
 
 
@@ -80,12 +85,12 @@ class _Row:
     every forbidden id and the camera."""
 
     plants: list[tuple[str, StoredPrior, Any]]
-    space: Any
+    space: ViewSpace
     forbidden: list[str]
     costs: Mapping[str, float] | None
     camera: Any
 
-    def members(self) -> list:
+    def members(self) -> list[RowPlant]:
         from tpvp.rows import RowPlant
 
         return [RowPlant(i, prior.points, position) for i, prior, position in self.plants]
