@@ -36,7 +36,7 @@ from .models import (NBVCreate, NBVPublic, PathCreate, PlanCreate, RowNBVCreate,
                      ScanCreate, ViewPublic, library_camera)
 from .storage import (FrameRecord, NotFound, PlanRecord, PriorVersionRecord, RegistrationRecord, RowPlanRecord,
                       ScanRecord, Store)
-from .storage.store import utcnow
+from .storage.timestamps import utcnow
 
 
 @dataclass(frozen=True)

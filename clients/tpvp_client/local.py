@@ -45,7 +45,6 @@ from tpvp_client.models import (
     Registration,
     RowNBV,
     RowPlan,
-    RowPlanPlant,
     Scan,
     ViewPose,
 )

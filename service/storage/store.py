@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from . import garbage, idempotency, keys, migration, plans, priors, registrations, retention, scans
 from .backend import Backend
-from .timestamps import utcnow  # noqa: F401 - the service's planning reads the store's clock from here
 
 
 class Store(Backend):
