@@ -8,9 +8,12 @@ lengths are metres for a plant of 0.12 m radius (plant scale 1) and are multipli
 
 from __future__ import annotations
 
+from functools import cache
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from tpvp.presets import Presets
 
 __all__ = ["GraphConfig", "LossConfig", "OptimiserConfig", "ChecksConfig", "RegistrationConfig",
            "PROFILES", "get_profile"]
@@ -171,8 +174,7 @@ class RegistrationConfig(BaseModel):
         "cpu", description="Torch device; 'auto' takes CUDA when available."
     )
     threads: int | None = Field(
-        1, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone); one "
-        "thread measured fastest for these small problems on a shared 2-core machine."
+        1, ge=1, description="torch.set_num_threads for CPU runs (None leaves it alone)."
     )
     seed: int = Field(0, description="Seed of the point subsampling.")
 
@@ -188,23 +190,19 @@ class RegistrationConfig(BaseModel):
         return value * self.scale
 
 
-PROFILES: dict[str, RegistrationConfig] = {
-    # the authors' released code (docs/method.md#the-released-implementation)
-    "released": RegistrationConfig(
-        name="released",
-        loss=LossConfig(correspondences="sampled", chamfer_samples=1000, laplacian_acts=False,
-                        max_prior_points=None),
-        optimiser=OptimiserConfig(method="adam", iterations=300, learning_rate=0.001, lr_decay=0.999,
-                                  loss_tolerance=1e-7, relative_tolerance=0.0, coarse_iterations=0),
-    ),
-    # the same model solved quickly (docs/registration.md): the field defaults
-    "default": RegistrationConfig(name="default"),
-}
+_PRESETS = Presets(__package__, default="default")
+
+#: The profile names :func:`get_profile` knows: ``default`` (the field defaults) and one per YAML
+#: file in ``tpvp/registration/presets/`` (``released``: the authors' released code).
+PROFILES: tuple[str, ...] = _PRESETS.names
 
 
 def get_profile(name: str) -> RegistrationConfig:
-    """The named registration profile ("default" or "released")."""
-    try:
-        return PROFILES[name]
-    except KeyError:
-        raise ValueError(f"name must be one of {sorted(PROFILES)}, got {name!r}") from None
+    """The named registration profile (one of :data:`PROFILES`): the field defaults with the
+    profile's settings, named ``name``."""
+    return _profile(_PRESETS.check(name))
+
+
+@cache
+def _profile(name: str) -> RegistrationConfig:
+    return RegistrationConfig.model_validate({**_PRESETS.settings(name), "name": name})
