@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tpvp.planner import PROFILES
+from tpvp.cycle import PROFILES
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, PAPER_VIEW_RADIUS
 
 

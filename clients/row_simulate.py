@@ -123,7 +123,7 @@ class RowSimulationOptions:
 
     def first_cycle_rule(self) -> tuple[int, float]:
         """``(view budget, gain fraction)`` of the first cycle."""
-        from tpvp.planner import FirstCycleConfig
+        from tpvp.cycle import FirstCycleConfig
 
         default = FirstCycleConfig()
         budget = default.max_views * self.plants if self.first_cycle_views is None else self.first_cycle_views

@@ -64,9 +64,9 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from tpvp.cycle import MAX_CLOSED_LOOP_PLANS
 from tpvp.data.series import PlantSeries, Similarity, normalising_similarity
 from tpvp.metrics import PAPER_DETOUR_RADIUS, chamfer_distance, expected_coverage, movement_cost, surface_coverage
-from tpvp.planner import MAX_CLOSED_LOOP_PLANS
 from tpvp.raycast import voxelize
 from tpvp.scale import PAPER_PLANT_RADIUS, plant_radius, resolve_plant_scale
 from tpvp.sim.camera import camera_from
@@ -201,7 +201,7 @@ class SimulationOptions:
 
     def first_cycle_rule(self) -> tuple[int, float]:
         """``(view budget, gain fraction)`` of the first cycle, defaults from the planner config."""
-        from tpvp.planner import FirstCycleConfig
+        from tpvp.cycle import FirstCycleConfig
 
         default = FirstCycleConfig()
         budget = default.max_views if self.first_cycle_views is None else self.first_cycle_views
@@ -370,10 +370,10 @@ def oracle_equal_views(visibility, view_space: ViewSpace, initial: str, coverage
     """The equal-coverage oracle: views of the set cover on the true plant's ``visibility`` from
     the ``initial`` view reaching ``coverage`` of what the space sees, ``initial`` included (the
     profile's solver time limit, one worker and a fixed seed, so a season's oracle repeats)."""
-    from tpvp.planner import default_config, get_profile
+    from tpvp.cycle import PlannerConfig, get_profile
     from tpvp.setcover import solve_set_cover
 
-    solver = (get_profile(profile) if profile else default_config()).setcover
+    solver = (get_profile(profile) if profile else PlannerConfig()).setcover
     cover = solve_set_cover(visibility, visited=[view_space.index(initial)], target_coverage=coverage,
                             time_limit_s=solver.time_limit_s, num_workers=1, deterministic=True)
     return 1 + len(cover.views)
@@ -462,7 +462,7 @@ class _Plant:
 
     def first_cycle(self, world: _World) -> dict[str, Any]:
         """No prior: next-best views by information gain until the gain fades or the budget ends
-        (the stopping rule of :func:`tpvp.planner.first_cycle`, with the service choosing)."""
+        (the stopping rule of :func:`tpvp.cycle.first_cycle`, with the service choosing)."""
         o = self.options
         budget, gain_stop = o.first_cycle_rule()
         first = o.initial_view_id(self.view_space)

@@ -18,7 +18,7 @@ The column "choice s p50" is the median wall time of a variant's choice per case
 for a uniform target, the visibility and the set cover for a variant that re-casts its rays
 (``grid_shifts_*``, ``voxels_unscaled``), nothing for ``fine`` (cached).
 The variant ``fine`` reproduces the benchmark's ``tpvp`` row; ``closed_loop_*`` run the closed
-loop of ``tpvp.planner.closed_loop_cycle`` on the cached case with the simulated scanner.
+loop of ``tpvp.cycle.closed_loop_cycle`` on the cached case with the simulated scanner.
 """
 
 from __future__ import annotations
@@ -36,12 +36,12 @@ import scipy.sparse as sp
 
 from tpvp import nbv
 from tpvp.bench import planning as bp
+from tpvp.cycle import approximate, closed_loop_cycle, get_profile, plan_on_approximation, route_through, scaled
+from tpvp.cycle.plan import _visibility
 from tpvp.data.series import paper_pairs
 from tpvp.inflation import inflate
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost
 from tpvp.neighbours import Neighbours
-from tpvp.planner import (_visibility, approximate, closed_loop_cycle, get_profile, order_views,
-                          plan_on_approximation, scaled)
 from tpvp.setcover import solve_set_cover
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
@@ -112,10 +112,9 @@ def movement(case: dict, views, *, ordered: bool) -> float:
     space, _ = bp._view_space(case["space"])
     views = list(views)
     if not ordered and views:
-        chosen = [space[i] for i in views]
-        path = order_views(chosen, start=space[case["visited"][-1]], config=_config(case["space"]).path,
-                           center=space.center)
-        views = [views[i - 1] for i in path.order[1:]]
+        _, ordered = route_through([space[i] for i in views], start=space[case["visited"][-1]],
+                                   config=_config(case["space"]).path, center=space.center)
+        views = [space.index(v.id) for v in ordered]
     positions = space.positions[list(case["visited"]) + views]
     return movement_cost(positions, metric="sphere", center=space.center, radius=PAPER_DETOUR_RADIUS)
 

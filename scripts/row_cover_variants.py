@@ -38,7 +38,7 @@ import numpy as np
 
 from tpvp.bench.rows import _plant_coverage, _row_config, row_case
 from tpvp.data.series import paper_pairs
-from tpvp.planner import get_profile
+from tpvp.cycle import get_profile
 from tpvp.rows import REPLAN_OVERRIDES, nearest_plant, plan_row
 from tpvp.setcover import solve_set_cover
 from tpvp.visibility import compute_visibility

@@ -1,7 +1,7 @@
 """``tpvp service-bench``: what the HTTP service costs on top of the library, and what it sustains.
 
 1. Overhead: ``POST /v1/plants/{id}/plan`` (inline observation as base64 ``.npy``, so the cycle
-   registers, inflates, ray-casts, solves and orders) against :func:`tpvp.planner.plan_cycle`
+   registers, inflates, ray-casts, solves and orders) against :func:`tpvp.cycle.plan_cycle`
    timed inside a process like the server's planning processes, on the same prior, observation
    and view space, the two interleaved: median seconds each, and their ratio. Because that ratio
    compares two processes, it moves with the machine's other load; each response's own
@@ -72,11 +72,11 @@ def start_server(env: dict[str, str], *, wait_for: str = "/readyz", timeout_s: f
 
 
 def time_plan_cycle(prior: np.ndarray, observation: np.ndarray, space, visited: list[str]) -> tuple[float, list[str]]:
-    """Seconds of one :func:`tpvp.planner.plan_cycle` call, and its view ids (run in a child)."""
-    from tpvp.planner import default_config, plan_cycle
+    """Seconds of one :func:`tpvp.cycle.plan_cycle` call, and its view ids (run in a child)."""
+    from tpvp.cycle import PlannerConfig, plan_cycle
 
     t = time.perf_counter()
-    plan = plan_cycle(prior, observation, space, visited=visited, config=default_config())  # as the service
+    plan = plan_cycle(prior, observation, space, visited=visited, config=PlannerConfig())  # as the service
     return time.perf_counter() - t, list(plan.view_ids)
 
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from tpvp.planner import ALIGNMENT_FACTOR, PlannerConfig, register_prior
+from tpvp.cycle import PlannerConfig, register_prior
+from tpvp.cycle.approximation import ALIGNMENT_FACTOR
 from tpvp.registration import RegistrationResult, alignment_scores, choose_alignment, select_alignment
 
 

@@ -172,7 +172,7 @@ def test_oracle_equal_reaches_the_given_coverage_with_the_fewest_views():
     import scipy.sparse as sp
 
     from tpvp import viewspace
-    from tpvp.planner import get_profile
+    from tpvp.cycle import get_profile
 
     space = viewspace.hemisphere()
     init = space.get("8")

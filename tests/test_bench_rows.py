@@ -109,7 +109,7 @@ def test_row_equal_needs_per_plant_first():
 
 def test_row_replan_plans_again_from_every_scan_without_inflation(monkeypatch):
     import tpvp.bench.rows as rows
-    from tpvp.planner import get_profile
+    from tpvp.cycle import get_profile
 
     calls = []
 

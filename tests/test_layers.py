@@ -15,7 +15,7 @@ def test_importing_the_library_loads_no_http_stack():
         "tpvp.raycast, tpvp.sim.scanner, tpvp.cli\n"
         "import importlib\n"
         "for m in ('tpvp.registration', 'tpvp.inflation', 'tpvp.nbv', 'tpvp.visibility', "
-        "'tpvp.setcover', 'tpvp.path', 'tpvp.planner'):\n"
+        "'tpvp.setcover', 'tpvp.path', 'tpvp.cycle'):\n"
         "    try: importlib.import_module(m)\n"
         "    except ModuleNotFoundError as e:\n"
         "        if e.name != m: raise\n"

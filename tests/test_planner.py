@@ -1,4 +1,4 @@
-"""The cycle planner (tpvp.planner) on synthetic scenes whose answer is known."""
+"""The planning cycle (tpvp.cycle) on synthetic scenes whose answer is known."""
 
 import dataclasses
 import itertools
@@ -6,10 +6,13 @@ import itertools
 import numpy as np
 import pytest
 
-import tpvp.planner as planner
+import tpvp.cycle as cycle
+import tpvp.cycle.approximation as approximation_module
+import tpvp.cycle.plan as plan_module
+from tpvp.cycle import PlannerConfig, config_with_overrides, first_cycle, get_profile, plan_cycle, route_through
+from tpvp.cycle.plan import MIN_VISIBLE_FRACTION
 from tpvp.errors import InputError, PlanningError
 from tpvp.metrics import movement_cost
-from tpvp.planner import MIN_VISIBLE_FRACTION, PlannerConfig, first_cycle, order_views, plan_cycle
 from tpvp.setcover import SetCoverConfig
 from tpvp.viewspace import View, ViewSpace, from_positions, hemisphere, look_at, sphere
 from tpvp.visibility import compute_visibility
@@ -36,7 +39,10 @@ def _box(n=9):
 
 
 def _no_registration_config(**kw):
-    return PlannerConfig(registration_mode="none", inflate=False, plant_scale=1.0, **kw)
+    """The paper's settings (surface voxels of VOXEL, every visible one covered) on the cloud as
+    it is, with ``kw`` merged in."""
+    return config_with_overrides({"profile": "paper", "registration_mode": "none", "inflate": False,
+                                  "plant_scale": 1.0, **kw})
 
 
 def test_one_view_sees_everything_gives_one_view():
@@ -47,7 +53,7 @@ def test_one_view_sees_everything_gives_one_view():
     assert plan.solver_status == "optimal" and plan.objective == 1 and plan.bound == 1
     assert plan.predicted_coverage == 1.0 and plan.uncovered_voxels == 0
     assert "no_prior" in plan.flags
-    assert set(plan.stage_seconds) == set(planner.STAGES)
+    assert set(plan.stage_seconds) == set(plan_module.STAGES)
 
 
 def test_visited_view_that_sees_everything_leaves_nothing_to_plan():
@@ -134,17 +140,17 @@ def test_given_registration_is_used_not_recomputed():
                              seconds=0.0, converged=True, low_confidence=False, message="given",
                              profile="test")
     plan = plan_cycle(plate + 5.0, plate, hemisphere(32), registration=reg,
-                      config=PlannerConfig(inflate=False))
+                      config=config_with_overrides({"profile": "paper", "inflate": False}))
     assert plan.registration is reg and len(plan.views) == 1
 
 
 def test_solver_timeout_is_flagged(monkeypatch):
-    real = planner.solve_set_cover
+    real = plan_module.solve_set_cover
 
     def slow(*args, **kwargs):
         return dataclasses.replace(real(*args, **kwargs), status="feasible", timed_out=True)
 
-    monkeypatch.setattr(planner, "solve_set_cover", slow)
+    monkeypatch.setattr(plan_module, "solve_set_cover", slow)
     plan = plan_cycle(None, _box(), sphere(26), config=_no_registration_config())
     assert "solver_timeout" in plan.flags and plan.views
 
@@ -172,13 +178,13 @@ def test_a_view_space_that_sees_a_sliver_of_the_plant_is_refused_with_the_share(
     weakest = int(np.argmin(np.where(seen.any(1), seen.sum(1), len(plate))))
     share = seen[weakest].sum() / seen.shape[1]
     assert 0 < share < 0.1 and MIN_VISIBLE_FRACTION == 0.01
-    monkeypatch.setattr(planner, "MIN_VISIBLE_FRACTION", 0.1)
+    monkeypatch.setattr(plan_module, "MIN_VISIBLE_FRACTION", 0.1)
     forbidden = [space.ids[i] for i in range(len(space)) if i != weakest]
     with pytest.raises(InputError, match=rf"its views see {seen[weakest].sum()} of the plant's {seen.shape[1]} "
                                          rf"surface voxels \({100 * share:.1f}%; at least 10% needed\); the "
                                          rf"forbidden views would see {seen.any(0).sum()}"):
         plan_cycle(None, plate, space, forbidden=forbidden, config=_no_registration_config())
-    monkeypatch.setattr(planner, "MIN_VISIBLE_FRACTION", share)  # exactly the share: planned
+    monkeypatch.setattr(plan_module, "MIN_VISIBLE_FRACTION", share)  # exactly the share: planned
     assert plan_cycle(None, plate, space, forbidden=forbidden, config=_no_registration_config()).views
 
 
@@ -230,14 +236,24 @@ def test_bad_observation_raises_value_error():
         plan_cycle(None, np.full((4, 3), np.nan), hemisphere(32), config=_no_registration_config())
 
 
-def test_order_views_without_start_is_the_best_open_path():
+def test_route_through_without_start_is_the_best_open_path():
     space = sphere(26)
     views = [space[i] for i in (0, 5, 9, 14, 20)]
-    path = order_views(views)
-    import itertools
+    path, ordered = route_through(views)
     best = min(movement_cost(np.array([v.position for v in perm])) for perm in itertools.permutations(views))
     assert path.cost == pytest.approx(best, rel=1e-9)
-    assert path.order[0] == 0 and sorted(path.order[1:]) == [1, 2, 3, 4, 5]
+    assert sorted(path.nodes) == [0, 1, 2, 3, 4] and path.order == tuple(v.id for v in ordered)
+    assert movement_cost(np.array([v.position for v in ordered])) == pytest.approx(best, rel=1e-9)
+
+
+def test_route_through_from_a_start_leaves_the_start_out_of_the_order():
+    space = sphere(26)
+    views = [space[i] for i in (5, 9, 14)]
+    path, ordered = route_through(views, start=space[0], config=get_profile("paper").path.model_copy(
+        update={"return_to_start": True}))
+    assert path.order[0] == path.order[-1] == space.ids[0] and len(path.legs) == len(views) + 1
+    assert sorted(v.id for v in ordered) == sorted(v.id for v in views) and list(path.order[1:-1]) == [
+        v.id for v in ordered]
 
 
 def _first_cycle(space, **config):
@@ -247,7 +263,7 @@ def _first_cycle(space, **config):
     def capture(view):
         return vis.centers[vis.matrix[space.index(view.id)].indices]
 
-    return first_cycle(capture, space, initial_view=space.ids[0], config=planner.FirstCycleConfig(**config))
+    return first_cycle(capture, space, initial_view=space.ids[0], config=cycle.FirstCycleConfig(**config))
 
 
 def test_first_cycle_stops_at_the_view_budget():
@@ -289,8 +305,8 @@ def test_plan_cycle_is_approximate_then_plan_on_approximation():
     space = sphere(26)
     config = _no_registration_config()
     whole = plan_cycle(box[::2], box, space, visited=[space.ids[0]], config=config)
-    approximation = planner.approximate(box[::2], box, config)
-    steps = planner.plan_on_approximation(approximation, space, visited=[space.ids[0]], config=config)
+    approximation = cycle.approximate(box[::2], box, config)
+    steps = cycle.plan_on_approximation(approximation, space, visited=[space.ids[0]], config=config)
     assert whole.view_ids == steps.view_ids and whole.path_cost == steps.path_cost
     assert [dataclasses.astuple(leg) for leg in whole.legs] == [dataclasses.astuple(leg) for leg in steps.legs]
     assert whole.legs[0].source == space.ids[0] and len(whole.legs) == len(whole.views)
@@ -299,7 +315,7 @@ def test_plan_cycle_is_approximate_then_plan_on_approximation():
 
 def test_bad_ids_fail_before_the_registration(monkeypatch):
     calls = []
-    monkeypatch.setattr(planner, "register_prior", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(approximation_module, "register_prior", lambda *a, **k: calls.append(a))
     with pytest.raises(ValueError, match="no-such-view"):
         plan_cycle(_box(), _box(), sphere(26), visited=["no-such-view"], config=PlannerConfig(plant_scale=1.0))
     assert calls == []
@@ -308,7 +324,7 @@ def test_bad_ids_fail_before_the_registration(monkeypatch):
 @pytest.mark.parametrize("n, fraction, expected", [
     (1, 0.5, None), (2, 0.5, None), (3, 0.5, 2), (4, 0.5, 2), (5, 0.5, 3), (10, 0.25, 3), (9, None, None)])
 def test_replan_after_is_the_rounded_up_fraction_beyond_two_views(n, fraction, expected):
-    assert planner.replan_after(n, fraction) == expected
+    assert cycle.replan_after(n, fraction) == expected
 
 
 @pytest.mark.parametrize("fraction", [0.0, 1.0, -0.5])
@@ -330,7 +346,7 @@ def test_closed_loop_cycle_captures_part_of_each_plan_then_plans_again():
         return centers[matrix[space.index(view.id)]]
 
     config = _no_registration_config(replan_fraction=0.5)
-    loop = planner.closed_loop_cycle(box, capture(space[0]), space, capture, visited=[space.ids[0]], config=config)
+    loop = cycle.closed_loop_cycle(box, capture(space[0]), space, capture, visited=[space.ids[0]], config=config)
     first, second = loop.plans
     every = list(range(1, 10))
     assert len(first.views) == _fewest_views(matrix, [0], every)[0] == 5
@@ -346,14 +362,14 @@ def test_closed_loop_cycle_captures_part_of_each_plan_then_plans_again():
 
 
 def test_closed_loop_profile_and_single_plan_without_a_fraction():
-    cfg = planner.get_profile("closed_loop")
+    cfg = get_profile("closed_loop")
     assert cfg.replan_fraction == 0.5 and cfg.setcover.target_coverage == 0.99
-    assert cfg.visibility.voxel_size == planner.get_profile("fine").visibility.voxel_size
-    assert planner.default_config().replan_fraction is None
+    assert cfg.visibility.voxel_size == get_profile("fine").visibility.voxel_size
+    assert PlannerConfig().replan_fraction is None
     box = _box()
     space = sphere(10)
     vis = compute_visibility(box, space)
-    loop = planner.closed_loop_cycle(box, box, space, lambda v: vis.centers[:1], visited=[space.ids[0]],
+    loop = cycle.closed_loop_cycle(box, box, space, lambda v: vis.centers[:1], visited=[space.ids[0]],
                                      config=_no_registration_config())
     assert len(loop.plans) == 1 and loop.plans[0].replan_after is None
     assert list(loop.captured) == list(loop.plans[0].view_ids)
@@ -379,7 +395,7 @@ def test_an_observation_too_small_to_register_keeps_the_prior_as_it_is():
     rng = np.random.default_rng(4)
     prior = rng.normal(scale=0.02, size=(500, 3))
     observation = prior[:20] + 0.0005
-    approx = planner.approximate(prior, observation, planner.default_config())
+    approx = cycle.approximate(prior, observation, PlannerConfig())
     reg = approx.registration
     assert reg.alignment == "none" and reg.low_confidence and reg.iterations == 0
     np.testing.assert_array_equal(reg.warped, prior)

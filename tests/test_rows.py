@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from tpvp.cycle import config_with_overrides
 from tpvp.neighbours import Neighbours
-from tpvp.planner import PlannerConfig
 from tpvp.rows import RowConfig, RowPlant, nearest_plant, plan_row, row_axis, row_view_space, split_observation
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import HeightBand, View, ViewSpace, look_at
@@ -12,6 +12,11 @@ from tpvp.visibility import compute_visibility
 
 POSITIONS = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.4, 0.0, 0.0]])
 INITIAL = list(range(0, 200, 20))  # ten initial views spread over the row's candidates
+
+
+def _paper(**overrides):
+    """The paper's planner settings (surface voxels of 0.004 m) with no registration."""
+    return config_with_overrides({"profile": "paper", "registration_mode": "none", **overrides})
 
 
 def _plant(center, seed):
@@ -33,7 +38,7 @@ def row():
     scanner = Scanner(GroundTruth.from_points(np.vstack(truth), voxel_size=0.004))  # the planner's grid
     observation, _ = scanner.capture_many([space[i] for i in INITIAL])
     plants = [RowPlant(f"p{i}", t, p) for i, (t, p) in enumerate(zip(truth, POSITIONS))]
-    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None)  # full cover
+    config = RowConfig(planner=_paper(), target_coverage=None)  # full cover
     plan = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     return truth, space, scanner, observation, plants, plan
 
@@ -106,7 +111,7 @@ def test_joint_visibility_lets_neighbours_occlude(row):
 
 def test_fewer_views_than_planning_each_plant_alone(row):
     truth, space, _, observation, plants, plan = row
-    single = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None)
+    single = RowConfig(planner=_paper(), target_coverage=None)
     alone = 0
     for plant in plants:
         one = plan_row([plant], observation, space, visited=[space[i].id for i in INITIAL], config=single)
@@ -116,7 +121,7 @@ def test_fewer_views_than_planning_each_plant_alone(row):
 
 def test_monotone_path_runs_along_the_row(row):
     truth, space, _, observation, plants, plan = row
-    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=None, monotone=True)
+    config = RowConfig(planner=_paper(), target_coverage=None, monotone=True)
     mono = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     along = [v.position[0] for v in mono.views]
     assert along == sorted(along) or along == sorted(along, reverse=True)
@@ -244,7 +249,7 @@ def test_row_next_best_view_never_chooses_a_forbidden_view(row):
 def test_the_row_target_overrides_the_planners_for_every_plant(row):
     truth, space, scanner, observation, plants, plan = row
     visited = [space[i].id for i in INITIAL]
-    config = RowConfig(planner=PlannerConfig(registration_mode="none"), target_coverage=0.9)
+    config = RowConfig(planner=_paper(), target_coverage=0.9)
     lower = plan_row(plants, observation, space, visited=visited, config=config)
     assert min(lower.plant_coverage.values()) >= 0.9
     assert min(lower.plant_coverage.values()) < 1.0  # 0.9 is short of the full cover's 1.0
@@ -255,11 +260,10 @@ def test_the_row_target_overrides_the_planners_for_every_plant(row):
 
 def test_each_plant_gets_the_rows_own_target_unless_it_defers_to_the_planners(row):
     from tpvp.rows import ROW_TARGET_COVERAGE
-    from tpvp.setcover import SetCoverConfig
 
     truth, space, scanner, observation, plants, plan = row
     visited = [space[i].id for i in INITIAL]
-    planner = PlannerConfig(registration_mode="none", setcover=SetCoverConfig(target_coverage=0.8))
+    planner = _paper(setcover={"target_coverage": 0.8})
     default = plan_row(plants, observation, space, visited=visited, config=RowConfig(planner=planner))
     deferred = plan_row(plants, observation, space, visited=visited,
                         config=RowConfig(planner=planner, target_coverage=None))
@@ -283,7 +287,7 @@ def test_row_settings_say_whose_target_a_request_asked_for():
 def test_a_row_plan_says_how_many_views_to_capture_before_planning_again(row):
     truth, space, _, observation, plants, plan = row
     assert plan.replan_after is None and plan.summary({p.id: p.position for p in plants})["replan_after"] is None
-    config = RowConfig(planner=PlannerConfig(registration_mode="none", replan_fraction=0.5), target_coverage=None)
+    config = RowConfig(planner=_paper(replan_fraction=0.5), target_coverage=None)
     looped = plan_row(plants, observation, space, visited=[space[i].id for i in INITIAL], config=config)
     assert looped.solver_status == plan.solver_status == "optimal"
     assert len(looped.views) == len(plan.views)  # the same cover problem, solved to optimality

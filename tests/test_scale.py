@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from tpvp import nbv, viewspace
+from tpvp.cycle import PlannerConfig, config_with_overrides, plan_cycle
 from tpvp.data.series import bundled_series, series_pairs
 from tpvp.metrics import surface_coverage
-from tpvp.planner import PlannerConfig, config_with_overrides, plan_cycle
 from tpvp.errors import InputError
 from tpvp.scale import (OBSERVATION_MARGIN, check_plant_scale, check_units, plant_radius, resolution_scale,
                         resolve_plant_scale)
@@ -136,9 +136,9 @@ def test_a_prior_and_an_observation_in_other_units_are_refused_with_the_factor(r
 
 
 def test_a_plan_in_mixed_units_fails_before_the_registration(real_cycles, monkeypatch):
-    import tpvp.planner as planner
+    import tpvp.cycle.approximation as approximation
 
     label, prior, observation = real_cycles[0]
-    monkeypatch.setattr(planner, "register_prior", lambda *a, **k: pytest.fail("registered"))
+    monkeypatch.setattr(approximation, "register_prior", lambda *a, **k: pytest.fail("registered"))
     with pytest.raises(InputError, match="^the prior is about 100x the observation: centimetres vs metres"):
-        planner.approximate(prior * 100, observation)
+        approximation.approximate(prior * 100, observation)

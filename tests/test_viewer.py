@@ -122,7 +122,7 @@ def real_plan():
     """A plan of the bundled tomato (the library, no service): initial view 8 + prior-guided NBV."""
     from tpvp import nbv
     from tpvp.data.series import paper_pairs
-    from tpvp.planner import plan_cycle
+    from tpvp.cycle import plan_cycle
     from tpvp.sim.scanner import GroundTruth, Scanner
 
     pair = paper_pairs(quick=True)[-1]

@@ -9,7 +9,7 @@ at once from each plant's previous-cycle model:
    plant's scale) from every prior belongs to no plant and is ignored (a stake, the floor, a
    plant outside the segment);
 2. register and inflate each plant's prior onto its own share, at its own plant scale, the
-   plants in parallel threads (:func:`tpvp.planner.register_and_inflate`);
+   plants in parallel threads (:func:`tpvp.cycle.register_and_inflate`);
 3. one visibility over the union of the approximations, at the finest plant's voxel size: every
    plant occludes the others; each surface voxel belongs to the plant whose approximation is
    nearest to it;
@@ -39,17 +39,17 @@ from typing import Literal, Mapping, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from tpvp.cycle import (PlannerConfig, get_profile, plant_scale_of, register_and_inflate, replan_after,
+                        route_through)
 from tpvp.data.readers import validate_points
 from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
-from tpvp.path import PathConfig, PathResult
-from tpvp.planner import (PlannerConfig, _ids_to_indices, _path_order, _view_costs, order_views, plant_scale_of,
-                          register_and_inflate, replan_after)
+from tpvp.path import PathConfig, Route
 from tpvp.raycast import VoxelScene, voxelize
 from tpvp.scale import resolve_plant_scale
 from tpvp.setcover import CoverResult, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
-from tpvp.viewspace import HeightBand, View, ViewSpace, box, look_at, repeated_ids
+from tpvp.viewspace import HeightBand, View, ViewSpace, box, check_plan_request, look_at, repeated_ids
 from tpvp.visibility import compute_visibility
 
 __all__ = [
@@ -88,9 +88,9 @@ class RowConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     planner: PlannerConfig = Field(
-        default_factory=PlannerConfig, description="Settings of every stage, as for one plant; "
-        "setcover.target_coverage is each plant's own coverage target when target_coverage is "
-        "None."
+        default_factory=lambda: get_profile("paper"), description="Settings of every stage, as for "
+        "one plant (default: preset `paper`); setcover.target_coverage is each plant's own coverage "
+        "target when target_coverage is None."
     )
     target_coverage: float | None = Field(
         ROW_TARGET_COVERAGE, gt=0, le=1, description="Each plant's coverage target, a fraction of "
@@ -161,7 +161,8 @@ class RowPlan:
         ignored_points: Observed points near no plant.
         flags: Warnings, e.g. "registration_low_confidence:<id>", "solver_timeout".
         cover: The set cover result.
-        path: The path over [current view] + views (None for no view or a monotone path).
+        path: The path by view id over the current view (when there is one), then ``views``
+            (None for no view or a monotone path).
         replan_after: With the planner's ``replan_fraction``: how many of ``views`` (the first)
             to capture before planning the row again from every scan; None: capture them all.
     """
@@ -178,7 +179,7 @@ class RowPlan:
     ignored_points: int
     flags: tuple[str, ...]
     cover: CoverResult | None = None
-    path: PathResult | None = None
+    path: Route | None = None
     replan_after: int | None = None
 
     @property
@@ -361,7 +362,7 @@ def plan_row(
         plants: The row's plants (unique ids, priors in one world frame).
         observation: (M, 3) this cycle's fused scans of the row, metres.
         view_space, visited, current_view, forbidden, view_costs: As
-            :func:`tpvp.planner.plan_cycle`.
+            :func:`tpvp.cycle.plan_cycle`.
         config: Row settings; default :class:`RowConfig`.
         camera: Camera of the visibility stage (a camera, preset name or mapping).
 
@@ -378,12 +379,9 @@ def plan_row(
     plants = list(plants)
     _check_plants(plants)
     observation = validate_points(observation, "observation")
-    visited_idx = _ids_to_indices(view_space, visited, "visited")
-    forbidden_idx = _ids_to_indices(view_space, forbidden, "forbidden")
-    costs = _view_costs(view_space, view_costs)
-    if current_view is None and visited:
-        current_view = visited[-1]
-    start = None if current_view is None else view_space[_ids_to_indices(view_space, [current_view], "current_view")[0]]
+    request = check_plan_request(view_space, visited=visited, current_view=current_view, forbidden=forbidden,
+                                 view_costs=view_costs)
+    start = None if request.start is None else view_space[request.start]
     scales = [plant_scale_of(planner, p.prior) for p in plants]
     _check_overlap(plants, [config.overlap_distance * s for s in scales])
     _check_extent(plants, view_space)
@@ -433,7 +431,7 @@ def plan_row(
     t = time.perf_counter()
     sc = planner.setcover
     target = sc.target_coverage if config.target_coverage is None else config.target_coverage
-    cover = solve_set_cover(vis.matrix, visited=visited_idx, forbidden=forbidden_idx, costs=costs,
+    cover = solve_set_cover(vis.matrix, visited=request.visited, forbidden=request.forbidden, costs=request.costs,
                             time_limit_s=_setcover_limit(config, t - t_start), groups=owner,
                             group_targets=[target] * len(plants), **sc.solver_options())
     if cover.timed_out:
@@ -449,7 +447,7 @@ def plan_row(
     seconds["total"] = time.perf_counter() - t_start
 
     seen = np.zeros(vis.matrix.shape[1], dtype=bool)
-    rows = np.array(list(visited_idx) + list(cover.views), dtype=np.int64)
+    rows = np.array(list(request.visited) + list(cover.views), dtype=np.int64)
     if len(rows):
         seen[vis.matrix[rows].indices] = True
     seeable = vis.seeable
@@ -504,9 +502,8 @@ def _row_path(chosen: list[View], start: View | None, axis: np.ndarray, monotone
             ordered = ordered[::-1]  # start from the end of the row the robot is nearer to
         points = np.array(([start.position] if start is not None else []) + [v.position for v in ordered])
         return None, ordered, float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
-    path = order_views(chosen, start=start, config=cfg.model_copy(update={"metric": "euclidean"}))
-    ordered = [chosen[i] for i in _path_order(path, start is not None)]
-    return path, ordered, float(path.cost)
+    path, ordered = route_through(chosen, start=start, config=cfg.model_copy(update={"metric": "euclidean"}))
+    return path, list(ordered), float(path.cost)
 
 
 def _check_plants(plants: list[RowPlant]) -> None:

@@ -143,10 +143,11 @@ class SetCoverConfig(BaseModel):
         "optimality of a 100 x 10k cover within a minute (docs/method.md#engineering-facts-measured-on-the-projects-2-core-machines).",
     )
     target_coverage: float = Field(
-        1.0,
+        0.995,
         gt=0,
         le=1,
-        description="Fraction of the coverable surface voxels the views must see (paper: 1).",
+        description="Fraction of the coverable surface voxels the views must see (the paper: 1, "
+        "preset `paper`).",
     )
     max_views: int | None = Field(
         None,

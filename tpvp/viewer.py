@@ -15,7 +15,7 @@ it with :func:`write_plotly_js`), or loaded from a URL path the caller serves it
 starting with ``/``, e.g. the service's ``/static/plotly-<version>.min.js``). A page written to a
 file never loads anything from the network.
 
-:func:`plan_page` builds the page of a :class:`tpvp.planner.Plan` computed in this process;
+:func:`plan_page` builds the page of a :class:`tpvp.cycle.Plan` computed in this process;
 :func:`stored_plan_page` that of a plan in its JSON form (the service's record, or the SDK's
 plan) with its :func:`plan_scene` (the candidate and visited views, kept beside the plan).
 """
@@ -34,7 +34,7 @@ from tpvp.sim.camera import Camera
 from tpvp.viewspace import View
 
 if TYPE_CHECKING:
-    from tpvp.planner import Plan
+    from tpvp.cycle import Plan
     from tpvp.viewspace import ViewSpace
 
 __all__ = ["LAYERS", "PLOTLY_JS_NAME", "REGISTRATION_LAYERS", "approximation_layers", "index_page", "plan_figures",
@@ -154,7 +154,7 @@ def plan_figures(*, views: int, visited: int, predicted_coverage: float, solver_
     """The figures table of a plan page (labels -> formatted values).
 
     ``predicted_coverage`` is a fraction in [0, 1]; ``stage_seconds`` as in
-    :attr:`tpvp.planner.Plan.stage_seconds`.
+    :attr:`tpvp.cycle.Plan.stage_seconds`.
     """
     out = {"planned views": str(views), "visited views": str(visited),
            "predicted coverage": f"{100.0 * predicted_coverage:.2f} %", "solver status": solver_status}
@@ -285,10 +285,10 @@ def plan_page(plan: "Plan", view_space: "ViewSpace", *, title: str, prior: np.nd
               observation: np.ndarray, visited: Sequence[str], current_view: str | None = None,
               sphere_radius: float | None = None, camera: Camera | None = None, max_points: int = 20000,
               plotly_js: Literal["inline", "directory"] | str = "inline") -> str:
-    """The page of a plan computed in this process (:func:`tpvp.planner.plan_cycle`'s result).
+    """The page of a plan computed in this process (:func:`tpvp.cycle.plan_cycle`'s result).
 
     ``prior`` and ``observation`` are the clouds the plan was computed from; ``visited`` the ids
-    passed to :func:`~tpvp.planner.plan_cycle`; ``sphere_radius`` that of its path settings
+    passed to :func:`~tpvp.cycle.plan_cycle`; ``sphere_radius`` that of its path settings
     (default the paper's detour radius).
     """
     if plan.registration is not None:

@@ -63,8 +63,8 @@ class VisibilityConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     voxel_size: float = Field(
-        0.004, gt=0, description="Voxel edge of the approximation's surface voxels, metres "
-        "(paper: OctoMap at 0.004 m)."
+        0.002, gt=0, description="Voxel edge of the approximation's surface voxels, metres "
+        "(the paper: OctoMap at 0.004 m, preset `paper`)."
     )
     table: bool = Field(
         False, description="Add an occluding table plane under the plant (the hemisphere "

@@ -62,7 +62,7 @@ class _Base:
     def in_process(cls, *, planner_config: Any = None, tenant: str = "local") -> Self:
         """A client whose backend runs ``tpvp`` in this process (no server, state in memory).
 
-        ``planner_config``: a ``tpvp.planner.PlannerConfig`` (the library default otherwise).
+        ``planner_config``: a ``tpvp.cycle.PlannerConfig`` (the library default otherwise).
         Needs the ``local`` extra (the ``tpvp`` library); ``ImportError`` says so without it.
         """
         return cls(_local=_local_backend(planner_config, tenant))

@@ -220,7 +220,7 @@ def test_row_next_best_views_agree(both, plant_id, row_inputs):
 def test_return_to_start_keeps_the_return_leg_everywhere(both, plant_id, tomato_case):
     """With ``path.return_to_start`` the library's plan, the in-process SDK and HTTP give the same
     legs, the last one back to the start view, and a total cost that includes it."""
-    from tpvp.planner import config_with_overrides, plan_cycle
+    from tpvp.cycle import config_with_overrides, plan_cycle
 
     obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]
     config = {"registration_mode": "none", "setcover": {"deterministic": True},
@@ -247,7 +247,7 @@ def test_closed_loop_profile_reports_replan_after_everywhere(both, plant_id, tom
     views and the same ``replan_after`` (half of them, rounded up); ``fine`` returns None."""
     import math as _math
 
-    from tpvp.planner import config_with_overrides, plan_cycle
+    from tpvp.cycle import config_with_overrides, plan_cycle
 
     obs, space, visited = tomato_case["observation"], tomato_case["space"], tomato_case["visited"]
     config = {"profile": "closed_loop", "registration_mode": "none", "setcover": {"deterministic": True},

@@ -5,7 +5,7 @@ import pytest
 from tpvp_client.errors import UnprocessableError
 from tpvp_client.local import LocalBackend
 from tpvp_service.tasks import planner_config
-from tpvp.planner import get_profile
+from tpvp.cycle import get_profile
 
 
 @pytest.mark.parametrize("overrides", [None, {"profile": "fine"}, {"setcover": {"time_limit_s": 3}},

@@ -320,7 +320,7 @@ def test_the_equal_coverage_oracle_is_the_fewest_views_from_the_initial_one():
 
 
 def test_deterministic_seasons_send_the_reproducible_solver_settings():
-    from tpvp.planner import config_with_overrides
+    from tpvp.cycle import config_with_overrides
     from tpvp_scanner.simulate import planner_config
 
     assert planner_config("fine", None) == {"profile": "fine"}

@@ -9,8 +9,8 @@ import pytest
 from tpvp_service import tasks
 from tpvp_service.compute import ComputePool
 from tpvp_service.errors import APIError, from_library
+from tpvp.cycle import merge_settings
 from tpvp.errors import PlanningError
-from tpvp.planner import merge_settings
 
 import service_testlib
 from service_testlib import crash, echo

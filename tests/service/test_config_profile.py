@@ -3,16 +3,16 @@
 import pytest
 
 from tpvp_service.tasks import planner_config
-from tpvp.planner import PlannerConfig, get_profile
+from tpvp.cycle import PlannerConfig, get_profile
 
 
 def test_profile_picks_the_base_and_overrides_still_apply():
-    # no profile: the best measured one, "fine"; "paper" stays selectable
-    assert planner_config(None) == get_profile("fine") != PlannerConfig()
-    assert planner_config({"profile": "paper"}) == PlannerConfig()
+    # no profile: PlannerConfig(), the preset "fine"; "paper" stays selectable
+    assert planner_config(None) == get_profile("fine") == PlannerConfig() != get_profile("paper")
+    assert planner_config({"profile": "paper"}) == get_profile("paper")
     assert planner_config({"setcover": {"time_limit_s": 3}}).visibility == get_profile("fine").visibility
     fine = planner_config({"profile": "fine"})
-    assert fine == get_profile("fine") and fine != PlannerConfig()
+    assert fine == get_profile("fine") and fine != get_profile("paper")
     tuned = planner_config({"profile": "fine", "setcover": {"time_limit_s": 3}})
     assert tuned.setcover.time_limit_s == 3
     assert tuned.visibility == get_profile("fine").visibility

@@ -50,11 +50,11 @@ def registered(server, plant_id, case):
 
 def test_full_cycle_matches_library(server, plant_id, case, registered):
     from tpvp.inflation import inflate
-    from tpvp.planner import default_config, plan_cycle, register_and_inflate, scaled
+    from tpvp.cycle import PlannerConfig, plan_cycle, register_and_inflate, scaled
 
     prior, space, observation = case
     reg = registered
-    cfg = default_config()  # what the service plans with when not told otherwise
+    cfg = PlannerConfig()  # what the service plans with when not told otherwise
     assert reg["prior_version"] == 1 and reg["observation_points"] == len(observation)
     assert reg["chamfer_after"] < reg["chamfer_before"]
     lib_out = register_and_inflate(prior, observation, cfg)

@@ -33,7 +33,7 @@ def _box_body(pair, n=1000):
 
 
 def test_thousand_view_space_plans_as_the_library(server, plant_id, case):
-    from tpvp.planner import config_with_overrides, plan_cycle
+    from tpvp.cycle import config_with_overrides, plan_cycle
     from tpvp.registration import register
 
     pair, space, _, visited, observation = case

@@ -41,7 +41,7 @@ def seedling():
 
 
 def test_true_size_plant_with_a_camera_preset_matches_the_library(server, plant_id, seedling):
-    from tpvp.planner import config_with_overrides, plan_cycle, register_and_inflate
+    from tpvp.cycle import config_with_overrides, plan_cycle, register_and_inflate
 
     prior, observation, space, center = seedling
     # one CP-SAT worker and the clock-free path: the same input gives the same plan on both sides

@@ -8,7 +8,7 @@ segment's reachable space, both sides), at least 0.17 m from the current plant's
 (``space="shell"``) in a spherical shell 0.3-0.6 m from the current plant's centroid at
 elevations 0-90 degrees (the upper half, above the table), each looking at the centroid. The noise-free simulated scanner captures two
 views (those nearest the paper's oblique initial view and its mirror about the plant's axis);
-:func:`tpvp.planner.plan_cycle` then plans from the prior and that observation. Each of
+:func:`tpvp.cycle.plan_cycle` then plans from the prior and that observation. Each of
 ``repeats`` runs plans the same inputs; the row reports the median (p50) seconds of the
 visibility and set cover stages and of the whole cycle, the CPU seconds of those two stages run
 again on the same inputs (p50, all threads; unlike wall time not inflated by other work on a
@@ -34,7 +34,8 @@ import numpy as np
 
 from tpvp import viewspace
 from tpvp.bench import cpu_load
-from tpvp.planner import PROFILES, _cover, _visibility, get_profile, plan_cycle
+from tpvp.cycle import PROFILES, get_profile, plan_cycle
+from tpvp.cycle.plan import _cover, _visibility
 
 #: The box around the plant, edges in metres (its floor at the plant's lowest point).
 BOX_SIZE = (0.8, 0.8, 0.5)

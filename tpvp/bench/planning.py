@@ -60,9 +60,9 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from tpvp import viewspace
+from tpvp.cycle import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, plan_cycle, route_through
 from tpvp.data.series import UNITS
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
-from tpvp.planner import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, order_views, plan_cycle
 from tpvp.setcover import solve_set_cover
 from tpvp.sim.world import Sensing, add_sensing_arguments, sensing_from_arguments
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace
@@ -448,8 +448,8 @@ def _run_case(pair, rotation_deg, init_id, space: ViewSpace, space_name, table, 
         key = (space_name, init_id, size)
         if key not in path_cache:
             others = [v for v in space if v.id != init_id]
-            path = order_views(others, start=init, config=base.path, center=space.center, plant_scale=size)
-            path_cache[key] = [init, *[others[i - 1] for i in path.order[1:]]]
+            _, ordered = route_through(others, start=init, config=base.path, center=space.center, plant_scale=size)
+            path_cache[key] = [init, *ordered]
         record("all_views", path_cache[key])
     return out
 
@@ -463,8 +463,7 @@ def _oracle_views(visibility, space: ViewSpace, init: View, config: PlannerConfi
                             time_limit_s=config.setcover.time_limit_s,
                             num_workers=config.setcover.num_workers)
     chosen = [space[i] for i in cover.views]
-    path = order_views(chosen, start=init, config=config.path, center=space.center, plant_scale=size)
-    ordered = [chosen[i - 1] for i in path.order[1:]] if path else []
+    _, ordered = route_through(chosen, start=init, config=config.path, center=space.center, plant_scale=size)
     return [init, *ordered], dict(plan_seconds=time.perf_counter() - t, solver_status=cover.status,
                                   views_lower_bound=1.0 + cover.bound)
 

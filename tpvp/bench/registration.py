@@ -44,10 +44,10 @@ from pathlib import Path
 import numpy as np
 
 from tpvp.bench import cpu_count
+from tpvp.cycle.approximation import ALIGNMENT_FACTOR, RIGID_ICP_MAX_DISTANCE
 from tpvp.data.series import paper_pairs
 from tpvp.metrics import chamfer_distance
 from tpvp.raycast import voxelize
-from tpvp.planner import ALIGNMENT_FACTOR, RIGID_ICP_MAX_DISTANCE
 from tpvp.registration import get_profile, register, rigid_icp, select_alignment
 from tpvp.sim.scanner import GroundTruth, Scanner
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, sphere

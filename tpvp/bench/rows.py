@@ -29,7 +29,7 @@ Methods, on the same cases:
   every scan with every captured view visited and inflation off (the scans now show what grew,
   and growth candidates around so much observed surface would ask for views behind it), and
   its new views captured; plan seconds and stages summed over the two plans;
-- ``per_plant``: :func:`tpvp.planner.plan_cycle` for each plant alone (its share of the same
+- ``per_plant``: :func:`tpvp.cycle.plan_cycle` for each plant alone (its share of the same
   observation, the same candidates, neighbours unknown to it), executed plant after plant
   (``--plant-target`` sets its target, default the profile's 0.995);
 - ``row_equal`` (opt-in, needs ``per_plant``): the row plan at the coverage the plants planned
@@ -61,8 +61,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tpvp.cycle import closed_loop, get_profile, plan_cycle, route_through
 from tpvp.path import PathConfig
-from tpvp.planner import _path_order, closed_loop, get_profile, order_views, plan_cycle
 from tpvp.rows import (REPLAN_OVERRIDES, RowConfig, RowPlant, nearest_plant, plan_row, row_next_best_view,
                        row_view_space, split_observation)
 from tpvp.setcover import solve_set_cover
@@ -194,7 +194,7 @@ def _row_closed_loop(plants, space, scanner, initial, observation, config, visib
                      row_target=None):
     """The row planned in a closed loop (profile ``closed_loop``, whatever ``config``): capture the
     plan's first ``replan_after`` views, plan the row again from every scan, until a plan is
-    captured whole (:func:`tpvp.planner.closed_loop`); the plan seconds and stages are summed over
+    captured whole (:func:`tpvp.cycle.closed_loop`); the plan seconds and stages are summed over
     the plans."""
     loop_config = RowConfig(planner=get_profile("closed_loop"), target_coverage=row_target)
     loop = closed_loop(
@@ -267,11 +267,9 @@ def _oracle(plants, space, scanner, initial, observation, config, visibility, ow
     cover = solve_set_cover(visibility, visited=space.indices(initial), groups=owner,
                             group_targets=[1.0] * len(plants), time_limit_s=config.setcover.time_limit_s,
                             num_workers=config.setcover.num_workers)
-    ids = [space[i].id for i in cover.views]
-    path = order_views([space.get(i) for i in ids], start=space.get(initial[-1]),
-                       config=PathConfig(metric="euclidean"))
-    ordered = ids if path is None else [ids[i] for i in _path_order(path, True)]
-    return ordered, cover.seconds, {"setcover": cover.seconds}
+    _, ordered = route_through([space[i] for i in cover.views], start=space.get(initial[-1]),
+                               config=PathConfig(metric="euclidean"))
+    return [v.id for v in ordered], cover.seconds, {"setcover": cover.seconds}
 
 
 _METHODS = {"row": _row, "row_closed_loop": _row_closed_loop, "row_replan": _row_replan, "per_plant": _per_plant, "nbv": _nbv,
