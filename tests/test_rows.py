@@ -119,6 +119,13 @@ def test_fewer_views_than_planning_each_plant_alone(row):
     assert len(plan.views) < alone
 
 
+def test_the_row_path_is_a_route_by_view_id_from_the_current_view(row):
+    truth, space, _, observation, plants, plan = row
+    assert plan.path.order == (space[INITIAL[-1]].id, *plan.view_ids) and plan.path.metric == "euclidean"
+    assert [(leg.source, leg.target) for leg in plan.path.legs] == list(zip(plan.path.order, plan.path.order[1:]))
+    assert plan.path_cost == pytest.approx(sum(leg.cost for leg in plan.path.legs), rel=1e-12)
+
+
 def test_monotone_path_runs_along_the_row(row):
     truth, space, _, observation, plants, plan = row
     config = RowConfig(planner=_paper(), target_coverage=None, monotone=True)

@@ -1,9 +1,11 @@
 """Settings of the embedded-deformation registration, one sub-model per stage, and the profiles.
 
 The defaults are the paper's model (Sec. III-A: 0.004 m nodes, K_a = 4, loss weights 1.0 / 0.1 /
-0.01) solved by the project's solver; ``RegistrationConfig()`` is the ``default`` profile. All
-lengths are metres for a plant of 0.12 m radius (plant scale 1) and are multiplied by
-``RegistrationConfig.scale``, which the planner sets from its ``plant_scale`` (:mod:`tpvp.scale`).
+0.01) solved by the project's solver; ``RegistrationConfig()`` is the ``default`` profile, and the
+other profiles (``released``) are YAML files in ``tpvp/registration/presets/`` holding what differs
+from it (:func:`get_profile`). All lengths are metres for a plant of 0.12 m radius (plant scale 1)
+and are multiplied by ``RegistrationConfig.scale``, which the planner sets from its
+``plant_scale`` (:mod:`tpvp.scale`).
 """
 
 from __future__ import annotations
