@@ -96,7 +96,7 @@ def bytes_per_cycle() -> list[dict[str, Any]]:
     """One cycle of the last tomato and the last maize pair: the next prior (the current plant)
     and the registration of the prior onto an observation from views 17 and 8."""
     from tpvp.data.series import paper_pairs
-    from tpvp.planner import approximate
+    from tpvp.cycle import approximate
     from tpvp.sim.scanner import GroundTruth, Scanner
     from tpvp.viewspace import hemisphere
 

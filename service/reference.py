@@ -236,11 +236,9 @@ def render_options(schema: dict[str, Any], defaults: dict[str, Any] | None = Non
 
 
 def planner_config_class() -> type:
-    """``tpvp.PlannerConfig``, the planner's config tree."""
-    try:
-        from tpvp import PlannerConfig
-    except ImportError:  # a library whose package root does not export it yet
-        from tpvp.planner import PlannerConfig
+    """``tpvp.cycle.PlannerConfig``, the planner's config tree."""
+    from tpvp.cycle import PlannerConfig
+
     return PlannerConfig
 
 

@@ -1,7 +1,7 @@
 """The work done in the compute pool's processes (top-level functions, picklable arguments).
 
 The planning requests send the library's own functions through :func:`run_task` (the handlers
-of :mod:`tpvp.handlers` choose them: :func:`tpvp.planner.approximate`,
+of :mod:`tpvp.handlers` choose them: :func:`tpvp.cycle.approximate`,
 :func:`tpvp.handlers.approximate_and_plan`, :func:`tpvp.nbv.next_best_view`,
 :func:`tpvp.path.route_views`, the row planner), the scans :func:`fuse_task`; each returns the
 library's own result. Exceptions are re-raised as simple instances of the same library class, so
@@ -39,7 +39,7 @@ def init_worker(warm: bool, processes: int = 1) -> None:
     except (AttributeError, OSError):  # not on this platform, or not permitted
         pass
     if warm:
-        for name in ("tpvp.planner", "tpvp.registration", "tpvp.inflation", "tpvp.nbv", "tpvp.path", "tpvp.fusion"):
+        for name in ("tpvp.cycle", "tpvp.registration", "tpvp.inflation", "tpvp.nbv", "tpvp.path", "tpvp.fusion"):
             try:
                 __import__(name)
             except ImportError:

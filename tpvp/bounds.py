@@ -77,7 +77,7 @@ def bound_message(path: str, error: Mapping[str, Any]) -> str | None:
 
 def registration_work(config: Any, prior_points: int, observation_points: int) -> float:
     """Optimisation steps x points per step of one registration with ``config`` (a
-    :class:`~tpvp.planner.PlannerConfig`): the count :data:`MAX_REGISTRATION_WORK` bounds."""
+    :class:`~tpvp.cycle.PlannerConfig`): the count :data:`MAX_REGISTRATION_WORK` bounds."""
     if config.registration_mode != "nonrigid":
         return 0.0
     optimiser, loss = config.registration.optimiser, config.registration.loss

@@ -120,7 +120,7 @@ class _Version:
 @dataclass
 class _Registration:
     model: Registration
-    summary: dict[str, Any]  # what tpvp.planner.restored_registration reads back
+    summary: dict[str, Any]  # what tpvp.cycle.restored_registration reads back
     observation: np.ndarray
     warped: np.ndarray
     approximation: np.ndarray

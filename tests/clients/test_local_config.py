@@ -5,8 +5,8 @@ import pytest
 
 from tpvp_client.errors import UnprocessableError
 from tpvp_client.local import LocalBackend
+from tpvp.cycle import get_profile
 from tpvp.handlers import request_config
-from tpvp.planner import get_profile
 
 
 @pytest.mark.parametrize("overrides", [None, {"profile": "fine"}, {"setcover": {"time_limit_s": 3}},

@@ -10,9 +10,9 @@ from tpvp_service import tasks
 from tpvp_service.compute import ComputePool
 from tpvp_service.errors import APIError, from_library
 from tpvp.bounds import check_registration_work, registration_work
+from tpvp.cycle import merge_settings
 from tpvp.errors import PlanningError
 from tpvp.handlers import request_config
-from tpvp.planner import merge_settings
 
 import service_testlib
 from service_testlib import crash, echo

@@ -14,7 +14,7 @@ from .config import request_config
 from .storage import PlanningStorage
 
 if TYPE_CHECKING:  # the planner (torch) loads on first use
-    from tpvp.planner import PlannerConfig
+    from tpvp.cycle import PlannerConfig
 
 __all__ = ["Backend", "Compute", "Limits", "run_here", "run_now"]
 
@@ -57,7 +57,7 @@ class Limits:
 @dataclass(frozen=True)
 class Backend:
     """A handler's ``storage``, its ``compute`` (default: in this process), its ``limits`` and the
-    ``base`` :class:`~tpvp.planner.PlannerConfig` a request's overrides merge onto (None: the
+    ``base`` :class:`~tpvp.cycle.PlannerConfig` a request's overrides merge onto (None: the
     default profile)."""
 
     storage: PlanningStorage
@@ -66,7 +66,7 @@ class Backend:
     base: PlannerConfig | None = None
 
     def config(self, overrides: Mapping[str, Any] | None) -> PlannerConfig:
-        """The request's :class:`~tpvp.planner.PlannerConfig` (:func:`tpvp.handlers.request_config`)."""
+        """The request's :class:`~tpvp.cycle.PlannerConfig` (:func:`tpvp.handlers.request_config`)."""
         return request_config(overrides, base=self.base, max_seconds=self.limits.max_seconds)
 
     async def observation(self, plant_id: str, observation: np.ndarray | None, scan_id: str | None) -> np.ndarray:

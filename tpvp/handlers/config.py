@@ -1,6 +1,6 @@
 """A request's planner config: its ``config`` overrides merged onto a base and bounded.
 
-The one place a request's overrides become a :class:`~tpvp.planner.PlannerConfig`, for the
+The one place a request's overrides become a :class:`~tpvp.cycle.PlannerConfig`, for the
 service and the SDK's in-process backend alike. The models' own constraints bound every setting
 (:mod:`tpvp.bounds`); a time limit the request sets may not exceed the request's own limit.
 """
@@ -14,16 +14,16 @@ from pydantic import BaseModel, ValidationError
 from tpvp.bounds import REQUEST_TIME_LIMIT, bound_message
 
 if TYPE_CHECKING:  # the planner (torch) loads on first use
-    from tpvp.planner import PlannerConfig
+    from tpvp.cycle import PlannerConfig
 
 __all__ = ["request_config", "with_path_metric"]
 
 
 def request_config(overrides: Mapping[str, Any] | None, *, base: PlannerConfig | None = None,
                    max_seconds: float | None = None) -> PlannerConfig:
-    """The :class:`~tpvp.planner.PlannerConfig` of ``overrides`` (a partial, nested dict; a
+    """The :class:`~tpvp.cycle.PlannerConfig` of ``overrides`` (a partial, nested dict; a
     ``"profile"`` key picks the base profile, else ``base``, else the default profile:
-    :func:`tpvp.planner.config_with_overrides`).
+    :func:`tpvp.cycle.config_with_overrides`).
 
     Raises:
         ValueError: On an unknown setting or profile; on a value out of its bounds, naming the
@@ -31,7 +31,7 @@ def request_config(overrides: Mapping[str, Any] | None, *, base: PlannerConfig |
             overrides set above ``max_seconds``; on any other invalid value (``config: ...``
             with pydantic's account).
     """
-    from tpvp.planner import PlannerConfig, config_with_overrides
+    from tpvp.cycle import PlannerConfig, config_with_overrides
 
     try:
         config = config_with_overrides(overrides, base=base)

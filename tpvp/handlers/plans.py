@@ -16,7 +16,7 @@ from .registrations import store_registration
 from .storage import Record
 
 if TYPE_CHECKING:  # the planner (torch) loads on first use
-    from tpvp.planner import Approximation, Plan, PlannerConfig
+    from tpvp.cycle import Approximation, Plan, PlannerConfig
     from tpvp.registration import RegistrationResult
     from tpvp.viewspace import ViewSpace
 
@@ -61,7 +61,7 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
     """Check the request (camera, config, view ids) before any registration work; take the
     stored registration or register the observation; plan; store the new registration and the
     plan with what its 3D page draws."""
-    from tpvp.planner import restored_registration
+    from tpvp.cycle import restored_registration
     from tpvp.sim.camera import camera_from
     from tpvp.viewer import plan_scene
     from tpvp.viewspace import check_plan_request
@@ -101,13 +101,13 @@ def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view
                          view_costs: Mapping[str, float] | None, config: PlannerConfig,
                          registration: RegistrationResult | None = None, registration_scale: float | None = None,
                          camera: Any = None) -> tuple[Approximation, Plan]:
-    """One cycle's computation: ``(approximation, plan)``, :func:`tpvp.planner.approximate`
+    """One cycle's computation: ``(approximation, plan)``, :func:`tpvp.cycle.approximate`
     (skipping the registration when ``registration`` is given) then
-    :func:`~tpvp.planner.plan_on_approximation`.
+    :func:`~tpvp.cycle.plan_on_approximation`.
 
     A stored ``registration`` comes without its prior: an 'auto' plant scale is then the one it
     was made at (``registration_scale``), not one measured anew on the warped prior."""
-    from tpvp.planner import approximate, plan_on_approximation
+    from tpvp.cycle import approximate, plan_on_approximation
 
     if registration is not None and registration_scale and config.plant_scale == "auto":
         config = config.model_copy(update={"plant_scale": float(registration_scale)})

@@ -13,7 +13,7 @@ from .backend import Backend
 from .storage import Record
 
 if TYPE_CHECKING:  # the planner (torch) loads on first use
-    from tpvp.planner import Approximation
+    from tpvp.cycle import Approximation
 
 __all__ = ["RegisterRequest", "Registered", "register", "store_registration"]
 
@@ -41,8 +41,8 @@ class Registered:
 
 async def register(backend: Backend, request: RegisterRequest) -> Registered:
     """Bound the config, load the prior (before a scan is fused), bound the registration's work,
-    register and inflate (:func:`tpvp.planner.approximate`), store the registration."""
-    from tpvp.planner import approximate
+    register and inflate (:func:`tpvp.cycle.approximate`), store the registration."""
+    from tpvp.cycle import approximate
 
     config = backend.config(request.config)
     prior = await backend.storage.load_prior(request.plant_id, request.prior_version)

@@ -33,7 +33,7 @@ class StoredPrior:
 @dataclass(frozen=True, eq=False)
 class StoredRegistration:
     """A stored registration: the prior version it warped, its ``summary`` (what
-    :meth:`tpvp.planner.Approximation.summary` gives, plus ``observation_points``,
+    :meth:`tpvp.cycle.Approximation.summary` gives, plus ``observation_points``,
     ``approximation_points`` and ``scan_id``), its observation and warped prior (N, 3), metres."""
 
     id: str
@@ -79,7 +79,7 @@ class PlanningStorage(Protocol):
         """Store a registration (``summary`` as :class:`StoredRegistration` has it) and its clouds."""
 
     async def add_plan(self, plant_id: str, summary: Mapping[str, Any], scene: Mapping[str, Any]) -> Record:
-        """Store a plan: ``summary`` is :meth:`tpvp.planner.Plan.summary` plus ``prior_version`` and
+        """Store a plan: ``summary`` is :meth:`tpvp.cycle.Plan.summary` plus ``prior_version`` and
         ``registration_id``; ``scene`` what its 3D page draws (:func:`tpvp.viewer.plan_scene`)."""
 
     async def add_row_plan(self, summary: Mapping[str, Any]) -> Record:
