@@ -9,6 +9,10 @@ file (``read_cloud``); the table gives the median and the fastest read in millis
 
     python scripts/reader_speed.py
     python scripts/reader_speed.py --ply cloud.ply --repeat 11 --json speed.json
+
+``--markdown F`` writes the run as a report (command, date, machine, load); with ``--before J``
+(the ``--json`` of an earlier run, e.g. of another checkout's readers) the report shows the two
+runs side by side.
 """
 
 from __future__ import annotations
@@ -102,12 +106,62 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def checkout_of(module_file: str) -> str:
+    """The commit of the git checkout a module was loaded from ("+ changes" when it has
+    uncommitted ones), or "not a git checkout"."""
+    import subprocess
+
+    folder = Path(module_file).parent
+    try:
+        commit = subprocess.run(["git", "-C", str(folder), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(folder), "status", "--porcelain", "--", "."], capture_output=True,
+                               text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "not a git checkout"
+    return commit + (" + changes" if dirty else "")
+
+
+def markdown(report: dict, before: dict | None, command: str) -> str:
+    """The run as a markdown report; ``before``: an earlier run's figures beside this one's."""
+    head = ["# Point-cloud read speed", "", "| | |", "|---|---|", f"| command | `{command}` |",
+            f"| date | {report['date']} |", f"| machine | {report['machine']}, load average {report['load']} |",
+            "| versions | " + ", ".join(f"{k} {v}" for k, v in report["versions"].items()) + " |",
+            f"| input | {Path(report['ply']).name}, {report['repeat']} reads per encoding and path |",
+            f"| readers | commit {report['commit']} |", ""]
+    if before is None:
+        rows = ["| encoding | MB | points | parse_cloud ms median / min | read_cloud ms median / min |",
+                "|---|---|---|---|---|"]
+        rows += [f"| {r['encoding']} | {r['bytes'] / 1e6:.2f} | {r['points']} | {r['parse_median_ms']:.1f} / "
+                 f"{r['parse_min_ms']:.1f} | {r['read_median_ms']:.1f} / {r['read_min_ms']:.1f} |"
+                 for r in report["rows"]]
+        return "\n".join(head + rows) + "\n"
+    earlier = {r["encoding"]: r for r in before["rows"]}
+    head.insert(-1, f"| before | readers of commit {before['commit']}, {before['date']}, load average {before['load']} |")
+    rows = ["| encoding | MB | parse_cloud ms median, before -> after | read_cloud ms median, before -> after |",
+            "|---|---|---|---|"]
+    for r in report["rows"]:
+        b = earlier.get(r["encoding"])
+        was = (lambda key: "-" if b is None else f"{b[key]:.1f}")
+        rows.append(f"| {r['encoding']} | {r['bytes'] / 1e6:.2f} | {was('parse_median_ms')} -> "
+                    f"{r['parse_median_ms']:.1f} | {was('read_median_ms')} -> {r['read_median_ms']:.1f} |")
+    return "\n".join(head + rows) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ply", type=Path, help="a binary PLY point cloud (default: the bundled tomato scan)")
     parser.add_argument("--repeat", type=int, default=7, help="reads per input and path (default 7)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    parser.add_argument("--markdown", type=Path, help="also write the run as a markdown report to this file")
+    parser.add_argument("--before", type=Path, help="with --markdown: an earlier run's --json, shown beside this one")
     args = parser.parse_args(argv)
+    before = None
+    if args.before is not None:
+        try:
+            before = json.loads(args.before.read_text())
+        except (OSError, ValueError) as exc:
+            parser.error(f"--before {args.before}: {exc}")
     ply = args.ply or default_ply()
     if ply is None or not ply.is_file():
         parser.error(f"no PLY to read: {ply or '/'.join(BUNDLED) + ' of the shared plant data'} is missing; "
@@ -118,13 +172,19 @@ def main(argv: list[str] | None = None) -> int:
         rows = measure(encodings(ply.read_bytes()), args.repeat, Path(folder))
     import tpvp.data.readers as readers
 
-    report = {"ply": str(ply), "repeat": args.repeat, "readers": readers.__file__, "versions": versions(),
-              "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "rows": rows}
+    report = {"ply": str(ply), "repeat": args.repeat, "readers": readers.__file__,
+              "commit": checkout_of(readers.__file__), "versions": versions(),
+              "machine": f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs",
+              "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "rows": rows}
     print(f"{ply.name}: {args.repeat} reads each; readers {readers.__file__}")
     print(", ".join(f"{k} {v}" for k, v in report["versions"].items()) + f"; {report['machine']}")
     print(table(rows))
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
+    if args.markdown:
+        command = "python scripts/reader_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        args.markdown.write_text(markdown(report, before, command.strip()))
     return 0
 
 

@@ -316,3 +316,12 @@ def test_a_body_that_is_not_its_format_says_what_was_expected_and_what_was_found
     with pytest.raises(CloudFormatError, match=message) as info:
         parse_cloud(data, fmt)
     assert "allow_pickle" not in str(info.value) and "pickle" not in str(info.value)
+
+
+def test_ascii_ply_rows_keep_every_written_digit_and_malformed_rows_are_named():
+    head = (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+            b"property uchar red\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n")
+    rows = b"0.1234567891 2 3 255\n4 5 6.000000001 0\n3 0 1 1\n"
+    np.testing.assert_array_equal(parse_cloud(head + rows, "ply"), [[0.1234567891, 2, 3], [4, 5, 6.000000001]])
+    with pytest.raises(CloudFormatError, match="PLY ascii data is malformed"):
+        parse_cloud(head + b"0.1 2 three 255\n4 5 6 0\n3 0 1 1\n", "ply")

@@ -22,6 +22,7 @@ import os
 import re
 import struct
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import plyfile
@@ -254,11 +255,25 @@ def _ply_binary_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: 
     return np.frombuffer(body, dtype=dtype, count=vertex.count)
 
 
-def _ply_ascii_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: bytes) -> np.ndarray:
-    """The vertex rows of an ascii body, read by plyfile."""
+def _ply_ascii_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: bytes) -> Mapping[str, np.ndarray]:
+    """The vertex rows of an ascii body: numpy's text reader (C) for well-formed rows of the
+    vertex's scalar properties, else plyfile (a row at a time in Python, three times slower on a
+    261k-point scan), which also names what is wrong with a malformed body."""
     # plyfile allocates the declared rows before it reads any: a hostile count stops here.
     if vertex.count > _line_count(body):
         raise _truncated("PLY", vertex.count, _line_count(body))
+    names = [prop.name for prop in vertex.properties]
+    try:
+        rows = np.loadtxt(io.BytesIO(body), dtype=np.float64, max_rows=vertex.count, ndmin=2, comments=None)
+    except ValueError:
+        rows = None
+    if rows is not None and rows.shape == (vertex.count, len(names)):
+        return {axis: rows[:, names.index(axis)] for axis in ("x", "y", "z")}
+    return _ply_ascii_rows_plyfile(header, vertex, body)
+
+
+def _ply_ascii_rows_plyfile(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: bytes) -> np.ndarray:
+    """The vertex rows of an ascii body, read by plyfile."""
     # PlyData.read reads every element (faces too, a row at a time); a header naming the
     # vertices alone makes it stop after them.
     header.elements = [vertex]
