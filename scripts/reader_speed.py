@@ -137,7 +137,8 @@ def markdown(report: dict, before: dict | None, command: str) -> str:
                  for r in report["rows"]]
         return "\n".join(head + rows) + "\n"
     earlier = {r["encoding"]: r for r in before["rows"]}
-    head.insert(-1, f"| before | readers of commit {before['commit']}, {before['date']}, load average {before['load']} |")
+    head.insert(-1, f"| before | readers of commit {before['commit']}, {before['date']}, load average {before['load']}"
+                    f"{': `' + before['command'] + '`' if before.get('command') else ''} |")
     rows = ["| encoding | MB | parse_cloud ms median, before -> after | read_cloud ms median, before -> after |",
             "|---|---|---|---|"]
     for r in report["rows"]:
@@ -180,11 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{ply.name}: {args.repeat} reads each; readers {readers.__file__}")
     print(", ".join(f"{k} {v}" for k, v in report["versions"].items()) + f"; {report['machine']}")
     print(table(rows))
+    report["command"] = ("python scripts/reader_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
     if args.markdown:
-        command = "python scripts/reader_speed.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        args.markdown.write_text(markdown(report, before, command.strip()))
+        args.markdown.write_text(markdown(report, before, report["command"]))
     return 0
 
 
