@@ -36,13 +36,14 @@ import scipy.sparse as sp
 
 from tpvp import nbv
 from tpvp.bench import planning as bp
-from tpvp.cycle import approximate, closed_loop_cycle, get_profile, plan_on_approximation, route_through, scaled
+from tpvp.cycle import approximate, closed_loop_cycle, get_profile, plan_on_approximation, scaled
 from tpvp.cycle.plan import _visibility
 from tpvp.data.series import paper_pairs
 from tpvp.inflation import inflate
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost
 from tpvp.neighbours import Neighbours
 from tpvp.setcover import solve_set_cover
+from tpvp.path import route_through
 from tpvp.sim.camera import Camera
 from tpvp.sim.scanner import GROUND_TRUTH_VOXEL, TABLE_SIZE, GroundTruth, Scanner
 from tpvp.viewspace import rotate_z

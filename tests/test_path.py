@@ -5,7 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from tpvp.path import cost_matrix, held_karp, shortest_path
+from tpvp.metrics import movement_cost
+from tpvp.path import PathConfig, cost_matrix, held_karp, route_through, shortest_path
+from tpvp.viewspace import sphere
 
 
 def _brute(c, start, return_to_start):
@@ -180,3 +182,22 @@ def test_route_views_refuses_repeated_ids_an_unknown_start_and_too_many_views():
         with pytest.raises(InputError) as info:
             route_views(args.pop("ids"), pts, **args)
         assert info.value.code == code
+
+
+def test_route_through_without_start_is_the_best_open_path():
+    space = sphere(26)
+    views = [space[i] for i in (0, 5, 9, 14, 20)]
+    path, ordered = route_through(views)
+    best = min(movement_cost(np.array([v.position for v in perm])) for perm in itertools.permutations(views))
+    assert path.cost == pytest.approx(best, rel=1e-9)
+    assert sorted(path.nodes) == [0, 1, 2, 3, 4] and path.order == tuple(v.id for v in ordered)
+    assert movement_cost(np.array([v.position for v in ordered])) == pytest.approx(best, rel=1e-9)
+
+
+def test_route_through_from_a_start_leaves_the_start_out_of_the_order():
+    space = sphere(26)
+    views = [space[i] for i in (5, 9, 14)]
+    path, ordered = route_through(views, start=space[0], config=PathConfig(return_to_start=True))
+    assert path.order[0] == path.order[-1] == space.ids[0] and len(path.legs) == len(views) + 1
+    assert sorted(v.id for v in ordered) == sorted(v.id for v in views) and list(path.order[1:-1]) == [
+        v.id for v in ordered]

@@ -9,7 +9,7 @@ import pytest
 import tpvp.cycle as cycle
 import tpvp.cycle.approximation as approximation_module
 import tpvp.cycle.plan as plan_module
-from tpvp.cycle import PlannerConfig, config_with_overrides, first_cycle, get_profile, plan_cycle, route_through
+from tpvp.cycle import PlannerConfig, config_with_overrides, first_cycle, get_profile, plan_cycle
 from tpvp.cycle.plan import MIN_VISIBLE_FRACTION
 from tpvp.errors import InputError, PlanningError
 from tpvp.metrics import movement_cost
@@ -234,26 +234,6 @@ def test_view_inside_the_plant_raises_value_error():
 def test_bad_observation_raises_value_error():
     with pytest.raises(ValueError):
         plan_cycle(None, np.full((4, 3), np.nan), hemisphere(32), config=_no_registration_config())
-
-
-def test_route_through_without_start_is_the_best_open_path():
-    space = sphere(26)
-    views = [space[i] for i in (0, 5, 9, 14, 20)]
-    path, ordered = route_through(views)
-    best = min(movement_cost(np.array([v.position for v in perm])) for perm in itertools.permutations(views))
-    assert path.cost == pytest.approx(best, rel=1e-9)
-    assert sorted(path.nodes) == [0, 1, 2, 3, 4] and path.order == tuple(v.id for v in ordered)
-    assert movement_cost(np.array([v.position for v in ordered])) == pytest.approx(best, rel=1e-9)
-
-
-def test_route_through_from_a_start_leaves_the_start_out_of_the_order():
-    space = sphere(26)
-    views = [space[i] for i in (5, 9, 14)]
-    path, ordered = route_through(views, start=space[0], config=get_profile("paper").path.model_copy(
-        update={"return_to_start": True}))
-    assert path.order[0] == path.order[-1] == space.ids[0] and len(path.legs) == len(views) + 1
-    assert sorted(v.id for v in ordered) == sorted(v.id for v in views) and list(path.order[1:-1]) == [
-        v.id for v in ordered]
 
 
 def _first_cycle(space, **config):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Annotated, Callable, Literal, Sequence
+from typing import TYPE_CHECKING, Annotated, Callable, Literal, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -26,8 +26,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
 from tpvp.errors import SolverError
 
+if TYPE_CHECKING:  # view spaces import nothing of the path; the path needs only their positions and ids
+    from tpvp.viewspace import View
+
 __all__ = ["Leg", "PathConfig", "PathResult", "Route", "check_route_request", "cost_matrix", "held_karp", "route",
-           "route_views", "shortest_path"]
+           "route_through", "route_views", "shortest_path"]
 
 Metric = Literal["euclidean", "sphere"]
 
@@ -170,6 +173,21 @@ def route(
     legs = tuple(Leg(ids[a], ids[b], float(costs[a, b])) for a, b in zip(nodes, nodes[1:]))
     return Route(nodes, tuple(ids[i] for i in nodes), legs, float(sum(leg.cost for leg in legs)), config.metric,
                  result.method, bool(result.optimal), result.seconds)
+
+
+def route_through(views: Sequence[View], *, start: View | None = None, config: PathConfig | None = None,
+                  center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+                  plant_scale: float = 1.0) -> tuple[Route, tuple[View, ...]]:
+    """The shortest path from ``start`` through ``views`` (:func:`route` over
+    ``[start] + views``; without ``start`` it begins wherever it is shortest), and ``views`` in
+    its order, ``start`` left out. ``center`` and ``plant_scale`` are the 'sphere' metric's, as
+    
+    :func:`route` takes them."""
+    nodes = ([] if start is None else [start]) + list(views)
+    first = 0 if start is None else 1
+    path = route(np.array([v.position for v in nodes]).reshape(-1, 3), [v.id for v in nodes],
+                 start=None if start is None else 0, config=config, center=center, plant_scale=plant_scale)
+    return path, tuple(nodes[i] for i in path.nodes if i >= first)
 
 
 def check_route_request(ids: Sequence[str], start: str | None = None, max_views: int | None = None) -> None:

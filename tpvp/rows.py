@@ -39,12 +39,11 @@ from typing import Literal, Mapping, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from tpvp.cycle import (PlannerConfig, plant_scale_of, register_and_inflate, replan_after,
-                        route_through)
+from tpvp.cycle import PlannerConfig, plant_scale_of, register_and_inflate, replan_after
 from tpvp.data.readers import validate_points
 from tpvp.nbv import VOXEL_SIZE, NBVChoice, _check_voxel, _choose, _unvisited
 from tpvp.neighbours import Neighbours
-from tpvp.path import PathConfig, Route
+from tpvp.path import PathConfig, Route, route_through
 from tpvp.raycast import VoxelScene, voxelize
 from tpvp.scale import resolve_plant_scale
 from tpvp.setcover import CoverResult, solve_set_cover

@@ -62,9 +62,10 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from tpvp import viewspace
-from tpvp.cycle import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, plan_cycle, route_through
+from tpvp.cycle import PROFILES, PlannerConfig, closed_loop_cycle, get_profile, plan_cycle
 from tpvp.data.series import UNITS
 from tpvp.metrics import PAPER_DETOUR_RADIUS, movement_cost, surface_coverage
+from tpvp.path import route_through
 from tpvp.setcover import solve_set_cover
 from tpvp.sim.world import Sensing, add_sensing_arguments, sensing_from_arguments
 from tpvp.viewspace import PAPER_INITIAL_VIEWS, View, ViewSpace, rotate_z

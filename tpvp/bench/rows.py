@@ -62,8 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tpvp.cycle import closed_loop, get_profile, plan_cycle, route_through
-from tpvp.path import PathConfig
+from tpvp.cycle import closed_loop, get_profile, plan_cycle
+from tpvp.path import PathConfig, route_through
 from tpvp.rows import (REPLAN_OVERRIDES, RowConfig, RowPlant, nearest_plant, plan_row, row_next_best_view,
                        row_view_space, split_observation)
 from tpvp.setcover import solve_set_cover

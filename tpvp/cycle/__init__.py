@@ -26,7 +26,7 @@ from .closed_loop import MAX_CLOSED_LOOP_PLANS, ClosedLoopCycle, closed_loop, cl
 from .config import (PROFILES, FirstCycleConfig, PlannerConfig, config_with_overrides, get_profile, merge_settings,
                      plant_scale_of, scaled)
 from .first_cycle import FirstCycleResult, first_cycle
-from .plan import Plan, check_sees_plant, plan_cycle, plan_on_approximation, replan_after, route_through
+from .plan import Plan, check_sees_plant, plan_cycle, plan_on_approximation, replan_after
 
 __all__ = [
     "Approximation",
@@ -52,6 +52,5 @@ __all__ = [
     "register_prior",
     "replan_after",
     "restored_registration",
-    "route_through",
     "scaled",
 ]

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from tpvp.errors import InputError
-from tpvp.path import Leg, PathConfig, Route, route
+from tpvp.path import Leg, Route, route_through
 from tpvp.registration import RegistrationResult
 from tpvp.setcover import CoverResult, SetCoverConfig, solve_set_cover
 from tpvp.sim.camera import Camera, camera_from, check_reach
@@ -28,7 +28,7 @@ from .approximation import Approximation, approximate
 from .config import PlannerConfig
 
 __all__ = ["MIN_VISIBLE_FRACTION", "Plan", "REPLAN_WHOLE", "STAGES", "check_sees_plant", "plan_cycle",
-           "plan_on_approximation", "replan_after", "route_through"]
+           "plan_on_approximation", "replan_after"]
 
 #: The stages of :attr:`Plan.stage_seconds`.
 STAGES = ("registration", "inflation", "visibility", "setcover", "path", "total")
@@ -253,20 +253,6 @@ def plan_on_approximation(
         plant_scale=scale,
         replan_after=replan_after(len(ordered), config.replan_fraction),
     )
-
-
-def route_through(views: Sequence[View], *, start: View | None = None, config: PathConfig | None = None,
-                  center: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
-                  plant_scale: float = 1.0) -> tuple[Route, tuple[View, ...]]:
-    """The shortest path from ``start`` through ``views`` (:func:`tpvp.path.route` over
-    ``[start] + views``; without ``start`` it begins wherever it is shortest), and ``views`` in
-    its order, ``start`` left out. ``center`` and ``plant_scale`` are the 'sphere' metric's, as
-    :func:`~tpvp.path.route` takes them."""
-    nodes = ([] if start is None else [start]) + list(views)
-    first = 0 if start is None else 1
-    path = route(np.array([v.position for v in nodes]).reshape(-1, 3), [v.id for v in nodes],
-                 start=None if start is None else 0, config=config, center=center, plant_scale=plant_scale)
-    return path, tuple(nodes[i] for i in path.nodes if i >= first)
 
 
 def replan_after(n_views: int, fraction: float | None) -> int | None:
