@@ -80,9 +80,7 @@ def run_task(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """``fn(*args, **kwargs)`` in a planning process, its library errors made portable."""
     try:
         return fn(*args, **kwargs)
-    except TPVPError as exc:
-        raise _same_kind(exc) from None
-    except ValueError as exc:  # pydantic's ValidationError does not pickle
+    except (TPVPError, ValueError) as exc:  # pydantic's ValidationError, a ValueError, does not pickle
         raise _same_kind(exc) from None
 
 

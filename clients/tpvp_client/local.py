@@ -51,6 +51,7 @@ from tpvp_client.models import (
 
 __all__ = ["LocalBackend"]
 
+
 def _now() -> datetime:
     return datetime.now(timezone.utc)
 

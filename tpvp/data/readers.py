@@ -260,8 +260,8 @@ def _ply_ascii_rows(header: plyfile.PlyData, vertex: plyfile.PlyElement, body: b
     vertex's scalar properties, else plyfile (a row at a time in Python, three times slower on a
     261k-point scan), which also names what is wrong with a malformed body."""
     # plyfile allocates the declared rows before it reads any: a hostile count stops here.
-    if vertex.count > _line_count(body):
-        raise _truncated("PLY", vertex.count, _line_count(body))
+    if vertex.count > (lines := _line_count(body)):
+        raise _truncated("PLY", vertex.count, lines)
     names = [prop.name for prop in vertex.properties]
     try:
         rows = np.loadtxt(io.BytesIO(body), dtype=np.float64, max_rows=vertex.count, ndmin=2, comments=None)

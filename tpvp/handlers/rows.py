@@ -144,8 +144,10 @@ async def _row(backend: Backend, request: RowNBVRequest, config: Any) -> _Row:
     for member in request.plants:
         prior = await backend.storage.load_prior(member.id, None)
         plants.append((member.id, prior, plant_position(prior.points) if member.position is None else member.position))
-    for _, prior, _ in plants if config is not None else ():  # the registration bound holds for each plant
-        check_registration_work(config, prior_points=len(prior.points), observation_points=len(request.observation))
+    if config is not None:  # the registration bound holds for each plant
+        for _, prior, _ in plants:
+            check_registration_work(config, prior_points=len(prior.points),
+                                    observation_points=len(request.observation))
     if request.candidates is not None:
         candidates = request.candidates
         return _Row(plants, candidates.space, candidates.forbidden(request.forbidden), candidates.costs, camera)
