@@ -27,7 +27,7 @@ def _route_time(configs, visits, limits, start, closed=False, cost=None) -> floa
     """Time of visiting ``visits`` [(view, solution)] from ``start`` (None: begin at the first)."""
     cost = cost or (lambda a, b: move_time(a, b, limits))
     q = [configs[v][s] for v, s in visits]
-    t = sum(cost(a, b) for a, b in zip(q, q[1:]))
+    t = sum(cost(a, b) for a, b in itertools.pairwise(q))
     if start is not None:
         t += cost(start, q[0]) + (cost(q[-1], start) if closed else 0.0)
     return float(t)
@@ -143,7 +143,7 @@ def test_costs_and_pair_cost_overrides():
         return np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
 
     route = joint_route(configs, limits, start=start, costs=euclid)
-    cost = lambda a, b: float(np.linalg.norm(a - b))  # noqa: E731
+    cost = lambda a, b: float(np.linalg.norm(a - b))
     best = min(_route_time(configs, list(zip(o, c)), limits, start, cost=cost)
                for o in itertools.permutations(range(5)) for c in itertools.product(range(2), repeat=5))
     assert route.total_seconds == pytest.approx(best, rel=1e-12)

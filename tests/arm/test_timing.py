@@ -3,6 +3,8 @@ profile's own velocities and accelerations."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -27,7 +29,7 @@ def _grid_time(d: np.ndarray, limits: JointLimits) -> float:
 
 
 def test_limits_reject_bad_fields_naming_field_and_joint():
-    good = dict(lower=[-1, -1], upper=[1, 1], velocity=[1, 1], acceleration=[2, 2])
+    good = {"lower": [-1, -1], "upper": [1, 1], "velocity": [1, 1], "acceleration": [2, 2]}
     with pytest.raises(ValueError, match=r"JointLimits.upper has shape \(3,\)"):
         JointLimits(**{**good, "upper": [1, 1, 1]})
     with pytest.raises(ValueError, match=r"JointLimits.lower\[1\] must be < upper"):
@@ -143,7 +145,8 @@ def test_via_time_is_the_sum_of_its_moves():
     limits = _limits(3, 30)
     w = np.random.default_rng(7).uniform(-2, 2, (6, 3))
     w[3] = w[2]  # a repeated waypoint adds nothing
-    assert via_time(w, limits) == pytest.approx(sum(move_time(a, b, limits) for a, b in zip(w, w[1:])), rel=1e-12)
+    total = sum(move_time(a, b, limits) for a, b in itertools.pairwise(w))
+    assert via_time(w, limits) == pytest.approx(total, rel=1e-12)
     assert via_time(w[:1], limits) == 0.0
     # stopping on the way is never faster than the straight move
     assert via_time(w[[0, 1, 5]], limits) >= move_time(w[0], w[5], limits)

@@ -25,8 +25,8 @@ cost the time of the move (:func:`tpvp.arm.timing.move_times`, or any ``costs`` 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -309,7 +309,7 @@ def _held_karp(p: _Problem) -> list[int]:
     for v, nodes in enumerate(p.nodes_of):
         best[1 << v, nodes] = arcs[s, nodes]
     masks = np.arange(1 << views)
-    size = np.array([bin(m).count("1") for m in masks])
+    size = np.array([(m).bit_count() for m in masks])
     for count in range(2, views + 1):
         for v, nodes in enumerate(p.nodes_of):
             rows = masks[(size == count) & ((masks >> v) & 1 == 1)]
