@@ -54,6 +54,11 @@ class PlanningError(TPVPError):
     code = "planning_failed"
 
 
+class MotionPlanningError(PlanningError):
+    """No collision-free joint-space move (or route of moves) for an arm was found: an end
+    configuration is itself invalid, or the motion planner ran out of time."""
+
+
 class SolverError(PlanningError):
     """An optimisation back end (CP-SAT, routing) failed."""
 
