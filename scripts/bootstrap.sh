@@ -63,7 +63,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ setup.py -nt "$stam
     # The SDK (clients/, distribution tpvp-client) and the project (tpvp: the library, the service
     # as tpvp_service, the scanner client as tpvp_scanner) in one command, so pip takes the local SDK.
     step "installing the project and its test tools (a few minutes the first time)" \
-        "$VENV/bin/python" -m pip install -e ./clients -e ".[dev]"
+        "$VENV/bin/python" -m pip install -e ./clients -e ".[dev,arm]"
     touch "$stamp"
     echo "bootstrap: ready ($VENV; installer output in $LOG)"
 fi

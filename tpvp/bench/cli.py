@@ -16,6 +16,7 @@ _SUITES = {
     "large-space": ("tpvp.bench.large_space", "one plant planned over 1000 Poisson-disk box or shell candidates"),
     "rows": ("tpvp.bench.rows", "crop rows of 3 and 5 real plants planned in one pass vs the alternatives"),
     "fusion": ("tpvp.bench.fusion", "a cycle's depth frames fused into one surface: seconds, accuracy, pose fixes"),
+    "arm": ("tpvp.bench.arm", "plants and a row planned for a UR arm: reachable views, joint-space routes, scan time"),
 }
 
 

@@ -1,0 +1,245 @@
+"""The planning cycle on an arm: only reachable views are planned, and the route is in joint space.
+
+:func:`plan_on_arm` runs, for one cycle:
+
+1. the reachability of the view space (:func:`tpvp.arm.reach.reachability`, cached per robot,
+   environment and space), the plant's prior and observation as the obstacle kept clear of;
+2. the planning cycle (:func:`tpvp.cycle.plan_cycle`) with every unreachable view forbidden;
+3. the route over the planned views (:func:`route_on_arm`): each view's IK solution and the order
+   chosen together for the least time (``order="joint"``), or the views in the Euclidean path's
+   order with each solution chosen for the least time (``order="euclidean"``); either way each
+   move is checked against the environment and replaced by a collision-free one where needed.
+
+The answer per view is its joint configuration and arrival time (seconds from the start), and
+the route's total time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Annotated, Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from tpvp.arm.environment import CollisionChecker, Environment, Pot
+from tpvp.arm.moves import collision_free_route, plan_free_move
+from tpvp.arm.reach import ReachConfig, Reachability, reachability
+from tpvp.arm.robot import Robot
+from tpvp.arm.route import fixed_order_route
+from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
+from tpvp.errors import PlanningError
+
+__all__ = ["ArmConfig", "ArmLeg", "ArmRoute", "plan_on_arm", "plant_environment", "route_on_arm"]
+
+Order = Literal["joint", "euclidean"]
+
+
+class ArmConfig(BaseModel):
+    """Options of planning on an arm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    reach: ReachConfig = Field(default_factory=ReachConfig)
+    order: Order = Field("joint", description="'joint': order and IK branches chosen together for the least "
+                         "time; 'euclidean': the camera positions' shortest path, then the branches.")
+    margin: float = Field(0.02, ge=0, le=1, description="Clearance kept from the plant and the pot, metres.")
+    obstacle_resolution: float = Field(0.01, ge=0.001, le=1, description="Octree cell of the plant obstacle, m.")
+    resolution_deg: float = Field(1.0, gt=0, le=45, description="Joint-space step of the moves' collision "
+                                  "checks, degrees (metres / 100 for a rail).")
+    route_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(1.0, gt=0, le=MAX_MAGNITUDE, description="Routing time limit, seconds.")
+    move_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(1.0, gt=0, le=MAX_MAGNITUDE, description="Time limit of one "
+                                     "collision-free move's planning (OMPL), seconds.")
+    rounds: int = Field(3, ge=1, le=10, description="Route re-solves with the detours' real times.")
+    deterministic: bool = Field(False, description="Routing by greedy descent without the clock.")
+
+
+@dataclass(frozen=True)
+class ArmLeg:
+    """One move: from ``source`` (None: the start configuration) to ``target``, ``seconds``,
+    ``planner`` ("straight" or "ompl") and its joint ``waypoints (p, nq)`` both ends included."""
+
+    source: str | None
+    target: str
+    seconds: float
+    planner: str
+    waypoints: np.ndarray
+
+
+@dataclass(frozen=True)
+class ArmRoute:
+    """A route of the arm through views.
+
+    Attributes:
+        view_ids: The views in visiting order.
+        configurations: (V, nq) joint configuration at each view.
+        arrival: (V,) seconds from the start at which each view is reached.
+        total_seconds: Time of the whole route.
+        legs: The moves, one into each view.
+        path_length: Distance the camera travels along the moves, metres.
+        joint_names: Names of the joints of ``q``.
+        order: "joint" or "euclidean"; method: the route solver's method.
+        seconds: Wall time of routing and of the moves' checks and planning.
+    """
+
+    view_ids: tuple[str, ...]
+    configurations: np.ndarray
+    arrival: np.ndarray
+    total_seconds: float
+    legs: tuple[ArmLeg, ...]
+    path_length: float
+    joint_names: tuple[str, ...]
+    order: str
+    method: str
+    seconds: float
+
+    def summary(self) -> dict:
+        """JSON-ready: per view id, configuration and arrival; totals; legs without waypoints."""
+        return {
+            "joint_names": list(self.joint_names),
+            "views": [{"id": i, "configuration": [float(x) for x in q], "arrival_s": float(t)}
+                      for i, q, t in zip(self.view_ids, self.configurations, self.arrival)],
+            "total_seconds": float(self.total_seconds), "path_length": float(self.path_length),
+            "legs": [{"source": leg.source, "target": leg.target, "seconds": float(leg.seconds),
+                      "planner": leg.planner, "waypoints": len(leg.waypoints)} for leg in self.legs],
+            "order": self.order, "method": self.method,
+        }
+
+
+def plant_environment(plant: np.ndarray, *, table_z: float | None = None, table: bool = True,
+                      pot: Pot | None = None, others: Sequence[np.ndarray] = (), margin: float = 0.02,
+                      resolution: float = 0.01) -> Environment:
+    """The environment of a plant ``(N, 3)`` metres: the table top at ``table_z`` (default its
+    lowest point; none with ``table=False``), the ``pot``, the plant and ``others`` (other plants)
+    as obstacles kept ``margin`` away."""
+    pts = np.asarray(plant, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"plant must be a non-empty (N, 3) array, got shape {pts.shape}")
+    z = float(pts[:, 2].min()) if table_z is None else float(table_z)
+    centre = pts.mean(axis=0)
+    return Environment(table_z=z if table else None, table_center=(float(centre[0]), float(centre[1])), pot=pot,
+                       obstacles=(pts, *others), margin=margin, obstacle_resolution=resolution)
+
+
+def _resolution(robot: Robot, config: ArmConfig) -> float:
+    return float(np.deg2rad(config.resolution_deg))
+
+
+def route_on_arm(robot: Robot, checker: CollisionChecker, reach: Reachability, view_ids: Sequence[str], *,
+                 start: np.ndarray | None = None, config: ArmConfig | None = None,
+                 order: Order | None = None) -> ArmRoute:
+    """The arm's route through ``view_ids`` from the configuration ``start (nq,)`` (None: from
+    the first view reached). Raises PlanningError for a view the arm cannot reach (a route never
+    holds one) and when no collision-free move is found."""
+    config = config or ArmConfig()
+    order = order or config.order
+    ids = [str(i) for i in view_ids]
+    unreachable = {i: r for i, r in reach.unreachable.items() if i in set(ids)}
+    if unreachable:
+        raise PlanningError(f"the arm cannot reach views {sorted(unreachable)} ({unreachable})")
+    if not ids:
+        raise ValueError("view_ids must name at least one view")
+    if start is not None:
+        start = np.asarray(start, dtype=np.float64).reshape(-1)
+        if start.shape != (robot.nq,):
+            raise ValueError(f"start must have {robot.nq} joint values, got {start.shape[0]}")
+        if not checker.valid(start[None])[0]:
+            raise PlanningError("the start configuration is outside the joint limits or in collision")
+    t0 = time.perf_counter()
+    configs = [reach.configurations(i) for i in ids]
+    resolution = _resolution(robot, config)
+    if order == "joint":
+        route, moves = collision_free_route(
+            configs, robot.limits, checker.valid, start=start, resolution=resolution,
+            time_limit_s=config.route_time_limit_s, move_time_limit_s=config.move_time_limit_s,
+            rounds=config.rounds, deterministic=config.deterministic)
+    else:
+        route, moves = _euclidean_route(robot, checker, configs, start, resolution, config)
+    visited = [ids[v] for v in route.order]
+    legs = tuple(ArmLeg(None if k == 0 else visited[k - 1], visited[k], float(m.seconds), m.planner, m.waypoints)
+                 for k, m in enumerate(moves))
+    length = sum(_camera_length(robot, leg.waypoints) for leg in legs)
+    return ArmRoute(tuple(visited), np.asarray(route.configurations), np.asarray(route.arrival),
+                    float(route.total_seconds), legs, float(length), robot.limits.names, order, route.method,
+                    time.perf_counter() - t0)
+
+
+def _euclidean_route(robot: Robot, checker: CollisionChecker, configs, start, resolution, config: ArmConfig):
+    """The camera positions' shortest path (the planner's Euclidean path), the solutions chosen
+    for it by :func:`fixed_order_route`, and each colliding move planned around."""
+    from tpvp.path import PathConfig, route
+
+    positions = np.array([robot.camera_poses(c[:1])[0, :3, 3] for c in configs])
+    if start is not None:
+        here = robot.camera_poses(start[None])[0, :3, 3]
+        path = route(np.vstack([here, positions]), ["start"] + [str(k) for k in range(len(configs))], start=0,
+                     config=PathConfig(metric="euclidean", deterministic=config.deterministic,
+                                       time_limit_s=config.route_time_limit_s))
+        order = [int(n) - 1 for n in path.nodes[1:]]
+    else:
+        path = route(positions, [str(k) for k in range(len(configs))],
+                     config=PathConfig(metric="euclidean", deterministic=config.deterministic,
+                                       time_limit_s=config.route_time_limit_s))
+        order = list(path.nodes)
+    fixed = fixed_order_route(configs, order, robot.limits, start=start)
+    return _free_moves(robot, checker, fixed, start, resolution, config)
+
+
+def _free_moves(robot: Robot, checker: CollisionChecker, route, start, resolution, config: ArmConfig):
+    """``route`` with each move checked and, where it collides, planned around; arrival times
+    from the moves' real times."""
+    from dataclasses import replace
+
+    points = ([start] if start is not None else []) + list(route.configurations)
+    moves = []
+    if start is None:
+        moves.append(plan_free_move(points[0], points[0], checker.valid, robot.limits, resolution=resolution))
+    for a, b in zip(points, points[1:]):
+        moves.append(plan_free_move(a, b, checker.valid, robot.limits, resolution=resolution,
+                                    time_limit_s=config.move_time_limit_s))
+    legs = np.array([m.seconds for m in moves])
+    return replace(route, leg_seconds=legs, arrival=np.cumsum(legs), total_seconds=float(legs.sum())), moves
+
+
+def _camera_length(robot: Robot, waypoints: np.ndarray, step: float = 0.01) -> float:
+    """Camera travel (metres) along straight joint moves through ``waypoints (p, nq)``, sampled
+    every ``step`` rad."""
+    total = 0.0
+    for a, b in zip(waypoints, waypoints[1:]):
+        n = max(2, int(np.ceil(np.abs(b - a).max() / step)) + 1)
+        q = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        p = robot.camera_poses(q)[:, :3, 3]
+        total += float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+    return total
+
+
+def plan_on_arm(prior: np.ndarray | None, observation: np.ndarray, view_space, *, robot: Robot,
+                environment: Environment | None = None, visited: Sequence[str] = (),
+                start: np.ndarray | None = None, planner_config=None, config: ArmConfig | None = None,
+                forbidden: Sequence[str] = (), order: Order | None = None):
+    """One cycle planned for ``robot`` (see the module): ``(plan, route, reachability)``.
+
+    ``environment`` defaults to :func:`plant_environment` of the prior and the observation with
+    ``config.margin``; ``start`` defaults to the last visited view's first configuration.
+    Raises PlanningError when the arm reaches no view of the space.
+    """
+    from tpvp.cycle import plan_cycle
+
+    config = config or ArmConfig()
+    plant = observation if prior is None else np.vstack([prior, observation])
+    environment = environment or plant_environment(plant, margin=config.margin, resolution=config.obstacle_resolution)
+    checker = CollisionChecker(robot, environment)
+    centre = plant.mean(axis=0)
+    radius = float(np.linalg.norm(plant - centre, axis=1).max())
+    reach = reachability(robot, checker, view_space, target=centre, radius=radius, config=config.reach)
+    if not reach.reachable_ids:
+        raise PlanningError(f"the robot reaches no view of the view space ({reach.counts()})")
+    # only the reachable candidates (and the visited views) are planned over
+    allowed = (set(reach.reachable_ids) | set(visited)) - (set(forbidden) - set(visited))
+    plan = plan_cycle(prior, observation, view_space.subset([i for i in view_space.ids if i in allowed]),
+                      visited=visited, config=planner_config)
+    if start is None and visited and visited[-1] in reach.reachable_ids:
+        start = reach.configurations(visited[-1])[0]
+    route = route_on_arm(robot, checker, reach, plan.view_ids, start=start, config=config, order=order)
+    return plan, route, reach
