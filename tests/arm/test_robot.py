@@ -210,11 +210,6 @@ def test_wrap_keeps_the_pose_and_lands_in_the_central_turn(load_preset, preset):
 
 
 def test_camera_body_box_has_the_configured_size_in_the_optical_frame():
-    # BUG (reported, tpvp/arm/robot.py _add_camera_body): camera_size is documented as the box's
-    # "x, y, z in the optical frame ... centred half its depth behind the optical centre", but the
-    # box is built as Box(size[1], size[2], size[0]) with its centre size[0]/2 behind: with the
-    # default (0.10, 0.04, 0.04) the camera is 10 cm deep along the optical axis and reaches 5 cm
-    # back past the flange, instead of 10 cm wide and 4 cm deep. This test fails until fixed.
     size = (0.10, 0.04, 0.03)
     robot = load_robot(RobotConfig(preset="ur5_table", camera_size=size))
     body = next(g for g in robot.geometry.geometryObjects if g.name == "camera_body")

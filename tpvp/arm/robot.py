@@ -146,7 +146,7 @@ class RobotConfig(BaseModel):
     velocity_scale: float = Field(0.5, gt=0, le=1, description="Fraction of the URDF's joint velocity limits used.")
     acceleration: float | tuple[float, ...] = Field(
         2.0, description="Joint accelerations, rad/s^2: one for every arm joint or one per joint (URDFs carry none).")
-    camera_size: Vector3 = Field((0.10, 0.04, 0.04), description="Camera body box (x, y, z in the optical "
+    camera_size: Vector3 = Field((0.09, 0.025, 0.025), description="Camera body box (x, y, z in the optical "
                                  "frame), metres, centred half its depth behind the optical centre.")
 
     @model_validator(mode="after")
@@ -410,8 +410,8 @@ def _add_camera_body(geometry, model, joint: int, placement, config: RobotConfig
     if size.min() <= 0:
         return
     # the body sits behind the optical centre (z is the optical axis)
-    behind = placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.5 * size[0]]))
-    box = coal.Box(size[1], size[2], size[0])
+    behind = placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, -0.5 * size[2]]))
+    box = coal.Box(size[0], size[1], size[2])
     obj = pin.GeometryObject("camera_body", joint, behind, box)
     geometry.addGeometryObject(obj)
 
