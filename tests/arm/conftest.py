@@ -11,7 +11,8 @@ import pytest
 
 _TWO_LINK = """<robot name="two_link">
   <link name="base"><collision><geometry><box size="0.1 0.1 0.1"/></geometry></collision></link>
-  <link name="arm"><collision><origin xyz="0 0 0.25"/><geometry><box size="0.05 0.05 0.5"/></geometry></collision></link>
+  <link name="arm"><collision><origin xyz="0 0 0.25"/><geometry><box size="0.05 0.05 0.5"/></geometry>
+    </collision></link>
   <link name="tip"/>
   <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 0 0.1"/>
     <axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="10" {velocity}/></joint>
@@ -34,8 +35,8 @@ def two_link_urdf():
 def six_r_urdf() -> str:
     """A 6R arm that is not a UR (no ``base``/``tool0`` frames, a spherical-ish wrist): box links,
     joint limits +-pi, velocity 2 rad/s, and a ``flange`` frame 5 cm past the last joint."""
-    links = ['<link name="l0"><collision><origin xyz="0 0 0.05"/><geometry><box size="0.08 0.08 0.1"/>'
-             '</geometry></collision></link>']
+    links = [('<link name="l0"><collision><origin xyz="0 0 0.05"/><geometry><box size="0.08 0.08 0.1"/>'
+              '</geometry></collision></link>')]
     joints = []
     for i, (axis, length) in enumerate(zip(_SIX_AXES, _SIX_LENGTHS)):
         links.append(f'<link name="l{i + 1}"><collision><origin xyz="0 0 {length / 2}"/><geometry>'

@@ -13,12 +13,12 @@ _REASON = arm_available()
 if _REASON:
     pytest.skip(_REASON, allow_module_level=True)
 
-import coal  # noqa: E402
-import pinocchio as pin  # noqa: E402
-from scipy.spatial import ConvexHull  # noqa: E402
+import coal
+import pinocchio as pin
+from scipy.spatial import ConvexHull
 
-from tpvp.arm.environment import CollisionChecker, Environment, Pot  # noqa: E402
-from tpvp.arm.robot import robot_data_dir  # noqa: E402
+from tpvp.arm.environment import CollisionChecker, Environment, Pot
+from tpvp.arm.robot import robot_data_dir
 
 #: The arm straight up: every moving body at least 2 cm above z = 0.
 Q_UP = np.array([0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0, 0.0])
@@ -245,7 +245,7 @@ def test_self_pairs_are_all_reference_pairs_but_the_adjacent(self_reference):
     # three wrists, ee_link and the camera body (pairs Pinocchio keeps after the SRDF, on joints
     # that are not adjacent) are never checked. The module promises every pair of the arm's bodies
     # on different joints less the SRDF's and the adjacent ones. Fails until fixed.
-    robot, checker, reference, mine = self_reference
+    robot, _, reference, mine = self_reference
     expected = {_names(reference, p) for p in reference.collisionPairs if not _adjacent(robot, reference, p)}
     assert sorted(map(sorted, expected - mine)) == []
 
@@ -418,7 +418,7 @@ def test_sight_blocked_agrees_with_a_naive_reference_where_they_must(sight):
 
 
 def test_sight_blocked_is_vectorised_over_configurations(sight):
-    robot, checker, _ = sight
+    _, checker, _ = sight
     q = np.random.default_rng(47).uniform(-np.pi, np.pi, (40, 6))
     target = np.array([0.0, 0.0, 0.2])
     together = checker.sight_blocked(q, target, 0.05)

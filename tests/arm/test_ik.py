@@ -12,11 +12,11 @@ _REASON = arm_available()
 if _REASON:
     pytest.skip(_REASON, allow_module_level=True)
 
-import pinocchio as pin  # noqa: E402
+import pinocchio as pin
 
-from tpvp.arm import ik  # noqa: E402
-from tpvp.arm.ik import IKConfig, solve_ik, ur_chain  # noqa: E402
-from tpvp.arm.robot import RobotConfig, load_robot  # noqa: E402
+from tpvp.arm import ik
+from tpvp.arm.ik import IKConfig, solve_ik, ur_chain
+from tpvp.arm.robot import RobotConfig, load_robot
 
 #: Solutions of the closed form reproduce the target pose within these (m, rad).
 POSITION_TOL = 1e-8

@@ -14,12 +14,12 @@ _REASON = arm_available()
 if _REASON:
     pytest.skip(_REASON, allow_module_level=True)
 
-from tpvp.arm import reach  # noqa: E402
-from tpvp.arm.environment import CollisionChecker, Environment  # noqa: E402
-from tpvp.arm.ik import solve_ik  # noqa: E402
-from tpvp.arm.reach import REASONS, ReachConfig, reachability  # noqa: E402
-from tpvp.arm.robot import Pose, RobotConfig, load_robot, robot_data_dir  # noqa: E402
-from tpvp.viewspace import View, hemisphere, look_at  # noqa: E402
+from tpvp.arm import reach
+from tpvp.arm.environment import CollisionChecker, Environment
+from tpvp.arm.ik import solve_ik
+from tpvp.arm.reach import REASONS, ReachConfig, reachability
+from tpvp.arm.robot import Pose, RobotConfig, load_robot, robot_data_dir
+from tpvp.viewspace import View, hemisphere, look_at
 
 PLANT_CENTRE = np.array([0.0, 0.0, 0.15])
 PLANT_RADIUS = 0.16
@@ -134,7 +134,7 @@ def test_every_view_has_the_reason_of_a_naive_reference(scene):
 def test_views_behind_a_narrow_shoulder_are_refused_for_joint_limits():
     path = robot_data_dir() / "example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
     text, n = re.subn(r'(<joint name="shoulder_pan_joint".*?<limit [^>]*?)lower="[^"]*" upper="[^"]*"',
-                      r'\1lower="-0.5" upper="0.5"', path.read_text(), count=1, flags=re.S)
+                      r'\1lower="-0.5" upper="0.5"', path.read_text(), count=1, flags=re.DOTALL)
     assert n == 1
     robot = load_robot(RobotConfig(urdf=text, srdf=str(path.parent.parent / "srdf/ur5.srdf"),
                                    base=Pose(position=(-0.5, 0.0, 0.0)), mount=Pose(position=(0.0, 0.0, 0.05))))

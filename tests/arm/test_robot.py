@@ -14,9 +14,9 @@ _REASON = arm_available()
 if _REASON:
     pytest.skip(_REASON, allow_module_level=True)
 
-import pinocchio as pin  # noqa: E402
+import pinocchio as pin
 
-from tpvp.arm.robot import Pose, RailConfig, RobotConfig, load_robot, robot_data_dir  # noqa: E402
+from tpvp.arm.robot import Pose, RailConfig, RobotConfig, load_robot, robot_data_dir
 
 PRESETS = ("ur5_table", "ur10_table", "ur5_rail")
 
@@ -29,6 +29,12 @@ def _sample(robot, n: int, seed: int) -> np.ndarray:
 def _random_pose(rng) -> Pose:
     quat = rng.normal(size=4)
     return Pose(position=tuple(rng.uniform(-1.0, 1.0, 3)), orientation=tuple(quat / np.linalg.norm(quat)))
+
+
+def _translation(t) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, 3] = t
+    return out
 
 
 def _urdf_path(name: str) -> str:
@@ -216,19 +222,13 @@ def test_camera_body_box_has_the_configured_size_in_the_optical_frame():
     np.testing.assert_allclose(np.asarray(body.geometry.halfSide), np.asarray(size) / 2, rtol=0, atol=1e-12)
     camera = robot.model.frames[robot.camera_frame]
     assert body.parentJoint == camera.parentJoint
-    expected = camera.placement.homogeneous @ pose_translation((0.0, 0.0, -size[2] / 2))
+    expected = camera.placement.homogeneous @ _translation((0.0, 0.0, -size[2] / 2))
     np.testing.assert_allclose(body.placement.homogeneous, expected, rtol=0, atol=1e-12)
 
 
 def test_camera_body_is_left_out_when_its_size_is_zero():
     robot = load_robot(RobotConfig(preset="ur5_table", camera_size=(0.0, 0.0, 0.0)))
     assert "camera_body" not in [g.name for g in robot.geometry.geometryObjects]
-
-
-def pose_translation(t) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, 3] = t
-    return out
 
 
 # ------------------------------------------------------------------------------------------------
@@ -292,7 +292,8 @@ def test_acceleration_not_positive_and_finite(bad):
 
 
 def test_unknown_preset():
-    with pytest.raises(ValueError, match=r"unknown robot preset 'ur3'; known: \['ur10_table', 'ur5_rail', 'ur5_table'\]"):
+    known = r"\['ur10_table', 'ur5_rail', 'ur5_table'\]"
+    with pytest.raises(ValueError, match=rf"unknown robot preset 'ur3'; known: {known}"):
         load_robot(preset="ur3")
 
 
