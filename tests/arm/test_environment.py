@@ -90,15 +90,10 @@ def test_the_base_link_on_the_table_never_counts(load_preset):
     assert _world_vertices(robot, Q_UP, _moving_names(robot))[:, 2].min() > table_z  # ... under the rest
     checker = CollisionChecker(robot, Environment(table_z=table_z))
     assert not checker.environment_collides(Q_UP)
-    assert all("base_link_0" not in _names(checker.geometry, p) for p in checker.geometry.collisionPairs)
+    assert all(not {"base_link_0", "table"} <= set(_names(checker.geometry, p)) for p in checker.geometry.collisionPairs)
 
 
 def test_the_base_link_on_the_table_never_counts_with_a_rail(load_preset):
-    # BUG (reported, tpvp/arm/environment.py CollisionChecker.__init__): with a rail the base link
-    # hangs on the rail joint, so it is a "moving" body and is paired with the table; its mesh
-    # reaches 3 mm below its origin, so every configuration of ur5_rail on a table at z = 0
-    # collides (environment_collides True, valid False), the arm straight up included. The module
-    # says the base link, which stands on the table, is checked against no obstacle. Fails until fixed.
     robot = load_preset("ur5_rail")
     q = np.concatenate([[0.0], Q_UP])
     arm = [n for n in _moving_names(robot) if n != "base_link_0"]
@@ -240,11 +235,6 @@ def test_self_pairs_are_reference_pairs(self_reference):
 
 
 def test_self_pairs_are_all_reference_pairs_but_the_adjacent(self_reference):
-    # BUG (reported, tpvp/arm/environment.py CollisionChecker.__init__): the self pairs are built
-    # over the moving bodies only, so the base link is in none: base_link against forearm, the
-    # three wrists, ee_link and the camera body (pairs Pinocchio keeps after the SRDF, on joints
-    # that are not adjacent) are never checked. The module promises every pair of the arm's bodies
-    # on different joints less the SRDF's and the adjacent ones. Fails until fixed.
     robot, _, reference, mine = self_reference
     expected = {_names(reference, p) for p in reference.collisionPairs if not _adjacent(robot, reference, p)}
     assert sorted(map(sorted, expected - mine)) == []
@@ -269,16 +259,13 @@ def test_self_collides_agrees_with_pinocchio_on_sampled_configurations(self_refe
 
 
 def test_the_arm_in_its_own_base_link_is_a_self_collision(self_reference):
-    # BUG (reported, the base-link pairs above): a configuration whose forearm or wrist is inside
-    # the base link, found by seeded sampling with Pinocchio's reference pairs, is valid for the
-    # checker in an environment without a table. Fails until fixed.
-    robot, checker, reference, mine = self_reference
+    robot, checker, reference, _ = self_reference
     rng = np.random.default_rng(45)
     for row in rng.uniform(-np.pi, np.pi, (3000, 6)):
         hits = _reference_hits(robot, reference, row)
         base = {h for h in hits if "base_link_0" in h and not ({"camera_body", "wrist_2_link_0"} <= h)}
-        if base and not (hits & mine):
-            break
+        if base and base == {h for h in hits if not {"camera_body", "wrist_2_link_0"} <= h}:
+            break  # every collision there is with the base link
     else:
         pytest.fail("no configuration with only a base-link collision in 3000 samples")
     assert checker.self_collides(row), f"at {row.tolist()} Pinocchio finds {sorted(map(sorted, base))}"

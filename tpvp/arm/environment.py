@@ -5,10 +5,11 @@ point clouds to keep away from (the plant's prior, the other plants of a row), e
 an octree of ``obstacle_resolution`` cells and checked with a ``margin`` of clearance.
 :class:`CollisionChecker` joins it to a :class:`~tpvp.arm.robot.Robot`'s collision geometry:
 
-* **self** pairs: every pair of the arm's bodies on different joints, less the SRDF's
-  ``disable_collisions`` pairs and the pairs of bodies on adjacent joints (touching by design);
+* **self** pairs: every pair of the arm's bodies (the base link's included) on different joints,
+  less the SRDF's ``disable_collisions`` pairs and the pairs of bodies on adjacent joints
+  (touching by design);
 * **environment** pairs: every moving body against every obstacle (the base link, which stands on
-  the table, against none);
+  the table, against none; on a rail, it rides the table top and is checked against all but it);
 * **line of sight**: a cone from 2 cm in front of the camera to the plant's bounding sphere,
   against every moving body but the camera's own joint (the camera body and the flange behind it).
 
@@ -104,23 +105,26 @@ class CollisionChecker:
         self._pin, self._coal = pin, coal
         model = robot.model
         geometry = robot.geometry.copy()
-        moving = [i for i, g in enumerate(geometry.geometryObjects) if g.parentJoint != 0]
+        bodies = list(range(len(geometry.geometryObjects)))  # the robot's own, the base link included
+        moving = [i for i in bodies if geometry.geometryObjects[i].parentJoint != 0]
         obstacles = self._add_obstacles(geometry, environment, pin, coal)
         rail = 1 if robot.config.rail is not None else 0
-        arm_bodies = [i for i in moving if geometry.geometryObjects[i].parentJoint > rail]
         geometry.removeAllCollisionPairs()
         self_pairs, env_pairs = [], []
         objects = geometry.geometryObjects
-        for a_pos, a in enumerate(arm_bodies):
-            for b in arm_bodies[a_pos + 1:]:
+        for a_pos, a in enumerate(bodies):
+            for b in bodies[a_pos + 1:]:
                 ja, jb = objects[a].parentJoint, objects[b].parentJoint
                 if ja == jb or model.parents[ja] == jb or model.parents[jb] == ja:
                     continue
                 if frozenset((_link(objects[a].name), _link(objects[b].name))) in robot.disabled_pairs:
                     continue
                 self_pairs.append((a, b))
+        table = geometry.getGeometryId("table") if environment.table_z is not None else -1
         for body in moving:
             for obstacle, margin in obstacles:
+                if obstacle == table and objects[body].parentJoint <= rail:
+                    continue  # the base rides the rail on the table top
                 env_pairs.append((body, obstacle, margin))
         for a, b in self_pairs:
             geometry.addCollisionPair(pin.CollisionPair(a, b))
@@ -139,7 +143,7 @@ class CollisionChecker:
         for k in range(len(geometry.collisionPairs)):  # each check with only its own pairs
             (self._env_data if k < self.n_self else self._self_data).deactivateCollisionPair(k)
         camera_joint = model.frames[robot.camera_frame].parentJoint
-        self._los_bodies = [i for i in arm_bodies if objects[i].parentJoint != camera_joint]
+        self._los_bodies = [i for i in moving if objects[i].parentJoint not in (0, camera_joint)]
         self.checks = 0
 
     @staticmethod

@@ -23,8 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
-
 from tpvp.arm.robot import Robot
 
 __all__ = ["IKConfig", "IKSolutions", "URChain", "solve_ik", "pose_error", "ur_chain"]
@@ -96,6 +94,8 @@ def _log_rotation(r: np.ndarray) -> np.ndarray:
 
 
 def _seeds(robot: Robot, n: int) -> np.ndarray:
+    from scipy.stats import qmc
+
     lower, upper = robot.limits.lower, robot.limits.upper
     centre = 0.5 * (lower + upper)
     lo = np.maximum(lower, centre - np.pi)

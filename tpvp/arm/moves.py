@@ -173,8 +173,9 @@ def collision_free_route(
     the route with the times known so far (straight move times for arcs not yet checked), check
     each of its legs (from ``start`` into the first view included), plan a detour for each leg
     that collides and put the detour's time (or a prohibitive one when none is found) on that
-    arc. The loop ends early when a route uses only arcs already timed: the solver then saw its
-    true time. The fastest route whose legs are all free is returned.
+    arc. The loop ends early when a route uses only arcs already timed, or when every leg of a
+    route is a free straight move (no arc's cost changed): the solver then saw its true time. The
+    fastest route whose legs are all free is returned.
 
     Args:
         configs: Per view its (k_i, n) configurations, as for ``joint_route``.
@@ -221,17 +222,22 @@ def collision_free_route(
                             pair_cost=pair_cost)
         arcs = _arcs(route, start is not None)
         converged = all(arc in moves for arc in arcs)
+        detoured = False
         for arc in arcs:
             if arc not in moves:
                 moves[arc] = _leg_move(arc, kept, start, valid, limits, resolution, move_time_limit_s,
                                        seed=len(moves))
                 pair_cost[arc] = _BLOCKED_SECONDS if moves[arc] is None else moves[arc].seconds
+                detoured |= moves[arc] is None or moves[arc].planner != "straight"
         legs = [moves[arc] for arc in arcs]
         if all(leg is not None for leg in legs):
             total = float(sum(leg.seconds for leg in legs))
             if best is None or total < best[0]:
                 best = (total, route, legs)
-        if converged:
+        # every leg straight: the solver saw this route's true time, and a new solve would see
+        # the same arc costs it has just searched
+        if converged or not detoured:
+            converged = converged or route.optimal
             break
     if best is None:
         raise MotionPlanningError(f"no route through the {len(kept)} views with collision-free moves all through "

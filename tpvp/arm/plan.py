@@ -26,12 +26,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from tpvp.arm.environment import CollisionChecker, Environment, Pot
 from tpvp.arm.moves import collision_free_route, plan_free_move
 from tpvp.arm.reach import ReachConfig, Reachability, reachability
-from tpvp.arm.robot import Robot
+from tpvp.arm.robot import Robot, RobotConfig
 from tpvp.arm.route import fixed_order_route
 from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
 from tpvp.errors import PlanningError
 
-__all__ = ["ArmConfig", "ArmLeg", "ArmRoute", "plan_on_arm", "plant_environment", "route_on_arm"]
+__all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answer", "plan_on_arm", "plant_environment",
+           "request_environment", "request_reach", "request_start", "robot_for", "route_on_arm"]
 
 Order = Literal["joint", "euclidean"]
 
@@ -44,6 +45,10 @@ class ArmConfig(BaseModel):
     reach: ReachConfig = Field(default_factory=ReachConfig)
     order: Order = Field("joint", description="'joint': order and IK branches chosen together for the least "
                          "time; 'euclidean': the camera positions' shortest path, then the branches.")
+    euclidean_branches: Literal["nearest", "best"] = Field(
+        "nearest", description="With order 'euclidean': each view's IK solution the quickest from the one "
+        "before ('nearest', as a controller seeded by its current joints picks it), or the best for the whole "
+        "order by dynamic programming ('best').")
     margin: float = Field(0.02, ge=0, le=1, description="Clearance kept from the plant and the pot, metres.")
     obstacle_resolution: float = Field(0.01, ge=0.001, le=1, description="Octree cell of the plant obstacle, m.")
     resolution_deg: float = Field(1.0, gt=0, le=45, description="Joint-space step of the moves' collision "
@@ -139,7 +144,8 @@ def route_on_arm(robot: Robot, checker: CollisionChecker, reach: Reachability, v
     if unreachable:
         raise PlanningError(f"the arm cannot reach views {sorted(unreachable)} ({unreachable})")
     if not ids:
-        raise ValueError("view_ids must name at least one view")
+        return ArmRoute((), np.zeros((0, robot.nq)), np.zeros(0), 0.0, (), 0.0, robot.limits.names, order,
+                        "trivial", 0.0)
     if start is not None:
         start = np.asarray(start, dtype=np.float64).reshape(-1)
         if start.shape != (robot.nq,):
@@ -182,8 +188,38 @@ def _euclidean_route(robot: Robot, checker: CollisionChecker, configs, start, re
                      config=PathConfig(metric="euclidean", deterministic=config.deterministic,
                                        time_limit_s=config.route_time_limit_s))
         order = list(path.nodes)
-    fixed = fixed_order_route(configs, order, robot.limits, start=start)
+    if config.euclidean_branches == "best":
+        fixed = fixed_order_route(configs, order, robot.limits, start=start)
+    else:
+        fixed = _nearest_branches(configs, order, robot.limits, start)
     return _free_moves(robot, checker, fixed, start, resolution, config)
+
+
+def _nearest_branches(configs, order, limits, start):
+    """``order`` with each view's configuration the quickest to reach from the one before (the
+    first view's first one without a start): a controller solving each pose's IK seeded by
+    its current joints."""
+    from tpvp.arm.route import JointRoute
+    from tpvp.arm.timing import move_times
+
+    t0 = time.perf_counter()
+    here = None if start is None else np.asarray(start, dtype=np.float64)
+    choice, chosen, legs = [], [], []
+    for view in order:
+        options = configs[view]
+        if here is None:
+            k, leg = 0, 0.0
+        else:
+            times = move_times(here[None], options, limits)[0]
+            k = int(np.argmin(times))
+            leg = float(times[k])
+        choice.append(k)
+        chosen.append(options[k])
+        legs.append(leg)
+        here = options[k]
+    legs = np.asarray(legs)
+    return JointRoute(tuple(order), tuple(choice), np.array(chosen), np.cumsum(legs), legs, float(legs.sum()),
+                      "fixed_order", False, time.perf_counter() - t0)
 
 
 def _free_moves(robot: Robot, checker: CollisionChecker, route, start, resolution, config: ArmConfig):
@@ -243,3 +279,124 @@ def plan_on_arm(prior: np.ndarray | None, observation: np.ndarray, view_space, *
         start = reach.configurations(visited[-1])[0]
     route = route_on_arm(robot, checker, reach, plan.view_ids, start=start, config=config, order=order)
     return plan, route, reach
+
+
+class PotSpec(BaseModel):
+    """The pot on a request: a cylinder of ``radius`` and ``height`` metres under ``center (x, y)``,
+    standing on ``bottom`` (None: the table top)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    center: tuple[float, float]
+    radius: float = Field(..., gt=0, le=MAX_MAGNITUDE)
+    height: float = Field(..., gt=0, le=MAX_MAGNITUDE)
+    bottom: float | None = Field(None, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)
+
+
+class ArmRequest(BaseModel):
+    """The arm on a plan or path request: which robot, where it is now, what surrounds it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    robot: RobotConfig = Field(..., description="A preset (ur5_table, ur5_rail, ur10_table) and/or a URDF "
+                               "with its base pose, camera mount and rail.")
+    start_configuration: tuple[float, ...] | None = Field(
+        None, max_length=16, description="The joints now, radians (metres for a rail); default the current "
+        "view's first configuration, else free.")
+    table: bool = Field(True, description="A table top under the plant (plans) or at table_z (paths).")
+    table_z: float | None = Field(None, ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE,
+                                  description="Table-top height, metres; default the plant's lowest point.")
+    pot: PotSpec | None = None
+    options: ArmConfig = Field(default_factory=ArmConfig)
+
+
+_ROBOTS: dict[str, Robot] = {}
+
+
+def robot_for(config: RobotConfig) -> Robot:
+    """:func:`~tpvp.arm.robot.load_robot` of ``config``, loaded once per process (up to 8 robots)."""
+    from tpvp.arm.robot import load_robot
+
+    key = config.model_dump_json()
+    if key not in _ROBOTS:
+        if len(_ROBOTS) >= 8:
+            _ROBOTS.pop(next(iter(_ROBOTS)))
+        _ROBOTS[key] = load_robot(config)
+    return _ROBOTS[key]
+
+
+def request_environment(request: ArmRequest, plant: np.ndarray | None) -> Environment:
+    """The environment of a request: the table (at ``table_z`` or the plant's lowest point), the
+    pot, and the plant kept ``options.margin`` away (none for a path without a plant)."""
+    options = request.options
+    pot = None
+    if plant is None or len(plant) == 0:
+        z = request.table_z
+        if request.table and z is None:
+            raise ValueError("robot.table_z is needed for a table without a plant (or set robot.table false)")
+        obstacles: tuple = ()
+        centre = (0.0, 0.0)
+    else:
+        pts = np.asarray(plant, dtype=np.float64)
+        z = float(pts[:, 2].min()) if request.table_z is None else request.table_z
+        obstacles = (pts,)
+        centre = (float(pts[:, 0].mean()), float(pts[:, 1].mean()))
+    if request.pot is not None:
+        bottom = request.pot.bottom if request.pot.bottom is not None else z
+        if bottom is None:
+            raise ValueError("robot.pot.bottom is needed without a table")
+        pot = Pot(tuple(request.pot.center), float(bottom), request.pot.height, request.pot.radius)
+    return Environment(table_z=z if request.table else None, table_center=centre, pot=pot, obstacles=obstacles,
+                       margin=options.margin, obstacle_resolution=options.obstacle_resolution)
+
+
+def request_reach(request: ArmRequest, views, plant: np.ndarray | None, *, target=None, radius: float | None = None):
+    """``(robot, checker, reachability)`` of a request's arm over ``views``. The line of sight aims
+    at ``target``/``radius`` or else ``plant``'s bounding sphere; with neither it is not checked.
+
+    Raises:
+        InputError: ``arm_unavailable`` where the ``arm`` extra is not installed.
+        ValueError: A robot that does not load (see :func:`~tpvp.arm.robot.load_robot`), a start
+            configuration of the wrong length.
+        PlanningError: The robot reaches none of ``views``.
+    """
+    from tpvp.arm.robot import arm_available
+    from tpvp.errors import InputError
+
+    missing = arm_available()
+    if missing:
+        raise InputError(f"robot: {missing}", code="arm_unavailable")
+    robot = robot_for(request.robot.resolved())
+    if request.start_configuration is not None and len(request.start_configuration) != robot.nq:
+        raise ValueError(f"robot.start_configuration has {len(request.start_configuration)} values for a robot "
+                         f"of {robot.nq} joints ({list(robot.limits.names)})")
+    checker = CollisionChecker(robot, request_environment(request, plant))
+    options = request.options
+    if target is None and plant is not None and len(plant):
+        pts = np.asarray(plant, dtype=np.float64)
+        target = pts.mean(axis=0)
+        radius = float(np.linalg.norm(pts - target, axis=1).max())
+    reach_options = options.reach
+    if target is None:
+        reach_options = reach_options.model_copy(update={"line_of_sight": False})
+        target, radius = np.zeros(3), 0.0
+    reach = reachability(robot, checker, views, target=target, radius=float(radius), config=reach_options)
+    if not reach.reachable_ids:
+        raise PlanningError(f"the robot reaches no view of the view space ({reach.counts()})")
+    return robot, checker, reach
+
+
+def arm_answer(route: ArmRoute, reach: Reachability) -> dict:
+    """What a plan or path answers of the arm: the route's summary, the reachability's counts
+    and seconds and the planned views' count."""
+    return {**route.summary(), "reachability": {k: v for k, v in reach.summary().items() if k != "unreachable"},
+            "unreachable": reach.unreachable}
+
+
+def request_start(request: ArmRequest, reach: Reachability, current_view: str | None) -> np.ndarray | None:
+    """The route's start: the request's configuration, else the current view's first one."""
+    if request.start_configuration is not None:
+        return np.asarray(request.start_configuration, dtype=np.float64)
+    if current_view is not None and current_view in set(reach.reachable_ids):
+        return reach.configurations(current_view)[0]
+    return None

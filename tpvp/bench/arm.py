@@ -20,8 +20,11 @@ next-best view where reachable), the observation their noise-free scans, the pla
 forbidden. Methods, from the last visited view's first configuration:
 
 - ``tpvp_euclidean``: the plan's views in the camera positions' shortest Euclidean path, then
-  timed in joint space (each view's IK solution chosen for the least time along that order, every
-  move checked and planned around where it collides);
+  timed in joint space: each view's IK solution the quickest to reach from the one before (as a
+  controller that solves each pose seeded by its current joints picks it), every move checked and
+  planned around where it collides;
+- ``tpvp_euclidean_best``: the same order with the IK solutions chosen for the least time over
+  the whole order (dynamic programming): the best the Euclidean order can be timed at;
 - ``tpvp_joint``: the same views, order and IK solutions chosen together for the least time;
 - ``oracle``: the set cover on the current true plant over the reachable candidates at the
   planner's coverage target, routed as ``tpvp_joint``.
@@ -45,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("tpvp_euclidean", "tpvp_joint", "oracle")
+METHODS = ("tpvp_euclidean", "tpvp_euclidean_best", "tpvp_joint", "oracle")
 CASES = ("tomato_ur5", "tomato_ur10", "row3_ur5_rail")
 #: Preferred initial views from the plant's base (single plants), metres.
 SINGLE_INITIAL = (np.array([-0.3, 0.0, 0.15]), np.array([-0.2, 0.25, 0.25]), np.array([-0.2, -0.25, 0.25]))
@@ -160,9 +163,12 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
         captured = seen_reachable[rows].indices if rows else np.zeros(0, dtype=np.int64)
         return 100.0 * surface_coverage(captured, seen_reachable)
 
+    best = config.model_copy(update={"euclidean_branches": "best"})
     routes = {
         "tpvp_euclidean": route_on_arm(robot, checker, reach, cold["view_ids"], start=start, config=config,
                                        order="euclidean"),
+        "tpvp_euclidean_best": route_on_arm(robot, checker, reach, cold["view_ids"], start=start, config=best,
+                                            order="euclidean"),
         "tpvp_joint": cold["route"],
     }
     t = time.perf_counter()
@@ -173,7 +179,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
     methods = {}
     for method, route in routes.items():
         plan_seconds = cold["seconds"]["total"] if method == "tpvp_joint" else (
-            cold["seconds"]["reach"] + cold["seconds"]["plan"] + route.seconds if method == "tpvp_euclidean"
+            cold["seconds"]["reach"] + cold["seconds"]["plan"] + route.seconds if method.startswith("tpvp_euclidean")
             else cold["seconds"]["reach"] + oracle_seconds + route.seconds)
         methods[method] = {
             "views": len(route.view_ids), "coverage": coverage(visited + list(route.view_ids)),
@@ -191,6 +197,8 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
         "plan_seconds_cached": float(statistics.median(warm)) if warm else None,
         "methods": methods,
         "joint_vs_euclidean": 1.0 - methods["tpvp_joint"]["route_seconds"] / methods["tpvp_euclidean"]["route_seconds"],
+        "joint_vs_euclidean_best": 1.0 - methods["tpvp_joint"]["route_seconds"]
+        / methods["tpvp_euclidean_best"]["route_seconds"],
     }
 
 
@@ -251,7 +259,8 @@ def _colliding_moves(checker, route, resolution: float) -> int:
 def summarise(cases: list[dict]) -> dict:
     """``summary[case][method]`` of the figures, and per case the joint route's saving."""
     return {c["case"]: {**{m: dict(c["methods"][m]) for m in METHODS},
-                        "joint_vs_euclidean": c["joint_vs_euclidean"]} for c in cases}
+                        "joint_vs_euclidean": c["joint_vs_euclidean"],
+                        "joint_vs_euclidean_best": c["joint_vs_euclidean_best"]} for c in cases}
 
 
 def format_report(result: dict) -> str:
@@ -266,10 +275,11 @@ def format_report(result: dict) -> str:
                          f"| {f['coverage']:.2f} | {f['route_seconds']:.2f} | {f['path_length']:.2f} "
                          f"| {f['plan_seconds']:.2f} | {f['unreachable_planned']} | {f['colliding_moves']} "
                          f"| {f['detours']} |")
-    lines += ["", "| case | joint route vs Euclidean order | IK s | checks s | plan s (cold) | plan s p50 (cached) |",
-              "|---|---:|---:|---:|---:|---:|"]
+    lines += ["", "| case | joint route vs Euclidean order (best IK branches) | IK s | checks s | plan s (cold) "
+              "| plan s p50 (cached) |", "|---|---:|---:|---:|---:|---:|"]
     for c in result["cases"]:
-        lines.append(f"| {c['case']} | {100 * c['joint_vs_euclidean']:.1f} % faster | {c['ik_seconds']:.2f} "
+        lines.append(f"| {c['case']} | {100 * c['joint_vs_euclidean']:.1f} % faster "
+                     f"({100 * c['joint_vs_euclidean_best']:.1f} %) | {c['ik_seconds']:.2f} "
                      f"| {c['check_seconds']:.2f} | {c['stage_seconds']['total']:.2f} "
                      f"| {c['plan_seconds_cached']:.2f} |")
     return "\n".join(lines)
