@@ -26,8 +26,9 @@ COPY pyproject.toml setup.py README.md ./
 COPY tpvp ./tpvp
 COPY service ./service
 COPY clients ./clients
-# the SDK (clients/, its own distribution) and the project in one command: pip takes the local SDK
-RUN pip install ./clients . && python -c "import tpvp, tpvp_service.main, tpvp_client, open3d"
+# the SDK (clients/, its own distribution) and the project with the robot arm (the arm extra) in one
+# command: pip takes the local SDK
+RUN pip install ./clients ".[arm]" && python -c "import tpvp, tpvp_service.main, tpvp_client, open3d, pinocchio"
 
 RUN useradd --create-home --uid 10001 tpvp && mkdir -p /data && chown tpvp /data
 USER tpvp

@@ -18,6 +18,7 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, Strict, Val
                       field_validator, model_validator, with_config)
 from typing_extensions import TypedDict
 
+from tpvp.arm.plan import ArmRequest
 from tpvp.limits import MAX_BATCH_FRAMES, MAX_ROW_PLANTS_CEILING, MAX_VIEWS_CEILING
 from tpvp.sim.camera import PRESETS as CAMERA_PRESETS
 from tpvp.sim.camera import camera_from
@@ -512,13 +513,51 @@ class PathLegPublic(BaseModel):
     cost: float
 
 
+class ArmViewPublic(BaseModel):
+    id: str
+    configuration: list[float] = Field(description="Joint targets, radians (metres for a rail), in `joint_names` order.")
+    arrival_s: float = Field(description="Seconds from the start at which the arm reaches the view.")
+
+
+class ArmLegPublic(BaseModel):
+    source: str | None = Field(description="View id the move starts at (null: the start configuration).")
+    target: str
+    seconds: float
+    planner: str = Field(description="`straight` (a straight joint-space move) or `ompl` (planned around an obstacle).")
+    waypoints: int = Field(description="Joint-space waypoints of the move, both ends included.")
+
+
+class ArmReachPublic(BaseModel):
+    counts: dict[str, int] = Field(description="Views per outcome: `reachable`, `no_ik`, `joint_limits`, "
+                                   "`self_collision`, `environment_collision`, `line_of_sight`.")
+    ik_seconds: float
+    check_seconds: float
+    collision_checks: int
+    cached: bool = Field(description="The reachability came from the cache (same robot, environment and views).")
+
+
+class ArmPublic(BaseModel):
+    """The arm's route: per view its joint targets and arrival time, and the scan's total time."""
+
+    joint_names: list[str]
+    views: list[ArmViewPublic]
+    total_seconds: float = Field(description="Time of the whole route, seconds.")
+    path_length: float = Field(description="Distance the camera travels along the moves, metres.")
+    legs: list[ArmLegPublic]
+    order: Literal["joint", "euclidean"]
+    method: str
+    reachability: ArmReachPublic
+    unreachable: dict[str, str] = Field(description="Views the arm cannot take, with the reason.")
+
+
 class PathPublic(BaseModel):
     order: list[str] = Field(description="View ids in visiting order (starting at `start` when given).")
     legs: list[PathLegPublic]
-    total_cost: float
-    metric: PathMetric
+    total_cost: float = Field(description="Metres; seconds with `robot` (metric `joint_time`).")
+    metric: PathMetric | Literal["joint_time"]
     method: str = Field(description="Solver used, e.g. `held_karp` or `routing`.")
     optimal: bool
+    arm: ArmPublic | None = Field(default=None, description="With `robot`: the arm's route.")
 
 
 class PathCreate(_Strict):
@@ -530,6 +569,9 @@ class PathCreate(_Strict):
     metric: PathMetric = "euclidean"
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius for the `sphere` metric.")
+    robot: ArmRequest | None = Field(default=None, description="Order the views for this arm: joint-space time, "
+                                     "IK branches chosen, moves collision free (422 `unreachable_views` for a view "
+                                     "it cannot take). The line of sight aims at `center`.")
 
 
 
@@ -556,6 +598,9 @@ class PlanCreate(_Strict):
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
     camera: CameraSpec = None
+    robot: ArmRequest | None = Field(default=None, description="Plan for this arm: only the views it reaches "
+                                     "(inverse kinematics, joint limits, collisions, line of sight), in its "
+                                     "joint-space route order, with joint targets and arrival times under `arm`.")
 
     @model_validator(mode="after")
     def _one_source(self) -> "PlanCreate":
@@ -586,6 +631,7 @@ class PlanPublic(BaseModel):
     objective: float | None = None
     bound: float | None = None
     path: PathPublic | None = None
+    arm: ArmPublic | None = Field(default=None, description="With `robot`: the arm's route through `views`.")
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
     plant_scale: float | None = Field(default=None, description="Plant scale s the plan's lengths were multiplied by (paper's lengths x s).")

@@ -19,7 +19,7 @@ from starlette.concurrency import run_in_threadpool
 from tpvp import handlers
 from tpvp.data.readers import encode_mesh
 from tpvp.errors import InputError
-from tpvp.handlers import (Backend, Candidates, Limits, NBVRequest, PathRequest, PlanRequest, RegisterRequest,
+from tpvp.handlers import (ArmPath, Backend, Candidates, Limits, NBVRequest, PathRequest, PlanRequest, RegisterRequest,
                            RowMember, RowNBVRequest, RowPlanRequest, StoredPrior, StoredRegistration, StoredResult)
 from tpvp.limits import check_frame_count
 from tpvp.path import Route
@@ -133,7 +133,7 @@ async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
         plant_id, candidates, visited=body.visited, current_view=body.current_view, forbidden=body.forbidden,
         registration_id=body.registration_id, observation=observation, scan_id=body.scan_id,
         prior_version=body.prior_version, config=body.config, path_metric=body.path_metric,
-        include_path=body.include_path, camera=library_camera(body.camera)))
+        include_path=body.include_path, camera=library_camera(body.camera), arm=body.robot))
     ctx.metrics.observe_stages(_stages(done.plan.stage_seconds))
     ctx.metrics.solver_status.labels(status=done.plan.solver_status).inc()
     return done.record
@@ -245,11 +245,11 @@ async def prior_from_scan(ctx: Context, plant_id: str, scan_id: str, *, label: s
                                    if_none_match=if_none_match)
 
 
-async def path(ctx: Context, body: PathCreate) -> Route:
+async def path(ctx: Context, body: PathCreate) -> Route | ArmPath:
     """The shortest open path through the request's views (:func:`tpvp.handlers.path`)."""
     route = await handlers.path(ctx.backend(), PathRequest(
         [(v.id, v.position, v.orientation) for v in body.views], start=body.start, metric=body.metric,
-        center=body.center, radius=body.radius))
+        center=body.center, radius=body.radius, arm=body.robot))
     ctx.metrics.observe_stages({"path": route.seconds})
     return route
 

@@ -191,6 +191,7 @@ class AsyncClient(Facade):
         camera: Any = None,
         idempotency_key: str | None = None,
         scan_id: str | None = None,
+        robot: Mapping[str, Any] | None = None,
     ) -> Plan:
         """As :meth:`Client.plan`."""
         return await self._call(
@@ -198,6 +199,7 @@ class AsyncClient(Facade):
             current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config, include_path=include_path,
             path_metric=path_metric, camera=camera, idempotency_key=idempotency_key, scan_id=scan_id,
+            robot=robot,
         )
 
     async def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -247,10 +249,11 @@ class AsyncClient(Facade):
         metric: str = "euclidean",
         center: Sequence[float] = (0.0, 0.0, 0.0),
         radius: float | None = None,
+        robot: Mapping[str, Any] | None = None,
     ) -> PathPlan:
         """As :meth:`Client.path`."""
         return await self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
-                                center=tuple(center), radius=radius)
+                                center=tuple(center), radius=radius, robot=robot)
 
     # -- scans --------------------------------------------------------------------------------
 

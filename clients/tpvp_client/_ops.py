@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -287,6 +288,7 @@ def plan_body(
     include_path: bool = False,
     path_metric: str | None = None,
     camera: Any = None,
+    robot: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     if sum(x is not None for x in (registration_id, observation, scan_id)) != 1:
         raise ValueError("give exactly one of registration_id, observation or scan_id")
@@ -303,7 +305,18 @@ def plan_body(
         body["prior_version"] = int(prior_version)
     body.update(_cycle_fields(visited=visited, current_view=current_view, forbidden=forbidden, config=config,
                               camera=camera))
+    if robot is not None:
+        body["robot"] = _robot(robot)
     return body
+
+
+def _robot(robot: Mapping[str, Any]) -> dict[str, Any]:
+    """A request's arm (``robot``: the robot config, and optionally ``start_configuration``,
+    ``table``, ``table_z``, ``pot``, ``options``) as plain JSON data."""
+    if not isinstance(robot, Mapping) or "robot" not in robot:
+        raise ValueError("robot must be a mapping with a 'robot' entry (a preset name and/or a urdf, its base, "
+                         f"mount and rail), got {robot!r}")
+    return json.loads(json.dumps(dict(robot)))
 
 
 def _cycle_fields(*, visited: Sequence[str], current_view: str | None, forbidden: Sequence[str],
@@ -521,6 +534,7 @@ def path_body(
     metric: str = "euclidean",
     center: Sequence[float] = (0.0, 0.0, 0.0),
     radius: float | None = None,
+    robot: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     if metric not in ("euclidean", "sphere"):
         raise ValueError(f"metric must be 'euclidean' or 'sphere', got {metric!r}")
@@ -535,6 +549,8 @@ def path_body(
         body["start"] = str(start)
     if radius is not None:
         body["radius"] = float(radius)
+    if robot is not None:
+        body["robot"] = _robot(robot)
     return body
 
 

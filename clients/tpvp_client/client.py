@@ -239,6 +239,7 @@ class Client(Facade):
         camera: Any = None,
         idempotency_key: str | None = None,
         scan_id: str | None = None,
+        robot: Mapping[str, Any] | None = None,
     ) -> Plan:
         """Plan this cycle's views: the least set that covers the predicted plant.
 
@@ -257,12 +258,18 @@ class Client(Facade):
             camera: the robot's depth camera: a preset name (``"realsense_d405"`` ...), a
                 mapping of its fields or a ``tpvp`` ``Camera`` (None: the service's ``paper``).
             idempotency_key: as in :meth:`register`; a retried plan is never planned twice.
+            robot: plan for this arm: ``{"robot": {"preset": "ur5_table", "base": {"position": [...],
+                "orientation": [x, y, z, w]}, "mount": {...}}}`` (or a ``urdf`` instead of the
+                preset), optionally ``start_configuration``, ``table``, ``table_z``, ``pot`` and
+                ``options``. Only the views it reaches are planned, in its joint-space route
+                order; the plan's ``arm`` gives each view's joint targets and arrival time.
         """
         return self._call(
             _ops.plan, LocalBackend.plan, plant_id, view_space, visited=tuple(visited),
             current_view=current_view, forbidden=tuple(forbidden), registration_id=registration_id,
             observation=observation, prior_version=prior_version, config=config, include_path=include_path,
             path_metric=path_metric, camera=camera, idempotency_key=idempotency_key, scan_id=scan_id,
+            robot=robot,
         )
 
     def get_plan(self, plant_id: str, plan_id: str) -> Plan:
@@ -322,10 +329,13 @@ class Client(Facade):
         metric: str = "euclidean",
         center: Sequence[float] = (0.0, 0.0, 0.0),
         radius: float | None = None,
+        robot: Mapping[str, Any] | None = None,
     ) -> PathPlan:
-        """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``."""
+        """Order ``views`` (``ViewPose`` / ``tpvp`` ``View``) into a short open path from ``start``;
+        with ``robot`` (as :meth:`plan` takes it) into the arm's fastest joint-space route, the
+        line of sight aimed at ``center``."""
         return self._call(_ops.path, LocalBackend.path, list(views), start=start, metric=metric,
-                          center=tuple(center), radius=radius)
+                          center=tuple(center), radius=radius, robot=robot)
 
     # -- scans --------------------------------------------------------------------------------
 

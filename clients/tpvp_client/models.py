@@ -27,6 +27,10 @@ __all__ = [
     "ViewPose",
     "Registration",
     "PathLeg",
+    "ArmView",
+    "ArmLeg",
+    "ArmReach",
+    "ArmRoute",
     "PathPlan",
     "Plan",
     "NBV",
@@ -163,15 +167,55 @@ class PathLeg(_Model):
     cost: float
 
 
+class ArmView(_Model):
+    """One view of an arm's route: its joint targets (``joint_names`` order; radians, metres for
+    a rail) and when the arm gets there."""
+
+    id: str
+    configuration: list[float]
+    arrival_s: float
+
+
+class ArmLeg(_Model):
+    source: str | None = Field(description="The view the move starts at (None: the start configuration).")
+    target: str
+    seconds: float
+    planner: str = Field(description="`straight` or `ompl` (planned around an obstacle).")
+    waypoints: int
+
+
+class ArmReach(_Model):
+    counts: dict[str, int] = Field(description="Views per outcome: `reachable` and each reason.")
+    ik_seconds: float
+    check_seconds: float
+    collision_checks: int
+    cached: bool
+
+
+class ArmRoute(_Model):
+    """The arm's route: per view its joint targets and arrival time, and the scan's total time."""
+
+    joint_names: list[str]
+    views: list[ArmView]
+    total_seconds: float
+    path_length: float = Field(description="Distance the camera travels, metres.")
+    legs: list[ArmLeg]
+    order: Literal["joint", "euclidean"]
+    method: str
+    reachability: ArmReach
+    unreachable: dict[str, str] = Field(description="Views the arm cannot take, with the reason.")
+
+
 class PathPlan(_Model):
     """An ordered open path through views (``order`` starts at the start view when given)."""
 
     order: list[str]
     legs: list[PathLeg]
-    total_cost: float
-    metric: PathMetric
+    total_cost: float = Field(description="Metres; seconds for an arm (metric `joint_time`).")
+    metric: PathMetric | Literal["joint_time"]
     method: str
     optimal: bool
+    arm: ArmRoute | None = Field(default=None, description="With a robot: the arm's route.")
 
 
 class Plan(_Model):
@@ -192,6 +236,7 @@ class Plan(_Model):
     objective: float | None = None
     bound: float | None = None
     path: PathPlan | None = None
+    arm: ArmRoute | None = Field(default=None, description="With a robot: the arm's route through `views`.")
     stage_seconds: dict[str, float]
     flags: list[str] = Field(default_factory=list)
     plant_scale: float | None = Field(default=None, description="Plant scale s of the plan's lengths.")

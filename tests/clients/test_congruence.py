@@ -322,3 +322,29 @@ def test_a_view_that_is_not_a_unit_quaternion_is_refused_alike_everywhere(both, 
                  lambda c: c.plan(plant_id, tc.ViewSpaceSpec.from_views(views), observation=small_cloud)):
         errs = _errors(both, call)
         assert errs["http"] == errs["local"] == (tc.UnprocessableError, 422, "invalid_orientation"), errs
+
+
+def test_arm_paths_agree_and_bad_robots_are_refused_alike(both):
+    from tpvp.arm import arm_available
+
+    if arm_available():
+        pytest.skip(arm_available())
+    from tpvp.viewspace import look_at
+
+    aim = np.array([0.0, 0.0, 0.2])
+    views = []
+    for k, angle in enumerate(np.linspace(-0.8, 0.8, 5)):
+        p = aim + 0.3 * np.array([-np.cos(angle), np.sin(angle), 0.3])
+        views.append(tc.ViewPose(id=f"a{k}", position=p.tolist(), orientation=look_at(p, aim).tolist()))
+    robot = {"robot": {"preset": "ur5_table"}, "table": False, "options": {"deterministic": True}}
+    paths = _both(both, lambda c: c.path(views, start="a0", center=aim.tolist(), robot=robot))
+    assert paths["http"].metric == "joint_time" and paths["http"].arm is not None
+    stripped = {k: _strip(v) for k, v in paths.items()}
+    reach = {k: v["arm"].pop("reachability") for k, v in stripped.items()}  # its seconds and cache differ
+    assert reach["http"]["counts"] == reach["local"]["counts"] == {"reachable": 5, "no_ik": 0, "joint_limits": 0,
+                                                                    "self_collision": 0, "environment_collision": 0,
+                                                                    "line_of_sight": 0}
+    _close(stripped["http"], stripped["local"])
+    bad = {**robot, "robot": {"preset": "ur5_table", "mount": {"orientation": [0, 0, 0, 2]}}}
+    errs = _errors(both, lambda c: c.path(views, center=aim.tolist(), robot=bad))
+    assert errs["http"][1:] == errs["local"][1:] == (422, "validation_error"), errs

@@ -26,7 +26,7 @@ def test_docs_list_every_variable():
 
 def test_dockerfile_installs_torch_first_and_open3d_libs():
     text = (ROOT / "docker" / "Dockerfile").read_text()
-    assert text.index("torch==${TORCH_VERSION}") < text.index("pip install ./clients .")
+    assert text.index("torch==${TORCH_VERSION}") < text.index("pip install ./clients")
     for lib in ("libgl1", "libegl1", "libgomp1", "libusb-1.0-0"):
         assert lib in text
 

@@ -23,7 +23,7 @@ from .backend import Backend, Compute, Limits, run_here, run_now
 from .candidates import Candidates, request_candidates
 from .config import request_config, with_path_metric
 from .nbv import ChosenView, NBVRequest, next_best_view
-from .paths import PathRequest, path
+from .paths import ArmPath, PathRequest, path
 from .plans import PlanRequest, Planned, approximate_and_plan, plan
 from .registrations import RegisterRequest, Registered, register, store_registration
 from .rows import RowChosenView, RowMember, RowNBVRequest, RowPlanned, RowPlanRequest, plan_row, row_next_best_view
@@ -31,7 +31,7 @@ from .storage import (IdempotencyStorage, PlanningStorage, Record, RecordNotFoun
                       StoredResult, idempotent)
 
 __all__ = [
-    "Backend", "Candidates", "ChosenView", "Compute", "IdempotencyStorage", "Limits",
+    "ArmPath", "Backend", "Candidates", "ChosenView", "Compute", "IdempotencyStorage", "Limits",
     "NBVRequest", "PathRequest", "PlanRequest", "Planned", "PlanningStorage", "Record", "RecordNotFound",
     "RegisterRequest", "Registered", "RowChosenView", "RowMember", "RowNBVRequest", "RowPlanRequest", "RowPlanned",
     "StoredPrior", "StoredRegistration", "StoredResult", "approximate_and_plan", "idempotent", "next_best_view",

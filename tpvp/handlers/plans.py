@@ -46,6 +46,7 @@ class PlanRequest:
     path_metric: str | None = None
     include_path: bool = False
     camera: Any = None
+    arm: Any = None  # a tpvp.arm.plan.ArmRequest (or its fields): plan for that robot
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +69,7 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
 
     camera = camera_from(request.camera)
     config = backend.config(with_path_metric(request.config, request.path_metric))
+    arm = _arm_request(request.arm)
     space = request.candidates.space
     cycle = {"visited": list(request.visited), "current_view": request.current_view,
              "forbidden": request.candidates.forbidden(request.forbidden), "view_costs": request.candidates.costs}
@@ -82,15 +84,15 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
         observation = await backend.observation(request.plant_id, request.observation, request.scan_id)
         check_registration_work(config, prior_points=len(loaded.points), observation_points=len(observation))
         prior, prior_version = loaded.points, loaded.version
-    approximation, result = await backend.compute(
+    approximation, result, arm_answer = await backend.compute(
         approximate_and_plan, prior, observation, space, **cycle, config=config, registration=registration,
-        registration_scale=scale, camera=camera)
+        registration_scale=scale, camera=camera, arm=arm)
     registration_id = request.registration_id
     if registration is None and approximation.registration is not None:
         registration_id = (await store_registration(backend, request.plant_id, prior_version, approximation,
                                                     observation, scan_id=request.scan_id)).id
     summary = {**result.summary(path=request.include_path), "prior_version": prior_version,
-               "registration_id": registration_id}
+               "registration_id": registration_id, "arm": arm_answer}
     scene = plan_scene(space, visited=list(request.visited), current_view=request.current_view,
                        path_metric=config.path.metric, sphere_radius=config.path.sphere_radius)
     return Planned(await backend.storage.add_plan(request.plant_id, summary, scene), result, approximation)
@@ -100,18 +102,46 @@ def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view
                          visited: list[str], current_view: str | None, forbidden: list[str],
                          view_costs: Mapping[str, float] | None, config: PlannerConfig,
                          registration: RegistrationResult | None = None, registration_scale: float | None = None,
-                         camera: Any = None) -> tuple[Approximation, Plan]:
-    """One cycle's computation: ``(approximation, plan)``, :func:`tpvp.cycle.approximate`
+                         camera: Any = None, arm: Any = None) -> tuple[Approximation, Plan, dict | None]:
+    """One cycle's computation: ``(approximation, plan, arm answer)``, :func:`tpvp.cycle.approximate`
     (skipping the registration when ``registration`` is given) then
     :func:`~tpvp.cycle.plan_on_approximation`.
 
     A stored ``registration`` comes without its prior: an 'auto' plant scale is then the one it
-    was made at (``registration_scale``), not one measured anew on the warped prior."""
+    was made at (``registration_scale``), not one measured anew on the warped prior.
+
+    With ``arm`` (a :class:`tpvp.arm.plan.ArmRequest`) the views the arm cannot reach are
+    forbidden (the approximation is the obstacle it keeps clear of), the plan's views are put in
+    the arm's joint-space route order (its Euclidean path dropped) and the third element is
+    :func:`tpvp.arm.plan.arm_answer`; without, it is None."""
     from tpvp.cycle import approximate, plan_on_approximation
 
     if registration is not None and registration_scale and config.plant_scale == "auto":
         config = config.model_copy(update={"plant_scale": float(registration_scale)})
     approximation = approximate(prior, observation, config, registration=registration)
+    if arm is not None:
+        from tpvp.arm.plan import request_reach
+
+        robot, checker, reach = request_reach(arm, view_space, np.vstack([approximation.points, observation]))
+        forbidden = sorted(set(forbidden) | (set(reach.unreachable) - set(visited)))
     result = plan_on_approximation(approximation, view_space, visited=visited, current_view=current_view,
                                    forbidden=forbidden, view_costs=view_costs, config=config, camera=camera)
-    return approximation, result
+    if arm is None:
+        return approximation, result, None
+    from dataclasses import replace
+
+    from tpvp.arm.plan import arm_answer, request_start, route_on_arm
+
+    start = request_start(arm, reach, current_view or (visited[-1] if visited else None))
+    route = route_on_arm(robot, checker, reach, result.view_ids, start=start, config=arm.options)
+    ordered = tuple(view_space.get(i) for i in route.view_ids)
+    return approximation, replace(result, views=ordered, path=None, path_cost=route.path_length), arm_answer(route, reach)
+
+
+def _arm_request(value: Any):
+    """A plan's arm as a :class:`tpvp.arm.plan.ArmRequest` (None: none)."""
+    if value is None:
+        return None
+    from tpvp.arm.plan import ArmRequest
+
+    return value if isinstance(value, ArmRequest) else ArmRequest.model_validate(value)
