@@ -62,6 +62,7 @@ def test_path_with_a_robot_matches_the_library(server):
     ({"robot": {**ROBOT, "robot": {"preset": "ur5_table", "mount": {"orientation": [0, 0, 0, 2]}}}},
      422, "validation_error", "not a rigid transform"),
     ({"robot": {**ROBOT, "robot": {"urdf": "<robot name='x'><link"}}}, 422, None, "urdf does not parse"),
+    ({"robot": {**ROBOT, "robot": {"urdf": "/etc/passwd"}}}, 422, "validation_error", "not a path on the server"),
 ])
 def test_path_with_a_bad_robot_is_a_clear_error(server, patch, status, code, words):
     body = {"views": arm_views(3), "center": AIM.tolist(), "robot": ROBOT, **patch}
@@ -99,3 +100,19 @@ def test_a_plan_for_a_robot_holds_only_reachable_views_in_its_route_order(server
     assert not set(ids) & set(arm["unreachable"])
     assert arm["reachability"]["counts"]["reachable"] + len(arm["unreachable"]) == 32
     assert stored["arm"] == arm
+
+
+def test_a_urdf_sent_as_text_plans_as_its_preset(server):
+    from tpvp.arm.robot import robot_data_dir
+
+    urdf = (robot_data_dir() / "example-robot-data/robots/ur_description/urdf/ur5_robot.urdf").read_text()
+    srdf = (robot_data_dir() / "example-robot-data/robots/ur_description/srdf/ur5.srdf").read_text()
+    sent = {**ROBOT, "robot": {"urdf": urdf, "srdf": srdf, "base": {"position": [-0.55, 0.0, 0.0]},
+                               "mount": {"position": [0.0, 0.0, 0.05]}}}
+    vs = arm_views()
+    with server.client() as c:
+        preset = c.post("/v1/path", json={"views": vs, "start": "a0", "center": AIM.tolist(), "robot": ROBOT})
+        text = c.post("/v1/path", json={"views": vs, "start": "a0", "center": AIM.tolist(), "robot": sent})
+    assert preset.status_code == text.status_code == 200, text.text
+    assert text.json()["order"] == preset.json()["order"]
+    assert text.json()["total_cost"] == pytest.approx(preset.json()["total_cost"], rel=1e-12)

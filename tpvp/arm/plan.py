@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Annotated, Literal, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from tpvp.arm.environment import CollisionChecker, Environment, Pot
 from tpvp.arm.moves import collision_free_route, plan_free_move
@@ -35,6 +35,8 @@ __all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answ
            "request_environment", "request_reach", "request_start", "robot_for", "route_on_arm"]
 
 Order = Literal["joint", "euclidean"]
+#: Longest URDF or SRDF text a request may carry.
+MAX_XML_CHARS = 2_000_000
 
 
 class ArmConfig(BaseModel):
@@ -308,6 +310,20 @@ class ArmRequest(BaseModel):
                                   description="Table-top height, metres; default the plant's lowest point.")
     pot: PotSpec | None = None
     options: ArmConfig = Field(default_factory=ArmConfig)
+
+    @field_validator("robot")
+    @classmethod
+    def _no_server_files(cls, robot: RobotConfig) -> RobotConfig:
+        """A request names its URDF and SRDF as XML text or as example-robot-data's files, never
+        as a path on the machine that plans it."""
+        for name in ("urdf", "srdf"):
+            value = getattr(robot, name)
+            if value is not None and not value.lstrip().startswith(("<", "package://example-robot-data/")):
+                raise ValueError(f"robot.{name} must be the XML text or a package://example-robot-data/ file, "
+                                 "not a path on the server")
+            if value is not None and len(value) > MAX_XML_CHARS:
+                raise ValueError(f"robot.{name} is longer than {MAX_XML_CHARS} characters")
+        return robot
 
 
 _ROBOTS: dict[str, Robot] = {}
