@@ -68,6 +68,24 @@ def bounded_by(setting: str) -> dict[str, Any]:
 PathMetric = Literal["euclidean", "sphere"]
 
 
+class _ArmRequestSchema:
+    """A request's robot arm is taken as a plain JSON object and described by the library's
+    ``ArmRequest`` schema; the planning handlers check it (422 ``invalid_robot`` naming the
+    field, not ``validation_error``: a unit quaternion or a rail's lower < upper is no schema
+    rule) before any work."""
+
+    def __get_pydantic_core_schema__(self, source, handler):  # noqa: ANN001 - pydantic's hook
+        from pydantic_core import core_schema
+
+        return core_schema.dict_schema(core_schema.str_schema(), core_schema.any_schema())
+
+    def __get_pydantic_json_schema__(self, schema, handler):  # noqa: ANN001 - pydantic's hook
+        return handler(ArmRequest.__pydantic_core_schema__)
+
+
+RobotSpec = Annotated[dict[str, Any], _ArmRequestSchema()]
+
+
 def _json_integer(value: Any) -> Any:
     """A JSON Schema integer: an int or an integral float (``5.0``), never a bool or a string."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -569,7 +587,7 @@ class PathCreate(_Strict):
     metric: PathMetric = "euclidean"
     center: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0], description="Sphere centre for the `sphere` metric.")
     radius: float | None = Field(default=None, gt=0.0, le=10.0, description="Sphere radius for the `sphere` metric.")
-    robot: ArmRequest | None = Field(default=None, description="Order the views for this arm: joint-space time, "
+    robot: RobotSpec | None = Field(default=None, description="Order the views for this arm: joint-space time, "
                                      "IK branches chosen, moves collision free (422 `unreachable_views` for a view "
                                      "it cannot take). The line of sight aims at `center`.")
 
@@ -598,7 +616,7 @@ class PlanCreate(_Strict):
     include_path: bool = Field(default=False, description="Also return the path (order, legs, cost) through the chosen views.")
     path_metric: PathMetric | None = Field(default=None, description="Movement metric of the path (library default `sphere`).")
     camera: CameraSpec = None
-    robot: ArmRequest | None = Field(default=None, description="Plan for this arm: only the views it reaches "
+    robot: RobotSpec | None = Field(default=None, description="Plan for this arm: only the views it reaches "
                                      "(inverse kinematics, joint limits, collisions, line of sight), in its "
                                      "joint-space route order, with joint targets and arrival times under `arm`.")
 

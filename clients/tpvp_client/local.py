@@ -64,23 +64,6 @@ def _invalid(message: str, code: str = "invalid_input") -> APIStatusError:
     return _error(422, code, message)
 
 
-def _arm(robot: Mapping[str, Any] | None) -> Any:
-    """A body's ``robot`` as the library's ``ArmRequest`` (None: none); refused as the service
-    refuses it (422 ``validation_error`` naming the field)."""
-    if robot is None:
-        return None
-    from pydantic import ValidationError
-
-    from tpvp.arm.plan import ArmRequest
-
-    try:
-        return ArmRequest.model_validate(robot)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in ("robot", *first["loc"]))
-        raise _error(422, "validation_error", f"{where}: {first['msg']}") from None
-
-
 def _library(fn: Any, *args: Any, **kwargs: Any) -> Any:
     """Run a library call; its failures become the status errors the service would answer (a
     record that is not stored 404, else each library error's code, 422 unless a retry may cure
@@ -397,7 +380,6 @@ class LocalBackend:
             prior_version=prior_version, config=config, include_path=include_path, path_metric=path_metric,
             camera=camera, robot=robot,
         )
-        arm = _arm(body.get("robot"))
         _ops.check_plant_id(plant_id)
         obs = None if observation is None else _cloud(observation, "observation")
         key_body = {k: v for k, v in body.items() if k != "observation"}
@@ -411,7 +393,7 @@ class LocalBackend:
                 registration_id=body.get("registration_id"), observation=obs, scan_id=body.get("scan_id"),
                 prior_version=body.get("prior_version"), config=body.get("config"),
                 path_metric=body.get("path_metric"), include_path=body["include_path"], camera=body.get("camera"),
-                arm=arm)
+                arm=body.get("robot"))
             return _record(plan(self._backend(), request))
 
         return self._kept(f"plan:{plant_id}", idempotency_key, repr(sorted(key_body.items())), handling)
@@ -503,10 +485,9 @@ class LocalBackend:
         from tpvp.handlers import PathRequest, path
 
         body = _ops.path_body(views, start=start, metric=metric, center=center, radius=radius, robot=robot)
-        arm = _arm(body.get("robot"))
         route = self._handle(path(self._backend(), PathRequest(
             [(v["id"], v["position"], v["orientation"]) for v in body["views"]], start=start, metric=metric,
-            center=body["center"], radius=radius, arm=arm)))
+            center=body["center"], radius=radius, arm=body.get("robot"))))
         return PathPlan.model_validate(route.summary())
 
     # -- scans --------------------------------------------------------------------------------

@@ -347,4 +347,4 @@ def test_arm_paths_agree_and_bad_robots_are_refused_alike(both):
     _close(stripped["http"], stripped["local"])
     bad = {**robot, "robot": {"preset": "ur5_table", "mount": {"orientation": [0, 0, 0, 2]}}}
     errs = _errors(both, lambda c: c.path(views, center=aim.tolist(), robot=bad))
-    assert errs["http"][1:] == errs["local"][1:] == (422, "validation_error"), errs
+    assert errs["http"][1:] == errs["local"][1:] == (422, "invalid_robot"), errs

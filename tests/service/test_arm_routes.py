@@ -58,20 +58,22 @@ def test_path_with_a_robot_matches_the_library(server):
 @pytest.mark.parametrize("patch,status,code,words", [
     ({"views": arm_views(3) + [{"id": "far", "position": [3.0, 0.0, 0.3], "orientation": [0, 0, 0, 1]}]},
      422, "unreachable_views", "far"),
-    ({"robot": {**ROBOT, "robot": {"preset": "ur7"}}}, 422, None, "unknown robot preset"),
+    ({"robot": {**ROBOT, "robot": {"preset": "ur7"}}}, 422, "invalid_robot", "unknown robot preset"),
     ({"robot": {**ROBOT, "robot": {"preset": "ur5_table", "mount": {"orientation": [0, 0, 0, 2]}}}},
-     422, "validation_error", "not a rigid transform"),
-    ({"robot": {**ROBOT, "robot": {"urdf": "<robot name='x'><link"}}}, 422, None, "urdf does not parse"),
-    ({"robot": {**ROBOT, "robot": {"urdf": "/etc/passwd"}}}, 422, "validation_error", "not a path on the server"),
+     422, "invalid_robot", "not a rigid transform"),
+    ({"robot": {**ROBOT, "robot": {"urdf": "<robot name='x'><link"}}}, 422, "invalid_robot", "urdf does not parse"),
+    ({"robot": {**ROBOT, "robot": {"urdf": "/etc/passwd"}}}, 422, "invalid_robot", "not a path on the server"),
+    ({"robot": {**ROBOT, "robot": {"preset": "ur5_rail", "rail": {"lower": 1.0, "upper": 0.0}}}}, 422,
+     "invalid_robot", "must be below upper"),
+    ({"robot": {"table": False}}, 422, "invalid_robot", "robot.robot: Field required"),
 ])
 def test_path_with_a_bad_robot_is_a_clear_error(server, patch, status, code, words):
     body = {"views": arm_views(3), "center": AIM.tolist(), "robot": ROBOT, **patch}
     with server.client() as c:
         r = c.post("/v1/path", json=body)
     assert r.status_code == status, r.text
-    if code is not None:
-        assert r.json()["code"] == code
-    assert words in r.text
+    assert r.json()["code"] == code
+    assert words in r.json()["message"]
 
 
 @pytest.mark.slow

@@ -31,7 +31,7 @@ from tpvp.arm.route import fixed_order_route
 from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
 from tpvp.errors import PlanningError
 
-__all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answer", "plan_on_arm", "plant_environment",
+__all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answer", "arm_request", "plan_on_arm", "plant_environment",
            "request_environment", "request_reach", "request_start", "robot_for", "route_on_arm"]
 
 Order = Literal["joint", "euclidean"]
@@ -326,6 +326,33 @@ class ArmRequest(BaseModel):
         return robot
 
 
+def arm_request(value) -> ArmRequest:
+    """A request's ``robot`` (an :class:`ArmRequest` or its fields as plain data) checked: its
+    fields, its preset's name, its URDF's source.
+
+    Raises:
+        InputError: ``invalid_robot`` naming the first field that is wrong and why.
+    """
+    from pydantic import ValidationError
+
+    from tpvp.errors import InputError
+
+    if isinstance(value, ArmRequest):
+        request = value
+    else:
+        try:
+            request = ArmRequest.model_validate(value)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in ("robot", *first["loc"]))
+            raise InputError(f"{where}: {first['msg']}", code="invalid_robot") from None
+    try:
+        request.robot.resolved()
+    except ValueError as exc:
+        raise InputError(f"robot.robot: {exc}", code="invalid_robot") from None
+    return request
+
+
 _ROBOTS: dict[str, Robot] = {}
 
 
@@ -382,7 +409,10 @@ def request_reach(request: ArmRequest, views, plant: np.ndarray | None, *, targe
     missing = arm_available()
     if missing:
         raise InputError(f"robot: {missing}", code="arm_unavailable")
-    robot = robot_for(request.robot.resolved())
+    try:
+        robot = robot_for(request.robot.resolved())
+    except ValueError as exc:
+        raise InputError(f"robot.robot: {exc}", code="invalid_robot") from None
     if request.start_configuration is not None and len(request.start_configuration) != robot.nq:
         raise ValueError(f"robot.start_configuration has {len(request.start_configuration)} values for a robot "
                          f"of {robot.nq} joints ({list(robot.limits.names)})")

@@ -139,9 +139,10 @@ def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view
 
 
 def _arm_request(value: Any):
-    """A plan's arm as a :class:`tpvp.arm.plan.ArmRequest` (None: none)."""
+    """A request's arm as a checked :class:`tpvp.arm.plan.ArmRequest` (None: none; a wrong one
+    is ``invalid_robot``, before any work)."""
     if value is None:
         return None
-    from tpvp.arm.plan import ArmRequest
+    from tpvp.arm.plan import arm_request
 
-    return value if isinstance(value, ArmRequest) else ArmRequest.model_validate(value)
+    return arm_request(value)
