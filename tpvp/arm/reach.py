@@ -7,8 +7,9 @@ For every view of a view space (:func:`reachability`):
    the rail positions ``rail_offsets`` around the view's own place along the rail.
 2. **Inverse kinematics** of every target at once (:func:`tpvp.arm.ik.solve_ik`), solutions inside
    the joint limits.
-3. **Line of sight**: the arm's bodies out of the camera's view of the plant.
-4. **Collisions**: no self collision and the margin kept from the table, the pot and the plant.
+3. **Collisions**: no self collision and the margin kept from the table, the pot and the plant.
+4. **Line of sight**: the arm's bodies out of the camera's view of the plant (checked first, for
+   every solution at once, as it is the cheaper test; a view's reason counts it last).
 
 A view with a solution through all four is reachable, with up to ``max_solutions`` of its
 solutions chosen far apart in joint space (the route chooses among them). Any other view gets the
