@@ -127,13 +127,14 @@ async def register(ctx: Context, plant_id: str, observation: np.ndarray | None, 
 async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
     """One planning cycle from a stored registration or an inline observation or scan (registered
     first, and that registration stored too: :func:`tpvp.handlers.plan`)."""
+    arm = _arm(body.robot)  # a wrong robot is refused before the view space is built
     candidates = await _candidates(ctx, body.view_space)
     observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
     done = await handlers.plan(ctx.backend(), PlanRequest(
         plant_id, candidates, visited=body.visited, current_view=body.current_view, forbidden=body.forbidden,
         registration_id=body.registration_id, observation=observation, scan_id=body.scan_id,
         prior_version=body.prior_version, config=body.config, path_metric=body.path_metric,
-        include_path=body.include_path, camera=library_camera(body.camera), arm=body.robot))
+        include_path=body.include_path, camera=library_camera(body.camera), arm=arm))
     ctx.metrics.observe_stages(_stages(done.plan.stage_seconds))
     ctx.metrics.solver_status.labels(status=done.plan.solver_status).inc()
     return done.record
@@ -249,9 +250,18 @@ async def path(ctx: Context, body: PathCreate) -> Route | ArmPath:
     """The shortest open path through the request's views (:func:`tpvp.handlers.path`)."""
     route = await handlers.path(ctx.backend(), PathRequest(
         [(v.id, v.position, v.orientation) for v in body.views], start=body.start, metric=body.metric,
-        center=body.center, radius=body.radius, arm=body.robot))
+        center=body.center, radius=body.radius, arm=_arm(body.robot)))
     ctx.metrics.observe_stages({"path": route.seconds})
     return route
+
+
+def _arm(robot):
+    """The body's ``robot`` checked (:func:`tpvp.arm.plan.arm_request`; None: none)."""
+    if robot is None:
+        return None
+    from tpvp.arm.plan import arm_request
+
+    return arm_request(robot)
 
 
 async def _candidates(ctx: Context, spec) -> Candidates:
