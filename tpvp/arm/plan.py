@@ -55,7 +55,7 @@ class ArmConfig(BaseModel):
     obstacle_resolution: float = Field(0.01, ge=0.001, le=1, description="Octree cell of the plant obstacle, m.")
     resolution_deg: float = Field(0.5, gt=0, le=45, description="Joint-space step of the moves' collision "
                                   "checks, degrees; for a rail its value in radians is metres (0.5 deg: 8.7 mm).")
-    route_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(1.0, gt=0, le=MAX_MAGNITUDE, description="Routing time limit, seconds.")
+    route_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(0.5, gt=0, le=MAX_MAGNITUDE, description="Routing time limit, seconds.")
     move_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(1.0, gt=0, le=MAX_MAGNITUDE, description="Time limit of one "
                                      "collision-free move's planning (OMPL), seconds.")
     rounds: int = Field(3, ge=1, le=10, description="Route re-solves with the detours' real times.")

@@ -33,8 +33,11 @@ Coverage is of the true plant's voxels that some reachable candidate sees. ``unr
 counts planned views that an independent check finds unreachable (Pinocchio's own forward
 kinematics off the view's pose, outside the limits, a collision in a freshly built checker);
 ``colliding_moves`` counts moves of the route that a dense re-check (4 x finer) finds colliding.
-``plan_seconds`` is reachability + plan + route of ``tpvp_joint`` with an empty reachability
-cache; ``plan_seconds_cached`` the p50 of ``--repeats`` further plans with it filled.
+``plan_seconds`` of ``tpvp_joint`` (``plan_seconds_cold``) is the p50 of ``--repeats`` plans
+(reachability + plan + route) each with an empty reachability cache, the first in a fresh
+process; ``plan_seconds_cached`` the p50 of ``--repeats`` further plans with it filled. The other
+methods' ``plan_seconds`` are the first plan's reachability and planning (oracle: its set cover)
+plus their own route.
 """
 
 from __future__ import annotations
@@ -150,7 +153,9 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
         return dict(reach=reach, checker=checker, view_ids=view_ids, start=start, route=route,
                     seconds=dict(reach=t1 - t0, plan=t2 - t1, route=t3 - t2, total=t3 - t0))
 
-    cold = plan_once(True)
+    colds = [plan_once(True) for _ in range(max(1, repeats))]
+    cold = colds[0]
+    cold_p50 = float(statistics.median(c["seconds"]["total"] for c in colds))
     warm = [plan_once(False)["seconds"]["total"] for _ in range(repeats)]
     reach, checker, start = cold["reach"], cold["checker"], cold["start"]
     seen = scanner.visibility(space)
@@ -178,7 +183,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
     independent = CollisionChecker(robot, environment(observation))
     methods = {}
     for method, route in routes.items():
-        plan_seconds = cold["seconds"]["total"] if method == "tpvp_joint" else (
+        plan_seconds = cold_p50 if method == "tpvp_joint" else (
             cold["seconds"]["reach"] + cold["seconds"]["plan"] + route.seconds if method.startswith("tpvp_euclidean")
             else cold["seconds"]["reach"] + oracle_seconds + route.seconds)
         methods[method] = {
@@ -194,6 +199,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
         "reachable": len(reach_rows), "reach_counts": reach.counts(), "visited": visited,
         "ik_seconds": reach.ik_seconds, "check_seconds": reach.check_seconds,
         "collision_checks": reach.collision_checks, "stage_seconds": cold["seconds"],
+        "plan_seconds_cold": cold_p50, "plan_seconds_cold_runs": [c["seconds"]["total"] for c in colds],
         "plan_seconds_cached": float(statistics.median(warm)) if warm else None,
         "methods": methods,
         "joint_vs_euclidean": 1.0 - methods["tpvp_joint"]["route_seconds"] / methods["tpvp_euclidean"]["route_seconds"],
@@ -275,12 +281,12 @@ def format_report(result: dict) -> str:
                          f"| {f['coverage']:.2f} | {f['route_seconds']:.2f} | {f['path_length']:.2f} "
                          f"| {f['plan_seconds']:.2f} | {f['unreachable_planned']} | {f['colliding_moves']} "
                          f"| {f['detours']} |")
-    lines += ["", "| case | joint route vs Euclidean order (best IK branches) | IK s | checks s | plan s (cold) "
-              "| plan s p50 (cached) |", "|---|---:|---:|---:|---:|---:|"]
+    lines += ["", "| case | joint route vs Euclidean order (best IK branches) | IK s | checks s | plan s p50, "
+              "empty cache | plan s p50, cached |", "|---|---:|---:|---:|---:|---:|"]
     for c in result["cases"]:
         lines.append(f"| {c['case']} | {100 * c['joint_vs_euclidean']:.1f} % faster "
                      f"({100 * c['joint_vs_euclidean_best']:.1f} %) | {c['ik_seconds']:.2f} "
-                     f"| {c['check_seconds']:.2f} | {c['stage_seconds']['total']:.2f} "
+                     f"| {c['check_seconds']:.2f} | {c['plan_seconds_cold']:.2f} "
                      f"| {c['plan_seconds_cached']:.2f} |")
     return "\n".join(lines)
 
