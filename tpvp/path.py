@@ -30,6 +30,7 @@ if TYPE_CHECKING:  # view spaces import nothing of the path; the path needs only
     from tpvp.viewspace import View
 
 __all__ = ["Leg", "PathConfig", "PathResult", "Route", "check_route_request", "cost_matrix", "held_karp", "route",
+           "routing_parameters",
            "route_through", "route_views", "shortest_path"]
 
 Metric = Literal["euclidean", "sphere"]
@@ -361,7 +362,7 @@ def held_karp(costs: np.ndarray, *, start: int = 0, return_to_start: bool = Fals
 
 def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: float,
              deterministic: bool = False) -> list[int]:
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+    from ortools.constraint_solver import pywrapcp
 
     n = len(c)
     arcs = np.rint(c * _ROUTING_SCALE).astype(np.int64)
@@ -378,17 +379,7 @@ def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: 
         return table[manager.IndexToNode(i)][manager.IndexToNode(j)]
 
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(arc))
-    metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    if deterministic:
-        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
-        # a safety net only: the descent ends by itself long before it on plan-sized paths
-        params.time_limit.FromSeconds(max(30, int(time_limit_s)))
-    else:
-        params.local_search_metaheuristic = metaheuristic.GUIDED_LOCAL_SEARCH
-        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
-    solution = routing.SolveWithParameters(params)
+    solution = routing.SolveWithParameters(routing_parameters(time_limit_s, deterministic))
     if solution is None and not deterministic:
         # On a loaded machine (or with hundreds of nodes) the clock can run out before the first
         # solution: fall back to the nearest-neighbour path, which never fails.
@@ -400,6 +391,25 @@ def _routing(c: np.ndarray, *, start: int, return_to_start: bool, time_limit_s: 
         order.append(manager.IndexToNode(index))
         index = solution.Value(routing.NextVar(index))
     return order + [start] if return_to_start else order
+
+
+def routing_parameters(time_limit_s: float, deterministic: bool):
+    """OR-Tools routing's search parameters of the paths and the arm's routes: a cheapest-arc first
+    solution, then guided local search to ``time_limit_s``, or with ``deterministic`` a greedy
+    descent to a local minimum with no clock (a 30 s safety net only: it ends by itself long
+    before it on plan-sized problems)."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    if deterministic:
+        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
+        params.time_limit.FromSeconds(max(30, int(time_limit_s)))
+    else:
+        params.local_search_metaheuristic = metaheuristic.GUIDED_LOCAL_SEARCH
+        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
+    return params
 
 
 def _nearest_neighbour(c: np.ndarray, *, start: int, return_to_start: bool) -> list[int]:

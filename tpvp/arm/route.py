@@ -355,7 +355,9 @@ def _best_choice(p: _Problem, order: Sequence[int]) -> list[int]:
 
 def _routing(p: _Problem, *, time_limit_s: float, deterministic: bool) -> tuple[list[int], str]:
     """OR-Tools routing over the (view, solution) nodes with one disjunction per view."""
-    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+    from ortools.constraint_solver import pywrapcp
+
+    from tpvp.path import routing_parameters
 
     s = p.nodes
     arcs = np.rint(p.arcs * _ROUTING_SCALE).astype(np.int64)
@@ -371,17 +373,7 @@ def _routing(p: _Problem, *, time_limit_s: float, deterministic: bool) -> tuple[
     penalty = int(arcs.max()) * (p.views + 2) + 1
     for nodes in p.nodes_of:
         routing.AddDisjunction([manager.NodeToIndex(int(u)) for u in nodes], penalty, 1)
-    metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    if deterministic:
-        params.local_search_metaheuristic = metaheuristic.GREEDY_DESCENT
-        # a safety net only: the descent ends by itself long before it on plan-sized routes
-        params.time_limit.FromSeconds(max(30, int(time_limit_s)))
-    else:
-        params.local_search_metaheuristic = metaheuristic.GUIDED_LOCAL_SEARCH
-        params.time_limit.FromMilliseconds(max(1, int(time_limit_s * 1000)))
-    solution = routing.SolveWithParameters(params)
+    solution = routing.SolveWithParameters(routing_parameters(time_limit_s, deterministic))
     if solution is None and not deterministic:
         # On a loaded machine the clock can run out before the first solution.
         return _nearest_neighbour(p), "nearest_neighbour"
