@@ -17,6 +17,7 @@ import numpy as np
 from starlette.concurrency import run_in_threadpool
 
 from tpvp import handlers
+from tpvp.arm.plan import arm_request
 from tpvp.data.readers import encode_mesh
 from tpvp.errors import InputError
 from tpvp.handlers import (ArmPath, Backend, Candidates, Limits, NBVRequest, PathRequest, PlanRequest, RegisterRequest,
@@ -127,7 +128,7 @@ async def register(ctx: Context, plant_id: str, observation: np.ndarray | None, 
 async def plan(ctx: Context, plant_id: str, body: PlanCreate) -> PlanRecord:
     """One planning cycle from a stored registration or an inline observation or scan (registered
     first, and that registration stored too: :func:`tpvp.handlers.plan`)."""
-    arm = _arm(body.robot)  # a wrong robot is refused before the view space is built
+    arm = arm_request(body.robot)  # a wrong robot is refused before the view space is built
     candidates = await _candidates(ctx, body.view_space)
     observation = parse_inline(body.observation, ctx.settings, name="observation") if body.observation else None
     done = await handlers.plan(ctx.backend(), PlanRequest(
@@ -250,18 +251,9 @@ async def path(ctx: Context, body: PathCreate) -> Route | ArmPath:
     """The shortest open path through the request's views (:func:`tpvp.handlers.path`)."""
     route = await handlers.path(ctx.backend(), PathRequest(
         [(v.id, v.position, v.orientation) for v in body.views], start=body.start, metric=body.metric,
-        center=body.center, radius=body.radius, arm=_arm(body.robot)))
+        center=body.center, radius=body.radius, arm=arm_request(body.robot)))
     ctx.metrics.observe_stages({"path": route.seconds})
     return route
-
-
-def _arm(robot):
-    """The body's ``robot`` checked (:func:`tpvp.arm.plan.arm_request`; None: none)."""
-    if robot is None:
-        return None
-    from tpvp.arm.plan import arm_request
-
-    return arm_request(robot)
 
 
 async def _candidates(ctx: Context, spec) -> Candidates:

@@ -90,7 +90,8 @@ def test_the_base_link_on_the_table_never_counts(load_preset):
     assert _world_vertices(robot, Q_UP, _moving_names(robot))[:, 2].min() > table_z  # ... under the rest
     checker = CollisionChecker(robot, Environment(table_z=table_z))
     assert not checker.environment_collides(Q_UP)
-    assert all(not {"base_link_0", "table"} <= set(_names(checker.geometry, p)) for p in checker.geometry.collisionPairs)
+    pairs = checker.geometry.collisionPairs
+    assert all(not {"base_link_0", "table"} <= set(_names(checker.geometry, p)) for p in pairs)
 
 
 def test_the_base_link_on_the_table_never_counts_with_a_rail(load_preset):

@@ -67,7 +67,7 @@ def test_plan_on_arm_plans_only_reachable_views_with_collision_free_moves(case, 
         axis = viewspace.quaternion_to_matrix(view.orientation)[:, 2]
         assert pose[:3, 2] @ axis > 1 - 1e-10
         assert fresh.valid(q[None])[0]
-    step = np.deg2rad(config.resolution_deg) / 4
+    step = config.resolution / 4
     for leg in route.legs:
         for a, b in zip(leg.waypoints, leg.waypoints[1:]):
             n = max(2, int(np.ceil(np.abs(b - a).max() / step)) + 1)

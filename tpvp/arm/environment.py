@@ -133,12 +133,14 @@ class CollisionChecker:
         self.geometry = geometry
         self.n_self = len(self_pairs)
         self._data = model.createData()
-        self._gdata = pin.GeometryData(geometry)
-        for k, (_, _, margin) in enumerate(env_pairs):
-            self._gdata.collisionRequests[self.n_self + k].security_margin = margin
-        self._env_data = pin.GeometryData(geometry)
-        for k, (_, _, margin) in enumerate(env_pairs):
-            self._env_data.collisionRequests[self.n_self + k].security_margin = margin
+
+        def with_margins():
+            data = pin.GeometryData(geometry)
+            for k, (_, _, margin) in enumerate(env_pairs):
+                data.collisionRequests[self.n_self + k].security_margin = margin
+            return data
+
+        self._gdata, self._env_data = with_margins(), with_margins()
         self._self_data = pin.GeometryData(geometry)
         for k in range(len(geometry.collisionPairs)):  # each check with only its own pairs
             (self._env_data if k < self.n_self else self._self_data).deactivateCollisionPair(k)

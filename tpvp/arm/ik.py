@@ -8,7 +8,8 @@ Two solvers, both vectorised over every target at once:
   kinematics for the Universal Robots UR-5/UR-10 arms", 2013) gives up to 8 solutions per pose.
   The parameters are read off the URDF and accepted only where the closed-form forward kinematics
   matches Pinocchio's on sampled configurations (:func:`ur_chain`).
-* **Numeric, for any other serial arm:** every target (a camera optical-frame pose, world frame) is solved from ``seeds`` starting
+* **Numeric, for any other serial arm:** every target (a camera optical-frame pose, world
+  frame) is solved from ``seeds`` starting
 configurations at once by damped least squares (Levenberg-Marquardt) on the camera pose error,
 ``dq = J^T (J J^T + lambda^2 I)^-1 e`` with the 6-D error ``e`` = (position difference, rotation
 vector of ``R_target R^T``) in the world frame and the Jacobian of :meth:`Robot._forward`. The seeds
@@ -293,7 +294,8 @@ def _fit_ur(robot: Robot) -> URChain | None:
               float(place[1][1] + place[2][1] + place[4][1]), float(place[5][2]), float(tool.placement.translation[1]))
     if abs(params[4]) < 1e-6 or abs(params[5]) < 1e-6 or abs(params[1] * params[2]) < 1e-9:
         return None
-    tool_camera = np.linalg.inv(data.oMf[model.getFrameId("tool0")].homogeneous) @ data.oMf[robot.camera_frame].homogeneous
+    tool = data.oMf[model.getFrameId("tool0")].homogeneous
+    tool_camera = np.linalg.inv(tool) @ data.oMf[robot.camera_frame].homogeneous
     axis = None
     if first:
         axis = np.asarray(robot.config.rail.axis, dtype=np.float64)

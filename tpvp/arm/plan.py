@@ -27,12 +27,14 @@ from tpvp.arm.environment import CollisionChecker, Environment, Pot
 from tpvp.arm.moves import collision_free_route, plan_free_move
 from tpvp.arm.reach import ReachConfig, Reachability, reachability
 from tpvp.arm.robot import Robot, RobotConfig
-from tpvp.arm.route import fixed_order_route
+from tpvp.arm.route import JointRoute, fixed_order_route
+from tpvp.arm.timing import move_times
 from tpvp.bounds import MAX_MAGNITUDE, REQUEST_TIME_LIMIT
 from tpvp.errors import PlanningError
 
-__all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answer", "arm_request", "plan_on_arm", "plant_environment",
-           "request_environment", "request_reach", "request_start", "robot_for", "route_on_arm"]
+__all__ = ["ArmConfig", "ArmLeg", "ArmRequest", "ArmRoute", "PotSpec", "arm_answer", "arm_request", "bounding_sphere",
+           "plan_on_arm", "plant_environment", "request_environment", "request_reach", "request_start", "robot_for",
+           "route_on_arm"]
 
 Order = Literal["joint", "euclidean"]
 #: Longest URDF or SRDF text a request may carry.
@@ -55,11 +57,17 @@ class ArmConfig(BaseModel):
     obstacle_resolution: float = Field(0.01, ge=0.001, le=1, description="Octree cell of the plant obstacle, m.")
     resolution_deg: float = Field(0.5, gt=0, le=45, description="Joint-space step of the moves' collision "
                                   "checks, degrees; for a rail its value in radians is metres (0.5 deg: 8.7 mm).")
-    route_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(0.5, gt=0, le=MAX_MAGNITUDE, description="Routing time limit, seconds.")
-    move_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(1.0, gt=0, le=MAX_MAGNITUDE, description="Time limit of one "
-                                     "collision-free move's planning (OMPL), seconds.")
+    route_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(
+        0.5, gt=0, le=MAX_MAGNITUDE, description="Routing time limit, seconds.")
+    move_time_limit_s: Annotated[float, REQUEST_TIME_LIMIT] = Field(
+        1.0, gt=0, le=MAX_MAGNITUDE, description="Time limit of one collision-free move's planning (OMPL), seconds.")
     rounds: int = Field(3, ge=1, le=10, description="Route re-solves with the detours' real times.")
     deterministic: bool = Field(False, description="Routing by greedy descent without the clock.")
+
+    @property
+    def resolution(self) -> float:
+        """:attr:`resolution_deg` in radians, the moves' check step."""
+        return float(np.deg2rad(self.resolution_deg))
 
 
 @dataclass(frozen=True)
@@ -129,8 +137,21 @@ def plant_environment(plant: np.ndarray, *, table_z: float | None = None, table:
                        obstacles=(pts, *others), margin=margin, obstacle_resolution=resolution)
 
 
-def _resolution(robot: Robot, config: ArmConfig) -> float:
-    return float(np.deg2rad(config.resolution_deg))
+def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """The centroid of ``points (N, 3)`` and their largest distance from it: what the line of
+    sight aims at."""
+    pts = np.asarray(points, dtype=np.float64)
+    centre = pts.mean(axis=0)
+    return centre, float(np.linalg.norm(pts - centre, axis=1).max())
+
+
+def _reach_some(robot: Robot, checker: CollisionChecker, views, target, radius: float,
+                config: ReachConfig) -> Reachability:
+    """:func:`~tpvp.arm.reach.reachability`, raising PlanningError when no view is reachable."""
+    reach = reachability(robot, checker, views, target=target, radius=radius, config=config)
+    if not reach.reachable_ids:
+        raise PlanningError(f"the robot reaches no view of the view space ({reach.counts()})")
+    return reach
 
 
 def route_on_arm(robot: Robot, checker: CollisionChecker, reach: Reachability, view_ids: Sequence[str], *,
@@ -156,7 +177,7 @@ def route_on_arm(robot: Robot, checker: CollisionChecker, reach: Reachability, v
             raise PlanningError("the start configuration is outside the joint limits or in collision")
     t0 = time.perf_counter()
     configs = [reach.configurations(i) for i in ids]
-    resolution = _resolution(robot, config)
+    resolution = config.resolution
     if order == "joint":
         route, moves = collision_free_route(
             configs, robot.limits, checker.valid, start=start, resolution=resolution,
@@ -179,17 +200,13 @@ def _euclidean_route(robot: Robot, checker: CollisionChecker, configs, start, re
     from tpvp.path import PathConfig, route
 
     positions = np.array([robot.camera_poses(c[:1])[0, :3, 3] for c in configs])
-    if start is not None:
-        here = robot.camera_poses(start[None])[0, :3, 3]
-        path = route(np.vstack([here, positions]), ["start"] + [str(k) for k in range(len(configs))], start=0,
-                     config=PathConfig(metric="euclidean", deterministic=config.deterministic,
-                                       time_limit_s=config.route_time_limit_s))
-        order = [int(n) - 1 for n in path.nodes[1:]]
-    else:
-        path = route(positions, [str(k) for k in range(len(configs))],
-                     config=PathConfig(metric="euclidean", deterministic=config.deterministic,
-                                       time_limit_s=config.route_time_limit_s))
-        order = list(path.nodes)
+    first = 0 if start is None else 1  # the start's camera position goes in front of the views'
+    if first:
+        positions = np.vstack([robot.camera_poses(start[None])[0, :3, 3], positions])
+    path = route(positions, [str(k) for k in range(len(positions))], start=0 if first else None,
+                 config=PathConfig(metric="euclidean", deterministic=config.deterministic,
+                                   time_limit_s=config.route_time_limit_s))
+    order = [int(n) - first for n in path.nodes if n >= first]
     if config.euclidean_branches == "best":
         fixed = fixed_order_route(configs, order, robot.limits, start=start)
     else:
@@ -201,9 +218,6 @@ def _nearest_branches(configs, order, limits, start):
     """``order`` with each view's configuration the quickest to reach from the one before (the
     first view's first one without a start): a controller solving each pose's IK seeded by
     its current joints."""
-    from tpvp.arm.route import JointRoute
-    from tpvp.arm.timing import move_times
-
     t0 = time.perf_counter()
     here = None if start is None else np.asarray(start, dtype=np.float64)
     choice, chosen, legs = [], [], []
@@ -268,11 +282,7 @@ def plan_on_arm(prior: np.ndarray | None, observation: np.ndarray, view_space, *
     plant = observation if prior is None else np.vstack([prior, observation])
     environment = environment or plant_environment(plant, margin=config.margin, resolution=config.obstacle_resolution)
     checker = CollisionChecker(robot, environment)
-    centre = plant.mean(axis=0)
-    radius = float(np.linalg.norm(plant - centre, axis=1).max())
-    reach = reachability(robot, checker, view_space, target=centre, radius=radius, config=config.reach)
-    if not reach.reachable_ids:
-        raise PlanningError(f"the robot reaches no view of the view space ({reach.counts()})")
+    reach = _reach_some(robot, checker, view_space, *bounding_sphere(plant), config.reach)
     # only the reachable candidates (and the visited views) are planned over
     allowed = (set(reach.reachable_ids) | set(visited)) - (set(forbidden) - set(visited))
     plan = plan_cycle(prior, observation, view_space.subset([i for i in view_space.ids if i in allowed]),
@@ -326,9 +336,9 @@ class ArmRequest(BaseModel):
         return robot
 
 
-def arm_request(value) -> ArmRequest:
+def arm_request(value) -> ArmRequest | None:
     """A request's ``robot`` (an :class:`ArmRequest` or its fields as plain data) checked: its
-    fields, its preset's name, its URDF's source.
+    fields, its preset's name, its URDF's source; None for None (no robot).
 
     Raises:
         InputError: ``invalid_robot`` naming the first field that is wrong and why.
@@ -337,6 +347,8 @@ def arm_request(value) -> ArmRequest:
 
     from tpvp.errors import InputError
 
+    if value is None:
+        return None
     if isinstance(value, ArmRequest):
         request = value
     else:
@@ -372,25 +384,23 @@ def request_environment(request: ArmRequest, plant: np.ndarray | None) -> Enviro
     """The environment of a request: the table (at ``table_z`` or the plant's lowest point), the
     pot, and the plant kept ``options.margin`` away (none for a path without a plant)."""
     options = request.options
+    has_plant = plant is not None and len(plant) > 0
+    z = request.table_z
+    if z is None and has_plant:
+        z = float(np.asarray(plant, dtype=np.float64)[:, 2].min())
+    if request.table and z is None:
+        raise ValueError("robot.table_z is needed for a table without a plant (or set robot.table false)")
     pot = None
-    if plant is None or len(plant) == 0:
-        z = request.table_z
-        if request.table and z is None:
-            raise ValueError("robot.table_z is needed for a table without a plant (or set robot.table false)")
-        obstacles: tuple = ()
-        centre = (0.0, 0.0)
-    else:
-        pts = np.asarray(plant, dtype=np.float64)
-        z = float(pts[:, 2].min()) if request.table_z is None else request.table_z
-        obstacles = (pts,)
-        centre = (float(pts[:, 0].mean()), float(pts[:, 1].mean()))
     if request.pot is not None:
         bottom = request.pot.bottom if request.pot.bottom is not None else z
         if bottom is None:
             raise ValueError("robot.pot.bottom is needed without a table")
         pot = Pot(tuple(request.pot.center), float(bottom), request.pot.height, request.pot.radius)
-    return Environment(table_z=z if request.table else None, table_center=centre, pot=pot, obstacles=obstacles,
-                       margin=options.margin, obstacle_resolution=options.obstacle_resolution)
+    if has_plant:
+        return plant_environment(plant, table_z=z, table=request.table, pot=pot, margin=options.margin,
+                                 resolution=options.obstacle_resolution)
+    return Environment(table_z=z if request.table else None, pot=pot, margin=options.margin,
+                       obstacle_resolution=options.obstacle_resolution)
 
 
 def request_reach(request: ArmRequest, views, plant: np.ndarray | None, *, target=None, radius: float | None = None):
@@ -419,22 +429,17 @@ def request_reach(request: ArmRequest, views, plant: np.ndarray | None, *, targe
     checker = CollisionChecker(robot, request_environment(request, plant))
     options = request.options
     if target is None and plant is not None and len(plant):
-        pts = np.asarray(plant, dtype=np.float64)
-        target = pts.mean(axis=0)
-        radius = float(np.linalg.norm(pts - target, axis=1).max())
+        target, radius = bounding_sphere(plant)
     reach_options = options.reach
     if target is None:
         reach_options = reach_options.model_copy(update={"line_of_sight": False})
         target, radius = np.zeros(3), 0.0
-    reach = reachability(robot, checker, views, target=target, radius=float(radius), config=reach_options)
-    if not reach.reachable_ids:
-        raise PlanningError(f"the robot reaches no view of the view space ({reach.counts()})")
-    return robot, checker, reach
+    return robot, checker, _reach_some(robot, checker, views, target, float(radius), reach_options)
 
 
 def arm_answer(route: ArmRoute, reach: Reachability) -> dict:
     """What a plan or path answers of the arm: the route's summary, the reachability's counts
-    and seconds and the planned views' count."""
+    and seconds, and the unreachable views with their reasons."""
     return {**route.summary(), "reachability": {k: v for k, v in reach.summary().items() if k != "unreachable"},
             "unreachable": reach.unreachable}
 

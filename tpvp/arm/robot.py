@@ -33,7 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from tpvp.arm.timing import JointLimits
 from tpvp.bounds import MAX_MAGNITUDE
-from tpvp.viewspace import matrix_to_quaternion, quaternion_to_matrix
+from tpvp.viewspace import quaternion_to_matrix
 
 __all__ = ["CAMERA_FRAME", "PRESETS", "Pose", "RailConfig", "Robot", "RobotConfig", "arm_available", "load_robot",
            "pose_matrix", "robot_data_dir"]
@@ -171,9 +171,10 @@ class RobotConfig(BaseModel):
 
 
 def _ur(name: str, **fields) -> RobotConfig:
-    """A UR arm of example-robot-data (``ur_description``, its URDF with +-2 pi joint limits)."""
+    """A UR arm of example-robot-data (``ur_description``, its URDF with +-2 pi joint limits). The
+    package has one UR SRDF, the UR5's; the UR3 and UR10 URDFs name the same links."""
     return RobotConfig(urdf=f"package://example-robot-data/robots/ur_description/urdf/{name}_robot.urdf",
-                       srdf=f"package://example-robot-data/robots/ur_description/srdf/ur5.srdf", **fields)
+                       srdf="package://example-robot-data/robots/ur_description/srdf/ur5.srdf", **fields)
 
 
 #: The camera on the flange: 5 cm in front of it along the flange axis, optical axis along it.
@@ -227,8 +228,6 @@ class Robot:
 
     @cached_property
     def _chain(self) -> tuple[list[_Joint], int, np.ndarray]:
-        import pinocchio as pin
-
         joints = []
         for i in range(1, self.model.njoints):
             jm = self.model.joints[i]
@@ -237,7 +236,6 @@ class Robot:
             joints.append(_Joint(int(self.model.parents[i]) - 1, self.model.jointPlacements[i].homogeneous.copy(),
                                  axis, revolute))
         frame = self.model.frames[self.camera_frame]
-        del pin
         return joints, int(frame.parentJoint) - 1, frame.placement.homogeneous.copy()
 
     def camera_poses(self, q: np.ndarray) -> np.ndarray:
@@ -303,11 +301,6 @@ class Robot:
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, dtype=np.float64))
         return data.oMf[self.camera_frame].homogeneous.copy()
-
-    def camera_pose_of(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(position (3,), orientation (x, y, z, w)) of the camera at one ``q``."""
-        pose = self.camera_poses(np.asarray(q, dtype=np.float64)[None])[0]
-        return pose[:3, 3].copy(), matrix_to_quaternion(pose[:3, :3])
 
 
 def _ancestors(joints: list[_Joint], index: int) -> list[int]:

@@ -94,7 +94,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
     """One case through every method (see the module): its record."""
     from tpvp.arm import reach as reach_module
     from tpvp.arm.environment import CollisionChecker, Environment, Pot
-    from tpvp.arm.plan import ArmConfig, route_on_arm
+    from tpvp.arm.plan import ArmConfig, bounding_sphere, route_on_arm
     from tpvp.arm.reach import reachability
     from tpvp.cycle import get_profile
     from tpvp.metrics import surface_coverage
@@ -118,8 +118,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
                            obstacles=(np.vstack([prior, observation]),), margin=config.margin,
                            obstacle_resolution=config.obstacle_resolution)
 
-    centre = prior.mean(axis=0)
-    radius = float(np.linalg.norm(prior - centre, axis=1).max())
+    centre, radius = bounding_sphere(prior)
     # the visited views: reachable candidates nearest the preferred initial views, reached with
     # the environment of the prior alone (the scans come from them)
     first_env = environment(np.zeros((0, 3)))
@@ -191,7 +190,7 @@ def run_case(name: str, *, n_views: int = 1000, seed: int = 0, repeats: int = 3,
             "route_seconds": route.total_seconds, "path_length": route.path_length,
             "plan_seconds": plan_seconds, "route_solve_seconds": route.seconds,
             "reachable": len(reach_rows), "unreachable_planned": _unreachable_planned(robot, independent, space, route),
-            "colliding_moves": _colliding_moves(independent, route, np.deg2rad(config.resolution_deg) / 4),
+            "colliding_moves": _colliding_moves(independent, route, config.resolution / 4),
             "detours": sum(leg.planner != "straight" for leg in route.legs),
         }
     return {
@@ -234,12 +233,12 @@ def _unreachable_planned(robot, checker, space, route) -> int:
     """Planned views whose configuration does not put the camera on the view (Pinocchio's own
     kinematics: position within 1 um, optical axis within 1e-6 rad), is outside the limits or
     collides in ``checker`` (built apart from the planner's)."""
+    from tpvp.viewspace import quaternion_to_matrix
+
     bad = 0
     for view_id, q in zip(route.view_ids, route.configurations):
         view = space.get(view_id)
         pose = robot.pin_camera_pose(q)
-        from tpvp.viewspace import quaternion_to_matrix
-
         axis = quaternion_to_matrix(view.orientation)[:, 2]
         off = np.linalg.norm(pose[:3, 3] - view.position) > 1e-6 or np.arccos(
             np.clip(pose[:3, 2] @ axis, -1, 1)) > 1e-6

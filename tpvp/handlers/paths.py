@@ -38,9 +38,9 @@ async def path(backend: Backend, request: PathRequest):
     # the path uses no orientation, but a non-unit one is the caller's mistake all the same
     views = views_of_poses(list(request.views))
     if request.arm is not None:
-        from .plans import _arm_request
+        from tpvp.arm.plan import arm_request
 
-        return await backend.compute(arm_path, views, _arm_request(request.arm), start=request.start,
+        return await backend.compute(arm_path, views, arm_request(request.arm), start=request.start,
                                      center=list(request.center))
     positions = np.array([v[1] for v in request.views], dtype=np.float64).reshape(-1, 3)
     return await backend.compute(route_views, ids, positions, start=request.start, metric=request.metric,
@@ -76,7 +76,7 @@ def arm_path(views, arm, *, start: str | None, center: Sequence[float]) -> ArmPa
     Raises:
         InputError: ``unreachable_views`` naming each view the arm cannot take and why.
     """
-    from tpvp.arm.plan import arm_answer, request_reach, route_on_arm
+    from tpvp.arm.plan import arm_answer, request_reach, request_start, route_on_arm
     from tpvp.errors import InputError, PlanningError
 
     try:
@@ -87,11 +87,6 @@ def arm_path(views, arm, *, start: str | None, center: Sequence[float]) -> ArmPa
     if reach.unreachable:
         raise InputError(f"the robot cannot reach views {sorted(reach.unreachable)}: {reach.unreachable}",
                          code="unreachable_views", details=reach.unreachable)
-    begin = None
-    if arm.start_configuration is not None:
-        begin = np.asarray(arm.start_configuration, dtype=np.float64)
-    elif start is not None:
-        begin = reach.configurations(start)[0]
     others = [v.id for v in views if v.id != start]
-    route = route_on_arm(robot, checker, reach, others, start=begin, config=arm.options)
+    route = route_on_arm(robot, checker, reach, others, start=request_start(arm, reach, start), config=arm.options)
     return ArmPath(route, arm_answer(route, reach), start, route.seconds)

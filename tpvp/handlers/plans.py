@@ -62,6 +62,7 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
     """Check the request (camera, config, view ids) before any registration work; take the
     stored registration or register the observation; plan; store the new registration and the
     plan with what its 3D page draws."""
+    from tpvp.arm.plan import arm_request
     from tpvp.cycle import restored_registration
     from tpvp.sim.camera import camera_from
     from tpvp.viewer import plan_scene
@@ -69,7 +70,7 @@ async def plan(backend: Backend, request: PlanRequest) -> Planned:
 
     camera = camera_from(request.camera)
     config = backend.config(with_path_metric(request.config, request.path_metric))
-    arm = _arm_request(request.arm)
+    arm = arm_request(request.arm)  # a wrong robot is invalid_robot, before any work
     space = request.candidates.space
     cycle = {"visited": list(request.visited), "current_view": request.current_view,
              "forbidden": request.candidates.forbidden(request.forbidden), "view_costs": request.candidates.costs}
@@ -135,14 +136,5 @@ def approximate_and_plan(prior: np.ndarray | None, observation: np.ndarray, view
     start = request_start(arm, reach, current_view or (visited[-1] if visited else None))
     route = route_on_arm(robot, checker, reach, result.view_ids, start=start, config=arm.options)
     ordered = tuple(view_space.get(i) for i in route.view_ids)
-    return approximation, replace(result, views=ordered, path=None, path_cost=route.path_length), arm_answer(route, reach)
-
-
-def _arm_request(value: Any):
-    """A request's arm as a checked :class:`tpvp.arm.plan.ArmRequest` (None: none; a wrong one
-    is ``invalid_robot``, before any work)."""
-    if value is None:
-        return None
-    from tpvp.arm.plan import arm_request
-
-    return arm_request(value)
+    planned = replace(result, views=ordered, path=None, path_cost=route.path_length)
+    return approximation, planned, arm_answer(route, reach)
